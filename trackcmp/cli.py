@@ -1,0 +1,46 @@
+"""The ``trackcmp`` command line: a thin layer over the library (each command imports what it needs)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+app = typer.Typer(
+    name="trackcmp",
+    help="Compare probabilistic occupancy trackers head to head on laser and lidar data.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _root() -> None:
+    """trackcmp: simulate, grid, track, evaluate and report."""
+
+
+def fail(message: str) -> None:
+    """Print a clear error and exit with status 2 (bad input), without a traceback."""
+    typer.echo(f"trackcmp: error: {message}", err=True)
+    raise typer.Exit(code=2)
+
+
+@app.command()
+def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq).")) -> None:
+    """Print a summary of a sequence: frames, rate, grid, ground truth, provenance."""
+    from .sequence import Sequence
+
+    try:
+        seq = Sequence(path)
+    except (OSError, ValueError) as e:
+        fail(str(e))
+    typer.echo(seq.summary())
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()
