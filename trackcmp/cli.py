@@ -38,6 +38,9 @@ def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq
     typer.echo(seq.summary())
 
 
+# Sub-commands living in trackcmp/commands/, one module each (one line per command here).
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()
 
