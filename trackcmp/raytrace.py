@@ -135,7 +135,8 @@ def _traversal_table(angles: np.ndarray, g: GridGeometry):
     t.sort(axis=1)
     t_next = np.concatenate([t[:, 1:], np.full((len(angles), 1), np.inf)], axis=1)
     t_next = np.minimum(t_next, t_exit[:, None])
-    valid = np.isfinite(t)
+    # Drop padding and the zero-length pieces where a beam passes exactly through a cell corner.
+    valid = np.isfinite(t) & (t_next > t + 1e-9 * res)
     mid = 0.5 * (t + t_next)
     beam = np.broadcast_to(np.arange(len(angles))[:, None], t.shape)[valid]
     mid, t = mid[valid], t[valid]
