@@ -1,0 +1,1 @@
+"""Readers of recordings and label files, one module per format."""
