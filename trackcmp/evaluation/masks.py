@@ -1,0 +1,100 @@
+"""Which cells count when a prediction is scored, and which object each cell belongs to.
+
+Three kinds of mask, all boolean (rows, cols) arrays in the sensor frame of the scored frame:
+
+* **visible**: ``x_{t+h}``'s visibility channel, the cells whose occupancy the sensor observed in
+  the frame being predicted; the paper's self-supervised F1 is computed on these only.
+* **predictable** (moving sensor): cells of the future frame ``t+h`` that were visible in the last
+  shown frame ``t``, found by carrying each future cell centre back into frame ``t`` with the
+  egomotion and looking up the cell it lands in.  A tracker cannot be asked to predict space it has
+  never seen, such as a street that only comes into view as the vehicle drives on.
+* **occluded**: cells *not* visible in the observation of that frame (behind an occluder, beyond
+  the range, or outside the field of view).  Against the simulator's unoccluded truth these are the
+  cells where only tracking through occlusion can be right.
+
+Object footprints are rasterised into the sensor frame to attribute truth cells to object classes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import se2
+from ..geometry import GridGeometry
+
+
+def chain_egomotion(egomotion: np.ndarray) -> np.ndarray:
+    """Cumulative transforms ``T_{t+j, t}`` for j = 1..J from per-frame ``T_{t+j, t+j-1}``.
+
+    egomotion: (J, 3) rows ``T_{t+1,t}, T_{t+2,t+1}, ...`` (dx m, dy m, dyaw rad).
+    Returns (J, 3): row j-1 carries points of frame t into frame t+j.
+    """
+    e = np.asarray(egomotion, dtype=np.float64).reshape(-1, 3)
+    out = np.empty_like(e)
+    acc = se2.IDENTITY.copy()
+    for j in range(len(e)):
+        acc = se2.compose(e[j], acc)
+        out[j] = acc
+    return out
+
+
+def predictable_masks(last_visible: np.ndarray, egomotion: np.ndarray, geometry: GridGeometry) -> np.ndarray:
+    """Predictable-space masks of the frames after the last shown one.
+
+    last_visible: (rows, cols) visibility of the last shown frame t.
+    egomotion: (J, 3) per-frame egomotion ``T_{t+1,t} .. T_{t+J,t+J-1}``.
+    Returns (J, rows, cols) bool: cell of frame t+j whose centre lies, in frame t, in a visible cell.
+    """
+    vis = np.asarray(last_visible) > 0
+    T = chain_egomotion(egomotion)  # frame t -> frame t+j
+    back = se2.inverse(T)  # frame t+j -> frame t
+    xs, ys = geometry.cell_centres()
+    pts = np.stack([xs.ravel(), ys.ravel()], axis=-1)
+    out = np.zeros((len(T),) + geometry.shape, dtype=bool)
+    for j in range(len(T)):
+        if not np.any(T[j]):  # identity: the mask is the visibility itself
+            out[j] = vis
+            continue
+        p = se2.apply(back[j], pts)
+        r, c, inside = geometry.cell_of(p[:, 0], p[:, 1])
+        m = np.zeros(pts.shape[0], dtype=bool)
+        m[inside] = vis[r[inside], c[inside]]
+        out[j] = m.reshape(geometry.shape)
+    return out
+
+
+def footprint_labels(objects: np.ndarray, pose: np.ndarray, geometry: GridGeometry) -> np.ndarray:
+    """Rasterise object footprints into one frame: (rows, cols) int16 class index, -1 where none.
+
+    objects: OBJECT_DTYPE array (world frame: centre x, y metres, yaw radians, length, width metres).
+    pose: the sensor's world pose ``T_w_t`` of that frame.
+    A cell belongs to an object when its centre lies inside the object's rectangle; where
+    footprints overlap the later object wins (overlap is rare and only affects per-class counts).
+    """
+    labels = np.full(geometry.shape, -1, dtype=np.int16)
+    if objects is None or len(objects) == 0:
+        return labels
+    centres = np.stack([objects["x"], objects["y"], objects["yaw"]], axis=-1)
+    local = se2.compose(se2.inverse(np.asarray(pose, dtype=np.float64)), centres)  # objects in sensor frame
+    res = geometry.resolution_m
+    for k in range(len(objects)):
+        cx, cy, yaw = local[k]
+        half_l, half_w = 0.5 * float(objects["length"][k]), 0.5 * float(objects["width"][k])
+        reach = np.hypot(half_l, half_w)
+        r0, c0, _ = geometry.cell_of(cx - reach, cy - reach)
+        r1, c1, _ = geometry.cell_of(cx + reach, cy + reach)
+        r0, c0 = max(int(r0), 0), max(int(c0), 0)
+        r1, c1 = min(int(r1), geometry.rows - 1), min(int(c1), geometry.cols - 1)
+        if r0 > r1 or c0 > c1:
+            continue  # wholly off the grid
+        rows = np.arange(r0, r1 + 1)
+        cols = np.arange(c0, c1 + 1)
+        x = (cols[None, :] - geometry.sensor_col) * res - cx
+        y = (rows[:, None] - geometry.sensor_row) * res - cy
+        c, s = np.cos(yaw), np.sin(yaw)
+        along = c * x + s * y
+        across = -s * x + c * y
+        inside = (np.abs(along) <= half_l) & (np.abs(across) <= half_w)
+        block = labels[r0 : r1 + 1, c0 : c1 + 1]
+        block[inside] = int(objects["cls"][k])
+    return labels

@@ -1,0 +1,172 @@
+"""The evaluation protocol: which windows of a sequence are scored, how long they are shown and blanked.
+
+A test window is ``shown`` consecutive frames fed to the tracker followed by ``hidden`` frames whose
+input is blanked (``step(None, egomotion)``); the tracker's outputs on the blanked frames are its
+predictions 1..hidden frames ahead.  The paper's defaults are 10 shown / 10 hidden at 8 Hz for a
+static sensor (1.25 s) and 5 / 5 at 10 Hz for a moving one; trackcmp picks by whether the sensor
+moves (any non-identity egomotion, or ``"moving": true`` in the sequence's sensor metadata).
+
+The window list is computed once per evaluation from the sequence and this configuration alone,
+so every tracker sees exactly the same windows.
+
+Splits are by time: ``test`` keeps the frames in the last ``test_fraction`` of the recording's
+duration, ``train`` the rest, ``all`` everything.  A window never straddles the split boundary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..sequence import Sequence
+
+SPLITS = ("all", "train", "test")
+STATIC_DEFAULT = (10, 10)  # shown, hidden: the paper's static sensor at 8 Hz
+MOVING_DEFAULT = (5, 5)  # the paper's moving vehicle at 10 Hz
+#: Egomotion below these is treated as the identity (metres, radians).
+STILL_TRANSLATION_M = 1e-6
+STILL_ROTATION_RAD = 1e-9
+
+
+@dataclass
+class EvaluationConfig:
+    """How to evaluate.  ``None`` means: choose from the sequence (see the module docstring).
+
+    shown, hidden: frames per window fed to the tracker / blanked and predicted.
+    stride: frames between the starts of consecutive windows (default shown + hidden: no overlap).
+    split: ``all``, ``train`` or ``test`` (by time; ``test_fraction`` of the duration at the end).
+    threshold: probability at or above which a cell counts as predicted occupied.
+    predictable_mask: ``auto`` (on for a moving sensor), ``on`` or ``off``: also restrict the
+        self-supervised score of blanked frames to cells visible in the last shown frame.
+    bootstrap: resamples of windows for the confidence interval; confidence: its level.
+    seed: seeds the bootstrap (the only randomness of an evaluation).
+    examples: how many windows keep their full predictions for qualitative figures.
+    max_windows: evaluate at most this many windows, spread evenly (None: all).
+    chunk_frames: frames read from disk at a time (windows of one chunk are shared by all trackers).
+    """
+
+    shown: int | None = None
+    hidden: int | None = None
+    stride: int | None = None
+    split: str = "all"
+    test_fraction: float = 0.2
+    threshold: float = 0.5
+    predictable_mask: str = "auto"
+    bootstrap: int = 1000
+    confidence: float = 0.95
+    seed: int = 0
+    examples: int = 3
+    max_windows: int | None = None
+    chunk_frames: int = 2048
+
+    def __post_init__(self):
+        for name in ("shown", "hidden", "stride", "max_windows"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, (int, np.integer)) or v < 1):
+                raise ValueError(f"{name} must be a positive whole number of frames; got {v!r}")
+        if self.split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}; got {self.split!r}")
+        if not (0.0 < self.test_fraction < 1.0):
+            raise ValueError(f"test_fraction must lie strictly between 0 and 1; got {self.test_fraction}")
+        if not (0.0 < self.threshold < 1.0):
+            raise ValueError(f"threshold must lie strictly between 0 and 1; got {self.threshold}")
+        if self.predictable_mask not in ("auto", "on", "off"):
+            raise ValueError(f"predictable_mask must be auto, on or off; got {self.predictable_mask!r}")
+        if self.bootstrap < 0:
+            raise ValueError(f"bootstrap must be >= 0 resamples; got {self.bootstrap}")
+        if not (0.0 < self.confidence < 1.0):
+            raise ValueError(f"confidence must lie strictly between 0 and 1; got {self.confidence}")
+        if self.examples < 0:
+            raise ValueError(f"examples must be >= 0; got {self.examples}")
+        if self.chunk_frames < 1:
+            raise ValueError(f"chunk_frames must be >= 1; got {self.chunk_frames}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def sensor_moves(seq: Sequence) -> bool:
+    """True where the sequence's sensor metadata says it moves or any egomotion is not the identity."""
+    flag = seq.sensor.get("moving") if isinstance(seq.sensor, dict) else None
+    if flag is not None:
+        return bool(flag)
+    ego = np.asarray(seq.egomotion)
+    return bool(
+        np.any(np.abs(ego[:, :2]) > STILL_TRANSLATION_M) or np.any(np.abs(ego[:, 2]) > STILL_ROTATION_RAD)
+    )
+
+
+def split_frames(times: np.ndarray, split: str, test_fraction: float) -> tuple[int, int]:
+    """Frames ``[first, stop)`` of a split by time: test = the last ``test_fraction`` of the duration."""
+    n = len(times)
+    if split == "all" or n == 0:
+        return 0, n
+    t0, t1 = float(times[0]), float(times[-1])
+    boundary = t0 + (1.0 - test_fraction) * (t1 - t0)
+    first_test = int(np.searchsorted(np.asarray(times), boundary, side="left"))
+    return (first_test, n) if split == "test" else (0, first_test)
+
+
+@dataclass
+class WindowPlan:
+    """The resolved protocol of one evaluation: the same for every tracker."""
+
+    shown: int
+    hidden: int
+    stride: int
+    moving: bool
+    predictable: bool
+    split: str
+    split_frames: tuple[int, int]
+    starts: np.ndarray = field(repr=False)  # (windows,) first frame of each window
+
+    @property
+    def length(self) -> int:
+        return self.shown + self.hidden
+
+    @property
+    def horizons(self) -> np.ndarray:
+        """Label of each step: shown frames -shown+1..0 (0 = last shown), blanked 1..hidden."""
+        return np.arange(self.length) - (self.shown - 1)
+
+    @property
+    def blanked(self) -> np.ndarray:
+        return self.horizons >= 1
+
+    def to_dict(self) -> dict:
+        return {
+            "shown": self.shown,
+            "hidden": self.hidden,
+            "stride": self.stride,
+            "moving_sensor": self.moving,
+            "predictable_mask": self.predictable,
+            "split": self.split,
+            "split_frames": list(self.split_frames),
+            "windows": int(len(self.starts)),
+            "starts": self.starts.tolist(),
+        }
+
+
+def plan_windows(seq: Sequence, config: EvaluationConfig) -> WindowPlan:
+    """Resolve the defaults against the sequence and list the windows; errors name what is short."""
+    moving = sensor_moves(seq)
+    d_shown, d_hidden = MOVING_DEFAULT if moving else STATIC_DEFAULT
+    shown = config.shown or d_shown
+    hidden = config.hidden or d_hidden
+    stride = config.stride or (shown + hidden)
+    length = shown + hidden
+    first, stop = split_frames(np.asarray(seq.times), config.split, config.test_fraction)
+    available = stop - first
+    if available < length:
+        where = "" if config.split == "all" else f" in the {config.split!r} split (frames {first}..{stop - 1})"
+        raise ValueError(
+            f"{seq.path}: {available} frames{where} are too few for one window of {shown} shown + "
+            f"{hidden} blanked = {length} frames"
+        )
+    starts = np.arange(first, stop - length + 1, stride, dtype=np.int64)
+    if config.max_windows is not None and len(starts) > config.max_windows:
+        pick = np.unique(np.linspace(0, len(starts) - 1, config.max_windows).round().astype(np.int64))
+        starts = starts[pick]
+    predictable = {"auto": moving, "on": True, "off": False}[config.predictable_mask]
+    return WindowPlan(shown, hidden, stride, moving, predictable, config.split, (first, stop), starts)

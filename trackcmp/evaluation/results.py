@@ -1,0 +1,98 @@
+"""Results files: one JSON document per evaluation, plus an ``.npz`` of example windows beside it.
+
+The JSON holds the configuration, the resolved window plan, the data provenance, the versions and,
+for every tracker, the per-horizon summaries (see :mod:`trackcmp.evaluation.scoring`).  Undefined
+numbers are ``null``.  The ``.npz`` (``RESULTS.examples.npz``) keeps a few windows' inputs, truth
+and every tracker's predictions for qualitative figures, and every window's per-frame counts for
+paired statistics.  Both are written to a temporary file and renamed into place.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA_NAME = "trackcmp-results"
+SCHEMA_VERSION = 1
+SUPPORTED_SCHEMA_VERSIONS = (1,)
+
+
+class ResultsFormatError(ValueError):
+    """A results file that this trackcmp cannot read (foreign, corrupt, or another schema version)."""
+
+
+def examples_path(results_path) -> Path:
+    p = Path(results_path)
+    return p.with_name(p.stem + ".examples.npz")
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"cannot store {type(o).__name__} in a results file")
+
+
+def save_results(path, results: dict, examples: dict[str, np.ndarray] | None = None) -> Path:
+    """Write ``results`` (and the example arrays) atomically; returns the JSON path."""
+    path = Path(path)
+    if examples is not None:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **examples)
+        _atomic_write_bytes(examples_path(path), buf.getvalue())
+        results = dict(results, examples_file=examples_path(path).name)
+    text = json.dumps(results, indent=1, default=_json_default, allow_nan=False)
+    _atomic_write_bytes(path, text.encode())
+    return path
+
+
+def load_results(path) -> dict:
+    """Read and check a results file; clear errors for missing, foreign or other-version files."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such results file (run `trackcmp evaluate ... --out {path}` first)")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ResultsFormatError(f"{path} is not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("schema") != SCHEMA_NAME:
+        raise ResultsFormatError(f"{path} is not a trackcmp results file (schema is {doc.get('schema') if isinstance(doc, dict) else None!r})")
+    v = doc.get("schema_version")
+    if v not in SUPPORTED_SCHEMA_VERSIONS:
+        raise ResultsFormatError(
+            f"{path} has results schema version {v!r} (written by trackcmp {doc.get('trackcmp_version')}); "
+            f"this trackcmp reads version(s) {SUPPORTED_SCHEMA_VERSIONS}: re-run `trackcmp evaluate`"
+        )
+    if not isinstance(doc.get("trackers"), dict) or not doc["trackers"]:
+        raise ResultsFormatError(f"{path} holds no tracker results")
+    doc["_path"] = str(path)
+    return doc
+
+
+def load_examples(results: dict) -> dict[str, np.ndarray] | None:
+    """The example windows saved beside a loaded results file, or None when there are none."""
+    name = results.get("examples_file")
+    if not name or "_path" not in results:
+        return None
+    p = Path(results["_path"]).with_name(name)
+    if not p.is_file():
+        return None
+    with np.load(p) as z:
+        return {k: z[k] for k in z.files}

@@ -1,0 +1,308 @@
+"""Run trackers over the windows of a sequence and score them: the one evaluator every tracker meets.
+
+For each window (see :mod:`trackcmp.evaluation.protocol`) each tracker is ``reset(geometry)``,
+stepped with the shown frames (``step(frame, egomotion)``; the first step of a window gets the
+identity egomotion because nothing came before it) and then with ``step(None, egomotion)`` for the
+blanked frames.  Its L outputs are scored against
+
+* ``visible``:  the observed occupancy of the same frame on its visible cells (the paper's
+  self-supervised F1; for a moving sensor, blanked frames also only on the predictable space);
+* ``truth``:    the simulator's unoccluded occupancy y_t on the whole grid (when the sequence has it);
+* ``occluded``: that truth on the cells *not visible in that frame's observation* only;
+
+and, with object annotations, the recall of occluded truth cells per object class.
+
+Data are read once per chunk of windows and shared by all trackers; the frames handed to trackers
+are read-only so one tracker cannot alter what the next one sees.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import time
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from .. import __version__, se2
+from ..sequence import OCCUPANCY, VISIBILITY, Sequence
+from ..tracker import Tracker
+from .masks import footprint_labels, predictable_masks
+from .protocol import EvaluationConfig, WindowPlan, plan_windows
+from .results import SCHEMA_NAME, SCHEMA_VERSION
+from .scoring import ClassRecallAccumulator, TargetAccumulator, bootstrap_indices
+
+TARGETS_DOC = {
+    "visible": "observed occupancy x_{t+h} on its visible cells (and the predictable space for a moving sensor)",
+    "truth": "true unoccluded occupancy y_{t+h} on every cell of the grid",
+    "occluded": "true unoccluded occupancy y_{t+h} on the cells not visible in the observation x_{t+h}",
+}
+
+
+class TrackerOutputError(ValueError):
+    """A tracker returned something that is not a (rows, cols) grid of probabilities in [0, 1]."""
+
+
+@dataclass
+class _WindowData:
+    """One window's inputs and score targets, prepared once and shared by every tracker."""
+
+    index: int
+    start: int
+    grids: np.ndarray  # (L, 2, rows, cols) uint8, read-only
+    egomotion: np.ndarray  # (L, 3), row 0 replaced by the identity
+    visible_mask: np.ndarray  # (L, rows, cols) bool
+    occupancy: np.ndarray  # (L, rows, cols) uint8
+    truth: np.ndarray | None
+    occluded_mask: np.ndarray | None
+    labels: np.ndarray | None  # (L, rows, cols) int16 class index or -1
+
+
+def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_index: int) -> list[_WindowData]:
+    L, k = plan.length, plan.shown
+    g = seq.geometry
+    grids = chunk.grids
+    grids.flags.writeable = False
+    out = []
+    for i, s in enumerate(starts):
+        a = int(s) - chunk.start
+        w_grids = grids[a : a + L]
+        vis = w_grids[:, VISIBILITY] > 0
+        mask = vis
+        if plan.predictable:
+            mask = vis.copy()
+            mask[k:] &= predictable_masks(vis[k - 1], chunk.egomotion[a + k : a + L], g)
+        ego = np.array(chunk.egomotion[a : a + L])
+        ego[0] = se2.IDENTITY
+        ego.flags.writeable = False
+        truth = occl = labels = None
+        if chunk.truth is not None:
+            truth = chunk.truth[a : a + L]
+            occl = ~vis
+            if chunk.objects is not None:
+                labels = np.stack([footprint_labels(chunk.objects[a + j], chunk.poses[a + j], g) for j in range(L)])
+        out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, w_grids[:, OCCUPANCY], truth, occl, labels))
+    return out
+
+
+def _chunks(plan: WindowPlan, chunk_frames: int):
+    """Group consecutive window starts so each group's frames span at most ~chunk_frames."""
+    starts = plan.starts
+    i = 0
+    while i < len(starts):
+        j = i + 1
+        while j < len(starts) and starts[j] + plan.length - starts[i] <= max(chunk_frames, plan.length):
+            j += 1
+        yield i, starts[i:j]
+        i = j
+
+
+def _check_output(name: str, out, shape: tuple, start: int, step: int, plan: WindowPlan) -> np.ndarray:
+    h = step - (plan.shown - 1)
+    where = f"in the window starting at frame {start}, step {step} ({'shown frame' if h <= 0 else f'blanked +{h}'})"
+    if out is None:
+        raise TrackerOutputError(f"tracker {name!r} returned None {where}; step() must return a (rows, cols) grid")
+    a = np.asarray(out)
+    if a.shape != shape:
+        raise TrackerOutputError(f"tracker {name!r} returned shape {a.shape} {where}; the grid is {shape}")
+    if a.dtype.kind not in "fiub":
+        raise TrackerOutputError(f"tracker {name!r} returned dtype {a.dtype} {where}; probabilities must be numbers")
+    a = a.astype(np.float32, copy=False)
+    if np.isnan(a).any():
+        raise TrackerOutputError(f"tracker {name!r} returned NaN in {int(np.isnan(a).sum())} cells {where}")
+    lo, hi = float(a.min()), float(a.max())
+    if lo < -1e-6 or hi > 1 + 1e-6:
+        raise TrackerOutputError(f"tracker {name!r} returned values in [{lo:g}, {hi:g}] {where}; probabilities lie in [0, 1]")
+    return a
+
+
+def _select_examples(seq: Sequence, plan: WindowPlan, count: int) -> np.ndarray:
+    """Window indices to keep for figures: in each of ``count`` equal parts of the window list, the one
+    with the most occluded moving truth (or, without truth, the most change in observed occupancy)."""
+    W = len(plan.starts)
+    if count <= 0 or W == 0:
+        return np.zeros(0, np.int64)
+    L, k = plan.length, plan.shown
+    scores = np.zeros(W)
+    for i, s in enumerate(plan.starts):
+        s = int(s)
+        if seq.has_truth:
+            tr = np.asarray(seq.truth[s : s + L]) > 0
+            vis = np.asarray(seq.grids[s : s + L, VISIBILITY]) > 0
+            static = tr.all(axis=0)
+            scores[i] = np.count_nonzero(tr[k:] & ~vis[k:] & ~static)
+        else:
+            occ = np.asarray(seq.grids[s : s + L, OCCUPANCY]).astype(np.int16)
+            scores[i] = np.abs(np.diff(occ, axis=0)).sum()
+    parts = np.array_split(np.arange(W), min(count, W))
+    return np.array([p[np.argmax(scores[p])] for p in parts if len(p)], np.int64)
+
+
+def _fingerprint(seq: Sequence) -> str:
+    h = hashlib.sha1((seq.path / "meta.json").read_bytes())
+    return h.hexdigest()
+
+
+def evaluate(
+    seq: Sequence,
+    trackers: Mapping[str, Tracker],
+    config: EvaluationConfig | None = None,
+    *,
+    tracker_info: Mapping[str, dict] | None = None,
+    progress: bool = True,
+    notes: list[str] | None = None,
+) -> tuple[dict, dict[str, np.ndarray]]:
+    """Evaluate every tracker on the same windows of ``seq``.
+
+    Returns the results document (see :mod:`trackcmp.evaluation.results`) and the example arrays.
+    Raises ValueError for a sequence too short for one window and TrackerOutputError (naming the
+    tracker, window and step) for an output that is not a grid of probabilities.
+    """
+    config = config or EvaluationConfig()
+    if not trackers:
+        raise ValueError("no trackers to evaluate")
+    for name, tr in trackers.items():
+        if not isinstance(tr, Tracker):
+            raise TypeError(f"{name!r} is a {type(tr).__name__}, not a Tracker (needs name, reset(geometry), step(frame, egomotion))")
+    plan = plan_windows(seq, config)
+    g = seq.geometry
+    L = plan.length
+    has_truth = seq.has_truth
+    has_labels = has_truth and seq.has_objects
+    names = list(trackers)
+    acc = {
+        n: {t: TargetAccumulator(L, config.threshold) for t in (("visible", "truth", "occluded") if has_truth else ("visible",))}
+        for n in names
+    }
+    cls_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
+    tracker_s = dict.fromkeys(names, 0.0)
+    scoring_s = dict.fromkeys(names, 0.0)
+    example_idx = _select_examples(seq, plan, config.examples)
+    example_pred = {n: np.zeros((len(example_idx), L) + g.shape, np.float16) for n in names}
+    example_slot = {int(w): e for e, w in enumerate(example_idx)}
+    ex_grids = np.zeros((len(example_idx), L, 2) + g.shape, np.uint8)
+    ex_truth = np.zeros((len(example_idx), L) + g.shape, np.uint8) if has_truth else None
+    ex_labels = np.full((len(example_idx), L) + g.shape, -1, np.int16) if has_labels else None
+    ex_mask = np.zeros((len(example_idx), L) + g.shape, bool)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(plan.starts) * len(names), desc="evaluate", unit="window", dynamic_ncols=True)
+    wall0 = time.perf_counter()
+    read_s = prep_s = 0.0
+    for first, starts in _chunks(plan, config.chunk_frames):
+        t0 = time.perf_counter()
+        chunk = seq.window(int(starts[0]), int(starts[-1]) + L - int(starts[0]))
+        t1 = time.perf_counter()
+        windows = _prepare(seq, plan, chunk, starts, first)
+        prep_s += time.perf_counter() - t1
+        read_s += t1 - t0
+        for w in windows:
+            e = example_slot.get(w.index)
+            if e is not None:
+                ex_grids[e] = w.grids
+                ex_mask[e] = w.visible_mask
+                if ex_truth is not None:
+                    ex_truth[e] = w.truth
+                if ex_labels is not None:
+                    ex_labels[e] = w.labels
+        for name in names:
+            tr = trackers[name]
+            for w in windows:
+                pred = np.empty((L,) + g.shape, np.float32)
+                ta = time.perf_counter()
+                tr.reset(g)
+                for i in range(L):
+                    out = tr.step(w.grids[i] if i < plan.shown else None, w.egomotion[i])
+                    pred[i] = _check_output(name, out, g.shape, w.start, i, plan)
+                tb = time.perf_counter()
+                a = acc[name]
+                a["visible"].add(pred, w.occupancy, w.visible_mask)
+                if w.truth is not None:
+                    a["truth"].add(pred, w.truth, np.ones_like(w.visible_mask))
+                    a["occluded"].add(pred, w.truth, w.occluded_mask)
+                    if w.labels is not None:
+                        cls_acc[name].add(pred, w.labels, (w.truth > 0) & w.occluded_mask)
+                e = example_slot.get(w.index)
+                if e is not None:
+                    example_pred[name][e] = pred
+                tracker_s[name] += tb - ta
+                scoring_s[name] += time.perf_counter() - tb
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - wall0
+
+    W = len(plan.starts)
+    boot = bootstrap_indices(W, config.bootstrap, config.seed)
+    info = dict(tracker_info or {})
+    steps_run = W * L
+    tracker_results = {}
+    examples: dict[str, np.ndarray] = {
+        "window_index": example_idx,
+        "window_start": plan.starts[example_idx] if len(example_idx) else np.zeros(0, np.int64),
+        "grids": ex_grids,
+        "score_mask": ex_mask,
+        "horizon": plan.horizons,
+    }
+    if ex_truth is not None:
+        examples["truth"] = ex_truth
+    if ex_labels is not None:
+        examples["labels"] = ex_labels
+    for k_, name in enumerate(names):
+        metrics = {t: a.summary(plan.horizons, boot, config.confidence, plan.blanked) for t, a in acc[name].items()}
+        entry = {
+            "name": name,
+            **{k: v for k, v in info.get(name, {}).items() if k != "name"},
+            "metrics": metrics,
+            "timing": {
+                "tracker_seconds": tracker_s[name],
+                "scoring_seconds": scoring_s[name],
+                "ms_per_step": 1000.0 * tracker_s[name] / steps_run if steps_run else None,
+                "steps": steps_run,
+            },
+        }
+        if name in cls_acc:
+            entry["occlusion_recall_by_class"] = cls_acc[name].summary(plan.blanked)
+        tracker_results[name] = entry
+        examples[f"pred_{k_}"] = example_pred[name]
+        for t, a in acc[name].items():
+            examples[f"counts_{k_}_{t}"] = a.counts()
+    examples["tracker_names"] = np.array(names)
+
+    results = {
+        "schema": SCHEMA_NAME,
+        "schema_version": SCHEMA_VERSION,
+        "trackcmp_version": __version__,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "sequence": {
+            "path": str(seq.path),
+            "meta_sha1": _fingerprint(seq),
+            "frames": seq.frames,
+            "frame_rate_hz": seq.frame_rate_hz,
+            "geometry": g.to_dict(),
+            "has_truth": has_truth,
+            "has_objects": seq.has_objects,
+            "object_classes": list(seq.object_classes),
+            "sensor": seq.sensor,
+            "provenance": seq.provenance,
+        },
+        "config": config.to_dict(),
+        "protocol": plan.to_dict(),
+        "targets": {t: TARGETS_DOC[t] for t in acc[names[0]]},
+        "trackers": tracker_results,
+        "timing": {
+            "wall_seconds": wall,
+            "read_seconds": read_s,
+            "prepare_seconds": prep_s,
+            "windows": W,
+            "frames_per_window": L,
+        },
+        "notes": list(notes or []),
+    }
+    return results, examples
