@@ -1,0 +1,73 @@
+"""``open_source(path)``: pick the reader by what the path is."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .base import Reader, SourceError
+from .carmen import CarmenReader, open_text
+from .kitti import KittiBinReader
+from .pcd import PCDFolderReader
+from .rosbag import RosbagReader, is_bag
+from .sequence_reader import SequenceReader, is_sequence
+
+READERS = ("kitti-bin", "pcd-folder", "rosbag", "carmen", "sequence")
+
+
+def _looks_like_carmen(path: Path) -> bool:
+    try:
+        with open_text(path) as fh:
+            for _, line in zip(range(2000), fh):
+                if line.split(" ", 1)[0] in ("FLASER", "RLASER", "ROBOTLASER1", "ODOM", "PARAM"):
+                    return True
+    except (OSError, EOFError, UnicodeDecodeError):
+        return False
+    return False
+
+
+def open_source(path, topic: str | None = None, *, reader: str | None = None, max_frames: int | None = None,
+                max_range_m: float | None = None, frame_rate_hz: float = 10.0) -> Reader:
+    """A reader for ``path``:
+
+    * a trackcmp sequence directory (``meta.json``) with stored clouds or scans -> :class:`SequenceReader`;
+    * a ROS1 ``.bag`` file or a ROS2 bag directory (``metadata.yaml``) -> :class:`RosbagReader` (``topic``);
+    * a folder of ``*.bin`` (or ``velodyne/*.bin``) -> :class:`KittiBinReader`;
+    * a folder of ``*.pcd`` -> :class:`PCDFolderReader`;
+    * a CARMEN log (``.log``, ``.log.gz``, ``.clf``, or any file with CARMEN lines) -> :class:`CarmenReader`.
+
+    reader: force one of :data:`READERS` instead of guessing.
+    max_range_m: scans: readings beyond are no return (bags: default the message's range_max; CARMEN: 50 m).
+    frame_rate_hz: folder readers without a times file stamp frames at this rate.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file or folder")
+    if reader is None:
+        if is_sequence(path):
+            reader = "sequence"
+        elif is_bag(path):
+            reader = "rosbag"
+        elif path.is_dir():
+            if any(path.glob("*.bin")) or any((path / "velodyne").glob("*.bin")) or any((path / "velodyne_points" / "data").glob("*.bin")):
+                reader = "kitti-bin"
+            elif any(path.glob("*.pcd")):
+                reader = "pcd-folder"
+            else:
+                raise SourceError(f"{path}: a folder without *.bin, *.pcd, meta.json (sequence) or metadata.yaml (ROS2 bag)")
+        elif _looks_like_carmen(path):
+            reader = "carmen"
+        else:
+            raise SourceError(f"{path}: not a recognised recording (KITTI .bin folder, PCD folder, ROS bag, CARMEN log, trackcmp sequence)")
+    if topic is not None and reader != "rosbag":
+        raise SourceError(f"{path}: --topic applies to ROS bags only; this is read as {reader}")
+    if reader == "sequence":
+        return SequenceReader(path, max_range_m=max_range_m, max_frames=max_frames)
+    if reader == "rosbag":
+        return RosbagReader(path, topic=topic, max_range_m=max_range_m, max_frames=max_frames)
+    if reader == "kitti-bin":
+        return KittiBinReader(path, frame_rate_hz=frame_rate_hz, max_frames=max_frames)
+    if reader == "pcd-folder":
+        return PCDFolderReader(path, frame_rate_hz=frame_rate_hz, max_frames=max_frames)
+    if reader == "carmen":
+        return CarmenReader(path, max_range_m=max_range_m or 50.0, max_frames=max_frames)
+    raise ValueError(f"unknown reader {reader!r}; choose one of {READERS}")
