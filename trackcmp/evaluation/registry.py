@@ -1,0 +1,211 @@
+"""Build trackers from names on the command line: ``NAME``, ``NAME=ARG`` or ``module:Class[=ARG]``.
+
+Tracker families live in other packages and are found at run time, so that a missing family is
+reported (``available_trackers`` says what is there and why something is not) instead of crashing:
+
+* reference and classical baselines from :mod:`baselines`: every class there that meets the
+  :class:`~trackcmp.tracker.Tracker` protocol and carries a string ``name`` class attribute is
+  available under that name (e.g. ``kalman``, ``persistence``, ``static``);
+* learned trackers from :mod:`deeptracking`: ``deeptracking=CHECKPOINT`` loads one checkpoint, and
+  every checkpoint shipped in the package is available under its file stem;
+* anything else importable: ``mypackage.module:MyTracker`` (called with no argument, or with ARG as
+  its one argument).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from ..geometry import GridGeometry
+from ..tracker import Tracker
+
+
+@dataclass
+class TrackerEntry:
+    """A tracker that can be built: its name, family, a factory, and what it is."""
+
+    name: str
+    family: str  # "learned", "classical", "reference", "custom"
+    factory: Callable[[GridGeometry], Tracker]
+    description: str = ""
+    source: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def info(self) -> dict:
+        return {"family": self.family, "description": self.description, "source": self.source, **self.extra}
+
+
+class TrackerUnavailable(LookupError):
+    """The tracker asked for is not there (its package is missing or has no such tracker)."""
+
+
+_REFERENCE_NAMES = {"persistence", "static"}
+
+
+def _package_tracker_classes(package: str) -> dict[str, type]:
+    """Classes in ``package``'s modules that look like Trackers and name themselves."""
+    try:
+        pkg = importlib.import_module(package)
+    except ImportError:
+        return {}
+    found: dict[str, type] = {}
+    modules = [pkg]
+    for m in pkgutil.iter_modules(getattr(pkg, "__path__", []), package + "."):
+        try:
+            modules.append(importlib.import_module(m.name))
+        except Exception:  # a module mid-edit or with a missing optional dependency: skip it
+            continue
+    for mod in modules:
+        for _, cls in inspect.getmembers(mod, inspect.isclass):
+            if not cls.__module__.startswith(package):
+                continue
+            name = getattr(cls, "name", None)
+            if isinstance(name, str) and name and callable(getattr(cls, "reset", None)) and callable(getattr(cls, "step", None)):
+                found.setdefault(name, cls)
+    return found
+
+
+def _build_instance(cls, arg: str | None, geometry: GridGeometry):
+    """Construct a tracker class: with ARG if given, else with no arguments."""
+    if arg is not None:
+        return cls(arg)
+    return cls()
+
+
+def baseline_entries() -> tuple[list[TrackerEntry], str | None]:
+    """Trackers of the baselines package, and a note when there are none."""
+    classes = _package_tracker_classes("baselines")
+    entries = []
+    for name, cls in sorted(classes.items()):
+        family = "reference" if name in _REFERENCE_NAMES else "classical"
+        doc = (inspect.getdoc(cls) or "").split("\n")[0]
+        entries.append(TrackerEntry(name, family, lambda g, c=cls: _build_instance(c, None, g), doc, f"{cls.__module__}.{cls.__qualname__}"))
+    note = None if entries else "no classical or reference baselines found (the baselines package has no trackers yet)"
+    return entries, note
+
+
+def shipped_checkpoints() -> list[Path]:
+    """Checkpoint files shipped inside the deeptracking package (``deeptracking/checkpoints/*.pt``)."""
+    try:
+        pkg = importlib.import_module("deeptracking")
+    except ImportError:
+        return []
+    paths = []
+    for root in getattr(pkg, "__path__", []):
+        d = Path(root) / "checkpoints"
+        if d.is_dir():
+            paths.extend(sorted(d.glob("*.pt")))
+    return paths
+
+
+def _checkpoint_loader():
+    """The deeptracking function that turns a checkpoint into an online Tracker, or None."""
+    candidates = [
+        ("deeptracking", "load_tracker"),
+        ("deeptracking.online", "load_tracker"),
+        ("deeptracking.filter", "load_tracker"),
+        ("deeptracking.tracker", "load_tracker"),
+        ("deeptracking.online", "OnlineTracker.from_checkpoint"),
+        ("deeptracking.filter", "OnlineFilter.from_checkpoint"),
+        ("deeptracking.tracker", "DeepTracker.from_checkpoint"),
+    ]
+    for module, attr in candidates:
+        try:
+            obj = importlib.import_module(module)
+        except ImportError:
+            continue
+        for part in attr.split("."):
+            obj = getattr(obj, part, None)
+            if obj is None:
+                break
+        if callable(obj):
+            return obj
+    return None
+
+
+def learned_entries() -> tuple[list[TrackerEntry], str | None]:
+    """Shipped learned checkpoints as trackers, and a note saying why there are none."""
+    try:
+        importlib.import_module("deeptracking")
+    except ImportError:
+        return [], "no learned trackers: the deeptracking package is not installed"
+    loader = _checkpoint_loader()
+    if loader is None:
+        return [], "no learned trackers: deeptracking offers no checkpoint loader yet"
+    ckpts = shipped_checkpoints()
+    if not ckpts:
+        return [], "no learned trackers: no trained checkpoint is shipped in deeptracking/checkpoints/"
+    entries = [
+        TrackerEntry(p.stem, "learned", lambda g, p=p: loader(p), f"deeptracking checkpoint {p.name}", str(p))
+        for p in ckpts
+    ]
+    return entries, None
+
+
+def available_trackers() -> tuple[list[TrackerEntry], list[str]]:
+    """Every tracker that can be built now, learned first, and notes on families that are missing."""
+    learned, n1 = learned_entries()
+    base, n2 = baseline_entries()
+    return learned + base, [n for n in (n1, n2) if n]
+
+
+def parse_spec(spec: str) -> tuple[str, str | None]:
+    """``NAME[=ARG]`` -> (NAME, ARG or None)."""
+    spec = spec.strip()
+    if not spec:
+        raise ValueError("an empty tracker name was given")
+    name, sep, arg = spec.partition("=")
+    return name.strip(), (arg.strip() if sep else None)
+
+
+def build_tracker(spec: str, geometry: GridGeometry) -> tuple[str, Tracker, dict]:
+    """Build one tracker from its command-line spec; returns (display name, tracker, info)."""
+    name, arg = parse_spec(spec)
+    if ":" in name:  # module:Class
+        module, _, attr = name.partition(":")
+        try:
+            obj = importlib.import_module(module)
+        except ImportError as e:
+            raise TrackerUnavailable(f"tracker {spec!r}: cannot import {module!r} ({e})") from None
+        for part in attr.split("."):
+            obj = getattr(obj, part, None)
+            if obj is None:
+                raise TrackerUnavailable(f"tracker {spec!r}: {module!r} has no {attr!r}")
+        tr = _build_instance(obj, arg, geometry)
+        label = getattr(tr, "name", attr) if arg is None else f"{getattr(tr, 'name', attr)}={Path(arg).name}"
+        return str(label), _require_tracker(tr, spec), {"family": "custom", "source": name, "argument": arg}
+    if name == "deeptracking":
+        if arg is None:
+            raise ValueError("tracker 'deeptracking' needs a checkpoint: deeptracking=PATH.pt")
+        loader = _checkpoint_loader()
+        if loader is None:
+            raise TrackerUnavailable("tracker 'deeptracking': the deeptracking package offers no checkpoint loader")
+        p = Path(arg)
+        if not p.is_file():
+            raise FileNotFoundError(f"tracker 'deeptracking': no checkpoint at {p}")
+        return p.stem, _require_tracker(loader(p), spec), {"family": "learned", "source": str(p)}
+    entries, notes = available_trackers()
+    by_name = {e.name: e for e in entries}
+    if name not in by_name:
+        known = ", ".join(sorted(by_name)) or "none"
+        extra = ("; " + "; ".join(notes)) if notes else ""
+        raise TrackerUnavailable(f"unknown tracker {name!r}; available: {known}{extra}")
+    e = by_name[name]
+    if arg is not None:
+        cls_path = e.source
+        module, _, attr = cls_path.rpartition(".")
+        tr = getattr(importlib.import_module(module), attr)(arg)
+    else:
+        tr = e.factory(geometry)
+    return name if arg is None else f"{name}={arg}", _require_tracker(tr, spec), e.info()
+
+
+def _require_tracker(tr, spec: str) -> Tracker:
+    if not isinstance(tr, Tracker):
+        raise TypeError(f"tracker {spec!r} built a {type(tr).__name__}, which lacks name/reset/step of the Tracker protocol")
+    return tr

@@ -1,0 +1,309 @@
+"""Figures of evaluation results (matplotlib, Agg backend: no display needed).
+
+Every function returns a matplotlib Figure (or writes a GIF) from a loaded results document and its
+example arrays (see :mod:`trackcmp.evaluation.results`); :mod:`trackcmp.report` saves and embeds them.
+
+Qualitative strips colour each cell as the paper does against the *visible* observation of that
+frame: true positive green, false positive blue, false negative red, true negative white; cells the
+sensor did not see are grey.  Where the sequence has ground truth, unseen cells of objects are
+gold when the tracker predicts them occupied (an object tracked through occlusion) and dark grey
+when it does not.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLOURS = {
+    "tn": (1.0, 1.0, 1.0),
+    "unseen": (0.86, 0.86, 0.86),
+    "tp": (0.10, 0.65, 0.15),
+    "fp": (0.15, 0.35, 0.90),
+    "fn": (0.90, 0.15, 0.10),
+    "occluded_tracked": (1.0, 0.78, 0.0),
+    "occluded_missed": (0.45, 0.45, 0.45),
+    "unseen_predicted": (0.70, 0.85, 0.70),
+    "observed_occupied": (0.0, 0.0, 0.0),
+}
+TARGET_TITLES = {
+    "visible": "F1 on visible cells of the observed future frame",
+    "truth": "F1 against the true unoccluded occupancy (whole grid)",
+    "occluded": "F1 against the truth on occluded cells only",
+}
+
+
+def _series(results: dict, target: str, key: str, name: str) -> tuple[np.ndarray, np.ndarray]:
+    m = results["trackers"][name]["metrics"][target]
+    h = np.asarray(m["horizon"])
+    v = np.array([np.nan if x is None else x for x in m[key]], dtype=float)
+    return h, v
+
+
+def _tracker_colours(names: list[str]) -> dict[str, tuple]:
+    cmap = plt.get_cmap("tab10" if len(names) <= 10 else "tab20")
+    return {n: cmap(i % cmap.N) for i, n in enumerate(names)}
+
+
+def f1_vs_horizon(results: dict, target: str = "visible", include_shown: bool = False):
+    """F1 per horizon for every tracker with its bootstrap band (the paper's Figures 3 and 5)."""
+    names = list(results["trackers"])
+    colours = _tracker_colours(names)
+    proto = results["protocol"]
+    fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=110)
+    period = 1.0 / float(results["sequence"]["frame_rate_hz"])
+    for n in names:
+        h, f1 = _series(results, target, "f1_mean", n)
+        _, lo = _series(results, target, "f1_ci_low", n)
+        _, hi = _series(results, target, "f1_ci_high", n)
+        keep = h >= (-(proto["shown"] - 1) if include_shown else 0)
+        ax.plot(h[keep], f1[keep], marker="o", ms=3.5, lw=1.6, color=colours[n], label=n)
+        ax.fill_between(h[keep], lo[keep], hi[keep], color=colours[n], alpha=0.18, lw=0)
+    ax.axvline(0.5, color="0.6", lw=0.8, ls="--")
+    ax.set_xlabel(f"frames ahead (blanked input; 1 frame = {period:.3g} s; 0 = last shown frame)")
+    ax.set_ylabel("F1 at 0.5")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(TARGET_TITLES.get(target, target), fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left", ncol=2 if len(names) > 5 else 1)
+    fig.tight_layout()
+    return fig
+
+
+def metric_vs_horizon(results: dict, key: str, label: str, target: str = "visible"):
+    """Any per-horizon summary (average precision, Brier, precision, recall) over the blanked frames."""
+    names = list(results["trackers"])
+    colours = _tracker_colours(names)
+    fig, ax = plt.subplots(figsize=(7.0, 3.6), dpi=110)
+    for n in names:
+        h, v = _series(results, target, key, n)
+        keep = h >= 0
+        ax.plot(h[keep], v[keep], marker="o", ms=3.5, lw=1.5, color=colours[n], label=n)
+    ax.set_xlabel("frames ahead (0 = last shown frame)")
+    ax.set_ylabel(label)
+    ax.set_title(f"{label} ({target} target)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2 if len(names) > 5 else 1)
+    fig.tight_layout()
+    return fig
+
+
+def reliability(results: dict, target: str):
+    """Reliability curves over the blanked frames: observed frequency against mean predicted probability."""
+    names = list(results["trackers"])
+    colours = _tracker_colours(names)
+    fig, ax = plt.subplots(figsize=(4.8, 4.4), dpi=110)
+    ax.plot([0, 1], [0, 1], color="0.5", lw=0.8, ls="--", label="perfectly calibrated")
+    for n in names:
+        r = results["trackers"][n]["metrics"][target]["reliability"]
+        x = np.array([np.nan if v is None else v for v in r["mean_predicted"]], float)
+        y = np.array([np.nan if v is None else v for v in r["observed_frequency"]], float)
+        ok = np.isfinite(x) & np.isfinite(y)
+        ece = r.get("expected_calibration_error")
+        ax.plot(x[ok], y[ok], marker="o", ms=3.5, color=colours[n], label=f"{n} (ECE {ece:.3f})" if ece is not None else n)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("mean predicted probability")
+    ax.set_ylabel("observed frequency of occupancy")
+    ax.set_title(f"calibration over blanked frames ({target})", fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def class_recall(results: dict):
+    """Recall of occluded object cells per class over the blanked frames, one bar group per class."""
+    names = [n for n in results["trackers"] if "occlusion_recall_by_class" in results["trackers"][n]]
+    if not names:
+        return None
+    classes = [c for c in results["trackers"][names[0]]["occlusion_recall_by_class"]
+               if results["trackers"][names[0]]["occlusion_recall_by_class"][c]["occluded_cells_blanked"] > 0]
+    if not classes:
+        return None
+    colours = _tracker_colours(list(results["trackers"]))
+    fig, ax = plt.subplots(figsize=(7.0, 3.6), dpi=110)
+    width = 0.8 / len(names)
+    for i, n in enumerate(names):
+        rec = results["trackers"][n]["occlusion_recall_by_class"]
+        vals = [rec[c]["recall_blanked"] if rec[c]["recall_blanked"] is not None else 0.0 for c in classes]
+        ax.bar(np.arange(len(classes)) + i * width - 0.4 + width / 2, vals, width, color=colours[n], label=n)
+    ax.set_xticks(np.arange(len(classes)), classes)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("recall of occluded object cells")
+    ax.set_title("tracking through occlusion, per class (blanked frames)", fontsize=10)
+    ax.legend(fontsize=7, ncol=2 if len(names) > 5 else 1)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    return fig
+
+
+def odometry(section: dict):
+    """Trajectory (estimated against reference) and its error, from a results ``odometry`` section.
+
+    Expected keys: ``estimated`` (N, 2 or 3) positions, optionally ``reference`` (N, 2 or 3),
+    ``error`` (N,) metres or ``errors`` {name: value}, ``label``.
+    """
+    est = np.asarray(section.get("estimated", section.get("trajectory", [])), float)
+    if est.ndim != 2 or est.shape[0] < 2:
+        return None
+    ref = np.asarray(section["reference"], float) if section.get("reference") is not None else None
+    err = np.asarray(section["error"], float) if section.get("error") is not None else None
+    if err is None and ref is not None and ref.shape[:1] == est.shape[:1]:
+        err = np.hypot(est[:, 0] - ref[:, 0], est[:, 1] - ref[:, 1])
+    fig, axes = plt.subplots(1, 2 if err is not None else 1, figsize=(9.0 if err is not None else 5.0, 4.0), dpi=110, squeeze=False)
+    ax = axes[0, 0]
+    if ref is not None:
+        ax.plot(ref[:, 0], ref[:, 1], color="0.3", lw=1.5, label="reference")
+    ax.plot(est[:, 0], est[:, 1], color="tab:orange", lw=1.2, label=section.get("label", "estimated"))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("trajectory", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    if err is not None:
+        ax = axes[0, 1]
+        ax.plot(np.arange(len(err)), err, color="tab:red", lw=1.0)
+        ax.set_xlabel("frame")
+        ax.set_ylabel("position error (m)")
+        ax.set_title("error against the reference", fontsize=10)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def colour_cells(prediction, observation, score_mask, threshold=0.5, truth=None, labels=None) -> np.ndarray:
+    """(rows, cols, 3) RGB image of one frame's prediction against its visible observation.
+
+    observation: (2, rows, cols) visibility, occupancy of that frame; score_mask: the cells scored.
+    """
+    pred = np.asarray(prediction, float) >= threshold
+    occ = observation[1] > 0
+    m = np.asarray(score_mask, bool)
+    img = np.empty(pred.shape + (3,))
+    img[:] = COLOURS["unseen"]
+    img[m & ~pred & ~occ] = COLOURS["tn"]
+    img[m & pred & occ] = COLOURS["tp"]
+    img[m & pred & ~occ] = COLOURS["fp"]
+    img[m & ~pred & occ] = COLOURS["fn"]
+    unseen = observation[0] == 0
+    if truth is None:
+        img[~m & pred] = COLOURS["unseen_predicted"]
+    else:
+        obj = (truth > 0) & unseen
+        if labels is not None:
+            obj &= labels >= 0
+        img[obj & pred] = COLOURS["occluded_tracked"]
+        img[obj & ~pred] = COLOURS["occluded_missed"]
+    return img
+
+
+def observation_image(observation) -> np.ndarray:
+    img = np.empty(observation.shape[1:] + (3,))
+    img[:] = COLOURS["unseen"]
+    img[observation[0] > 0] = COLOURS["tn"]
+    img[observation[1] > 0] = COLOURS["observed_occupied"]
+    return img
+
+
+def _strip_steps(horizons: np.ndarray, max_columns: int = 12) -> np.ndarray:
+    """Steps shown in a strip: the last two shown frames and the blanked ones (subsampled if many)."""
+    shown = np.flatnonzero(horizons <= 0)[-2:]
+    blank = np.flatnonzero(horizons >= 1)
+    room = max_columns - len(shown)
+    if len(blank) > room:
+        blank = blank[np.unique(np.linspace(0, len(blank) - 1, room).round().astype(int))]
+    return np.concatenate([shown, blank])
+
+
+def strip(results: dict, examples: dict, example: int = 0, threshold: float = 0.5):
+    """Qualitative strip of one example window: observation row, then one row per tracker."""
+    names = [str(n) for n in examples["tracker_names"]]
+    horizons = np.asarray(examples["horizon"])
+    steps = _strip_steps(horizons)
+    grids = examples["grids"][example]
+    truth = examples["truth"][example] if "truth" in examples else None
+    labels = examples["labels"][example] if "labels" in examples else None
+    mask = examples["score_mask"][example]
+    rows = 1 + len(names)
+    fig, axes = plt.subplots(rows, len(steps), figsize=(1.25 * len(steps) + 1.4, 1.3 * rows + 0.6), dpi=100, squeeze=False)
+    for j, s in enumerate(steps):
+        h = int(horizons[s])
+        ax = axes[0, j]
+        ax.imshow(observation_image(grids[s]), origin="lower", interpolation="nearest")
+        ax.set_title("shown" if h <= 0 else f"+{h} blanked", fontsize=7, color="black" if h <= 0 else "darkred")
+        for i, n in enumerate(names):
+            pred = examples[f"pred_{i}"][example, s].astype(np.float32)
+            axes[i + 1, j].imshow(
+                colour_cells(pred, grids[s], mask[s], threshold, None if truth is None else truth[s], None if labels is None else labels[s]),
+                origin="lower",
+                interpolation="nearest",
+            )
+        for i in range(rows):
+            a = axes[i, j]
+            a.set_xticks([])
+            a.set_yticks([])
+            if h >= 1:
+                for sp in a.spines.values():
+                    sp.set_edgecolor("darkred")
+                    sp.set_linewidth(1.6)
+    axes[0, 0].set_ylabel("observed", fontsize=7)
+    for i, n in enumerate(names):
+        axes[i + 1, 0].set_ylabel(n, fontsize=7, rotation=0, ha="right", va="center")
+    start = int(examples["window_start"][example])
+    fig.suptitle(
+        f"window from frame {start}: green TP, blue FP, red FN against the visible observation; grey unseen"
+        + ("; gold occluded object tracked, dark grey occluded object missed" if truth is not None else ""),
+        fontsize=7,
+    )
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    return fig
+
+
+def window_gif(results: dict, examples: dict, path, example: int = 0, threshold: float = 0.5, fps: float = 3.0) -> Path:
+    """Animated GIF of one example window: observation and every tracker side by side, frame by frame."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    names = [str(n) for n in examples["tracker_names"]]
+    horizons = np.asarray(examples["horizon"])
+    grids = examples["grids"][example]
+    truth = examples["truth"][example] if "truth" in examples else None
+    labels = examples["labels"][example] if "labels" in examples else None
+    mask = examples["score_mask"][example]
+    cols = 1 + len(names)
+    fig, axes = plt.subplots(1, cols, figsize=(1.7 * cols, 2.1), dpi=80, squeeze=False)
+    axes = axes[0]
+    ims = [axes[0].imshow(observation_image(grids[0]), origin="lower", interpolation="nearest")]
+    axes[0].set_title("observed", fontsize=7)
+    for i, n in enumerate(names):
+        pred = examples[f"pred_{i}"][example, 0].astype(np.float32)
+        ims.append(axes[i + 1].imshow(colour_cells(pred, grids[0], mask[0], threshold, None if truth is None else truth[0], None if labels is None else labels[0]), origin="lower", interpolation="nearest"))
+        axes[i + 1].set_title(n, fontsize=7)
+    for a in axes:
+        a.set_xticks([])
+        a.set_yticks([])
+    label = fig.suptitle("", fontsize=8)
+
+    def update(s):
+        h = int(horizons[s])
+        ims[0].set_data(observation_image(grids[s]))
+        for i in range(len(names)):
+            pred = examples[f"pred_{i}"][example, s].astype(np.float32)
+            ims[i + 1].set_data(colour_cells(pred, grids[s], mask[s], threshold, None if truth is None else truth[s], None if labels is None else labels[s]))
+        label.set_text("shown frame" if h <= 0 else f"input blanked: +{h} frames ahead")
+        label.set_color("black" if h <= 0 else "darkred")
+        return ims + [label]
+
+    anim = FuncAnimation(fig, update, frames=len(horizons), blit=False)
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".partial.gif")
+    anim.save(tmp, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    tmp.replace(path)
+    return path

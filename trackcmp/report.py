@@ -1,0 +1,281 @@
+"""Comparison reports from results files: ``report.md`` and a self-contained ``report.html``.
+
+One section per results file (one evaluated sequence): its provenance and protocol, F1 against
+horizon for every tracker with confidence bands, a table of the numbers behind every figure, the
+ground-truth scores and per-class occlusion recall where the sequence has truth, calibration,
+qualitative strips and an animated window, the odometry trajectory where the results carry one,
+and the timing.  Figures are PNG files under ``DIR/figures/``; the HTML embeds them as base64 so it
+can be mailed or attached alone.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .evaluation.results import load_examples, load_results
+
+
+@dataclass
+class _Block:
+    kind: str  # "h2", "h3", "p", "list", "table", "image", "pre"
+    text: str = ""
+    items: list = field(default_factory=list)
+    header: list = field(default_factory=list)
+    rows: list = field(default_factory=list)
+    path: Path | None = None
+
+
+def _fmt(v, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.{digits}f}"
+
+
+def _mean(values, keep) -> float | None:
+    a = np.array([np.nan if v is None else v for v in values], float)[keep]
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else None
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".partial.png")
+    fig.savefig(tmp, format="png")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
+    from . import plots
+
+    out: list[_Block] = []
+    seq = res["sequence"]
+    proto = res["protocol"]
+    names = list(res["trackers"])
+    period = 1.0 / float(seq["frame_rate_hz"])
+    out.append(_Block("h2", f"{label}"))
+    prov = seq.get("provenance") or {}
+    out.append(
+        _Block(
+            "list",
+            items=[
+                f"sequence: `{seq['path']}` ({seq['frames']} frames at {seq['frame_rate_hz']:g} Hz, "
+                f"{seq['geometry']['rows']} x {seq['geometry']['cols']} cells of {seq['geometry']['resolution_m']:g} m)",
+                f"provenance: {', '.join(f'{k}={v}' for k, v in prov.items()) or 'not recorded'}",
+                f"sensor: {'moving' if proto['moving_sensor'] else 'static'}; windows of {proto['shown']} shown + "
+                f"{proto['hidden']} blanked frames ({proto['hidden'] * period:.2f} s ahead), every {proto['stride']} frames, "
+                f"split `{proto['split']}` (frames {proto['split_frames'][0]}..{proto['split_frames'][1] - 1}): {proto['windows']} windows, "
+                f"the same for every tracker",
+                "self-supervised score: F1 at 0.5 on the visible cells of the observed future frame"
+                + (" and on the predictable space (cells visible in the last shown frame)" if proto["predictable_mask"] else "")
+                + f"; mean over windows with a {int(100 * res['config']['confidence'])}% bootstrap interval "
+                f"({res['config']['bootstrap']} resamples, seed {res['config']['seed']})",
+                f"ground truth: {'unoccluded occupancy' + (' and objects' if seq.get('has_objects') else '') if seq['has_truth'] else 'none (self-supervised scores only)'}",
+                "trackers: " + ", ".join(f"{n} ({res['trackers'][n].get('family', 'custom')})" for n in names),
+                f"results written by trackcmp {res['trackcmp_version']} on {res['created_utc']}",
+            ],
+        )
+    )
+    for note in res.get("notes", []):
+        out.append(_Block("p", f"**Note:** {note}"))
+
+    horizons = np.asarray(res["trackers"][names[0]]["metrics"]["visible"]["horizon"])
+    blank = horizons >= 1
+    shown = horizons <= 0
+    slug = "".join(c if c.isalnum() else "-" for c in label).strip("-").lower()
+
+    # Figure: F1 against horizon (visible).
+    out.append(_Block("h3", "F1 against horizon (self-supervised, visible cells)"))
+    out.append(_Block("image", text="F1 against horizon", path=_save(plots.f1_vs_horizon(res, "visible"), fig_dir / f"{slug}-f1-visible.png")))
+    hdr = ["tracker", "shown (mean)", "0"] + [f"+{int(h)}" for h in horizons[blank]] + [f"CI at +{int(horizons[-1])}", "AP (blanked mean)", "Brier (blanked)"]
+    rows = []
+    for n in names:
+        m = res["trackers"][n]["metrics"]["visible"]
+        f1 = m["f1_mean"]
+        rows.append(
+            [n, _fmt(_mean(f1, shown)), _fmt(f1[int(np.flatnonzero(horizons == 0)[0])])]
+            + [_fmt(f1[i]) for i in np.flatnonzero(blank)]
+            + [f"{_fmt(m['f1_ci_low'][-1])}–{_fmt(m['f1_ci_high'][-1])}", _fmt(_mean(m["average_precision"], blank)), _fmt(_mean(m["brier"], blank), 4)]
+        )
+    out.append(_Block("table", header=hdr, rows=rows))
+    out.append(_Block("p", "F1 per frame averaged over windows (frames with no occupied cell in prediction and target left out); "
+                      "'shown' averages the filtering frames, 0 is the last shown frame, +h the h-th blanked frame."))
+
+    out.append(_Block("h3", "Precision, recall and average precision"))
+    out.append(_Block("image", text="average precision", path=_save(plots.metric_vs_horizon(res, "average_precision", "average precision"), fig_dir / f"{slug}-ap.png")))
+    hdr = ["tracker"] + [f"P/R +{int(h)}" for h in horizons[blank]]
+    rows = []
+    for n in names:
+        m = res["trackers"][n]["metrics"]["visible"]
+        rows.append([n] + [f"{_fmt(m['precision_mean'][i], 2)}/{_fmt(m['recall_mean'][i], 2)}" for i in np.flatnonzero(blank)])
+    out.append(_Block("table", header=hdr, rows=rows))
+    hdr = ["tracker"] + [f"AP +{int(h)}" for h in horizons[blank]]
+    rows = [[n] + [_fmt(res["trackers"][n]["metrics"]["visible"]["average_precision"][i]) for i in np.flatnonzero(blank)] for n in names]
+    out.append(_Block("table", header=hdr, rows=rows))
+
+    if seq["has_truth"]:
+        out.append(_Block("h3", "Against the true unoccluded occupancy"))
+        for target in ("truth", "occluded"):
+            out.append(_Block("image", text=f"F1 {target}", path=_save(plots.f1_vs_horizon(res, target), fig_dir / f"{slug}-f1-{target}.png")))
+        hdr = ["tracker", "target", "0"] + [f"+{int(h)}" for h in horizons[blank]] + ["Brier (blanked)"]
+        rows = []
+        for n in names:
+            for target in ("truth", "occluded"):
+                m = res["trackers"][n]["metrics"][target]
+                rows.append([n, target, _fmt(m["f1_mean"][int(np.flatnonzero(horizons == 0)[0])])] + [_fmt(m["f1_mean"][i]) for i in np.flatnonzero(blank)] + [_fmt(_mean(m["brier"], blank), 4)])
+        out.append(_Block("table", header=hdr, rows=rows))
+        out.append(_Block("p", "`truth`: every cell of the grid; `occluded`: only cells not visible in that frame's observation "
+                          "(behind occluders or out of view), where only tracking through occlusion can be right."))
+        fig = plots.class_recall(res)
+        if fig is not None:
+            out.append(_Block("h3", "Tracking through occlusion, per object class"))
+            out.append(_Block("image", text="occlusion recall by class", path=_save(fig, fig_dir / f"{slug}-class-recall.png")))
+            classes = list(res["trackers"][names[0]]["occlusion_recall_by_class"])
+            hdr = ["tracker"] + [f"{c} (n={res['trackers'][names[0]]['occlusion_recall_by_class'][c]['occluded_cells_blanked']})" for c in classes]
+            rows = [[n] + [_fmt(res["trackers"][n]["occlusion_recall_by_class"][c]["recall_blanked"]) for c in classes] for n in names]
+            out.append(_Block("table", header=hdr, rows=rows))
+            out.append(_Block("p", "Recall over blanked frames of cells inside an object's footprint that are truly occupied but not visible; n = such cells."))
+
+    out.append(_Block("h3", "Calibration"))
+    cal_target = "truth" if seq["has_truth"] else "visible"
+    out.append(_Block("image", text="reliability", path=_save(plots.reliability(res, cal_target), fig_dir / f"{slug}-reliability.png")))
+    rows = [[n, _fmt(_mean(res["trackers"][n]["metrics"][cal_target]["brier"], blank), 4), _fmt(res["trackers"][n]["metrics"][cal_target]["reliability"]["expected_calibration_error"], 4)] for n in names]
+    out.append(_Block("table", header=["tracker", f"Brier ({cal_target}, blanked)", "expected calibration error"], rows=rows))
+
+    if res.get("odometry"):
+        fig = plots.odometry(res["odometry"])
+        if fig is not None:
+            out.append(_Block("h3", "Odometry"))
+            out.append(_Block("image", text="odometry", path=_save(fig, fig_dir / f"{slug}-odometry.png")))
+            errs = res["odometry"].get("errors") or {}
+            if errs:
+                out.append(_Block("table", header=["metric", "value"], rows=[[k, _fmt(v, 4) if isinstance(v, (int, float)) else str(v)] for k, v in errs.items()]))
+
+    ex = load_examples(res)
+    if ex is not None and len(ex.get("window_start", [])):
+        out.append(_Block("h3", "Qualitative examples"))
+        for e in range(len(ex["window_start"])):
+            out.append(_Block("image", text=f"example window {e}", path=_save(plots.strip(res, ex, e, res["config"]["threshold"]), fig_dir / f"{slug}-strip-{e}.png")))
+        if gif:
+            p = plots.window_gif(res, ex, fig_dir / f"{slug}-window.gif", 0, res["config"]["threshold"])
+            out.append(_Block("image", text="animated example window", path=p))
+    else:
+        out.append(_Block("p", "No example windows were saved with these results (no qualitative figures)."))
+
+    out.append(_Block("h3", "Timing"))
+    rows = []
+    for n in names:
+        t = res["trackers"][n]["timing"]
+        rows.append([n, _fmt(t["ms_per_step"], 3), _fmt(t["tracker_seconds"], 2), _fmt(t["scoring_seconds"], 2)])
+    out.append(_Block("table", header=["tracker", "ms per step", "tracker s", "scoring s"], rows=rows))
+    tm = res["timing"]
+    out.append(_Block("p", f"evaluation wall time {tm['wall_seconds']:.1f} s (reading {tm['read_seconds']:.1f} s, preparing targets {tm['prepare_seconds']:.1f} s)."))
+    return out
+
+
+def _markdown(title: str, blocks: list[_Block], root: Path) -> str:
+    lines = [f"# {title}", ""]
+    for b in blocks:
+        if b.kind == "h2":
+            lines += [f"## {b.text}", ""]
+        elif b.kind == "h3":
+            lines += [f"### {b.text}", ""]
+        elif b.kind == "p":
+            lines += [b.text, ""]
+        elif b.kind == "list":
+            lines += [f"- {i}" for i in b.items] + [""]
+        elif b.kind == "table":
+            lines.append("| " + " | ".join(b.header) + " |")
+            lines.append("|" + "|".join("---" for _ in b.header) + "|")
+            lines += ["| " + " | ".join(r) + " |" for r in b.rows]
+            lines.append("")
+        elif b.kind == "image":
+            lines += [f"![{b.text}]({b.path.relative_to(root).as_posix()})", ""]
+    return "\n".join(lines)
+
+
+def _inline_md(text: str) -> str:
+    """The little Markdown used in paragraphs (`code`, **bold**) as HTML."""
+    import re
+
+    t = html.escape(text)
+    t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
+    return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
+
+
+def _html(title: str, blocks: list[_Block]) -> str:
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>{html.escape(title)}</title>",
+        "<style>body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}"
+        "table{border-collapse:collapse;margin:0.6em 0;font-size:0.85em}td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
+        "td:first-child,th:first-child{text-align:left}th{background:#f2f2f2}img{max-width:100%;display:block;margin:0.6em 0}"
+        "code{background:#f4f4f4;padding:0 3px}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
+    for b in blocks:
+        if b.kind in ("h2", "h3"):
+            parts.append(f"<{b.kind}>{html.escape(b.text)}</{b.kind}>")
+        elif b.kind == "p":
+            parts.append(f"<p>{_inline_md(b.text)}</p>")
+        elif b.kind == "list":
+            parts.append("<ul>" + "".join(f"<li>{_inline_md(i)}</li>" for i in b.items) + "</ul>")
+        elif b.kind == "table":
+            head = "".join(f"<th>{html.escape(h)}</th>" for h in b.header)
+            body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in b.rows)
+            parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        elif b.kind == "image":
+            mime = "image/gif" if b.path.suffix == ".gif" else "image/png"
+            data = base64.b64encode(b.path.read_bytes()).decode()
+            parts.append(f"<img alt='{html.escape(b.text)}' src='data:{mime};base64,{data}'>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool = True) -> dict[str, Path]:
+    """Render one report from one or more results files; returns the paths written.
+
+    Raises FileNotFoundError / ResultsFormatError naming a missing or unreadable results file
+    before anything is written.
+    """
+    paths = [Path(p) for p in results_paths]
+    if not paths:
+        raise ValueError("no results files given")
+    docs = [load_results(p) for p in paths]  # all checked before writing anything
+    out = Path(out_dir)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    labels = []
+    for p, d in zip(paths, docs):
+        base = p.stem
+        labels.append(base if base not in labels else f"{base}-{len(labels)}")
+    blocks: list[_Block] = []
+    for lab, d in zip(labels, docs):
+        blocks += _section(d, lab, fig_dir, gif)
+    title = title or "trackcmp comparison report"
+    stamp = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    blocks.insert(0, _Block("p", f"Generated by trackcmp {__version__} on {stamp} from: " + ", ".join(f"`{p}`" for p in paths) + "."))
+    md = out / "report.md"
+    page = out / "report.html"
+    _atomic_text(md, _markdown(title, blocks, out))
+    _atomic_text(page, _html(title, blocks))
+    return {"markdown": md, "html": page, "figures": fig_dir}
