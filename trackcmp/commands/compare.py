@@ -1,0 +1,151 @@
+"""``trackcmp compare``: the main job.  Simulate (or take) a sequence, run every tracker, write a report.
+
+With no arguments: simulate the default ``intersection`` scenario (seeded, a few minutes of
+frames, cached), build every tracker that is available (shipped learned checkpoints, the Kalman
+baseline, the reference baselines), evaluate them on the same windows and write
+``reports/<scenario>/`` (results.json, report.md, report.html).  With a sequence (``trackcmp grids``
+output) or a recording path, the same on the user's data.  Families that are missing are said so,
+on the terminal and in the report; nothing is faked.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import typer
+
+SCENARIOS = {
+    # scenario: (default frames, frame rate Hz) -- 180 s at 8 Hz; 120 s at 10 Hz
+    "intersection": 1440,
+    "driving": 1200,
+}
+DEFAULT_SEED = 7
+
+
+def cache_dir() -> Path:
+    """Where simulated sequences are kept between runs: $TRACKCMP_CACHE or ~/.cache/trackcmp."""
+    env = os.environ.get("TRACKCMP_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "trackcmp"
+
+
+def _registered_commands() -> set[str]:
+    from ..cli import app
+
+    names = set()
+    for c in app.registered_commands:
+        names.add(c.name or (c.callback.__name__.replace("_", "-") if c.callback else ""))
+    for g in app.registered_groups:
+        names.add(g.name or "")
+    return names
+
+
+def simulate_cached(scenario: str, frames: int, seed: int, cache: Path, *, refresh: bool = False) -> Path:
+    """Run ``trackcmp simulate SCENARIO`` once per (scenario, frames, seed) and reuse its output."""
+    path = cache / f"{scenario}-f{frames}-s{seed}.tcseq"
+    if path.is_dir() and (path / "meta.json").is_file() and not refresh:
+        typer.echo(f"using cached simulation {path}")
+        return path
+    if "simulate" not in _registered_commands():
+        raise RuntimeError(
+            "the simulator (`trackcmp simulate`) is not available in this installation; "
+            "give a sequence instead: trackcmp compare PATH.tcseq"
+        )
+    cache.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "trackcmp.cli", "simulate", scenario, "--frames", str(frames), "--seed", str(seed), "--out", str(path)]
+    if path.exists():
+        cmd.append("--overwrite")
+    typer.echo("simulating: trackcmp " + " ".join(cmd[3:]))
+    done = subprocess.run(cmd)
+    if done.returncode != 0 or not (path / "meta.json").is_file():
+        raise RuntimeError(f"the simulation failed (exit status {done.returncode}); command: {' '.join(cmd)}")
+    return path
+
+
+def sequence_from_source(source: Path, cache: Path) -> Path:
+    """A sequence path as is, or a recording converted by ``trackcmp grids`` into the cache."""
+    from ..sequence import Sequence, SequenceFormatError
+
+    try:
+        Sequence(source)
+        return source
+    except SequenceFormatError:
+        pass
+    if "grids" not in _registered_commands():
+        raise RuntimeError(f"{source} is not a trackcmp sequence and `trackcmp grids` is not available to convert it")
+    cache.mkdir(parents=True, exist_ok=True)
+    out = cache / f"{source.resolve().name}.tcseq"
+    if out.is_dir() and (out / "meta.json").is_file():
+        typer.echo(f"using cached grids {out}")
+        return out
+    cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out)]
+    typer.echo("converting: trackcmp " + " ".join(cmd[3:]))
+    done = subprocess.run(cmd)
+    if done.returncode != 0 or not (out / "meta.json").is_file():
+        raise RuntimeError(f"`trackcmp grids` failed on {source} (exit status {done.returncode}); convert it yourself and pass the sequence")
+    return out
+
+
+def register(app: typer.Typer) -> None:
+    from ..cli import fail
+
+    @app.command()
+    def compare(
+        source: Path = typer.Argument(None, help="A sequence (NAME.tcseq) or a recording; default: simulate --scenario."),
+        scenario: str = typer.Option("intersection", help="Scenario simulated when no SOURCE is given: intersection or driving."),
+        frames: int = typer.Option(None, help="Frames to simulate (default 1440 for intersection = 3 min at 8 Hz, 1200 for driving)."),
+        seed: int = typer.Option(DEFAULT_SEED, help="Seed of the simulation."),
+        out: Path = typer.Option(None, help="Report directory (default reports/<scenario or sequence name>)."),
+        trackers: str = typer.Option(None, help="Comma-separated tracker specs (default: every available tracker)."),
+        split: str = typer.Option("all", help="all, train or test split (by time) of the sequence."),
+        shown: int = typer.Option(None, help="Frames shown per window (default by sensor motion)."),
+        hidden: int = typer.Option(None, help="Blanked frames per window (default by sensor motion)."),
+        max_windows: int = typer.Option(None, help="Evaluate at most this many windows."),
+        bootstrap: int = typer.Option(1000, help="Bootstrap resamples."),
+        gif: bool = typer.Option(True, help="Render the animated window GIF."),
+        cache: Path = typer.Option(None, help="Cache for simulated/converted sequences (default $TRACKCMP_CACHE or ~/.cache/trackcmp)."),
+        progress: bool = typer.Option(True, help="Show progress bars."),
+    ) -> None:
+        """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
+        import time
+
+        from ..evaluation import EvaluationConfig
+        from ..evaluation.registry import TrackerUnavailable, learned_entries
+        from ..evaluation.session import evaluate_to_file
+        from ..report import write_report
+        from .evaluate import print_summary
+
+        t0 = time.perf_counter()
+        cache_path = cache or cache_dir()
+        try:
+            if source is None:
+                if scenario not in SCENARIOS:
+                    fail(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
+                n = frames or SCENARIOS[scenario]
+                seq_path = simulate_cached(scenario, n, seed, cache_path / "sim")
+                name = scenario
+            else:
+                if frames is not None:
+                    fail("--frames applies to simulation only; it cannot be combined with a SOURCE")
+                seq_path = sequence_from_source(source, cache_path / "grids")
+                name = seq_path.name.removesuffix(".tcseq")
+            out_dir = out or Path("reports") / name
+            specs = [s.strip() for s in trackers.split(",") if s.strip()] if trackers else None
+            if specs is None:
+                # The note also goes into the results (and the report) through the tracker build notes.
+                _, learned_note = learned_entries()
+                if learned_note:
+                    typer.echo(f"note: {learned_note}; comparing the classical and reference trackers only")
+            config = EvaluationConfig(shown=shown, hidden=hidden, split=split, max_windows=max_windows, bootstrap=bootstrap)
+            path, results = evaluate_to_file(
+                seq_path, specs, out_dir / "results.json", config, progress=progress, skip_incompatible=specs is None
+            )
+            typer.echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")
+            print_summary(results)
+            paths = write_report([path], out_dir, title=f"trackcmp compare: {name}", gif=gif)
+        except (OSError, ValueError, TypeError, RuntimeError, TrackerUnavailable) as e:
+            fail(str(e))
+        typer.echo(f"report: {paths['html']}\n        {paths['markdown']}\nresults: {path}")
+        typer.echo(f"compare finished in {time.perf_counter() - t0:.1f} s")

@@ -1,0 +1,65 @@
+"""``trackcmp evaluate``: score trackers on the same windows of one sequence, write results JSON."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def config_from_options(**kw):
+    from ..evaluation import EvaluationConfig
+
+    return EvaluationConfig(**{k: v for k, v in kw.items() if v is not None})
+
+
+def print_summary(results: dict) -> None:
+    """A short table on stdout: F1 (visible) at the last shown frame and each blanked frame."""
+    names = list(results["trackers"])
+    h = results["trackers"][names[0]]["metrics"]["visible"]["horizon"]
+    idx = [i for i, x in enumerate(h) if x >= 0]
+    width = max(len(n) for n in names) + 2
+    typer.echo("F1 (visible cells) by frames ahead:")
+    typer.echo(" " * width + " ".join(f"{('+' if h[i] > 0 else '') + str(h[i]):>6}" for i in idx))
+    for n in names:
+        f1 = results["trackers"][n]["metrics"]["visible"]["f1_mean"]
+        typer.echo(f"{n:<{width}}" + " ".join(f"{'-' if f1[i] is None else format(f1[i], '.3f'):>6}" for i in idx))
+    for note in results.get("notes", []):
+        typer.echo(f"note: {note}")
+
+
+def register(app: typer.Typer) -> None:
+    from ..cli import fail
+
+    @app.command()
+    def evaluate(
+        sequence: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq)."),
+        tracker: list[str] = typer.Option(..., "--tracker", "-t", help="NAME[=ARG] or module:Class[=ARG]; repeat for several."),
+        out: Path = typer.Option(..., "--out", "-o", help="Results JSON to write (examples go to RESULTS.examples.npz)."),
+        shown: int = typer.Option(None, help="Frames shown per window (default 10 static / 5 moving sensor)."),
+        hidden: int = typer.Option(None, help="Blanked frames per window (default 10 static / 5 moving)."),
+        stride: int = typer.Option(None, help="Frames between window starts (default shown + hidden)."),
+        split: str = typer.Option("all", help="all, train or test (test = last --test-fraction of the duration)."),
+        test_fraction: float = typer.Option(0.2, help="Fraction of the duration at the end that forms the test split."),
+        threshold: float = typer.Option(0.5, help="Probability counted as occupied."),
+        predictable: str = typer.Option("auto", help="Predictable-space mask for blanked frames: auto (moving sensor), on, off."),
+        bootstrap: int = typer.Option(1000, help="Bootstrap resamples for confidence intervals."),
+        seed: int = typer.Option(0, help="Seed of the bootstrap."),
+        examples: int = typer.Option(3, help="Windows whose predictions are kept for figures."),
+        max_windows: int = typer.Option(None, help="Evaluate at most this many windows, spread evenly."),
+        progress: bool = typer.Option(True, help="Show a progress bar."),
+    ) -> None:
+        """Evaluate trackers on the same test windows of a sequence; write versioned results JSON."""
+        from ..evaluation.registry import TrackerUnavailable
+        from ..evaluation.session import evaluate_to_file
+
+        try:
+            config = config_from_options(
+                shown=shown, hidden=hidden, stride=stride, split=split, test_fraction=test_fraction, threshold=threshold,
+                predictable_mask=predictable, bootstrap=bootstrap, seed=seed, examples=examples, max_windows=max_windows,
+            )
+            path, results = evaluate_to_file(sequence, list(tracker), out, config, progress=progress)
+        except (OSError, ValueError, TypeError, TrackerUnavailable) as e:
+            fail(str(e))
+        print_summary(results)
+        typer.echo(f"results: {path}")

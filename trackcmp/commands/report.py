@@ -1,0 +1,27 @@
+"""``trackcmp report``: Markdown and self-contained HTML from one or more results files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    from ..cli import fail
+
+    @app.command()
+    def report(
+        results: list[Path] = typer.Argument(..., help="Results JSON files written by `trackcmp evaluate` or `compare`."),
+        out: Path = typer.Option(..., "--out", "-o", help="Directory for report.md, report.html and figures/."),
+        title: str = typer.Option(None, help="Title of the report."),
+        gif: bool = typer.Option(True, help="Render an animated GIF of one example window."),
+    ) -> None:
+        """Write report.md and report.html (figures embedded) comparing every tracker in the results."""
+        from ..report import write_report
+
+        try:
+            paths = write_report(results, out, title=title, gif=gif)
+        except (OSError, ValueError) as e:
+            fail(str(e))
+        typer.echo(f"report: {paths['markdown']}\n        {paths['html']}")

@@ -1,0 +1,79 @@
+"""Glue shared by ``trackcmp evaluate`` and ``trackcmp compare``: build trackers, evaluate, save."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..geometry import GridGeometry
+from ..sequence import Sequence
+from .protocol import EvaluationConfig
+from .registry import TrackerUnavailable, available_trackers, build_tracker
+from .results import save_results
+from .runner import evaluate
+
+
+def probe(tracker, geometry: GridGeometry) -> None:
+    """Run one shown and one blanked step on an empty grid, so an incompatible tracker (for example a
+    checkpoint trained on another grid size) is found before the evaluation starts."""
+    import numpy as np
+
+    tracker.reset(geometry)
+    tracker.step(np.zeros((2,) + geometry.shape, np.uint8), np.zeros(3))
+    tracker.step(None, np.zeros(3))
+
+
+def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_incompatible: bool) -> tuple[dict, dict, list[str]]:
+    """Trackers by spec (or every available one when ``specs`` is None), their info, and notes.
+
+    With ``skip_incompatible`` a tracker that fails to build or to run on this grid is left out
+    and the reason recorded in the notes; otherwise the first failure is raised.
+    """
+    trackers, info, notes = {}, {}, []
+    if specs is None:
+        entries, notes = available_trackers()
+        todo = [e.name for e in entries]
+    else:
+        todo = list(specs)
+    for spec in todo:
+        try:
+            name, tr, meta = build_tracker(spec, geometry)
+            probe(tr, geometry)
+        except (TrackerUnavailable, FileNotFoundError) as e:
+            if not skip_incompatible:
+                raise
+            notes.append(f"tracker {spec!r} left out: {e}")
+            continue
+        except Exception as e:  # a tracker that cannot run on this grid
+            if not skip_incompatible:
+                raise ValueError(f"tracker {spec!r} cannot run on this sequence's grid ({geometry.describe()}): {e}") from e
+            notes.append(f"tracker {spec!r} left out: it cannot run on this grid ({type(e).__name__}: {e})")
+            continue
+        if name in trackers:
+            raise ValueError(f"two trackers are named {name!r}; give each a distinct spec")
+        trackers[name] = tr
+        info[name] = meta
+    return trackers, info, notes
+
+
+def evaluate_to_file(
+    sequence_path,
+    specs: list[str] | None,
+    out,
+    config: EvaluationConfig,
+    *,
+    progress: bool = True,
+    skip_incompatible: bool = False,
+    notes: list[str] | None = None,
+    extra: dict | None = None,
+) -> tuple[Path, dict]:
+    """Open the sequence, build the trackers, evaluate them on the same windows, save atomically."""
+    seq = Sequence(sequence_path)
+    trackers, info, build_notes = build_trackers(specs, seq.geometry, skip_incompatible=skip_incompatible)
+    all_notes = list(notes or []) + build_notes
+    if not trackers:
+        raise ValueError("no tracker could be built" + (": " + "; ".join(all_notes) if all_notes else ""))
+    results, examples = evaluate(seq, trackers, config, tracker_info=info, progress=progress, notes=all_notes)
+    if extra:
+        results.update(extra)
+    path = save_results(out, results, examples)
+    return path, results
