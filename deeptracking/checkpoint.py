@@ -1,0 +1,113 @@
+"""Checkpoints of learned trackers: atomic saves, exact resume, metadata, clear errors.
+
+A checkpoint is one ``torch.save`` file holding a dict:
+
+* ``format`` / ``version``: :data:`FORMAT_NAME` and :data:`FORMAT_VERSION`;
+* ``architecture`` (a name of :data:`deeptracking.models.ARCHITECTURES`), ``stm`` (bool),
+  ``geometry`` (:meth:`GridGeometry.to_dict`), ``model`` (state dict);
+* for resuming: ``optimizer`` (state dict), ``rng`` (torch CPU/CUDA and sampler generator states),
+  ``step`` (optimiser steps done), ``history`` (metrics so far);
+* ``config`` (the training config), ``data`` (provenance of the training sequence and the
+  train/validation split), ``code`` (trackcmp version and git commit).
+
+It is loaded with ``weights_only=True``: only tensors and plain Python values, never code.
+Saves go to a temporary file in the same directory, are flushed to disk, then ``os.replace``d into
+place, so an interruption never leaves a half-written checkpoint under the real name.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import zipfile
+from pathlib import Path
+
+import torch
+
+from trackcmp.geometry import GridGeometry
+
+from .models import ARCHITECTURES, build_model
+
+FORMAT_NAME = "trackcmp-deeptracking-checkpoint"
+FORMAT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A file that is not a usable DeepTracking checkpoint (corrupt, truncated, foreign, newer)."""
+
+
+def code_version() -> dict:
+    """trackcmp's version and, when the code lives in a git work tree, its commit."""
+    import trackcmp
+
+    info = {"trackcmp": getattr(trackcmp, "__version__", "unknown"), "torch": str(torch.__version__), "git_commit": None}
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            info["git_commit"] = out.stdout.strip()
+            dirty = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=here, capture_output=True, text=True, timeout=5)
+            info["git_dirty"] = bool(dirty.stdout.strip()) if dirty.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
+
+
+def save_checkpoint(path, payload: dict) -> Path:
+    """Write ``payload`` (adding format and version) atomically to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **payload}
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            torch.save(data, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def load_checkpoint(path, map_location="cpu") -> dict:
+    """Read and check a checkpoint; raises :class:`CheckpointError` saying what is wrong with it."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("best.pt", "last.pt"):
+            if (path / name).is_file():
+                path = path / name
+                break
+        else:
+            raise FileNotFoundError(f"{path}: no checkpoint (best.pt or last.pt) in this directory")
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such checkpoint")
+    try:
+        data = torch.load(path, map_location=map_location, weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError, zipfile.BadZipFile, EOFError, ValueError, OSError) as e:
+        raise CheckpointError(f"{path} is not a readable checkpoint (corrupt, truncated or not a torch file): {e}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise CheckpointError(f"{path} is not a DeepTracking checkpoint of trackcmp (format {found!r}, expected {FORMAT_NAME!r})")
+    if data.get("version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path} has checkpoint version {data.get('version')!r}; this trackcmp reads version {FORMAT_VERSION}")
+    for key in ("architecture", "stm", "geometry", "model"):
+        if key not in data:
+            raise CheckpointError(f"{path} lacks the field {key!r}")
+    if data["architecture"] not in ARCHITECTURES:
+        raise CheckpointError(f"{path}: unknown architecture {data['architecture']!r} (known: {', '.join(ARCHITECTURES)})")
+    data["path"] = str(path)
+    return data
+
+
+def model_from_checkpoint(data: dict) -> tuple[torch.nn.Module, GridGeometry, bool]:
+    """(model with the checkpoint's weights, its grid geometry, whether it uses the STM)."""
+    geometry = GridGeometry.from_dict(data["geometry"])
+    model = build_model(data["architecture"], geometry.shape)
+    try:
+        model.load_state_dict(data["model"])
+    except (RuntimeError, KeyError) as e:
+        raise CheckpointError(f"{data.get('path', 'checkpoint')}: weights do not fit architecture {data['architecture']!r}: {e}") from None
+    return model, geometry, bool(data["stm"])

@@ -1,0 +1,65 @@
+"""Running a model over a window of frames: the blanking schedule and the unrolled recurrence.
+
+The schedule of the paper: with 0-based frame index t within a window, frame t is *shown* when
+``t mod (shown + hidden) < shown`` and *blanked* (all-zero input, the network must predict it)
+otherwise.  The static-sensor default is 10 shown / 10 hidden over 40 frames (two cycles at 8 Hz),
+the moving-sensor default 5 / 5 at 10 Hz.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from trackcmp.geometry import GridGeometry
+
+from .models import init_state
+from .stm import warp_state
+
+
+def schedule(length: int, shown: int, hidden: int) -> np.ndarray:
+    """(length,) bool: True where frame t of a window is shown to the network."""
+    if shown < 1 or hidden < 0:
+        raise ValueError(f"a schedule needs shown >= 1 and hidden >= 0 frames; got {shown} / {hidden}")
+    if length < 1:
+        raise ValueError(f"a window needs at least one frame; got {length}")
+    t = np.arange(length)
+    return (t % (shown + hidden)) < shown
+
+
+def last_shown(shown_mask: np.ndarray) -> np.ndarray:
+    """For each frame, the index of the latest shown frame at or before it (-1 if none)."""
+    idx = np.where(shown_mask, np.arange(len(shown_mask)), -1)
+    return np.maximum.accumulate(idx)
+
+
+class Unrolled(nn.Module):
+    """A DeepTracking model run over whole windows, for training and batched evaluation.
+
+    forward(inputs, egomotion) -> logits (B, T, rows, cols), where inputs (B, T, 2, rows, cols) are
+    already blanked (zeros where hidden) and egomotion (B, T, 3) holds T_{t,t-1} per frame
+    (needed only with ``stm``; frame 0's is unused since h_0 = 0).
+    """
+
+    def __init__(self, model: nn.Module, geometry: GridGeometry, stm: bool = False):
+        super().__init__()
+        if tuple(model.grid_shape) != geometry.shape:
+            raise ValueError(f"model is built for {model.grid_shape} grids; geometry is {geometry.shape}")
+        self.model = model
+        self.geometry = geometry
+        self.stm = bool(stm)
+
+    def forward(self, inputs: torch.Tensor, egomotion: torch.Tensor | None = None) -> torch.Tensor:
+        B, T = inputs.shape[:2]
+        if self.stm and egomotion is None:
+            raise ValueError("a model with the spatial transformer needs the egomotion of every frame")
+        ego = egomotion.detach().cpu().numpy() if self.stm else None
+        state = init_state(self.model, B, device=inputs.device, dtype=inputs.dtype)
+        outputs = []
+        for t in range(T):
+            if self.stm and t > 0:
+                state = warp_state(state, ego[:, t], self.geometry)
+            y, state = self.model.step(inputs[:, t], state)
+            outputs.append(y[:, 0])
+        return torch.stack(outputs, dim=1)

@@ -1,0 +1,513 @@
+"""Self-supervised training of DeepTracking models on a trackcmp sequence.
+
+The network is shown x_1:t and must predict the following frames, whose input is blanked; the loss
+is the binary cross-entropy of its output against the observed occupancy, on the *visible* cells of
+each target frame only (what was not observed cannot be scored).  For a moving sensor a second
+mask keeps only the *predictable space* of a blanked frame: the cells that lay, after the
+egomotion since, inside what the last shown frame observed (its visible cells by default, as the
+shared evaluator scores; or its whole grid, ``predictable_space="grid"``).  By default the loss
+also covers the shown frames (as the original DeepTracking did), which keeps the filter's output
+on observed frames calibrated.
+
+Per sequence of a batch the masked BCE is summed over cells and frames and divided by a constant
+(rows x cols x scored frames), so that samples are independent and a batch split over
+DistributedDataParallel ranks gives the same gradient as one process.
+
+Data: the sequence is split by time into a training part (the first ``1 - val_fraction`` of the
+frames) and a validation part (the rest); windows never cross the boundary.  Training windows of
+``seq_len`` frames start at random frames (seeded generator, whose state is checkpointed, so
+resuming replays exactly the same batches); validation windows are fixed, evenly spaced and do not
+overlap.  Windows are read one at a time from disk (:meth:`Sequence.window`), never the whole
+sequence.
+
+Devices and scale: ``device="auto"`` is CUDA when present, else CPU.  Under ``torchrun``
+(``WORLD_SIZE`` > 1) every rank draws the same global batch and trains on its share
+(``starts[rank::world]``) inside DistributedDataParallel (NCCL on GPUs, gloo on CPUs); rank 0
+validates, logs and saves.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import distributed as dist
+from torch.nn import functional as F
+
+from trackcmp.geometry import GridGeometry
+from trackcmp.metrics import batch_confusion, f1_from_counts
+from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
+
+from .checkpoint import code_version, load_checkpoint, save_checkpoint
+from .models import build_model, get_spec
+from .recurrence import Unrolled, last_shown, schedule
+from .stm import chain_egomotion, predictable_mask
+
+STATIC_SCHEDULE = (10, 10)  # shown, hidden: static sensor at 8 Hz
+MOVING_SCHEDULE = (5, 5)  # moving sensor at 10 Hz
+MOVING_THRESHOLD_M = 0.01  # a sequence whose sensor travels less than this per frame on average is static
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on (saved in every checkpoint).
+
+    shown / hidden: frames shown then blanked, repeated over each window (None: 10 / 10 for a
+        static sensor, 5 / 5 for a moving one).
+    lr: learning rate (None: 1e-3 for Adam, 1e-2 for Adagrad as in the original).
+    grad_clip: maximum global gradient norm (0 for none).
+    predictable_mask: "auto" (on with the STM), "on" or "off".
+    predictable_space: "visible" (cells visible in the last shown frame) or "grid" (its whole grid).
+    val_every / checkpoint_every: in optimiser steps.
+    threads: torch CPU threads (None: torch's default).
+    """
+
+    arch: str = "gru3dilconvbias_48"
+    stm: bool = False
+    seq_len: int = 40
+    shown: int | None = None
+    hidden: int | None = None
+    batch: int = 4
+    steps: int = 1000
+    lr: float | None = None
+    optimizer: str = "adam"
+    grad_clip: float = 1.0
+    val_fraction: float = 0.2
+    val_every: int = 50
+    val_windows: int = 16
+    checkpoint_every: int = 50
+    seed: int = 0
+    device: str = "auto"
+    bf16: bool = False
+    loss_on_shown: bool = True
+    predictable_mask: str = "auto"
+    predictable_space: str = "visible"
+    threads: int | None = None
+    progress: bool = True
+
+    def validate(self) -> "TrainConfig":
+        get_spec(self.arch)
+        if self.optimizer not in ("adam", "adagrad"):
+            raise ValueError(f"optimizer must be 'adam' or 'adagrad'; got {self.optimizer!r}")
+        for name in ("seq_len", "batch", "steps", "val_every", "checkpoint_every", "val_windows"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1; got {getattr(self, name)}")
+        if not (0.0 < self.val_fraction < 1.0):
+            raise ValueError(f"val_fraction must lie strictly between 0 and 1; got {self.val_fraction}")
+        if self.lr is not None and not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"lr must be a positive number; got {self.lr}")
+        if self.grad_clip < 0:
+            raise ValueError(f"grad_clip must be >= 0; got {self.grad_clip}")
+        if self.predictable_mask not in ("auto", "on", "off"):
+            raise ValueError(f"predictable_mask must be auto, on or off; got {self.predictable_mask!r}")
+        if self.predictable_space not in ("visible", "grid"):
+            raise ValueError(f"predictable_space must be visible or grid; got {self.predictable_space!r}")
+        if self.device not in ("auto", "cpu", "cuda") and not self.device.startswith("cuda:"):
+            raise ValueError(f"device must be auto, cpu or cuda; got {self.device!r}")
+        if (self.shown is None) != (self.hidden is None):
+            raise ValueError("give both shown and hidden, or neither (for the defaults)")
+        if self.shown is not None and (self.shown < 1 or self.hidden < 1):
+            raise ValueError(f"shown and hidden must be at least 1 frame; got {self.shown} / {self.hidden}")
+        return self
+
+    @property
+    def learning_rate(self) -> float:
+        return self.lr if self.lr is not None else (1e-3 if self.optimizer == "adam" else 1e-2)
+
+    @property
+    def use_predictable_mask(self) -> bool:
+        return self.predictable_mask == "on" or (self.predictable_mask == "auto" and self.stm)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss (or gradient) became NaN or infinite; the last good checkpoint was kept."""
+
+
+# ------------------------------------------------------------------------------------------------
+# Data
+
+
+def is_moving(seq: Sequence) -> bool:
+    """True when the sensor moves: mean translation per frame >= MOVING_THRESHOLD_M metres."""
+    e = np.asarray(seq.egomotion[1:])
+    if len(e) == 0:
+        return False
+    return float(np.mean(np.hypot(e[:, 0], e[:, 1]))) >= MOVING_THRESHOLD_M or float(np.mean(np.abs(e[:, 2]))) > 1e-3
+
+
+def resolve_schedule(cfg: TrainConfig, seq: Sequence) -> tuple[int, int]:
+    if cfg.shown is not None:
+        return int(cfg.shown), int(cfg.hidden)
+    return MOVING_SCHEDULE if is_moving(seq) else STATIC_SCHEDULE
+
+
+@dataclass
+class Split:
+    """Frame ranges [start, stop) of the training and validation parts."""
+
+    train: tuple[int, int]
+    val: tuple[int, int]
+
+    def to_dict(self) -> dict:
+        return {"train_frames": list(self.train), "val_frames": list(self.val)}
+
+
+def split_by_time(frames: int, seq_len: int, val_fraction: float) -> Split:
+    """Contiguous, non-overlapping train (first) and validation (last) frame ranges."""
+    n_val = int(round(frames * val_fraction))
+    n_train = frames - n_val
+    if n_train < seq_len or n_val < seq_len:
+        raise ValueError(
+            f"a sequence of {frames} frames is too short: the training ({n_train}) and validation ({n_val}) parts "
+            f"each need at least seq_len = {seq_len} frames; use a longer sequence, a shorter --seq-len or another --val-fraction"
+        )
+    return Split((0, n_train), (n_train, frames))
+
+
+@dataclass
+class Batch:
+    inputs: torch.Tensor  # (B, T, 2, H, W) float, blanked frames zero
+    target: torch.Tensor  # (B, T, H, W) float occupancy
+    weight: torch.Tensor  # (B, T, H, W) float: loss mask (visible, scored frames, predictable space)
+    egomotion: torch.Tensor  # (B, T, 3) float64
+    hidden_mask: np.ndarray  # (T,) bool
+
+
+def make_batch(seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int, device) -> Batch:
+    """Read the windows at ``starts`` and build inputs, targets and loss masks."""
+    L = cfg.seq_len
+    windows = [seq.window(int(s), L) for s in starts]
+    grids = torch.from_numpy(np.stack([w.grids for w in windows])).to(device)  # uint8
+    ego = torch.from_numpy(np.stack([w.egomotion for w in windows]))
+    show = schedule(L, shown, hidden)
+    show_t = torch.from_numpy(show).to(device)
+    inputs = grids.float() * show_t.view(1, L, 1, 1, 1)
+    vis = grids[:, :, VISIBILITY].float()
+    target = grids[:, :, OCCUPANCY].float()
+    scored = torch.ones(L, device=device) if cfg.loss_on_shown else (~show_t).float()
+    weight = vis * scored.view(1, L, 1, 1)
+    if cfg.use_predictable_mask:
+        src_index = last_shown(show)
+        ego_np = ego.numpy()
+        for t in np.flatnonzero(~show):
+            s = int(src_index[t])
+            T_ts = chain_egomotion(ego_np, s, t)
+            src = vis[:, s] if cfg.predictable_space == "visible" else None
+            pm = predictable_mask(src, T_ts, seq.geometry, batch=len(windows), device=device)
+            weight[:, t] = weight[:, t] * pm.float()
+    return Batch(inputs, target, weight, ego, ~show)
+
+
+def masked_bce(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Per-sequence loss (B,): sum of weight x BCE over frames and cells / (frames x cells)."""
+    bce = F.binary_cross_entropy_with_logits(logits.float(), target, reduction="none")
+    return (bce * weight).flatten(1).sum(1) / float(logits[0].numel())
+
+
+# ------------------------------------------------------------------------------------------------
+# Devices and ranks
+
+
+def resolve_device(name: str, local_rank: int = 0) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError("--device cuda was asked for but no CUDA device is available")
+        return torch.device(name if ":" in name else f"cuda:{local_rank}")
+    return torch.device("cpu")
+
+
+def _dist_env() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local = int(os.environ.get("LOCAL_RANK", str(rank)))
+    return world, rank, local
+
+
+# ------------------------------------------------------------------------------------------------
+# Validation
+
+
+def validation_starts(split: Split, seq_len: int, n: int) -> list[int]:
+    """Up to n evenly spaced, non-overlapping window starts in the validation part."""
+    lo, hi = split.val
+    fit = (hi - lo) // seq_len
+    k = min(n, fit)
+    slots = np.linspace(0, fit - 1, k).round().astype(int) if k > 1 else np.array([0])
+    return [lo + int(s) * seq_len for s in np.unique(slots)]
+
+
+@torch.no_grad()
+def evaluate(net: Unrolled, seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int, device) -> dict:
+    """Validation loss and F1 (threshold 0.5) on the blanked frames, pooled and per horizon."""
+    net.eval()
+    loss_sum, n = 0.0, 0
+    counts = np.zeros((hidden, 4), np.int64)
+    # F1 is scored on blanked frames only, on their visible (and predictable) cells.
+    eval_cfg = TrainConfig.from_dict({**cfg.to_dict(), "loss_on_shown": False})
+    for i in range(0, len(starts), cfg.batch):
+        b = make_batch(seq, starts[i : i + cfg.batch], eval_cfg, shown, hidden, device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+            logits = net(b.inputs, b.egomotion)
+        loss_sum += float(masked_bce(logits, b.target, b.weight).sum())
+        n += logits.shape[0]
+        prob = torch.sigmoid(logits.float()).cpu().numpy()
+        target = b.target.cpu().numpy()
+        mask = b.weight.cpu().numpy()
+        run = np.arange(len(b.hidden_mask)) - last_shown(~b.hidden_mask)  # 1, 2, ... within a blanked run
+        for t in np.flatnonzero(b.hidden_mask):
+            c = batch_confusion(prob[:, t], target[:, t], mask[:, t]).sum(0)
+            counts[run[t] - 1] += c
+    net.train()
+    f1_h = f1_from_counts(counts)
+    return {
+        "val_loss": loss_sum / max(n, 1),
+        "val_f1": float(f1_from_counts(counts.sum(0))),
+        "val_f1_last": float(f1_h[-1]),
+        "val_f1_horizon": [float(v) for v in f1_h],
+    }
+
+
+# ------------------------------------------------------------------------------------------------
+# The training loop
+
+CSV_FIELDS = ["step", "train_loss", "val_loss", "val_f1", "val_f1_last", "lr", "frames_per_s", "elapsed_s"]
+
+
+def _write_csv(path: Path, history: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for row in history:
+            w.writerow({k: row.get(k, "") for k in CSV_FIELDS})
+    os.replace(tmp, path)
+
+
+def _make_optimizer(cfg: TrainConfig, params):
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(params, lr=cfg.learning_rate)
+    return torch.optim.Adagrad(params, lr=cfg.learning_rate)
+
+
+def _data_provenance(seq: Sequence, split: Split, shown: int, hidden: int) -> dict:
+    import hashlib
+
+    meta_bytes = (seq.path / "meta.json").read_bytes()
+    return {
+        "sequence": str(seq.path.resolve()),
+        "meta_sha256": hashlib.sha256(meta_bytes).hexdigest(),
+        "frames": seq.frames,
+        "frame_rate_hz": seq.frame_rate_hz,
+        "provenance": seq.provenance,
+        "moving": is_moving(seq),
+        "schedule": {"shown": shown, "hidden": hidden},
+        **split.to_dict(),
+    }
+
+
+@dataclass
+class TrainResult:
+    step: int
+    history: list[dict] = field(default_factory=list)
+    checkpoint: Path | None = None
+    best_checkpoint: Path | None = None
+
+
+def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_after: int | None = None) -> TrainResult:
+    """Train (or resume) a model; checkpoints ``last.pt`` / ``best.pt`` and ``metrics.csv`` in ``out_dir``.
+
+    stop_after: stop (saving a checkpoint) after this many optimiser steps in total, as an
+        interruption would; the run can be resumed to ``cfg.steps`` later.
+    Raises :class:`TrainingDiverged` on a NaN/inf loss, keeping the last good checkpoint.
+    """
+    cfg.validate()
+    world, rank, local_rank = _dist_env()
+    distributed = world > 1
+    device = resolve_device(cfg.device, local_rank)
+    if distributed and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    if cfg.batch % world != 0:
+        raise ValueError(f"the global batch ({cfg.batch}) must be a multiple of the number of processes ({world})")
+
+    seq = Sequence(sequence_path)
+    geometry: GridGeometry = seq.geometry
+    shown, hidden = resolve_schedule(cfg, seq)
+    if cfg.seq_len <= shown:
+        raise ValueError(f"seq_len ({cfg.seq_len}) must exceed the shown frames ({shown}) so that some frames are predicted")
+    split = split_by_time(seq.frames, cfg.seq_len, cfg.val_fraction)
+    out_dir = Path(out_dir)
+    last_path, best_path, csv_path = out_dir / "last.pt", out_dir / "best.pt", out_dir / "metrics.csv"
+
+    torch.manual_seed(cfg.seed)
+    model = build_model(cfg.arch, geometry.shape).to(device)
+    net = Unrolled(model, geometry, stm=cfg.stm)
+    optimizer = _make_optimizer(cfg, model.parameters())
+    sampler = np.random.default_rng(cfg.seed)
+    step, history, best_f1, recent = 0, [], -1.0, []
+
+    if resume and last_path.is_file():
+        ck = load_checkpoint(last_path, map_location=device)
+        saved = TrainConfig.from_dict(ck["config"])
+        for key in ("arch", "stm", "seq_len", "batch", "seed", "optimizer"):
+            if getattr(saved, key) != getattr(cfg, key):
+                raise ValueError(f"cannot resume {last_path}: it was trained with {key}={getattr(saved, key)!r}, now {getattr(cfg, key)!r}")
+        if ck["geometry"] != geometry.to_dict():
+            raise ValueError(f"cannot resume {last_path}: its grid {ck['geometry']} differs from the sequence's {geometry.to_dict()}")
+        model.load_state_dict(ck["model"])
+        optimizer.load_state_dict(ck["optimizer"])
+        sampler.bit_generator.state = ck["rng"]["sampler"]
+        torch.set_rng_state(ck["rng"]["torch"])
+        step, history = int(ck["step"]), list(ck["history"])
+        recent = list(ck.get("recent_losses", []))
+        best_f1 = max([h["val_f1"] for h in history if "val_f1" in h and not math.isnan(h["val_f1"])], default=-1.0)
+    elif resume:
+        pass  # nothing to resume: start afresh
+    elif last_path.exists():
+        raise FileExistsError(f"{last_path} exists; pass --resume to continue that run or choose another --out")
+
+    train_model = net
+    if distributed:
+        train_model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+
+    provenance = _data_provenance(seq, split, shown, hidden)
+    val_starts = validation_starts(split, cfg.seq_len, cfg.val_windows)
+    target_steps = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
+
+    def payload() -> dict:
+        return {
+            "architecture": cfg.arch,
+            "stm": cfg.stm,
+            "geometry": geometry.to_dict(),
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "rng": {"sampler": sampler.bit_generator.state, "torch": torch.get_rng_state()},
+            "recent_losses": list(recent[-10:]),
+            "step": step,
+            "history": history,
+            "config": cfg.to_dict(),
+            "data": provenance,
+            "code": code_version(),
+            "schedule": {"shown": shown, "hidden": hidden, "seq_len": cfg.seq_len},
+        }
+
+    def checkpoint(is_best: bool = False) -> None:
+        if rank == 0:
+            p = payload()
+            save_checkpoint(last_path, p)
+            if is_best:
+                save_checkpoint(best_path, p)
+            _write_csv(csv_path, history)
+
+    bar = None
+    if cfg.progress and rank == 0 and step < target_steps:
+        from tqdm import tqdm
+
+        bar = tqdm(total=target_steps, initial=step, desc=f"train {cfg.arch}{'+stm' if cfg.stm else ''}", unit="step")
+    lo, hi = split.train
+    t0 = time.perf_counter()
+    frames_done, last_val = 0, {}
+    try:
+        while step < target_steps:
+            starts = sampler.integers(lo, hi - cfg.seq_len + 1, size=cfg.batch)
+            mine = starts[rank::world]
+            b = make_batch(seq, mine, cfg, shown, hidden, device)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+                logits = train_model(b.inputs, b.egomotion)
+            loss = masked_bce(logits, b.target, b.weight).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip if cfg.grad_clip > 0 else float("inf"))
+            bad = torch.tensor([0.0 if (torch.isfinite(loss) and torch.isfinite(grad_norm)) else 1.0], device=device)
+            if distributed:
+                dist.all_reduce(bad)
+            if bad.item() > 0:
+                kept = f"the last good checkpoint ({last_path}, step {_saved_step(last_path)}) is kept" if last_path.exists() else "no checkpoint had been saved yet"
+                raise TrainingDiverged(f"training stopped at step {step + 1}: the loss or its gradient is NaN or infinite; {kept}")
+            optimizer.step()
+            step += 1
+            frames_done += cfg.batch * cfg.seq_len
+            recent.append(float(loss.detach()))
+            row = {"step": step, "train_loss": float(np.mean(recent[-10:])), "lr": cfg.learning_rate}
+            is_best = False
+            if step % cfg.val_every == 0 or step == target_steps:
+                if rank == 0:
+                    last_val = evaluate(net, seq, val_starts, cfg, shown, hidden, device)
+                    row.update(last_val)
+                    if not math.isnan(last_val["val_f1"]) and last_val["val_f1"] > best_f1:
+                        best_f1, is_best = last_val["val_f1"], True
+                if distributed:
+                    dist.barrier()
+            elapsed = time.perf_counter() - t0
+            row["frames_per_s"] = frames_done / elapsed if elapsed > 0 else float("nan")
+            row["elapsed_s"] = elapsed
+            if "val_f1" in row or step % cfg.checkpoint_every == 0 or step == target_steps:
+                history.append(row)
+            if step % cfg.checkpoint_every == 0 or step == target_steps or is_best:
+                checkpoint(is_best)
+            if bar is not None:
+                bar.update(1)
+                post = {"loss": f"{row['train_loss']:.4f}"}
+                if last_val:
+                    post["val_f1"] = f"{last_val['val_f1']:.3f}"
+                bar.set_postfix(post)
+    finally:
+        if bar is not None:
+            bar.close()
+    return TrainResult(step, history, last_path if last_path.exists() else None, best_path if best_path.exists() else None)
+
+
+def _saved_step(path: Path):
+    try:
+        return int(torch.load(path, map_location="cpu", weights_only=True)["step"])
+    except Exception:  # only for a message
+        return "?"
+
+
+def plot_curves(csv_path, out_png) -> Path:
+    """Training loss and validation F1 against optimiser steps, from ``metrics.csv``, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(open(csv_path)))
+    if not rows:
+        raise ValueError(f"{csv_path} holds no metrics yet")
+    step = [int(r["step"]) for r in rows]
+    loss = [float(r["train_loss"]) for r in rows]
+    vr = [(int(r["step"]), float(r["val_loss"]), float(r["val_f1"])) for r in rows if r.get("val_f1")]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax[0].plot(step, loss, label="train")
+    if vr:
+        ax[0].plot([v[0] for v in vr], [v[1] for v in vr], label="validation")
+        ax[1].plot([v[0] for v in vr], [v[2] for v in vr], color="C2")
+    ax[0].set(xlabel="step", ylabel="masked BCE", title="loss")
+    ax[0].legend()
+    ax[1].set(xlabel="step", ylabel="F1 (blanked frames)", title="validation F1", ylim=(0, 1))
+    fig.tight_layout()
+    out_png = Path(out_png)
+    tmp = out_png.with_name(out_png.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, out_png)
+    return out_png
