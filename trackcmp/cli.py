@@ -39,6 +39,7 @@ def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq
 
 
 # Sub-commands living in trackcmp/commands/, one module each (one line per command here).
+from .commands import train as _train; _train.register(app)  # noqa: E702
 from .commands import evaluate as _evaluate; _evaluate.register(app)  # noqa: E702
 from .commands import report as _report; _report.register(app)  # noqa: E702
 from .commands import compare as _compare; _compare.register(app)  # noqa: E702
