@@ -1,0 +1,102 @@
+"""Typed configuration of the classical baseline, with defaults that work on the simulator.
+
+Everything is in SI units (metres, seconds, radians) or counted in frames / cells, as the field
+names say.  A config can be written to and read from JSON (``TrackerConfig.from_json``), which is
+how ``trackcmp track --config`` and the tuner (:mod:`baselines.tune`) exchange it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class TrackerConfig(BaseModel):
+    """Parameters of :class:`baselines.tracker.KalmanOccupancyTracker`."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    # --- timing -----------------------------------------------------------------------------
+    frame_period_s: float = Field(0.125, gt=0, description="seconds between frames (8 Hz static data)")
+
+    # --- static background (baselines.background) --------------------------------------------
+    background_hit_fraction: float = Field(
+        0.8, gt=0, le=1, description="a cell is background if occupied in at least this fraction of the frames it was seen"
+    )
+    background_min_observations: float = Field(
+        3.0, ge=1, description="(decayed) number of frames a cell must have been seen before it can be background"
+    )
+    background_decay: float = Field(
+        0.98, gt=0, le=1, description="per observed frame, old hit/observed counts are multiplied by this (forgets moved objects)"
+    )
+    background_probability: float = Field(0.95, ge=0, le=1, description="occupancy probability given to background cells")
+
+    # --- detection (baselines.detection) -------------------------------------------------------
+    cluster_distance_m: float = Field(0.45, ge=0, description="foreground cells closer than this belong to one object")
+    min_cluster_cells: int = Field(1, ge=1, description="smaller clusters are dropped as noise")
+
+    # --- association (baselines.association) ---------------------------------------------------
+    gate_probability: float = Field(0.999, gt=0, lt=1, description="chi-square gate on the squared Mahalanobis distance (2 dof)")
+    association: Literal["hungarian", "greedy"] = "hungarian"
+
+    # --- track management (baselines.tracker) ---------------------------------------------------
+    min_hits: int = Field(2, ge=1, description="a track is confirmed at its min_hits-th associated detection")
+    max_age: int = Field(3, ge=0, description="a confirmed track dies after more than max_age consecutive missed frames")
+    max_coast_frames: int = Field(
+        60, ge=0, description="frames a track may go without update while blanked or occluded before it is dropped"
+    )
+    max_position_std_m: float = Field(4.0, gt=0, description="a track whose position std grows beyond this is dropped")
+
+    # --- motion model (baselines.kalman) ---------------------------------------------------------
+    motion_model: Literal["cv", "imm"] = Field("cv", description="constant velocity, or IMM of still / CV / manoeuvring CV")
+    process_noise_accel: float = Field(1.0, gt=0, description="white-noise acceleration std, m/s^2 (sets Q with dt)")
+    measurement_noise_m: float = Field(0.15, gt=0, description="std of a detected centroid, metres (R)")
+    initial_speed_std: float = Field(2.0, gt=0, description="std of the unknown velocity of a new track, m/s")
+
+    # --- occupancy rendering (baselines.tracker) ---------------------------------------------------
+    spread_scale: float = Field(
+        1.0, ge=0, description="footprints are blurred by a Gaussian of spread_scale^2 times the position covariance (0: no blur)"
+    )
+    min_kernel_weight: float = Field(1e-3, ge=0, lt=1, description="kernel weights below this are skipped (speed)")
+    max_kernel_radius_cells: int = Field(12, ge=0, description="largest blur radius drawn, cells")
+    draw_tentative: bool = Field(False, description="also draw tracks not yet confirmed")
+    require_egomotion: bool = Field(
+        False, description="the sensor moves: a step without egomotion (after the first) is an error, not a standstill"
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> "TrackerConfig":
+        if self.max_coast_frames < self.max_age:
+            raise ValueError(f"max_coast_frames ({self.max_coast_frames}) must be at least max_age ({self.max_age})")
+        return self
+
+    # ------------------------------------------------------------------------------------------
+    @classmethod
+    def from_json(cls, path) -> "TrackerConfig":
+        """Read a config from a JSON object file; unknown keys and bad values raise ValueError naming them."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{path}: no such config file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValueError(f"{path} is not valid JSON ({e})") from None
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: a tracker config is a JSON object, got {type(data).__name__}")
+        try:
+            return cls(**data)
+        except ValidationError as e:
+            problems = "; ".join(f"{'.'.join(map(str, err['loc'])) or 'config'}: {err['msg']}" for err in e.errors())
+            raise ValueError(f"{path}: bad tracker config: {problems}") from None
+
+    def to_json(self, path) -> None:
+        """Write atomically (temp file, then rename)."""
+        import os
+
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(self.model_dump_json(indent=2) + "\n")
+        os.replace(tmp, path)

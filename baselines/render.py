@@ -1,0 +1,111 @@
+"""Rasterising tracks into occupancy probabilities.
+
+A track is a footprint (cell centres relative to its centroid) carried by a position that the
+filter knows up to a Gaussian ``N(mu, C)``.  The probability that a cell is occupied by the object
+is the probability that the (rigid) displacement of the footprint lands one of its cells there:
+the footprint mask convolved with the displacement distribution.  The displacement is discretised
+to whole cells, with weights ``exp(-d^T Sigma^-1 d / 2)`` normalised to sum to one and
+``Sigma = spread_scale^2 C`` (``spread_scale = 0`` draws the footprint at the mean only).
+For one object this is exact up to that discretisation; objects are united by adding their
+probabilities and clipping at 1 (exact while footprints of different objects do not overlap).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from trackcmp.geometry import GridGeometry
+
+
+def displacement_kernels(covs: np.ndarray, resolution_m: float, radius: int) -> np.ndarray:
+    """(N, (2r+1)^2) normalised displacement weights of N covariances (N, 2, 2) m^2 over a square of radius r cells."""
+    d = np.arange(-radius, radius + 1) * resolution_m
+    dy, dx = np.meshgrid(d, d, indexing="ij")  # row offset = y, col offset = x
+    dxy = np.stack([dx.ravel(), dy.ravel()], axis=-1)  # (K, 2)
+    # A floor on the covariance keeps the kernel a delta, not a NaN, when the spread is zero.
+    floor = (0.05 * resolution_m) ** 2
+    C = covs + np.eye(2) * floor
+    Ci = np.linalg.inv(C)
+    m = np.einsum("ki,nij,kj->nk", dxy, Ci, dxy)
+    w = np.exp(-0.5 * (m - m.min(axis=1, keepdims=True)))
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def kernel_radius(covs: np.ndarray, resolution_m: float, max_radius: int) -> np.ndarray:
+    """Cells out to 3 std along the widest axis of each covariance, clipped to ``max_radius``."""
+    if len(covs) == 0:
+        return np.zeros(0, np.int64)
+    a, b, c = covs[:, 0, 0], covs[:, 1, 1], covs[:, 0, 1]
+    lam = 0.5 * (a + b) + np.sqrt(np.maximum(0.25 * (a - b) ** 2 + c * c, 0.0))
+    r = np.ceil(3.0 * np.sqrt(np.maximum(lam, 0.0)) / resolution_m).astype(np.int64)
+    return np.clip(r, 0, max_radius)
+
+
+def render_tracks(
+    geometry: GridGeometry,
+    centres: np.ndarray,
+    covs: np.ndarray,
+    footprints: list[np.ndarray],
+    *,
+    footprint_rotation: float = 0.0,
+    spread_scale: float = 1.0,
+    min_weight: float = 1e-3,
+    max_radius: int = 12,
+) -> np.ndarray:
+    """(rows, cols) float32 occupancy probabilities of N tracks in the sensor frame.
+
+    centres: (N, 2) track positions, sensor frame, metres.
+    covs: (N, 2, 2) their position covariances, sensor frame, m^2.
+    footprints: N arrays (n_i, 2), cell centres relative to the centre, metres, in a frame rotated by
+        ``footprint_rotation`` radians from the sensor frame (pass ``-yaw`` for world-frame footprints).
+    Parts of footprints that fall off the grid are dropped (a track leaving the grid).
+    """
+    g = geometry
+    out = np.zeros(g.rows * g.cols, np.float64)
+    n = len(centres)
+    if n == 0:
+        return out.reshape(g.shape).astype(np.float32)
+    sizes = np.array([len(f) for f in footprints], np.int64)
+    owner = np.repeat(np.arange(n), sizes)
+    offsets = np.concatenate(footprints) if sizes.sum() else np.zeros((0, 2))
+    if footprint_rotation:
+        c, s = np.cos(footprint_rotation), np.sin(footprint_rotation)
+        offsets = offsets @ np.array([[c, s], [-s, c]])  # row vectors: (R o)^T = o^T R^T
+    pts = offsets + centres[owner]
+    row, col, _ = g.cell_of(pts[:, 0], pts[:, 1])
+    # Cells further off the grid than any blur can reach never show; drop them first.
+    M = int(max_radius)
+    near = (row >= -M) & (row < g.rows + M) & (col >= -M) & (col < g.cols + M)
+    owner, row, col = owner[near], row[near] + M, col[near] + M
+    # One entry per (track, cell): rotation can map two footprint points to one cell.
+    R2, C2 = g.rows + 2 * M, g.cols + 2 * M
+    key = np.unique((owner * R2 + row) * C2 + col)
+    owner, rest = np.divmod(key, R2 * C2)
+    row, col = np.divmod(rest, C2)
+    row, col = row - M, col - M
+    sigma = covs * (spread_scale**2)
+    radius = kernel_radius(sigma, g.resolution_m, max_radius) if spread_scale > 0 else np.zeros(n, np.int64)
+    for r in np.unique(radius):
+        tracks = np.flatnonzero(radius == r)
+        sel = np.isin(owner, tracks)
+        if not sel.any():
+            continue
+        local = np.searchsorted(tracks, owner[sel])
+        if r == 0:
+            w = np.ones((len(tracks), 1))
+            dr = dc = np.zeros(1, np.int64)
+        else:
+            w = displacement_kernels(sigma[tracks], g.resolution_m, int(r))
+            d = np.arange(-r, r + 1)
+            dr_, dc_ = np.meshgrid(d, d, indexing="ij")
+            dr, dc = dr_.ravel(), dc_.ravel()
+            # Skip the negligible tail of the kernel (shared mask: any track needs the entry).
+            used = (w >= min_weight).any(axis=0)
+            w, dr, dc = w[:, used], dr[used], dc[used]
+        rr = row[sel][:, None] + dr[None, :]
+        cc = col[sel][:, None] + dc[None, :]
+        ww = w[local]
+        inside = (rr >= 0) & (rr < g.rows) & (cc >= 0) & (cc < g.cols) & (ww >= min_weight)
+        out += np.bincount((rr * g.cols + cc)[inside], ww[inside], minlength=g.rows * g.cols)
+    np.clip(out, 0.0, 1.0, out=out)
+    return out.reshape(g.shape).astype(np.float32)

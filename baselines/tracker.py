@@ -1,0 +1,217 @@
+"""The classical occupancy tracker: background + detect -> associate -> Kalman filter -> rasterise.
+
+Each step (see :class:`trackcmp.tracker.Tracker`):
+
+1. the sensor pose in the tracker's world frame (the sensor frame at ``reset``) is advanced by the
+   egomotion, and every track's filter is predicted one frame period ahead;
+2. on an observed frame, the static background map is updated; the occupied cells that are not
+   background are segmented into detections; detections are assigned to tracks (Hungarian on the
+   Mahalanobis distance, chi-square gate); assigned tracks are updated, unassigned detections start
+   tentative tracks;
+3. track management: a track is confirmed at its ``min_hits``-th detection; a *miss* is counted
+   only when the track's predicted centre lies in a visible cell and no detection came, and a
+   confirmed track dies after more than ``max_age`` consecutive misses (a tentative one at its
+   first miss).  Blanked frames and occlusion are not misses: the track coasts, and is dropped only
+   after ``max_coast_frames`` such frames, when its position std exceeds ``max_position_std_m``, or
+   when it has left the grid;
+4. output: the confirmed tracks' footprints, blurred by their position uncertainty
+   (:mod:`baselines.render`), united with the background, in the current sensor frame; on an
+   observed frame the visible cells are the observation itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from trackcmp.geometry import GridGeometry
+
+from . import gridmap
+from .association import Assignment, associate, gate_threshold, mahalanobis_sq
+from .background import StaticBackground
+from .config import TrackerConfig
+from .detection import Segmenter
+from .kalman import make_bank
+from .render import render_tracks
+
+TRACK_DTYPE = np.dtype(
+    [
+        ("id", np.int64),
+        ("x", np.float64),  # tracker world frame (the sensor frame at reset), metres
+        ("y", np.float64),
+        ("vx", np.float64),  # m/s
+        ("vy", np.float64),
+        ("position_std", np.float64),  # metres, widest axis
+        ("hits", np.int64),
+        ("confirmed", np.bool_),
+        ("updated", np.bool_),  # assigned a detection in the latest step
+    ]
+)
+
+_LEAVE_MARGIN_M = 2.0  # a track whose centre is this far outside the grid has left it
+
+
+def _config_with(config: TrackerConfig | None, overrides: dict) -> TrackerConfig:
+    base = config or TrackerConfig()
+    if not overrides:
+        return base
+    return TrackerConfig(**{**base.model_dump(), **overrides})
+
+
+class KalmanOccupancyTracker:
+    """Detect -> associate -> Kalman filter tracker that predicts occupancy (the Tracker protocol)."""
+
+    def __init__(self, config: TrackerConfig | None = None, **overrides):
+        self.config = _config_with(config, overrides)
+        self.name = "kalman" if self.config.motion_model == "cv" else f"kalman-{self.config.motion_model}"
+        self.geometry: GridGeometry | None = None
+
+    # ------------------------------------------------------------------------------------------
+    def reset(self, geometry: GridGeometry) -> None:
+        cfg = self.config
+        self.geometry = geometry
+        self.background = StaticBackground(
+            geometry, cfg.background_hit_fraction, cfg.background_min_observations, cfg.background_decay
+        )
+        self.segmenter = Segmenter(geometry, cfg.cluster_distance_m, cfg.min_cluster_cells)
+        self.bank = make_bank(
+            cfg.motion_model, cfg.frame_period_s, cfg.process_noise_accel, cfg.measurement_noise_m, cfg.initial_speed_std
+        )
+        self.gate = gate_threshold(cfg.gate_probability, 2)
+        self.pose = np.zeros(3)
+        self.steps = 0
+        self._next_id = 1
+        self._ids = np.zeros(0, np.int64)
+        self._hits = np.zeros(0, np.int64)
+        self._misses = np.zeros(0, np.int64)
+        self._coast = np.zeros(0, np.int64)
+        self._updated = np.zeros(0, bool)
+        self._footprints: list[np.ndarray] = []
+        self.last_detections = None
+
+    # ------------------------------------------------------------------------------------------
+    def step(self, frame: np.ndarray | None, egomotion: np.ndarray | None = None) -> np.ndarray:
+        if self.geometry is None:
+            raise RuntimeError(f"{type(self).__name__}: call reset(geometry) before step()")
+        cfg, g, t = self.config, self.geometry, self.steps
+        ego = gridmap.check_egomotion(egomotion, t, cfg.require_egomotion)
+        obs = None if frame is None else gridmap.check_frame(frame, g, t)
+        if t > 0:
+            self.pose = gridmap.advance_pose(self.pose, ego)
+            self.bank.predict()
+        self._updated[:] = False
+        if obs is not None:
+            self.background.update(self.pose, obs)
+            background = self.background.mask(self.pose)
+            self._observe(obs, background)
+        else:
+            background = self.background.mask(self.pose)
+            self._coast += 1
+        self._prune()
+        self.steps += 1
+        return self._render(background, obs)
+
+    def _observe(self, obs: np.ndarray, background: np.ndarray) -> None:
+        cfg, g = self.config, self.geometry
+        dets = self.segmenter((obs[1] > 0) & ~background, self.pose)
+        self.last_detections = dets
+        n, m = len(self.bank), len(dets)
+        if n and m:
+            d2 = mahalanobis_sq(self.bank.positions(), self.bank.innovation_covs(), dets.centroids)
+            a = associate(d2, self.gate, cfg.association)
+        else:
+            a = Assignment(np.zeros((0, 2), np.int64), np.arange(n), np.arange(m))
+        ti, di = a.matches[:, 0], a.matches[:, 1]
+        self.bank.update(ti, dets.centroids[di])
+        for i, j in zip(ti, di):
+            self._footprints[i] = dets.footprint(j)
+        self._hits[ti] += 1
+        self._misses[ti] = 0
+        self._coast[ti] = 0
+        self._updated[ti] = True
+        # An unassigned track is missed only if the sensor could see where it should be.
+        um = a.unmatched_tracks
+        if len(um):
+            p = gridmap.world_to_sensor(self.pose, self.bank.positions()[um])
+            row, col, inside = g.cell_of(p[:, 0], p[:, 1])
+            seen = np.zeros(len(um), bool)
+            seen[inside] = obs[0][row[inside], col[inside]] > 0
+            self._misses[um[seen]] += 1
+            self._coast[um[~seen]] += 1
+        born = a.unmatched_detections
+        if len(born):
+            self.bank.add(dets.centroids[born])
+            k = len(born)
+            self._ids = np.concatenate([self._ids, np.arange(self._next_id, self._next_id + k)])
+            self._next_id += k
+            self._hits = np.concatenate([self._hits, np.ones(k, np.int64)])
+            self._misses = np.concatenate([self._misses, np.zeros(k, np.int64)])
+            self._coast = np.concatenate([self._coast, np.zeros(k, np.int64)])
+            self._updated = np.concatenate([self._updated, np.ones(k, bool)])
+            self._footprints.extend(dets.footprint(j) for j in born)
+
+    def _position_std(self) -> np.ndarray:
+        C = self.bank.position_covs()
+        if len(C) == 0:
+            return np.zeros(0)
+        a, b, c = C[:, 0, 0], C[:, 1, 1], C[:, 0, 1]
+        return np.sqrt(0.5 * (a + b) + np.sqrt(np.maximum(0.25 * (a - b) ** 2 + c * c, 0.0)))
+
+    def _prune(self) -> None:
+        cfg, g = self.config, self.geometry
+        if len(self.bank) == 0:
+            return
+        confirmed = self._hits >= cfg.min_hits
+        dead = np.where(confirmed, self._misses > cfg.max_age, self._misses > 0)
+        dead |= self._coast > cfg.max_coast_frames
+        dead |= self._position_std() > cfg.max_position_std_m
+        p = gridmap.world_to_sensor(self.pose, self.bank.positions())
+        m = _LEAVE_MARGIN_M
+        dead |= (p[:, 0] < g.x_min_m - m) | (p[:, 0] > g.x_max_m + m) | (p[:, 1] < g.y_min_m - m) | (p[:, 1] > g.y_max_m + m)
+        dead |= ~np.all(np.isfinite(self.bank.positions()), axis=1)
+        if dead.any():
+            keep = ~dead
+            self.bank.remove(keep)
+            self._ids, self._hits = self._ids[keep], self._hits[keep]
+            self._misses, self._coast, self._updated = self._misses[keep], self._coast[keep], self._updated[keep]
+            self._footprints = [f for f, k in zip(self._footprints, keep) if k]
+
+    def _render(self, background: np.ndarray, obs: np.ndarray | None) -> np.ndarray:
+        cfg, g = self.config, self.geometry
+        draw = np.ones(len(self.bank), bool) if cfg.draw_tentative else self._hits >= cfg.min_hits
+        idx = np.flatnonzero(draw)
+        yaw = float(self.pose[2])
+        if len(idx):
+            centres = gridmap.world_to_sensor(self.pose, self.bank.positions()[idx])
+            covs = gridmap.rotate_covariances(self.bank.position_covs()[idx], -yaw)
+            out = render_tracks(
+                g,
+                centres,
+                covs,
+                [self._footprints[i] for i in idx],
+                footprint_rotation=-yaw,
+                spread_scale=cfg.spread_scale,
+                min_weight=cfg.min_kernel_weight,
+                max_radius=cfg.max_kernel_radius_cells,
+            )
+        else:
+            out = np.zeros(g.shape, np.float32)
+        np.maximum(out, background.astype(np.float32) * np.float32(cfg.background_probability), out=out)
+        if obs is not None:
+            vis = obs[0] > 0
+            out[vis] = obs[1][vis]
+        return out
+
+    # ------------------------------------------------------------------------------------------
+    def tracks(self, confirmed_only: bool = True) -> np.ndarray:
+        """The current tracks (TRACK_DTYPE), in the tracker's world frame (the sensor frame at reset)."""
+        n = len(self.bank)
+        out = np.zeros(n, TRACK_DTYPE)
+        if n:
+            pos, vel = self.bank.positions(), self.bank.velocities()
+            out["id"], out["x"], out["y"] = self._ids, pos[:, 0], pos[:, 1]
+            out["vx"], out["vy"] = vel[:, 0], vel[:, 1]
+            out["position_std"] = self._position_std()
+            out["hits"] = self._hits
+            out["confirmed"] = self._hits >= self.config.min_hits
+            out["updated"] = self._updated
+        return out[out["confirmed"]] if confirmed_only else out

@@ -1,0 +1,405 @@
+"""Tests of the classical baseline on small hand-drawn grids (boxes drawn into frames by hand)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from baselines import make_tracker
+from baselines.association import associate, gate_threshold, mahalanobis_sq
+from baselines.background import StaticBackground
+from baselines.config import TrackerConfig
+from baselines.detection import Segmenter
+from baselines.kalman import ConstantVelocityBank, make_cv_filter
+from baselines.reference import PersistenceTracker, StaticTracker
+from baselines.render import render_tracks
+from baselines.tracker import KalmanOccupancyTracker
+from trackcmp import se2
+from trackcmp.geometry import GridGeometry
+from trackcmp.tracker import Tracker
+
+G = GridGeometry.centred(10.0, 0.2)  # 51 x 51 cells, sensor in cell (25, 25)
+DT = 0.125
+
+
+def blank_frame(visible: bool = True) -> np.ndarray:
+    f = np.zeros((2,) + G.shape, np.uint8)
+    f[0] = 1 if visible else 0
+    return f
+
+
+def draw_box(f: np.ndarray, x: float, y: float, half_cells: int = 1) -> np.ndarray:
+    """Mark the (2h+1)^2 cells around the cell containing (x, y) metres occupied (and visible)."""
+    r, c, inside = G.cell_of(x, y)
+    assert inside
+    h = half_cells
+    f[1, max(r - h, 0) : r + h + 1, max(c - h, 0) : c + h + 1] = 1
+    f[0] |= f[1]
+    return f
+
+
+def box_cells(x: float, y: float, half_cells: int = 1) -> set[tuple[int, int]]:
+    return {tuple(rc) for rc in np.argwhere(draw_box(blank_frame(False), x, y, half_cells)[1])}
+
+
+def cells_over(p: np.ndarray, threshold: float = 0.5) -> set[tuple[int, int]]:
+    return {tuple(rc) for rc in np.argwhere(p >= threshold)}
+
+
+# ---------------------------------------------------------------------------------------------
+def test_trackers_meet_the_protocol():
+    for name in ("kalman", "kalman-imm", "persistence", "static"):
+        t = make_tracker(name)
+        assert isinstance(t, Tracker), name
+        t.reset(G)
+        out = t.step(blank_frame())
+        assert out.shape == G.shape and out.dtype == np.float32
+        out = t.step(None)
+        assert out.shape == G.shape and np.all((out >= 0) & (out <= 1))
+    with pytest.raises(ValueError, match="unknown baseline tracker"):
+        make_tracker("magic")
+
+
+def test_constant_velocity_object_is_predicted_to_the_right_cells_ten_frames_ahead():
+    # 1.6 m/s along x = exactly one 0.2 m cell per 0.125 s frame.
+    v = 1.6
+    tr = KalmanOccupancyTracker(spread_scale=0.0, process_noise_accel=0.5)
+    tr.reset(G)
+    for t in range(10):
+        tr.step(draw_box(blank_frame(), -3.0 + v * DT * t, 1.0))
+    (track,) = tr.tracks()
+    assert track["vx"] == pytest.approx(v, abs=0.05) and abs(track["vy"]) < 0.05
+    for t in range(10, 20):
+        out = tr.step(None)
+        assert cells_over(out) == box_cells(-3.0 + v * DT * t, 1.0), f"frame {t}"
+    # With the uncertainty blur, the most probable cell is still the object's centre cell.
+    tr = KalmanOccupancyTracker(spread_scale=1.0, process_noise_accel=0.5)
+    tr.reset(G)
+    for t in range(10):
+        tr.step(draw_box(blank_frame(), -3.0 + v * DT * t, 1.0))
+    for t in range(10, 20):
+        out = tr.step(None)
+    r, c, _ = G.cell_of(-3.0 + v * DT * 19, 1.0)
+    assert np.unravel_index(np.argmax(out), out.shape) == (r, c)
+    assert out.sum() == pytest.approx(9.0, rel=0.05)  # blurring moves probability, it does not make it
+
+
+def test_two_crossing_objects_keep_their_identities():
+    tr = KalmanOccupancyTracker(max_age=4)
+    tr.reset(G)
+    v = 1.6 / np.sqrt(2)  # 2.26 m/s along each axis, 3.2 m/s along the diagonal
+    ids_a, ids_b = [], []
+    for t in range(28):
+        s = -3.0 + 2 * v * DT * t
+        a, b = (s, s), (s, -s)  # the X: they meet at the origin at t ~ 10.6
+        f = draw_box(draw_box(blank_frame(), *a, 0), *b, 0)
+        tr.step(f)
+        tracks = tr.tracks()
+        if 2 <= t < 9 or t > 12:  # confirmed and apart (>= 0.8 m): each object has exactly one track near it
+            for obj, ids in ((a, ids_a), (b, ids_b)):
+                d = np.hypot(tracks["x"] - obj[0], tracks["y"] - obj[1])
+                assert d.min() < 0.3, f"frame {t}: no track near {obj}"
+                ids.append(int(tracks["id"][np.argmin(d)]))
+    assert len(set(ids_a)) == 1 and len(set(ids_b)) == 1
+    assert ids_a[0] != ids_b[0]
+
+
+def test_static_wall_is_predicted_to_stay():
+    for name in ("kalman", "static"):
+        tr = make_tracker(name)
+        tr.reset(G)
+        f = blank_frame()
+        f[1, 5:40, 45] = 1  # a wall 7 m long, 4 m ahead
+        for _ in range(6):
+            tr.step(f)
+        for _ in range(10):
+            out = tr.step(None)
+        assert cells_over(out) == {tuple(rc) for rc in np.argwhere(f[1])}, name
+    # The persistence baseline keeps it too, by construction.
+    p = PersistenceTracker()
+    p.reset(G)
+    p.step(f)
+    assert cells_over(p.step(None)) == {tuple(rc) for rc in np.argwhere(f[1])}
+
+
+def test_background_forgets_nothing_it_cannot_see_and_needs_enough_sightings():
+    bg = StaticBackground(G, hit_fraction=0.8, min_observations=3, decay=1.0)
+    f = blank_frame()
+    f[1, 10, 10] = 1
+    bg.update(np.zeros(3), f)
+    bg.update(np.zeros(3), f)
+    assert not bg.mask(np.zeros(3))[10, 10]  # two sightings are not enough
+    bg.update(np.zeros(3), f)
+    assert bg.mask(np.zeros(3))[10, 10]
+    occluded = blank_frame(visible=False)
+    for _ in range(20):
+        bg.update(np.zeros(3), occluded)
+    assert bg.mask(np.zeros(3))[10, 10]  # unseen cells keep their counts
+    for _ in range(2):
+        bg.update(np.zeros(3), blank_frame())
+    assert not bg.mask(np.zeros(3))[10, 10]  # 3 of 5 sightings occupied < 0.8
+
+
+def test_background_is_kept_in_the_world_frame_under_egomotion():
+    bg = StaticBackground(G, min_observations=2, decay=1.0)
+    f = blank_frame()
+    f[1, 25, 35] = 1  # 2 m ahead of the sensor
+    pose = np.zeros(3)
+    bg.update(pose, f)
+    bg.update(pose, f)
+    # The sensor drives 1 m forward: the landmark is now 1 m ahead, at column 30.
+    pose = se2.compose(pose, se2.inverse(np.array([-1.0, 0.0, 0.0])))
+    m = bg.mask(pose)
+    assert m[25, 30] and m.sum() == 1
+    # Driving far away scrolls the map; coming back finds the landmark forgotten only if it scrolled out.
+    far = np.array([100.0, 0.0, 0.0])
+    assert not bg.mask(far).any()
+
+
+def test_gating_rejects_an_impossible_jump():
+    tr = KalmanOccupancyTracker(max_age=5)
+    tr.reset(G)
+    for t in range(6):
+        tr.step(draw_box(blank_frame(), -2.0 + 0.1 * t, -2.0, 0))
+    (before,) = tr.tracks()
+    # The object "teleports" 6 m: that detection must start a new track, not move the old one.
+    tr.step(draw_box(blank_frame(), 3.5, 3.5, 0))
+    tracks = tr.tracks(confirmed_only=False)
+    old = tracks[tracks["id"] == before["id"]]
+    assert len(old) == 1 and not old["updated"][0]
+    assert np.hypot(old["x"][0] - before["x"], old["y"][0] - before["y"]) < 0.3
+    new = tracks[tracks["id"] != before["id"]]
+    assert len(new) == 1 and new["x"][0] == pytest.approx(3.6) and new["y"][0] == pytest.approx(3.6)  # cell of 3.5 m
+
+
+def test_association_hungarian_beats_greedy_and_respects_the_gate():
+    # Greedy takes the closest pair (0, 0) first and leaves track 1 without its only detection.
+    d2 = np.array([[1.0, 2.0], [1.5, 100.0]])
+    h = associate(d2, gate=10.0, method="hungarian")
+    g = associate(d2, gate=10.0, method="greedy")
+    assert sorted(map(tuple, h.matches.tolist())) == [(0, 1), (1, 0)]
+    assert sorted(map(tuple, g.matches.tolist())) == [(0, 0)]
+    assert list(g.unmatched_tracks) == [1] and list(g.unmatched_detections) == [1]
+    none = associate(np.full((2, 2), 50.0), gate=gate_threshold(0.99))
+    assert len(none.matches) == 0 and list(none.unmatched_detections) == [0, 1]
+    with pytest.raises(ValueError, match="hungarian"):
+        associate(d2, 10.0, method="auction")
+    # Mahalanobis distance by hand: v = (2, 0), S = diag(4, 1) -> 1.
+    assert mahalanobis_sq(np.zeros((1, 2)), np.diag([4.0, 1.0])[None], np.array([[2.0, 0.0]]))[0, 0] == pytest.approx(1.0)
+    assert gate_threshold(0.99, 2) == pytest.approx(9.2103, abs=1e-3)
+
+
+def test_birth_and_death_follow_min_hits_and_max_age():
+    # A high background threshold: an object standing still for a few frames must not become background here.
+    tr = KalmanOccupancyTracker(min_hits=3, max_age=2, background_min_observations=50)
+    tr.reset(G)
+    obj = draw_box(blank_frame(), 1.0, 1.0)
+    tr.step(obj)
+    assert len(tr.tracks()) == 0 and len(tr.tracks(confirmed_only=False)) == 1
+    tr.step(obj)
+    assert len(tr.tracks()) == 0  # two hits: still tentative
+    tr.step(obj)
+    assert len(tr.tracks()) == 1  # third hit: confirmed
+    empty = blank_frame()  # the place is visible and empty: misses
+    tr.step(empty)
+    tr.step(empty)
+    assert len(tr.tracks()) == 1  # max_age misses survived
+    tr.step(empty)
+    assert len(tr.tracks(confirmed_only=False)) == 0  # one more: gone
+    # A tentative track dies at its first miss.
+    tr.reset(G)
+    tr.step(obj)
+    tr.step(empty)
+    assert len(tr.tracks(confirmed_only=False)) == 0
+    # Blanked frames and occlusion are coasting, not misses.
+    tr.reset(G)
+    for _ in range(3):
+        tr.step(obj)
+    for _ in range(10):
+        tr.step(None)
+    for _ in range(5):
+        tr.step(blank_frame(visible=False))
+    assert len(tr.tracks()) == 1
+
+
+def test_max_coast_frames_and_a_track_leaving_the_grid():
+    tr = KalmanOccupancyTracker(max_coast_frames=4, max_age=2, background_min_observations=50)
+    tr.reset(G)
+    for _ in range(3):
+        tr.step(draw_box(blank_frame(), 1.0, 1.0))
+    for _ in range(4):
+        tr.step(None)
+    assert len(tr.tracks()) == 1
+    tr.step(None)
+    assert len(tr.tracks()) == 0
+    # 4 m/s towards the +x edge (5 m away): drawn partly off the grid, then dropped, never a crash.
+    tr = KalmanOccupancyTracker(max_coast_frames=200)
+    tr.reset(G)
+    for t in range(6):
+        tr.step(draw_box(blank_frame(), 2.0 + 4.0 * DT * t, 0.0))
+    seen_partial = False
+    for _ in range(40):
+        out = tr.step(None)
+        if len(tr.tracks()):
+            seen_partial |= 0 < np.count_nonzero(out >= 0.05) and out[:, -1].max() > 0
+    assert seen_partial
+    assert len(tr.tracks(confirmed_only=False)) == 0
+
+
+def test_empty_frames_no_objects_and_hundreds_of_objects():
+    tr = KalmanOccupancyTracker()
+    tr.reset(G)
+    for _ in range(3):
+        assert not tr.step(blank_frame()).any()
+        assert not tr.step(blank_frame(visible=False)).any()
+        assert not tr.step(None).any()
+    # 256 one-cell objects on a lattice 0.6 m apart (> the 0.45 m cluster distance): none merged.
+    f = blank_frame()
+    f[1, 2:50:3, 2:50:3] = 1
+    n = int(f[1].sum())
+    tr = KalmanOccupancyTracker(background_min_observations=50, spread_scale=0.0)
+    tr.reset(G)
+    for _ in range(3):
+        out = tr.step(f)
+    assert len(tr.tracks()) == n == 256
+    out = tr.step(None)
+    assert cells_over(out) == {tuple(rc) for rc in np.argwhere(f[1])}
+
+
+def test_bad_input_gives_clear_errors():
+    tr = KalmanOccupancyTracker(require_egomotion=True)
+    with pytest.raises(RuntimeError, match="reset"):
+        tr.step(blank_frame())
+    tr.reset(G)
+    tr.step(blank_frame())  # the first step needs no egomotion
+    with pytest.raises(ValueError, match="no egomotion given for a moving sensor"):
+        tr.step(blank_frame(), None)
+    with pytest.raises(ValueError, match="three finite numbers"):
+        tr.step(blank_frame(), np.array([np.nan, 0, 0]))
+    with pytest.raises(ValueError, match=r"frame of shape \(2, 51, 51\)"):
+        tr.step(np.zeros((51, 51)), np.zeros(3))
+    p = PersistenceTracker(require_egomotion=True)
+    p.reset(G)
+    p.step(blank_frame())
+    with pytest.raises(ValueError, match="moving sensor"):
+        p.step(None, None)
+    with pytest.raises(ValueError, match="max_coast_frames"):
+        TrackerConfig(max_age=10, max_coast_frames=5)
+
+
+def test_config_round_trips_through_json_and_names_bad_fields(tmp_path):
+    c = TrackerConfig(process_noise_accel=2.5, motion_model="imm")
+    path = tmp_path / "c.json"
+    c.to_json(path)
+    assert TrackerConfig.from_json(path) == c
+    path.write_text(json.dumps({"process_noise_accel": -1}))
+    with pytest.raises(ValueError, match="process_noise_accel"):
+        TrackerConfig.from_json(path)
+    path.write_text(json.dumps({"cluster_radius": 1}))
+    with pytest.raises(ValueError, match="cluster_radius"):
+        TrackerConfig.from_json(path)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        TrackerConfig.from_json(path)
+
+
+def test_batched_constant_velocity_equals_filterpy():
+    rng = np.random.default_rng(0)
+    bank = ConstantVelocityBank(DT, 1.3, 0.2, 2.0)
+    z0 = rng.normal(size=(3, 2))
+    bank.add(z0)
+    kfs = [make_cv_filter(z, DT, 1.3, 0.2, 2.0) for z in z0]
+    for _ in range(8):
+        bank.predict()
+        for kf in kfs:
+            kf.predict()
+        z = rng.normal(size=(2, 2))
+        bank.update(np.array([0, 2]), z)
+        kfs[0].update(z[0])
+        kfs[2].update(z[1])
+    for i, kf in enumerate(kfs):
+        np.testing.assert_allclose(bank.x[i], np.asarray(kf.x).ravel(), atol=1e-10)
+        np.testing.assert_allclose(bank.P[i], kf.P, atol=1e-10)
+
+
+def test_imm_tracks_a_constant_velocity_object():
+    tr = make_tracker("kalman-imm", spread_scale=0.0)
+    tr.reset(G)
+    for t in range(12):
+        tr.step(draw_box(blank_frame(), -3.0 + 1.6 * DT * t, 0.0))
+    for t in range(12, 16):
+        out = tr.step(None)
+    (track,) = tr.tracks()
+    assert track["vx"] == pytest.approx(1.6, abs=0.15)
+    assert len(cells_over(out) & box_cells(-3.0 + 1.6 * DT * 15, 0.0)) >= 6
+
+
+def test_segmenter_joins_by_metres_and_gives_centroids():
+    seg = Segmenter(G, cluster_distance_m=0.45)
+    fg = np.zeros(G.shape, bool)
+    fg[10, 10] = fg[10, 12] = True  # 0.4 m apart: one object
+    fg[30, 30] = fg[30, 34] = True  # 0.8 m apart: two objects
+    d = seg(fg, np.zeros(3))
+    assert len(d) == 3 and sorted(d.sizes.tolist()) == [1, 1, 2]
+    pair = d.centroids[np.argmax(d.sizes)]
+    np.testing.assert_allclose(pair, [(11 - 25) * 0.2, (10 - 25) * 0.2])
+    # Under a pose, centroids come out in the world frame.
+    d = seg(fg, np.array([1.0, 2.0, np.pi / 2]))
+    world = se2.apply(np.array([1.0, 2.0, np.pi / 2]), np.array([[(11 - 25) * 0.2, (10 - 25) * 0.2]]))
+    assert np.min(np.hypot(*(d.centroids - world).T)) < 1e-9
+    assert len(seg(np.zeros(G.shape, bool), np.zeros(3))) == 0
+
+
+def test_render_spreads_probability_by_position_uncertainty():
+    fp = [np.zeros((1, 2))]
+    sharp = render_tracks(G, np.zeros((1, 2)), np.zeros((1, 2, 2)), fp)
+    assert sharp[25, 25] == pytest.approx(1.0) and sharp.sum() == pytest.approx(1.0)
+    blur = render_tracks(G, np.zeros((1, 2)), np.eye(2)[None] * 0.2**2, fp, min_weight=0.0)
+    # A one-cell std: the centre keeps 1 / sum(exp(-|d|^2/2)) of the mass, neighbours exp(-1/2) of that.
+    d = np.arange(-4, 5)  # 3 std = 3 cells, rounded up to a radius of 4
+    var = 1.0 + 0.05**2  # one cell^2 plus the renderer's floor of (0.05 cell)^2
+    w = np.exp(-0.5 * (d[:, None] ** 2 + d[None, :] ** 2) / var)
+    assert blur[25, 25] == pytest.approx(1.0 / w.sum(), rel=1e-4)
+    assert blur[25, 26] / blur[25, 25] == pytest.approx(np.exp(-0.5 / var), rel=1e-4)
+
+
+def test_persistence_warps_under_egomotion():
+    p = PersistenceTracker()
+    p.reset(G)
+    f = blank_frame()
+    f[1, 25, 35] = 1  # 2 m ahead
+    f[1, 30, 25] = 1  # 1 m to the left
+    p.step(f)
+    # Drive 1 m forward: T_{t,t-1} carries old points to x - 1.
+    out = p.step(None, np.array([-1.0, 0.0, 0.0]))
+    assert cells_over(out) == {(25, 30), (30, 20)}
+    # Turn 90 degrees left on the spot (egomotion yaw -pi/2): ahead (1, 0) -> right (0, -1), (-1, 1) -> (1, 1).
+    out = p.step(None, np.array([0.0, 0.0, -np.pi / 2]))
+    assert cells_over(out) == {(20, 25), (30, 30)}
+    # The static tracker's background follows the same egomotion.
+    s = StaticTracker(background_min_observations=2)
+    s.reset(G)
+    s.step(f)
+    s.step(f)
+    out = s.step(None, np.array([-1.0, 0.0, 0.0]))
+    assert cells_over(out) == {(25, 30), (30, 20)}
+
+
+def test_kalman_tracker_under_egomotion_predicts_in_the_current_sensor_frame():
+    # A static sensor world: an object at rest at world (2, 0); the sensor drives forward 0.2 m a frame.
+    tr = KalmanOccupancyTracker(spread_scale=0.0, require_egomotion=True, background_min_observations=100)
+    tr.reset(G)
+    ego = np.array([-0.2, 0.0, 0.0])
+    pose = np.zeros(3)
+    for t in range(12):
+        if t:
+            pose = se2.compose(pose, se2.inverse(ego))
+        x_s = se2.apply(se2.inverse(pose), np.array([[2.0, 0.5]]))[0]
+        out = tr.step(draw_box(blank_frame(), *x_s), ego if t else None)
+    for _ in range(4):
+        pose = se2.compose(pose, se2.inverse(ego))
+        out = tr.step(None, ego)
+    x_s = se2.apply(se2.inverse(pose), np.array([[2.0, 0.5]]))[0]
+    assert cells_over(out) == box_cells(*x_s)
