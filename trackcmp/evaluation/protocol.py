@@ -9,8 +9,9 @@ moves (any non-identity egomotion, or ``"moving": true`` in the sequence's senso
 The window list is computed once per evaluation from the sequence and this configuration alone,
 so every tracker sees exactly the same windows.
 
-Splits are by time: ``test`` keeps the frames in the last ``test_fraction`` of the recording's
-duration, ``train`` the rest, ``all`` everything.  A window never straddles the split boundary.
+Splits are by time: ``test`` keeps the last ``test_fraction`` of the frames, ``train`` the rest,
+``all`` everything (the same boundary as the trainer's held-out part).  A window never straddles
+the split boundary.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ class EvaluationConfig:
 
     shown, hidden: frames per window fed to the tracker / blanked and predicted.
     stride: frames between the starts of consecutive windows (default shown + hidden: no overlap).
-    split: ``all``, ``train`` or ``test`` (by time; ``test_fraction`` of the duration at the end).
+    split: ``all``, ``train`` or ``test`` (by time; the last ``test_fraction`` of the frames).
     threshold: probability at or above which a cell counts as predicted occupied.
     predictable_mask: ``auto`` (on for a moving sensor), ``on`` or ``off``: also restrict the
         self-supervised score of blanked frames to cells visible in the last shown frame.
@@ -44,6 +45,8 @@ class EvaluationConfig:
     examples: how many windows keep their full predictions for qualitative figures.
     max_windows: evaluate at most this many windows, spread evenly (None: all).
     chunk_frames: frames read from disk at a time (windows of one chunk are shared by all trackers).
+    batched: use a tracker's ``predict_windows(grids, shown, egomotion)`` where it has one (many
+        windows per call; it must give the numbers stepping would).
     """
 
     shown: int | None = None
@@ -59,6 +62,7 @@ class EvaluationConfig:
     examples: int = 3
     max_windows: int | None = None
     chunk_frames: int = 2048
+    batched: bool = True
 
     def __post_init__(self):
         for name in ("shown", "hidden", "stride", "max_windows"):
@@ -97,15 +101,18 @@ def sensor_moves(seq: Sequence) -> bool:
     )
 
 
-def split_frames(times: np.ndarray, split: str, test_fraction: float) -> tuple[int, int]:
-    """Frames ``[first, stop)`` of a split by time: test = the last ``test_fraction`` of the duration."""
-    n = len(times)
-    if split == "all" or n == 0:
-        return 0, n
-    t0, t1 = float(times[0]), float(times[-1])
-    boundary = t0 + (1.0 - test_fraction) * (t1 - t0)
-    first_test = int(np.searchsorted(np.asarray(times), boundary, side="left"))
-    return (first_test, n) if split == "test" else (0, first_test)
+def split_frames(frames: int, split: str, test_fraction: float) -> tuple[int, int]:
+    """Frames ``[first, stop)`` of a split: test = the last ``round(frames * test_fraction)`` frames.
+
+    This is the boundary :func:`deeptracking.train.split_by_time` draws between its training part
+    and its held-out part (``val_fraction``), so ``--split test`` with the same fraction scores a
+    learned tracker only on frames it was not trained on.  Frames are evenly timed, so the split
+    is by time.
+    """
+    n_test = int(round(frames * test_fraction))
+    if split == "all":
+        return 0, frames
+    return (frames - n_test, frames) if split == "test" else (0, frames - n_test)
 
 
 @dataclass
@@ -156,7 +163,7 @@ def plan_windows(seq: Sequence, config: EvaluationConfig) -> WindowPlan:
     hidden = config.hidden or d_hidden
     stride = config.stride or (shown + hidden)
     length = shown + hidden
-    first, stop = split_frames(np.asarray(seq.times), config.split, config.test_fraction)
+    first, stop = split_frames(seq.frames, config.split, config.test_fraction)
     available = stop - first
     if available < length:
         where = "" if config.split == "all" else f" in the {config.split!r} split (frames {first}..{stop - 1})"

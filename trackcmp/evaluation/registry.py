@@ -31,7 +31,7 @@ class TrackerEntry:
 
     name: str
     family: str  # "learned", "classical", "reference", "custom"
-    factory: Callable[[GridGeometry], Tracker]
+    factory: Callable[..., Tracker]  # factory(geometry, arg=None, rate=frame_rate_hz)
     description: str = ""
     source: str = ""
     extra: dict = field(default_factory=dict)
@@ -70,21 +70,47 @@ def _package_tracker_classes(package: str) -> dict[str, type]:
     return found
 
 
-def _build_instance(cls, arg: str | None, geometry: GridGeometry):
-    """Construct a tracker class: with ARG if given, else with no arguments."""
+def _baseline_factory(name: str, arg: str | None, frame_rate_hz: float | None):
+    """Build a baseline through ``baselines.make_tracker`` with the frame period of the data.
+
+    arg: optional path of a :class:`baselines.config.TrackerConfig` JSON file; a frame period it
+    sets explicitly is kept, otherwise the sequence's is used (Q and R depend on it).
+    """
+    import baselines
+
+    overrides = {}
+    config = None
     if arg is not None:
-        return cls(arg)
-    return cls()
+        from baselines.config import TrackerConfig
+
+        config = TrackerConfig.from_json(arg)
+        if frame_rate_hz and "frame_period_s" not in config.model_fields_set:
+            overrides["frame_period_s"] = 1.0 / frame_rate_hz
+    elif frame_rate_hz:
+        overrides["frame_period_s"] = 1.0 / frame_rate_hz
+    return baselines.make_tracker(name, config, **overrides)
 
 
 def baseline_entries() -> tuple[list[TrackerEntry], str | None]:
     """Trackers of the baselines package, and a note when there are none."""
-    classes = _package_tracker_classes("baselines")
+    try:
+        import baselines
+    except ImportError:
+        return [], "no classical or reference baselines: the baselines package is not installed"
+    names = getattr(baselines, "TRACKER_NAMES", None)
     entries = []
-    for name, cls in sorted(classes.items()):
-        family = "reference" if name in _REFERENCE_NAMES else "classical"
-        doc = (inspect.getdoc(cls) or "").split("\n")[0]
-        entries.append(TrackerEntry(name, family, lambda g, c=cls: _build_instance(c, None, g), doc, f"{cls.__module__}.{cls.__qualname__}"))
+    if names and callable(getattr(baselines, "make_tracker", None)):
+        for name in names:
+            family = "reference" if name in _REFERENCE_NAMES else "classical"
+            entries.append(
+                TrackerEntry(name, family, lambda g, arg=None, rate=None, n=name: _baseline_factory(n, arg, rate),
+                             f"baselines.make_tracker({name!r})", f"baselines:{name}")
+            )
+    else:  # an older or partial baselines package: fall back to the classes that name themselves
+        for name, cls in sorted(_package_tracker_classes("baselines").items()):
+            family = "reference" if name in _REFERENCE_NAMES else "classical"
+            doc = (inspect.getdoc(cls) or "").split("\n")[0]
+            entries.append(TrackerEntry(name, family, lambda g, arg=None, rate=None, c=cls: c() if arg is None else c(arg), doc, f"{cls.__module__}.{cls.__qualname__}"))
     note = None if entries else "no classical or reference baselines found (the baselines package has no trackers yet)"
     return entries, note
 
@@ -141,7 +167,7 @@ def learned_entries() -> tuple[list[TrackerEntry], str | None]:
     if not ckpts:
         return [], "no learned trackers: no trained checkpoint is shipped in deeptracking/checkpoints/"
     entries = [
-        TrackerEntry(p.stem, "learned", lambda g, p=p: loader(p), f"deeptracking checkpoint {p.name}", str(p))
+        TrackerEntry(p.stem, "learned", lambda g, arg=None, rate=None, p=p: loader(p), f"deeptracking checkpoint {p.name}", str(p))
         for p in ckpts
     ]
     return entries, None
@@ -163,8 +189,11 @@ def parse_spec(spec: str) -> tuple[str, str | None]:
     return name.strip(), (arg.strip() if sep else None)
 
 
-def build_tracker(spec: str, geometry: GridGeometry) -> tuple[str, Tracker, dict]:
-    """Build one tracker from its command-line spec; returns (display name, tracker, info)."""
+def build_tracker(spec: str, geometry: GridGeometry, frame_rate_hz: float | None = None) -> tuple[str, Tracker, dict]:
+    """Build one tracker from its command-line spec; returns (display name, tracker, info).
+
+    frame_rate_hz: of the data it will run on (the Kalman baseline ties its noise to the period).
+    """
     name, arg = parse_spec(spec)
     if ":" in name:  # module:Class
         module, _, attr = name.partition(":")
@@ -176,7 +205,7 @@ def build_tracker(spec: str, geometry: GridGeometry) -> tuple[str, Tracker, dict
             obj = getattr(obj, part, None)
             if obj is None:
                 raise TrackerUnavailable(f"tracker {spec!r}: {module!r} has no {attr!r}")
-        tr = _build_instance(obj, arg, geometry)
+        tr = obj() if arg is None else obj(arg)
         label = getattr(tr, "name", attr) if arg is None else f"{getattr(tr, 'name', attr)}={Path(arg).name}"
         return str(label), _require_tracker(tr, spec), {"family": "custom", "source": name, "argument": arg}
     if name == "deeptracking":
@@ -186,9 +215,10 @@ def build_tracker(spec: str, geometry: GridGeometry) -> tuple[str, Tracker, dict
         if loader is None:
             raise TrackerUnavailable("tracker 'deeptracking': the deeptracking package offers no checkpoint loader")
         p = Path(arg)
-        if not p.is_file():
+        if not p.exists():
             raise FileNotFoundError(f"tracker 'deeptracking': no checkpoint at {p}")
-        return p.stem, _require_tracker(loader(p), spec), {"family": "learned", "source": str(p)}
+        tr = _require_tracker(loader(p), spec)
+        return str(getattr(tr, "name", p.stem)), tr, {"family": "learned", "source": str(p)}
     entries, notes = available_trackers()
     by_name = {e.name: e for e in entries}
     if name not in by_name:
@@ -196,13 +226,11 @@ def build_tracker(spec: str, geometry: GridGeometry) -> tuple[str, Tracker, dict
         extra = ("; " + "; ".join(notes)) if notes else ""
         raise TrackerUnavailable(f"unknown tracker {name!r}; available: {known}{extra}")
     e = by_name[name]
+    tr = e.factory(geometry, arg=arg, rate=frame_rate_hz)
+    info = e.info()
     if arg is not None:
-        cls_path = e.source
-        module, _, attr = cls_path.rpartition(".")
-        tr = getattr(importlib.import_module(module), attr)(arg)
-    else:
-        tr = e.factory(geometry)
-    return name if arg is None else f"{name}={arg}", _require_tracker(tr, spec), e.info()
+        info["argument"] = arg
+    return name if arg is None else f"{name}={Path(arg).stem}", _require_tracker(tr, spec), info
 
 
 def _require_tracker(tr, spec: str) -> Tracker:

@@ -41,6 +41,10 @@ TARGETS_DOC = {
 }
 
 
+#: Windows per call of a tracker's batched ``predict_windows`` (bounds memory: 32 x 20 x 101 x 101 floats).
+BATCH_WINDOWS = 32
+
+
 class TrackerOutputError(ValueError):
     """A tracker returned something that is not a (rows, cols) grid of probabilities in [0, 1]."""
 
@@ -109,6 +113,22 @@ def _check_output(name: str, out, shape: tuple, start: int, step: int, plan: Win
         raise TrackerOutputError(f"tracker {name!r} returned shape {a.shape} {where}; the grid is {shape}")
     if a.dtype.kind not in "fiub":
         raise TrackerOutputError(f"tracker {name!r} returned dtype {a.dtype} {where}; probabilities must be numbers")
+    a = a.astype(np.float32, copy=False)
+    if np.isnan(a).any():
+        raise TrackerOutputError(f"tracker {name!r} returned NaN in {int(np.isnan(a).sum())} cells {where}")
+    lo, hi = float(a.min()), float(a.max())
+    if lo < -1e-6 or hi > 1 + 1e-6:
+        raise TrackerOutputError(f"tracker {name!r} returned values in [{lo:g}, {hi:g}] {where}; probabilities lie in [0, 1]")
+    return a
+
+
+def _check_batch(name: str, out, shape: tuple, start: int) -> np.ndarray:
+    where = f"in the batch of windows starting at frame {start}"
+    if out is None:
+        raise TrackerOutputError(f"tracker {name!r}: predict_windows returned None {where}")
+    a = np.asarray(out)
+    if a.shape != shape:
+        raise TrackerOutputError(f"tracker {name!r}: predict_windows returned shape {a.shape} {where}; expected {shape}")
     a = a.astype(np.float32, copy=False)
     if np.isnan(a).any():
         raise TrackerOutputError(f"tracker {name!r} returned NaN in {int(np.isnan(a).sum())} cells {where}")
@@ -187,6 +207,18 @@ def evaluate(
     ex_labels = np.full((len(example_idx), L) + g.shape, -1, np.int16) if has_labels else None
     ex_mask = np.zeros((len(example_idx), L) + g.shape, bool)
 
+    def score(name: str, w: _WindowData, pred: np.ndarray) -> None:
+        a = acc[name]
+        a["visible"].add(pred, w.occupancy, w.visible_mask)
+        if w.truth is not None:
+            a["truth"].add(pred, w.truth, np.ones_like(w.visible_mask))
+            a["occluded"].add(pred, w.truth, w.occluded_mask)
+            if w.labels is not None:
+                cls_acc[name].add(pred, w.labels, (w.truth > 0) & w.occluded_mask)
+        e = example_slot.get(w.index)
+        if e is not None:
+            example_pred[name][e] = pred
+
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -212,6 +244,22 @@ def evaluate(
                     ex_labels[e] = w.labels
         for name in names:
             tr = trackers[name]
+            if config.batched and callable(getattr(tr, "predict_windows", None)):
+                # The tracker's batched mode: many windows in one call (same numbers as stepping).
+                for b in range(0, len(windows), BATCH_WINDOWS):
+                    ws = windows[b : b + BATCH_WINDOWS]
+                    ta = time.perf_counter()
+                    out = tr.predict_windows(np.stack([w.grids for w in ws]), plan.shown, np.stack([w.egomotion for w in ws]))
+                    tb = time.perf_counter()
+                    preds = _check_batch(name, out, (len(ws), L) + g.shape, ws[0].start)
+                    tracker_s[name] += tb - ta
+                    for w, pred in zip(ws, preds):
+                        tc = time.perf_counter()
+                        score(name, w, pred)
+                        scoring_s[name] += time.perf_counter() - tc
+                        if bar is not None:
+                            bar.update(1)
+                continue
             for w in windows:
                 pred = np.empty((L,) + g.shape, np.float32)
                 ta = time.perf_counter()
@@ -220,16 +268,7 @@ def evaluate(
                     out = tr.step(w.grids[i] if i < plan.shown else None, w.egomotion[i])
                     pred[i] = _check_output(name, out, g.shape, w.start, i, plan)
                 tb = time.perf_counter()
-                a = acc[name]
-                a["visible"].add(pred, w.occupancy, w.visible_mask)
-                if w.truth is not None:
-                    a["truth"].add(pred, w.truth, np.ones_like(w.visible_mask))
-                    a["occluded"].add(pred, w.truth, w.occluded_mask)
-                    if w.labels is not None:
-                        cls_acc[name].add(pred, w.labels, (w.truth > 0) & w.occluded_mask)
-                e = example_slot.get(w.index)
-                if e is not None:
-                    example_pred[name][e] = pred
+                score(name, w, pred)
                 tracker_s[name] += tb - ta
                 scoring_s[name] += time.perf_counter() - tb
                 if bar is not None:

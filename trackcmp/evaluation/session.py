@@ -12,6 +12,13 @@ from .results import save_results
 from .runner import evaluate
 
 
+def _json_safe(obj):
+    """A copy of ``obj`` that json can store (unknown objects become their str)."""
+    import json
+
+    return json.loads(json.dumps(obj, default=str))
+
+
 def probe(tracker, geometry: GridGeometry) -> None:
     """Run one shown and one blanked step on an empty grid, so an incompatible tracker (for example a
     checkpoint trained on another grid size) is found before the evaluation starts."""
@@ -22,7 +29,7 @@ def probe(tracker, geometry: GridGeometry) -> None:
     tracker.step(None, np.zeros(3))
 
 
-def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_incompatible: bool) -> tuple[dict, dict, list[str]]:
+def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_incompatible: bool, frame_rate_hz: float | None = None) -> tuple[dict, dict, list[str]]:
     """Trackers by spec (or every available one when ``specs`` is None), their info, and notes.
 
     With ``skip_incompatible`` a tracker that fails to build or to run on this grid is left out
@@ -36,7 +43,7 @@ def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_inco
         todo = list(specs)
     for spec in todo:
         try:
-            name, tr, meta = build_tracker(spec, geometry)
+            name, tr, meta = build_tracker(spec, geometry, frame_rate_hz)
             probe(tr, geometry)
         except (TrackerUnavailable, FileNotFoundError) as e:
             if not skip_incompatible:
@@ -48,6 +55,9 @@ def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_inco
                 raise ValueError(f"tracker {spec!r} cannot run on this sequence's grid ({geometry.describe()}): {e}") from e
             notes.append(f"tracker {spec!r} left out: it cannot run on this grid ({type(e).__name__}: {e})")
             continue
+        ckpt = getattr(tr, "checkpoint_info", None)
+        if isinstance(ckpt, dict):  # a learned tracker: keep what it was trained on, for provenance
+            meta["checkpoint"] = _json_safe({k: ckpt.get(k) for k in ("architecture", "stm", "step", "data", "code")})
         if name in trackers:
             raise ValueError(f"two trackers are named {name!r}; give each a distinct spec")
         trackers[name] = tr
@@ -68,7 +78,7 @@ def evaluate_to_file(
 ) -> tuple[Path, dict]:
     """Open the sequence, build the trackers, evaluate them on the same windows, save atomically."""
     seq = Sequence(sequence_path)
-    trackers, info, build_notes = build_trackers(specs, seq.geometry, skip_incompatible=skip_incompatible)
+    trackers, info, build_notes = build_trackers(specs, seq.geometry, skip_incompatible=skip_incompatible, frame_rate_hz=seq.frame_rate_hz)
     all_notes = list(notes or []) + build_notes
     if not trackers:
         raise ValueError("no tracker could be built" + (": " + "; ".join(all_notes) if all_notes else ""))

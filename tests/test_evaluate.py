@@ -1,0 +1,498 @@
+"""The shared evaluator: hand-computed scores, masks, identical windows, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from trackcmp.evaluation import EvaluationConfig, ResultsFormatError, TrackerOutputError, evaluate, load_results, save_results
+from trackcmp.evaluation.masks import chain_egomotion, footprint_labels, predictable_masks
+from trackcmp.evaluation.protocol import plan_windows, split_frames
+from trackcmp.evaluation.scoring import average_precision, bootstrap_indices, bootstrap_interval
+from trackcmp.geometry import GridGeometry
+from trackcmp.sequence import OBJECT_DTYPE, Sequence, SequenceWriter
+
+G5 = GridGeometry(rows=5, cols=5, resolution_m=0.2, sensor_row=2, sensor_col=2)
+
+
+# ------------------------------------------------------------------------------------------------
+# Tiny trackers and sequences
+
+
+class FixedTracker:
+    """Returns the same grid at every step."""
+
+    def __init__(self, grid, name="fixed"):
+        self.grid = np.asarray(grid, np.float32)
+        self.name = name
+
+    def reset(self, geometry):
+        pass
+
+    def step(self, frame, egomotion=None):
+        return self.grid
+
+
+class ConstantTracker:
+    def __init__(self, p=0.5):
+        self.p, self.name = p, f"const{p}"
+
+    def reset(self, geometry):
+        self.shape = geometry.shape
+
+    def step(self, frame, egomotion=None):
+        return np.full(self.shape, self.p, np.float32)
+
+
+class PersistenceTracker:
+    name = "last"
+
+    def reset(self, geometry):
+        self.last = np.zeros(geometry.shape, np.float32)
+
+    def step(self, frame, egomotion=None):
+        if frame is not None:
+            self.last = frame[1].astype(np.float32)
+        return self.last
+
+
+class OracleTracker:
+    """Knows the future observation: returns the observed occupancy of each frame of the sequence."""
+
+    name = "oracle"
+
+    def __init__(self, seq):
+        self.occ = np.asarray(seq.grids[:, 1], np.float32)
+        self.t = 0
+
+    def reset(self, geometry):
+        pass
+
+    def set_start(self, start):
+        self.t = start
+
+    def step(self, frame, egomotion=None):
+        out = self.occ[self.t]
+        self.t += 1
+        return out
+
+
+class RecordingTracker:
+    """Records what the evaluator feeds it."""
+
+    def __init__(self, name):
+        self.name = name
+        self.log = []
+
+    def reset(self, geometry):
+        self.log.append(("reset", geometry))
+        self.shape = geometry.shape
+
+    def step(self, frame, egomotion=None):
+        self.log.append(("step", None if frame is None else frame.copy(), None if egomotion is None else np.array(egomotion)))
+        return np.zeros(self.shape, np.float32)
+
+
+def write_seq(path, grids, truth=None, objects=None, poses=None, geometry=G5, rate=8.0, sensor=None):
+    with SequenceWriter(path, geometry, frame_rate_hz=rate, has_truth=truth is not None, has_objects=objects is not None, sensor=sensor) as w:
+        for t, grid in enumerate(grids):
+            w.append(
+                grid,
+                t / rate,
+                pose=(0.0, 0.0, 0.0) if poses is None else poses[t],
+                truth=None if truth is None else truth[t],
+                objects=None if objects is None else objects[t],
+            )
+    return Sequence(path)
+
+
+def random_seq(path, frames=40, seed=0, truth=False, geometry=G5):
+    rng = np.random.default_rng(seed)
+    vis = (rng.random((frames,) + geometry.shape) < 0.8).astype(np.uint8)
+    tru = (rng.random((frames,) + geometry.shape) < 0.3).astype(np.uint8)
+    grids = np.stack([vis, tru & vis], axis=1)
+    return write_seq(path, grids, truth=tru if truth else None, geometry=geometry)
+
+
+# ------------------------------------------------------------------------------------------------
+# Hand-computed scores
+
+
+def test_f1_precision_recall_hand_computed(tmp_path):
+    # Frame 1 (the one blanked frame): visible everywhere but column 4; occupied (2,2), (2,3), (1,1).
+    vis = np.ones((5, 5), np.uint8)
+    vis[:, 4] = 0
+    occ = np.zeros((5, 5), np.uint8)
+    occ[2, 2] = occ[2, 3] = occ[1, 1] = 1
+    g0 = np.stack([np.ones((5, 5), np.uint8), np.zeros((5, 5), np.uint8)])
+    seq = write_seq(tmp_path / "s.tcseq", [g0, np.stack([vis, occ])])
+    pred = np.zeros((5, 5), np.float32)
+    pred[2, 2] = 0.9  # TP
+    pred[0, 0] = 0.5  # FP (0.5 counts as occupied)
+    pred[2, 4] = 1.0  # outside the visible cells: never counts
+    pred[1, 1] = 0.49  # FN
+    r, _ = evaluate(seq, {"fixed": FixedTracker(pred)}, EvaluationConfig(shown=1, hidden=1, bootstrap=0), progress=False)
+    m = r["trackers"]["fixed"]["metrics"]["visible"]
+    assert m["horizon"] == [0, 1]
+    assert m["pooled"]["tp"][1] == 1 and m["pooled"]["fp"][1] == 1 and m["pooled"]["fn"][1] == 2
+    assert m["pooled"]["tn"][1] == 20 - 4
+    assert m["f1_mean"][1] == pytest.approx(2 * 1 / (2 * 1 + 1 + 2))
+    assert m["precision_mean"][1] == pytest.approx(0.5)
+    assert m["recall_mean"][1] == pytest.approx(1 / 3)
+    # Shown frame 0: all visible, nothing occupied; the prediction has 3 positives -> F1 = 0, precision 0.
+    assert m["f1_mean"][0] == 0.0 and m["pooled"]["fp"][0] == 3
+    assert m["recall_mean"][0] is None  # no occupied cell: recall undefined
+    # Brier on frame 1 over the 20 visible cells, by hand.
+    err = (pred[:, :4] - occ[:, :4]) ** 2
+    assert m["brier"][1] == pytest.approx(float(err.mean()), rel=1e-5)
+
+
+def test_f1_is_mean_of_per_frame_scores_not_pooled(tmp_path):
+    # Window A: target 1 cell hit (F1 1); window B: target 3 cells, 1 hit (F1 0.5). Mean 0.75; pooled 4/6.
+    full = np.ones((5, 5), np.uint8)
+    blank = np.zeros((5, 5), np.uint8)
+    a = blank.copy()
+    a[0, 0] = 1
+    b = blank.copy()
+    b[0, 0] = b[4, 4] = b[4, 3] = 1
+    grids = [np.stack([full, blank]), np.stack([full, a]), np.stack([full, blank]), np.stack([full, b])]
+    seq = write_seq(tmp_path / "s.tcseq", grids)
+    pred = np.zeros((5, 5), np.float32)
+    pred[0, 0] = 1
+    r, _ = evaluate(seq, {"f": FixedTracker(pred)}, EvaluationConfig(shown=1, hidden=1, bootstrap=200), progress=False)
+    m = r["trackers"]["f"]["metrics"]["visible"]
+    assert m["f1_mean"][1] == pytest.approx(0.75)
+    assert m["pooled_f1"][1] == pytest.approx(2 * 2 / (2 * 2 + 0 + 2))
+    assert m["frames_scored"] == [2, 2]
+    assert m["f1_ci_low"][1] <= 0.75 <= m["f1_ci_high"][1]
+
+
+def test_average_precision_perfect_ranking_and_constant():
+    pos = np.zeros(10, np.int64)
+    neg = np.zeros(10, np.int64)
+    pos[9], neg[0] = 5, 20  # every positive ranked above every negative
+    assert average_precision(pos, neg) == pytest.approx(1.0)
+    pos2 = np.zeros(10, np.int64)
+    neg2 = np.zeros(10, np.int64)
+    pos2[5], neg2[5] = 3, 9  # a constant predictor: AP = base rate
+    assert average_precision(pos2, neg2) == pytest.approx(0.25)
+    assert np.isnan(average_precision(np.zeros(10, np.int64), neg))
+
+
+def test_bootstrap_is_seeded_and_brackets_the_mean():
+    vals = np.random.default_rng(1).random((50, 3))
+    i1, i2 = bootstrap_indices(50, 300, seed=4), bootstrap_indices(50, 300, seed=4)
+    assert np.array_equal(i1, i2)
+    lo, hi = bootstrap_interval(vals, i1, 0.95)
+    assert np.all(lo < vals.mean(0)) and np.all(vals.mean(0) < hi)
+    assert np.all(hi - lo < 0.3)
+
+
+# ------------------------------------------------------------------------------------------------
+# Masks
+
+
+def test_cells_outside_the_mask_never_count(tmp_path):
+    seq = random_seq(tmp_path / "s.tcseq", frames=40, truth=True)
+    vis = np.asarray(seq.grids[:, 0]) > 0
+
+    class Noisy:
+        name = "noisy"
+
+        def __init__(self, outside_value):
+            self.v = outside_value
+
+        def reset(self, g):
+            self.t = -1
+
+        def step(self, frame, ego=None):
+            self.t += 1
+            return self.grid_at(self.t)
+
+    # Predictions equal on visible cells; anything at all on the invisible ones.
+    rng = np.random.default_rng(3)
+    base = rng.random((40, 5, 5)).astype(np.float32)
+    starts = plan_windows(seq, EvaluationConfig()).starts
+
+    def tracker_with(outside):
+        tr = Noisy(outside)
+        frame_of_step = np.concatenate([np.arange(s, s + 20) for s in starts])
+        it = iter(frame_of_step)
+
+        def grid_at(_):
+            f = next(it)
+            p = base[f].copy()
+            p[~vis[f]] = outside
+            return p
+
+        tr.grid_at = grid_at
+        return tr
+
+    cfg = EvaluationConfig(shown=10, hidden=10, bootstrap=50)
+    r0, _ = evaluate(seq, {"t": tracker_with(0.0)}, cfg, progress=False)
+    r1, _ = evaluate(seq, {"t": tracker_with(1.0)}, cfg, progress=False)
+    v0, v1 = r0["trackers"]["t"]["metrics"], r1["trackers"]["t"]["metrics"]
+    assert v0["visible"] == v1["visible"]
+    # ...but the truth on the whole grid sees the difference, and the occluded cells do too.
+    assert v0["occluded"]["pooled"] != v1["occluded"]["pooled"]
+
+
+def test_occluded_target_uses_only_unseen_cells(tmp_path):
+    vis = np.ones((5, 5), np.uint8)
+    vis[:, 3:] = 0
+    truth = np.zeros((5, 5), np.uint8)
+    truth[2, 1] = truth[2, 3] = truth[2, 4] = 1
+    grid = np.stack([vis, truth & vis])
+    seq = write_seq(tmp_path / "s.tcseq", [grid, grid], truth=[truth, truth])
+    pred = np.zeros((5, 5), np.float32)
+    pred[2, 3] = 1.0  # an occluded object cell, tracked
+    pred[0, 4] = 1.0  # an occluded free cell predicted occupied
+    r, _ = evaluate(seq, {"f": FixedTracker(pred)}, EvaluationConfig(shown=1, hidden=1, bootstrap=0), progress=False)
+    occl = r["trackers"]["f"]["metrics"]["occluded"]["pooled"]
+    assert (occl["tp"][1], occl["fp"][1], occl["fn"][1], occl["tn"][1]) == (1, 1, 1, 7)
+    whole = r["trackers"]["f"]["metrics"]["truth"]["pooled"]
+    assert (whole["tp"][1], whole["fp"][1], whole["fn"][1]) == (1, 1, 2)
+
+
+def test_predictable_mask_follows_the_egomotion():
+    vis = np.zeros((5, 5), np.uint8)
+    vis[:, :3] = 1  # columns 0..2 seen in the last shown frame
+    # The sensor drives 0.2 m (one cell) forward per frame: points move by -0.2 m in x.
+    ego = np.array([[-0.2, 0.0, 0.0], [-0.2, 0.0, 0.0]])
+    m = predictable_masks(vis, ego, G5)
+    assert np.array_equal(m[0].any(axis=0), [True, True, False, False, False])
+    assert np.array_equal(m[1].any(axis=0), [True, False, False, False, False])
+    assert m[0].all(axis=0)[:2].all()
+    assert np.allclose(chain_egomotion(ego)[-1], [-0.4, 0.0, 0.0])
+    ahead = np.zeros((5, 5), np.uint8)
+    ahead[2, 3:] = 1
+    turned = predictable_masks(ahead, np.array([[0.0, 0.0, -np.pi / 2]]), G5)[0]
+    # T_{t+1,t} = rotation by -90 deg: a point ahead (x > 0) in frame t lies at y < 0 (rows below the sensor).
+    expect = np.zeros((5, 5), bool)
+    expect[:2, 2] = True
+    assert np.array_equal(turned, expect)
+
+
+def test_moving_sensor_gets_moving_defaults_and_predictable_mask(tmp_path):
+    frames = 12
+    grids = np.zeros((frames, 2, 5, 5), np.uint8)
+    grids[:, 0] = 1
+    poses = [(0.2 * t, 0.0, 0.0) for t in range(frames)]
+    seq = write_seq(tmp_path / "m.tcseq", grids, poses=poses, rate=10.0)
+    plan = plan_windows(seq, EvaluationConfig())
+    assert (plan.shown, plan.hidden, plan.moving, plan.predictable) == (5, 5, True, True)
+    r, _ = evaluate(seq, {"c": ConstantTracker(0.7)}, EvaluationConfig(bootstrap=0), progress=False)
+    cells = r["trackers"]["c"]["metrics"]["visible"]["cells_scored"]
+    # Shown frames score all 25 visible cells; blanked +h only the columns still predictable: 5 * (5 - h).
+    assert cells[:5] == [25] * 5
+    assert cells[5:] == [5 * (5 - h) for h in range(1, 6)]
+
+
+def test_footprint_labels_rasterise_objects_in_the_sensor_frame():
+    obj = np.zeros(1, OBJECT_DTYPE)
+    obj["x"], obj["y"], obj["length"], obj["width"], obj["cls"] = 1.4, 1.0, 0.6, 0.2, 2
+    # The sensor sits at world (1.0, 1.0): the object is 0.4 m ahead, covering x = 0.2, 0.4, 0.6.
+    lab = footprint_labels(obj, np.array([1.0, 1.0, 0.0]), G5)
+    expect = np.full((5, 5), -1)
+    expect[2, 3:5] = 2  # cols of x = 0.2, 0.4 (0.6 lies off this 5 x 5 grid)
+    assert np.array_equal(lab, expect)
+    # The sensor turned by 90 deg: the object (world +x) is now on the sensor's right (-y).
+    lab2 = footprint_labels(obj, np.array([1.0, 1.0, np.pi / 2]), G5)
+    expect2 = np.full((5, 5), -1)
+    expect2[0:2, 2] = 2
+    assert np.array_equal(lab2, expect2)
+
+
+def test_occlusion_recall_by_class(tmp_path):
+    vis = np.ones((5, 5), np.uint8)
+    vis[:, 3:] = 0
+    truth = np.zeros((5, 5), np.uint8)
+    truth[2, 3] = truth[2, 4] = truth[0, 0] = 1  # a hidden car (2 cells) and a seen pedestrian
+    objs = np.zeros(2, OBJECT_DTYPE)
+    objs["x"] = [0.3, -0.4]
+    objs["y"] = [0.0, -0.4]
+    objs["length"] = [0.4, 0.1]
+    objs["width"] = [0.1, 0.1]
+    objs["cls"] = [0, 3]
+    grid = np.stack([vis, truth & vis])
+    seq = write_seq(tmp_path / "s.tcseq", [grid, grid], truth=[truth, truth], objects=[objs, objs])
+    pred = np.zeros((5, 5), np.float32)
+    pred[2, 3] = 0.8
+    r, _ = evaluate(seq, {"f": FixedTracker(pred)}, EvaluationConfig(shown=1, hidden=1, bootstrap=0), progress=False)
+    rec = r["trackers"]["f"]["occlusion_recall_by_class"]
+    assert rec["car"]["occluded_cells_blanked"] == 2 and rec["car"]["recall_blanked"] == pytest.approx(0.5)
+    assert rec["pedestrian"]["occluded_cells_blanked"] == 0 and rec["pedestrian"]["recall_blanked"] is None
+
+
+# ------------------------------------------------------------------------------------------------
+# Protocol
+
+
+def test_every_tracker_sees_identical_windows(tmp_path):
+    seq = random_seq(tmp_path / "s.tcseq", frames=50)
+    a, b = RecordingTracker("a"), RecordingTracker("b")
+    cfg = EvaluationConfig(shown=3, hidden=2, stride=4, chunk_frames=9)  # several chunks, overlapping windows
+    r, _ = evaluate(seq, {"a": a, "b": b}, cfg, progress=False)
+    assert r["protocol"]["starts"] == list(range(0, 46, 4))
+    assert len(a.log) == len(b.log) == 12 * (1 + 5)
+    grids = np.asarray(seq.grids)
+    for (ka, *va), (kb, *vb) in zip(a.log, b.log):
+        assert ka == kb
+        if ka == "reset":
+            assert va[0] == vb[0] == seq.geometry
+            continue
+        fa, ea = va
+        fb, eb = vb
+        assert (fa is None) == (fb is None)
+        if fa is not None:
+            assert np.array_equal(fa, fb)
+        assert np.array_equal(ea, eb)
+    # Frames 0..2 of each window are the sequence's frames, then two blanked steps.
+    w = 0
+    i = 0
+    for entry in a.log:
+        if entry[0] == "reset":
+            s, i = r["protocol"]["starts"][w], 0
+            w += 1
+            continue
+        if i < 3:
+            assert np.array_equal(entry[1], grids[s + i])
+        else:
+            assert entry[1] is None
+        i += 1
+
+
+def test_frames_given_to_trackers_are_read_only(tmp_path):
+    seq = random_seq(tmp_path / "s.tcseq", frames=20)
+
+    class Vandal:
+        name = "vandal"
+
+        def reset(self, g):
+            pass
+
+        def step(self, frame, ego=None):
+            if frame is not None:
+                frame[:] = 0
+            return np.zeros((5, 5), np.float32)
+
+    with pytest.raises(ValueError, match="read-only"):
+        evaluate(seq, {"v": Vandal()}, progress=False)
+
+
+def test_test_split_is_the_last_fraction_of_frames(tmp_path):
+    assert split_frames(100, "test", 0.2) == (80, 100)
+    assert split_frames(100, "train", 0.2) == (0, 80)
+    assert split_frames(100, "all", 0.2) == (0, 100)
+    seq = random_seq(tmp_path / "s.tcseq", frames=100)
+    plan = plan_windows(seq, EvaluationConfig(split="test", shown=5, hidden=5))
+    assert plan.starts.tolist() == [80, 90]
+
+
+def test_batched_mode_matches_stepping(tmp_path):
+    seq = random_seq(tmp_path / "s.tcseq", frames=60, truth=True)
+
+    class Batched(PersistenceTracker):
+        name = "batched"
+        calls = 0
+
+        def predict_windows(self, grids, shown, egomotion=None):
+            Batched.calls += 1
+            out = np.zeros(grids.shape[:2] + grids.shape[3:], np.float32)
+            for b in range(len(grids)):
+                self.reset(G5)
+                for i in range(grids.shape[1]):
+                    out[b, i] = self.step(grids[b, i] if i < shown else None)
+            return out
+
+    cfg = EvaluationConfig(shown=4, hidden=4, stride=3, bootstrap=100)
+    r1, _ = evaluate(seq, {"x": Batched()}, cfg, progress=False)
+    r2, _ = evaluate(seq, {"x": PersistenceTracker()}, cfg, progress=False)
+    assert Batched.calls >= 1
+    assert r1["trackers"]["x"]["metrics"] == r2["trackers"]["x"]["metrics"]
+
+
+# ------------------------------------------------------------------------------------------------
+# Bad input
+
+
+def test_wrong_shape_nan_and_range_are_named(tmp_path):
+    seq = random_seq(tmp_path / "s.tcseq", frames=20)
+    with pytest.raises(TrackerOutputError, match=r"'bad'.*shape \(4, 5\).*\(5, 5\)"):
+        evaluate(seq, {"bad": FixedTracker(np.zeros((4, 5)))}, progress=False)
+    nan = np.zeros((5, 5))
+    nan[1, 1] = np.nan
+    with pytest.raises(TrackerOutputError, match=r"'nan'.*NaN in 1 cells.*frame 0, step 0"):
+        evaluate(seq, {"nan": FixedTracker(nan)}, progress=False)
+    with pytest.raises(TrackerOutputError, match=r"values in \[2, 2\].*lie in \[0, 1\]"):
+        evaluate(seq, {"big": FixedTracker(np.full((5, 5), 2.0))}, progress=False)
+
+    class ReturnsNone(ConstantTracker):
+        def step(self, frame, egomotion=None):
+            return None if frame is None else super().step(frame)
+
+    with pytest.raises(TrackerOutputError, match=r"returned None.*blanked \+1"):
+        evaluate(seq, {"none": ReturnsNone()}, progress=False)
+    with pytest.raises(TypeError, match="not a Tracker"):
+        evaluate(seq, {"x": object()}, progress=False)
+
+
+def test_sequence_too_short_for_one_window(tmp_path):
+    seq = random_seq(tmp_path / "s.tcseq", frames=15)
+    with pytest.raises(ValueError, match=r"15 frames are too few for one window of 10 shown \+ 10 blanked"):
+        evaluate(seq, {"c": ConstantTracker()}, progress=False)
+    with pytest.raises(ValueError, match=r"in the 'test' split"):
+        plan_windows(random_seq(tmp_path / "t.tcseq", frames=40), EvaluationConfig(split="test"))
+
+
+def test_bad_config_values():
+    with pytest.raises(ValueError, match="shown must be a positive"):
+        EvaluationConfig(shown=0)
+    with pytest.raises(ValueError, match="split must be one of"):
+        EvaluationConfig(split="val")
+    with pytest.raises(ValueError, match="predictable_mask"):
+        EvaluationConfig(predictable_mask="yes")
+
+
+def test_results_round_trip_and_version_check(tmp_path):
+    seq = random_seq(tmp_path / "s.tcseq", frames=40, truth=True)
+    r, ex = evaluate(seq, {"c": ConstantTracker(), "last": PersistenceTracker()}, EvaluationConfig(bootstrap=20), progress=False)
+    p = save_results(tmp_path / "r.json", r, ex)
+    assert (tmp_path / "r.examples.npz").is_file() and not list(tmp_path.glob("*.partial"))
+    doc = load_results(p)
+    assert doc["trackers"]["last"]["metrics"]["visible"]["f1_mean"] == r["trackers"]["last"]["metrics"]["visible"]["f1_mean"]
+    assert doc["sequence"]["frames"] == 40 and doc["config"]["bootstrap"] == 20
+    raw = json.loads(p.read_text())
+    raw["schema_version"] = 99
+    (tmp_path / "v99.json").write_text(json.dumps(raw))
+    with pytest.raises(ResultsFormatError, match="schema version 99"):
+        load_results(tmp_path / "v99.json")
+    (tmp_path / "foreign.json").write_text('{"hello": 1}')
+    with pytest.raises(ResultsFormatError, match="not a trackcmp results file"):
+        load_results(tmp_path / "foreign.json")
+    with pytest.raises(FileNotFoundError, match="no such results file"):
+        load_results(tmp_path / "missing.json")
+
+
+def test_oracle_scores_one_and_persistence_decays(tmp_path):
+    # A 3-cell object crossing a 21 x 21 grid at one cell per frame, fully visible.
+    g = GridGeometry.centred(4.0, 0.2)
+    frames = 40
+    grids = np.zeros((frames, 2) + g.shape, np.uint8)
+    grids[:, 0] = 1
+    for t in range(frames):
+        grids[t, 1, 10, t % 19 : t % 19 + 3] = 1
+    seq = write_seq(tmp_path / "o.tcseq", grids, geometry=g)
+    oracle = OracleTracker(seq)
+
+    starts = iter(plan_windows(seq, EvaluationConfig()).starts)
+    orig_reset = oracle.reset
+    oracle.reset = lambda geometry: (orig_reset(geometry), oracle.set_start(int(next(starts))))
+    r, _ = evaluate(seq, {"oracle": oracle, "last": PersistenceTracker()}, EvaluationConfig(bootstrap=50), progress=False)
+    f1o = r["trackers"]["oracle"]["metrics"]["visible"]["f1_mean"]
+    f1p = r["trackers"]["last"]["metrics"]["visible"]["f1_mean"]
+    assert all(v == 1.0 for v in f1o)
+    assert f1p[10] == pytest.approx(2 * 2 / (2 * 2 + 1 + 1))  # +1: 2 of 3 cells overlap
+    assert f1p[12] == 0.0  # +3: no overlap left
