@@ -43,6 +43,8 @@ class CarmenReader(Reader):
 
     laser: ``"front"`` (FLASER, ROBOTLASER1) or ``"rear"`` (RLASER).
     max_range_m: readings at or beyond this are no return (default 50 m, below the SICK's max-range codes).
+    nominal_period_s: time step given to a frame whose stamp does not advance past the previous
+        one's (the corrected logs are keyframes about 1 m apart, often with zero or rounded stamps).
     """
 
     name = "carmen"
@@ -51,7 +53,7 @@ class CarmenReader(Reader):
     has_odometry = True
 
     def __init__(self, path, *, laser: str = "front", max_range_m: float = 50.0, fov_rad: float = np.pi,
-                 max_frames: int | None = None):
+                 nominal_period_s: float = 1.0, max_frames: int | None = None):
         super().__init__(path, max_frames=max_frames)
         if laser not in ("front", "rear"):
             raise ValueError(f"laser must be 'front' or 'rear'; got {laser!r}")
@@ -61,6 +63,10 @@ class CarmenReader(Reader):
         self.laser = laser
         self.max_range_m = float(max_range_m)
         self.fov_rad = float(fov_rad)
+        if not nominal_period_s > 0:
+            raise ValueError(f"nominal_period_s must be positive; got {nominal_period_s}")
+        self.nominal_period_s = float(nominal_period_s)
+        self.frame_rate_hz = 1.0 / self.nominal_period_s
         self._count: int | None = None
 
     def __len__(self) -> int:
@@ -119,8 +125,10 @@ class CarmenReader(Reader):
                 where = f"{self.path}, line {lineno}"
                 angles, ranges, cap, pose, odom, t = self.parse_line(line.split(), where)
                 angles, ranges, nan = clean_scan(angles, ranges, cap, where)
-                if t <= last_t:  # logs occasionally repeat a stamp; keep time strictly increasing
-                    t = np.nextafter(last_t, np.inf)
+                if not t > last_t:
+                    # Many corrected logs store rounded (1.13486e+09) or zero stamps: where the stamp
+                    # does not advance, the frame is placed one nominal period after the previous one.
+                    t = last_t + self.nominal_period_s if np.isfinite(last_t) else 0.0
                 last_t = t
                 yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
                             pose=pose_matrix_se2(*pose), odometry=pose_matrix_se2(*odom), dropped_points=nan, source=where)

@@ -77,6 +77,7 @@ class RosbagReader(Reader):
         try:
             with AnyReader([self.path]) as bag:
                 topics = {t: (i.msgtype, i.msgcount) for t, i in bag.topics.items()}
+                duration_s = (bag.end_time - bag.start_time) * 1e-9
         except Exception as e:  # rosbags raises its own error classes for unreadable bags
             raise SourceError(f"{self.path}: cannot open the bag ({type(e).__name__}: {e})") from None
         listing = ", ".join(f"{t} ({m}, {c} messages)" for t, (m, c) in sorted(topics.items())) or "none"
@@ -94,6 +95,8 @@ class RosbagReader(Reader):
         self.topic = topic
         self.msgtype, self.count = topics[topic]
         self.kind = "scan" if self.msgtype == LASERSCAN else "cloud"
+        # Nominal rate for the sequence's metadata; frame times themselves come from the messages.
+        self.frame_rate_hz = (self.count - 1) / duration_s if self.count > 1 and duration_s > 0 else 10.0
         self.max_range_m = max_range_m
         if self.kind == "cloud":
             self.has_point_times = None  # known once the first message is read

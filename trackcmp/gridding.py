@@ -1,0 +1,232 @@
+"""Any recording -> a trackcmp sequence: ray-traced grids plus the sensor's egomotion, in one streaming pass.
+
+For every frame of a reader (:func:`trackcmp.readers.open_source`): a 2D scan is ray-traced as it
+is (:func:`trackcmp.raytrace.scan_to_grid`); a 3D cloud is first cut to a height band and reduced to
+a 360 degree scan (:func:`trackcmp.raytrace.cloud_to_grid`).  The sensor pose of each frame comes from
+
+* ``"kiss-icp"``   -- KISS-ICP registering the same frames (:class:`trackcmp.odometry.KissOdometry`);
+* ``"recording"``  -- the recording's own reference poses (KITTI poses.txt, CARMEN corrected poses, simulator);
+* ``"none"``       -- a static sensor: pose (0, 0, 0) throughout;
+* a pose file      -- KITTI or TUM poses, one per frame (:func:`trackcmp.odometry.read_pose_file`).
+
+Optional seeded noise perturbs the egomotion handed to the trackers (the stored poses stay clean).
+A source or odometry fault ends the pass: the frames before it are written as a complete
+sequence, whose provenance records where and why it stopped.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import se2
+from .geometry import GridGeometry
+from .raytrace import cloud_to_grid, scan_to_grid
+from .readers.base import Frame, Reader, SourceError
+
+EGOMOTION_METHODS = ("kiss-icp", "recording", "none")
+
+
+@dataclass
+class GridConfig:
+    """How frames become grids.
+
+    extent_m, resolution_m: the square grid around the sensor (18 m at 0.2 m = 91 x 91 cells).
+    sensor_height_m: height of the lidar above the ground, metres (KITTI: 1.73).
+    band_m: heights above the ground (metres) of the points that count as obstacles.
+    n_bins: azimuth bins of the 2D scan made from a cloud.
+    cloud_max_range_m: beyond this a cloud's bin is no return, metres.
+    min_range_m: returns nearer than this (the vehicle itself) are dropped, metres.
+    egomotion: one of :data:`EGOMOTION_METHODS` or a path to a pose file.
+    noise_xy_m, noise_yaw_rad, noise_seed: Gaussian noise added to each frame's egomotion.
+    store_raw: keep the raw scans (2D) or clouds (3D) in the sequence.
+    """
+
+    extent_m: float = 18.0
+    resolution_m: float = 0.2
+    sensor_height_m: float = 1.73
+    band_m: tuple[float, float] = (0.6, 1.5)
+    n_bins: int = 1440
+    cloud_max_range_m: float = 50.0
+    min_range_m: float = 0.0
+    egomotion: str = "kiss-icp"
+    noise_xy_m: float = 0.0
+    noise_yaw_rad: float = 0.0
+    noise_seed: int = 0
+    store_raw: bool = False
+
+    def __post_init__(self):
+        if self.egomotion not in EGOMOTION_METHODS and not Path(self.egomotion).is_file():
+            raise ValueError(f"egomotion must be one of {EGOMOTION_METHODS} or an existing pose file; got {self.egomotion!r}")
+        lo, hi = self.band_m
+        if not lo < hi:
+            raise ValueError(f"band_m must be (low, high) with low < high; got {self.band_m}")
+        if self.noise_xy_m < 0 or self.noise_yaw_rad < 0:
+            raise ValueError("noise sigmas must be non-negative")
+
+    @property
+    def geometry(self) -> GridGeometry:
+        return GridGeometry.centred(self.extent_m, self.resolution_m)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class GridReport:
+    """What a gridding pass did: frames written, where it stopped and why, and time spent per stage (s)."""
+
+    path: Path | None
+    frames: int
+    error: str | None = None
+    read_s: float = 0.0
+    register_s: float = 0.0
+    grid_s: float = 0.0
+    wall_s: float = 0.0
+    invalid_frames: list = field(default_factory=list)
+    dropped_points: int = 0
+
+    @property
+    def rate_hz(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+def frame_grid(frame: Frame, config: GridConfig, geometry: GridGeometry) -> np.ndarray:
+    """The (2, rows, cols) uint8 visibility/occupancy grid of one frame."""
+    if frame.kind == "scan":
+        return scan_to_grid(frame.angles_rad, frame.ranges_m, frame.max_range_m, geometry, min_range_m=config.min_range_m)
+    return cloud_to_grid(frame.points, config.sensor_height_m, geometry, band_m=tuple(config.band_m), n_bins=config.n_bins,
+                         max_range_m=config.cloud_max_range_m, min_range_m=config.min_range_m)
+
+
+def _frame_rate(reader: Reader) -> float:
+    rate = getattr(reader, "frame_rate_hz", None)
+    return float(rate) if rate and rate > 0 else 10.0
+
+
+def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odometry_config=None, progress: bool = False,
+                overwrite: bool = False, extra_provenance: dict | None = None) -> GridReport:
+    """Stream ``reader`` into a sequence at ``out``; returns a :class:`GridReport` (never raises for a bad frame)."""
+    from .odometry.poses import read_pose_file, relative_to_first
+    from .sequence import SequenceWriter
+
+    config = config or GridConfig()
+    geometry = config.geometry
+    method = config.egomotion
+    file_poses = None
+    if method not in EGOMOTION_METHODS:
+        P, _ = read_pose_file(method)
+        file_poses = se2.from_matrix(relative_to_first(P))
+        method = "file"
+    if method == "recording" and not reader.has_poses:
+        raise ValueError(f"{reader.path}: the recording has no reference poses; use --egomotion kiss-icp, none or a pose file")
+    odo = None
+    if method == "kiss-icp":
+        from .odometry.kiss import OdometryConfig
+
+        odometry_config = odometry_config or OdometryConfig()
+    rng = np.random.default_rng(config.noise_seed)
+    noisy = config.noise_xy_m > 0 or config.noise_yaw_rad > 0
+    provenance = {
+        "made_by": "trackcmp grids",
+        "source": reader.describe(),
+        "egomotion": {"method": method, "file": config.egomotion if method == "file" else None,
+                      "noise": {"xy_m": config.noise_xy_m, "yaw_rad": config.noise_yaw_rad, "seed": config.noise_seed} if noisy else None,
+                      "kiss_icp": odometry_config.to_dict() if method == "kiss-icp" else None},
+        "options": config.to_dict(),
+        **(extra_provenance or {}),
+    }
+    sensor = {"kind": reader.kind, "sensor_height_m": config.sensor_height_m if reader.kind == "cloud" else None,
+              "band_m": list(config.band_m) if reader.kind == "cloud" else None}
+    writer = None
+    report = GridReport(path=None, frames=0)
+    ref0 = None
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        try:
+            total = len(reader)
+        except (TypeError, SourceError):
+            total = None
+        bar = tqdm(total=total, unit="frame", desc="grids", dynamic_ncols=True)
+    t_start = time.perf_counter()
+    it = iter(reader)
+    try:
+        while True:
+            t0 = time.perf_counter()
+            try:
+                frame = next(it)
+            except StopIteration:
+                break
+            t1 = time.perf_counter()
+            report.read_s += t1 - t0
+            report.dropped_points += frame.dropped_points
+            # Pose of this frame.
+            if method == "kiss-icp":
+                from .odometry.kiss import KissOdometry
+
+                if odo is None:
+                    odo = KissOdometry(odometry_config, frame.kind, frame.max_range_m)
+                r = odo.register(frame)
+                pose = se2.from_matrix(r.pose)
+                if not r.valid:
+                    report.invalid_frames.append((frame.index, r.reason))
+            elif method == "recording":
+                if frame.pose is None:
+                    raise SourceError(f"{frame.source}: frame {frame.index} has no reference pose")
+                ref0 = frame.pose if ref0 is None else ref0
+                pose = se2.from_matrix(np.linalg.inv(ref0) @ frame.pose)
+            elif method == "file":
+                if frame.index >= len(file_poses):
+                    raise SourceError(f"{config.egomotion}: {len(file_poses)} poses, but the recording has more frames")
+                pose = file_poses[frame.index]
+            else:
+                pose = se2.IDENTITY.copy()
+            t2 = time.perf_counter()
+            report.register_s += t2 - t1
+            grid = frame_grid(frame, config, geometry)
+            report.grid_s += time.perf_counter() - t2
+            if writer is None:
+                writer = SequenceWriter(
+                    out, geometry, frame_rate_hz=_frame_rate(reader),
+                    scan_angles=frame.angles_rad if (config.store_raw and frame.kind == "scan") else None,
+                    store_clouds=config.store_raw and frame.kind == "cloud",
+                    sensor={**sensor, "max_range_m": frame.max_range_m if frame.kind == "scan" else config.cloud_max_range_m},
+                    provenance=provenance, overwrite=overwrite,
+                )
+                last_pose = pose
+            ego = se2.compose(se2.inverse(pose), last_pose) if writer.frames else se2.IDENTITY.copy()
+            if noisy and writer.frames:
+                ego = ego + np.array([*rng.normal(0, config.noise_xy_m, 2), rng.normal(0, config.noise_yaw_rad)])
+                ego[2] = se2.wrap_angle(ego[2])
+            raw = {}
+            if config.store_raw:
+                raw = {"scan": np.where(np.isfinite(frame.ranges_m), frame.ranges_m, np.inf)} if frame.kind == "scan" else {"cloud": frame.points}
+            writer.append(grid, frame.time_s, pose=pose, egomotion=ego, **raw)
+            last_pose = pose
+            report.frames += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(hz=f"{report.frames / (time.perf_counter() - t_start):.1f}")
+    except (SourceError, OSError, RuntimeError, ValueError) as e:
+        # RuntimeError covers OdometryFailure; ValueError a frame the writer refused.
+        if isinstance(e, FileExistsError):
+            raise
+        report.error = str(e)
+        if writer is not None:
+            writer.provenance["stopped_early"] = {"after_frames": report.frames, "reason": str(e)}
+    finally:
+        if bar is not None:
+            bar.close()
+    if writer is not None and report.invalid_frames:
+        writer.provenance["invalid_odometry_frames"] = [[i, why] for i, why in report.invalid_frames]
+    if writer is not None and report.frames:
+        report.path = writer.close()
+    elif writer is not None:
+        writer.abort()
+    report.wall_s = time.perf_counter() - t_start
+    return report

@@ -1,0 +1,402 @@
+"""Lidar/laser odometry with KISS-ICP, with its failures detected rather than turned into wild poses.
+
+3D clouds are registered as they come (optionally deskewed with per-point times); 2D scans become
+planar clouds (z = 0), which KISS-ICP's point-to-point ICP registers like any other cloud (the
+out-of-plane degrees of freedom stay pinned at zero because every point, source and map, lies in
+z = 0).  Each frame's registration is checked before it is accepted into the map:
+
+1. enough points survive voxelisation (``min_source_points``);
+2. the motion since the previous frame is physically plausible: translation below
+   ``max_speed_mps * dt`` and rotation below ``max_yaw_rate_rad_s * dt``;
+3. the registered frame actually lies on the previous one: at least ``min_inlier_fraction`` of its
+   points have a neighbour in the previous frame within ``inlier_radius_m`` (a registration that
+   did not converge onto the map, or found no correspondences and returned its initial guess in
+   empty space, fails this).
+
+A failed frame is never fed to the map.  With ``on_failure="stop"`` the run stops there (the frames
+before it are kept); with ``"mark"`` the frame gets the constant-velocity prediction, is marked
+invalid and the run goes on.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Iterable
+
+import numpy as np
+
+from ..readers.base import Frame, SourceError
+
+
+class OdometryFailure(RuntimeError):
+    """KISS-ICP could not register a frame (too sparse, implausible jump, no overlap)."""
+
+    def __init__(self, index: int, reason: str):
+        super().__init__(f"frame {index}: odometry failed: {reason}")
+        self.index, self.reason = index, reason
+
+
+@dataclass
+class OdometryConfig:
+    """KISS-ICP settings and failure checks.
+
+    max_range_m: points farther than this are ignored (None: 100 m for clouds, the scan's max range for scans).
+    min_range_m: points nearer than this are ignored (the vehicle itself), metres.
+    voxel_size_m: KISS-ICP map voxel (None: max_range / 100 for clouds as KISS-ICP does; ``scan_voxel_size_m`` for scans).
+    scan_voxel_size_m: voxel for 2D scans: a planar scan has ~100x fewer points than a lidar sweep and
+        indoor geometry is fine, so a much smaller voxel than max_range / 100 is needed (tuned on the CARMEN logs).
+    deskew: motion-compensate clouds with per-point times (or, for spinning lidars without them, times from azimuth).
+    max_speed_mps, max_yaw_rate_rad_s: motion above these between two frames is a failure.
+    min_source_points: fewest points after voxelisation to register (None: 100 for clouds, 20 for scans).
+    min_inlier_fraction, inlier_radius_m: overlap check with the previous frame (radius None: 2 voxels).
+    retry_below_fraction: when the registered frame overlaps the previous one less than this, ICP is
+        retried from the zero-motion guess and (scans) from ``scan_yaw_search_deg`` yaw offsets and
+        ``scan_forward_search_m`` offsets along the sensor's x axis, keeping the best.
+    fixed_threshold_m: KISS-ICP's correspondence scale sigma, metres (None: adaptive, as KISS-ICP does).
+    scan_fixed_threshold_m: sigma for 2D scans: the adaptive estimate balloons after the large jumps of
+        keyframe logs (tens of metres), so scans use a fixed one unless ``fixed_threshold_m`` is set.
+    on_failure: "stop" (keep what was done, report) or "mark" (flag the frame invalid, predict its pose, go on).
+    max_threads: KISS-ICP threads (0 = all cores).
+    """
+
+    max_range_m: float | None = None
+    min_range_m: float = 0.0
+    voxel_size_m: float | None = None
+    scan_voxel_size_m: float = 0.1
+    deskew: bool = False
+    max_speed_mps: float = 40.0
+    max_yaw_rate_rad_s: float = 3.0
+    min_source_points: int | None = None
+    min_inlier_fraction: float = 0.3
+    inlier_radius_m: float | None = None
+    retry_below_fraction: float = 0.7
+    scan_yaw_search_deg: tuple = tuple(float(d) for d in range(-45, 46, 5) if d != 0)
+    scan_forward_search_m: tuple = (0.5, 1.0, 1.5, -0.5, -1.0)
+    fixed_threshold_m: float | None = None
+    scan_fixed_threshold_m: float | None = 0.5
+    on_failure: str = "stop"
+    max_threads: int = 0
+
+    def __post_init__(self):
+        if self.on_failure not in ("stop", "mark"):
+            raise ValueError(f"on_failure must be 'stop' or 'mark'; got {self.on_failure!r}")
+        for name in ("max_speed_mps", "max_yaw_rate_rad_s", "scan_voxel_size_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive; got {getattr(self, name)}")
+        if self.max_range_m is not None and not self.max_range_m > self.min_range_m:
+            raise ValueError(f"max_range_m ({self.max_range_m}) must exceed min_range_m ({self.min_range_m})")
+        if not 0 <= self.min_inlier_fraction <= 1:
+            raise ValueError(f"min_inlier_fraction must lie in [0, 1]; got {self.min_inlier_fraction}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def azimuth_times(points: np.ndarray) -> np.ndarray:
+    """Per-point capture times in [0, 1] of a spinning lidar from each point's azimuth.
+
+    KITTI's HDL-64E turns clockwise seen from above and its sweep starts and ends behind the car,
+    so time grows as the azimuth -atan2(y, x) goes from -pi to pi (the convention kiss-icp uses).
+    """
+    return 0.5 * (-np.arctan2(points[:, 1], points[:, 0]) / np.pi + 1.0)
+
+
+def orthonormalised(T: np.ndarray) -> np.ndarray:
+    """T with its rotation block projected back onto SO(3) (SVD) and an exact [0 0 0 1] last row.
+
+    KISS-ICP's C++ side (Sophus) aborts the whole process on a rotation that has drifted from
+    orthogonality, so every matrix handed to it is cleaned first.
+    """
+    out = np.eye(4)
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    out[:3, :3] = R
+    out[:3, 3] = T[:3, 3]
+    return out
+
+
+@dataclass
+class FrameOdometry:
+    """Outcome of one frame: its pose T_w_sensor (4x4; world = first sensor frame) and whether it is trusted."""
+
+    index: int
+    time_s: float
+    pose: np.ndarray
+    valid: bool
+    reason: str = ""
+    source_points: int = 0
+    inlier_fraction: float = float("nan")
+    seconds: float = 0.0
+
+
+class KissOdometry:
+    """KISS-ICP on a stream of frames, one :meth:`register` call per frame, with failure checks."""
+
+    def __init__(self, config: OdometryConfig | None = None, kind: str = "cloud", scan_max_range_m: float | None = None):
+        from kiss_icp.config import KISSConfig
+        from kiss_icp.config.config import AdaptiveThresholdConfig, DataConfig, MappingConfig, RegistrationConfig
+        from kiss_icp.kiss_icp import KissICP
+
+        self.config = c = config or OdometryConfig()
+        if kind not in ("cloud", "scan"):
+            raise ValueError(f"kind must be 'cloud' or 'scan'; got {kind!r}")
+        self.kind = kind
+        max_range = c.max_range_m or (scan_max_range_m if kind == "scan" and scan_max_range_m else 100.0)
+        if kind == "scan":
+            voxel = c.voxel_size_m or c.scan_voxel_size_m
+        else:
+            voxel = c.voxel_size_m or max_range / 100.0
+        self.voxel_size_m = float(voxel)
+        self.max_range_m = float(max_range)
+        self.min_source_points = c.min_source_points if c.min_source_points is not None else (100 if kind == "cloud" else 20)
+        self.inlier_radius_m = c.inlier_radius_m or 2.0 * self.voxel_size_m
+        kcfg = KISSConfig(
+            data=DataConfig(max_range=max_range, min_range=c.min_range_m, deskew=c.deskew and kind == "cloud"),
+            mapping=MappingConfig(voxel_size=voxel),
+            registration=RegistrationConfig(max_num_threads=c.max_threads),
+            adaptive_threshold=AdaptiveThresholdConfig(
+                fixed_threshold=c.fixed_threshold_m or (c.scan_fixed_threshold_m if kind == "scan" else None)
+            ),
+        )
+        self.kiss_config = kcfg
+        self.kiss = KissICP(kcfg)
+        self._last_time: float | None = None
+        self._last_source_world: np.ndarray | None = None
+        self._tree = None
+        self.frames = 0
+
+    def register(self, frame: Frame) -> FrameOdometry:
+        """Register one frame; returns its pose, or raises :class:`OdometryFailure` (on_failure="stop")."""
+        from kiss_icp.voxelization import voxel_down_sample
+
+        t0 = time.perf_counter()
+        k, c = self.kiss, self.config
+        i = frame.index
+        dt = None if self._last_time is None else frame.time_s - self._last_time
+        if dt is not None and not dt > 0:
+            raise SourceError(f"frame {i}: time {frame.time_s} s is not after the previous frame's {self._last_time} s")
+        points = frame.returns()
+        times = np.array([])
+        if k.config.data.deskew:
+            times = frame.point_times_s if frame.point_times_s is not None else azimuth_times(points)
+        # KISS-ICP's own steps (see kiss_icp.KissICP.register_frame), with checks in between so a bad
+        # frame never reaches the map.
+        pre = k.preprocessor.preprocess(points, np.asarray(times, np.float64), k.last_delta)
+        source, frame_downsample = k.voxelize(pre) if len(pre) else (pre, pre)
+        prediction = orthonormalised(k.last_pose @ k.last_delta)
+        fail = None
+        inliers = float("nan")
+        new_pose = prediction
+        if len(source) < self.min_source_points:
+            fail = (f"only {len(source)} points left after voxelisation at {self.voxel_size_m:g} m "
+                    f"(of {len(points)} returns within {self.max_range_m:g} m); at least {self.min_source_points} are needed")
+        else:
+            sigma = k.adaptive_threshold.get_threshold()
+            new_pose, inliers = self._align(source, prediction, sigma)
+            if self._tree is not None and inliers < c.retry_below_fraction:
+                # KISS-ICP's constant-velocity guess is wrong when the motion changes abruptly (a robot
+                # stopping a turn, keyframe logs): retry from other guesses and keep the best fit.
+                for guess in self._other_guesses(prediction):
+                    pose_b, inl_b = self._align(source, guess, sigma)
+                    if inl_b > inliers:
+                        new_pose, inliers = pose_b, inl_b
+            if not np.all(np.isfinite(new_pose)):
+                fail = "registration returned a non-finite pose"
+            elif dt is not None:
+                delta = np.linalg.inv(k.last_pose) @ new_pose
+                dist = float(np.linalg.norm(delta[:3, 3]))
+                angle = float(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1)))
+                if dist > c.max_speed_mps * dt:
+                    fail = (f"implausible jump of {dist:.2f} m in {dt:.3f} s ({dist / dt:.1f} m/s > max speed {c.max_speed_mps:g} m/s)")
+                elif angle > c.max_yaw_rate_rad_s * dt:
+                    fail = (f"implausible rotation of {np.degrees(angle):.1f} deg in {dt:.3f} s "
+                            f"({angle / dt:.2f} rad/s > max {c.max_yaw_rate_rad_s:g} rad/s)")
+                elif inliers < c.min_inlier_fraction:
+                    fail = (f"registration did not converge onto the map: only {100 * inliers:.0f}% of the "
+                            f"points lie within {self.inlier_radius_m:g} m of the previous frame "
+                            f"(need {100 * c.min_inlier_fraction:.0f}%)")
+        if fail is not None:
+            if c.on_failure == "stop":
+                raise OdometryFailure(i, fail)
+            # Keep the map clean; coast on the constant-velocity prediction.
+            k.last_pose = prediction
+            self._last_time = frame.time_s
+            self.frames += 1
+            return FrameOdometry(i, frame.time_s, prediction.copy(), False, fail, len(source), inliers, time.perf_counter() - t0)
+        # Accept: KISS-ICP's update step.
+        k.adaptive_threshold.update_model_deviation(orthonormalised(np.linalg.inv(prediction) @ new_pose))
+        k.local_map.update(frame_downsample, new_pose)
+        k.last_delta = orthonormalised(np.linalg.inv(k.last_pose) @ new_pose)
+        k.last_pose = new_pose
+        self._remember(source, new_pose)
+        self._last_time = frame.time_s
+        self.frames += 1
+        return FrameOdometry(i, frame.time_s, new_pose.copy(), True, "", len(source), inliers, time.perf_counter() - t0)
+
+    def _align(self, source: np.ndarray, guess: np.ndarray, sigma: float) -> tuple[np.ndarray, float]:
+        k = self.kiss
+        pose = k.registration.align_points_to_map(
+            points=source, voxel_map=k.local_map, initial_guess=guess,
+            max_correspondance_distance=3 * sigma, kernel=sigma,
+        )
+        pose = np.asarray(pose)
+        if not np.all(np.isfinite(pose)):
+            return pose, 0.0
+        pose = orthonormalised(pose)
+        return pose, self._overlap(source, pose)
+
+    def _other_guesses(self, prediction: np.ndarray):
+        """No motion since the last frame, then (2D scans) yaw offsets around the prediction."""
+        yield orthonormalised(self.kiss.last_pose)
+        if self.kind == "scan":
+            for deg in self.config.scan_yaw_search_deg:
+                a = np.radians(deg)
+                Rz = np.eye(4)
+                Rz[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+                yield orthonormalised(prediction @ Rz)
+            for dx in self.config.scan_forward_search_m:
+                Tx = np.eye(4)
+                Tx[0, 3] = dx
+                yield orthonormalised(prediction @ Tx)
+
+    def _remember(self, source: np.ndarray, pose: np.ndarray) -> None:
+        from scipy.spatial import cKDTree
+
+        world = source @ pose[:3, :3].T + pose[:3, 3]
+        self._tree = cKDTree(world)
+
+    def _overlap(self, source: np.ndarray, pose: np.ndarray) -> float:
+        """Fraction of the registered frame's points with a point of the previous frame within the inlier radius."""
+        if self._tree is None:
+            return 1.0
+        world = source @ pose[:3, :3].T + pose[:3, 3]
+        d, _ = self._tree.query(world, k=1, distance_upper_bound=self.inlier_radius_m)
+        return float(np.mean(np.isfinite(d)))
+
+
+@dataclass
+class OdometryResult:
+    """Poses of a run (world = first sensor frame), which frames are trusted, and how fast it went.
+
+    times_s (N,), poses (N, 4, 4) estimated T_w_sensor, valid (N,) bool, reference (N, 4, 4) the
+    recording's reference poses (NaN where a frame has none) or None, failures [(index, reason)],
+    error: why the run stopped early (None if it read the whole source), register_s: seconds spent
+    in registration, wall_s: seconds for the whole loop (reading included).
+    """
+
+    times_s: np.ndarray
+    poses: np.ndarray
+    valid: np.ndarray
+    reference: np.ndarray | None = None
+    failures: list = field(default_factory=list)
+    error: str | None = None
+    register_s: float = 0.0
+    wall_s: float = 0.0
+    frame_stats: list = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.times_s)
+
+    @property
+    def rate_hz(self) -> float:
+        """Frames per second of the whole loop (read + register)."""
+        return len(self) / self.wall_s if self.wall_s > 0 else float("nan")
+
+    @property
+    def register_rate_hz(self) -> float:
+        return len(self) / self.register_s if self.register_s > 0 else float("nan")
+
+    def poses_se2(self) -> np.ndarray:
+        """(N, 3) planar poses (x m, y m, yaw rad)."""
+        from .. import se2
+
+        return se2.from_matrix(self.poses)
+
+    def egomotion(self) -> np.ndarray:
+        """(N, 3) egomotion T_{t,t-1} for the trackers (identity for frame 0)."""
+        from .. import se2
+
+        return se2.egomotion_from_poses(self.poses_se2())
+
+
+def run_odometry(
+    frames: Iterable[Frame],
+    config: OdometryConfig | None = None,
+    *,
+    kind: str | None = None,
+    progress: bool = False,
+    total: int | None = None,
+    on_frame: Callable[[Frame, FrameOdometry], None] | None = None,
+) -> OdometryResult:
+    """Run KISS-ICP over a stream of frames (a reader).  Never raises for bad frames: a source error or
+    an odometry failure (with on_failure="stop") ends the run and is reported in ``result.error``,
+    with every frame before it kept.
+
+    on_frame: called with each frame and its odometry (e.g. to grid it in the same pass).
+    """
+    config = config or OdometryConfig()
+    kind = kind or getattr(frames, "kind", None)
+    if total is None:
+        try:
+            total = len(frames)  # type: ignore[arg-type]
+        except TypeError:
+            total = None
+    odo: KissOdometry | None = None
+    times, poses, valid, refs, failures, stats = [], [], [], [], [], []
+    error = None
+    reg_s = 0.0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="frame", desc="kiss-icp", dynamic_ncols=True)
+    t_start = time.perf_counter()
+    it = iter(frames)
+    while True:
+        try:
+            frame = next(it)
+        except StopIteration:
+            break
+        except (SourceError, OSError) as e:
+            error = str(e)
+            break
+        if odo is None:
+            odo = KissOdometry(config, kind or frame.kind, frame.max_range_m)
+        try:
+            r = odo.register(frame)
+        except (OdometryFailure, SourceError) as e:
+            error = str(e)
+            break
+        reg_s += r.seconds
+        times.append(frame.time_s)
+        poses.append(r.pose)
+        valid.append(r.valid)
+        refs.append(frame.pose if frame.pose is not None else np.full((4, 4), np.nan))
+        stats.append({"index": r.index, "source_points": r.source_points, "inlier_fraction": r.inlier_fraction,
+                      "dropped_points": frame.dropped_points})
+        if not r.valid:
+            failures.append((r.index, r.reason))
+        if on_frame is not None:
+            on_frame(frame, r)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(hz=f"{len(times) / (time.perf_counter() - t_start):.1f}")
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - t_start
+    ref = np.asarray(refs) if refs and not np.all(np.isnan(np.asarray(refs))) else None
+    return OdometryResult(
+        times_s=np.asarray(times, dtype=np.float64),
+        poses=np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4),
+        valid=np.asarray(valid, dtype=bool),
+        reference=ref,
+        failures=failures,
+        error=error,
+        register_s=reg_s,
+        wall_s=wall,
+        frame_stats=stats,
+    )
