@@ -1,0 +1,175 @@
+"""Reports and the evaluate / report / compare commands, end to end on tiny data."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from trackcmp.cli import app
+from trackcmp.evaluation import EvaluationConfig, evaluate, save_results
+from trackcmp.geometry import GridGeometry
+from trackcmp.report import write_report
+from trackcmp.sequence import OBJECT_DTYPE, SequenceWriter, Sequence
+
+G = GridGeometry.centred(4.0, 0.2)  # 21 x 21
+
+
+class Last:
+    name = "last-frame"
+
+    def reset(self, geometry):
+        self.last = np.zeros(geometry.shape, np.float32)
+
+    def step(self, frame, egomotion=None):
+        if frame is not None:
+            self.last = frame[1].astype(np.float32)
+        return self.last
+
+
+class Half:
+    name = "half"
+
+    def reset(self, geometry):
+        self.shape = geometry.shape
+
+    def step(self, frame, egomotion=None):
+        return np.full(self.shape, 0.5, np.float32)
+
+
+def crossing_sequence(path, frames=60, truth=True):
+    """A 2 x 3-cell car crossing the grid at 1.6 m/s behind a 3-column occluder; static sensor."""
+    with SequenceWriter(path, G, frame_rate_hz=8.0, has_truth=truth, has_objects=truth, provenance={"made_by": "test"}) as w:
+        for t in range(frames):
+            c = 1 + t % 18
+            tr = np.zeros(G.shape, np.uint8)
+            tr[9:11, c : c + 3] = 1
+            vis = np.ones(G.shape, np.uint8)
+            vis[:, 12:15] = 0
+            obj = np.zeros(1, OBJECT_DTYPE)
+            obj["x"], obj["y"] = (c + 1 - G.sensor_col) * 0.2, (9.5 - G.sensor_row) * 0.2
+            obj["length"], obj["width"], obj["cls"] = 0.6, 0.4, 0
+            w.append(np.stack([vis, tr & vis]), t / 8.0, pose=(0.0, 0.0, 0.0),
+                     truth=tr if truth else None, objects=obj if truth else None)
+    return Sequence(path)
+
+
+def test_report_contains_every_tracker_figure_and_table(tmp_path):
+    seq = crossing_sequence(tmp_path / "s.tcseq")
+    res, ex = evaluate(seq, {"last-frame": Last(), "half": Half()}, EvaluationConfig(bootstrap=50, examples=2), progress=False)
+    res["odometry"] = {
+        "label": "kiss-icp",
+        "estimated": [[0, 0], [1, 0.1], [2, 0.1]],
+        "reference": [[0, 0], [1, 0], [2, 0]],
+        "errors": {"ate_rmse_m": 0.08},
+    }
+    path = save_results(tmp_path / "res.json", res, ex)
+    out = write_report([path], tmp_path / "rep")
+    page = out["html"].read_text()
+    md = out["markdown"].read_text()
+    for name in ("last-frame", "half"):
+        assert name in page and name in md
+    # Figures promised: F1 visible, AP, F1 truth, F1 occluded, class recall, reliability, odometry,
+    # 2 strips and the GIF = 10, each embedded as an <img> with base64 data.
+    imgs = re.findall(r"<img alt='([^']*)' src='data:image/(png|gif);base64,([A-Za-z0-9+/=]+)'>", page)
+    assert len(imgs) == 10, [i[0] for i in imgs]
+    assert sum(1 for i in imgs if i[1] == "gif") == 1
+    alts = {i[0] for i in imgs}
+    assert {"F1 against horizon", "F1 truth", "F1 occluded", "reliability", "odometry", "occlusion recall by class"} <= alts
+    assert page.count("<table>") >= 6
+    assert "ate_rmse_m" in page
+    # Markdown references existing figure files, the HTML does not need them.
+    refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert len(refs) == 10 and all((tmp_path / "rep" / r).is_file() for r in refs)
+    # The F1 table row of last-frame holds the numbers of the results.
+    f1 = res["trackers"]["last-frame"]["metrics"]["visible"]["f1_mean"]
+    assert f"{f1[10]:.3f}" in md
+
+
+def test_report_notes_and_no_truth(tmp_path):
+    seq = crossing_sequence(tmp_path / "s.tcseq", truth=False)
+    res, ex = evaluate(seq, {"half": Half()}, EvaluationConfig(bootstrap=0, examples=1), progress=False,
+                       notes=["no learned trackers: no trained checkpoint is shipped"])
+    path = save_results(tmp_path / "r.json", res, ex)
+    page = write_report([path], tmp_path / "rep", gif=False)["html"].read_text()
+    assert "no trained checkpoint is shipped" in page
+    assert "F1 truth" not in page and "self-supervised scores only" in page
+    assert "image/gif" not in page
+
+
+def test_report_errors_name_the_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="missing.json: no such results file"):
+        write_report([tmp_path / "missing.json"], tmp_path / "rep")
+    (tmp_path / "old.json").write_text(json.dumps({"schema": "trackcmp-results", "schema_version": 0, "trackers": {"a": {}}}))
+    with pytest.raises(ValueError, match="schema version 0"):
+        write_report([tmp_path / "old.json"], tmp_path / "rep")
+    assert not (tmp_path / "rep" / "report.html").exists()
+
+
+def test_cli_evaluate_then_report(tmp_path):
+    crossing_sequence(tmp_path / "s.tcseq")
+    runner = CliRunner()
+    r = runner.invoke(app, ["evaluate", str(tmp_path / "s.tcseq"), "-t", "trackcmp.tracker:Tracker", "--out", str(tmp_path / "r.json")])
+    assert r.exit_code == 2 and "error" in r.output  # a Protocol is not a tracker
+    if importlib.util.find_spec("baselines") is None:
+        pytest.skip("baselines package absent")
+    r = runner.invoke(app, ["evaluate", str(tmp_path / "s.tcseq"), "-t", "persistence", "-t", "static", "--out", str(tmp_path / "r.json"),
+                            "--bootstrap", "20", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "persistence" in r.output and "+10" in r.output
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert set(doc["trackers"]) == {"persistence", "static"}
+    r = runner.invoke(app, ["report", str(tmp_path / "r.json"), "--out", str(tmp_path / "rep"), "--no-gif"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "rep" / "report.html").is_file()
+    r = runner.invoke(app, ["evaluate", str(tmp_path / "s.tcseq"), "-t", "no-such-tracker", "--out", str(tmp_path / "x.json")])
+    assert r.exit_code == 2 and "unknown tracker 'no-such-tracker'" in r.output
+    r = runner.invoke(app, ["report", str(tmp_path / "nothing.json"), "--out", str(tmp_path / "rep2")])
+    assert r.exit_code == 2 and "no such results file" in r.output
+
+
+def test_compare_on_a_sequence_path(tmp_path):
+    if importlib.util.find_spec("baselines") is None:
+        pytest.skip("baselines package absent")
+    crossing_sequence(tmp_path / "user.tcseq")
+    r = CliRunner().invoke(app, ["compare", str(tmp_path / "user.tcseq"), "--trackers", "persistence,static",
+                                 "--out", str(tmp_path / "rep"), "--bootstrap", "20", "--no-gif", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert "persistence" in page and "static" in page
+    assert (tmp_path / "rep" / "results.json").is_file()
+
+
+def _has_simulator() -> bool:
+    from trackcmp.commands.compare import _registered_commands
+
+    return "simulate" in _registered_commands()
+
+
+def test_compare_end_to_end_on_a_tiny_simulation(tmp_path):
+    if not _has_simulator():
+        pytest.skip("the simulator (`trackcmp simulate`) is not available yet")
+    r = CliRunner().invoke(app, ["compare", "--frames", "48", "--trackers", "persistence,static,kalman", "--out", str(tmp_path / "rep"),
+                                 "--cache", str(tmp_path / "cache"), "--bootstrap", "20", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "rep" / "results.json").read_text())
+    assert set(doc["trackers"]) == {"persistence", "static", "kalman"}
+    assert doc["sequence"]["has_truth"]
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert all(n in page for n in ("persistence", "static", "kalman")) and "image/gif" in page
+    # A second run reuses the cached simulation.
+    r2 = CliRunner().invoke(app, ["compare", "--frames", "48", "--trackers", "persistence", "--out", str(tmp_path / "rep2"),
+                                  "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])
+    assert r2.exit_code == 0 and "using cached simulation" in r2.output
+
+
+def test_compare_without_simulator_or_trackers_fails_clearly(tmp_path, monkeypatch):
+    import trackcmp.commands.compare as cmp
+
+    monkeypatch.setattr(cmp, "_registered_commands", lambda: {"info"})
+    r = CliRunner().invoke(app, ["compare", "--frames", "40", "--cache", str(tmp_path / "c"), "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 2 and "simulator" in r.output and "not available" in r.output
