@@ -1,0 +1,256 @@
+"""Self-supervised training, checkpoints, the online filter and DDP, on tiny synthetic sequences."""
+
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import deeptracking.train as dtrain
+from deeptracking.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from deeptracking.filter import DeepTrackingFilter, load_tracker
+from deeptracking.models import build_model
+from deeptracking.recurrence import Unrolled, schedule
+from deeptracking.synthetic import write_discs_sequence
+from deeptracking.train import TrainConfig, TrainingDiverged, evaluate, make_batch, masked_bce, train
+from trackcmp.geometry import GridGeometry
+from trackcmp.sequence import Sequence
+
+GEOM = GridGeometry.centred(4.0, 0.4)  # 11 x 11 cells
+
+
+@pytest.fixture(scope="module")
+def static_seq(tmp_path_factory):
+    p = tmp_path_factory.mktemp("seq") / "discs.tcseq"
+    return write_discs_sequence(p, GEOM, frames=90, discs=2, radius_m=0.5, speed_mps=1.2, seed=1)
+
+
+@pytest.fixture(scope="module")
+def moving_seq(tmp_path_factory):
+    p = tmp_path_factory.mktemp("seq") / "moving.tcseq"
+    return write_discs_sequence(p, GEOM, frames=60, discs=2, radius_m=0.5, sensor_speed_mps=3.2, frame_rate_hz=8, seed=2)
+
+
+def tiny(**kw):
+    base = dict(arch="gru3dilconv_16", seq_len=12, shown=4, hidden=2, batch=2, steps=6, lr=3e-3,
+                val_every=100, checkpoint_every=3, val_windows=2, progress=False)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_schedule_blanks_the_right_frames():
+    assert schedule(8, 3, 2).tolist() == [True, True, True, False, False, True, True, True]
+
+
+def test_masked_loss_ignores_unobserved_cells():
+    torch.manual_seed(0)
+    logits = torch.randn(2, 3, 5, 5)
+    target = (torch.rand(2, 3, 5, 5) > 0.5).float()
+    weight = (torch.rand(2, 3, 5, 5) > 0.4).float()
+    base = masked_bce(logits, target, weight)
+    off = weight == 0
+    l2, t2 = logits.clone(), target.clone()
+    l2[off] = torch.randn(int(off.sum())) * 10
+    t2[off] = 1 - t2[off]
+    torch.testing.assert_close(masked_bce(l2, t2, weight), base)
+    l3 = logits.clone()
+    l3[~off] += 1.0
+    assert not torch.allclose(masked_bce(l3, target, weight), base)
+
+
+def test_batch_blanks_inputs_and_masks_invisible_and_unpredictable(static_seq, moving_seq):
+    seq = Sequence(static_seq)
+    cfg = tiny()
+    b = make_batch(seq, [0, 10], cfg, 4, 2, "cpu")
+    show = schedule(12, 4, 2)
+    assert torch.all(b.inputs[:, ~show] == 0) and torch.equal(b.inputs[:, show], torch.from_numpy(np.stack([seq.grids[0:12], seq.grids[10:22]])).float()[:, show])
+    vis = torch.from_numpy(np.stack([seq.grids[0:12, 0], seq.grids[10:22, 0]])).float()
+    assert torch.equal(b.weight, vis)  # static sensor, loss on every frame: the visible cells
+    # moving sensor at 0.4 m/frame = 1 cell/frame along +x with the STM: blanked frame k of a run
+    # loses the cells outside what the last shown frame saw (shifted by the motion)
+    mseq = Sequence(moving_seq)
+    m = make_batch(mseq, [0], tiny(stm=True), 4, 2, "cpu")
+    vis_m = torch.from_numpy(np.array(mseq.grids[0:12, 0])).float()
+    assert torch.all(m.weight[0, 4] <= vis_m[4])
+    src = vis_m[3]  # last shown frame of the first blanked run
+    # the sensor moves +x by one cell per frame: frame 5's cell (r, c) was frame 3's cell (r, c + 2)
+    shifted = torch.zeros_like(src)
+    shifted[:, :-2] = src[:, 2:]
+    torch.testing.assert_close(m.weight[0, 5], vis_m[5] * shifted)
+
+
+def test_short_training_lowers_the_loss(static_seq, tmp_path):
+    seq = Sequence(static_seq)
+    cfg = tiny(steps=25, seq_len=12, shown=4, hidden=2, batch=2, lr=1e-2, checkpoint_every=25)
+    split = dtrain.split_by_time(seq.frames, cfg.seq_len, cfg.val_fraction)
+    starts = dtrain.validation_starts(split, cfg.seq_len, 4)
+    torch.manual_seed(cfg.seed)
+    before = evaluate(Unrolled(build_model(cfg.arch, GEOM.shape), GEOM), seq, starts, cfg, 4, 2, torch.device("cpu"))
+    result = train(static_seq, tmp_path / "run", cfg)
+    after = result.history[-1]
+    assert after["val_loss"] < 0.7 * before["val_loss"]
+    assert (tmp_path / "run" / "metrics.csv").read_text().startswith("step,train_loss")
+    ck = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert ck["step"] == 25 and ck["architecture"] == "gru3dilconv_16" and ck["geometry"] == GEOM.to_dict()
+    assert ck["data"]["train_frames"] == [0, 72] and ck["data"]["val_frames"] == [72, 90]
+    assert ck["config"]["lr"] == 1e-2 and "git_commit" in ck["code"]
+
+
+def test_interrupted_then_resumed_equals_uninterrupted(static_seq, tmp_path):
+    cfg = tiny(steps=6, checkpoint_every=2)
+    full = train(static_seq, tmp_path / "full", cfg)
+    part = train(static_seq, tmp_path / "part", cfg, stop_after=3)
+    assert part.step == 3
+    resumed = train(static_seq, tmp_path / "part", cfg, resume=True)
+    assert resumed.step == 6
+    a = load_checkpoint(tmp_path / "full" / "last.pt")
+    b = load_checkpoint(tmp_path / "part" / "last.pt")
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    sa, sb = a["optimizer"]["state"], b["optimizer"]["state"]
+    assert all(torch.equal(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"]) for i in sa)
+    assert a["rng"]["sampler"] == b["rng"]["sampler"]
+    # the interruption adds its own row (step 3); every row of the uninterrupted run is reproduced
+    by_step = {h["step"]: h["train_loss"] for h in resumed.history}
+    assert [h["step"] for h in full.history] == [2, 4, 6]
+    assert all(by_step[h["step"]] == h["train_loss"] for h in full.history)
+
+
+def test_existing_run_needs_resume_and_same_config(static_seq, tmp_path):
+    train(static_seq, tmp_path / "r", tiny(steps=2))
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(static_seq, tmp_path / "r", tiny(steps=2))
+    with pytest.raises(ValueError, match="arch='gru3dilconv_16', now 'rnn16'"):
+        train(static_seq, tmp_path / "r", tiny(steps=4, arch="rnn16"), resume=True)
+
+
+def test_nan_loss_stops_cleanly_keeping_last_good_checkpoint(static_seq, tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = dtrain.masked_bce
+
+    def flaky(logits, target, weight):
+        calls["n"] += 1
+        out = real(logits, target, weight)
+        return out * float("nan") if calls["n"] >= 4 else out
+
+    monkeypatch.setattr(dtrain, "masked_bce", flaky)
+    with pytest.raises(TrainingDiverged, match=r"step 4: the loss .* NaN.*step 3\) is kept"):
+        train(static_seq, tmp_path / "nan", tiny(steps=6, checkpoint_every=3))
+    ck = load_checkpoint(tmp_path / "nan" / "last.pt")
+    assert ck["step"] == 3
+    assert all(torch.isfinite(v).all() for v in ck["model"].values())
+
+
+def test_bad_configs_are_clear_errors(static_seq, tmp_path):
+    with pytest.raises(ValueError, match="unknown architecture"):
+        tiny(arch="lstm").validate()
+    with pytest.raises(ValueError, match="optimizer"):
+        tiny(optimizer="sgd").validate()
+    with pytest.raises(ValueError, match="too short"):
+        train(static_seq, tmp_path / "x", tiny(seq_len=60))
+
+
+@pytest.fixture(scope="module")
+def trained(static_seq, moving_seq, tmp_path_factory):
+    d = tmp_path_factory.mktemp("ck")
+    train(static_seq, d / "plain", tiny(steps=2))
+    train(moving_seq, d / "stm", tiny(steps=2, stm=True))
+    return d / "plain" / "last.pt", d / "stm" / "last.pt"
+
+
+def test_filter_batched_equals_streaming_and_meets_protocol(trained, moving_seq):
+    from trackcmp.tracker import Tracker
+
+    f = load_tracker(trained[1])
+    assert isinstance(f, Tracker) and f.stm
+    seq = Sequence(moving_seq)
+    wins = [seq.window(s, 10) for s in (0, 20)]
+    f.reset(GEOM)
+    streamed = []
+    for w in wins:
+        f.reset(GEOM)
+        streamed.append([f.step(w.grids[t] if t < 6 else None, w.egomotion[t]) for t in range(10)])
+    streamed = np.array(streamed)
+    assert streamed.dtype == np.float32 and streamed.shape == (2, 10, 11, 11)
+    assert np.all((streamed >= 0) & (streamed <= 1))
+    batched = f.predict_windows(np.stack([w.grids for w in wins]), 6, np.stack([w.egomotion for w in wins]))
+    np.testing.assert_allclose(batched, streamed, atol=1e-5)
+
+
+def test_bf16_path_close_to_float32(trained, static_seq):
+    seq = Sequence(static_seq)
+    w = seq.window(0, 10)
+    a = load_tracker(trained[0]).predict_windows(w.grids[None], 6)
+    b = load_tracker(trained[0], bf16=True).predict_windows(w.grids[None], 6)
+    assert np.abs(a - b).max() < 0.05
+
+
+def test_filter_bad_inputs(trained):
+    plain, stm = load_tracker(trained[0]), load_tracker(trained[1])
+    with pytest.raises(ValueError, match="trained on a grid of 11 x 11.*cannot run on 13 x 13"):
+        plain.reset(GridGeometry.centred(4.8, 0.4))
+    stm.reset(GEOM)
+    stm.step(np.zeros((2, 11, 11), np.uint8), None)  # the first step has nothing to warp
+    with pytest.raises(ValueError, match="spatial transformer.*egomotion"):
+        stm.step(None, None)
+    with pytest.raises(ValueError, match="spatial transformer"):
+        stm.predict_windows(np.zeros((1, 3, 2, 11, 11)), 2)
+    bad = np.zeros((2, 11, 11), np.float32)
+    bad[0, 3, 3] = np.nan
+    plain.reset(GEOM)
+    with pytest.raises(ValueError, match="NaN"):
+        plain.step(bad, None)
+    with pytest.raises(ValueError, match=r"\(2, 11, 11\)"):
+        plain.step(np.zeros((11, 11)), None)
+
+
+def test_corrupt_and_foreign_checkpoints(trained, tmp_path):
+    good = trained[0].read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(good[: len(good) // 2])
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_tracker(tmp_path / "trunc.pt")
+    (tmp_path / "noise.pt").write_bytes(os.urandom(1000))
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "noise.pt")
+    torch.save({"state_dict": {"w": torch.zeros(3)}}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a DeepTracking checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+    ck = load_checkpoint(trained[0])
+    ck["architecture"] = "gru3dilconv_48"  # weights of another architecture
+    ck.pop("path")
+    save_checkpoint(tmp_path / "mismatch.pt", {k: v for k, v in ck.items() if k not in ("format", "version")})
+    with pytest.raises(CheckpointError, match="do not fit architecture 'gru3dilconv_48'"):
+        load_tracker(tmp_path / "mismatch.pt")
+    with pytest.raises(FileNotFoundError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_two_gloo_processes_match_one_process(static_seq, tmp_path):
+    args = ["train", str(static_seq), "--arch", "gru3dilconv_16", "--steps", "3", "--batch", "4", "--seq-len", "12",
+            "--shown", "4", "--hidden", "2", "--lr", "0.003", "--val-every", "100", "--device", "cpu",
+            "--threads", "1", "--no-progress"]
+    env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), "-m", "trackcmp.cli", *args, "--out", str(tmp_path / "ddp")]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    cfg = TrainConfig(arch="gru3dilconv_16", steps=3, batch=4, seq_len=12, shown=4, hidden=2, lr=0.003, val_every=100,
+                      device="cpu", progress=False)
+    train(static_seq, tmp_path / "one", cfg)
+    a = load_checkpoint(tmp_path / "ddp" / "last.pt")["model"]
+    b = load_checkpoint(tmp_path / "one" / "last.pt")["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=2e-6)
+    # and it did learn something, so that the comparison means something
+    init = build_model("gru3dilconv_16", GEOM.shape).state_dict()
+    assert any(not torch.allclose(init[k], a[k]) for k in a)
