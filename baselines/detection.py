@@ -1,10 +1,10 @@
 """Detection: foreground cells (occupied, visible, not background) segmented into objects.
 
 Cells whose centres are at most ``cluster_distance_m`` apart join one object (single linkage, a
-DBSCAN with ``min_samples = 1``): the connected components of the graph of close pairs, found
-with a KD-tree, so the distance is exact in metres rather than rounded to a structuring element.  Each object gets a centroid (the mean
-of its cell centres, world frame, metres), the spread of its cells (2x2 covariance, m^2) and its
-footprint (its cells' centres, world frame).
+DBSCAN with ``min_samples = 1``), exactly in metres: ``scipy.ndimage.label`` joins the
+8-neighbourhood, and labels linked by any longer cell offset within the distance are merged.
+Each object gets a centroid (the mean of its cell centres, world frame, metres) and a footprint
+(its cells' centres, world frame).
 """
 
 from __future__ import annotations
@@ -12,9 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
+from scipy import ndimage
 
 from trackcmp.geometry import GridGeometry
 
@@ -26,7 +24,6 @@ class Detections:
     """M objects found in one frame.
 
     centroids: (M, 2) world frame, metres.
-    spreads: (M, 2, 2) covariance of each object's cell centres, m^2 (world frame).
     sizes: (M,) number of cells.
     points: (K, 2) world-frame centres of all the objects' cells, object by object;
         object m owns ``points[offsets[m]:offsets[m + 1]]``.
@@ -34,7 +31,6 @@ class Detections:
     """
 
     centroids: np.ndarray
-    spreads: np.ndarray
     sizes: np.ndarray
     points: np.ndarray
     offsets: np.ndarray
@@ -48,7 +44,7 @@ class Detections:
 
     @classmethod
     def empty(cls) -> "Detections":
-        return cls(np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(1, np.int64))
+        return cls(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(1, np.int64))
 
 
 class Segmenter:
@@ -64,22 +60,72 @@ class Segmenter:
         self.geometry = geometry
         self.cluster_distance_m = float(cluster_distance_m)
         self.min_cells = int(min_cells)
+        # Cell offsets within the cluster distance, one of each +/- pair; the 8-neighbourhood is
+        # joined by ndimage.label, the longer links below by merging labels.
+        r = cluster_distance_m / geometry.resolution_m + 1e-9
+        k = int(np.floor(r))
+        links = [(dr, dc) for dr in range(0, k + 1) for dc in range(-k, k + 1) if (dr > 0 or dc > 0) and dr * dr + dc * dc <= r * r]
+        self.eight_connected = r >= np.sqrt(2)
+        if self.eight_connected:
+            links = [(dr, dc) for dr, dc in links if max(abs(dr), abs(dc)) > 1]
+            self.structure = np.ones((3, 3), bool)
+        else:
+            # Below a diagonal step only some neighbours join: 4-connectivity when r >= 1, none below.
+            self.structure = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], bool) if r >= 1 else np.array([[0, 0, 0], [0, 1, 0], [0, 0, 0]], bool)
+            links = []
+        self.links = links
+        self._link_dr = np.array([d[0] for d in links], np.int64)
+        self._link_dc = np.array([d[1] for d in links], np.int64)
+
+    def _labels(self, fg: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, int]:
+        """Cluster label (1..n) of every foreground cell (rows, cols), and n."""
+        labels, n = ndimage.label(fg, structure=self.structure)
+        lab = labels[rows, cols]
+        if n < 2 or not self.links:
+            return lab, n
+        H, W = labels.shape
+        # Every foreground cell looks along each long link for a foreground cell of another label.
+        rr = rows[:, None] + self._link_dr[None, :]
+        cc = cols[:, None] + self._link_dc[None, :]
+        ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+        other = np.zeros(rr.shape, labels.dtype)
+        other[ok] = labels[rr[ok], cc[ok]]
+        linked = (other > 0) & (other != lab[:, None])
+        if not linked.any():
+            return lab, n
+        pairs = np.stack([np.broadcast_to(lab[:, None], other.shape)[linked], other[linked]], axis=-1)
+        # Union-find over the (few) labels that touch through a long link.
+        parent = np.arange(n + 1)
+
+        def find(i: int) -> int:
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        for i, j in np.unique(np.sort(pairs, axis=1), axis=0):
+            ri, rj = find(int(i)), find(int(j))
+            if ri != rj:
+                parent[max(ri, rj)] = min(ri, rj)
+        roots = parent
+        while True:  # pointer jumping until every label points at its root
+            nxt = roots[roots]
+            if np.array_equal(nxt, roots):
+                break
+            roots = nxt
+        uniq, remap = np.unique(roots, return_inverse=True)  # root 0 (background) stays 0
+        return remap[lab], len(uniq) - 1
 
     def __call__(self, foreground: np.ndarray, pose) -> Detections:
         """Objects in a (rows, cols) bool foreground mask observed at sensor pose ``pose``."""
         g = self.geometry
-        rows, cols = np.nonzero(np.asarray(foreground, bool))
-        k = len(rows)
-        if k == 0:
+        fg = np.asarray(foreground, bool)
+        if not fg.any():
             return Detections.empty()
+        rows, cols = np.nonzero(fg)
+        lab, n = self._labels(fg, rows, cols)
         xs = (cols - g.sensor_col) * g.resolution_m
         ys = (rows - g.sensor_row) * g.resolution_m
-        # Single-linkage clusters of the cell centres: the connected components of the graph of
-        # pairs closer than the cluster distance (a DBSCAN with min_samples = 1), exact in metres.
-        pairs = cKDTree(np.stack([xs, ys], axis=-1)).query_pairs(self.cluster_distance_m * (1 + 1e-9), output_type="ndarray")
-        graph = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), shape=(k, k))
-        n, lab = connected_components(graph, directed=False)
-        lab = lab + 1  # labels 1..n, as ndimage would give
         order = np.argsort(lab, kind="stable")
         lab, xs, ys = lab[order], xs[order], ys[order]
         counts = np.bincount(lab, minlength=n + 1)[1:]
@@ -88,28 +134,18 @@ class Segmenter:
             return Detections.empty()
         sx = np.bincount(lab, xs, n + 1)[1:]
         sy = np.bincount(lab, ys, n + 1)[1:]
-        sxx = np.bincount(lab, xs * xs, n + 1)[1:]
-        syy = np.bincount(lab, ys * ys, n + 1)[1:]
-        sxy = np.bincount(lab, xs * ys, n + 1)[1:]
         c = np.maximum(counts, 1)
         mx, my = sx / c, sy / c
-        cov = np.empty((n, 2, 2))
-        cov[:, 0, 0] = sxx / c - mx * mx
-        cov[:, 1, 1] = syy / c - my * my
-        cov[:, 0, 1] = cov[:, 1, 0] = sxy / c - mx * my
         # Keep the objects big enough; their cells are contiguous in the label-sorted arrays.
         cell_keep = keep[lab - 1]
         counts_k = counts[keep]
         pts_sensor = np.stack([xs[cell_keep], ys[cell_keep]], axis=-1)
         cen_sensor = np.stack([mx[keep], my[keep]], axis=-1)
         pose = np.asarray(pose, dtype=float)
-        cth, sth = np.cos(pose[2]), np.sin(pose[2])
-        R = np.array([[cth, -sth], [sth, cth]])
         offsets = np.zeros(len(counts_k) + 1, np.int64)
         np.cumsum(counts_k, out=offsets[1:])
         return Detections(
             centroids=sensor_to_world(pose, cen_sensor),
-            spreads=R @ cov[keep] @ R.T,
             sizes=counts_k.astype(np.int64),
             points=sensor_to_world(pose, pts_sensor),
             offsets=offsets,

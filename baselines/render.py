@@ -84,28 +84,29 @@ def render_tracks(
     row, col = np.divmod(rest, C2)
     row, col = row - M, col - M
     sigma = covs * (spread_scale**2)
-    radius = kernel_radius(sigma, g.resolution_m, max_radius) if spread_scale > 0 else np.zeros(n, np.int64)
-    for r in np.unique(radius):
-        tracks = np.flatnonzero(radius == r)
-        sel = np.isin(owner, tracks)
-        if not sel.any():
-            continue
-        local = np.searchsorted(tracks, owner[sel])
-        if r == 0:
-            w = np.ones((len(tracks), 1))
-            dr = dc = np.zeros(1, np.int64)
-        else:
-            w = displacement_kernels(sigma[tracks], g.resolution_m, int(r))
-            d = np.arange(-r, r + 1)
-            dr_, dc_ = np.meshgrid(d, d, indexing="ij")
-            dr, dc = dr_.ravel(), dc_.ravel()
-            # Skip the negligible tail of the kernel (shared mask: any track needs the entry).
-            used = (w >= min_weight).any(axis=0)
-            w, dr, dc = w[:, used], dr[used], dc[used]
-        rr = row[sel][:, None] + dr[None, :]
-        cc = col[sel][:, None] + dc[None, :]
-        ww = w[local]
-        inside = (rr >= 0) & (rr < g.rows) & (cc >= 0) & (cc < g.cols) & (ww >= min_weight)
-        out += np.bincount((rr * g.cols + cc)[inside], ww[inside], minlength=g.rows * g.cols)
+    R = int(kernel_radius(sigma, g.resolution_m, max_radius).max()) if spread_scale > 0 else 0
+    if R == 0:
+        w = np.ones((n, 1))
+        dr = dc = np.zeros(1, np.int64)
+    else:
+        w = displacement_kernels(sigma, g.resolution_m, R)  # (n, K) over the common radius
+        d = np.arange(-R, R + 1)
+        dr_, dc_ = np.meshgrid(d, d, indexing="ij")
+        dr, dc = dr_.ravel(), dc_.ravel()
+    # Each track's significant kernel entries, then every (footprint cell, entry) pair of the same
+    # track by ragged expansion: the work is proportional to what is actually drawn.
+    significant = w >= min_weight
+    sig_track, sig_k = np.nonzero(significant)  # sorted by track
+    per_track = significant.sum(axis=1)
+    first = np.cumsum(per_track) - per_track
+    reps = per_track[owner]
+    cell_of_pair = np.repeat(np.arange(len(owner)), reps)
+    within = np.arange(int(reps.sum())) - np.repeat(np.cumsum(reps) - reps, reps)
+    k = sig_k[first[owner[cell_of_pair]] + within]
+    rr = row[cell_of_pair] + dr[k]
+    cc = col[cell_of_pair] + dc[k]
+    ww = w[owner[cell_of_pair], k]
+    inside = (rr >= 0) & (rr < g.rows) & (cc >= 0) & (cc < g.cols)
+    out += np.bincount((rr * g.cols + cc)[inside], ww[inside], minlength=g.rows * g.cols)
     np.clip(out, 0.0, 1.0, out=out)
     return out.reshape(g.shape).astype(np.float32)

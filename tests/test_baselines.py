@@ -350,6 +350,13 @@ def test_segmenter_joins_by_metres_and_gives_centroids():
     world = se2.apply(np.array([1.0, 2.0, np.pi / 2]), np.array([[(11 - 25) * 0.2, (10 - 25) * 0.2]]))
     assert np.min(np.hypot(*(d.centroids - world).T)) < 1e-9
     assert len(seg(np.zeros(G.shape, bool), np.zeros(3))) == 0
+    # Long links: a knight's move is sqrt(5) * 0.2 = 0.447 m (joins), two diagonal steps 0.566 m (does not);
+    # a chain of knight's moves joins three 8-connected pieces into one.
+    fg = np.zeros(G.shape, bool)
+    fg[5, 5] = fg[6, 7] = fg[7, 9] = True
+    fg[40, 40] = fg[42, 42] = True
+    d = seg(fg, np.zeros(3))
+    assert sorted(d.sizes.tolist()) == [1, 1, 3]
 
 
 def test_render_spreads_probability_by_position_uncertainty():
