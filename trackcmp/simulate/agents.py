@@ -107,9 +107,8 @@ class PathTable:
         self.length = np.zeros(0)
         self.stop_s = np.zeros((0, MAX_STOPS))
         self.stop_group = np.zeros((0, MAX_STOPS), np.int64)
-        self._chunks: list[np.ndarray] = []
-        self._flat = np.zeros((0, 4))
-        self._dirty = False
+        self._buffer = np.zeros((4096, 4))  # grows geometrically: paths are added while a scene runs
+        self._used = 0
         self._keys: dict = {}
 
     def __len__(self) -> int:
@@ -152,23 +151,25 @@ class PathTable:
             i = int(np.argmin(np.hypot(x - pt[0], y - pt[1])))
             stop_s[k], stop_group[k] = s[i], group
         pid = len(self)
-        self.start = np.append(self.start, sum(len(c) for c in self._chunks))
+        if self._used + n > len(self._buffer):
+            grown = np.zeros((max(2 * len(self._buffer), self._used + n), 4))
+            grown[: self._used] = self._buffer[: self._used]
+            self._buffer = grown
+        self._buffer[self._used: self._used + n] = np.stack([x, y, yaw, v_allow], axis=1)
+        self.start = np.append(self.start, self._used)
+        self._used += n
         self.count = np.append(self.count, n)
         self.length = np.append(self.length, s[-1])
         self.stop_s = np.vstack([self.stop_s, stop_s[None]])
         self.stop_group = np.vstack([self.stop_group, stop_group[None]])
-        self._chunks.append(np.stack([x, y, yaw, v_allow], axis=1))
-        self._dirty = True
         if key is not None:
             self._keys[key] = pid
         return pid
 
     @property
     def flat(self) -> np.ndarray:
-        if self._dirty:
-            self._flat = np.concatenate(self._chunks)
-            self._dirty = False
-        return self._flat
+        """(samples, 4) x, y, yaw, allowed speed of all paths; path p at ``start[p]:start[p] + count[p]``."""
+        return self._buffer[: self._used]
 
     def sample(self, path: np.ndarray, s: np.ndarray):
         """(x, y, yaw, allowed speed) at arc lengths ``s`` on paths ``path``, linearly interpolated."""

@@ -1,0 +1,112 @@
+"""``trackcmp simulate intersection|driving --out SEQ``: seeded urban scenes with ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+_HELP_FRAMES = "Frames to simulate (default: 2400 = 5 min at 8 Hz for intersection, 3000 = 5 min at 10 Hz for driving)."
+
+
+def _noise(noise_free: bool, range_noise: Optional[float], dropout: Optional[float], default):
+    from ..cli import fail
+    from ..simulate import NoiseConfig
+
+    if noise_free:
+        if (range_noise or 0) > 0 or (dropout or 0) > 0:
+            fail("--noise-free cannot be combined with a positive --range-noise or --dropout")
+        return NoiseConfig.noise_free()
+    return NoiseConfig(
+        range_noise_m=default.range_noise_m if range_noise is None else range_noise,
+        dropout=default.dropout if dropout is None else dropout,
+    )
+
+
+_OPTION_OF_FIELD = {
+    "frames": "--frames", "seed": "--seed", "range_noise_m": "--range-noise", "dropout": "--dropout",
+    "rings": "--rings", "azimuths": "--azimuths", "mean_speed_mps": "--speed", "vehicles": "--vehicles",
+    "pedestrians": "--pedestrians", "pedestrian_rate_hz": "--pedestrian-rate", "car_rate_hz": "--car-rate",
+}
+
+
+def _explain(e: Exception) -> str:
+    """A one-line reason from a pydantic ValidationError (naming the option) or any ValueError."""
+    errors = getattr(e, "errors", None)
+    if callable(errors):
+        parts = []
+        for err in errors():
+            loc = [str(p) for p in err.get("loc", ())]
+            name = _OPTION_OF_FIELD.get(loc[-1], loc[-1]) if loc else ""
+            parts.append(f"{name}: {err.get('msg')}" if name else str(err.get("msg")))
+        return "; ".join(parts)
+    return str(e)
+
+
+def _run(config_cls, fields: dict, noise_args, out: Path, raw: bool, overwrite: bool, progress: bool) -> None:
+    from ..cli import fail
+    from ..simulate import simulate
+
+    try:
+        default = config_cls.model_fields["noise"].default
+        noise = _noise(*noise_args, default)
+        config = config_cls(**{k: v for k, v in fields.items() if v is not None}, noise=noise)
+    except ValueError as e:
+        fail(f"bad option: {_explain(e)}")
+    if out.exists() and not overwrite:
+        fail(f"{out} exists; pass --overwrite to replace it")
+    try:
+        path = simulate(config, out, raw=raw, overwrite=overwrite, progress=progress)
+    except (OSError, ValueError) as e:
+        fail(str(e))
+    typer.echo(f"{config.frames} frames of {config.scenario} (seed {config.seed}) -> {path}")
+
+
+def register(app: typer.Typer) -> None:
+    sim = typer.Typer(help="Simulate an urban scene with ground truth into a sequence.", no_args_is_help=True)
+    app.add_typer(sim, name="simulate")
+
+    @sim.command("intersection")
+    def intersection(
+        out: Path = typer.Option(..., "--out", help="Sequence to write (NAME.tcseq)."),
+        frames: Optional[int] = typer.Option(None, "--frames", help=_HELP_FRAMES),
+        seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives the same sequence."),
+        noise_free: bool = typer.Option(False, "--noise-free", help="No range noise and no dropouts."),
+        range_noise: Optional[float] = typer.Option(None, "--range-noise", help="Gaussian range noise sigma, metres (default 0.015)."),
+        dropout: Optional[float] = typer.Option(None, "--dropout", help="Probability a beam returns nothing (default 0.005)."),
+        pedestrian_rate: Optional[float] = typer.Option(None, "--pedestrian-rate", help="Pedestrian arrivals per second (default 0.5)."),
+        car_rate: Optional[float] = typer.Option(None, "--car-rate", help="Car/bus arrivals per second per approach (default 0.08)."),
+        raw: bool = typer.Option(False, "--raw", help="Also store the raw 2D scans."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    ) -> None:
+        """A static 270 deg 2D laser (Hokuyo UTM-30LX-like, 8 Hz) at a busy signalised crossing."""
+        from ..simulate import IntersectionConfig
+
+        fields = dict(frames=frames, seed=seed, pedestrian_rate_hz=pedestrian_rate, car_rate_hz=car_rate)
+        _run(IntersectionConfig, fields, (noise_free, range_noise, dropout), out, raw, overwrite, progress)
+
+    @sim.command("driving")
+    def driving(
+        out: Path = typer.Option(..., "--out", help="Sequence to write (NAME.tcseq)."),
+        frames: Optional[int] = typer.Option(None, "--frames", help=_HELP_FRAMES),
+        seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives the same sequence."),
+        noise_free: bool = typer.Option(False, "--noise-free", help="No range noise and no dropouts."),
+        range_noise: Optional[float] = typer.Option(None, "--range-noise", help="Gaussian range noise sigma, metres (default 0.02)."),
+        dropout: Optional[float] = typer.Option(None, "--dropout", help="Probability a ray returns nothing (default 0.01)."),
+        rings: Optional[int] = typer.Option(None, "--rings", help="Lidar rings (default 32, -30.67..+10.67 deg)."),
+        azimuths: Optional[int] = typer.Option(None, "--azimuths", help="Rays per ring per revolution (default 1024)."),
+        speed: Optional[float] = typer.Option(None, "--speed", help="Ego's mean desired speed, m/s (default 10)."),
+        vehicles: Optional[int] = typer.Option(None, "--vehicles", help="Other vehicles kept within 120 m (default 16)."),
+        pedestrians: Optional[int] = typer.Option(None, "--pedestrians", help="Pedestrians kept within 60 m (default 40)."),
+        raw: bool = typer.Option(False, "--raw", help="Also store the raw 2D scans and 3D clouds (sensor frame, x y z intensity)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    ) -> None:
+        """An ego vehicle with a 32-ring lidar (10 Hz) driving city streets; grids from the cloud's height band."""
+        from ..simulate import DrivingConfig
+
+        fields = dict(frames=frames, seed=seed, rings=rings, azimuths=azimuths, mean_speed_mps=speed,
+                      vehicles=vehicles, pedestrians=pedestrians)
+        _run(DrivingConfig, fields, (noise_free, range_noise, dropout), out, raw, overwrite, progress)
