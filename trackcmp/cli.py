@@ -39,6 +39,7 @@ def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq
 
 
 # Sub-commands living in trackcmp/commands/, one module each (one line per command here).
+from .commands import track as _track; _track.register(app)  # noqa: E702
 from .commands import simulate as _simulate; _simulate.register(app)  # noqa: E702
 from .commands import odometry as _odometry; _odometry.register(app)  # noqa: E702
 from .commands import grids as _grids; _grids.register(app)  # noqa: E702
