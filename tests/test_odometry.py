@@ -366,3 +366,22 @@ def test_kiss_icp_on_real_kitti_frames_is_plausible():
     assert res.error is None and res.valid.all()
     step = np.linalg.norm(np.diff(res.poses[:, :3, 3], axis=0), axis=1)
     assert np.all((step > 0.3) & (step < 1.5))  # a car at city speed, 10 Hz
+
+
+def test_kiss_icp_on_the_driving_simulator_recovers_its_true_poses(tmp_path):
+    simulate = pytest.importorskip("trackcmp.simulate")
+    if not hasattr(simulate, "DrivingConfig"):
+        pytest.skip("the driving simulator is not available")
+    from trackcmp.readers import open_source
+
+    path = simulate.simulate(simulate.DrivingConfig(frames=40, seed=0), tmp_path / "drive.tcseq", raw=True, progress=False)
+    reader = open_source(path)  # the same path as real data: stored clouds + true poses
+    assert reader.name == "sequence" and reader.kind == "cloud" and reader.has_poses
+    # The simulated ground is perfectly flat: its ring pattern is identical in every sweep and
+    # would pin ICP to zero motion, so the ground is cut (real ground has texture).
+    res = run_odometry(reader, OdometryConfig(min_z_m=-1.5))
+    assert res.error is None and res.valid.all() and len(res) == 40
+    ev = evaluate(res.reference, res.poses, res.valid)
+    assert ev["reference_path_m"] > 20
+    assert ev["planar_drift_pct"] < 1.0, ev
+    assert abs(ev["end_yaw_error_deg"]) < 0.5, ev

@@ -77,6 +77,10 @@ def evaluate(reference, estimate, valid=None) -> dict:
     rel = relative_error(ref, est)
     dist = path_length(ref)[-1]
     end = float(np.linalg.norm(est[-1, :3, 3] - ref[-1, :3, 3]))
+    # What the trackers see is planar: the end-point error in x, y and yaw alone.
+    end_xy = float(np.linalg.norm(est[-1, :2, 3] - ref[-1, :2, 3]))
+    d_yaw = np.arctan2(est[-1, 1, 0], est[-1, 0, 0]) - np.arctan2(ref[-1, 1, 0], ref[-1, 0, 0])
+    d_yaw = float((d_yaw + np.pi) % (2 * np.pi) - np.pi)
     return {
         "frames": int(len(ref)),
         "reference_path_m": float(dist),
@@ -89,6 +93,9 @@ def evaluate(reference, estimate, valid=None) -> dict:
         "are_rad": float(are),
         "end_error_m": end,
         "drift_pct": 100.0 * end / dist if dist > 0 else float("nan"),
+        "planar_end_error_m": end_xy,
+        "planar_drift_pct": 100.0 * end_xy / dist if dist > 0 else float("nan"),
+        "end_yaw_error_deg": float(np.degrees(d_yaw)),
         "invalid_frames": int(np.sum(~np.asarray(valid, bool))) if valid is not None else 0,
     }
 

@@ -47,6 +47,9 @@ class OdometryConfig:
     scan_voxel_size_m: voxel for 2D scans: a planar scan has ~100x fewer points than a lidar sweep and
         indoor geometry is fine, so a much smaller voxel than max_range / 100 is needed (tuned on the CARMEN logs).
     deskew: motion-compensate clouds with per-point times (or, for spinning lidars without them, times from azimuth).
+    min_z_m: drop cloud points below this height in the sensor frame, metres (e.g. -1.5 for a lidar 1.73 m
+        up removes the ground).  Needed on perfectly flat simulated ground: its ring pattern is the same in
+        every sweep whatever the motion, and pins point-to-point ICP to zero motion.
     max_speed_mps, max_yaw_rate_rad_s: motion above these between two frames is a failure.
     min_source_points: fewest points after voxelisation to register (None: 100 for clouds, 20 for scans).
     min_inlier_fraction, inlier_radius_m: overlap check with the previous frame (radius None: 2 voxels).
@@ -65,6 +68,7 @@ class OdometryConfig:
     voxel_size_m: float | None = None
     scan_voxel_size_m: float = 0.1
     deskew: bool = False
+    min_z_m: float | None = None
     max_speed_mps: float = 40.0
     max_yaw_rate_rad_s: float = 3.0
     min_source_points: int | None = None
@@ -180,9 +184,14 @@ class KissOdometry:
         if dt is not None and not dt > 0:
             raise SourceError(f"frame {i}: time {frame.time_s} s is not after the previous frame's {self._last_time} s")
         points = frame.returns()
+        point_times = frame.point_times_s
+        if c.min_z_m is not None and self.kind == "cloud":
+            keep = points[:, 2] >= c.min_z_m
+            points = points[keep]
+            point_times = None if point_times is None else point_times[keep]
         times = np.array([])
         if k.config.data.deskew:
-            times = frame.point_times_s if frame.point_times_s is not None else azimuth_times(points)
+            times = point_times if point_times is not None else azimuth_times(points)
         # KISS-ICP's own steps (see kiss_icp.KissICP.register_frame), with checks in between so a bad
         # frame never reaches the map.
         pre = k.preprocessor.preprocess(points, np.asarray(times, np.float64), k.last_delta)
