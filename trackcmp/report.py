@@ -186,6 +186,23 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     return out
 
 
+def _overview(docs: list[dict], labels: list[str]) -> list[_Block]:
+    """One table over every results file: F1 (visible) at the first and the last blanked frame."""
+    rows = []
+    for lab, d in zip(labels, docs):
+        for n, t in d["trackers"].items():
+            m = t["metrics"]["visible"]
+            h = np.asarray(m["horizon"])
+            first, last = int(np.flatnonzero(h == 1)[0]), len(h) - 1
+            occl = t["metrics"].get("occluded")
+            rows.append([lab, n, t.get("family", "custom"), _fmt(m["f1_mean"][first]), _fmt(m["f1_mean"][last]),
+                         f"+{int(h[last])}", _fmt(occl["f1_mean"][last]) if occl else "–"])
+    return [
+        _Block("h2", "Overview"),
+        _Block("table", header=["results", "tracker", "family", "F1 +1", "F1 last", "last horizon", "occluded F1 last"], rows=rows),
+    ]
+
+
 def _markdown(title: str, blocks: list[_Block], root: Path) -> str:
     lines = [f"# {title}", ""]
     for b in blocks:
@@ -269,6 +286,8 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
         base = p.stem
         labels.append(base if base not in labels else f"{base}-{len(labels)}")
     blocks: list[_Block] = []
+    if len(docs) > 1:
+        blocks += _overview(docs, labels)
     for lab, d in zip(labels, docs):
         blocks += _section(d, lab, fig_dir, gif)
     title = title or "trackcmp comparison report"
