@@ -1,0 +1,116 @@
+"""Odometry and real data: KISS-ICP speed end to end, simulator drift, CARMEN 2D relative error.
+
+    python benchmarks/bench_odometry.py                # everything (a few minutes on 2 cores)
+    python benchmarks/bench_odometry.py --only kitti   # or sim, carmen
+    python benchmarks/bench_odometry.py --quick        # fewer runs / frames
+
+Figures are medians over ``--runs`` repetitions where timing is concerned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+
+
+def bench_kitti(runs: int) -> None:
+    from trackcmp.gridding import GridConfig, grid_source
+    from trackcmp.odometry import OdometryConfig, run_odometry
+    from trackcmp.readers import open_source
+
+    path = DATA / "kitti-raw-pcd-22"
+    if not path.exists():
+        print(f"kitti: {path} absent, skipped")
+        return
+    rows = []
+    for _ in range(runs):
+        tmp = Path(tempfile.mkdtemp())
+        try:
+            t0 = time.perf_counter()
+            rep = grid_source(open_source(path), tmp / "k.tcseq", GridConfig(egomotion="kiss-icp"), odometry_config=OdometryConfig())
+            wall = time.perf_counter() - t0
+            assert rep.error is None, rep.error
+            odo = run_odometry(open_source(path), OdometryConfig())
+            rows.append((rep.frames / wall, rep.read_s, rep.register_s, rep.grid_s, odo.rate_hz, odo.register_rate_hz))
+        finally:
+            shutil.rmtree(tmp)
+    med = [statistics.median(c) for c in zip(*rows)]
+    n = 22
+    print(f"kitti-raw-pcd-22 ({n} frames, ~120k points each), median of {runs} runs:")
+    print(f"  end to end (read + KISS-ICP + grid + write): {med[0]:.1f} Hz")
+    print(f"  per frame: read {1e3 * med[1] / n:.1f} ms, register {1e3 * med[2] / n:.1f} ms, grid {1e3 * med[3] / n:.1f} ms")
+    print(f"  gridding adds {100 * med[3] / med[2]:.1f} % to registration time")
+    print(f"  odometry only (read + register): {med[4]:.1f} Hz; registration alone {med[5]:.1f} Hz")
+
+
+def bench_sim(frames: int, seeds: list[int]) -> None:
+    try:
+        from trackcmp.simulate import DrivingConfig, simulate
+    except ImportError:
+        print("sim: trackcmp.simulate not available, skipped")
+        return
+    from trackcmp.odometry import OdometryConfig, run_odometry
+    from trackcmp.odometry.evaluation import evaluate
+    from trackcmp.readers import open_source
+
+    print(f"simulator driving, {frames} frames at 10 Hz, KISS-ICP through the sequence reader:")
+    for seed in seeds:
+        tmp = Path(tempfile.mkdtemp())
+        try:
+            path = simulate(DrivingConfig(frames=frames, seed=seed), tmp / "d.tcseq", raw=True, progress=False)
+            for label, cfg in (("ground cut -1.5 m", OdometryConfig(min_z_m=-1.5)), ("full cloud", OdometryConfig())):
+                res = run_odometry(open_source(path), cfg)
+                ev = evaluate(res.reference, res.poses, res.valid)
+                print(f"  seed {seed} {label:17s}: path {ev['reference_path_m']:.0f} m, planar drift {ev['planar_drift_pct']:.2f} %, "
+                      f"3D drift {ev['drift_pct']:.2f} %, rel. translation {ev['relative_translation_pct']:.2f} %, "
+                      f"rel. rotation {ev['relative_rotation_deg_per_m']:.4f} deg/m, end yaw {ev['end_yaw_error_deg']:+.2f} deg, "
+                      f"ATE {ev['ate_m']:.2f} m, {res.rate_hz:.1f} Hz, invalid {ev['invalid_frames']}"
+                      + (f", stopped: {res.error}" if res.error else ""))
+        finally:
+            shutil.rmtree(tmp)
+
+
+def bench_carmen(names: list[str], max_frames: int | None) -> None:
+    from trackcmp.odometry import OdometryConfig, run_odometry
+    from trackcmp.odometry.evaluation import evaluate
+    from trackcmp.readers import open_source
+
+    print("CARMEN corrected logs, KISS-ICP on 2D scans (planar clouds) vs the SLAM-corrected poses (on_failure=mark):")
+    for name in names:
+        path = DATA / "carmen-corrected" / f"{name}-corrected.log.gz"
+        if not path.exists():
+            print(f"  {name}: absent, skipped")
+            continue
+        res = run_odometry(open_source(path, max_frames=max_frames), OdometryConfig(on_failure="mark"))
+        ev = evaluate(res.reference, res.poses, res.valid)
+        print(f"  {name:18s}: {len(res)} scans, path {ev['reference_path_m']:.0f} m, rel. translation "
+              f"{ev['relative_translation_pct']:.1f} %, rel. rotation {ev['relative_rotation_deg_per_m']:.3f} deg/m, "
+              f"KITTI-style (100-800 m) {ev['kitti_translation_pct']:.1f} %, ATE {ev['ate_m']:.2f} m, "
+              f"invalid {ev['invalid_frames']} ({100 * ev['invalid_frames'] / len(res):.0f} %), {res.rate_hz:.0f} Hz")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", choices=["kitti", "sim", "carmen"])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--runs", type=int, default=5)
+    a = ap.parse_args()
+    runs = 3 if a.quick else a.runs
+    if a.only in (None, "kitti"):
+        bench_kitti(runs)
+    if a.only in (None, "sim"):
+        bench_sim(100 if a.quick else 300, [0] if a.quick else [0, 1, 2])
+    if a.only in (None, "carmen"):
+        bench_carmen(["freiburg-079", "intel", "aces", "fhw", "csail"], 1000 if a.quick else None)
+
+
+if __name__ == "__main__":
+    main()
