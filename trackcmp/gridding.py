@@ -6,6 +6,7 @@ a 360 degree scan (:func:`trackcmp.raytrace.cloud_to_grid`).  The sensor pose of
 
 * ``"kiss-icp"``   -- KISS-ICP registering the same frames (:class:`trackcmp.odometry.KissOdometry`);
 * ``"recording"``  -- the recording's own reference poses (KITTI poses.txt, CARMEN corrected poses, simulator);
+* ``"odometry"``   -- the recording's own odometry poses (CARMEN ``odom_x odom_y odom_theta``);
 * ``"none"``       -- a static sensor: pose (0, 0, 0) throughout;
 * a pose file      -- KITTI or TUM poses, one per frame (:func:`trackcmp.odometry.read_pose_file`).
 
@@ -27,7 +28,7 @@ from .geometry import GridGeometry
 from .raytrace import cloud_to_grid, scan_to_grid
 from .readers.base import Frame, Reader, SourceError
 
-EGOMOTION_METHODS = ("kiss-icp", "recording", "none")
+EGOMOTION_METHODS = ("kiss-icp", "recording", "odometry", "none")
 
 
 @dataclass
@@ -123,6 +124,8 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
         method = "file"
     if method == "recording" and not reader.has_poses:
         raise ValueError(f"{reader.path}: the recording has no reference poses; use --egomotion kiss-icp, none or a pose file")
+    if method == "odometry" and not reader.has_odometry:
+        raise ValueError(f"{reader.path}: the recording carries no odometry; use --egomotion kiss-icp, recording, none or a pose file")
     odo = None
     if method == "kiss-icp":
         from .odometry.kiss import OdometryConfig
@@ -175,11 +178,12 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
                 pose = se2.from_matrix(r.pose)
                 if not r.valid:
                     report.invalid_frames.append((frame.index, r.reason))
-            elif method == "recording":
-                if frame.pose is None:
-                    raise SourceError(f"{frame.source}: frame {frame.index} has no reference pose")
-                ref0 = frame.pose if ref0 is None else ref0
-                pose = se2.from_matrix(np.linalg.inv(ref0) @ frame.pose)
+            elif method in ("recording", "odometry"):
+                T = frame.pose if method == "recording" else frame.odometry
+                if T is None:
+                    raise SourceError(f"{frame.source}: frame {frame.index} has no {'reference' if method == 'recording' else 'odometry'} pose")
+                ref0 = T if ref0 is None else ref0
+                pose = se2.from_matrix(np.linalg.inv(ref0) @ T)
             elif method == "file":
                 if frame.index >= len(file_poses):
                     raise SourceError(f"{config.egomotion}: {len(file_poses)} poses, but the recording has more frames")

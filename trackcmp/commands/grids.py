@@ -13,7 +13,7 @@ def register(app: typer.Typer) -> None:
     def grids(
         source: Path = typer.Argument(..., help="KITTI .bin folder, PCD folder, ROS1/ROS2 bag, CARMEN log or sequence with raw data."),
         out: Path = typer.Option(..., "--out", help="Sequence to write (NAME.tcseq)."),
-        egomotion: str = typer.Option("kiss-icp", "--egomotion", help="kiss-icp, recording, none (static sensor) or a KITTI/TUM pose file."),
+        egomotion: str = typer.Option("kiss-icp", "--egomotion", help="kiss-icp, recording (reference poses), odometry (the recording's odometry), none (static sensor) or a KITTI/TUM pose file."),
         extent: float = typer.Option(18.0, "--extent", help="Grid side, metres."),
         resolution: float = typer.Option(0.2, "--resolution", help="Cell size, metres."),
         sensor_height: float = typer.Option(1.73, "--sensor-height", help="Lidar height above the ground, metres (3D clouds)."),

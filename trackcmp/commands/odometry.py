@@ -40,7 +40,7 @@ def register(app: typer.Typer) -> None:
         if format not in ("kitti", "tum", "both"):
             fail(f"--format must be kitti, tum or both; got {format!r}")
         try:
-            reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range if (max_range and source.is_file()) else None)
+            reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range)
             config = OdometryConfig(max_range_m=max_range, min_range_m=min_range, voxel_size_m=voxel_size, deskew=deskew, min_z_m=min_z,
                                     max_speed_mps=max_speed, max_yaw_rate_rad_s=max_yaw_rate, on_failure=on_failure)
         except (OSError, ValueError) as e:
