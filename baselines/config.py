@@ -63,6 +63,18 @@ class TrackerConfig(BaseModel):
     min_kernel_weight: float = Field(1e-3, ge=0, lt=1, description="kernel weights below this are skipped (speed)")
     max_kernel_radius_cells: int = Field(12, ge=0, description="largest blur radius drawn, cells")
     draw_tentative: bool = Field(False, description="also draw tracks not yet confirmed")
+    persist_static_occupancy: bool = Field(
+        True,
+        description="cells last seen occupied that no moving track explains keep that occupancy (egomotion-compensated), "
+        "so structure not yet learnt as background is not lost",
+    )
+    moving_speed_mps: float = Field(0.5, ge=0, description="a track faster than this (m/s) is moving: its cells are not persisted")
+    report_min_travel_m: float = Field(
+        1.0,
+        ge=0,
+        description="tracks() for MOT reports a confirmed track once it has moved this far from where it was born "
+        "(a model-free pipeline reports dynamic objects; static structure not yet learnt as background would be false positives)",
+    )
     require_egomotion: bool = Field(
         False, description="the sensor moves: a step without egomotion (after the first) is an error, not a standstill"
     )

@@ -28,12 +28,14 @@ class Detections:
     points: (K, 2) world-frame centres of all the objects' cells, object by object;
         object m owns ``points[offsets[m]:offsets[m + 1]]``.
     offsets: (M + 1,) int.
+    flat_cells: (K,) flat index (row * cols + col) of the same cells in the sensor grid they were seen in.
     """
 
     centroids: np.ndarray
     sizes: np.ndarray
     points: np.ndarray
     offsets: np.ndarray
+    flat_cells: np.ndarray
 
     def __len__(self) -> int:
         return len(self.centroids)
@@ -44,7 +46,7 @@ class Detections:
 
     @classmethod
     def empty(cls) -> "Detections":
-        return cls(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(1, np.int64))
+        return cls(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros(0, np.int64))
 
 
 class Segmenter:
@@ -128,6 +130,7 @@ class Segmenter:
         ys = (rows - g.sensor_row) * g.resolution_m
         order = np.argsort(lab, kind="stable")
         lab, xs, ys = lab[order], xs[order], ys[order]
+        flat = (rows * g.cols + cols)[order]
         counts = np.bincount(lab, minlength=n + 1)[1:]
         keep = counts >= self.min_cells
         if not keep.any():
@@ -148,5 +151,6 @@ class Segmenter:
             centroids=sensor_to_world(pose, cen_sensor),
             sizes=counts_k.astype(np.int64),
             points=sensor_to_world(pose, pts_sensor),
+            flat_cells=flat[cell_keep],
             offsets=offsets,
         )

@@ -84,7 +84,7 @@ def run_tracker(seq: Sequence, tracker, start: int, stop: int, shown: int | None
             if counts_truth is not None:
                 counts_truth[t] = batch_confusion(pred, w.truth[i])
             if has_tracks:
-                tr = tracker.tracks()
+                tr = tracker.tracks(moved_only=True)
                 if len(tr):
                     xy = se2.apply(origin, np.stack([tr["x"], tr["y"]], axis=-1))
                     v = se2.apply(np.array([0.0, 0.0, origin[2]]), np.stack([tr["vx"], tr["vy"]], axis=-1))
@@ -103,17 +103,28 @@ def f1_per_blanked_frame(run: Run, against: str = "truth") -> list[float]:
     return [float(f1_from_counts(counts[run.blank_index == j].sum(axis=0))) for j in range(1, k + 1)]
 
 
-def mot_of_run(seq: Sequence, run: Run, max_distance_m: float = 1.0, require_observed: bool = True) -> dict:
-    """MOTA / MOTP / IDF1 of a run's tracks against the sequence's ground-truth objects."""
+def mot_of_run(seq: Sequence, run: Run, max_distance_m: float = 2.0, occlusion_frames: int = 10) -> dict:
+    """MOTA / MOTP / IDF1 of a run's tracks against the sequence's ground-truth objects.
+
+    An object counts in a frame when it is on the grid, not of the ``static`` class, and was seen
+    (an occupied visible cell inside its footprint) in this frame or in the ``occlusion_frames``
+    before it within the run: a tracker is expected to hold objects through short occlusions, not
+    to know of objects it has never seen.  Matching: centre distance up to ``max_distance_m`` (2 m,
+    as nuScenes does: a laser sees a car's near side, whose centroid is up to half a length off).
+    """
     if not seq.has_objects:
         raise ValueError(f"{seq.path} has no ground-truth objects")
 
     def frames():
+        last_seen: dict[int, int] = {}
         for t, f in enumerate(range(run.start, run.stop)):
             objs = seq.objects(f)
-            grid = np.asarray(seq.grids[f]) if require_observed else None
-            keep = observed_objects(objs, seq.poses[f], seq.geometry, grid, seq.object_classes)
-            objs = objs[keep]
+            on_grid = observed_objects(objs, seq.poses[f], seq.geometry, None, seq.object_classes)
+            seen = observed_objects(objs, seq.poses[f], seq.geometry, np.asarray(seq.grids[f]), seq.object_classes)
+            for i in objs["id"][seen]:
+                last_seen[int(i)] = t
+            recent = np.array([t - last_seen.get(int(i), -(10**9)) <= occlusion_frames for i in objs["id"]], bool)
+            objs = objs[on_grid & recent] if len(objs) else objs
             tr = run.tracks[t]
             yield objs["id"], np.stack([objs["x"], objs["y"]], -1), tr["id"], np.stack([tr["x"], tr["y"]], -1)
 
@@ -128,7 +139,7 @@ def evaluate_sequence(
     shown: int = 10,
     blanked: int = 10,
     references: tuple[str, ...] = ("persistence", "static"),
-    max_distance_m: float = 1.0,
+    max_distance_m: float = 2.0,
 ) -> dict:
     """MOT metrics (all frames shown) and occupancy F1 per blanked frame (protocol) on one split."""
     from . import make_tracker

@@ -15,8 +15,10 @@ Each step (see :class:`trackcmp.tracker.Tracker`):
    after ``max_coast_frames`` such frames, when its position std exceeds ``max_position_std_m``, or
    when it has left the grid;
 4. output: the confirmed tracks' footprints, blurred by their position uncertainty
-   (:mod:`baselines.render`), united with the background, in the current sensor frame; on an
-   observed frame the visible cells are the observation itself.
+   (:mod:`baselines.render`), united with the background and (``persist_static_occupancy``) with
+   the last-seen occupancy of every cell that no *moving* track explains -- so that structure not
+   yet learnt as background, and objects standing still, stay where they were -- all in the
+   current sensor frame; on an observed frame the visible cells are the observation itself.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ TRACK_DTYPE = np.dtype(
         ("vy", np.float64),
         ("position_std", np.float64),  # metres, widest axis
         ("hits", np.int64),
+        ("travelled", np.float64),  # largest distance from the birth position so far, metres
         ("confirmed", np.bool_),
         ("updated", np.bool_),  # assigned a detection in the latest step
     ]
@@ -77,6 +80,8 @@ class KalmanOccupancyTracker:
             cfg.motion_model, cfg.frame_period_s, cfg.process_noise_accel, cfg.measurement_noise_m, cfg.initial_speed_std
         )
         self.gate = gate_threshold(cfg.gate_probability, 2)
+        self.warper = gridmap.GridWarp(geometry)
+        self.memory = np.zeros(geometry.shape, np.float32)  # last-seen occupancy not explained by moving tracks
         self.pose = np.zeros(3)
         self.steps = 0
         self._next_id = 1
@@ -86,6 +91,8 @@ class KalmanOccupancyTracker:
         self._coast = np.zeros(0, np.int64)
         self._updated = np.zeros(0, bool)
         self._footprints: list[np.ndarray] = []
+        self._birth = np.zeros((0, 2))
+        self._travelled = np.zeros(0)
         self.last_detections = None
 
     # ------------------------------------------------------------------------------------------
@@ -98,6 +105,8 @@ class KalmanOccupancyTracker:
         if t > 0:
             self.pose = gridmap.advance_pose(self.pose, ego)
             self.bank.predict()
+            if cfg.persist_static_occupancy:
+                self.memory = self.warper.warp(self.memory, ego)
         self._updated[:] = False
         if obs is not None:
             self.background.update(self.pose, obs)
@@ -124,6 +133,14 @@ class KalmanOccupancyTracker:
         self.bank.update(ti, dets.centroids[di])
         for i, j in zip(ti, di):
             self._footprints[i] = dets.footprint(j)
+        if cfg.persist_static_occupancy:
+            vis = obs[0] > 0
+            self.memory[vis] = obs[1][vis]
+            # Cells of objects that are moving are the tracks' business, not the memory's.
+            speed = np.hypot(*self.bank.velocities()[ti].T) if len(ti) else np.zeros(0)
+            drawn = np.ones(len(ti), bool) if cfg.draw_tentative else self._hits[ti] + 1 >= cfg.min_hits
+            for j in di[(speed > cfg.moving_speed_mps) & drawn]:
+                self.memory.reshape(-1)[dets.flat_cells[dets.offsets[j] : dets.offsets[j + 1]]] = 0
         self._hits[ti] += 1
         self._misses[ti] = 0
         self._coast[ti] = 0
@@ -148,6 +165,10 @@ class KalmanOccupancyTracker:
             self._coast = np.concatenate([self._coast, np.zeros(k, np.int64)])
             self._updated = np.concatenate([self._updated, np.ones(k, bool)])
             self._footprints.extend(dets.footprint(j) for j in born)
+            self._birth = np.concatenate([self._birth, dets.centroids[born]])
+            self._travelled = np.concatenate([self._travelled, np.zeros(k)])
+        if len(self.bank):
+            self._travelled = np.maximum(self._travelled, np.hypot(*(self.bank.positions() - self._birth).T))
 
     def _position_std(self) -> np.ndarray:
         C = self.bank.position_covs()
@@ -173,6 +194,7 @@ class KalmanOccupancyTracker:
             self.bank.remove(keep)
             self._ids, self._hits = self._ids[keep], self._hits[keep]
             self._misses, self._coast, self._updated = self._misses[keep], self._coast[keep], self._updated[keep]
+            self._birth, self._travelled = self._birth[keep], self._travelled[keep]
             self._footprints = [f for f, k in zip(self._footprints, keep) if k]
 
     def _render(self, background: np.ndarray, obs: np.ndarray | None) -> np.ndarray:
@@ -196,14 +218,20 @@ class KalmanOccupancyTracker:
         else:
             out = np.zeros(g.shape, np.float32)
         np.maximum(out, background.astype(np.float32) * np.float32(cfg.background_probability), out=out)
+        if cfg.persist_static_occupancy:
+            np.maximum(out, self.memory, out=out)
         if obs is not None:
             vis = obs[0] > 0
             out[vis] = obs[1][vis]
         return out
 
     # ------------------------------------------------------------------------------------------
-    def tracks(self, confirmed_only: bool = True) -> np.ndarray:
-        """The current tracks (TRACK_DTYPE), in the tracker's world frame (the sensor frame at reset)."""
+    def tracks(self, confirmed_only: bool = True, moved_only: bool = False) -> np.ndarray:
+        """The current tracks (TRACK_DTYPE), in the tracker's world frame (the sensor frame at reset).
+
+        confirmed_only: only tracks with ``min_hits`` detections.
+        moved_only: only tracks that have travelled ``report_min_travel_m`` from their birth (as MOT scoring uses).
+        """
         n = len(self.bank)
         out = np.zeros(n, TRACK_DTYPE)
         if n:
@@ -212,6 +240,11 @@ class KalmanOccupancyTracker:
             out["vx"], out["vy"] = vel[:, 0], vel[:, 1]
             out["position_std"] = self._position_std()
             out["hits"] = self._hits
+            out["travelled"] = self._travelled
             out["confirmed"] = self._hits >= self.config.min_hits
             out["updated"] = self._updated
-        return out[out["confirmed"]] if confirmed_only else out
+        if confirmed_only:
+            out = out[out["confirmed"]]
+        if moved_only:
+            out = out[out["travelled"] >= self.config.report_min_travel_m]
+        return out

@@ -2,8 +2,10 @@
 
 A small random search (seeded, reproducible): trial 0 is the given config, trials 1.. draw the
 parameters below from their ranges; each trial runs the tracker over the training frames with the
-shown/blanked protocol and scores it by the mean occupancy F1 over the blanked frames (against
-the unoccluded truth where the sequence has it, else against the observed frames' visible cells).
+shown/blanked protocol and scores it by the mean occupancy F1 over the blanked frames, by default
+against the real observation of each blanked frame on its visible cells (the paper's
+self-supervised score; ``against="truth"`` scores against the unoccluded truth instead, which on
+the simulator also counts building interiors no sensor ever sees).
 Optionally MOTA is added to the objective where ground-truth objects exist.  The best config is
 returned (and can be written as JSON for ``trackcmp track --config``); the caller then reports it
 on the test split.
@@ -58,10 +60,11 @@ def sample(rng: np.random.Generator, space: dict = SEARCH_SPACE) -> dict:
     return out
 
 
-def score(seq: Sequence, config: TrackerConfig, start: int, stop: int, shown: int, blanked: int, mota_weight: float) -> tuple[float, dict]:
+def score(
+    seq: Sequence, config: TrackerConfig, start: int, stop: int, shown: int, blanked: int, mota_weight: float, against: str = "observed"
+) -> tuple[float, dict]:
     """Objective (higher is better) of one config on frames start..stop-1, and its parts."""
     run = run_tracker(seq, KalmanOccupancyTracker(config), start, stop, shown=shown, blanked=blanked)
-    against = "truth" if run.counts_truth is not None else "observed"
     f1 = f1_per_blanked_frame(run, against)
     parts = {"mean_blanked_f1": float(np.nanmean(f1)) if len(f1) else float("nan"), "f1_against": against}
     value = parts["mean_blanked_f1"]
@@ -82,6 +85,7 @@ def tune(
     shown: int = 10,
     blanked: int = 10,
     mota_weight: float = 0.0,
+    against: str = "observed",
     space: dict = SEARCH_SPACE,
     progress=None,
 ) -> tuple[TrackerConfig, list[dict]]:
@@ -100,7 +104,7 @@ def tune(
             cfg = TrackerConfig(**{**base.model_dump(), **params})
         except ValueError:  # e.g. a max_age above max_coast_frames: not a valid point, skip it
             continue
-        value, parts = score(seq, cfg, start, stop, shown, blanked, mota_weight)
+        value, parts = score(seq, cfg, start, stop, shown, blanked, mota_weight, against)
         results.append({"trial": k, "objective": value, **parts, "params": params, "config": cfg})
         if progress:
             progress(k, value, parts)

@@ -57,7 +57,7 @@ def register(app: typer.Typer) -> None:
         split: str = typer.Option("all", "--split", help="Frames to track: all, train or test."),
         train_fraction: float = typer.Option(0.5, "--train-fraction", help="Share of frames in the training split."),
         model: Optional[str] = typer.Option(None, "--model", help="Motion model: cv or imm (overrides the config)."),
-        max_distance: Optional[float] = typer.Option(None, "--max-distance", help="MOT match distance, metres [default: 1 for sequences, 2 for KITTI]."),
+        max_distance: float = typer.Option(2.0, "--max-distance", help="MOT match distance between object centres, metres."),
         tune: bool = typer.Option(False, "--tune", help="Tune on the training split, then report on the test split."),
         trials: int = typer.Option(20, "--trials", help="Random-search trials for --tune."),
         seed: int = typer.Option(0, "--seed", help="Seed of the --tune search."),
@@ -71,11 +71,11 @@ def register(app: typer.Typer) -> None:
         if detections is not None or calib is not None:
             if sequence is not None:
                 fail("give either a SEQUENCE or --detections/--calib, not both")
-            _track_kitti(detections, calib, out, labels, min_score, config, 2.0 if max_distance is None else max_distance)
+            _track_kitti(detections, calib, out, labels, min_score, config, max_distance)
             return
         if sequence is None:
             fail("give a SEQUENCE to track, or --detections DIR --calib FILE for KITTI 3D box tracking")
-        _track_sequence(sequence, config, out, split, train_fraction, model, 1.0 if max_distance is None else max_distance, tune, trials, seed, save_config)
+        _track_sequence(sequence, config, out, split, train_fraction, model, max_distance, tune, trials, seed, save_config)
 
     def _load_config(config: Optional[Path], model: Optional[str]):
         from baselines.config import TrackerConfig
