@@ -83,6 +83,7 @@ class ConvGRUCell(nn.Module):
         if self.candidate_map is not None:
             c = c + self.candidate_map
         c = torch.tanh(c)
-        # (1 - z) h + z c, written so that it needs one temporary fewer.
-        return torch.addcmul(h, z, c - h)
+        # (1 - z) h + z c = h + z (c - h): one fused kernel.
+        # (under bf16 autocast the gates come out in bf16 while the state stays float32)
+        return torch.lerp(h, c.to(h.dtype), z.to(h.dtype))
 

@@ -7,9 +7,10 @@ the spatial transformer the egomotion T_{t,t-1} (dx m, dy m, dyaw rad) is requir
 after the first.  ``predict_windows`` runs many windows at once (the batched mode for fast
 evaluation); it gives the same numbers as stepping each window alone.
 
-Inference runs under ``torch.inference_mode`` with channels-last tensors; ``bf16=True`` runs the
-convolutions in bfloat16 (autocast; AMX on recent Intel CPUs) while the state and the warp stay in
-float32.
+Inference runs under ``torch.inference_mode`` with channels-last tensors; on a CPU the ConvGRU
+models step through :class:`deeptracking.fast.FastGRUStep` (fused oneDNN convolutions).
+``bf16=True`` runs in bfloat16 (AMX on recent Intel CPUs): bf16 weights and state in ``step``,
+bf16 autocast in ``predict_windows``; the spatial transformer always samples in float32.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import torch
 from trackcmp.geometry import GridGeometry
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
-from .models import init_state
+from .fast import FastGRUStep
+from .models import DeepTrackingGRU, init_state
 from .recurrence import Unrolled
 from .stm import check_egomotion, warp_state
 
@@ -66,6 +68,11 @@ class DeepTrackingFilter:
         self.name = name or f"{model.spec.name}{'+stm' if stm else ''}"
         self._state: list[torch.Tensor] | None = None
         self._x = torch.zeros(1, 2, *geometry.shape, device=self.device).contiguous(memory_format=self.memory_format)
+        # On a CPU the ConvGRU models step through the fused oneDNN path (same numbers, faster).
+        self._fast = None
+        if self.device.type == "cpu" and isinstance(self.model, DeepTrackingGRU):
+            self._fast = FastGRUStep(self.model, dtype=torch.bfloat16 if self.bf16 else torch.float32)
+        self._state_dtype = self._fast.dtype if self._fast is not None else torch.float32
 
     @classmethod
     def from_checkpoint(cls, path, *, device="cpu", bf16: bool = False) -> "DeepTrackingFilter":
@@ -95,7 +102,7 @@ class DeepTrackingFilter:
     def step(self, frame, egomotion=None) -> np.ndarray:
         first = self._state is None
         if first:
-            self._state = init_state(self.model, 1, device=self.device, memory_format=self.memory_format)
+            self._state = init_state(self.model, 1, device=self.device, dtype=self._state_dtype, memory_format=self.memory_format)
         elif self.stm:
             if egomotion is None:
                 raise ValueError(f"{self.name} uses the spatial transformer: give the egomotion T_{{t,t-1}} (dx m, dy m, dyaw rad) on every step")
@@ -104,9 +111,12 @@ class DeepTrackingFilter:
             self._x.zero_()
         else:
             self._x.copy_(torch.from_numpy(np.ascontiguousarray(_check_frame(frame, self.geometry.shape), dtype=np.float32))[None])
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-            logits, state = self.model.step(self._x, self._state)
-        self._state = [s.float() for s in state] if self.bf16 else state
+        if self._fast is not None:
+            logits, self._state = self._fast(self._x, self._state)
+        else:
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+                logits, state = self.model.step(self._x, self._state)
+            self._state = [s.float() for s in state] if self.bf16 else state
         return torch.sigmoid(logits.float())[0, 0].cpu().numpy()
 
     @torch.inference_mode()

@@ -129,3 +129,35 @@ def test_receptive_fields_dilated_and_dense_agree():
 def test_unknown_architecture_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown architecture 'gru9'.*gru3dilconv_48"):
         build_model("gru9")
+
+
+@pytest.mark.parametrize("name", ["gru3dilconvbias_48", "gru3dilconv_16", "gru3_16_a"])
+def test_fast_inference_step_equals_model_step(name):
+    from deeptracking.fast import FastGRUStep
+
+    torch.manual_seed(1)
+    m = build_model(name, (9, 12)).eval()
+    with torch.no_grad():
+        for n, p in m.named_parameters():
+            if n.endswith("_map"):
+                p.normal_(0, 0.5)
+    cl = torch.channels_last
+    x = (torch.rand(1, 2, 9, 12) > 0.5).float().contiguous(memory_format=cl)
+    for fused in (True, False):
+        fast = FastGRUStep(m, fused=fused)
+        with torch.inference_mode():
+            sa = init_state(m, 1, memory_format=cl)
+            sb = [s.clone() for s in sa]
+            for _ in range(3):
+                a, sa = m.step(x, sa)
+                b, sb = fast(x, sb)
+            torch.testing.assert_close(b, a, atol=1e-5, rtol=1e-5)
+            for u, v in zip(sa, sb):
+                torch.testing.assert_close(v, u, atol=1e-5, rtol=1e-5)
+    bf = FastGRUStep(m, dtype=torch.bfloat16)
+    with torch.inference_mode():
+        s = init_state(m, 1, dtype=torch.bfloat16, memory_format=cl)
+        for _ in range(3):
+            c, s = bf(x, s)
+    assert c.dtype == torch.float32
+    assert (torch.sigmoid(c) - torch.sigmoid(a)).abs().max() < 0.03
