@@ -1,0 +1,222 @@
+"""KITTI tracking formats: labels, detections, calibration, camera <-> lidar boxes, 3D box tracking."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from baselines.kitti3d import Box3DConfig, Box3DTracker, track_detections, write_results
+from baselines.mot import kitti_mot
+from trackcmp.readers.kitti_tracking import (
+    BOX_DTYPE,
+    KittiFormatError,
+    boxes_to_lidar,
+    lidar_to_camera,
+    observation_angle,
+    read_boxes,
+    read_calib,
+    read_detections,
+    read_labels,
+)
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "kitti-tracking-format"
+
+# The ideal KITTI rig: camera x = -lidar y, camera y = -lidar z, camera z = lidar x, then a translation.
+TINY_CALIB = """P0: 700 0 600 0 0 700 180 0 0 0 1 0
+P1: 700 0 600 -380 0 700 180 0 0 0 1 0
+P2: 700 0 600 45 0 700 180 0.2 0 0 1 0.003
+P3: 700 0 600 -340 0 700 180 2.2 0 0 1 0.003
+R0_rect: 1 0 0 0 1 0 0 0 1
+Tr_velo_to_cam: 0 -1 0 0.0 0 0 -1 -0.08 1 0 0 -0.27
+Tr_imu_to_velo: 1 0 0 -0.8 0 1 0 0.3 0 0 1 -0.8
+"""
+
+
+@pytest.fixture
+def calib_file(tmp_path):
+    p = tmp_path / "calib.txt"
+    p.write_text(TINY_CALIB)
+    return p
+
+
+def test_label_parsing_and_camera_to_lidar_by_hand(tmp_path, calib_file):
+    labels = tmp_path / "labels.txt"
+    labels.write_text(
+        "0 3 Car 0 1 -1.671 500.0 150.0 700.0 300.0 1.5 1.6 4.0 1.0 1.5 10.0 -1.5707963\n"
+        "0 -1 DontCare -1 -1 -10 10 20 30 40 -1000 -1000 -1000 -10 -1 -1 -1\n"
+        "1 4 Pedestrian 0.5 2 0.2 1 2 3 4 1.8 0.6 0.8 -2.0 1.7 5.0 0.0\n"
+    )
+    b = read_labels(labels)
+    assert b.dtype == BOX_DTYPE and len(b) == 3
+    car = b[0]
+    assert (car["frame"], car["track_id"], car["type"], car["occluded"]) == (0, 3, "Car", 1)
+    np.testing.assert_allclose(car["bbox"], [500, 150, 700, 300])
+    assert (car["h"], car["w"], car["l"], car["x"], car["y"], car["z"]) == (1.5, 1.6, 4.0, 1.0, 1.5, 10.0)
+    assert np.isnan(car["score"]) and b[1]["type"] == "DontCare"
+    calib = read_calib(calib_file)
+    lidar = boxes_to_lidar(b[[0, 2]], calib)
+    # Car: centre_rect = (1, 1.5 - 0.75, 10); minus t = (1, 0.83, 10.27); lidar = (z, -x, -y) = (10.27, -1, -0.83).
+    # Heading: ry = -pi/2 points along camera +z, i.e. lidar +x: yaw 0.
+    np.testing.assert_allclose(lidar[0], [10.27, -1.0, -0.83, 4.0, 1.6, 1.5, 0.0], atol=1e-6)
+    # Pedestrian: centre_rect (-2, 0.8, 5) -> (5.27, 2.0, -0.88); ry = 0 points along camera +x = lidar -y.
+    np.testing.assert_allclose(lidar[1], [5.27, 2.0, -0.88, 0.8, 0.6, 1.8, -np.pi / 2], atol=1e-6)
+    # Back into the camera: bottom centre and ry again.
+    cam = lidar_to_camera(lidar, calib)
+    np.testing.assert_allclose(cam, [[1.0, 1.5, 10.0, -np.pi / 2], [-2.0, 1.7, 5.0, 0.0]], atol=1e-6)
+    assert observation_angle(1.0, 10.0, -np.pi / 2) == pytest.approx(-np.pi / 2 - np.arctan2(1.0, 10.0))
+
+
+def test_calibration_aliases_and_errors(tmp_path):
+    p = tmp_path / "c.txt"
+    # The original KITTI tracking spelling: no colon after R_rect / Tr_velo_cam.
+    p.write_text(
+        "P2: 700 0 600 45 0 700 180 0.2 0 0 1 0.003\nR_rect 1 0 0 0 1 0 0 0 1\nTr_velo_cam 0 -1 0 0 0 0 -1 0 1 0 0 0\n"
+    )
+    c = read_calib(p)
+    np.testing.assert_allclose(c.rect_points_to_velo([[0.0, 0.0, 5.0]]), [[5.0, 0.0, 0.0]])
+    p.write_text("P2: 1 2 3\n")
+    with pytest.raises(KittiFormatError, match=r"c.txt:1: P2 needs 12 numbers; got 3"):
+        read_calib(p)
+    p.write_text("P2: 700 0 600 45 0 700 180 0.2 0 0 1 0.003\nR0_rect: 1 0 0 0 1 0 0 0 1\n")
+    with pytest.raises(KittiFormatError, match="no Tr_velo_to_cam line"):
+        read_calib(p)
+    p.write_text(TINY_CALIB.replace("R0_rect: 1 0 0", "R0_rect: 1 zero 0"))
+    with pytest.raises(KittiFormatError, match=r"c.txt:5: R0_rect: 'zero' is not a number"):
+        read_calib(p)
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        read_calib(tmp_path / "missing.txt")
+
+
+def test_malformed_label_and_detection_files_name_file_and_line(tmp_path):
+    p = tmp_path / "l.txt"
+    p.write_text("0 1 Car 0 0 0 1 2 3 4 1.5 1.6 4 1 1.5 10 0\n0 1 Car 0 0 0 1 2 3 4 1.5 1.6 4 1 1.5\n")
+    with pytest.raises(KittiFormatError, match=r"l.txt:2: a KITTI tracking line has 17 fields.*got 15"):
+        read_labels(p)
+    p.write_text("0 1 Car 0 0 0 1 2 3 4 1.5 1.6 4 1 1.5 10 abc\n")
+    with pytest.raises(KittiFormatError, match=r"l.txt:1: label: 'abc' is not a number"):
+        read_labels(p)
+    p.write_text("0.5 1 Car 0 0 0 1 2 3 4 1.5 1.6 4 1 1.5 10 0\n")
+    with pytest.raises(KittiFormatError, match="not a non-negative integer"):
+        read_labels(p)
+    d = tmp_path / "d.txt"
+    d.write_text("0,2,1,2,3,4,5.0,1.5,1.6,4,1,1.5,10,0,0\n0,7,1,2,3,4,5.0,1.5,1.6,4,1,1.5,10,0,0\n")
+    with pytest.raises(KittiFormatError, match=r"d.txt:2: unknown detection type_id '7'"):
+        read_detections(d)
+    d.write_text("0,2,1,2,3\n")
+    with pytest.raises(KittiFormatError, match=r"d.txt:1: a comma-separated detection has 15 fields"):
+        read_detections(d)
+    d.write_text("0 1 Car 0 0 0 1 2 3 4 1.5 1.6 4 1 1.5 10 0\n")  # a label, no score
+    with pytest.raises(KittiFormatError, match="need a score"):
+        read_detections(d)
+    d.write_text("")
+    assert len(read_detections(d)) == 0  # an empty file is no detections, not an error
+
+
+def _moving_car_detections(n_frames=20, lanes=((0.0, 8.0), (3.5, -6.0))):
+    """Detections (BOX_DTYPE) in the tiny calib's camera frame of cars moving along the lidar x axis."""
+    rows = []
+    for f in range(n_frames):
+        for k, (y_lidar, v) in enumerate(lanes):
+            x_lidar = 15.0 + v * 0.1 * f
+            r = np.zeros((), BOX_DTYPE)
+            r["frame"], r["track_id"], r["type"] = f, -1, "Car"
+            r["bbox"], r["score"] = [1, 2, 3, 4], 9.0
+            r["h"], r["w"], r["l"] = 1.5, 1.6, 4.0
+            # lidar centre (x, y, z=-0.8) -> camera bottom centre: cam = (-y, 0.8 + 0.75 - 0.08, x - 0.27)
+            r["x"], r["y"], r["z"], r["ry"] = -y_lidar, 0.8 + 0.75 - 0.08, x_lidar - 0.27, -np.pi / 2
+            rows.append(r)
+    return np.array(rows, BOX_DTYPE)
+
+
+def test_3d_tracker_keeps_identities_and_writes_kitti_results(tmp_path, calib_file):
+    calib = read_calib(calib_file)
+    dets = _moving_car_detections()
+    results = track_detections(dets, calib, Box3DConfig(min_hits=3))
+    # Reported from the third hit on: frames 2..19, two tracks, each keeping its id.
+    assert sorted(set(results["frame"].tolist())) == list(range(2, 20))
+    assert len(set(results["track_id"].tolist())) == 2
+    for tid in set(results["track_id"].tolist()):
+        rows = results[results["track_id"] == tid]
+        assert np.ptp(rows["x"]) < 0.3  # each track stays in its lane (camera x = -lidar y)
+    out = write_results(tmp_path / "res" / "0000.txt", results)
+    back = read_boxes(out)
+    assert len(back) == len(results)
+    np.testing.assert_allclose(back["z"], results["z"], atol=1e-5)
+    assert set(back["type"].tolist()) == {"Car"} and not np.isnan(back["score"]).any()
+    # Scored against labels made of the same boxes with ids: perfect.
+    labels = dets.copy()
+    labels["track_id"] = np.tile([1, 2], 20)
+    labels["score"] = np.nan
+    m = kitti_mot(results[results["frame"] >= 0], labels[labels["frame"] >= 2], calib, "Car")
+    assert m["mota"] == pytest.approx(1.0) and m["num_switches"] == 0 and m["idf1"] == pytest.approx(1.0)
+
+
+def test_3d_tracker_flips_a_reversed_heading_and_gates_a_jump():
+    tr = Box3DTracker(Box3DConfig(min_hits=1))
+    box = np.array([[10.0, 0.0, -0.8, 4.0, 1.6, 1.5, 0.0]])
+    tr.step(box)
+    flipped = box.copy()
+    flipped[0, 6] = np.pi  # same box, front and back swapped
+    (tid, est, _), = tr.step(flipped)
+    assert abs(est[6]) < 0.1  # the heading did not swing round
+    far = box.copy()
+    far[0, :2] = [40.0, 20.0]
+    out = tr.step(far)
+    assert [t for t, _, _ in out] == [2]  # a new track; track 1 was not dragged 35 m
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared KITTI tracking files not present")
+def test_real_kitti_files_parse_and_round_trip():
+    calib = read_calib(DATA / "calib" / "0001.txt")
+    labels = read_labels(DATA / "label_02" / "0001.txt")
+    assert len(labels) == 4271 and (labels["type"] == "Car").sum() == 2681
+    dets = read_detections(DATA / "pointrcnn" / "Car" / "0001.txt")
+    assert len(dets) == 4418 and set(dets["type"].tolist()) == {"Car"}
+    # Detections' alpha agrees with their location and heading.
+    d_alpha = observation_angle(dets["x"], dets["z"], dets["ry"]) - dets["alpha"]
+    assert np.abs((d_alpha + np.pi) % (2 * np.pi) - np.pi).max() < 1e-3
+    cars = labels[labels["type"] == "Car"]
+    lidar = boxes_to_lidar(cars, calib)
+    # Cars in front of the camera are in front of the lidar, ~0.27 m further, and below it (z < 0).
+    assert np.all(lidar[:, 0] > cars["z"] - 1.0) and np.median(lidar[:, 2]) < 0
+    back = lidar_to_camera(lidar, calib)
+    np.testing.assert_allclose(back[:, :3], np.stack([cars["x"], cars["y"], cars["z"]], -1), atol=1e-6)
+    # The planar heading drops the calibration's small pitch: a tenth of a milliradian.
+    dry = (back[:, 3] - cars["ry"] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(dry).max() < 1e-3
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared KITTI tracking files not present")
+def test_cli_tracks_real_pointrcnn_detections(tmp_path):
+    from trackcmp.cli import app
+
+    out = tmp_path / "0006.txt"
+    r = CliRunner().invoke(
+        app,
+        ["track", "--detections", str(DATA / "pointrcnn" / "Car"), "--calib", str(DATA / "calib" / "0006.txt"),
+         "--labels", str(DATA / "label_02"), "--out", str(out), "--min-score", "2"],
+    )
+    assert r.exit_code == 0, r.output
+    assert "Car: MOTA" in r.output
+    mota = float(r.output.split("MOTA")[1].split()[0])
+    assert mota > 0.6
+    res = read_boxes(out)
+    assert len(res) > 100 and res["frame"].max() <= 269
+
+
+def test_cli_reports_bad_detection_files_cleanly(tmp_path, calib_file):
+    from trackcmp.cli import app
+
+    bad = tmp_path / "det.txt"
+    bad.write_text("0,2,1,2,3,4,5.0,1.5,1.6,4,1,1.5,10,0,0\n0,2,1,2,3,4,five,1.5,1.6,4,1,1.5,10,0,0\n")
+    r = CliRunner().invoke(app, ["track", "--detections", str(bad), "--calib", str(calib_file), "--out", str(tmp_path / "o.txt")])
+    assert r.exit_code == 2
+    assert "det.txt:2" in r.output and "'five' is not a number" in r.output
+    empty_dir = tmp_path / "dets"
+    empty_dir.mkdir()
+    r = CliRunner().invoke(app, ["track", "--detections", str(empty_dir), "--calib", str(calib_file), "--out", str(tmp_path / "o.txt")])
+    assert r.exit_code == 2 and "has no calib.txt" in r.output
+    assert not (tmp_path / "o.txt").exists()
