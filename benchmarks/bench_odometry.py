@@ -70,7 +70,7 @@ def bench_sim(frames: int, seeds: list[int]) -> None:
                 res = run_odometry(open_source(path), cfg)
                 ev = evaluate(res.reference, res.poses, res.valid)
                 print(f"  seed {seed} {label:17s}: path {ev['reference_path_m']:.0f} m, planar drift {ev['planar_drift_pct']:.2f} %, "
-                      f"3D drift {ev['drift_pct']:.2f} %, rel. translation {ev['relative_translation_pct']:.2f} %, "
+                      f"3D drift {ev['drift_pct']:.2f} %, rel. translation planar {ev['planar_relative_translation_pct']:.2f} % / 3D {ev['relative_translation_pct']:.2f} %, "
                       f"rel. rotation {ev['relative_rotation_deg_per_m']:.4f} deg/m, end yaw {ev['end_yaw_error_deg']:+.2f} deg, "
                       f"ATE {ev['ate_m']:.2f} m, {res.rate_hz:.1f} Hz, invalid {ev['invalid_frames']}"
                       + (f", stopped: {res.error}" if res.error else ""))

@@ -57,11 +57,23 @@ def relative_error(reference, estimate, lengths_m=None, step: int = 1) -> dict:
             "segments": len(t_err), "lengths_m": [float(x) for x in lengths_m]}
 
 
+def _planar(poses: np.ndarray) -> np.ndarray:
+    """SE(3) poses flattened to the plane (x, y, yaw; z, roll, pitch zero): what the trackers use."""
+    from .. import se2
+
+    p = se2.from_matrix(poses)
+    out = np.tile(np.eye(4), (len(p), 1, 1))
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = c, -s, s, c
+    out[:, 0, 3], out[:, 1, 3] = p[:, 0], p[:, 1]
+    return out
+
+
 def evaluate(reference, estimate, valid=None) -> dict:
     """All odometry figures of a run against reference poses (both re-based on their first frame).
 
     Returns translation/rotation relative errors (KITTI's 100..800 m via kiss-icp, and run-scaled
-    segments), ATE/ARE (kiss-icp's aligned absolute trajectory error, metres / radians), end-point
+    segments, in 3D and flattened to the plane), ATE/ARE (kiss-icp's aligned absolute trajectory error, metres / radians), end-point
     drift as % of the distance travelled, path lengths and the count of frames marked invalid.
     """
     from kiss_icp.metrics import absolute_trajectory_error, sequence_error
@@ -75,6 +87,7 @@ def evaluate(reference, estimate, valid=None) -> dict:
     kitti_t, kitti_r = sequence_error(ref, est)
     are, ate = absolute_trajectory_error(ref, est)
     rel = relative_error(ref, est)
+    rel2 = relative_error(_planar(ref), _planar(est))
     dist = path_length(ref)[-1]
     end = float(np.linalg.norm(est[-1, :3, 3] - ref[-1, :3, 3]))
     # What the trackers see is planar: the end-point error in x, y and yaw alone.
@@ -89,6 +102,8 @@ def evaluate(reference, estimate, valid=None) -> dict:
         "kitti_rotation_deg_per_m": float(kitti_r),  # kiss-icp returns deg/m already
         "relative_translation_pct": rel["translation_pct"],
         "relative_rotation_deg_per_m": rel["rotation_deg_per_m"],
+        "planar_relative_translation_pct": rel2["translation_pct"],
+        "planar_relative_rotation_deg_per_m": rel2["rotation_deg_per_m"],
         "ate_m": float(ate),
         "are_rad": float(are),
         "end_error_m": end,
