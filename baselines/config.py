@@ -37,6 +37,9 @@ class TrackerConfig(BaseModel):
     # --- detection (baselines.detection) -------------------------------------------------------
     cluster_distance_m: float = Field(0.45, ge=0, description="foreground cells closer than this belong to one object")
     min_cluster_cells: int = Field(1, ge=1, description="smaller clusters are dropped as noise")
+    max_structure_fraction: float = Field(
+        0.5, gt=0, le=1, description="a cluster with at least this fraction of background cells is structure, not an object"
+    )
 
     # --- association (baselines.association) ---------------------------------------------------
     gate_probability: float = Field(0.999, gt=0, lt=1, description="chi-square gate on the squared Mahalanobis distance (2 dof)")

@@ -118,14 +118,28 @@ class Segmenter:
         uniq, remap = np.unique(roots, return_inverse=True)  # root 0 (background) stays 0
         return remap[lab], len(uniq) - 1
 
-    def __call__(self, foreground: np.ndarray, pose) -> Detections:
-        """Objects in a (rows, cols) bool foreground mask observed at sensor pose ``pose``."""
+    def __call__(self, foreground: np.ndarray, pose, structure: np.ndarray | None = None, max_structure_fraction: float = 0.5) -> Detections:
+        """Objects in a (rows, cols) bool mask observed at sensor pose ``pose``.
+
+        structure: optional (rows, cols) bool mask of known static structure (background) among
+            the mask's cells.  Clusters are formed over all cells; a cluster of which at least
+            ``max_structure_fraction`` is structure is an extension of that structure (a wall
+            coming into view) and is dropped; from the others the structure cells are removed.
+        """
         g = self.geometry
         fg = np.asarray(foreground, bool)
         if not fg.any():
             return Detections.empty()
         rows, cols = np.nonzero(fg)
         lab, n = self._labels(fg, rows, cols)
+        if structure is not None:
+            is_structure = np.asarray(structure, bool)[rows, cols]
+            if is_structure.any():
+                frac = np.bincount(lab, is_structure, n + 1) / np.maximum(np.bincount(lab, minlength=n + 1), 1)
+                keep_cell = ~is_structure & (frac[lab] < max_structure_fraction)
+                rows, cols, lab = rows[keep_cell], cols[keep_cell], lab[keep_cell]
+                if len(lab) == 0:
+                    return Detections.empty()
         xs = (cols - g.sensor_col) * g.resolution_m
         ys = (rows - g.sensor_row) * g.resolution_m
         order = np.argsort(lab, kind="stable")

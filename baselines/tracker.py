@@ -121,7 +121,9 @@ class KalmanOccupancyTracker:
 
     def _observe(self, obs: np.ndarray, background: np.ndarray) -> None:
         cfg, g = self.config, self.geometry
-        dets = self.segmenter((obs[1] > 0) & ~background, self.pose)
+        # Cluster all occupied cells: a cluster mostly made of background is static structure coming
+        # into view (a wall revealed as the sensor drives by), not an object.
+        dets = self.segmenter(obs[1] > 0, self.pose, structure=background, max_structure_fraction=cfg.max_structure_fraction)
         self.last_detections = dets
         n, m = len(self.bank), len(dets)
         if n and m:
@@ -139,7 +141,9 @@ class KalmanOccupancyTracker:
             # Cells of objects that are moving are the tracks' business, not the memory's.
             speed = np.hypot(*self.bank.velocities()[ti].T) if len(ti) else np.zeros(0)
             drawn = np.ones(len(ti), bool) if cfg.draw_tentative else self._hits[ti] + 1 >= cfg.min_hits
-            for j in di[(speed > cfg.moving_speed_mps) & drawn]:
+            # Only tracks that have really travelled: a wall's centroid creeps as more of it comes into view.
+            mover = (speed > cfg.moving_speed_mps) & drawn & (self._travelled[ti] >= cfg.report_min_travel_m)
+            for j in di[mover]:
                 self.memory.reshape(-1)[dets.flat_cells[dets.offsets[j] : dets.offsets[j + 1]]] = 0
         self._hits[ti] += 1
         self._misses[ti] = 0
