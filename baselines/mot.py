@@ -8,8 +8,10 @@ the distances it is given.
 Two sources of ground truth:
 
 * the simulator's objects (:data:`trackcmp.sequence.OBJECT_DTYPE`, world frame) --
-  :func:`sequence_ground_truth` keeps the objects a tracker could know of in a frame: not of the
-  ``static`` class, centre on the grid, and at least one occupied visible cell inside the footprint;
+  :func:`observed_objects` keeps the objects a tracker could know of in a frame: centre on the
+  grid and at least one occupied visible cell inside the footprint (classes in ``skip`` dropped;
+  by default none: the simulator's ``static`` objects are parked cars and poles, which KITTI-style
+  MOT counts as objects too);
 * KITTI tracking labels (:mod:`trackcmp.readers.kitti_tracking`) -- :func:`kitti_mot` scores KITTI
   tracking results of one class against ``label_02`` in the lidar bird's-eye view; hypotheses on
   boxes of the class's "similar" type (Van for Car, Person_sitting for Pedestrian) are ignored, as
@@ -75,7 +77,7 @@ def mot_summary(frames: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 
 
 # ---------------------------------------------------------------------------------------------
-def observed_objects(objects: np.ndarray, pose, geometry: GridGeometry, frame: np.ndarray | None, classes: tuple[str, ...], skip=("static",)) -> np.ndarray:
+def observed_objects(objects: np.ndarray, pose, geometry: GridGeometry, frame: np.ndarray | None, classes: tuple[str, ...], skip=()) -> np.ndarray:
     """Boolean mask of the objects (OBJECT_DTYPE, world frame) a tracker could know of at this frame.
 
     pose: the sensor's world pose (x, y, yaw).  frame: the (2, rows, cols) observation, or None to

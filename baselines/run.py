@@ -106,7 +106,7 @@ def f1_per_blanked_frame(run: Run, against: str = "truth") -> list[float]:
 def mot_of_run(seq: Sequence, run: Run, max_distance_m: float = 2.0, occlusion_frames: int = 10) -> dict:
     """MOTA / MOTP / IDF1 of a run's tracks against the sequence's ground-truth objects.
 
-    An object counts in a frame when it is on the grid, not of the ``static`` class, and was seen
+    An object counts in a frame when it is on the grid (any class, parked cars included) and was seen
     (an occupied visible cell inside its footprint) in this frame or in the ``occlusion_frames``
     before it within the run: a tracker is expected to hold objects through short occlusions, not
     to know of objects it has never seen.  Matching: centre distance up to ``max_distance_m`` (2 m,

@@ -44,7 +44,8 @@ def test_observed_objects_needs_an_occupied_cell_inside_the_footprint():
     assert seen.tolist() == [True, False, False]
     assert observed_objects(objs, np.zeros(3), G, None, OBJECT_CLASSES).tolist() == [True, True, False]
     objs["cls"][0] = OBJECT_CLASSES.index("static")
-    assert not observed_objects(objs, np.zeros(3), G, f, OBJECT_CLASSES)[0]
+    assert observed_objects(objs, np.zeros(3), G, f, OBJECT_CLASSES)[0]
+    assert not observed_objects(objs, np.zeros(3), G, f, OBJECT_CLASSES, skip=("static",))[0]
 
 
 def make_sequence(path, frames=60, moving=False):
