@@ -201,12 +201,15 @@ def test_object_ids_persist_with_continuous_motion(make):
 
 
 def test_driving_ego_speed_egomotion_and_cloud():
-    cfg = small_driving(noise=NOISE_FREE, frames=15)
+    cfg = small_driving(noise=NOISE_FREE, frames=90, rings=8, azimuths=256)
     sim = make_simulator(cfg)
     frames = list(sim.frames())
     poses = np.array([f.pose for f in frames])
     speed = np.hypot(*np.diff(poses[:, :2], axis=0).T) * cfg.frame_rate_hz
-    assert 0.3 * cfg.mean_speed_mps < speed.mean() < 1.6 * cfg.mean_speed_mps
+    # The ego sets off from rest at about 2 m/s^2, then cruises near its desired speed.
+    assert speed[0] < 0.5 and np.all(np.diff(speed[:10]) > 0)
+    assert np.all(np.abs(np.diff(speed)) * cfg.frame_rate_hz < 8.5)  # no jumps beyond braking limits
+    assert 0.4 * cfg.mean_speed_mps < speed[-30:].mean() < 1.6 * cfg.mean_speed_mps
     ego = se2.egomotion_from_poses(poses)
     # A parked car (static, world-fixed) seen from two frames: its sensor-frame position moves by the egomotion.
     checked = 0
@@ -219,7 +222,7 @@ def test_driving_ego_speed_egomotion_and_cloud():
                 assert np.allclose(se2.apply(ego[t], p0), p1, atol=1e-9)
                 checked += 1
     assert checked > 0
-    for f in frames[:3]:
+    for f in frames[-3:]:
         c = f.cloud
         assert c.dtype == np.float32 and c.ndim == 2 and c.shape[1] == 4
         h = c[:, 2] + cfg.sensor_height_m

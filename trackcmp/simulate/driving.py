@@ -67,9 +67,16 @@ class StreetGrid:
         return 0 <= i < self.nx and 0 <= j < self.ny
 
     def _block(self, i: int, j: int, rng) -> Shapes:
+        """Buildings along the four faces of block (i, j).
+
+        Each building is a box set back from the building line, fronted by facade panels 1.2-4 m wide
+        at slightly different depths with recesses (doors, shop windows) between them, some only a
+        storey high; pillars, entrance steps and bins stand in front of some.  So facades have corners
+        every few metres at every height the lidar sees, which pins odometry along the street.
+        """
         x0, x1 = self.X[i] + BUILDING_LINE_M, self.X[i + 1] - BUILDING_LINE_M
         y0, y1 = self.Y[j] + BUILDING_LINE_M, self.Y[j + 1] - BUILDING_LINE_M
-        parts = []
+        boxes, circles = [], []  # (x, y, yaw, length, width, height, reflectivity), (x, y, r, height, refl)
         # Four faces: (origin, along unit, inward unit, face length, depth available)
         faces = [
             (np.array([x0, y0]), np.array([1.0, 0.0]), np.array([0.0, 1.0]), x1 - x0, y1 - y0),
@@ -78,29 +85,41 @@ class StreetGrid:
             (np.array([x0, y1]), np.array([0.0, -1.0]), np.array([1.0, 0.0]), y1 - y0, x1 - x0),
         ]
         for origin, along, inward, length, room in faces:
+            yaw = float(np.arctan2(along[1], along[0]))
             t = 0.0
             while t < length - 2.0:
                 w = min(rng.uniform(8.0, 22.0), length - t)
                 back = rng.uniform(0.0, 1.5) if rng.random() < 0.85 else rng.uniform(2.5, 5.0)
                 depth = min(rng.uniform(8.0, 18.0), room / 2 - back)
                 h = rng.uniform(5.0, 25.0)
-                centre = origin + along * (t + w / 2) + inward * (back + depth / 2)
-                yaw = np.arctan2(along[1], along[0])
-                if depth > 1.0:
-                    parts.append(Shapes.boxes([centre[0]], [centre[1]], [yaw], w, depth, h, rng.uniform(0.15, 0.85)))
-                face_pt = lambda a, off: origin + along * a + inward * (back - off)  # noqa: E731
-                if rng.random() < 0.35 and w > 6:  # pillars proud of the facade
+                refl = rng.uniform(0.15, 0.85)
+                at = lambda a, off: origin + along * a + inward * (back + off)  # noqa: E731
+                if depth > 1.5:
+                    c = at(t + w / 2, 0.6 + depth / 2)
+                    boxes.append((c[0], c[1], yaw, w, depth, h, refl))
+                    u = 0.0
+                    while u < w - 0.3:
+                        pw = min(rng.uniform(1.2, 4.0), w - u)
+                        if rng.random() < 0.75:  # a panel; else a 0.6 m recess
+                            proud = rng.uniform(0.0, 0.3)
+                            ph = h if rng.random() < 0.6 else min(h, rng.uniform(2.5, 4.5))
+                            c = at(t + u + pw / 2, 0.6 - (0.6 + proud) / 2)
+                            boxes.append((c[0], c[1], yaw, pw, 0.6 + proud, ph, float(np.clip(refl + rng.normal(0, 0.1), 0, 1))))
+                        u += pw
+                if rng.random() < 0.3 and w > 6:  # pillars proud of the facade
                     for a in np.arange(1.0, w - 0.5, rng.uniform(2.5, 4.0)):
-                        p = face_pt(t + a, 0.2)
-                        parts.append(Shapes.boxes([p[0]], [p[1]], [yaw], 0.45, 0.45, 5.0, 0.6))
-                if rng.random() < 0.3:  # entrance steps (below the height band) and a bin
-                    p = face_pt(t + w / 2, 0.5)
-                    parts.append(Shapes.boxes([p[0]], [p[1]], [yaw], 2.0, 1.0, 0.35, 0.4))
-                if rng.random() < 0.3:
-                    p = face_pt(t + rng.uniform(0.5, w - 0.5), 0.35)
-                    parts.append(Shapes.circles([p[0]], [p[1]], 0.3, 1.0, 0.3))
+                        c = at(t + a, -0.5)
+                        boxes.append((c[0], c[1], yaw, 0.45, 0.45, 5.0, 0.6))
+                if rng.random() < 0.3:  # entrance steps (below the height band)
+                    c = at(t + w / 2, -0.8)
+                    boxes.append((c[0], c[1], yaw, 2.0, 1.0, 0.35, 0.4))
+                if rng.random() < 0.3:  # a bin
+                    c = at(t + rng.uniform(0.5, w - 0.5), -0.65)
+                    circles.append((c[0], c[1], 0.3, 1.0, 0.3))
                 t += w + (rng.uniform(2.0, 5.0) if rng.random() < 0.15 else 0.0)
-        return Shapes.concat(parts)
+        b = np.array(boxes, dtype=float).reshape(-1, 7)
+        c = np.array(circles, dtype=float).reshape(-1, 5)
+        return Shapes.concat([Shapes.boxes(*b.T), Shapes.circles(*c.T)])
 
     def _street_sides(self):
         """Every street edge between adjacent nodes: (a, b, direction unit, left normal unit, length)."""
@@ -169,7 +188,8 @@ class DrivingSimulator:
         i0, j0 = self.world.nx // 2, self.world.ny // 2
         heading = HEADINGS[int(self.rng_ego.integers(0, 2))]
         pid = self._segment((i0, j0), heading, self._choose_turn((i0, j0), heading, self.rng_ego))
-        self.ego_id = self.agents.spawn(CLASS_SPECS["car"], pid, 0.0, self.rng_ego, speed=cfg.mean_speed_mps)
+        # It starts from rest, as a recording does (and as odometry expects from its first frames).
+        self.ego_id = self.agents.spawn(CLASS_SPECS["car"], pid, 0.0, self.rng_ego, speed=0.0)
         self.agents.v0[-1] = cfg.mean_speed_mps
         self._populate(initial=True)
 
@@ -346,7 +366,8 @@ class DrivingSimulator:
                     closed[k, 0] = True
         return closed
 
-    def _step(self, dt: float) -> None:
+    def _step(self, dt: float, hold_ego: bool = False) -> None:
+        """Advance the scene by ``dt`` seconds; ``hold_ego`` keeps the ego parked at its start (warm-up)."""
         cfg, a = self.config, self.agents
         # The ego's desired speed: an Ornstein-Uhlenbeck wander (20 s correlation) around the mean.
         tau = 20.0
@@ -354,7 +375,12 @@ class DrivingSimulator:
         k = int(np.flatnonzero(a.id == self.ego_id)[0])
         target = float(np.clip(cfg.mean_speed_mps + self._speed_dev, 0.4 * cfg.mean_speed_mps, 1.6 * cfg.mean_speed_mps))
         a.desired_scale[k] = target / a.v0[k]
+        s_ego = a.s[k]
         a.step(dt, self._junction_closed())
+        if hold_ego:
+            k = int(np.flatnonzero(a.id == self.ego_id)[0])
+            a.s[k], a.v[k] = s_ego, 0.0
+            a._pose_cache = None
         # Agents at the end of their segment carry on along the next one.
         done = np.flatnonzero(a.s >= self.paths.length[a.path])
         for k in done:
@@ -389,8 +415,8 @@ class DrivingSimulator:
     def frames(self) -> Iterator[SimFrame]:
         cfg = self.config
         dt = 1.0 / cfg.frame_rate_hz
-        for _ in range(int(round(cfg.warmup_s / dt))):
-            self._step(dt)
+        for _ in range(int(round(cfg.warmup_s / dt))):  # traffic gets going while the ego waits
+            self._step(dt, hold_ego=True)
         static = self.world.all_static
         for f in range(cfg.frames):
             k, ex, ey, eyaw = self._ego_xy()
