@@ -31,6 +31,10 @@ def mahalanobis_sq(predicted: np.ndarray, S: np.ndarray, measured: np.ndarray) -
     if len(predicted) == 0 or len(measured) == 0:
         return np.zeros((len(predicted), len(measured)))
     v = measured[None, :, :] - predicted[:, None, :]  # (N, M, d)
+    if v.shape[-1] == 2:  # the common planar case, without a general inverse
+        a, b, c = S[:, 0, 0, None], S[:, 0, 1, None], S[:, 1, 1, None]
+        x, y = v[..., 0], v[..., 1]
+        return (c * x * x - 2 * b * x * y + a * y * y) / (a * c - b * b)
     S_inv = np.linalg.inv(S)
     return np.einsum("nmi,nij,nmj->nm", v, S_inv, v)
 
@@ -75,6 +79,8 @@ def associate(d2: np.ndarray, gate: float, method: str = "hungarian") -> Assignm
         pairs = np.array(chosen, np.int64).reshape(-1, 2)
     else:
         raise ValueError(f"association method must be 'hungarian' or 'greedy'; got {method!r}")
-    un_t = np.setdiff1d(np.arange(n), pairs[:, 0])
-    un_d = np.setdiff1d(np.arange(m), pairs[:, 1])
-    return Assignment(pairs.astype(np.int64), un_t, un_d)
+    free_t = np.ones(n, bool)
+    free_t[pairs[:, 0]] = False
+    free_d = np.ones(m, bool)
+    free_d[pairs[:, 1]] = False
+    return Assignment(pairs.astype(np.int64), np.flatnonzero(free_t), np.flatnonzero(free_d))

@@ -66,6 +66,11 @@ class TrackerConfig(BaseModel):
     min_kernel_weight: float = Field(1e-3, ge=0, lt=1, description="kernel weights below this are skipped (speed)")
     max_kernel_radius_cells: int = Field(12, ge=0, description="largest blur radius drawn, cells")
     draw_tentative: bool = Field(False, description="also draw tracks not yet confirmed")
+    draw_updated_tracks: bool = Field(
+        False,
+        description="on an observed frame also draw the tracks just updated; off by default: their footprint is the "
+        "observation itself, which fills the visible cells anyway (only the blur tail into hidden cells is skipped)",
+    )
     persist_static_occupancy: bool = Field(
         True,
         description="cells last seen occupied that no moving track explains keep that occupancy (egomotion-compensated), "

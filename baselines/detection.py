@@ -36,13 +36,18 @@ class Detections:
     points: np.ndarray
     offsets: np.ndarray
     flat_cells: np.ndarray
+    _relative: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.centroids)
 
     def footprint(self, m: int) -> np.ndarray:
-        """Cell centres of object m relative to its centroid, world frame, metres (n, 2)."""
-        return self.points[self.offsets[m] : self.offsets[m + 1]] - self.centroids[m]
+        """Cell centres of object m relative to its centroid, world frame, metres (n, 2) (a read-only view)."""
+        if self._relative is None:
+            sizes = np.diff(self.offsets)
+            self._relative = self.points - np.repeat(self.centroids, sizes, axis=0)
+            self._relative.flags.writeable = False
+        return self._relative[self.offsets[m] : self.offsets[m + 1]]
 
     @classmethod
     def empty(cls) -> "Detections":

@@ -105,7 +105,9 @@ class ConstantVelocityBank:
             return
         x, P = self.x[rows], self.P[rows]
         S = P[:, :2, :2] + self.R
-        K = P[:, :, :2] @ np.linalg.inv(S)  # (k, 4, 2) = P H^T S^-1
+        det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+        S_inv = np.stack([np.stack([S[:, 1, 1], -S[:, 0, 1]], -1), np.stack([-S[:, 1, 0], S[:, 0, 0]], -1)], -2) / det[:, None, None]
+        K = P[:, :, :2] @ S_inv  # (k, 4, 2) = P H^T S^-1
         v = np.asarray(z, float) - x[:, :2]
         self.x[rows] = x + np.einsum("kij,kj->ki", K, v)
         I_KH = np.eye(4) - K @ self.H

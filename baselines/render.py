@@ -17,16 +17,30 @@ import numpy as np
 from trackcmp.geometry import GridGeometry
 
 
+_OFFSETS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def square_offsets(radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """(row offsets, col offsets) of the (2r+1)^2 cells of a square of radius r, row-major (cached)."""
+    if radius not in _OFFSETS:
+        d = np.arange(-radius, radius + 1)
+        dr, dc = np.meshgrid(d, d, indexing="ij")
+        _OFFSETS[radius] = (dr.ravel(), dc.ravel())
+    return _OFFSETS[radius]
+
+
 def displacement_kernels(covs: np.ndarray, resolution_m: float, radius: int) -> np.ndarray:
     """(N, (2r+1)^2) normalised displacement weights of N covariances (N, 2, 2) m^2 over a square of radius r cells."""
-    d = np.arange(-radius, radius + 1) * resolution_m
-    dy, dx = np.meshgrid(d, d, indexing="ij")  # row offset = y, col offset = x
-    dxy = np.stack([dx.ravel(), dy.ravel()], axis=-1)  # (K, 2)
+    dr, dc = square_offsets(radius)
+    dx, dy = (dc * resolution_m)[None, :], (dr * resolution_m)[None, :]  # col offset = x, row offset = y
     # A floor on the covariance keeps the kernel a delta, not a NaN, when the spread is zero.
     floor = (0.05 * resolution_m) ** 2
-    C = covs + np.eye(2) * floor
-    Ci = np.linalg.inv(C)
-    m = np.einsum("ki,nij,kj->nk", dxy, Ci, dxy)
+    a = covs[:, 0, 0] + floor
+    b = covs[:, 0, 1]
+    c = covs[:, 1, 1] + floor
+    det = a * c - b * b
+    # Squared Mahalanobis length of each displacement: [dx dy] C^-1 [dx dy]^T.
+    m = (c[:, None] * dx * dx - 2 * b[:, None] * dx * dy + a[:, None] * dy * dy) / det[:, None]
     w = np.exp(-0.5 * (m - m.min(axis=1, keepdims=True)))
     return w / w.sum(axis=1, keepdims=True)
 
@@ -84,19 +98,39 @@ def render_tracks(
     row, col = np.divmod(rest, C2)
     row, col = row - M, col - M
     sigma = covs * (spread_scale**2)
-    R = int(kernel_radius(sigma, g.resolution_m, max_radius).max()) if spread_scale > 0 else 0
+    radius = kernel_radius(sigma, g.resolution_m, max_radius) if spread_scale > 0 else np.zeros(n, np.int64)
+    # Tracks are drawn in a few groups of one kernel size each (radii rounded up to 1, 2, 4, 8, ...):
+    # an uncertain coasting track must not make every sharp track pay for its wide kernel.
+    bucket = np.where(radius > 0, 2 ** np.ceil(np.log2(np.maximum(radius, 1))).astype(np.int64), 0)
+    bucket = np.minimum(bucket, max(int(max_radius), 0))
+    groups = np.unique(bucket)
+    position = np.zeros(n, np.int64)  # index of each track within its group
+    for R in groups:
+        members = np.flatnonzero(bucket == R)
+        position[members] = np.arange(len(members))
+        if len(groups) == 1:
+            _splat(out, g, row, col, owner, sigma, int(R), min_weight)
+            break
+        sel = bucket[owner] == R
+        if sel.any():
+            _splat(out, g, row[sel], col[sel], position[owner[sel]], sigma[members], int(R), min_weight)
+    np.clip(out, 0.0, 1.0, out=out)
+    return out.reshape(g.shape).astype(np.float32)
+
+
+def _splat(out: np.ndarray, g: GridGeometry, row, col, owner, sigma, R: int, min_weight: float) -> None:
+    """Add every footprint cell's displacement kernel (radius R) of its track into ``out`` (flat)."""
+    n = len(sigma)
     if R == 0:
         w = np.ones((n, 1))
         dr = dc = np.zeros(1, np.int64)
     else:
-        w = displacement_kernels(sigma, g.resolution_m, R)  # (n, K) over the common radius
-        d = np.arange(-R, R + 1)
-        dr_, dc_ = np.meshgrid(d, d, indexing="ij")
-        dr, dc = dr_.ravel(), dc_.ravel()
+        w = displacement_kernels(sigma, g.resolution_m, R)  # (n, K)
+        dr, dc = square_offsets(R)
     # Each track's significant kernel entries, then every (footprint cell, entry) pair of the same
     # track by ragged expansion: the work is proportional to what is actually drawn.
     significant = w >= min_weight
-    sig_track, sig_k = np.nonzero(significant)  # sorted by track
+    sig_k = np.nonzero(significant)[1]  # sorted by track
     per_track = significant.sum(axis=1)
     first = np.cumsum(per_track) - per_track
     reps = per_track[owner]
@@ -108,5 +142,3 @@ def render_tracks(
     ww = w[owner[cell_of_pair], k]
     inside = (rr >= 0) & (rr < g.rows) & (cc >= 0) & (cc < g.cols)
     out += np.bincount((rr * g.cols + cc)[inside], ww[inside], minlength=g.rows * g.cols)
-    np.clip(out, 0.0, 1.0, out=out)
-    return out.reshape(g.shape).astype(np.float32)

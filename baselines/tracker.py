@@ -204,6 +204,8 @@ class KalmanOccupancyTracker:
     def _render(self, background: np.ndarray, obs: np.ndarray | None) -> np.ndarray:
         cfg, g = self.config, self.geometry
         draw = np.ones(len(self.bank), bool) if cfg.draw_tentative else self._hits >= cfg.min_hits
+        if obs is not None and not cfg.draw_updated_tracks:
+            draw &= ~self._updated  # just seen: the observation already shows them
         idx = np.flatnonzero(draw)
         yaw = float(self.pose[2])
         if len(idx):

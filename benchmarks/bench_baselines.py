@@ -6,15 +6,17 @@ simulated sequence is available) MOTA / IDF1 and occupancy F1 per blanked frame.
     python benchmarks/bench_baselines.py --simulate           # + accuracy on fresh `trackcmp simulate` runs
 
 Speed: a 101 x 101 grid at 0.2 m (the static default), N objects of 3 x 3 cells moving at constant
-velocity (bouncing off the grid's edges) in front of a wall; every cell visible.  The figure is
-the median wall time of ``step`` over 60 observed frames (after 10 warm-up frames) and over the
-following 10 blanked frames.
+velocity (bouncing off the grid's edges) in front of a wall, ray-traced from a 360 degree scanner
+at the centre (objects hide what is behind them).  The figure is the median wall time of ``step``
+over 60 observed frames (after 10 warm-up frames) and over the following 10 blanked frames, pooled
+over 3 repetitions.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -30,20 +32,31 @@ from trackcmp.geometry import GridGeometry  # noqa: E402
 
 
 def synthetic_frames(n_objects: int, frames: int, geometry: GridGeometry, seed: int = 0) -> list[np.ndarray]:
-    """Frames (2, rows, cols) of n 3x3-cell objects at constant velocity, bouncing in the grid, plus a wall."""
+    """Ray-traced frames (2, rows, cols) of n 3x3-cell objects at constant velocity, bouncing in the grid, and a wall.
+
+    A 360 degree scanner of 1440 beams at the grid centre sees the objects' near faces; what they
+    hide is unobserved, as in real data.
+    """
+    from trackcmp.raytrace import ScanRaytracer, azimuth_bins
+
     rng = np.random.default_rng(seed)
     g = geometry
+    tracer = ScanRaytracer(azimuth_bins(1440), g)
     pos = rng.uniform([2, 2], [g.rows - 10, g.cols - 3], size=(n_objects, 2))  # cells
     vel = rng.normal(0, 0.6, size=(n_objects, 2))  # cells per frame (0.6 cell = 1 m/s at 8 Hz)
     out = []
     for _ in range(frames):
-        f = np.zeros((2,) + g.shape, np.uint8)
-        f[0] = 1
-        f[1, g.rows - 4, 5 : g.cols - 5] = 1  # a wall
+        truth = np.zeros(g.shape, bool)
+        truth[g.rows - 4, 5 : g.cols - 5] = True  # a wall
         for k in range(n_objects):
             r, c = int(pos[k, 0]), int(pos[k, 1])
-            f[1, r - 1 : r + 2, c - 1 : c + 2] = 1
-        out.append(f)
+            truth[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2] = True
+        truth[g.sensor_row, g.sensor_col] = False  # nothing sits on the sensor
+        # Each beam returns from the first occupied cell it enters.
+        hit = truth.ravel()[tracer.cell]
+        ranges = np.full(tracer.angles.size, np.inf)
+        np.minimum.at(ranges, tracer.beam[hit], tracer.t_entry[hit].astype(np.float64) + 0.02)
+        out.append(tracer.trace(ranges, max_range_m=30.0))
         pos += vel
         for d, hi in ((0, g.rows - 10), (1, g.cols - 3)):
             low, high = pos[:, d] < 2, pos[:, d] > hi
@@ -52,41 +65,53 @@ def synthetic_frames(n_objects: int, frames: int, geometry: GridGeometry, seed: 
     return out
 
 
-def time_steps(tracker_name: str, n_objects: int, geometry: GridGeometry, repeats: int = 3) -> tuple[float, float, int]:
-    """(median observed-frame ms, median blanked-frame ms, tracks at the end of the shown frames)."""
+def time_steps(tracker_name: str, n_objects: int, geometry: GridGeometry, repeats: int = 3) -> dict:
+    """Median per-step cost in ms (wall clock and this thread's CPU time), observed and blanked frames."""
     frames = synthetic_frames(n_objects, 70, geometry)
-    observed, blanked, n_tracks = [], [], 0
-    for rep in range(repeats):
+    wall = {"observed": [], "blanked": []}
+    cpu = {"observed": [], "blanked": []}
+    n_tracks = 0
+
+    def timed(kind, fn):
+        w0, c0 = time.perf_counter(), time.thread_time()
+        fn()
+        wall[kind].append(time.perf_counter() - w0)
+        cpu[kind].append(time.thread_time() - c0)
+
+    for _ in range(repeats):
         tr = make_tracker(tracker_name)
         tr.reset(geometry)
         for i, f in enumerate(frames):
-            t0 = time.perf_counter()
-            tr.step(f)
-            dt = time.perf_counter() - t0
-            if i >= 10:
-                observed.append(dt)
+            if i < 10:
+                tr.step(f)
+            else:
+                timed("observed", lambda: tr.step(f))
         if hasattr(tr, "tracks"):
             n_tracks = len(tr.tracks())
         for _ in range(10):
-            t0 = time.perf_counter()
-            tr.step(None)
-            blanked.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(observed)), 1e3 * float(np.median(blanked)), n_tracks
+            timed("blanked", lambda: tr.step(None))
+    out = {f"{k}_wall_ms": 1e3 * float(np.median(v)) for k, v in wall.items()}
+    out.update({f"{k}_cpu_ms": 1e3 * float(np.median(v)) for k, v in cpu.items()})
+    out["tracks"] = n_tracks
+    return out
 
 
 def speed(counts=(0, 10, 50, 100, 200), trackers=("kalman", "kalman-imm", "persistence", "static")) -> None:
     g = GridGeometry.static_default()
-    print(f"speed: {g.describe()}; median ms per step (observed / blanked frames)")
-    print(f"{'tracker':<12}" + "".join(f"{n:>16}" for n in counts))
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"speed: {g.describe()}; ray-traced frames; load average {load:.1f} on {os.cpu_count()} cores")
+    print("median ms per step, observed / blanked frames; wall clock [this thread's CPU time]")
+    print(f"{'tracker':<12}" + "".join(f"{str(n) + ' objects':>28}" for n in counts))
     for name in trackers:
-        cells = []
+        cells, tracks = [], []
         for n in counts:
-            if name == "kalman-imm" and n > 100:
-                cells.append(f"{'-':>16}")
+            if name == "kalman-imm" and n > 50:
+                cells.append(f"{'-':>28}")
                 continue
-            o, b, k = time_steps(name, n, g, repeats=1 if name == "kalman-imm" else 3)
-            cells.append(f"{o:>8.2f} /{b:>6.2f}")
-        print(f"{name:<12}" + "".join(cells))
+            r = time_steps(name, n, g, repeats=1 if name == "kalman-imm" else 3)
+            cells.append(f"{r['observed_wall_ms']:6.2f} /{r['blanked_wall_ms']:6.2f} [{r['observed_cpu_ms']:5.2f} /{r['blanked_cpu_ms']:5.2f}]")
+            tracks.append(r["tracks"])
+        print(f"{name:<12}" + "".join(f"{c:>28}" for c in cells) + (f"   tracks at the end: {tracks}" if name.startswith("kalman") else ""))
 
 
 def accuracy(sequence_path: Path, config_path: Path | None = None) -> dict:
