@@ -72,7 +72,8 @@ def bench_sim(frames: int, seeds: list[int]) -> None:
                 print(f"  seed {seed} {label:17s}: path {ev['reference_path_m']:.0f} m, planar drift {ev['planar_drift_pct']:.2f} %, "
                       f"3D drift {ev['drift_pct']:.2f} %, rel. translation planar {ev['planar_relative_translation_pct']:.2f} % / 3D {ev['relative_translation_pct']:.2f} %, "
                       f"rel. rotation {ev['relative_rotation_deg_per_m']:.4f} deg/m, end yaw {ev['end_yaw_error_deg']:+.2f} deg, "
-                      f"ATE {ev['ate_m']:.2f} m, {res.rate_hz:.1f} Hz, invalid {ev['invalid_frames']}"
+                      f"ATE {ev['ate_m']:.2f} m, egomotion RMSE {100 * ev['egomotion_xy_rmse_m']:.1f} cm / {ev['egomotion_yaw_rmse_deg']:.3f} deg, "
+                      f"{res.rate_hz:.1f} Hz, invalid {ev['invalid_frames']}"
                       + (f", stopped: {res.error}" if res.error else ""))
         finally:
             shutil.rmtree(tmp)
@@ -93,7 +94,8 @@ def bench_carmen(names: list[str], max_frames: int | None) -> None:
         ev = evaluate(res.reference, res.poses, res.valid)
         print(f"  {name:18s}: {len(res)} scans, path {ev['reference_path_m']:.0f} m, rel. translation "
               f"{ev['relative_translation_pct']:.1f} %, rel. rotation {ev['relative_rotation_deg_per_m']:.3f} deg/m, "
-              f"KITTI-style (100-800 m) {ev['kitti_translation_pct']:.1f} %, ATE {ev['ate_m']:.2f} m, "
+              f"KITTI-style (100-800 m) {ev['kitti_translation_pct']:.1f} %, ATE {ev['ate_m']:.2f} m, per-frame egomotion RMSE "
+              f"{100 * ev['egomotion_xy_rmse_m']:.1f} cm / {ev['egomotion_yaw_rmse_deg']:.2f} deg (median {100 * ev['egomotion_xy_median_m']:.1f} cm), "
               f"invalid {ev['invalid_frames']} ({100 * ev['invalid_frames'] / len(res):.0f} %), {res.rate_hz:.0f} Hz")
 
 

@@ -261,6 +261,7 @@ def test_relative_error_and_evaluate_on_a_scaled_trajectory(tmp_path):
     assert rel["translation_pct"] == pytest.approx(2.0, rel=1e-6) and rel["rotation_deg_per_m"] == pytest.approx(0, abs=1e-6)
     ev = evaluate(ref, est)
     assert ev["drift_pct"] == pytest.approx(2.0, rel=1e-6)
+    assert ev["egomotion_xy_rmse_m"] == pytest.approx(0.02, rel=1e-6)  # 2% of each 1 m step
     assert np.isnan(ev["kitti_translation_pct"])  # KITTI's 100..800 m segments do not fit in 59 m
     same = evaluate(ref, ref)
     assert same["relative_translation_pct"] == pytest.approx(0, abs=1e-9) and same["ate_m"] == pytest.approx(0, abs=1e-6)

@@ -89,11 +89,19 @@ def evaluate(reference, estimate, valid=None) -> dict:
     rel = relative_error(ref, est)
     rel2 = relative_error(_planar(ref), _planar(est))
     dist = path_length(ref)[-1]
+    # Per-frame egomotion T_{t,t-1} (what a tracker is handed) against the reference's, on trusted frames.
+    from .. import se2
+
+    e_est = se2.egomotion_from_poses(se2.from_matrix(est))[1:]
+    e_ref = se2.egomotion_from_poses(se2.from_matrix(ref))[1:]
+    ok = np.ones(len(e_est), bool) if valid is None else np.asarray(valid, bool)[1:] & np.asarray(valid, bool)[:-1]
+    d_xy = np.hypot(*(e_est[ok, :2] - e_ref[ok, :2]).T) if ok.any() else np.array([np.nan])
+    d_yaw = np.abs(se2.wrap_angle(e_est[ok, 2] - e_ref[ok, 2])) if ok.any() else np.array([np.nan])
     end = float(np.linalg.norm(est[-1, :3, 3] - ref[-1, :3, 3]))
     # What the trackers see is planar: the end-point error in x, y and yaw alone.
     end_xy = float(np.linalg.norm(est[-1, :2, 3] - ref[-1, :2, 3]))
-    d_yaw = np.arctan2(est[-1, 1, 0], est[-1, 0, 0]) - np.arctan2(ref[-1, 1, 0], ref[-1, 0, 0])
-    d_yaw = float((d_yaw + np.pi) % (2 * np.pi) - np.pi)
+    end_yaw = np.arctan2(est[-1, 1, 0], est[-1, 0, 0]) - np.arctan2(ref[-1, 1, 0], ref[-1, 0, 0])
+    end_yaw = float((end_yaw + np.pi) % (2 * np.pi) - np.pi)
     return {
         "frames": int(len(ref)),
         "reference_path_m": float(dist),
@@ -110,7 +118,10 @@ def evaluate(reference, estimate, valid=None) -> dict:
         "drift_pct": 100.0 * end / dist if dist > 0 else float("nan"),
         "planar_end_error_m": end_xy,
         "planar_drift_pct": 100.0 * end_xy / dist if dist > 0 else float("nan"),
-        "end_yaw_error_deg": float(np.degrees(d_yaw)),
+        "end_yaw_error_deg": float(np.degrees(end_yaw)),
+        "egomotion_xy_rmse_m": float(np.sqrt(np.mean(d_xy**2))),
+        "egomotion_yaw_rmse_deg": float(np.degrees(np.sqrt(np.mean(d_yaw**2)))),
+        "egomotion_xy_median_m": float(np.median(d_xy)),
         "invalid_frames": int(np.sum(~np.asarray(valid, bool))) if valid is not None else 0,
     }
 

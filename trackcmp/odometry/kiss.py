@@ -13,9 +13,10 @@ z = 0).  Each frame's registration is checked before it is accepted into the map
    did not converge onto the map, or found no correspondences and returned its initial guess in
    empty space, fails this).
 
-A failed frame is never fed to the map.  With ``on_failure="stop"`` the run stops there (the frames
-before it are kept); with ``"mark"`` the frame gets the constant-velocity prediction, is marked
-invalid and the run goes on.
+A failed registration is never fed to the map.  With ``on_failure="stop"`` the run stops there (the
+frames before it are kept); with ``"mark"`` the frame gets the constant-velocity prediction, is marked
+invalid, the map restarts from it, and the run goes on (the motion between later frames is valid
+again; the world poses after a failure carry the failed frame's unknown error).
 """
 
 from __future__ import annotations
@@ -231,8 +232,16 @@ class KissOdometry:
         if fail is not None:
             if c.on_failure == "stop":
                 raise OdometryFailure(i, fail)
-            # Keep the map clean; coast on the constant-velocity prediction.
+            # Never feed the failed registration to the map.  Restart KISS-ICP's map from this frame at
+            # the constant-velocity prediction (its own pose stays unknown, marked invalid), so that the
+            # motion between the frames that follow is measured again instead of every later frame
+            # failing against an ever more distant map.
+            k.local_map.clear()
+            if len(frame_downsample):
+                k.local_map.update(frame_downsample, prediction)
+                self._remember(source, prediction)
             k.last_pose = prediction
+            k.last_delta = np.eye(4)
             self._last_time = frame.time_s
             self.frames += 1
             return FrameOdometry(i, frame.time_s, prediction.copy(), False, fail, len(source), inliers, time.perf_counter() - t0)
