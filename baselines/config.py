@@ -3,6 +3,11 @@
 Everything is in SI units (metres, seconds, radians) or counted in frames / cells, as the field
 names say.  A config can be written to and read from JSON (``TrackerConfig.from_json``), which is
 how ``trackcmp track --config`` and the tuner (:mod:`baselines.tune`) exchange it.
+
+The defaults of ``process_noise_accel`` (2 m/s^2) and ``spread_scale`` (0.5) were chosen on the
+*training* halves of two simulated sequences (``trackcmp simulate intersection|driving --frames 400
+--seed 1``), as the values that did best on both by mean blanked-frame F1; the test halves were not
+used.
 """
 
 from __future__ import annotations
@@ -55,13 +60,13 @@ class TrackerConfig(BaseModel):
 
     # --- motion model (baselines.kalman) ---------------------------------------------------------
     motion_model: Literal["cv", "imm"] = Field("cv", description="constant velocity, or IMM of still / CV / manoeuvring CV")
-    process_noise_accel: float = Field(1.0, gt=0, description="white-noise acceleration std, m/s^2 (sets Q with dt)")
+    process_noise_accel: float = Field(2.0, gt=0, description="white-noise acceleration std, m/s^2 (sets Q with dt)")
     measurement_noise_m: float = Field(0.15, gt=0, description="std of a detected centroid, metres (R)")
     initial_speed_std: float = Field(2.0, gt=0, description="std of the unknown velocity of a new track, m/s")
 
     # --- occupancy rendering (baselines.tracker) ---------------------------------------------------
     spread_scale: float = Field(
-        1.0, ge=0, description="footprints are blurred by a Gaussian of spread_scale^2 times the position covariance (0: no blur)"
+        0.5, ge=0, description="footprints are blurred by a Gaussian of spread_scale^2 times the position covariance (0: no blur)"
     )
     min_kernel_weight: float = Field(1e-3, ge=0, lt=1, description="kernel weights below this are skipped (speed)")
     max_kernel_radius_cells: int = Field(12, ge=0, description="largest blur radius drawn, cells")
@@ -77,6 +82,12 @@ class TrackerConfig(BaseModel):
         "so structure not yet learnt as background is not lost",
     )
     moving_speed_mps: float = Field(0.5, ge=0, description="a track faster than this (m/s) is moving: its cells are not persisted")
+    moving_min_travel_m: float = Field(
+        1.0,
+        ge=0,
+        description="on a moving sensor a track must also have travelled this far before its cells leave the memory "
+        "(a wall's visible centroid creeps as the viewpoint moves); a static sensor has no such creep: speed alone decides",
+    )
     report_min_travel_m: float = Field(
         1.0,
         ge=0,

@@ -83,6 +83,7 @@ class KalmanOccupancyTracker:
         self.warper = gridmap.GridWarp(geometry)
         self.memory = np.zeros(geometry.shape, np.float32)  # last-seen occupancy not explained by moving tracks
         self.pose = np.zeros(3)
+        self.sensor_moved = False  # has any egomotion so far been more than a standstill?
         self.steps = 0
         self._next_id = 1
         self._ids = np.zeros(0, np.int64)
@@ -104,6 +105,7 @@ class KalmanOccupancyTracker:
         obs = None if frame is None else gridmap.check_frame(frame, g, t)
         if t > 0:
             self.pose = gridmap.advance_pose(self.pose, ego)
+            self.sensor_moved |= bool(np.any(np.abs(ego) > 1e-9))
             self.bank.predict()
             if cfg.persist_static_occupancy:
                 self.memory = self.warper.warp(self.memory, ego)
@@ -141,8 +143,9 @@ class KalmanOccupancyTracker:
             # Cells of objects that are moving are the tracks' business, not the memory's.
             speed = np.hypot(*self.bank.velocities()[ti].T) if len(ti) else np.zeros(0)
             drawn = np.ones(len(ti), bool) if cfg.draw_tentative else self._hits[ti] + 1 >= cfg.min_hits
-            # Only tracks that have really travelled: a wall's centroid creeps as more of it comes into view.
-            mover = (speed > cfg.moving_speed_mps) & drawn & (self._travelled[ti] >= cfg.report_min_travel_m)
+            # On a moving sensor only tracks that have really travelled: a wall's centroid creeps as more of it comes into view.
+            min_travel = cfg.moving_min_travel_m if self.sensor_moved else 0.0
+            mover = (speed > cfg.moving_speed_mps) & drawn & (self._travelled[ti] >= min_travel)
             for j in di[mover]:
                 self.memory.reshape(-1)[dets.flat_cells[dets.offsets[j] : dets.offsets[j + 1]]] = 0
         self._hits[ti] += 1
