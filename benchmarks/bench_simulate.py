@@ -2,7 +2,8 @@
 
 Speed (median of several runs, frames per second):
 * intersection, 2D laser (1081 beams) -> 101 x 101 grid + truth + objects: the frame loop in memory,
-  and ``simulate()`` end to end writing a sequence with raw scans (set-up and 60 s warm-up included);
+  and ``simulate()`` end to end writing a default-length (2400-frame) sequence with raw scans
+  (set-up and the 60 s warm-up included);
 * driving, 32 x 1024-ray 3D cloud -> height band -> 91 x 91 grid + truth + objects: the same two,
   the written sequence storing the clouds.
 Targets (issue 2): intersection >= 200 frames/s, driving >= 10 frames/s.
@@ -90,13 +91,17 @@ def main() -> None:
     print(f"intersection {icfg.beams}-beam 2D laser, {icfg.frames} frames/run, {runs} runs")
     fl = frame_loop_fps(icfg, runs)
     print(f"  frame loop (in memory)         median {np.median(fl):7.1f} frames/s  runs {np.round(fl, 1).tolist()}")
-    ee = end_to_end_fps(icfg, runs, raw=True)
-    print(f"  simulate() -> sequence + scans median {np.median(ee):7.1f} frames/s  runs {np.round(ee, 1).tolist()}")
+    long = icfg.model_copy(update={"frames": 600 if quick else 2400})
+    ee = end_to_end_fps(long, 3, raw=True)
+    print(f"  simulate() {long.frames} frames -> sequence + scans: median {np.median(ee):7.1f} frames/s  "
+          f"runs {np.round(ee, 1).tolist()}")
     print(f"driving {dcfg.rings} x {dcfg.azimuths}-ray lidar, {dcfg.frames} frames/run, {runs} runs")
     fl = frame_loop_fps(dcfg, runs)
     print(f"  frame loop (in memory)         median {np.median(fl):7.1f} frames/s  runs {np.round(fl, 1).tolist()}")
-    ee = end_to_end_fps(dcfg, runs, raw=True)
-    print(f"  simulate() -> sequence + clouds median {np.median(ee):6.1f} frames/s  runs {np.round(ee, 1).tolist()}")
+    long = dcfg.model_copy(update={"frames": 100 if quick else 300})
+    ee = end_to_end_fps(long, 3, raw=True)
+    print(f"  simulate() {long.frames} frames -> sequence + clouds: median {np.median(ee):6.1f} frames/s  "
+          f"runs {np.round(ee, 1).tolist()}")
     if not quick:
         print("scene statistics (seed 0, noise-free)")
         s = scene_stats(IntersectionConfig(frames=2400, noise=NoiseConfig.noise_free()))

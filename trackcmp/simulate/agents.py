@@ -188,7 +188,9 @@ class PathTable:
 
 
 _FIELDS = ("id", "cls", "path", "s", "v", "length", "width", "height", "v0", "accel", "decel", "min_gap",
-           "headway", "reflectivity", "circle", "stop_offset")
+           "headway", "reflectivity", "circle", "stop_offset", "lateral", "lateral_v")
+MAX_SIDESTEP_M = 0.8  # how far a pedestrian steps aside from its path
+SIDESTEP_SPEED = 0.5  # m/s
 
 
 class AgentPool:
@@ -225,7 +227,7 @@ class AgentPool:
             id=self.next_id, cls=spec.cls_index, path=path, s=s, v=v0 if speed is None else speed, length=length,
             width=width, height=u(spec.height_m), v0=v0, accel=spec.accel, decel=spec.decel,
             min_gap=spec.min_gap_m, headway=spec.headway_s, reflectivity=u(spec.reflectivity), circle=spec.circle,
-            stop_offset=stop_offset_m,
+            stop_offset=stop_offset_m, lateral=0.0, lateral_v=0.0,
         )
         for name in _FIELDS:
             arr = getattr(self, name)
@@ -241,9 +243,13 @@ class AgentPool:
         self._pose_cache = None
 
     def poses(self):
-        """(x, y, yaw, allowed speed) of every agent."""
+        """(x, y, yaw, allowed speed) of every agent (pedestrians include their sidestep)."""
         if self._pose_cache is None:
-            self._pose_cache = self.paths.sample(self.path, self.s)
+            x, y, yaw, v = self.paths.sample(self.path, self.s)
+            if np.any(self.lateral):
+                x = x - np.sin(yaw) * self.lateral
+                y = y + np.cos(yaw) * self.lateral
+            self._pose_cache = (x, y, yaw, v)
         return self._pose_cache
 
     def clear_ahead(self, x: float, y: float, radius: float) -> bool:
@@ -269,8 +275,8 @@ class AgentPool:
 
         An agent j is an obstacle for i when its footprint overlaps the corridor ahead of i (i's width
         plus a margin) and it moves the same way (heading within 60 degrees), or it crosses i's way and
-        i is not also in j's corridor (or has the higher id: the lower id goes first).  Oncoming agents
-        are ignored, and pedestrians mind only pedestrians walking their way (not those standing).
+        is a pedestrian, or i is not also in j's corridor (or has the higher id: the lower id goes first).  Oncoming agents
+        are ignored, and pedestrians mind only pedestrians walking their way.
         """
         n = len(self)
         gap = np.full(n, np.inf)
@@ -293,11 +299,11 @@ class AgentPool:
         crossing = np.abs(cos_rel) <= 0.5
         mutual = in_corridor & in_corridor.T
         ids = self.id
-        yields = crossing & in_corridor & (~mutual | (ids[:, None] > ids[None, :]))
         ped = self.circle
+        # Everyone gives way to a pedestrian crossing in front (people do not yield to vehicles).
+        yields = crossing & in_corridor & (ped[None, :] | ~mutual | (ids[:, None] > ids[None, :]))
         obstacle = in_corridor & (same_way | yields)
-        # People mind only people walking their way, and bunch up rather than queue behind someone waiting.
-        obstacle &= ~ped[:, None] | (ped[None, :] & same_way & (self.v[None, :] > 0.2))
+        obstacle &= ~ped[:, None] | (ped[None, :] & same_way)
         np.fill_diagonal(obstacle, False)
         g = np.where(obstacle, along - 0.5 * self.length[:, None] - half_along, np.inf)
         j = np.argmin(g, axis=1)
@@ -318,6 +324,7 @@ class AgentPool:
             return
         _, _, _, v_allow = self.poses()
         gap, vlead = self.leader_gaps()
+        lead_gap, lead_v = gap.copy(), vlead.copy()
         half = 0.5 * self.length
         if stop_closed is not None:
             stop_s = self.paths.stop_s[self.path]
@@ -342,7 +349,39 @@ class AgentPool:
         advance = np.minimum(advance, np.maximum(gap - 0.05, 0.0))
         self.v = np.where(advance <= 0, 0.0, v_new)
         self.s = self.s + advance
+        self._sidestep(dt, lead_gap, lead_v)
         self._pose_cache = None
+
+    def _sidestep(self, dt: float, lead_gap: np.ndarray, lead_v: np.ndarray) -> None:
+        """Pedestrians step aside: away from anyone they overlap, and out from behind someone standing
+        in their way (so a waiting crowd spreads out instead of queueing in single file); walking
+        freely, they drift back to their path."""
+        ped = np.flatnonzero(self.circle)
+        self.lateral_v = np.zeros(len(self))
+        if ped.size == 0:
+            return
+        x, y, yaw, _ = self.poses()
+        x, y, yaw = x[ped], y[ped], yaw[ped]
+        nx, ny = -np.sin(yaw), np.cos(yaw)  # left normal of each person's heading
+        push = np.zeros(ped.size)
+        if ped.size > 1:
+            dx, dy = x[:, None] - x[None, :], y[:, None] - y[None, :]
+            radius = 0.5 * self.length[ped]
+            close = np.hypot(dx, dy) < radius[:, None] + radius[None, :] + 0.1
+            np.fill_diagonal(close, False)
+            side = dx * nx[:, None] + dy * ny[:, None]  # where i stands relative to j, across i's heading
+            ids = self.id[ped]
+            tie = np.where(ids[:, None] > ids[None, :], 1.0, -1.0)
+            push = np.sum(np.where(close, np.where(np.abs(side) > 1e-3, np.sign(side), tie), 0.0), axis=1)
+        blocked = (lead_gap[ped] < 0.6) & (lead_v[ped] < 0.3) & (self.v[ped] < 0.3) & (push == 0)
+        push = np.where(blocked, np.where(self.id[ped] % 2 == 0, 1.0, -1.0), np.sign(push))
+        lat = self.lateral[ped]
+        free = (push == 0) & (self.v[ped] > 0.5)
+        rate = np.where(push != 0, push * SIDESTEP_SPEED, np.where(free, -np.sign(lat) * 0.2, 0.0))
+        new = np.clip(lat + rate * dt, -MAX_SIDESTEP_M, MAX_SIDESTEP_M)
+        new = np.where(free & (np.abs(new) < 0.02), 0.0, new)
+        self.lateral_v[ped] = (new - lat) / dt
+        self.lateral[ped] = new
 
     def shapes(self) -> Shapes:
         """Footprint prisms of all agents (world frame)."""
@@ -358,7 +397,8 @@ class AgentPool:
         out = np.zeros(int(np.count_nonzero(mask)), OBJECT_DTYPE)
         out["id"], out["cls"] = self.id[mask], self.cls[mask]
         out["x"], out["y"], out["yaw"] = x[mask], y[mask], se2.wrap_angle(yaw[mask])
-        out["vx"] = self.v[mask] * np.cos(yaw[mask])
-        out["vy"] = self.v[mask] * np.sin(yaw[mask])
+        c, s, lv = np.cos(yaw[mask]), np.sin(yaw[mask]), self.lateral_v[mask]
+        out["vx"] = self.v[mask] * c - lv * s
+        out["vy"] = self.v[mask] * s + lv * c
         out["length"], out["width"] = self.length[mask], self.width[mask]
         return out

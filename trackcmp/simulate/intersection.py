@@ -141,6 +141,7 @@ class IntersectionSimulator:
         # The sensor does not move: its view of the static world is computed once.
         self.static_local = self.static_world.in_frame(self.pose).near(0.0, 0.0, cfg.max_range_m)
         self.static_truth = rasterise(self.static_local, self.geometry)
+        self.static_ranges = self.scanner.cast(self.static_local)
         self.paths = PathTable()
         self.agents = AgentPool(self.paths)
         self._vehicle_sources = []  # (heading key, lane kind)
@@ -165,7 +166,8 @@ class IntersectionSimulator:
             pts = [start, end]
         else:
             pts = [start, o * (_right(d) + _right(d_out)), end]
-        radius = {"straight": 0.0, "right": 6.0, "left": 9.5}[turn]
+        # A right turn's arc cuts the lane corner by radius * (sqrt(2) - 1): keep it off the kerb.
+        radius = {"straight": 0.0, "right": 6.0 if lane == "car" else 1.5, "left": 9.5}[turn]
         group = GROUP_OF_HEADING[heading]
         stop = -d * (STOP_LINE_M - (0.3 if lane == "bike" else 0.0)) + _right(d) * o
         return self.paths.add(fillet(pts, radius), stops=[(stop, group)], key=key)
@@ -271,8 +273,7 @@ class IntersectionSimulator:
             t = k * dt
             agents_world = self.agents.shapes()
             agents_local = agents_world.in_frame(self.pose)
-            shapes = Shapes.concat([self.static_local, agents_local])
-            true_ranges = self.scanner.cast(shapes)
+            true_ranges = np.minimum(self.static_ranges, self.scanner.cast(agents_local))
             ranges = apply_scan_noise(true_ranges, inv_noise.range_noise_m, inv_noise.dropout, self.rng_noise)
             grid = self.tracer.trace(ranges, cfg.max_range_m)
             truth = rasterise(agents_local, self.geometry, out=self.static_truth.copy())
