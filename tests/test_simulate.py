@@ -214,7 +214,8 @@ def test_driving_ego_speed_egomotion_and_cloud():
     # A parked car (static, world-fixed) seen from two frames: its sensor-frame position moves by the egomotion.
     checked = 0
     for t in range(1, len(frames)):
-        prev = {int(o["id"]): o for o in frames[t - 1].objects if o["id"] < 0}
+        static = OBJECT_CLASSES.index("static")
+        prev = {int(o["id"]): o for o in frames[t - 1].objects if o["cls"] == static}
         for o in frames[t].objects:
             if o["id"] in prev:
                 p0 = se2.apply(se2.inverse(poses[t - 1]), [[prev[o["id"]]["x"], prev[o["id"]]["y"]]])

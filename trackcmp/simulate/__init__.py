@@ -14,7 +14,7 @@ Every frame carries the sensor's true world pose, the ray-traced grid of the (no
 unoccluded ground truth ``truth`` (every footprint and building rasterised in the sensor frame: a cell
 is occupied when its square meets a footprint, so in a noise-free run every observed occupied cell is
 occupied in the truth) and the objects within 5 m of the grid (OBJECT_DTYPE, world frame; parked cars
-as class ``static`` with negative ids; the ego itself is the sensor and is not an object).
+as class ``static`` with ids from 1,000,000,000; the ego itself is the sensor and is not an object).
 
 Clouds (``--raw``, driving only) are float32 (P, 4) x y z intensity in the *sensor frame*: x forward,
 y left, z up, origin at the lidar's optical centre (``sensor_height_m`` above the ground, so the ground

@@ -30,7 +30,7 @@ from ..geometry import GridGeometry
 from ..raytrace import cloud_to_scan, raytracer_for
 from .agents import CLASS_SPECS, AgentPool, PathTable, fillet
 from .config import DrivingConfig
-from .scene import SimFrame, near_grid, static_objects
+from .scene import STATIC_ID_BASE, SimFrame, near_grid, static_objects
 from .sensor import BeamCircle, MultiRingLidar
 from .world import Shapes, rasterise
 
@@ -182,7 +182,7 @@ class DrivingSimulator:
         self._box = {}  # path id -> (node index, s at junction entry, s at junction exit)
         self._next_node = {}  # path id -> node reached at its end, heading
         p = self.world.parked
-        self.parked_ids = -(np.arange(len(p)) + 1)  # static objects get negative ids
+        self.parked_ids = STATIC_ID_BASE + np.arange(len(p))  # apart from the road users' ids
         self._speed_dev = 0.0
         # The ego starts in the middle of the grid heading east or north.
         i0, j0 = self.world.nx // 2, self.world.ny // 2

@@ -11,6 +11,7 @@ from ..geometry import GridGeometry
 from ..sequence import OBJECT_CLASSES, OBJECT_DTYPE
 
 STATIC_CLASS = OBJECT_CLASSES.index("static")
+STATIC_ID_BASE = 1_000_000_000  # ids of static objects (parked cars) start here; road users count from 0
 
 
 @dataclass
