@@ -4,10 +4,11 @@ Each step (see :class:`trackcmp.tracker.Tracker`):
 
 1. the sensor pose in the tracker's world frame (the sensor frame at ``reset``) is advanced by the
    egomotion, and every track's filter is predicted one frame period ahead;
-2. on an observed frame, the static background map is updated; the occupied cells that are not
-   background are segmented into detections; detections are assigned to tracks (Hungarian on the
-   Mahalanobis distance, chi-square gate); assigned tracks are updated, unassigned detections start
-   tentative tracks;
+2. on an observed frame, the static background map is updated; the occupied cells are segmented
+   into clusters, clusters mostly made of background are dropped as structure coming into view,
+   and the background cells are removed from the rest: those are the detections; detections are
+   assigned to tracks (Hungarian on the Mahalanobis distance, chi-square gate); assigned tracks are
+   updated, unassigned detections start tentative tracks;
 3. track management: a track is confirmed at its ``min_hits``-th detection; a *miss* is counted
    only when the track's predicted centre lies in a visible cell and no detection came, and a
    confirmed track dies after more than ``max_age`` consecutive misses (a tentative one at its
@@ -18,7 +19,12 @@ Each step (see :class:`trackcmp.tracker.Tracker`):
    (:mod:`baselines.render`), united with the background and (``persist_static_occupancy``) with
    the last-seen occupancy of every cell that no *moving* track explains -- so that structure not
    yet learnt as background, and objects standing still, stay where they were -- all in the
-   current sensor frame; on an observed frame the visible cells are the observation itself.
+   current sensor frame.  On an observed frame the visible cells are the observation itself, and
+   only the tracks not seen in it are drawn (``draw_updated_tracks`` draws all).
+
+The defaults are tuned for F1 at a 0.5 threshold (see :mod:`baselines.config`); with
+``spread_scale = 1`` the drawn probabilities are the filter's own (footprint convolved with the
+position distribution), which spreads a coasting object below 0.5 within a few frames.
 """
 
 from __future__ import annotations
