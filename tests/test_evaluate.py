@@ -309,21 +309,43 @@ def test_occlusion_recall_by_class(tmp_path):
     vis = np.ones((5, 5), np.uint8)
     vis[:, 3:] = 0
     truth = np.zeros((5, 5), np.uint8)
-    truth[2, 3] = truth[2, 4] = truth[0, 0] = 1  # a hidden car (2 cells) and a seen pedestrian
-    objs = np.zeros(2, OBJECT_DTYPE)
-    objs["x"] = [0.3, -0.4]
-    objs["y"] = [0.0, -0.4]
-    objs["length"] = [0.4, 0.1]
-    objs["width"] = [0.1, 0.1]
-    objs["cls"] = [0, 3]
+    # A car hidden entirely (cells (2,3), (2,4)), a seen pedestrian (0,0), a cyclist half seen ((4,2) seen, (4,3) not).
+    truth[2, 3] = truth[2, 4] = truth[0, 0] = truth[4, 2] = truth[4, 3] = 1
+    objs = np.zeros(3, OBJECT_DTYPE)
+    objs["x"] = [0.3, -0.4, 0.1]
+    objs["y"] = [0.0, -0.4, 0.4]
+    objs["length"] = [0.4, 0.1, 0.4]
+    objs["width"] = [0.1, 0.1, 0.1]
+    objs["cls"] = [0, 3, 2]
     grid = np.stack([vis, truth & vis])
     seq = write_seq(tmp_path / "s.tcseq", [grid, grid], truth=[truth, truth], objects=[objs, objs])
     pred = np.zeros((5, 5), np.float32)
     pred[2, 3] = 0.8
+    pred[4, 3] = 0.9
     r, _ = evaluate(seq, {"f": FixedTracker(pred)}, EvaluationConfig(shown=1, hidden=1, bootstrap=0), progress=False)
     rec = r["trackers"]["f"]["occlusion_recall_by_class"]
     assert rec["car"]["occluded_cells_blanked"] == 2 and rec["car"]["recall_blanked"] == pytest.approx(0.5)
+    assert rec["cyclist"]["occluded_cells_blanked"] == 1 and rec["cyclist"]["recall_blanked"] == 1.0
     assert rec["pedestrian"]["occluded_cells_blanked"] == 0 and rec["pedestrian"]["recall_blanked"] is None
+    hid = r["trackers"]["f"]["hidden_object_recall_by_class"]
+    assert hid["car"]["occluded_cells_blanked"] == 2 and hid["car"]["recall_blanked"] == pytest.approx(0.5)
+    assert hid["cyclist"]["occluded_cells_blanked"] == 0  # partly seen: not a hidden object
+
+
+def test_hidden_object_mask():
+    from trackcmp.evaluation.masks import hidden_object_mask
+
+    index = np.full((3, 4), -1, np.int16)
+    index[0, :2] = 0  # object 0: one visible cell
+    index[2, 1:4] = 1  # object 1: none visible
+    vis = np.zeros((3, 4), np.uint8)
+    vis[0, 0] = 1
+    vis[1, :] = 1
+    m = hidden_object_mask(index, vis)
+    expect = np.zeros((3, 4), bool)
+    expect[2, 1:4] = True
+    assert np.array_equal(m, expect)
+    assert not hidden_object_mask(np.full((3, 4), -1, np.int16), vis).any()
 
 
 # ------------------------------------------------------------------------------------------------

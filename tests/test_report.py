@@ -73,18 +73,19 @@ def test_report_contains_every_tracker_figure_and_table(tmp_path):
     md = out["markdown"].read_text()
     for name in ("last-frame", "half"):
         assert name in page and name in md
-    # Figures promised: F1 visible, AP, F1 truth, F1 occluded, class recall, reliability, odometry,
-    # 2 strips and the GIF = 10, each embedded as an <img> with base64 data.
+    # Figures promised: F1 visible, AP, F1 truth, F1 occluded, class recall, hidden-object recall,
+    # reliability, odometry, 2 strips and the GIF = 11, each embedded as an <img> with base64 data.
     imgs = re.findall(r"<img alt='([^']*)' src='data:image/(png|gif);base64,([A-Za-z0-9+/=]+)'>", page)
-    assert len(imgs) == 10, [i[0] for i in imgs]
+    assert len(imgs) == 11, [i[0] for i in imgs]
     assert sum(1 for i in imgs if i[1] == "gif") == 1
     alts = {i[0] for i in imgs}
-    assert {"F1 against horizon", "F1 truth", "F1 occluded", "reliability", "odometry", "occlusion recall by class"} <= alts
+    assert {"F1 against horizon", "F1 truth", "F1 occluded", "reliability", "odometry",
+            "Tracking through occlusion, per object class", "Objects hidden entirely, per object class"} <= alts
     assert page.count("<table>") >= 6
     assert "ate_rmse_m" in page
     # Markdown references existing figure files, the HTML does not need them.
     refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert len(refs) == 10 and all((tmp_path / "rep" / r).is_file() for r in refs)
+    assert len(refs) == 11 and all((tmp_path / "rep" / r).is_file() for r in refs)
     # The F1 table row of last-frame holds the numbers of the results.
     f1 = res["trackers"]["last-frame"]["metrics"]["visible"]["f1_mean"]
     assert f"{f1[10]:.3f}" in md

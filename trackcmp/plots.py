@@ -6,8 +6,8 @@ example arrays (see :mod:`trackcmp.evaluation.results`); :mod:`trackcmp.report` 
 Qualitative strips colour each cell as the paper does against the *visible* observation of that
 frame: true positive green, false positive blue, false negative red, true negative white; cells the
 sensor did not see are grey.  Where the sequence has ground truth, unseen cells of objects are
-gold when the tracker predicts them occupied (an object tracked through occlusion) and dark grey
-when it does not.
+gold when the tracker predicts them occupied (an object tracked through occlusion) and pale
+blue-grey when it does not.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ COLOURS = {
     "fp": (0.15, 0.35, 0.90),
     "fn": (0.90, 0.15, 0.10),
     "occluded_tracked": (1.0, 0.78, 0.0),
-    "occluded_missed": (0.45, 0.45, 0.45),
+    "occluded_missed": (0.62, 0.62, 0.70),
     "unseen_predicted": (0.70, 0.85, 0.70),
     "observed_occupied": (0.0, 0.0, 0.0),
 }
@@ -117,26 +117,30 @@ def reliability(results: dict, target: str):
     return fig
 
 
-def class_recall(results: dict):
-    """Recall of occluded object cells per class over the blanked frames, one bar group per class."""
-    names = [n for n in results["trackers"] if "occlusion_recall_by_class" in results["trackers"][n]]
+def class_recall(results: dict, key: str = "occlusion_recall_by_class", title: str = "tracking through occlusion, per class (blanked frames)"):
+    """Recall of occluded object cells per class over the blanked frames, one bar group per class.
+
+    key: ``occlusion_recall_by_class`` (every unseen object cell) or ``hidden_object_recall_by_class``
+    (cells of objects entirely unseen in that frame).
+    """
+    names = [n for n in results["trackers"] if key in results["trackers"][n]]
     if not names:
         return None
-    classes = [c for c in results["trackers"][names[0]]["occlusion_recall_by_class"]
-               if results["trackers"][names[0]]["occlusion_recall_by_class"][c]["occluded_cells_blanked"] > 0]
+    classes = [c for c in results["trackers"][names[0]][key]
+               if results["trackers"][names[0]][key][c]["occluded_cells_blanked"] > 0]
     if not classes:
         return None
     colours = _tracker_colours(list(results["trackers"]))
     fig, ax = plt.subplots(figsize=(7.0, 3.6), dpi=110)
     width = 0.8 / len(names)
     for i, n in enumerate(names):
-        rec = results["trackers"][n]["occlusion_recall_by_class"]
+        rec = results["trackers"][n][key]
         vals = [rec[c]["recall_blanked"] if rec[c]["recall_blanked"] is not None else 0.0 for c in classes]
         ax.bar(np.arange(len(classes)) + i * width - 0.4 + width / 2, vals, width, color=colours[n], label=n)
     ax.set_xticks(np.arange(len(classes)), classes)
     ax.set_ylim(0, 1)
     ax.set_ylabel("recall of occluded object cells")
-    ax.set_title("tracking through occlusion, per class (blanked frames)", fontsize=10)
+    ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7, ncol=2 if len(names) > 5 else 1)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
@@ -259,7 +263,7 @@ def strip(results: dict, examples: dict, example: int = 0, threshold: float = 0.
     start = int(examples["window_start"][example])
     fig.suptitle(
         f"window from frame {start}: green TP, blue FP, red FN against the visible observation; grey unseen"
-        + ("; gold occluded object tracked, dark grey occluded object missed" if truth is not None else ""),
+        + ("; gold: unseen object cell predicted, blue-grey: unseen object cell missed" if truth is not None else ""),
         fontsize=7,
     )
     fig.tight_layout(rect=(0, 0, 1, 0.95))

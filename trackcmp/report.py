@@ -139,15 +139,24 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
         out.append(_Block("table", header=hdr, rows=rows))
         out.append(_Block("p", "`truth`: every cell of the grid; `occluded`: only cells not visible in that frame's observation "
                           "(behind occluders or out of view), where only tracking through occlusion can be right."))
-        fig = plots.class_recall(res)
-        if fig is not None:
-            out.append(_Block("h3", "Tracking through occlusion, per object class"))
-            out.append(_Block("image", text="occlusion recall by class", path=_save(fig, fig_dir / f"{slug}-class-recall.png")))
-            classes = list(res["trackers"][names[0]]["occlusion_recall_by_class"])
-            hdr = ["tracker"] + [f"{c} (n={res['trackers'][names[0]]['occlusion_recall_by_class'][c]['occluded_cells_blanked']})" for c in classes]
-            rows = [[n] + [_fmt(res["trackers"][n]["occlusion_recall_by_class"][c]["recall_blanked"]) for c in classes] for n in names]
+        for key, heading, fname, explain in (
+            ("occlusion_recall_by_class", "Tracking through occlusion, per object class", "class-recall",
+             "Recall over blanked frames of the cells inside an object's footprint that are truly occupied but not visible "
+             "in that frame's observation (this includes the unseen far side and interior of objects the sensor does see); n = such cells."),
+            ("hidden_object_recall_by_class", "Objects hidden entirely, per object class", "hidden-recall",
+             "Recall over blanked frames of the footprint cells of objects of which no cell is visible in that frame's observation: "
+             "objects only a tracker that carried them through the occlusion can predict; n = such cells."),
+        ):
+            fig = plots.class_recall(res, key, heading.lower() + " (blanked frames)")
+            if fig is None:
+                continue
+            out.append(_Block("h3", heading))
+            out.append(_Block("image", text=heading, path=_save(fig, fig_dir / f"{slug}-{fname}.png")))
+            classes = list(res["trackers"][names[0]][key])
+            hdr = ["tracker"] + [f"{c} (n={res['trackers'][names[0]][key][c]['occluded_cells_blanked']})" for c in classes]
+            rows = [[n] + [_fmt(res["trackers"][n][key][c]["recall_blanked"]) for c in classes] for n in names]
             out.append(_Block("table", header=hdr, rows=rows))
-            out.append(_Block("p", "Recall over blanked frames of cells inside an object's footprint that are truly occupied but not visible; n = such cells."))
+            out.append(_Block("p", explain))
 
     out.append(_Block("h3", "Calibration"))
     cal_target = "truth" if seq["has_truth"] else "visible"

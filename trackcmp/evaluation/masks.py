@@ -63,17 +63,20 @@ def predictable_masks(last_visible: np.ndarray, egomotion: np.ndarray, geometry:
     return out
 
 
-def footprint_labels(objects: np.ndarray, pose: np.ndarray, geometry: GridGeometry) -> np.ndarray:
-    """Rasterise object footprints into one frame: (rows, cols) int16 class index, -1 where none.
+def footprint_raster(objects: np.ndarray, pose: np.ndarray, geometry: GridGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Rasterise object footprints into one frame: class index and object index per cell.
 
     objects: OBJECT_DTYPE array (world frame: centre x, y metres, yaw radians, length, width metres).
     pose: the sensor's world pose ``T_w_t`` of that frame.
-    A cell belongs to an object when its centre lies inside the object's rectangle; where
-    footprints overlap the later object wins (overlap is rare and only affects per-class counts).
+    Returns two (rows, cols) int16 arrays, -1 where no object: the class index (into the
+    sequence's object classes) and the object's position in ``objects``.  A cell belongs to an
+    object when its centre lies inside the object's rectangle; where footprints overlap the later
+    object wins (overlap is rare and only affects per-class counts).
     """
     labels = np.full(geometry.shape, -1, dtype=np.int16)
+    index = np.full(geometry.shape, -1, dtype=np.int16)
     if objects is None or len(objects) == 0:
-        return labels
+        return labels, index
     centres = np.stack([objects["x"], objects["y"], objects["yaw"]], axis=-1)
     local = se2.compose(se2.inverse(np.asarray(pose, dtype=np.float64)), centres)  # objects in sensor frame
     res = geometry.resolution_m
@@ -95,6 +98,30 @@ def footprint_labels(objects: np.ndarray, pose: np.ndarray, geometry: GridGeomet
         along = c * x + s * y
         across = -s * x + c * y
         inside = (np.abs(along) <= half_l) & (np.abs(across) <= half_w)
-        block = labels[r0 : r1 + 1, c0 : c1 + 1]
-        block[inside] = int(objects["cls"][k])
-    return labels
+        labels[r0 : r1 + 1, c0 : c1 + 1][inside] = int(objects["cls"][k])
+        index[r0 : r1 + 1, c0 : c1 + 1][inside] = k
+    return labels, index
+
+
+def footprint_labels(objects: np.ndarray, pose: np.ndarray, geometry: GridGeometry) -> np.ndarray:
+    """Class index of the object footprint covering each cell of one frame, -1 where none."""
+    return footprint_raster(objects, pose, geometry)[0]
+
+
+def hidden_object_mask(index: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Cells of objects that are *entirely* unseen in a frame: none of their footprint cells is visible.
+
+    index: (rows, cols) object index per cell (-1 none), from :func:`footprint_raster`;
+    visible: (rows, cols) visibility of that frame's observation.
+    Such objects can only be predicted by a tracker that carried them through the occlusion; the
+    unseen interiors of objects the sensor does see (a laser sees only their near surface) are
+    left out.
+    """
+    on = index >= 0
+    if not on.any():
+        return np.zeros(index.shape, bool)
+    n = int(index.max()) + 1
+    seen = np.bincount(index[on & (visible > 0)], minlength=n)
+    present = np.bincount(index[on], minlength=n)
+    hidden = (seen == 0) & (present > 0)
+    return on & hidden[np.where(on, index, 0)]

@@ -10,7 +10,11 @@ blanked frames.  Its L outputs are scored against
 * ``truth``:    the simulator's unoccluded occupancy y_t on the whole grid (when the sequence has it);
 * ``occluded``: that truth on the cells *not visible in that frame's observation* only;
 
-and, with object annotations, the recall of occluded truth cells per object class.
+and, with object annotations, per object class: the recall of occluded truth cells of objects
+(``occlusion_recall_by_class``: every unseen cell of an object footprint, including the far side
+and interior of objects the sensor does see) and of objects hidden entirely in that frame
+(``hidden_object_recall_by_class``: no footprint cell visible; only a tracker that carried the
+object through the occlusion predicts these).
 
 Data are read once per chunk of windows and shared by all trackers; the frames handed to trackers
 are read-only so one tracker cannot alter what the next one sees.
@@ -29,7 +33,7 @@ import numpy as np
 from .. import __version__, se2
 from ..sequence import OCCUPANCY, VISIBILITY, Sequence
 from ..tracker import Tracker
-from .masks import footprint_labels, predictable_masks
+from .masks import footprint_raster, hidden_object_mask, predictable_masks
 from .protocol import EvaluationConfig, WindowPlan, plan_windows
 from .results import SCHEMA_NAME, SCHEMA_VERSION
 from .scoring import ClassRecallAccumulator, TargetAccumulator, bootstrap_indices
@@ -62,6 +66,7 @@ class _WindowData:
     truth: np.ndarray | None
     occluded_mask: np.ndarray | None
     labels: np.ndarray | None  # (L, rows, cols) int16 class index or -1
+    hidden: np.ndarray | None  # (L, rows, cols) bool: cells of objects entirely unseen in that frame
 
 
 def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_index: int) -> list[_WindowData]:
@@ -81,13 +86,15 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
         ego = np.array(chunk.egomotion[a : a + L])
         ego[0] = se2.IDENTITY
         ego.flags.writeable = False
-        truth = occl = labels = None
+        truth = occl = labels = hidden = None
         if chunk.truth is not None:
             truth = chunk.truth[a : a + L]
             occl = ~vis
             if chunk.objects is not None:
-                labels = np.stack([footprint_labels(chunk.objects[a + j], chunk.poses[a + j], g) for j in range(L)])
-        out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, w_grids[:, OCCUPANCY], truth, occl, labels))
+                rasters = [footprint_raster(chunk.objects[a + j], chunk.poses[a + j], g) for j in range(L)]
+                labels = np.stack([r[0] for r in rasters])
+                hidden = np.stack([hidden_object_mask(r[1], vis[j]) for j, r in enumerate(rasters)])
+        out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, w_grids[:, OCCUPANCY], truth, occl, labels, hidden))
     return out
 
 
@@ -197,6 +204,7 @@ def evaluate(
         for n in names
     }
     cls_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
+    hid_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
     tracker_s = dict.fromkeys(names, 0.0)
     scoring_s = dict.fromkeys(names, 0.0)
     example_idx = _select_examples(seq, plan, config.examples)
@@ -214,7 +222,9 @@ def evaluate(
             a["truth"].add(pred, w.truth, np.ones_like(w.visible_mask))
             a["occluded"].add(pred, w.truth, w.occluded_mask)
             if w.labels is not None:
-                cls_acc[name].add(pred, w.labels, (w.truth > 0) & w.occluded_mask)
+                positive = (w.truth > 0) & w.occluded_mask
+                cls_acc[name].add(pred, w.labels, positive)
+                hid_acc[name].add(pred, w.labels, positive & w.hidden)
         e = example_slot.get(w.index)
         if e is not None:
             example_pred[name][e] = pred
@@ -308,6 +318,7 @@ def evaluate(
         }
         if name in cls_acc:
             entry["occlusion_recall_by_class"] = cls_acc[name].summary(plan.blanked)
+            entry["hidden_object_recall_by_class"] = hid_acc[name].summary(plan.blanked)
         tracker_results[name] = entry
         examples[f"pred_{k_}"] = example_pred[name]
         for t, a in acc[name].items():
