@@ -41,6 +41,16 @@ class Detections:
     def __len__(self) -> int:
         return len(self.centroids)
 
+    def anchor_footprints(self, anchors: np.ndarray) -> None:
+        """Make :meth:`footprint` relative to ``anchors`` (M, 2), world metres, instead of the centroids.
+
+        A track anchors its footprint at its *filtered* position, so that drawing it there
+        reproduces exactly the cells just seen.
+        """
+        sizes = np.diff(self.offsets)
+        self._relative = self.points - np.repeat(np.asarray(anchors, float), sizes, axis=0)
+        self._relative.flags.writeable = False
+
     def footprint(self, m: int) -> np.ndarray:
         """Cell centres of object m relative to its centroid, world frame, metres (n, 2) (a read-only view)."""
         if self._relative is None:

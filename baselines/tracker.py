@@ -141,6 +141,10 @@ class KalmanOccupancyTracker:
             a = Assignment(np.zeros((0, 2), np.int64), np.arange(n), np.arange(m))
         ti, di = a.matches[:, 0], a.matches[:, 1]
         self.bank.update(ti, dets.centroids[di])
+        if len(ti):
+            anchors = dets.centroids.copy()
+            anchors[di] = self.bank.positions()[ti]
+            dets.anchor_footprints(anchors)
         for i, j in zip(ti, di):
             self._footprints[i] = dets.footprint(j)
         if cfg.persist_static_occupancy:
