@@ -111,3 +111,16 @@ def model_from_checkpoint(data: dict) -> tuple[torch.nn.Module, GridGeometry, bo
     except (RuntimeError, KeyError) as e:
         raise CheckpointError(f"{data.get('path', 'checkpoint')}: weights do not fit architecture {data['architecture']!r}: {e}") from None
     return model, geometry, bool(data["stm"])
+
+
+def export_checkpoint(src, dst) -> Path:
+    """Write an inference-only copy of checkpoint ``src`` to ``dst`` (for shipping in the package).
+
+    Keeps the weights and every piece of metadata (architecture, STM, geometry, config, data
+    provenance, code version, history) but drops the optimiser and RNG states, which only resuming
+    needs (they triple the size of an Adam-trained model).
+    """
+    data = load_checkpoint(src)
+    keep = {k: v for k, v in data.items() if k not in ("format", "version", "optimizer", "rng", "recent_losses", "path")}
+    keep["exported_from"] = {"path": str(data["path"]), "step": data.get("step")}
+    return save_checkpoint(dst, keep)

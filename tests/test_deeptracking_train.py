@@ -254,3 +254,14 @@ def test_ddp_two_gloo_processes_match_one_process(static_seq, tmp_path):
     # and it did learn something, so that the comparison means something
     init = build_model("gru3dilconv_16", GEOM.shape).state_dict()
     assert any(not torch.allclose(init[k], a[k]) for k in a)
+
+
+def test_export_drops_resume_state_and_still_loads(trained, tmp_path):
+    from deeptracking.checkpoint import export_checkpoint
+
+    out = export_checkpoint(trained[1], tmp_path / "small.pt")
+    ck = load_checkpoint(out)
+    assert "optimizer" not in ck and "rng" not in ck and ck["stm"] is True
+    assert out.stat().st_size < trained[1].stat().st_size
+    f = load_tracker(out)
+    assert f.stm and f.geometry == GEOM
