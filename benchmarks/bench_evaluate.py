@@ -96,6 +96,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=4800)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-learned", action="store_true")
+    ap.add_argument("--skip-baselines", action="store_true")
+    ap.add_argument("--learned-windows", type=int, default=None,
+                    help="time the learned tracker on this many windows only (spread evenly) and scale to the full sequence")
+    ap.add_argument("--torch-threads", type=int, default=None)
     ap.add_argument("--compare", action="store_true", help="also time `trackcmp compare` with defaults")
     ap.add_argument("--workdir", type=Path, default=None)
     args = ap.parse_args()
@@ -128,7 +132,7 @@ def main() -> None:
             trackers[name] = baselines.make_tracker(name, None, frame_period_s=0.125)
     except ImportError:
         print("baselines: not installed")
-    for name, tr in trackers.items():
+    for name, tr in ({} if args.skip_baselines else trackers).items():
         dt, res = timed(seq, {name: tr}, cfg)
         t = res["trackers"][name]["timing"]
         f1 = res["trackers"][name]["metrics"]["visible"]["f1_mean"]
@@ -144,6 +148,8 @@ def main() -> None:
             from trackcmp.evaluation.registry import shipped_checkpoints
 
             torch.manual_seed(0)
+            if args.torch_threads:
+                torch.set_num_threads(args.torch_threads)
             ckpts = [p for p in shipped_checkpoints() if "intersection" in p.name] or shipped_checkpoints()
             g = seq.geometry
             if ckpts:
@@ -155,13 +161,15 @@ def main() -> None:
                 make = lambda bf16=False: DeepTrackingFilter(build_model("gru3dilconvbias_48", g.shape), g, bf16=bf16)  # noqa: E731
                 what = "gru3dilconvbias_48 with untrained weights (no checkpoint shipped; cost is the same)"
             print(f"torch threads: {torch.get_num_threads()}")
-            for mode, batched, bf16 in (("batched predict_windows", True, False), ("step by step", False, False), ("batched, bf16", True, True)):
+            for mode, batched, bf16 in (("step by step", "off", False), ("batched predict_windows", "on", False)):
                 tr = make(bf16)
-                c = EvaluationConfig(bootstrap=1000, batched=batched)
+                c = EvaluationConfig(bootstrap=1000, batched=batched, max_windows=args.learned_windows)
                 dt, res = timed(seq, {"learned": tr}, c)
                 t = res["trackers"]["learned"]["timing"]
-                print(f"learned ({what}), {mode}: {dt:.1f} s total for {args.frames} frames "
-                      f"({t['ms_per_step']:.2f} ms per frame in the tracker, {t['scoring_seconds']:.2f} s scoring)")
+                scale = (args.frames // 20) / res["protocol"]["windows"]
+                print(f"learned ({what}), {mode}: {dt:.1f} s for {res['protocol']['windows']} windows "
+                      f"({t['steps']} frames; {t['ms_per_step']:.2f} ms per frame in the tracker, {t['scoring_seconds']:.2f} s scoring)"
+                      + (f" -> {dt * scale:.0f} s scaled to {args.frames} frames" if scale != 1 else ""))
         except ImportError as e:
             print(f"learned trackers: not available ({e})")
 

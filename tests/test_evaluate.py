@@ -429,11 +429,19 @@ def test_batched_mode_matches_stepping(tmp_path):
                     out[b, i] = self.step(grids[b, i] if i < shown else None)
             return out
 
-    cfg = EvaluationConfig(shown=4, hidden=4, stride=3, bootstrap=100)
+    cfg = EvaluationConfig(shown=4, hidden=4, stride=3, bootstrap=100, batched="on")
     r1, _ = evaluate(seq, {"x": Batched()}, cfg, progress=False)
     r2, _ = evaluate(seq, {"x": PersistenceTracker()}, cfg, progress=False)
     assert Batched.calls >= 1
     assert r1["trackers"]["x"]["metrics"] == r2["trackers"]["x"]["metrics"]
+    # "auto" batches only trackers on an accelerator; this one has no device: stepped.
+    Batched.calls = 0
+    evaluate(seq, {"x": Batched()}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
+    assert Batched.calls == 0
+    gpu = Batched()
+    gpu.device = "cuda"
+    evaluate(seq, {"x": gpu}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
+    assert Batched.calls >= 1
 
 
 # ------------------------------------------------------------------------------------------------

@@ -45,8 +45,11 @@ class EvaluationConfig:
     examples: how many windows keep their full predictions for qualitative figures.
     max_windows: evaluate at most this many windows, spread evenly (None: all).
     chunk_frames: frames read from disk at a time (windows of one chunk are shared by all trackers).
-    batched: use a tracker's ``predict_windows(grids, shown, egomotion)`` where it has one (many
-        windows per call; it must give the numbers stepping would).
+    batched: ``auto``, ``on`` or ``off``: run many windows per call through a tracker's
+        ``predict_windows(grids, shown, egomotion)`` where it has one (it must give the numbers
+        stepping would).  ``auto`` does so only for a tracker on an accelerator (its ``device`` is
+        not the CPU): on this project's 2-core CPU one frame at a time was faster (30 vs 40 ms
+        per frame for gru3dilconvbias_48 under load), the batch's maps falling out of cache.
     """
 
     shown: int | None = None
@@ -62,7 +65,7 @@ class EvaluationConfig:
     examples: int = 3
     max_windows: int | None = None
     chunk_frames: int = 2048
-    batched: bool = True
+    batched: str = "auto"
 
     def __post_init__(self):
         for name in ("shown", "hidden", "stride", "max_windows"):
@@ -83,6 +86,8 @@ class EvaluationConfig:
             raise ValueError(f"confidence must lie strictly between 0 and 1; got {self.confidence}")
         if self.examples < 0:
             raise ValueError(f"examples must be >= 0; got {self.examples}")
+        if self.batched not in ("auto", "on", "off"):
+            raise ValueError(f"batched must be auto, on or off; got {self.batched!r}")
         if self.chunk_frames < 1:
             raise ValueError(f"chunk_frames must be >= 1; got {self.chunk_frames}")
 

@@ -129,6 +129,15 @@ def _check_output(name: str, out, shape: tuple, start: int, step: int, plan: Win
     return a
 
 
+def _use_batches(tracker, mode: str) -> bool:
+    if not callable(getattr(tracker, "predict_windows", None)) or mode == "off":
+        return False
+    if mode == "on":
+        return True
+    device = getattr(tracker, "device", None)
+    return device is not None and getattr(device, "type", str(device)) not in ("cpu", "")
+
+
 def _check_batch(name: str, out, shape: tuple, start: int) -> np.ndarray:
     where = f"in the batch of windows starting at frame {start}"
     if out is None:
@@ -254,7 +263,7 @@ def evaluate(
                     ex_labels[e] = w.labels
         for name in names:
             tr = trackers[name]
-            if config.batched and callable(getattr(tr, "predict_windows", None)):
+            if _use_batches(tr, config.batched):
                 # The tracker's batched mode: many windows in one call (same numbers as stepping).
                 for b in range(0, len(windows), BATCH_WINDOWS):
                     ws = windows[b : b + BATCH_WINDOWS]
