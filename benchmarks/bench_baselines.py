@@ -114,16 +114,38 @@ def speed(counts=(0, 10, 50, 100, 200), trackers=("kalman", "kalman-imm", "persi
         print(f"{name:<12}" + "".join(f"{c:>28}" for c in cells) + (f"   tracks at the end: {tracks}" if name.startswith("kalman") else ""))
 
 
+def _row(label: str, f1: list[float]) -> str:
+    return f"  {label:<22}" + " ".join(f"{v:5.3f}" for v in f1) + f"   mean {np.mean(f1):5.3f}"
+
+
 def accuracy(sequence_path: Path, config_path: Path | None = None) -> dict:
+    """Test-split figures: MOT of the Kalman tracker; F1 per blanked frame (10 shown / 10 blanked) of all trackers."""
     from baselines.config import TrackerConfig
     from baselines.run import evaluate_sequence
     from trackcmp.sequence import Sequence
 
     seq = Sequence(sequence_path)
-    config = TrackerConfig.from_json(config_path) if config_path else None
-    report = evaluate_sequence(seq, config=config, split="test")
-    print(json.dumps(report, indent=2))
-    return report
+    runs = {"default": evaluate_sequence(seq, split="test")}
+    runs["imm"] = evaluate_sequence(seq, TrackerConfig(motion_model="imm"), split="test", references=())
+    if config_path:
+        runs["tuned"] = evaluate_sequence(seq, TrackerConfig.from_json(config_path), split="test", references=())
+    start, stop = runs["default"]["frames"]
+    print(f"test split frames {start}..{stop - 1}; MOT with all frames shown, centre distance <= 2 m:")
+    for label, r in runs.items():
+        if "mot" in r:
+            m = r["mot"]
+            print(
+                f"  kalman ({label}): MOTA {m['mota']:.3f}  MOTP {m['motp']:.3f} m  IDF1 {m['idf1']:.3f}  "
+                f"IDsw {m['num_switches']}  FP {m['num_false_positives']}  miss {m['num_misses']}  GT {m['num_objects']}"
+            )
+    for against in ("observed", "truth"):
+        key = f"f1_vs_{against}"
+        print(f"occupancy F1 per blanked frame 1..10 against the {'observed frame, visible cells' if against == 'observed' else 'unoccluded truth, all cells'}:")
+        for label, r in runs.items():
+            for name, e in r["occupancy"].items():
+                if key in e:
+                    print(_row(f"{name} ({label})" if name == "kalman" else name, e[key]))
+    return runs
 
 
 def main() -> None:
