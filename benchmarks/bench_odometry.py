@@ -75,6 +75,10 @@ def bench_sim(frames: int, seeds: list[int]) -> None:
                       f"ATE {ev['ate_m']:.2f} m, egomotion RMSE {100 * ev['egomotion_xy_rmse_m']:.1f} cm / {ev['egomotion_yaw_rmse_deg']:.3f} deg, "
                       f"{res.rate_hz:.1f} Hz, invalid {ev['invalid_frames']}"
                       + (f", stopped: {res.error}" if res.error else ""))
+                # The ego pulls away from a standstill; KISS-ICP under-reads the first slow metres.
+                late = evaluate(res.reference[30:], res.poses[30:], res.valid[30:])
+                print(f"  {'':6s} {'':17s}  from frame 30 on: path {late['reference_path_m']:.0f} m, planar drift {late['planar_drift_pct']:.2f} %, "
+                      f"rel. translation planar {late['planar_relative_translation_pct']:.2f} %")
         finally:
             shutil.rmtree(tmp)
 
