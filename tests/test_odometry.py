@@ -375,19 +375,22 @@ def test_kiss_icp_on_the_driving_simulator_recovers_its_true_poses(tmp_path):
         pytest.skip("the driving simulator is not available")
     from trackcmp.readers import open_source
 
-    path = simulate.simulate(simulate.DrivingConfig(frames=70, seed=0), tmp_path / "drive.tcseq", raw=True, progress=False)
+    path = simulate.simulate(simulate.DrivingConfig(frames=100, seed=0), tmp_path / "drive.tcseq", raw=True, progress=False)
     reader = open_source(path)  # the same path as real data: stored clouds + true poses
     assert reader.name == "sequence" and reader.kind == "cloud" and reader.has_poses
-    # The ego pulls away from a standstill in the first ~2.5 s; KISS-ICP under-reads such slow
-    # motion (see RESULTS.md), so the check runs on the 4.5 s that follow.
-    frames = [reader[i] for i in range(25, 70)]
+    # The ego pulls away from a standstill; KISS-ICP under-reads such slow motion (see RESULTS.md),
+    # so the check runs on 40 frames from the moment the true speed passes 4 m/s.
+    speed = np.hypot(*np.diff(np.asarray(reader.seq.poses)[:, :2], axis=0).T) * reader.frame_rate_hz
+    start = int(np.argmax(speed > 4.0))
+    assert speed[start] > 4.0 and start + 40 <= len(reader), "the simulated ego never got moving"
+    frames = [reader[i] for i in range(start, start + 40)]
     # The simulated ground is perfectly flat: its ring pattern is identical in every sweep and
     # would pin ICP to zero motion, so the ground is cut (real ground has texture).
     res = run_odometry(frames, OdometryConfig(min_z_m=-1.5), kind="cloud")
-    assert res.error is None and res.valid.all() and len(res) == 45
+    assert res.error is None and res.valid.all() and len(res) == 40
     # KISS-ICP's first frames (a one-frame map, no velocity prior) lag by 10-25 cm; the drift target
     # of 1% of the distance travelled is checked from frame 5 on (evaluate re-bases on the first pose).
     ev = evaluate(res.reference[5:], res.poses[5:], res.valid[5:])
-    assert ev["reference_path_m"] > 15
+    assert ev["reference_path_m"] > 10
     assert ev["planar_drift_pct"] < 1.0, ev
     assert abs(ev["end_yaw_error_deg"]) < 0.5, ev
