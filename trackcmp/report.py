@@ -292,7 +292,8 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
     fig_dir.mkdir(parents=True, exist_ok=True)
     labels = []
     for p, d in zip(paths, docs):
-        base = p.stem
+        # `compare` writes NAME/results.json: the directory names the run.
+        base = p.parent.resolve().name if p.stem == "results" else p.stem
         labels.append(base if base not in labels else f"{base}-{len(labels)}")
     blocks: list[_Block] = []
     if len(docs) > 1:

@@ -98,13 +98,19 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
     return out
 
 
+#: Windows prepared at a time (their masks take ~1 MB each at 101 x 101 with truth and objects).
+CHUNK_WINDOWS = 128
+
+
 def _chunks(plan: WindowPlan, chunk_frames: int):
-    """Group consecutive window starts so each group's frames span at most ~chunk_frames."""
+    """Group consecutive window starts so each group's frames span at most ~chunk_frames and it
+    holds at most CHUNK_WINDOWS windows (overlapping windows: stride < length)."""
     starts = plan.starts
     i = 0
     while i < len(starts):
         j = i + 1
-        while j < len(starts) and starts[j] + plan.length - starts[i] <= max(chunk_frames, plan.length):
+        while (j < len(starts) and j - i < CHUNK_WINDOWS
+               and starts[j] + plan.length - starts[i] <= max(chunk_frames, plan.length)):
             j += 1
         yield i, starts[i:j]
         i = j
