@@ -15,7 +15,6 @@ over 3 repetitions.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
