@@ -242,6 +242,40 @@ def test_registration_onto_nothing_is_caught():
     assert "did not converge" in res.failures[0][1] or "implausible" in res.failures[0][1]
 
 
+def test_mark_mode_recovers_after_a_failed_frame():
+    world = _street(n=30_000)
+    truth = _trajectory(n=7)
+    good = list(_frames_from(world, truth, keep=0.3))
+    rng = np.random.default_rng(5)
+    alien = _cloud_frame(3, 0.3, rng.uniform(-30, 30, size=(5000, 3)))
+    later = good[4:]
+    for f in later:
+        f.time_s += 0.05  # keep time increasing around the inserted frame
+    res = run_odometry(good[:3] + [alien] + later, OdometryConfig(max_range_m=35.0, voxel_size_m=0.5, on_failure="mark"), kind="cloud")
+    # The unrelated frame fails; the first good frame after it fails against the map restarted from
+    # the unrelated one; from then on the motion is measured again.
+    assert res.valid.tolist() == [True, True, True, False, False, True, True], res.failures
+    ego, ego_ref = res.egomotion(), se2.egomotion_from_poses(poses_to_se2(truth[[0, 1, 2, 3, 4, 5, 6]]))
+    assert np.abs(ego[6, :2] - ego_ref[6, :2]).max() < 0.1
+
+
+def test_grids_from_carmen_with_the_recordings_odometry(tmp_path):
+    from trackcmp.gridding import GridConfig, grid_source
+    from trackcmp.readers import open_source
+    from trackcmp.sequence import Sequence
+
+    line = "FLASER 5 1 2 3 2 1 {x} 0 {a} {ox} 0 {oa} {t} host {t}\n"
+    log = "".join(line.format(x=0.5 * k, a=0.1 * k, ox=0.4 * k, oa=0.05 * k, t=1.0 + k) for k in range(4))
+    (tmp_path / "c.log").write_text(log)
+    for method, step, turn in (("recording", 0.5, 0.1), ("odometry", 0.4, 0.05)):
+        rep = grid_source(open_source(tmp_path / "c.log"), tmp_path / f"{method}.tcseq",
+                          GridConfig(egomotion=method, extent_m=10, resolution_m=0.5))
+        assert rep.error is None and rep.frames == 4
+        seq = Sequence(tmp_path / f"{method}.tcseq")
+        np.testing.assert_allclose(seq.poses[1], [step, 0, turn], atol=1e-9)
+        np.testing.assert_allclose(seq.times, [1, 2, 3, 4])
+
+
 def test_odometry_config_rejects_bad_values():
     with pytest.raises(ValueError, match="on_failure"):
         OdometryConfig(on_failure="ignore")
