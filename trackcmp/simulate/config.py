@@ -65,8 +65,9 @@ class DrivingConfig(_Strict):
     Defaults: 3000 frames = 5 minutes at 10 Hz; 32 rings from -30.67 to +10.67 deg, 1024 azimuths,
     sensor 1.73 m above the ground, 80 m range; the 2D scan for the grid is the 0.6-1.5 m height band
     of the cloud reduced by azimuth, as for real data.  The ego's desired cruising speed wanders around
-    ``mean_speed_mps`` (10 m/s) with standard deviation ``speed_sd_mps``; slowing for turns, junctions
-    and traffic brings the speed actually driven to about 8-9 m/s on average (about 20 mph).
+    ``mean_speed_mps`` (12 m/s) with standard deviation ``speed_sd_mps``; slowing for turns, junctions
+    and traffic brings the speed actually driven to about 8 m/s on average (18-20 mph), from about 4
+    to 12 m/s (5th-95th percentile).
     ``vehicles`` and ``pedestrians`` are the numbers kept within 120 m and 60 m of the ego.
     """
 
@@ -82,10 +83,10 @@ class DrivingConfig(_Strict):
     sensor_height_m: float = Field(1.73, gt=0.2, le=5.0)
     max_range_m: float = Field(80.0, gt=5.0, le=300.0)
     band_m: tuple[float, float] = (0.6, 1.5)
-    mean_speed_mps: float = Field(10.0, gt=0.5, le=30.0)
+    mean_speed_mps: float = Field(12.0, gt=0.5, le=30.0)
     speed_sd_mps: float = Field(1.5, ge=0.0, le=10.0)
-    vehicles: int = Field(16, ge=0, le=500)
-    pedestrians: int = Field(40, ge=0, le=2000)
+    vehicles: int = Field(25, ge=0, le=500)
+    pedestrians: int = Field(60, ge=0, le=2000)
     blocks: int = Field(8, ge=2, le=40)
     warmup_s: float = Field(5.0, ge=0.0, le=600.0)
 

@@ -44,6 +44,17 @@ PED_LINES_M = tuple(np.round(np.linspace(6.5, 8.7, 6), 3))
 HEADINGS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # E N W S as unit steps in node indices
 
 
+def _compatible(m1, m2) -> bool:
+    """Whether two junction movements (heading in, heading out) can go at once."""
+    (a_in, a_out), (b_in, b_out) = m1, m2
+    if a_in == b_in:
+        return True
+    opposite = a_in == (-b_in[0], -b_in[1])
+    a_left = a_out == (-a_in[1], a_in[0])
+    b_left = b_out == (-b_in[1], b_in[0])
+    return opposite and not a_left and not b_left
+
+
 class StreetGrid:
     """Node coordinates of the street grid and the static structure along its streets."""
 
@@ -184,6 +195,8 @@ class DrivingSimulator:
         p = self.world.parked
         self.parked_ids = STATIC_ID_BASE + np.arange(len(p))  # apart from the road users' ids
         self._speed_dev = 0.0
+        self._time = 0.0  # seconds of scene time stepped so far
+        self._arrival = {}  # (agent id, junction) -> scene time it was expected at the junction
         # The ego starts in the middle of the grid heading east or north.
         i0, j0 = self.world.nx // 2, self.world.ny // 2
         heading = HEADINGS[int(self.rng_ego.integers(0, 2))]
@@ -191,6 +204,7 @@ class DrivingSimulator:
         # It starts from rest, as a recording does (and as odometry expects from its first frames).
         self.ego_id = self.agents.spawn(CLASS_SPECS["car"], pid, 0.0, self.rng_ego, speed=0.0)
         self.agents.v0[-1] = cfg.mean_speed_mps
+        self.agents.accel[-1] = 2.5  # a brisk driver: back to speed soon after junctions and turns
         self._populate(initial=True)
 
     # ---------------------------------------------------------------- network paths
@@ -238,13 +252,13 @@ class DrivingSimulator:
             radius = 7.5 if right_turn else 11.0
         entry = c - d_in * JUNCTION_M + r_in * o
         exit_ = c + d_out * JUNCTION_M + r_out * o
-        pid = self.paths.add(fillet(pts, radius), lateral_accel=2.5, stops=[(entry, 0)], key=key)
+        pid = self.paths.add(fillet(pts, radius), lateral_accel=3.0, stops=[(entry, 0)], key=key)
         s_exit = self.paths.stop_s[pid, 0] + 0.0
         # s at the junction exit: project exit_ onto the path
         f = self.paths.flat[self.paths.start[pid]: self.paths.start[pid] + self.paths.count[pid]]
         k = int(np.argmin(np.hypot(f[:, 0] - exit_[0], f[:, 1] - exit_[1])))
         s_exit = k * 0.1
-        self._box[pid] = (i * self.world.ny + j, float(self.paths.stop_s[pid, 0]), s_exit, heading)
+        self._box[pid] = (i * self.world.ny + j, float(self.paths.stop_s[pid, 0]), s_exit, (heading, out_heading))
         self._next_node[pid] = ((i + out_heading[0], j + out_heading[1]), out_heading)
         return pid
 
@@ -288,9 +302,15 @@ class DrivingSimulator:
             return False
         if not self.agents.clear_lane(x, y, yaw, 16.0, 16.0, 1.5):
             return False
+        # Not into the ego's own lane ahead of it: a slow leader there would set the ego's pace all run.
+        _, _, _, eyaw = self._ego_xy()
+        along = np.cos(eyaw) * (x - ex) + np.sin(eyaw) * (y - ey)
+        across = -np.sin(eyaw) * (x - ex) + np.cos(eyaw) * (y - ey)
+        if np.cos(yaw - eyaw) > 0.7 and along > 0 and abs(across) < 3.0:
+            return False
         spec = CLASS_SPECS["bus" if rng.random() < 0.08 else "car"]
         self.agents.spawn(spec, pid, s, rng, speed=float(rng.uniform(4.0, 8.0)))
-        self.agents.v0[-1] = rng.uniform(8.5, 12.5) if spec.name == "car" else rng.uniform(7.5, 10.0)
+        self.agents.v0[-1] = rng.uniform(9.5, 13.0) if spec.name == "car" else rng.uniform(8.0, 10.5)
         return True
 
     def _spawn_pedestrian(self, rng, near_m: float, far_m: float, ex: float, ey: float) -> bool:
@@ -333,8 +353,9 @@ class DrivingSimulator:
             n_ped += self._spawn_pedestrian(rng, near_p, 60.0, ex, ey)
 
     def _junction_closed(self) -> np.ndarray:
-        """(n, MAX_STOPS) closed flags: a vehicle may not enter a junction while a vehicle from another
-        direction is inside it or will reach it first; the ego, when close, counts as first."""
+        """(n, MAX_STOPS) closed flags: a vehicle may not enter a junction while a vehicle on a crossing
+        movement is inside it or will reach it first; the ego, when close, counts as first.  Movements
+        from the same approach, and opposite straight or right-turn movements, do not cross."""
         a = self.agents
         n = len(a)
         closed = np.zeros((n, self.paths.stop_s.shape[1]), bool)
@@ -344,25 +365,26 @@ class DrivingSimulator:
         for k in range(n):
             if a.circle[k]:
                 continue
-            node, s_in, s_out, heading = self._box[int(a.path[k])]
+            node, s_in, s_out, movement = self._box[int(a.path[k])]
             front, back = a.s[k] + 0.5 * a.length[k], a.s[k] - 0.5 * a.length[k]
             if front >= s_in and back <= s_out:
-                inside.setdefault(node, []).append((k, heading))
+                inside.setdefault(node, []).append(movement)
             elif front < s_in and s_in - front < 30.0:
+                # First come, first served: the time a vehicle came within reach of the junction
+                # (ETA breaks ties), so one waiting at the line is not starved by a stream of arrivals.
                 eta = (s_in - front) / max(a.v[k], 1.0)
+                key = (int(a.id[k]), node)
+                arrived = self._arrival.setdefault(key, self._time + eta)
                 if a.id[k] == self.ego_id and eta < 4.0:
-                    eta = -1.0  # the ego is on the priority road: traffic about to cross gives way to it
-                approaching.setdefault(node, []).append((eta, int(a.id[k]), k, heading))
+                    arrived = -np.inf  # the ego is on the priority road: traffic about to cross gives way to it
+                approaching.setdefault(node, []).append((arrived, eta, int(a.id[k]), k, movement))
         for node, queue in approaching.items():
             queue.sort()
-            occupants = inside.get(node, [])
-            first_heading = None
-            for eta, _, k, heading in queue:
-                if any(h != heading for _, h in occupants):
-                    closed[k, 0] = True
-                elif first_heading is None:
-                    first_heading = heading
-                elif heading != first_heading:
+            granted = list(inside.get(node, []))
+            for _, _, _, k, movement in queue:
+                if all(_compatible(movement, m) for m in granted):
+                    granted.append(movement)
+                else:
                     closed[k, 0] = True
         return closed
 
@@ -373,7 +395,7 @@ class DrivingSimulator:
         tau = 20.0
         self._speed_dev += -self._speed_dev * dt / tau + cfg.speed_sd_mps * np.sqrt(2 * dt / tau) * self.rng_ego.standard_normal()
         k = int(np.flatnonzero(a.id == self.ego_id)[0])
-        target = float(np.clip(cfg.mean_speed_mps + self._speed_dev, 0.4 * cfg.mean_speed_mps, 1.6 * cfg.mean_speed_mps))
+        target = float(np.clip(cfg.mean_speed_mps + self._speed_dev, 0.5 * cfg.mean_speed_mps, 1.3 * cfg.mean_speed_mps))
         a.desired_scale[k] = target / a.v0[k]
         s_ego = a.s[k]
         a.step(dt, self._junction_closed())
@@ -399,6 +421,10 @@ class DrivingSimulator:
         if done.size:
             a._pose_cache = None
         self._populate()
+        self._time += dt
+        if len(self._arrival) > 4 * len(a) + 100:  # forget vehicles that left or passed
+            alive = set(a.id.tolist())
+            self._arrival = {k: v for k, v in self._arrival.items() if k[0] in alive and v > self._time - 120.0}
 
     # ---------------------------------------------------------------- frames
     def sensor_info(self) -> dict:
@@ -413,6 +439,7 @@ class DrivingSimulator:
         }
 
     def frames(self) -> Iterator[SimFrame]:
+        """The run's frames, one by one (a simulator runs once: make a new one to run again)."""
         cfg = self.config
         dt = 1.0 / cfg.frame_rate_hz
         for _ in range(int(round(cfg.warmup_s / dt))):  # traffic gets going while the ego waits

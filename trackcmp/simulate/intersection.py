@@ -262,19 +262,19 @@ class IntersectionSimulator:
         }
 
     def frames(self) -> Iterator[SimFrame]:
+        """The run's frames, one by one (a simulator runs once: make a new one to run again)."""
         cfg = self.config
         dt = 1.0 / cfg.frame_rate_hz
-        t = -cfg.warmup_s
-        while t < -1e-9:
-            self._step(t, dt)
-            t += dt
-        inv_noise = cfg.noise
+        warmup = int(round(cfg.warmup_s / dt))
+        for i in range(warmup):  # the scene fills up before the first frame
+            self._step((i - warmup) * dt, dt)
+        noise = cfg.noise
         for k in range(cfg.frames):
             t = k * dt
             agents_world = self.agents.shapes()
             agents_local = agents_world.in_frame(self.pose)
             true_ranges = np.minimum(self.static_ranges, self.scanner.cast(agents_local))
-            ranges = apply_scan_noise(true_ranges, inv_noise.range_noise_m, inv_noise.dropout, self.rng_noise)
+            ranges = apply_scan_noise(true_ranges, noise.range_noise_m, noise.dropout, self.rng_noise)
             grid = self.tracer.trace(ranges, cfg.max_range_m)
             truth = rasterise(agents_local, self.geometry, out=self.static_truth.copy())
             x, y, _, _ = self.agents.poses()
