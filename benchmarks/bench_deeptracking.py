@@ -105,7 +105,7 @@ def main() -> None:
         "eager NCHW": (model.step, lambda: init_state(model, 1), x_nchw),
         "eager channels-last": (model_cl.step, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "fast float32": (fast32, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
-        "fast bfloat16": (fast16, lambda: init_state(model_cl, 1, dtype=torch.bfloat16, memory_format=cl), x_cl),
+        "fast bfloat16": (fast16, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "filter.step float32": (filter_step, lambda: (filt.reset(geom), None)[1], None),
     }
     per = {k: [] for k in variants}

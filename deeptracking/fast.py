@@ -53,9 +53,9 @@ class FastGRUStep:
     """``step(x, state) -> (logits, new_state)`` of a :class:`DeepTrackingGRU`, for inference on a CPU.
 
     Build it after loading the weights; it reads them once (later changes to the model are not
-    seen).  Inputs and states should be channels-last tensors of ``dtype``; with bfloat16 the
-    weights, maps and the state are bfloat16 too (AMX on recent Intel CPUs) and the logits are
-    returned as float32.
+    seen).  Inputs and states are channels-last float32 tensors; with ``dtype=torch.bfloat16`` the
+    weights, maps and convolution inputs are bfloat16 (AMX on recent Intel CPUs) while the state
+    and the update stay float32.  Logits are returned as float32.
     """
 
     def __init__(self, model: DeepTrackingGRU, fused: bool | None = None, dtype: torch.dtype = torch.float32):
@@ -79,8 +79,10 @@ class FastGRUStep:
         self.decoder = _Conv(model.decoder, dec_map, self.fused, dtype)
 
     def __call__(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        if self.dtype == torch.bfloat16:
+            return self._step_bf16(x, state)
         new = []
-        inp = x.to(self.dtype)
+        inp = x
         for (C, gates, candidate), h in zip(self.layers, state):
             g = gates(torch.cat([inp, h], dim=1)).sigmoid_()
             z, r = g[:, :C], g[:, C:]
@@ -88,4 +90,25 @@ class FastGRUStep:
             inp = torch.lerp(h, c, z)
             new.append(inp)
         dec = torch.cat(new, dim=1) if self.decode_all else new[-1]
+        return self.decoder(dec), new
+
+    def _step_bf16(self, x, state):
+        """bf16 convolutions (AMX); the state, tanh and the update stay float32.
+
+        This CPU's bf16 tanh and lerp kernels are slower than float32 ones, and a float32 state
+        does not accumulate bf16 rounding over a long stream.
+        """
+        bf = torch.bfloat16
+        new, new_bf = [], []
+        inp = x.to(bf)
+        for (C, gates, candidate), h in zip(self.layers, state):
+            h_bf = h.to(bf)
+            g = gates(torch.cat([inp, h_bf], dim=1)).sigmoid_()
+            z, r = g[:, :C], g[:, C:]
+            c = candidate(torch.cat([inp, r * h_bf], dim=1)).float().tanh_()
+            h_new = torch.lerp(h, c, z.float())
+            new.append(h_new)
+            inp = h_new.to(bf)
+            new_bf.append(inp)
+        dec = torch.cat(new_bf, dim=1) if self.decode_all else new_bf[-1]
         return self.decoder(dec).float(), new

@@ -9,7 +9,7 @@ evaluation); it gives the same numbers as stepping each window alone.
 
 Inference runs under ``torch.inference_mode`` with channels-last tensors; on a CPU the ConvGRU
 models step through :class:`deeptracking.fast.FastGRUStep` (fused oneDNN convolutions).
-``bf16=True`` runs in bfloat16 (AMX on recent Intel CPUs): bf16 weights and state in ``step``,
+``bf16=True`` runs in bfloat16 (AMX on recent Intel CPUs): bf16 weights and convolutions in ``step`` (float32 state),
 bf16 autocast in ``predict_windows``; the spatial transformer always samples in float32.
 """
 
@@ -72,7 +72,7 @@ class DeepTrackingFilter:
         self._fast = None
         if self.device.type == "cpu" and isinstance(self.model, DeepTrackingGRU):
             self._fast = FastGRUStep(self.model, dtype=torch.bfloat16 if self.bf16 else torch.float32)
-        self._state_dtype = self._fast.dtype if self._fast is not None else torch.float32
+        self._state_dtype = torch.float32  # the state stays float32 on every path
 
     @classmethod
     def from_checkpoint(cls, path, *, device="cpu", bf16: bool = False) -> "DeepTrackingFilter":

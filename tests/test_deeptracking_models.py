@@ -156,8 +156,8 @@ def test_fast_inference_step_equals_model_step(name):
                 torch.testing.assert_close(v, u, atol=1e-5, rtol=1e-5)
     bf = FastGRUStep(m, dtype=torch.bfloat16)
     with torch.inference_mode():
-        s = init_state(m, 1, dtype=torch.bfloat16, memory_format=cl)
+        s = init_state(m, 1, memory_format=cl)
         for _ in range(3):
             c, s = bf(x, s)
-    assert c.dtype == torch.float32
+    assert c.dtype == torch.float32 and all(v.dtype == torch.float32 for v in s)
     assert (torch.sigmoid(c) - torch.sigmoid(a)).abs().max() < 0.03

@@ -265,3 +265,18 @@ def test_export_drops_resume_state_and_still_loads(trained, tmp_path):
     assert out.stat().st_size < trained[1].stat().st_size
     f = load_tracker(out)
     assert f.stm and f.geometry == GEOM
+
+
+def test_cli_train_errors_are_clean(static_seq, tmp_path):
+    from typer.testing import CliRunner
+
+    from trackcmp.cli import app
+
+    r = CliRunner().invoke(app, ["train", str(static_seq), "--arch", "gru9", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "unknown architecture 'gru9'" in r.output
+    r = CliRunner().invoke(app, ["train", str(tmp_path / "none.tcseq"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "no such sequence" in r.output
+    r = CliRunner().invoke(app, ["train", str(static_seq), "--arch", "rnn16", "--out", str(tmp_path / "ok"), "--steps", "2",
+                                 "--batch", "2", "--seq-len", "12", "--shown", "4", "--hidden", "2", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "trained rnn16 for 2 steps" in r.output and (tmp_path / "ok" / "curves.png").is_file()
