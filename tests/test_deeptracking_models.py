@@ -17,6 +17,15 @@ from deeptracking.models import (
 )
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One torch thread: on a shared 2-core machine a second thread mostly waits for the first."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def conv_same(x, w, b, dilation):
     """Literal 2D cross-correlation with zero 'same' padding: x (Cin, H, W), w (Cout, Cin, k, k)."""
     cout, cin, k, _ = w.shape

@@ -20,6 +20,16 @@ from deeptracking.train import TrainConfig, TrainingDiverged, evaluate, make_bat
 from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import Sequence
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One torch thread: on a shared 2-core machine a second thread mostly waits for the first."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 GEOM = GridGeometry.centred(4.0, 0.4)  # 11 x 11 cells
 
 
