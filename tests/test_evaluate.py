@@ -429,18 +429,19 @@ def test_batched_mode_matches_stepping(tmp_path):
                     out[b, i] = self.step(grids[b, i] if i < shown else None)
             return out
 
-    cfg = EvaluationConfig(shown=4, hidden=4, stride=3, bootstrap=100, batched="on")
+    cfg = EvaluationConfig(shown=4, hidden=4, stride=3, bootstrap=100)
     r1, _ = evaluate(seq, {"x": Batched()}, cfg, progress=False)
     r2, _ = evaluate(seq, {"x": PersistenceTracker()}, cfg, progress=False)
     assert Batched.calls >= 1
     assert r1["trackers"]["x"]["metrics"] == r2["trackers"]["x"]["metrics"]
-    # "auto" batches only trackers on an accelerator; this one has no device: stepped.
+    # "auto" batches unless the tracker prefers stepping; "off" never batches.
     Batched.calls = 0
-    evaluate(seq, {"x": Batched()}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
+    evaluate(seq, {"x": Batched()}, EvaluationConfig(shown=4, hidden=4, bootstrap=0, batched="off"), progress=False)
+    stepper = Batched()
+    stepper.prefers_stepping = True
+    evaluate(seq, {"x": stepper}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
     assert Batched.calls == 0
-    gpu = Batched()
-    gpu.device = "cuda"
-    evaluate(seq, {"x": gpu}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
+    evaluate(seq, {"x": Batched()}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
     assert Batched.calls >= 1
 
 

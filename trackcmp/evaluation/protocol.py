@@ -47,9 +47,10 @@ class EvaluationConfig:
     chunk_frames: frames read from disk at a time (windows of one chunk are shared by all trackers).
     batched: ``auto``, ``on`` or ``off``: run many windows per call through a tracker's
         ``predict_windows(grids, shown, egomotion)`` where it has one (it must give the numbers
-        stepping would).  ``auto`` does so only for a tracker on an accelerator (its ``device`` is
-        not the CPU): on this project's 2-core CPU one frame at a time was faster (30 vs 40 ms
-        per frame for gru3dilconvbias_48 under load), the batch's maps falling out of cache.
+        stepping would).  ``auto`` does so unless the tracker sets ``prefers_stepping = True``.
+        On the shared 2-core CPU, gru3dilconvbias_48 took 25-60 ms per frame batched against
+        110-160 ms stepped with 2 torch threads (heavy contention; with 1 thread stepping won,
+        64 against 93 ms), so batching is the default.
     """
 
     shown: int | None = None

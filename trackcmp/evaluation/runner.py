@@ -138,10 +138,7 @@ def _check_output(name: str, out, shape: tuple, start: int, step: int, plan: Win
 def _use_batches(tracker, mode: str) -> bool:
     if not callable(getattr(tracker, "predict_windows", None)) or mode == "off":
         return False
-    if mode == "on":
-        return True
-    device = getattr(tracker, "device", None)
-    return device is not None and getattr(device, "type", str(device)) not in ("cpu", "")
+    return mode == "on" or not getattr(tracker, "prefers_stepping", False)
 
 
 def _check_batch(name: str, out, shape: tuple, start: int) -> np.ndarray:
