@@ -192,6 +192,7 @@ class DrivingSimulator:
         self.agents = AgentPool(self.paths)
         self._box = {}  # path id -> (node index, s at junction entry, s at junction exit)
         self._next_node = {}  # path id -> node reached at its end, heading
+        self._seg_node = {}  # path id -> the junction it passes
         p = self.world.parked
         self.parked_ids = STATIC_ID_BASE + np.arange(len(p))  # apart from the road users' ids
         self._speed_dev = 0.0
@@ -260,6 +261,7 @@ class DrivingSimulator:
         s_exit = k * 0.1
         self._box[pid] = (i * self.world.ny + j, float(self.paths.stop_s[pid, 0]), s_exit, (heading, out_heading))
         self._next_node[pid] = ((i + out_heading[0], j + out_heading[1]), out_heading)
+        self._seg_node[pid] = (i, j)
         return pid
 
     def _ped_segment(self, block, face: int, ccw: bool, q: float) -> int:
@@ -288,10 +290,24 @@ class DrivingSimulator:
         return k, x[k], y[k], yaw[k]
 
     def _spawn_vehicle(self, rng, near_m: float, far_m: float, ex: float, ey: float) -> bool:
+        """Try to add a car or bus 1.5 m into a lane between ``near_m`` and ``far_m`` of the ego.
+
+        Half the tries aim at the ego's way: vehicles coming to its next junction from the other
+        three directions (oncoming and crossing traffic) or coming towards it along the street
+        after; the rest go anywhere on the grid.
+        """
         w = self.world
-        i, j = int(rng.integers(0, w.nx)), int(rng.integers(0, w.ny))
-        heading = HEADINGS[int(rng.integers(0, 4))]
-        if not w.valid(i - heading[0], j - heading[1]):
+        if rng.random() < 0.5:
+            k = int(np.flatnonzero(self.agents.id == self.ego_id)[0])
+            junction, (h_in, h_out) = self._seg_node[int(self.agents.path[k])], self._box[int(self.agents.path[k])][3]
+            after, _ = self._next_node[int(self.agents.path[k])]
+            options = [(junction, h) for h in HEADINGS if h != h_in]
+            options.append((after, (-h_out[0], -h_out[1])))
+            (i, j), heading = options[int(rng.integers(0, len(options)))]
+            near_m = min(near_m, 30.0)
+        else:
+            (i, j), heading = (int(rng.integers(0, w.nx)), int(rng.integers(0, w.ny))), HEADINGS[int(rng.integers(0, 4))]
+        if not (w.valid(i, j) and w.valid(i - heading[0], j - heading[1])):
             return False
         pid = self._segment((i, j), heading, self._choose_turn((i, j), heading, rng))
         s_enter = self._box[pid][1]
