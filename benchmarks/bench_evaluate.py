@@ -86,8 +86,11 @@ class TruthBlind(Sequence):
 
 
 def timed(seq, trackers, cfg):
-    t0 = time.perf_counter()
+    """Wall seconds and the results; the process CPU seconds go into res["timing"]["cpu_seconds"]
+    (less affected than wall time when other work shares the machine)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     res, _ = evaluate(seq, trackers, cfg, progress=False)
+    res["timing"]["cpu_seconds"] = time.process_time() - c0
     return time.perf_counter() - t0, res
 
 
@@ -114,12 +117,13 @@ def main() -> None:
     cfg = EvaluationConfig(bootstrap=1000)
 
     for label, s in (("self-supervised only", blind), ("with truth, occluded, per-class", seq)):
-        times = []
+        times, cpus = [], []
         for _ in range(args.repeats):
             dt, res = timed(s, {"trivial": Trivial()}, cfg)
             times.append(dt)
+            cpus.append(res["timing"]["cpu_seconds"])
         tm = res["timing"]
-        print(f"evaluator overhead ({label}): median {statistics.median(times):.2f} s over {args.repeats} runs "
+        print(f"evaluator overhead ({label}): median {statistics.median(times):.2f} s wall [{statistics.median(cpus):.2f} s CPU] over {args.repeats} runs "
               f"({res['protocol']['windows']} windows x {tm['frames_per_window']} frames; read {tm['read_seconds']:.2f} s, "
               f"targets {tm['prepare_seconds']:.2f} s, scoring {res['trackers']['trivial']['timing']['scoring_seconds']:.2f} s); "
               f"runs: {', '.join(f'{t:.2f}' for t in times)}")
@@ -136,7 +140,7 @@ def main() -> None:
         dt, res = timed(seq, {name: tr}, cfg)
         t = res["trackers"][name]["timing"]
         f1 = res["trackers"][name]["metrics"]["visible"]["f1_mean"]
-        print(f"{name}: {dt:.1f} s total for {args.frames} frames ({t['ms_per_step']:.2f} ms per step in the tracker, "
+        print(f"{name}: {dt:.1f} s wall [{res['timing']['cpu_seconds']:.1f} s CPU] for {args.frames} frames ({t['ms_per_step']:.2f} ms per step in the tracker, "
               f"{t['scoring_seconds']:.2f} s scoring); F1 +1 {f1[10]:.3f}, +10 {f1[-1]:.3f}")
 
     if not args.skip_learned:
@@ -167,7 +171,7 @@ def main() -> None:
                 dt, res = timed(seq, {"learned": tr}, c)
                 t = res["trackers"]["learned"]["timing"]
                 scale = (args.frames // 20) / res["protocol"]["windows"]
-                print(f"learned ({what}), {mode}: {dt:.1f} s for {res['protocol']['windows']} windows "
+                print(f"learned ({what}), {mode}: {dt:.1f} s wall [{res['timing']['cpu_seconds']:.1f} s CPU] for {res['protocol']['windows']} windows "
                       f"({t['steps']} frames; {t['ms_per_step']:.2f} ms per frame in the tracker, {t['scoring_seconds']:.2f} s scoring)"
                       + (f" -> {dt * scale:.0f} s scaled to {args.frames} frames" if scale != 1 else ""))
         except ImportError as e:

@@ -42,7 +42,7 @@ def _registered_commands() -> set[str]:
     return names
 
 
-def simulate_cached(scenario: str, frames: int, seed: int, cache: Path, *, refresh: bool = False) -> Path:
+def simulate_cached(scenario: str, frames: int, seed: int, cache: Path, *, refresh: bool = False, progress: bool = True) -> Path:
     """Run ``trackcmp simulate SCENARIO`` once per (scenario, frames, seed) and reuse its output."""
     path = cache / f"{scenario}-f{frames}-s{seed}.tcseq"
     if path.is_dir() and (path / "meta.json").is_file() and not refresh:
@@ -57,6 +57,8 @@ def simulate_cached(scenario: str, frames: int, seed: int, cache: Path, *, refre
     cmd = [sys.executable, "-m", "trackcmp.cli", "simulate", scenario, "--frames", str(frames), "--seed", str(seed), "--out", str(path)]
     if path.exists():
         cmd.append("--overwrite")
+    if not progress:
+        cmd.append("--no-progress")
     typer.echo("simulating: trackcmp " + " ".join(cmd[3:]))
     done = subprocess.run(cmd)
     if done.returncode != 0 or not (path / "meta.json").is_file():
@@ -124,7 +126,7 @@ def register(app: typer.Typer) -> None:
                 if scenario not in SCENARIOS:
                     fail(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
                 n = frames or SCENARIOS[scenario]
-                seq_path = simulate_cached(scenario, n, seed, cache_path / "sim")
+                seq_path = simulate_cached(scenario, n, seed, cache_path / "sim", progress=progress)
                 name = scenario
             else:
                 if frames is not None:

@@ -47,6 +47,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, help="Seed of the bootstrap."),
         examples: int = typer.Option(3, help="Windows whose predictions are kept for figures."),
         max_windows: int = typer.Option(None, help="Evaluate at most this many windows, spread evenly."),
+        batched: str = typer.Option("auto", help="Use a tracker's batched predict_windows: auto, on, off."),
         progress: bool = typer.Option(True, help="Show a progress bar."),
     ) -> None:
         """Evaluate trackers on the same test windows of a sequence; write versioned results JSON."""
@@ -57,6 +58,7 @@ def register(app: typer.Typer) -> None:
             config = config_from_options(
                 shown=shown, hidden=hidden, stride=stride, split=split, test_fraction=test_fraction, threshold=threshold,
                 predictable_mask=predictable, bootstrap=bootstrap, seed=seed, examples=examples, max_windows=max_windows,
+                batched=batched,
             )
             path, results = evaluate_to_file(sequence, list(tracker), out, config, progress=progress)
         except (OSError, ValueError, TypeError, TrackerUnavailable) as e:
