@@ -304,6 +304,10 @@ def test_bad_options_raise_clear_errors():
         make_simulator({"scenario": "intersection"})
     with pytest.raises(ValueError, match="exceed a full circle"):
         BeamCircle(0.0, np.radians(1.0), 400)
+    with pytest.raises(ValueError, match="must divide 360"):
+        BeamCircle(0.0, np.radians(0.7), 100)
+    with pytest.raises(ValidationError, match="step_deg"):
+        IntersectionConfig(step_deg=0.7)
 
 
 def test_cli_simulate_and_clean_errors(tmp_path):

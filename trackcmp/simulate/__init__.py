@@ -28,7 +28,7 @@ sequence, and a noise-free run shows the same traffic as a noisy one with the sa
 
 API::
 
-    from trackcmp.simulate import DrivingConfig, iter_frames, simulate
+    from trackcmp.simulate import DrivingConfig, IntersectionConfig, iter_frames, simulate
     for frame in iter_frames(IntersectionConfig(frames=10, seed=1)):  # in memory, nothing written
         frame.grid, frame.truth, frame.objects
     simulate(DrivingConfig(frames=600), "drive.tcseq", raw=True)

@@ -54,6 +54,15 @@ class IntersectionConfig(_Strict):
     green_s: float = Field(14.0, gt=0.0, le=300.0)
     walk_s: float = Field(14.0, gt=0.0, le=300.0)
 
+    @model_validator(mode="after")
+    def _check(self):
+        per_circle = 360.0 / self.step_deg
+        if abs(per_circle - round(per_circle)) > 1e-6:
+            raise ValueError(f"step_deg ({self.step_deg}) must divide 360 degrees")
+        if self.fov_deg / self.step_deg > round(per_circle) + 1e-6:
+            raise ValueError("fov_deg exceeds 360 degrees")
+        return self
+
     @property
     def beams(self) -> int:
         return int(round(self.fov_deg / self.step_deg)) + (0 if self.fov_deg >= 360.0 else 1)

@@ -35,6 +35,8 @@ class BeamCircle:
     def __post_init__(self):
         if not (self.step_rad > 0 and self.count >= 1):
             raise ValueError(f"a beam set needs a positive step and at least one beam; got {self.step_rad}, {self.count}")
+        if abs(self.positions * self.step_rad - 2 * np.pi) > 1e-9:
+            raise ValueError(f"the beam step ({np.degrees(self.step_rad):g} deg) must divide 360 deg")
         if self.count > self.positions:
             raise ValueError(f"{self.count} beams of {np.degrees(self.step_rad):g} deg exceed a full circle")
 
