@@ -174,3 +174,36 @@ def test_compare_without_simulator_or_trackers_fails_clearly(tmp_path, monkeypat
     monkeypatch.setattr(cmp, "_registered_commands", lambda: {"info"})
     r = CliRunner().invoke(app, ["compare", "--frames", "40", "--cache", str(tmp_path / "c"), "--out", str(tmp_path / "rep")])
     assert r.exit_code == 2 and "simulator" in r.output and "not available" in r.output
+
+
+def test_learned_checkpoint_through_the_cli(tmp_path):
+    """A (tiny, untrained) deeptracking checkpoint evaluated through `-t deeptracking=PATH`."""
+    pytest.importorskip("torch")
+    if importlib.util.find_spec("deeptracking") is None:
+        pytest.skip("deeptracking package absent")
+    try:
+        from deeptracking.checkpoint import save_checkpoint
+        from deeptracking.models import build_model
+    except ImportError as e:
+        pytest.skip(f"deeptracking API not available: {e}")
+    import hashlib
+
+    seq = crossing_sequence(tmp_path / "s.tcseq", frames=40)
+    model = build_model("rnn16", G.shape)
+    data = {"meta_sha256": hashlib.sha256((seq.path / "meta.json").read_bytes()).hexdigest(), "train_frames": [0, 32]}
+    ckpt = save_checkpoint(tmp_path / "tiny.pt", {"architecture": "rnn16", "stm": False, "geometry": G.to_dict(),
+                                                  "model": model.state_dict(), "data": data})
+    r = CliRunner().invoke(app, ["evaluate", str(seq.path), "-t", f"deeptracking={ckpt}", "--out", str(tmp_path / "r.json"),
+                                 "--bootstrap", "0", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "r.json").read_text())
+    (name,) = doc["trackers"]
+    entry = doc["trackers"][name]
+    assert entry["family"] == "learned" and entry["checkpoint"]["architecture"] == "rnn16"
+    assert any("trained on this very sequence" in n for n in doc["notes"])
+    # A checkpoint for another grid is refused with a message naming both grids.
+    other = GridGeometry.centred(2.0, 0.2)
+    bad = save_checkpoint(tmp_path / "other.pt", {"architecture": "rnn16", "stm": False, "geometry": other.to_dict(),
+                                                  "model": build_model("rnn16", other.shape).state_dict()})
+    r = CliRunner().invoke(app, ["evaluate", str(seq.path), "-t", f"deeptracking={bad}", "--out", str(tmp_path / "x.json")])
+    assert r.exit_code == 2 and "cannot run on this sequence's grid" in r.output

@@ -19,6 +19,29 @@ def _json_safe(obj):
     return json.loads(json.dumps(obj, default=str))
 
 
+def training_overlap(checkpoint_data: dict | None, seq: Sequence) -> str | None:
+    """Why a learned tracker's scores on ``seq`` may be in-sample, or None.
+
+    checkpoint_data: the ``data`` provenance a deeptracking checkpoint keeps of its training
+    sequence (its meta.json hash, its own provenance, the train/validation frames).
+    """
+    import hashlib
+
+    if not isinstance(checkpoint_data, dict):
+        return None
+    sha = hashlib.sha256((seq.path / "meta.json").read_bytes()).hexdigest()
+    train = checkpoint_data.get("train_frames")
+    if checkpoint_data.get("meta_sha256") == sha:
+        return f"it was trained on this very sequence (training frames {train}); score it with --split test for held-out frames"
+    theirs = checkpoint_data.get("provenance") or {}
+    ours = seq.provenance or {}
+    if theirs.get("source") == ours.get("source") == "trackcmp.simulate" and theirs.get("scenario") == ours.get("scenario") \
+            and theirs.get("seed") == ours.get("seed"):
+        return (f"it was trained on the same simulated scenario and seed ({ours.get('scenario')}, seed {ours.get('seed')}), "
+                "whose frames overlap these; simulate another seed for held-out data")
+    return None
+
+
 def probe(tracker, geometry: GridGeometry) -> None:
     """Run one shown and one blanked step on an empty grid, so an incompatible tracker (for example a
     checkpoint trained on another grid size) is found before the evaluation starts."""
@@ -29,7 +52,8 @@ def probe(tracker, geometry: GridGeometry) -> None:
     tracker.step(None, np.zeros(3))
 
 
-def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_incompatible: bool, frame_rate_hz: float | None = None) -> tuple[dict, dict, list[str]]:
+def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_incompatible: bool, frame_rate_hz: float | None = None,
+                   sequence: Sequence | None = None) -> tuple[dict, dict, list[str]]:
     """Trackers by spec (or every available one when ``specs`` is None), their info, and notes.
 
     With ``skip_incompatible`` a tracker that fails to build or to run on this grid is left out
@@ -58,6 +82,10 @@ def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_inco
         ckpt = getattr(tr, "checkpoint_info", None)
         if isinstance(ckpt, dict):  # a learned tracker: keep what it was trained on, for provenance
             meta["checkpoint"] = _json_safe({k: ckpt.get(k) for k in ("architecture", "stm", "step", "data", "code")})
+            if sequence is not None:
+                overlap = training_overlap(ckpt.get("data"), sequence)
+                if overlap:
+                    notes.append(f"tracker {name!r}: {overlap}")
         if name in trackers:
             raise ValueError(f"two trackers are named {name!r}; give each a distinct spec")
         trackers[name] = tr
@@ -78,7 +106,7 @@ def evaluate_to_file(
 ) -> tuple[Path, dict]:
     """Open the sequence, build the trackers, evaluate them on the same windows, save atomically."""
     seq = Sequence(sequence_path)
-    trackers, info, build_notes = build_trackers(specs, seq.geometry, skip_incompatible=skip_incompatible, frame_rate_hz=seq.frame_rate_hz)
+    trackers, info, build_notes = build_trackers(specs, seq.geometry, skip_incompatible=skip_incompatible, frame_rate_hz=seq.frame_rate_hz, sequence=seq)
     all_notes = list(notes or []) + build_notes
     if not trackers:
         raise ValueError("no tracker could be built" + (": " + "; ".join(all_notes) if all_notes else ""))
