@@ -47,6 +47,20 @@ def _mean(values, keep) -> float | None:
     return float(a.mean()) if a.size else None
 
 
+def _provenance_text(prov: dict) -> str:
+    """key=value of the provenance's plain fields; nested settings (e.g. a simulator config) in short."""
+    if not prov:
+        return "not recorded"
+    parts = []
+    for k, v in prov.items():
+        if isinstance(v, dict):
+            text = ", ".join(f"{a}={b}" for a, b in v.items() if not isinstance(b, (dict, list)))
+            parts.append(f"{k}: {{{text[:240] + ('...' if len(text) > 240 else '')}}}")
+        else:
+            parts.append(f"{k}={v}")
+    return ", ".join(parts)
+
+
 def _save(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
@@ -74,7 +88,7 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
             items=[
                 f"sequence: `{seq['path']}` ({seq['frames']} frames at {seq['frame_rate_hz']:g} Hz, "
                 f"{seq['geometry']['rows']} x {seq['geometry']['cols']} cells of {seq['geometry']['resolution_m']:g} m)",
-                f"provenance: {', '.join(f'{k}={v}' for k, v in prov.items()) or 'not recorded'}",
+                f"provenance: {_provenance_text(prov)}",
                 f"sensor: {'moving' if proto['moving_sensor'] else 'static'}; windows of {proto['shown']} shown + "
                 f"{proto['hidden']} blanked frames ({proto['hidden'] * period:.2f} s ahead), every {proto['stride']} frames, "
                 f"split `{proto['split']}` (frames {proto['split_frames'][0]}..{proto['split_frames'][1] - 1}): {proto['windows']} windows, "
@@ -179,8 +193,13 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
         for e in range(len(ex["window_start"])):
             out.append(_Block("image", text=f"example window {e}", path=_save(plots.strip(res, ex, e, res["config"]["threshold"]), fig_dir / f"{slug}-strip-{e}.png")))
         if gif:
-            p = plots.window_gif(res, ex, fig_dir / f"{slug}-window.gif", 0, res["config"]["threshold"])
-            out.append(_Block("image", text="animated example window", path=p))
+            try:
+                import PIL  # noqa: F401  (matplotlib's PillowWriter needs it)
+            except ImportError:
+                out.append(_Block("p", "The animated window was skipped: the pillow package is not installed."))
+            else:
+                p = plots.window_gif(res, ex, fig_dir / f"{slug}-window.gif", 0, res["config"]["threshold"])
+                out.append(_Block("image", text="animated example window", path=p))
     else:
         out.append(_Block("p", "No example windows were saved with these results (no qualitative figures)."))
 
