@@ -70,6 +70,7 @@ def main() -> None:
     ap.add_argument("--throughput-steps", type=int, default=3)
     ap.add_argument("--checkpoint", type=Path, default=None)
     ap.add_argument("--sequence", type=Path, default=None)
+    ap.add_argument("--only-step", action="store_true", help="step times only (no F1 check, no training throughput)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -123,6 +124,9 @@ def main() -> None:
     for name, ts in per.items():
         med = statistics.median(ts) * 1e3
         print(f"  {name:<22} median {med:6.2f} ms  best round {min(ts) * 1e3:6.2f} ms  ratio to floor {med / floor_ms:4.2f}")
+
+    if args.only_step:
+        return
 
     # bf16 vs float32 F1, streaming the filter over blanked frames
     from deeptracking.synthetic import write_discs_sequence

@@ -32,7 +32,8 @@ class _Conv:
     """One convolution with an optional per-pixel bias map, as fast as this build allows."""
 
     def __init__(self, conv: torch.nn.Conv2d, bias_map: torch.Tensor | None, fused: bool, dtype: torch.dtype):
-        self.weight = conv.weight.detach().to(dtype).contiguous()
+        # channels-last weights: the fused operator would otherwise copy them into that layout per call
+        self.weight = conv.weight.detach().to(dtype).contiguous(memory_format=torch.channels_last)
         self.bias = conv.bias.detach().to(dtype).contiguous() if conv.bias is not None else None
         self.padding = list(conv.padding)
         self.dilation = list(conv.dilation)
