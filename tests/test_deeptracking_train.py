@@ -290,3 +290,9 @@ def test_cli_train_errors_are_clean(static_seq, tmp_path):
                                  "--batch", "2", "--seq-len", "12", "--shown", "4", "--hidden", "2", "--no-progress"])
     assert r.exit_code == 0, r.output
     assert "trained rnn16 for 2 steps" in r.output and (tmp_path / "ok" / "curves.png").is_file()
+
+
+def test_bf16_autocast_and_adagrad_training_run(static_seq, tmp_path):
+    r = train(static_seq, tmp_path / "bf", tiny(steps=2, bf16=True, optimizer="adagrad", lr=None))
+    assert r.step == 2 and np.isfinite(r.history[-1]["train_loss"])
+    assert load_checkpoint(tmp_path / "bf" / "last.pt")["config"]["optimizer"] == "adagrad"
