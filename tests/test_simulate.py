@@ -13,7 +13,7 @@ from trackcmp.simulate import (
     DrivingConfig, IntersectionConfig, NoiseConfig, iter_frames, make_simulator, simulate,
 )
 from trackcmp.simulate.agents import CLASS_SPECS, PathTable, fillet
-from trackcmp.simulate.sensor import BeamCircle, MultiRingLidar, PlanarScanner, apply_scan_noise
+from trackcmp.simulate.sensor import BeamCircle, MultiRingLidar, PlanarScanner, apply_scan_noise, tilt_rotation
 from trackcmp.simulate.world import Shapes, rasterise
 
 NOISE_FREE = NoiseConfig.noise_free()
@@ -55,18 +55,20 @@ def test_multiring_lidar_ground_and_wall_heights():
     beams = BeamCircle(-np.pi + np.pi / 8, np.pi / 4, 8)
     elev = np.radians([-20.0, -5.0, 5.0])
     lidar = MultiRingLidar(beams, elev, sensor_height_m=2.0, max_range_m=100.0)
-    dist, _ = lidar.cast(Shapes.empty())
+    dist = lidar.cast(Shapes.empty()).dist
     assert dist[0, 0] == pytest.approx(2.0 / np.tan(np.radians(20)))  # ground hit of the -20 deg ring
     assert dist[0, 1] == pytest.approx(2.0 / np.tan(np.radians(5)))
     assert np.isinf(dist[0, 2])  # upward ring: sky
     # A 3 m wall 10 m ahead across all azimuths near +x (beam 4 points at +22.5 deg, beam 3 at -22.5).
     wall = Shapes.boxes([10.5], [0.0], [0.0], 1.0, 40.0, 3.0)
-    dist, _ = lidar.cast(wall)
+    sweep = lidar.cast(wall)
+    dist = sweep.dist
     d_wall = 10.0 / np.cos(np.radians(22.5))
     assert dist[4, 1] == pytest.approx(d_wall)  # -5 deg ring meets the wall at 2 - 0.95 = 1.05 m
     assert dist[4, 2] == pytest.approx(d_wall)  # +5 deg ring at 2 + 0.95 = 2.95 m < 3 m
     assert dist[4, 0] == pytest.approx(2.0 / np.tan(np.radians(20)))  # ground before the wall
-    pts = lidar.points(dist, np.full(dist.shape, 0.5))
+    pts, level = lidar.points(sweep)
+    assert np.array_equal(pts, level)  # a level sensor
     assert pts.dtype == np.float32 and pts.shape[1] == 4
     # Points lie on their rays at the right heights: the +5 deg ring's wall point is 2.95 m up.
     h = pts[:, 2] + 2.0
@@ -78,8 +80,25 @@ def test_roofs_are_hit_from_above():
     beams = BeamCircle(0.0, np.pi / 2, 4)
     lidar = MultiRingLidar(beams, np.radians([-10.0]), sensor_height_m=2.0, max_range_m=50.0)
     # A 1.5 m high box from x = 2 to 20: the ray is at 2 - d tan(10) = 1.5 m when d = 2.836 m.
-    dist, _ = lidar.cast(Shapes.boxes([11.0], [0.0], [0.0], 18.0, 2.0, 1.5))
-    assert dist[0, 0] == pytest.approx(0.5 / np.tan(np.radians(10)))
+    sweep = lidar.cast(Shapes.boxes([11.0], [0.0], [0.0], 18.0, 2.0, 1.5))
+    assert sweep.dist[0, 0] == pytest.approx(0.5 / np.tan(np.radians(10)))
+
+
+def test_tilted_lidar_sees_the_ground_at_the_tilted_distances():
+    beams = BeamCircle(0.0, np.pi / 2, 4)  # forward, left, back, right
+    lidar = MultiRingLidar(beams, np.radians([-10.0]), sensor_height_m=2.0, max_range_m=100.0)
+    pitch = np.radians(2.0)  # nose down: the forward ray points 12 deg down, the backward one 8 deg
+    sweep = lidar.cast(Shapes.empty(), pitch_rad=pitch)
+    assert sweep.dist[0, 0] == pytest.approx(2.0 / np.tan(np.radians(12.0)), rel=1e-9)
+    assert sweep.dist[2, 0] == pytest.approx(2.0 / np.tan(np.radians(8.0)), rel=1e-9)
+    sensor, level = lidar.points(sweep)
+    assert np.allclose(level[:, 2], -2.0, atol=1e-5)  # all on the ground, levelled
+    # In the tilted sensor frame the points keep their ring's -10 deg elevation: exactly for rays in
+    # the plane of the pitch, to second order (cast along the nominal azimuth) for the others.
+    el = np.degrees(np.arctan2(sensor[:, 2], np.hypot(sensor[:, 0], sensor[:, 1])))
+    assert np.allclose(el[[0, 2]], -10.0, atol=1e-4)
+    assert np.allclose(el, -10.0, atol=0.02)
+    assert np.allclose(np.linalg.norm(sensor[:, :3], axis=1), np.linalg.norm(level[:, :3], axis=1), atol=1e-5)
 
 
 def test_rasterise_box_and_circle_cells():
@@ -226,7 +245,10 @@ def test_driving_ego_speed_egomotion_and_cloud():
     for f in frames[-3:]:
         c = f.cloud
         assert c.dtype == np.float32 and c.ndim == 2 and c.shape[1] == 4
-        h = c[:, 2] + cfg.sensor_height_m
+        # The cloud is in the lidar's frame, tilted with the car body; level it with the true tilt.
+        assert np.all(np.abs(f.tilt) < np.radians(2.0)) and np.any(f.tilt != 0)
+        level = c[:, :3].astype(float) @ tilt_rotation(*f.tilt).T
+        h = level[:, 2] + cfg.sensor_height_m
         assert np.sum(np.abs(h) < 0.01) > 500  # ground returns
         assert np.sum((h >= 0.6) & (h <= 1.5)) > 100  # returns in the height band
         assert np.all((c[:, 3] >= 0) & (c[:, 3] <= 1))

@@ -78,6 +78,9 @@ class DrivingConfig(_Strict):
     and traffic brings the speed actually driven to about 8 m/s on average (18-20 mph), from about 4
     to 12 m/s (5th-95th percentile).
     ``vehicles`` and ``pedestrians`` are the numbers kept within 120 m and 60 m of the ego.
+    The lidar rolls and pitches with the car body (squat, dive, lean and a road wobble of
+    ``body_tilt_sd_deg``; 0 keeps it level), so that the ground's ring pattern changes from sweep
+    to sweep as on a real car instead of pinning scan matching to zero motion.
     """
 
     scenario: Literal["driving"] = "driving"
@@ -98,6 +101,7 @@ class DrivingConfig(_Strict):
     pedestrians: int = Field(60, ge=0, le=2000)
     blocks: int = Field(8, ge=2, le=40)
     warmup_s: float = Field(5.0, ge=0.0, le=600.0)
+    body_tilt_sd_deg: float = Field(0.15, ge=0.0, le=5.0)
 
     @model_validator(mode="after")
     def _check(self):

@@ -176,8 +176,9 @@ class DrivingSimulator:
 
     def __init__(self, config: DrivingConfig | None = None):
         self.config = cfg = config or DrivingConfig()
-        seeds = np.random.SeedSequence(cfg.seed).spawn(4)
-        self.rng_world, self.rng_traffic, self.rng_noise, self.rng_ego = (np.random.default_rng(s) for s in seeds)
+        seeds = np.random.SeedSequence(cfg.seed).spawn(5)
+        self.rng_world, self.rng_traffic, self.rng_noise, self.rng_ego, self.rng_body = (
+            np.random.default_rng(s) for s in seeds)
         self.geometry = GridGeometry.moving_default()
         self.frame_rate_hz = cfg.frame_rate_hz
         self.world = StreetGrid(cfg.blocks, self.rng_world)
@@ -196,6 +197,8 @@ class DrivingSimulator:
         p = self.world.parked
         self.parked_ids = STATIC_ID_BASE + np.arange(len(p))  # apart from the road users' ids
         self._speed_dev = 0.0
+        self._wobble = np.zeros(2)  # roll, pitch road wobble, radians
+        self._last_ego = None
         self._time = 0.0  # seconds of scene time stepped so far
         self._arrival = {}  # (agent id, junction) -> scene time it was expected at the junction
         # The ego starts in the middle of the grid heading east or north.
@@ -469,10 +472,12 @@ class DrivingSimulator:
             others[k] = False
             world_shapes = Shapes.concat([static.near(ex, ey, cfg.max_range_m), a.shapes().select(others)])
             local = world_shapes.in_frame(pose)
-            dist, refl = self.lidar.cast(local)
-            cloud = self.lidar.points(dist, refl, cfg.noise.range_noise_m, cfg.noise.dropout, self.rng_noise)
+            roll, pitch = self._body_tilt(dt)
+            sweep = self.lidar.cast(local, roll_rad=roll, pitch_rad=pitch)
+            cloud, level = self.lidar.points(sweep, cfg.noise.range_noise_m, cfg.noise.dropout, self.rng_noise)
             if len(cloud):
-                _, ranges = cloud_to_scan(cloud, cfg.sensor_height_m, band_m=cfg.band_m, n_bins=cfg.azimuths,
+                # The height band is cut from the levelled cloud, as an IMU-levelled pipeline would.
+                _, ranges = cloud_to_scan(level, cfg.sensor_height_m, band_m=cfg.band_m, n_bins=cfg.azimuths,
                                           max_range_m=cfg.max_range_m)
             else:
                 ranges = np.full(cfg.azimuths, np.inf)
@@ -489,5 +494,25 @@ class DrivingSimulator:
                 static_objects(self.parked_ids[psel], p.x[psel], p.y[psel], se2.wrap_angle(p.yaw[psel]),
                                2 * p.half_length[psel], 2 * p.half_width[psel]),
             ])
-            yield SimFrame(f, f * dt, pose, grid, truth, objects, ranges, cloud)
+            yield SimFrame(f, f * dt, pose, grid, truth, objects, ranges, cloud, tilt=np.array([roll, pitch]))
             self._step(dt)
+
+    def _body_tilt(self, dt: float) -> tuple[float, float]:
+        """The sensor's roll and pitch (radians) with the car body: squat and dive with the ego's
+        acceleration (0.3 deg per m/s^2), lean out of curves (0.4 deg per m/s^2 of lateral acceleration)
+        and a wobble from the road (sigma ``body_tilt_sd_deg``, 0.5 s correlation).  Zero sigma: level."""
+        sd = np.radians(self.config.body_tilt_sd_deg)
+        k, _, _, yaw = self._ego_xy()
+        v = float(self.agents.v[k])
+        if sd == 0:
+            return 0.0, 0.0
+        if self._last_ego is None:
+            self._last_ego = (v, yaw)
+        v0, yaw0 = self._last_ego
+        self._last_ego = (v, yaw)
+        accel, lateral = (v - v0) / dt, v * float(se2.wrap_angle(yaw - yaw0)) / dt
+        tau = 0.5
+        self._wobble += -self._wobble * dt / tau + sd * np.sqrt(2 * dt / tau) * self.rng_body.standard_normal(2)
+        roll = np.radians(0.4) * lateral + self._wobble[0]
+        pitch = -np.radians(0.3) * accel + self._wobble[1]
+        return float(roll), float(pitch)

@@ -23,7 +23,8 @@ class SimFrame:
     truth: (rows, cols) uint8 unoccluded occupancy y_t in the sensor frame;
     objects: OBJECT_DTYPE, world frame, the objects near the grid;
     scan: (beams,) float64 ranges in metres (inf = no return) at the simulator's ``scan_angles``;
-    cloud: (P, 4) float32 x y z intensity in the sensor frame, or None for a 2D sensor.
+    cloud: (P, 4) float32 x y z intensity in the sensor frame, or None for a 2D sensor;
+    tilt: the lidar's (roll, pitch) in radians against the level vehicle pose (driving), or None.
     """
 
     index: int
@@ -34,6 +35,7 @@ class SimFrame:
     objects: np.ndarray
     scan: np.ndarray
     cloud: np.ndarray | None = None
+    tilt: np.ndarray | None = None  # (roll, pitch) of the lidar in radians, driving only
 
 
 def near_grid(x, y, pose, geometry: GridGeometry, margin_m: float) -> np.ndarray:

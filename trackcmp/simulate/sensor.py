@@ -133,11 +133,38 @@ class PlanarScanner:
         return ranges
 
 
+def tilt_rotation(roll_rad: float, pitch_rad: float) -> np.ndarray:
+    """3 x 3 rotation from a sensor frame tilted by ``roll`` (about x) then ``pitch`` (about y) to the level frame."""
+    cr, sr, cp, sp = np.cos(roll_rad), np.sin(roll_rad), np.cos(pitch_rad), np.sin(pitch_rad)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    return ry @ rx
+
+
+@dataclass
+class Sweep:
+    """One lidar revolution cast in the *level* frame (z up, origin at the sensor, heading of the sensor).
+
+    dist: (beams, rings) horizontal distance of each ray's hit, metres (inf = no return);
+    refl: reflectivity of the surface hit; tan: tangent of each ray's elevation in the level frame;
+    rotation: sensor-to-level rotation (the sensor's roll and pitch).
+    """
+
+    dist: np.ndarray
+    refl: np.ndarray
+    tan: np.ndarray
+    rotation: np.ndarray
+
+
 class MultiRingLidar:
     """A spinning multi-ring lidar over a flat ground: one ray per (ring elevation, azimuth).
 
-    elevations_rad: ring elevations (radians, up positive); sensor_height_m: height of the optical
-    centre above the ground.  Returns points in the sensor frame (x forward, y left, z up).
+    elevations_rad: ring elevations in the sensor frame (radians, up positive); sensor_height_m:
+    height of the optical centre above the ground.  The sensor may be tilted (roll, pitch) with the
+    vehicle body: each ray is then cast along its nominal azimuth at the elevation it has in the
+    level frame, so its hit is exact, and the points are rotated into the tilted sensor frame (where
+    a ray off the tilt's plane thus deviates from its ring's elevation to second order in the tilt:
+    0.012 deg at 2 deg of pitch).
     """
 
     def __init__(self, beams: BeamCircle, elevations_rad, sensor_height_m: float, max_range_m: float):
@@ -145,8 +172,8 @@ class MultiRingLidar:
         self.elevations = np.asarray(elevations_rad, dtype=float).reshape(-1)
         if self.elevations.size < 1:
             raise ValueError("a lidar needs at least one ring")
-        if np.any(np.abs(self.elevations) >= np.radians(89.0)):
-            raise ValueError("ring elevations must lie within (-89, 89) degrees")
+        if np.any(np.abs(self.elevations) >= np.radians(80.0)):
+            raise ValueError("ring elevations must lie within (-80, 80) degrees")
         if not sensor_height_m > 0:
             raise ValueError(f"sensor_height_m must be positive; got {sensor_height_m}")
         if not (max_range_m > 0 and np.isfinite(max_range_m)):
@@ -155,19 +182,26 @@ class MultiRingLidar:
         self.max_range_m = float(max_range_m)
         az = beams.angles
         self._cos, self._sin = np.cos(az), np.sin(az)
-        tan_e = np.tan(self.elevations)
-        # Exactly level rings would divide by zero below; tilt them by a negligible amount.
-        self._tan = np.where(np.abs(tan_e) < 1e-9, 1e-9, tan_e)
-        self._cos_e = np.cos(self.elevations)
-        with np.errstate(divide="ignore"):
-            self._ground = np.where(self._tan < 0, -self.sensor_height_m / self._tan, np.inf)
+        ce, se = np.cos(self.elevations), np.sin(self.elevations)
+        # Unit ray directions in the sensor frame, (beams, rings, 3).
+        self._dirs = np.stack([np.outer(self._cos, ce), np.outer(self._sin, ce), np.broadcast_to(se, (az.size, ce.size))], axis=-1)
 
-    def cast(self, shapes: Shapes, ground_reflectivity: float = 0.15):
-        """Horizontal hit distance (count, rings) (inf = no return within range) and reflectivity per ray."""
+    def level_tan(self, rotation: np.ndarray) -> np.ndarray:
+        """tan(elevation) in the level frame of every ray, (beams, rings), for a sensor-to-level rotation."""
+        z = np.clip(self._dirs @ rotation[2], -1.0, 1.0)
+        tan = z / np.sqrt(1.0 - z * z)
+        # Exactly level rays would divide by zero below; tilt them by a negligible amount.
+        return np.where(np.abs(tan) < 1e-9, 1e-9, tan)
+
+    def cast(self, shapes: Shapes, *, roll_rad: float = 0.0, pitch_rad: float = 0.0,
+             ground_reflectivity: float = 0.15) -> Sweep:
+        """Cast every ray against ``shapes`` (level frame: the sensor frame without its tilt) and the ground."""
         nb, nr = self.beams.count, self.elevations.size
         h = self.sensor_height_m
-        horizontal_max = self.max_range_m * self._cos_e  # per ring
-        dist = np.broadcast_to(self._ground, (nb, nr)).copy()
+        rotation = tilt_rotation(roll_rad, pitch_rad)
+        tan_all = self.level_tan(rotation)
+        with np.errstate(divide="ignore"):
+            dist = np.where(tan_all < 0, -h / tan_all, np.inf)  # the ground
         refl = np.full((nb, nr), ground_reflectivity)
         if len(shapes):
             owner, beam = _sector_pairs(shapes, self.beams, self.max_range_m)
@@ -175,14 +209,14 @@ class MultiRingLidar:
             hit2d = np.isfinite(t_in) & (t_in <= self.max_range_m)
             owner, beam, t_in, t_out = owner[hit2d], beam[hit2d], t_in[hit2d], t_out[hit2d]
             height = shapes.height[owner]
-            # Occlusion culling: a shape that every ring meets at or before its entry ends the azimuth.
-            full = height >= h + t_in * max(self._tan.max(), 0.0)
+            # Occlusion culling: a shape that every ray of the azimuth meets at or before its entry ends it.
+            full = height >= h + t_in * max(float(tan_all.max()), 0.0)
             cutoff = np.full(nb, np.inf)
             np.minimum.at(cutoff, beam[full], t_in[full])
             keep = t_in <= cutoff[beam]
             owner, beam, t_in, t_out, height = owner[keep], beam[keep], t_in[keep], t_out[keep], height[keep]
-            # Per ring: the heights h + d tan(e) lie in [0, H] for d in [lower, upper].
-            tan = self._tan[None, :]
+            # Per ray: the heights h + d tan(e) lie in [0, H] for d in [lower, upper].
+            tan = tan_all[beam]
             up = tan > 0
             dh = (height - h)[:, None]
             lower = np.where(up, 0.0, np.maximum(dh / tan, 0.0))
@@ -194,34 +228,38 @@ class MultiRingLidar:
             won = np.isfinite(d) & (d == dist[beam])
             pr, ring = np.nonzero(won)
             refl[beam[pr], ring] = shapes.reflectivity[owner[pr]]
-        dist[dist > horizontal_max[None, :]] = np.inf
-        return dist, refl
+        dist[dist * np.sqrt(1.0 + tan_all**2) > self.max_range_m] = np.inf
+        return Sweep(dist, refl, tan_all, rotation)
 
-    def points(self, dist: np.ndarray, refl: np.ndarray, range_noise_m: float = 0.0, dropout: float = 0.0,
-               rng: np.random.Generator | None = None) -> np.ndarray:
-        """(P, 4) float32 cloud x y z intensity from :meth:`cast`'s output, with optional sensor noise.
+    def points(self, sweep: Sweep, range_noise_m: float = 0.0, dropout: float = 0.0,
+               rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Clouds (P, 4) float32 x y z intensity of a sweep, with optional sensor noise:
+        ``(sensor_frame, level_frame)``, the same points in the tilted sensor frame and levelled.
 
         Range noise is Gaussian along each ray (sigma ``range_noise_m`` metres of 3D range); each ray is
         lost with probability ``dropout``.  Noise is drawn for every ray, returned or not, so that the
         random stream does not depend on the scene.
         """
-        rng3 = dist / self._cos_e[None, :]  # 3D range
+        secant = np.sqrt(1.0 + sweep.tan**2)
+        rng3 = sweep.dist * secant  # 3D range
         if range_noise_m > 0 or dropout > 0:
             if rng is None:
                 raise ValueError("sensor noise needs a random generator")
-            noise = rng.standard_normal(dist.shape) * range_noise_m
-            lost = rng.random(dist.shape) < dropout
+            noise = rng.standard_normal(rng3.shape) * range_noise_m
+            lost = rng.random(rng3.shape) < dropout
             rng3 = np.where(lost, np.inf, np.maximum(rng3 + noise, 0.0))
         ok = np.isfinite(rng3) & (rng3 <= self.max_range_m) & (rng3 > 0)
         b, r = np.nonzero(ok)
-        rr = rng3[b, r]
-        horiz = rr * self._cos_e[r]
-        cloud = np.empty((b.size, 4), dtype=np.float32)
-        cloud[:, 0] = horiz * self._cos[b]
-        cloud[:, 1] = horiz * self._sin[b]
-        cloud[:, 2] = horiz * self._tan[r]
-        cloud[:, 3] = refl[b, r]
-        return cloud
+        horiz = rng3[b, r] / secant[b, r]
+        level = np.empty((b.size, 4))
+        level[:, 0] = horiz * self._cos[b]
+        level[:, 1] = horiz * self._sin[b]
+        level[:, 2] = horiz * sweep.tan[b, r]
+        level[:, 3] = sweep.refl[b, r]
+        sensor = level.copy()
+        if not np.allclose(sweep.rotation, np.eye(3)):
+            sensor[:, :3] = level[:, :3] @ sweep.rotation  # p_sensor = R^T p_level, row-wise
+        return sensor.astype(np.float32), level.astype(np.float32)
 
 
 def apply_scan_noise(ranges: np.ndarray, range_noise_m: float, dropout: float, rng: np.random.Generator | None):
