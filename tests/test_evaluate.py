@@ -527,3 +527,49 @@ def test_oracle_scores_one_and_persistence_decays(tmp_path):
     assert all(v == 1.0 for v in f1o)
     assert f1p[10] == pytest.approx(2 * 2 / (2 * 2 + 1 + 1))  # +1: 2 of 3 cells overlap
     assert f1p[12] == 0.0  # +3: no overlap left
+
+
+def test_odometry_section_only_for_estimated_egomotion(tmp_path):
+    from trackcmp import se2
+    from trackcmp.evaluation.odometry import integrate_egomotion, odometry_section
+
+    frames = 30
+    grids = np.zeros((frames, 2, 5, 5), np.uint8)
+    poses = np.array([(0.5 * t, 0.0, 0.0) for t in range(frames)])
+    true_ego = se2.egomotion_from_poses(poses)
+    assert np.allclose(integrate_egomotion(true_ego, poses[0]), poses)
+    plain = write_seq(tmp_path / "p.tcseq", grids, poses=poses, rate=10.0)
+    assert odometry_section(plain) is None
+    # Odometry that under-estimates every step by 1 cm: 29 steps -> 0.29 m behind at the end.
+    est_ego = true_ego.copy()
+    est_ego[1:, 0] += 0.01  # T_{t,t-1} x = -0.5 m; +0.01 is 0.49 m forward per step
+    with SequenceWriter(tmp_path / "o.tcseq", G5, frame_rate_hz=10.0, provenance={"egomotion": "kiss-icp"}) as w:
+        for t in range(frames):
+            w.append(grids[t], t / 10.0, pose=poses[t], egomotion=est_ego[t])
+    sec = odometry_section(Sequence(tmp_path / "o.tcseq"))
+    assert sec is not None and "kiss-icp" in sec["label"]
+    e = sec["errors"]
+    assert e["final_position_error_m"] == pytest.approx(0.29, abs=1e-9)
+    assert e["distance_travelled_m"] == pytest.approx(14.5)
+    assert e["drift_percent_of_distance"] == pytest.approx(100 * 0.29 / 14.5)
+    assert e["per_frame_translation_error_rmse_m"] == pytest.approx(0.01)
+
+
+def test_evaluate_to_file_attaches_odometry(tmp_path):
+    pytest.importorskip("baselines")
+    from trackcmp import se2
+    from trackcmp.evaluation.session import evaluate_to_file
+
+    frames = 24
+    grids = np.zeros((frames, 2, 5, 5), np.uint8)
+    grids[:, 0] = 1
+    poses = np.array([(0.2 * t, 0.0, 0.0) for t in range(frames)])
+    ego = se2.egomotion_from_poses(poses)
+    ego[1:, 2] += 0.001
+    with SequenceWriter(tmp_path / "o.tcseq", G5, frame_rate_hz=10.0) as w:
+        for t in range(frames):
+            w.append(grids[t], t / 10.0, pose=poses[t], egomotion=ego[t])
+    path, res = evaluate_to_file(tmp_path / "o.tcseq", ["persistence"], tmp_path / "r.json", EvaluationConfig(bootstrap=0), progress=False)
+    doc = load_results(path)
+    assert doc["odometry"]["errors"]["per_frame_rotation_error_rmse_deg"] == pytest.approx(np.degrees(0.001))
+    assert doc["protocol"]["moving_sensor"] and doc["protocol"]["shown"] == 5

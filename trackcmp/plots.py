@@ -173,7 +173,8 @@ def odometry(section: dict):
     ax.grid(alpha=0.3)
     if err is not None:
         ax = axes[0, 1]
-        ax.plot(np.arange(len(err)), err, color="tab:red", lw=1.0)
+        frames = np.asarray(section.get("frames", np.arange(len(err))))
+        ax.plot(frames if len(frames) == len(err) else np.arange(len(err)), err, color="tab:red", lw=1.0)
         ax.set_xlabel("frame")
         ax.set_ylabel("position error (m)")
         ax.set_title("error against the reference", fontsize=10)

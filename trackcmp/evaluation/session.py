@@ -6,6 +6,7 @@ from pathlib import Path
 
 from ..geometry import GridGeometry
 from ..sequence import Sequence
+from .odometry import odometry_section
 from .protocol import EvaluationConfig
 from .registry import TrackerUnavailable, available_trackers, build_tracker
 from .results import save_results
@@ -111,6 +112,9 @@ def evaluate_to_file(
     if not trackers:
         raise ValueError("no tracker could be built" + (": " + "; ".join(all_notes) if all_notes else ""))
     results, examples = evaluate(seq, trackers, config, tracker_info=info, progress=progress, notes=all_notes)
+    odometry = odometry_section(seq)
+    if odometry is not None:
+        results["odometry"] = odometry
     if extra:
         results.update(extra)
     path = save_results(out, results, examples)
