@@ -66,7 +66,7 @@ def simulate_cached(scenario: str, frames: int, seed: int, cache: Path, *, refre
     return path
 
 
-def sequence_from_source(source: Path, cache: Path) -> Path:
+def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | None = None, *, progress: bool = True) -> Path:
     """A sequence path as is, or a recording converted by ``trackcmp grids`` into the cache."""
     from ..sequence import Sequence, SequenceFormatError
 
@@ -78,11 +78,15 @@ def sequence_from_source(source: Path, cache: Path) -> Path:
     if "grids" not in _registered_commands():
         raise RuntimeError(f"{source} is not a trackcmp sequence and `trackcmp grids` is not available to convert it")
     cache.mkdir(parents=True, exist_ok=True)
-    out = cache / f"{source.resolve().name}.tcseq"
+    opts = list(grids_options or [])
+    tag = "".join(c if c.isalnum() or c in "-_." else "_" for c in "-".join(o.lstrip("-") for o in opts))
+    out = cache / f"{source.resolve().name}{'-' + tag if tag else ''}.tcseq"
     if out.is_dir() and (out / "meta.json").is_file():
         typer.echo(f"using cached grids {out}")
         return out
-    cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out)]
+    cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts]
+    if not progress:
+        cmd.append("--no-progress")
     typer.echo("converting: trackcmp " + " ".join(cmd[3:]))
     done = subprocess.run(cmd)
     if done.returncode != 0 or not (out / "meta.json").is_file():
@@ -101,6 +105,8 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(DEFAULT_SEED, help="Seed of the simulation."),
         out: Path = typer.Option(None, help="Report directory (default reports/<scenario or sequence name>)."),
         trackers: str = typer.Option(None, help="Comma-separated tracker specs (default: every available tracker)."),
+        egomotion: str = typer.Option(None, help="For a recording SOURCE: egomotion for `trackcmp grids` (kiss-icp, recording, none)."),
+        extent: float = typer.Option(None, help="For a recording SOURCE: grid side in metres for `trackcmp grids`."),
         split: str = typer.Option("all", help="all, train or test split (by time) of the sequence."),
         shown: int = typer.Option(None, help="Frames shown per window (default by sensor motion)."),
         hidden: int = typer.Option(None, help="Blanked frames per window (default by sensor motion)."),
@@ -131,7 +137,8 @@ def register(app: typer.Typer) -> None:
             else:
                 if frames is not None:
                     fail("--frames applies to simulation only; it cannot be combined with a SOURCE")
-                seq_path = sequence_from_source(source, cache_path / "grids")
+                opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
+                seq_path = sequence_from_source(source, cache_path / "grids", opts, progress=progress)
                 name = seq_path.name.removesuffix(".tcseq")
             out_dir = out or Path("reports") / name
             specs = [s.strip() for s in trackers.split(",") if s.strip()] if trackers else None
