@@ -193,9 +193,9 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
         for e in range(len(ex["window_start"])):
             out.append(_Block("image", text=f"example window {e}", path=_save(plots.strip(res, ex, e, res["config"]["threshold"]), fig_dir / f"{slug}-strip-{e}.png")))
         if gif:
-            try:
-                import PIL  # noqa: F401  (matplotlib's PillowWriter needs it)
-            except ImportError:
+            import importlib.util
+
+            if importlib.util.find_spec("PIL") is None:  # matplotlib's PillowWriter needs pillow
                 out.append(_Block("p", "The animated window was skipped: the pillow package is not installed."))
             else:
                 p = plots.window_gif(res, ex, fig_dir / f"{slug}-window.gif", 0, res["config"]["threshold"])
