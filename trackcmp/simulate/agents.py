@@ -387,7 +387,8 @@ class AgentPool:
         """Footprint prisms of all agents (world frame)."""
         x, y, yaw, _ = self.poses()
         kind = self.circle.astype(np.int8)
-        return Shapes(kind, x, y, yaw, 0.5 * self.length, 0.5 * self.width, self.height.copy(), self.reflectivity.copy())
+        return Shapes(kind, x, y, yaw, 0.5 * self.length, 0.5 * self.width, self.height.copy(), self.reflectivity.copy(),
+                      np.zeros(len(self)))
 
     def objects(self, mask=None) -> np.ndarray:
         """Ground-truth objects (OBJECT_DTYPE, world frame) of the agents selected by ``mask``."""

@@ -87,7 +87,8 @@ class StreetGrid:
         """
         x0, x1 = self.X[i] + BUILDING_LINE_M, self.X[i + 1] - BUILDING_LINE_M
         y0, y1 = self.Y[j] + BUILDING_LINE_M, self.Y[j + 1] - BUILDING_LINE_M
-        boxes, circles = [], []  # (x, y, yaw, length, width, height, reflectivity), (x, y, r, height, refl)
+        boxes, circles = [], []  # (x, y, yaw, length, width, height, reflectivity[, base]), (x, y, r, height, refl)
+        raised = []  # boxes off the ground: (x, y, yaw, length, width, top, reflectivity, base)
         # Four faces: (origin, along unit, inward unit, face length, depth available)
         faces = [
             (np.array([x0, y0]), np.array([1.0, 0.0]), np.array([0.0, 1.0]), x1 - x0, y1 - y0),
@@ -117,6 +118,23 @@ class StreetGrid:
                             c = at(t + u + pw / 2, 0.6 - (0.6 + proud) / 2)
                             boxes.append((c[0], c[1], yaw, pw, 0.6 + proud, ph, float(np.clip(refl + rng.normal(0, 0.1), 0, 1))))
                         u += pw
+                if depth > 1.5 and h > 6.0 and w > 4.0:
+                    # Horizontal edges at several heights (what pins a scan matcher's pitch and height):
+                    # an overhanging upper storey, or balconies on every floor, and shop awnings.
+                    if rng.random() < 0.3:
+                        out = rng.uniform(0.6, 1.2)
+                        base = rng.uniform(3.0, 4.5)
+                        c = at(t + w / 2, -out / 2)
+                        raised.append((c[0], c[1], yaw, w, out, h, refl, base))
+                    elif rng.random() < 0.5:
+                        for floor in np.arange(3.2, h - 1.0, 3.0):
+                            for a in t + rng.uniform(1.5, w - 1.5, size=max(1, int(w // 6))):
+                                c = at(a, -0.5)
+                                raised.append((c[0], c[1], yaw, rng.uniform(2.0, 3.0), 1.0, floor + 0.25, 0.5, floor))
+                    if rng.random() < 0.3:
+                        a = t + rng.uniform(2.0, max(w - 2.0, 2.1))
+                        c = at(a, -0.75)
+                        raised.append((c[0], c[1], yaw, rng.uniform(3.0, 6.0), 1.5, 2.7, rng.uniform(0.3, 0.9), 2.4))
                 if rng.random() < 0.3 and w > 6:  # pillars proud of the facade
                     for a in np.arange(1.0, w - 0.5, rng.uniform(2.5, 4.0)):
                         c = at(t + a, -0.5)
@@ -129,8 +147,9 @@ class StreetGrid:
                     circles.append((c[0], c[1], 0.3, 1.0, 0.3))
                 t += w + (rng.uniform(2.0, 5.0) if rng.random() < 0.15 else 0.0)
         b = np.array(boxes, dtype=float).reshape(-1, 7)
+        r = np.array(raised, dtype=float).reshape(-1, 8)
         c = np.array(circles, dtype=float).reshape(-1, 5)
-        return Shapes.concat([Shapes.boxes(*b.T), Shapes.circles(*c.T)])
+        return Shapes.concat([Shapes.boxes(*b.T), Shapes.boxes(*r.T), Shapes.circles(*c.T)])
 
     def _street_sides(self):
         """Every street edge between adjacent nodes: (a, b, direction unit, left normal unit, length)."""
@@ -157,7 +176,9 @@ class StreetGrid:
         return Shapes.boxes(np.array(xs), np.array(ys), np.array(yaws), np.array(ls), np.array(ws), np.array(hs), np.array(rs))
 
     def _poles(self, rng) -> Shapes:
+        """Lamp posts and trees (trunk and crown) along the kerbs, sign poles near the corners."""
         xs, ys, rs, hs = [], [], [], []
+        crowns = []  # (x, y, radius, top, reflectivity, base)
         for a, b, d, n, length in self._street_sides():
             for side in (-1.0, 1.0):
                 for t in np.arange(JUNCTION_M + rng.uniform(3.0, 12.0), length - JUNCTION_M, rng.uniform(18.0, 30.0)):
@@ -165,10 +186,14 @@ class StreetGrid:
                     tree = rng.random() < 0.3
                     xs.append(p[0]), ys.append(p[1]), rs.append(rng.uniform(0.15, 0.3) if tree else 0.12)
                     hs.append(5.0 if tree else 6.5)
+                    if tree:  # a crown over the kerb, clear of the driving lane and of buses
+                        crowns.append((p[0], p[1], rng.uniform(1.5, 2.4), rng.uniform(5.5, 8.0), 0.35, rng.uniform(2.6, 3.4)))
                 # a sign pole near the corner
                 p = a + d * (JUNCTION_M + 1.0) + n * side * LAMP_OFFSET_M
                 xs.append(p[0]), ys.append(p[1]), rs.append(0.06), hs.append(2.8)
-        return Shapes.circles(np.array(xs), np.array(ys), np.array(rs), np.array(hs), 0.7)
+        k = np.array(crowns, dtype=float).reshape(-1, 6)
+        crown = Shapes.build(np.ones(len(k)), k[:, 0], k[:, 1], np.zeros(len(k)), k[:, 2], k[:, 2], k[:, 3], k[:, 4], k[:, 5])
+        return Shapes.concat([Shapes.circles(np.array(xs), np.array(ys), np.array(rs), np.array(hs), 0.7), crown])
 
 
 class DrivingSimulator:
@@ -484,7 +509,7 @@ class DrivingSimulator:
             grid = self.tracer.trace(ranges, cfg.max_range_m)
             g = self.geometry
             reach = float(np.hypot(g.x_max_m - g.x_min_m, g.y_max_m - g.y_min_m))
-            truth = rasterise(local.near(0.0, 0.0, reach), g, min_height_m=cfg.band_m[0])
+            truth = rasterise(local.near(0.0, 0.0, reach), g, min_height_m=cfg.band_m[0], max_base_m=cfg.band_m[1])
             x, y, _, _ = a.poses()
             sel = others & near_grid(x, y, pose, g, 5.0)
             p = self.world.parked

@@ -122,8 +122,13 @@ class PlanarScanner:
         self._cos, self._sin = np.cos(self.angles), np.sin(self.angles)
 
     def cast(self, shapes: Shapes) -> np.ndarray:
-        """True ranges (count,) float64 against shapes in the sensor frame."""
+        """True ranges (count,) float64 against shapes in the sensor frame.
+
+        Shapes raised off the ground (base > 0: balconies, overhangs) pass over the scan plane.
+        """
         ranges = np.full(self.beams.count, np.inf)
+        if np.any(shapes.base > 0):
+            shapes = shapes.select(shapes.base <= 0)
         if len(shapes) == 0:
             return ranges
         owner, beam = _sector_pairs(shapes, self.beams, self.max_range_m)
@@ -208,19 +213,20 @@ class MultiRingLidar:
             t_in, t_out = _entry_exit(shapes, owner, self._cos[beam], self._sin[beam])
             hit2d = np.isfinite(t_in) & (t_in <= self.max_range_m)
             owner, beam, t_in, t_out = owner[hit2d], beam[hit2d], t_in[hit2d], t_out[hit2d]
-            height = shapes.height[owner]
+            height, base = shapes.height[owner], shapes.base[owner]
             # Occlusion culling: a shape that every ray of the azimuth meets at or before its entry ends it.
-            full = height >= h + t_in * max(float(tan_all.max()), 0.0)
+            full = (base <= 0) & (height >= h + t_in * max(float(tan_all.max()), 0.0))
             cutoff = np.full(nb, np.inf)
             np.minimum.at(cutoff, beam[full], t_in[full])
             keep = t_in <= cutoff[beam]
-            owner, beam, t_in, t_out, height = owner[keep], beam[keep], t_in[keep], t_out[keep], height[keep]
-            # Per ray: the heights h + d tan(e) lie in [0, H] for d in [lower, upper].
+            owner, beam, t_in, t_out = owner[keep], beam[keep], t_in[keep], t_out[keep]
+            height, base = height[keep], base[keep]
+            # Per ray: the heights h + d tan(e) lie in [base, top] for d in [lower, upper].
             tan = tan_all[beam]
             up = tan > 0
-            dh = (height - h)[:, None]
-            lower = np.where(up, 0.0, np.maximum(dh / tan, 0.0))
-            upper = np.where(up, dh / tan, -h / tan)
+            to_top, to_base = (height - h)[:, None] / tan, (base - h)[:, None] / tan
+            lower = np.maximum(np.where(up, to_base, to_top), 0.0)
+            upper = np.where(up, to_top, to_base)
             d = np.maximum(t_in[:, None], lower)
             d = np.where(d <= np.minimum(t_out[:, None], upper), d, np.inf)
             np.minimum.at(dist, beam, d)

@@ -2,7 +2,8 @@
 
 Everything the simulated sensors can see is a *shape*: an oriented box (buildings, facade parts,
 cars, buses, cyclists, parked cars) or a circle (poles, tree trunks, pedestrians, bollards),
-extruded from the ground (z = 0) up to a height.  A :class:`Shapes` holds many of them as parallel
+extruded from a base height (0: the ground; above it for balconies and overhanging storeys) up to
+a top height.  A :class:`Shapes` holds many of them as parallel
 arrays so that ray casting (:mod:`trackcmp.simulate.sensor`) and rasterising the ground truth
 (:func:`rasterise`) are vectorised.
 
@@ -25,7 +26,8 @@ BOX, CIRCLE = 0, 1
 class Shapes:
     """Vertical prisms: ``kind`` BOX or CIRCLE, centre ``(x, y)``, heading ``yaw`` of the box's length axis,
     half extents ``half_length`` / ``half_width`` (a circle's radius is its ``half_length``),
-    ``height`` above the ground and ``reflectivity`` in [0, 1] (the lidar intensity it returns).
+    ``height`` (its top) above the ground, ``reflectivity`` in [0, 1] (the lidar intensity it returns)
+    and ``base``, the height of its underside (0 for anything standing on the ground).
     """
 
     kind: np.ndarray
@@ -36,6 +38,7 @@ class Shapes:
     half_width: np.ndarray
     height: np.ndarray
     reflectivity: np.ndarray
+    base: np.ndarray
 
     def __len__(self) -> int:
         return int(self.x.size)
@@ -45,22 +48,27 @@ class Shapes:
         return cls.build([], [], [], [], [], [], [], [])
 
     @classmethod
-    def build(cls, kind, x, y, yaw, half_length, half_width, height, reflectivity) -> "Shapes":
+    def build(cls, kind, x, y, yaw, half_length, half_width, height, reflectivity, base=None) -> "Shapes":
         f = lambda a, t=np.float64: np.asarray(a, dtype=t).reshape(-1)  # noqa: E731
-        s = cls(f(kind, np.int8), f(x), f(y), f(yaw), f(half_length), f(half_width), f(height), f(reflectivity))
+        base = np.zeros(np.asarray(x).size) if base is None else base
+        s = cls(f(kind, np.int8), f(x), f(y), f(yaw), f(half_length), f(half_width), f(height), f(reflectivity),
+                f(base))
         n = s.x.size
         for fld in fields(cls):
             if getattr(s, fld.name).size != n:
                 raise ValueError(f"Shapes.{fld.name} has {getattr(s, fld.name).size} entries; expected {n}")
+        if np.any(s.base >= s.height):
+            raise ValueError("every shape's base must lie below its top (height)")
         return s
 
     @classmethod
-    def boxes(cls, x, y, yaw, length, width, height, reflectivity=0.5) -> "Shapes":
-        """Boxes from full ``length`` x ``width`` (metres)."""
+    def boxes(cls, x, y, yaw, length, width, height, reflectivity=0.5, base=0.0) -> "Shapes":
+        """Boxes from full ``length`` x ``width`` (metres), from ``base`` up to ``height``."""
         x = np.asarray(x, dtype=float).reshape(-1)
         n = x.size
         b = lambda a: np.broadcast_to(np.asarray(a, dtype=float), (n,))  # noqa: E731
-        return cls.build(np.zeros(n), x, b(y), b(yaw), b(length) / 2, b(width) / 2, b(height), b(reflectivity))
+        return cls.build(np.zeros(n), x, b(y), b(yaw), b(length) / 2, b(width) / 2, b(height), b(reflectivity),
+                         b(base))
 
     @classmethod
     def circles(cls, x, y, radius, height, reflectivity=0.5) -> "Shapes":
@@ -90,7 +98,7 @@ class Shapes:
         xy = se2.apply(inv, np.stack([self.x, self.y], axis=-1))
         return Shapes(
             self.kind, xy[:, 0].copy(), xy[:, 1].copy(), se2.wrap_angle(self.yaw + inv[2]),
-            self.half_length, self.half_width, self.height, self.reflectivity,
+            self.half_length, self.half_width, self.height, self.reflectivity, self.base,
         )
 
     def near(self, x: float, y: float, radius: float) -> "Shapes":
@@ -108,20 +116,20 @@ def _ranges(lo, hi):
     return owner, value
 
 
-def rasterise(shapes: Shapes, geometry: GridGeometry, *, min_height_m: float = 0.0, tolerance_m: float = 1e-4,
-              out: np.ndarray | None = None) -> np.ndarray:
+def rasterise(shapes: Shapes, geometry: GridGeometry, *, min_height_m: float = 0.0, max_base_m: float = np.inf,
+              tolerance_m: float = 1e-4, out: np.ndarray | None = None) -> np.ndarray:
     """Occupancy (rows, cols) uint8 of the footprints of ``shapes`` given in the sensor frame.
 
     A cell is occupied when its square (closed, grown by ``tolerance_m`` to absorb float rounding)
     intersects a footprint: an exact separating-axis test for boxes and a closest-point test for
     circles.  So every point on or inside a footprint, in particular every true surface return of
-    the sensor, lies in an occupied cell.  Shapes lower than ``min_height_m`` are left out
-    (they do not reach the scan plane or height band).
+    the sensor, lies in an occupied cell.  Shapes whose top is below ``min_height_m`` or whose base is
+    above ``max_base_m`` are left out (they do not reach the scan plane or height band).
     """
     g = geometry
     if out is None:
         out = np.zeros(g.shape, dtype=np.uint8)
-    keep = shapes.height >= min_height_m
+    keep = (shapes.height >= min_height_m) & (shapes.base <= max_base_m)
     if not keep.all():
         shapes = shapes.select(keep)
     if len(shapes) == 0:
