@@ -573,3 +573,21 @@ def test_evaluate_to_file_attaches_odometry(tmp_path):
     doc = load_results(path)
     assert doc["odometry"]["errors"]["per_frame_rotation_error_rmse_deg"] == pytest.approx(np.degrees(0.001))
     assert doc["protocol"]["moving_sensor"] and doc["protocol"]["shown"] == 5
+
+
+def test_paired_differences_are_signed_and_bracket(tmp_path):
+    from trackcmp.metrics import f1_from_counts
+
+    seq = random_seq(tmp_path / "s.tcseq", frames=200, seed=5)
+    r, ex = evaluate(seq, {"last": PersistenceTracker(), "zero": ConstantTracker(0.0), "half": ConstantTracker(0.5)},
+                     EvaluationConfig(shown=2, hidden=2, bootstrap=300), progress=False)
+    p = r["paired_f1"]["visible"]
+    assert set(p) == {"last|zero", "last|half", "zero|half"}
+    # The paired mean is over the windows where both trackers' F1 is defined.
+    a, b = f1_from_counts(ex["counts_0_visible"]), f1_from_counts(ex["counts_2_visible"])
+    d = p["last|half"]
+    assert d["mean"] == pytest.approx(list(np.nanmean(a - b, axis=0)))
+    assert d["ci_low"][3] <= d["mean"][3] <= d["ci_high"][3]
+    assert d["ci_low"][1] > 0  # on the last shown frame the observation itself beats a constant 0.5
+    # A tracker that never predicts occupancy has F1 0 wherever the target has positives.
+    assert p["last|zero"]["mean"][1] == pytest.approx(float(np.nanmean(a[:, 1])))

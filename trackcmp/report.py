@@ -128,6 +128,32 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     out.append(_Block("p", "F1 per frame averaged over windows (frames with no occupied cell in prediction and target left out); "
                       "'shown' averages the filtering frames, 0 is the last shown frame, +h the h-th blanked frame."))
 
+    paired = (res.get("paired_f1") or {}).get("visible")
+    if paired and len(names) > 1:
+        last = len(horizons) - 1
+        rows = []
+        for a in names:
+            row = [a]
+            for b in names:
+                if a == b:
+                    row.append("")
+                    continue
+                key, sign = (f"{a}|{b}", 1.0) if f"{a}|{b}" in paired else (f"{b}|{a}", -1.0)
+                p = paired.get(key)
+                if p is None or p["mean"][last] is None:
+                    row.append("–")
+                    continue
+                m = sign * p["mean"][last]
+                lo, hi = sorted((sign * (p["ci_low"][last] if p["ci_low"][last] is not None else np.nan),
+                                 sign * (p["ci_high"][last] if p["ci_high"][last] is not None else np.nan)))
+                sure = np.isfinite(lo) and (lo > 0 or hi < 0)
+                cell = f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}]" if np.isfinite(lo) else f"{m:+.3f}"
+                row.append(f"**{cell}**" if sure else cell)
+            rows.append(row)
+        out.append(_Block("p", f"Paired difference of F1 at +{int(horizons[last])} (row minus column) over the same windows, "
+                          "with its bootstrap interval; **bold** where the interval excludes 0."))
+        out.append(_Block("table", header=["F1 row - column"] + names, rows=rows))
+
     out.append(_Block("h3", "Precision, recall and average precision"))
     out.append(_Block("image", text="average precision", path=_save(plots.metric_vs_horizon(res, "average_precision", "average precision"), fig_dir / f"{slug}-ap.png")))
     hdr = ["tracker"] + [f"P/R +{int(h)}" for h in horizons[blank]]
@@ -280,7 +306,7 @@ def _html(title: str, blocks: list[_Block]) -> str:
             parts.append("<ul>" + "".join(f"<li>{_inline_md(i)}</li>" for i in b.items) + "</ul>")
         elif b.kind == "table":
             head = "".join(f"<th>{html.escape(h)}</th>" for h in b.header)
-            body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in b.rows)
+            body = "".join("<tr>" + "".join(f"<td>{_inline_md(c)}</td>" for c in r) + "</tr>" for r in b.rows)
             parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
         elif b.kind == "image":
             mime = "image/gif" if b.path.suffix == ".gif" else "image/png"

@@ -31,12 +31,13 @@ from typing import Mapping
 import numpy as np
 
 from .. import __version__, se2
+from ..metrics import f1_from_counts
 from ..sequence import OCCUPANCY, VISIBILITY, Sequence
 from ..tracker import Tracker
 from .masks import footprint_raster, hidden_object_mask, predictable_masks
 from .protocol import EvaluationConfig, WindowPlan, plan_windows
 from .results import SCHEMA_NAME, SCHEMA_VERSION
-from .scoring import ClassRecallAccumulator, TargetAccumulator, bootstrap_indices
+from .scoring import ClassRecallAccumulator, TargetAccumulator, bootstrap_indices, paired_differences
 
 TARGETS_DOC = {
     "visible": "observed occupancy x_{t+h} on its visible cells (and the predictable space for a moving sensor)",
@@ -337,6 +338,11 @@ def evaluate(
             examples[f"counts_{k_}_{t}"] = a.counts()
     examples["tracker_names"] = np.array(names)
 
+    paired = {}
+    if len(names) > 1:
+        for t in acc[names[0]]:
+            paired[t] = paired_differences({n: f1_from_counts(acc[n][t].counts()) for n in names}, boot, config.confidence)
+
     results = {
         "schema": SCHEMA_NAME,
         "schema_version": SCHEMA_VERSION,
@@ -358,6 +364,7 @@ def evaluate(
         "protocol": plan.to_dict(),
         "targets": {t: TARGETS_DOC[t] for t in acc[names[0]]},
         "trackers": tracker_results,
+        "paired_f1": paired,
         "timing": {
             "wall_seconds": wall,
             "read_seconds": read_s,

@@ -234,3 +234,22 @@ class ClassRecallAccumulator:
                 "occluded_cells_blanked": tb,
             }
         return out
+
+
+def paired_differences(per_window: dict[str, np.ndarray], index: np.ndarray, confidence: float) -> dict:
+    """Paired per-window F1 differences between every two trackers, with bootstrap intervals.
+
+    per_window: name -> (windows, steps) per-frame F1 (NaN undefined) of the same windows.
+    Returns ``{"A|B": {"mean": [...], "ci_low": [...], "ci_high": [...]}}`` of F1_A - F1_B over the
+    windows where both are defined, resampled with the same window indices as the per-tracker
+    intervals.  An interval that excludes 0 says the difference is not an accident of which windows
+    were drawn.
+    """
+    names = list(per_window)
+    out = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            d = per_window[a] - per_window[b]  # NaN where either is undefined
+            lo, hi = bootstrap_interval(d, index, confidence)
+            out[f"{a}|{b}"] = {"mean": _nan_list(_nanmean(d)), "ci_low": _nan_list(lo), "ci_high": _nan_list(hi)}
+    return out
