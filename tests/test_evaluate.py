@@ -400,7 +400,9 @@ def test_frames_given_to_trackers_are_read_only(tmp_path):
                 frame[:] = 0
             return np.zeros((5, 5), np.float32)
 
-    with pytest.raises(ValueError, match="read-only"):
+    from trackcmp.evaluation import TrackerFailure
+
+    with pytest.raises(TrackerFailure, match="'v' failed .* read-only"):
         evaluate(seq, {"v": Vandal()}, progress=False)
 
 
@@ -468,6 +470,17 @@ def test_wrong_shape_nan_and_range_are_named(tmp_path):
         evaluate(seq, {"none": ReturnsNone()}, progress=False)
     with pytest.raises(TypeError, match="not a Tracker"):
         evaluate(seq, {"x": object()}, progress=False)
+
+    class Crashes(ConstantTracker):
+        def step(self, frame, egomotion=None):
+            if frame is None:
+                raise KeyError("no track 7")
+            return super().step(frame)
+
+    from trackcmp.evaluation import TrackerFailure
+
+    with pytest.raises(TrackerFailure, match=r"'boom' failed in the window starting at frame 0, step 10 \(blanked \+1\): KeyError"):
+        evaluate(seq, {"boom": Crashes()}, progress=False)
 
 
 def test_sequence_too_short_for_one_window(tmp_path):

@@ -61,7 +61,7 @@ def register(app: typer.Typer) -> None:
                 batched=batched,
             )
             path, results = evaluate_to_file(sequence, list(tracker), out, config, progress=progress)
-        except (OSError, ValueError, TypeError, TrackerUnavailable) as e:
+        except (OSError, ValueError, TypeError, RuntimeError, TrackerUnavailable) as e:
             fail(str(e))
         print_summary(results)
         typer.echo(f"results: {path}")

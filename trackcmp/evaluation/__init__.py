@@ -10,7 +10,7 @@
 
 from .protocol import EvaluationConfig, WindowPlan, plan_windows, sensor_moves, split_frames
 from .results import SCHEMA_VERSION, ResultsFormatError, load_examples, load_results, save_results
-from .runner import TrackerOutputError, evaluate
+from .runner import TrackerFailure, TrackerOutputError, evaluate
 
 __all__ = [
     "EvaluationConfig",
@@ -20,6 +20,7 @@ __all__ = [
     "split_frames",
     "evaluate",
     "TrackerOutputError",
+    "TrackerFailure",
     "save_results",
     "load_results",
     "load_examples",

@@ -54,6 +54,10 @@ class TrackerOutputError(ValueError):
     """A tracker returned something that is not a (rows, cols) grid of probabilities in [0, 1]."""
 
 
+class TrackerFailure(RuntimeError):
+    """A tracker raised an error; the message names the tracker, the window and the step."""
+
+
 @dataclass
 class _WindowData:
     """One window's inputs and score targets, prepared once and shared by every tracker."""
@@ -272,7 +276,11 @@ def evaluate(
                 for b in range(0, len(windows), BATCH_WINDOWS):
                     ws = windows[b : b + BATCH_WINDOWS]
                     ta = time.perf_counter()
-                    out = tr.predict_windows(np.stack([w.grids for w in ws]), plan.shown, np.stack([w.egomotion for w in ws]))
+                    try:
+                        out = tr.predict_windows(np.stack([w.grids for w in ws]), plan.shown, np.stack([w.egomotion for w in ws]))
+                    except Exception as e:
+                        raise TrackerFailure(f"tracker {name!r} failed in predict_windows on the windows starting at frames "
+                                             f"{ws[0].start}..{ws[-1].start}: {type(e).__name__}: {e}") from e
                     tb = time.perf_counter()
                     preds = _check_batch(name, out, (len(ws), L) + g.shape, ws[0].start)
                     tracker_s[name] += tb - ta
@@ -286,10 +294,18 @@ def evaluate(
             for w in windows:
                 pred = np.empty((L,) + g.shape, np.float32)
                 ta = time.perf_counter()
-                tr.reset(g)
-                for i in range(L):
-                    out = tr.step(w.grids[i] if i < plan.shown else None, w.egomotion[i])
-                    pred[i] = _check_output(name, out, g.shape, w.start, i, plan)
+                i = -1
+                try:
+                    tr.reset(g)
+                    for i in range(L):
+                        out = tr.step(w.grids[i] if i < plan.shown else None, w.egomotion[i])
+                        pred[i] = _check_output(name, out, g.shape, w.start, i, plan)
+                except TrackerOutputError:
+                    raise
+                except Exception as e:
+                    what = "reset()" if i < 0 else f"step {i} ({'shown frame' if i < plan.shown else f'blanked +{i - plan.shown + 1}'})"
+                    raise TrackerFailure(f"tracker {name!r} failed in the window starting at frame {w.start}, {what}: "
+                                         f"{type(e).__name__}: {e}") from e
                 tb = time.perf_counter()
                 score(name, w, pred)
                 tracker_s[name] += tb - ta
