@@ -225,7 +225,7 @@ def evaluate(
     tracker_s = dict.fromkeys(names, 0.0)
     scoring_s = dict.fromkeys(names, 0.0)
     example_idx = _select_examples(seq, plan, config.examples)
-    example_pred = {n: np.zeros((len(example_idx), L) + g.shape, np.float16) for n in names}
+    example_pred = {n: np.zeros((len(example_idx), L) + g.shape, np.float32) for n in names}
     example_slot = {int(w): e for e, w in enumerate(example_idx)}
     ex_grids = np.zeros((len(example_idx), L, 2) + g.shape, np.uint8)
     ex_truth = np.zeros((len(example_idx), L) + g.shape, np.uint8) if has_truth else None
