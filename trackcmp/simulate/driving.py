@@ -28,7 +28,7 @@ import numpy as np
 from .. import se2
 from ..geometry import GridGeometry
 from ..raytrace import cloud_to_scan, raytracer_for
-from .agents import CLASS_SPECS, AgentPool, PathTable, fillet
+from .agents import CLASS_SPECS, PATH_STEP_M, AgentPool, PathTable, fillet
 from .config import DrivingConfig
 from .scene import STATIC_ID_BASE, SimFrame, near_grid, static_objects
 from .sensor import BeamCircle, MultiRingLidar
@@ -62,7 +62,7 @@ class StreetGrid:
         self.nx = self.ny = blocks + 1
         self.X = np.concatenate([[0.0], np.cumsum(rng.uniform(60.0, 100.0, blocks))])
         self.Y = np.concatenate([[0.0], np.cumsum(rng.uniform(60.0, 100.0, blocks))])
-        parts, parked = [], []
+        parts = []
         for i in range(blocks):
             for j in range(blocks):
                 parts.append(self._block(i, j, rng))
@@ -216,7 +216,7 @@ class DrivingSimulator:
         self.tracer = raytracer_for(self.scan_angles, self.geometry)
         self.paths = PathTable()
         self.agents = AgentPool(self.paths)
-        self._box = {}  # path id -> (node index, s at junction entry, s at junction exit)
+        self._box = {}  # path id -> (junction index, s at its entry, s at its exit, (heading in, heading out))
         self._next_node = {}  # path id -> node reached at its end, heading
         self._seg_node = {}  # path id -> the junction it passes
         p = self.world.parked
@@ -282,11 +282,9 @@ class DrivingSimulator:
         entry = c - d_in * JUNCTION_M + r_in * o
         exit_ = c + d_out * JUNCTION_M + r_out * o
         pid = self.paths.add(fillet(pts, radius), lateral_accel=3.0, stops=[(entry, 0)], key=key)
-        s_exit = self.paths.stop_s[pid, 0] + 0.0
-        # s at the junction exit: project exit_ onto the path
+        # Arc length where the path leaves the junction: the sample nearest the exit point.
         f = self.paths.flat[self.paths.start[pid]: self.paths.start[pid] + self.paths.count[pid]]
-        k = int(np.argmin(np.hypot(f[:, 0] - exit_[0], f[:, 1] - exit_[1])))
-        s_exit = k * 0.1
+        s_exit = int(np.argmin(np.hypot(f[:, 0] - exit_[0], f[:, 1] - exit_[1]))) * PATH_STEP_M
         self._box[pid] = (i * self.world.ny + j, float(self.paths.stop_s[pid, 0]), s_exit, (heading, out_heading))
         self._next_node[pid] = ((i + out_heading[0], j + out_heading[1]), out_heading)
         self._seg_node[pid] = (i, j)
