@@ -18,9 +18,14 @@ as class ``static`` with ids from 1,000,000,000; the ego itself is the sensor an
 
 Clouds (``--raw``, driving only) are float32 (P, 4) x y z intensity in the *sensor frame*: x forward,
 y left, z up, origin at the lidar's optical centre (``sensor_height_m`` above the ground, so the ground
-is at z = -1.73 m), intensity = the surface's reflectivity in [0, 1].  Nothing else is stored per
-point.  This is what :mod:`kiss_icp` expects for odometry.  Raw 2D scans are ranges in metres at
-``scan_angles`` (inf = no return).
+is at z = -1.73 m for a level sensor), intensity = the surface's reflectivity in [0, 1].  Nothing else
+is stored per point.  This is what :mod:`kiss_icp` expects for odometry.  All points of a sweep are
+taken at one instant (no motion skew: do not deskew).  The lidar rolls and pitches with the car body
+by a fraction of a degree (``DrivingConfig.body_tilt_sd_deg``, 0 = level); the recorded pose is the
+planar (x, y, yaw) pose of the vehicle, and the grid is cut from the levelled cloud.  With 32 rings
+KISS-ICP drifts in pitch and height on these tall, smooth facades while its planar pose stays within
+about 1.5%; ``--rings 64`` removes most of that (benchmarks/RESULTS.md).  Raw 2D scans are ranges in
+metres at ``scan_angles`` (inf = no return).
 
 Determinism: all randomness comes from ``numpy.random.SeedSequence(seed)``, split into independent
 streams for the world, the traffic, the ego and the sensor noise, so one seed gives a byte-identical
