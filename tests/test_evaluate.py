@@ -431,19 +431,19 @@ def test_batched_mode_matches_stepping(tmp_path):
                     out[b, i] = self.step(grids[b, i] if i < shown else None)
             return out
 
-    cfg = EvaluationConfig(shown=4, hidden=4, stride=3, bootstrap=100)
+    cfg = EvaluationConfig(shown=4, hidden=4, stride=3, bootstrap=100, batched="on")
     r1, _ = evaluate(seq, {"x": Batched()}, cfg, progress=False)
     r2, _ = evaluate(seq, {"x": PersistenceTracker()}, cfg, progress=False)
     assert Batched.calls >= 1
     assert r1["trackers"]["x"]["metrics"] == r2["trackers"]["x"]["metrics"]
-    # "auto" batches unless the tracker prefers stepping; "off" never batches.
+    # "auto" batches only a tracker on an accelerator; "off" never batches.
     Batched.calls = 0
-    evaluate(seq, {"x": Batched()}, EvaluationConfig(shown=4, hidden=4, bootstrap=0, batched="off"), progress=False)
-    stepper = Batched()
-    stepper.prefers_stepping = True
-    evaluate(seq, {"x": stepper}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
-    assert Batched.calls == 0
     evaluate(seq, {"x": Batched()}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
+    on_gpu = Batched()
+    on_gpu.device = "cuda"
+    evaluate(seq, {"x": on_gpu}, EvaluationConfig(shown=4, hidden=4, bootstrap=0, batched="off"), progress=False)
+    assert Batched.calls == 0
+    evaluate(seq, {"x": on_gpu}, EvaluationConfig(shown=4, hidden=4, bootstrap=0), progress=False)
     assert Batched.calls >= 1
 
 

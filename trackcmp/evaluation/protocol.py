@@ -47,10 +47,10 @@ class EvaluationConfig:
     chunk_frames: frames read from disk at a time (windows of one chunk are shared by all trackers).
     batched: ``auto``, ``on`` or ``off``: run many windows per call through a tracker's
         ``predict_windows(grids, shown, egomotion)`` where it has one (it must give the numbers
-        stepping would).  ``auto`` does so unless the tracker sets ``prefers_stepping = True``.
-        On the shared 2-core CPU, gru3dilconvbias_48 took 25-60 ms per frame batched against
-        110-160 ms stepped with 2 torch threads (heavy contention; with 1 thread stepping won,
-        64 against 93 ms), so batching is the default.
+        stepping would).  ``auto`` batches a tracker on an accelerator (its ``device`` is not the
+        CPU) and steps one on the CPU: on the 2-core CPU, gru3dilconvbias_48 stepped at 59 ms per
+        frame against 69 ms batched at load ~4 (the batch's maps fall out of cache), though
+        batching won under heavy oversubscription (25-60 against 110-160 ms at load ~9).
     """
 
     shown: int | None = None

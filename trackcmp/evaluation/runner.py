@@ -141,9 +141,13 @@ def _check_output(name: str, out, shape: tuple, start: int, step: int, plan: Win
 
 
 def _use_batches(tracker, mode: str) -> bool:
+    """Whether to call the tracker's batched ``predict_windows`` (see EvaluationConfig.batched)."""
     if not callable(getattr(tracker, "predict_windows", None)) or mode == "off":
         return False
-    return mode == "on" or not getattr(tracker, "prefers_stepping", False)
+    if mode == "on":
+        return True
+    device = getattr(tracker, "device", None)
+    return device is not None and getattr(device, "type", str(device)) != "cpu"
 
 
 def _check_batch(name: str, out, shape: tuple, start: int) -> np.ndarray:
