@@ -168,6 +168,13 @@ def test_compare_end_to_end_on_a_tiny_simulation(tmp_path):
     assert r2.exit_code == 0 and "using cached simulation" in r2.output
 
 
+def test_compare_lists_trackers():
+    r = CliRunner().invoke(app, ["compare", "--list-trackers"])
+    assert r.exit_code == 0 and "module:Class" in r.output
+    if importlib.util.find_spec("baselines") is not None:
+        assert "kalman" in r.output and "persistence" in r.output
+
+
 def test_compare_without_simulator_or_trackers_fails_clearly(tmp_path, monkeypatch):
     import trackcmp.commands.compare as cmp
 

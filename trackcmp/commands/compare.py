@@ -115,8 +115,19 @@ def register(app: typer.Typer) -> None:
         gif: bool = typer.Option(True, help="Render the animated window GIF."),
         cache: Path = typer.Option(None, help="Cache for simulated/converted sequences (default $TRACKCMP_CACHE or ~/.cache/trackcmp)."),
         progress: bool = typer.Option(True, help="Show progress bars."),
+        list_trackers: bool = typer.Option(False, "--list-trackers", help="List the trackers that can be built, and why others cannot, then exit."),
     ) -> None:
         """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
+        if list_trackers:
+            from ..evaluation.registry import available_trackers
+
+            entries, notes = available_trackers()
+            for e in entries:
+                typer.echo(f"{e.name:<24} {e.family:<10} {e.description}")
+            for n in notes:
+                typer.echo(f"note: {n}")
+            typer.echo("also: deeptracking=CHECKPOINT.pt, or module:Class[=ARG] for any Tracker class")
+            return
         import time
 
         from ..evaluation import EvaluationConfig
