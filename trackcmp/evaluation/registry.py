@@ -102,9 +102,15 @@ def baseline_entries() -> tuple[list[TrackerEntry], str | None]:
     if names and callable(getattr(baselines, "make_tracker", None)):
         for name in names:
             family = "reference" if name in _REFERENCE_NAMES else "classical"
+            try:  # describe it by its class's docstring (building one is cheap: no state until reset)
+                tr = baselines.make_tracker(name)
+                doc = (inspect.getdoc(type(tr)) or "").split("\n")[0]
+                desc = f"{doc} ({type(tr).__module__}.{type(tr).__qualname__})"
+            except Exception:
+                desc = f"baselines.make_tracker({name!r})"
             entries.append(
                 TrackerEntry(name, family, lambda g, arg=None, rate=None, n=name: _baseline_factory(n, arg, rate),
-                             f"baselines.make_tracker({name!r})", f"baselines:{name}")
+                             desc, f"baselines:{name}")
             )
     else:  # an older or partial baselines package: fall back to the classes that name themselves
         for name, cls in sorted(_package_tracker_classes("baselines").items()):
