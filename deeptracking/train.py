@@ -373,10 +373,12 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
                 raise ValueError(f"cannot resume {last_path}: it was trained with {key}={getattr(saved, key)!r}, now {getattr(cfg, key)!r}")
         if ck["geometry"] != geometry.to_dict():
             raise ValueError(f"cannot resume {last_path}: its grid {ck['geometry']} differs from the sequence's {geometry.to_dict()}")
+        if ck.get("data", {}).get("meta_sha256") != _data_provenance(seq, split, shown, hidden)["meta_sha256"]:
+            raise ValueError(f"cannot resume {last_path}: it was trained on another sequence ({ck.get('data', {}).get('sequence')})")
         model.load_state_dict(ck["model"])
         optimizer.load_state_dict(ck["optimizer"])
         sampler.bit_generator.state = ck["rng"]["sampler"]
-        torch.set_rng_state(ck["rng"]["torch"])
+        torch.set_rng_state(ck["rng"]["torch"].cpu())
         step, history = int(ck["step"]), list(ck["history"])
         recent = list(ck.get("recent_losses", []))
         best_f1 = max([h["val_f1"] for h in history if "val_f1" in h and not math.isnan(h["val_f1"])], default=-1.0)

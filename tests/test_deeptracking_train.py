@@ -136,6 +136,9 @@ def test_existing_run_needs_resume_and_same_config(static_seq, tmp_path):
         train(static_seq, tmp_path / "r", tiny(steps=2))
     with pytest.raises(ValueError, match="arch='gru3dilconv_16', now 'rnn16'"):
         train(static_seq, tmp_path / "r", tiny(steps=4, arch="rnn16"), resume=True)
+    other = write_discs_sequence(tmp_path / "other.tcseq", GEOM, frames=90, seed=7)
+    with pytest.raises(ValueError, match="another sequence"):
+        train(other, tmp_path / "r", tiny(steps=4), resume=True)
 
 
 def test_nan_loss_stops_cleanly_keeping_last_good_checkpoint(static_seq, tmp_path, monkeypatch):
