@@ -3,20 +3,25 @@
 World frame: a rectangular street grid, streets along x and y through the nodes
 ``(X[i], Y[j])``, blocks 60-100 m long.  Each street has one 3.5 m lane per direction (keep right),
 a 2.2 m parking lane on each side (kerb 5.7 m from the centre line) and sidewalks up to the building
-line at 9.5 m.  Blocks are lined with buildings of varied width, height and setback, with pillars,
-steps, bins and alleys between them; lamp posts, trees and parked cars line the kerbs, so a scan
-always holds corners, poles and facades at several depths (no featureless corridor).
+line at 9.5 m.  Blocks are lined with buildings of varied width, height and setback whose facades
+are made of panels at slightly different depths with recesses, some with pillars, overhanging upper
+storeys, balconies or awnings, steps and bins, and alleys between buildings; lamp posts, trees
+(trunk and crown) and parked cars line the kerbs, so a scan always holds corners, poles and
+facades at several depths (no featureless corridor).
 
-The ego drives the network and picks a turn at every junction (never leaving the grid), with a
-desired speed that wanders around 9 m/s (about 20 mph) and slows for curves and traffic.  Other
-cars and buses appear 45-110 m from the ego, drive random routes and vanish when far; at junctions
-they take turns (first to arrive goes first, none enters while a crossing vehicle is inside),
-and give way to the ego.  Pedestrians walk around the blocks on the sidewalks.
+The ego starts from rest, drives the network and picks a turn at every junction (never leaving the
+grid), with a desired speed that wanders around ``mean_speed_mps`` and slows for curves, junctions
+and traffic (about 8 m/s, 18-20 mph, on average).  Other cars and buses appear 30-110 m from the
+ego, half of them on its way (oncoming, or arriving at its next junction from the side), drive
+random routes and vanish when far; at junctions they go first come first served, none entering
+while a vehicle on a crossing movement is inside, and give way to the ego.  Pedestrians walk around
+the blocks on the sidewalks.
 
 The sensor is a 32-ring lidar (HDL-32E-like: -30.67 to +10.67 deg, 1024 azimuths, 80 m, 10 Hz)
-1.73 m above the ground at the centre of the ego vehicle.  Each frame yields its full 3D cloud and,
-from it, the 2D scan of the 0.6-1.5 m height band via :func:`trackcmp.raytrace.cloud_to_scan`, which
-is ray-traced into the moving-vehicle grid exactly as real lidar data would be.
+1.73 m above the ground at the centre of the ego vehicle, rolling and pitching slightly with the
+body.  Each frame yields its full 3D cloud (in the tilted lidar frame) and, from the levelled
+cloud, the 2D scan of the 0.6-1.5 m height band via :func:`trackcmp.raytrace.cloud_to_scan`, which
+is ray-traced into the moving-vehicle grid as real lidar data would be.
 """
 
 from __future__ import annotations
