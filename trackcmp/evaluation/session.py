@@ -69,13 +69,19 @@ def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_inco
     for spec in todo:
         try:
             name, tr, meta = build_tracker(spec, geometry, frame_rate_hz)
-            probe(tr, geometry)
         except (TrackerUnavailable, FileNotFoundError) as e:
             if not skip_incompatible:
                 raise
             notes.append(f"tracker {spec!r} left out: {e}")
             continue
-        except Exception as e:  # a tracker that cannot run on this grid
+        except Exception as e:  # a bad argument, config or checkpoint
+            if not skip_incompatible:
+                raise ValueError(f"tracker {spec!r} could not be built: {type(e).__name__}: {e}") from e
+            notes.append(f"tracker {spec!r} left out: it could not be built ({type(e).__name__}: {e})")
+            continue
+        try:
+            probe(tr, geometry)
+        except Exception as e:  # e.g. a checkpoint trained on another grid
             if not skip_incompatible:
                 raise ValueError(f"tracker {spec!r} cannot run on this sequence's grid ({geometry.describe()}): {e}") from e
             notes.append(f"tracker {spec!r} left out: it cannot run on this grid ({type(e).__name__}: {e})")
