@@ -125,9 +125,6 @@ class TrackerConfig(BaseModel):
 
     def to_json(self, path) -> None:
         """Write atomically (temp file, then rename)."""
-        import os
+        from trackcmp.atomic import write_text
 
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(self.model_dump_json(indent=2) + "\n")
-        os.replace(tmp, path)
+        write_text(path, self.model_dump_json(indent=2) + "\n")

@@ -17,13 +17,13 @@ absorbs the ego-motion.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
 from pydantic import BaseModel, ConfigDict, Field
 
+from trackcmp.atomic import write_text
 from trackcmp.readers.kitti_tracking import BOX_DTYPE, KittiCalib, boxes_to_lidar, lidar_to_camera, observation_angle
 
 from .association import associate, gate_threshold, mahalanobis_sq
@@ -195,11 +195,4 @@ def format_result_line(r) -> str:
 
 def write_results(path, results: np.ndarray) -> Path:
     """Write results in the KITTI tracking format, atomically (temp file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        for r in results:
-            fh.write(format_result_line(r) + "\n")
-    os.replace(tmp, path)
-    return path
+    return write_text(path, "".join(format_result_line(r) + "\n" for r in results))

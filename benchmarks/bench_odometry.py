@@ -16,7 +16,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 

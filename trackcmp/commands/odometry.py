@@ -28,9 +28,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Estimate the sensor's egomotion with KISS-ICP; write SE(3) poses (KITTI/TUM) and SE(2) egomotion."""
         import json
-        import os
 
         import numpy as np
+
+        from ..atomic import atomic_path, write_text
 
         from ..cli import fail
         from ..odometry import OdometryConfig, run_odometry, write_kitti, write_tum
@@ -55,9 +56,8 @@ def register(app: typer.Typer) -> None:
             write_tum(out / "poses_tum.txt", result.poses, result.times_s)
         ego = result.egomotion()
         header = "time_s dx_m dy_m dyaw_rad valid  # SE(2) egomotion T_{t,t-1}: frame t-1 -> frame t"
-        tmp = out / "egomotion.txt.tmp"
-        np.savetxt(tmp, np.column_stack([result.times_s, ego, result.valid.astype(int)]), fmt="%.9f %.6f %.6f %.8f %d", header=header)
-        os.replace(tmp, out / "egomotion.txt")
+        with atomic_path(out / "egomotion.txt") as tmp:
+            np.savetxt(tmp, np.column_stack([result.times_s, ego, result.valid.astype(int)]), fmt="%.9f %.6f %.6f %.8f %d", header=header)
         metrics = {
             "source": reader.describe(),
             "frames": len(result),
@@ -72,9 +72,7 @@ def register(app: typer.Typer) -> None:
             plot_trajectories(out / "trajectory.png", result.poses, result.reference, title=str(source.name))
         else:
             plot_trajectories(out / "trajectory.png", result.poses, title=str(source.name))
-        tmp = out / "metrics.json.tmp"
-        tmp.write_text(json.dumps(metrics, indent=2, default=float))
-        os.replace(tmp, out / "metrics.json")
+        write_text(out / "metrics.json", json.dumps(metrics, indent=2, default=float))
         typer.echo(f"{len(result)} frames at {result.rate_hz:.1f} Hz (registration alone {result.register_rate_hz:.1f} Hz) -> {out}")
         if result.failures:
             typer.echo(f"{len(result.failures)} frames failed to register and are marked invalid (first: frame {result.failures[0][0]}: {result.failures[0][1]})")

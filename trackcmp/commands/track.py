@@ -12,11 +12,12 @@ Two modes:
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Optional
 
 import typer
+
+from ..atomic import write_text
 
 
 def _resolve(path: Path, calib: Path, what: str) -> Path:
@@ -40,10 +41,7 @@ def _fmt(m: dict) -> str:
 
 
 def _write_json_atomic(path: Path, data) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    write_text(path, json.dumps(data, indent=1))
 
 
 def register(app: typer.Typer) -> None:

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import io
 import json
-import os
 from pathlib import Path
 
 import numpy as np
+
+from .. import atomic
 
 SCHEMA_NAME = "trackcmp-results"
 SCHEMA_VERSION = 1
@@ -28,16 +29,6 @@ class ResultsFormatError(ValueError):
 def examples_path(results_path) -> Path:
     p = Path(results_path)
     return p.with_name(p.stem + ".examples.npz")
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _json_default(o):
@@ -56,10 +47,10 @@ def save_results(path, results: dict, examples: dict[str, np.ndarray] | None = N
     if examples is not None:
         buf = io.BytesIO()
         np.savez_compressed(buf, **examples)
-        _atomic_write_bytes(examples_path(path), buf.getvalue())
+        atomic.write_bytes(examples_path(path), buf.getvalue())
         results = dict(results, examples_file=examples_path(path).name)
     text = json.dumps(results, indent=1, default=_json_default, allow_nan=False)
-    _atomic_write_bytes(path, text.encode())
+    atomic.write_bytes(path, text.encode())
     return path
 
 

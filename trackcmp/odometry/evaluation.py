@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import atomic
 from .poses import relative_to_first
 
 
@@ -128,8 +129,6 @@ def evaluate(reference, estimate, valid=None) -> dict:
 
 def plot_trajectories(path, estimate, reference=None, *, title: str = "", labels=("KISS-ICP", "reference")) -> Path:
     """Top view (x, y) of the estimated and reference trajectories, saved as a PNG (written atomically)."""
-    import os
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -149,10 +148,4 @@ def plot_trajectories(path, estimate, reference=None, *, title: str = "", labels
     ax.legend(loc="best")
     if title:
         ax.set_title(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return atomic.save_figure(fig, path, bbox_inches="tight")

@@ -176,7 +176,6 @@ class KissOdometry:
 
     def register(self, frame: Frame) -> FrameOdometry:
         """Register one frame; returns its pose, or raises :class:`OdometryFailure` (on_failure="stop")."""
-        from kiss_icp.voxelization import voxel_down_sample
 
         t0 = time.perf_counter()
         k, c = self.kiss, self.config

@@ -9,23 +9,12 @@ then ``T_{t,t-1} = inv(T_w_t) @ T_w_{t-1}`` (:func:`trackcmp.se2.egomotion_from_
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from .. import se2
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+from ..atomic import write_text
 
 
 def _check_poses(poses) -> np.ndarray:
@@ -37,7 +26,7 @@ def _check_poses(poses) -> np.ndarray:
 
 def write_kitti(path, poses) -> Path:
     P = _check_poses(poses)
-    _atomic_write(path, "".join(" ".join(f"{v:.9e}" for v in T[:3].reshape(-1)) + "\n" for T in P))
+    write_text(path, "".join(" ".join(f"{v:.9e}" for v in T[:3].reshape(-1)) + "\n" for T in P))
     return Path(path)
 
 
@@ -51,7 +40,7 @@ def write_tum(path, poses, times_s) -> Path:
     q = Rotation.from_matrix(P[:, :3, :3]).as_quat()  # x y z w
     lines = (f"{ti:.9f} {T[0, 3]:.9f} {T[1, 3]:.9f} {T[2, 3]:.9f} {qi[0]:.9f} {qi[1]:.9f} {qi[2]:.9f} {qi[3]:.9f}\n"
              for ti, T, qi in zip(t, P, q))
-    _atomic_write(path, "".join(lines))
+    write_text(path, "".join(lines))
     return Path(path)
 
 

@@ -15,7 +15,6 @@ zero readings are no return.
 from __future__ import annotations
 
 import gzip
-from pathlib import Path
 from typing import Iterator
 
 import numpy as np
