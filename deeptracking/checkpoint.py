@@ -18,9 +18,7 @@ place, so an interruption never leaves a half-written checkpoint under the real 
 from __future__ import annotations
 
 import os
-import pickle
 import subprocess
-import zipfile
 from pathlib import Path
 
 import torch
@@ -86,7 +84,7 @@ def load_checkpoint(path, map_location="cpu") -> dict:
         raise FileNotFoundError(f"{path}: no such checkpoint")
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
-    except (RuntimeError, pickle.UnpicklingError, zipfile.BadZipFile, EOFError, ValueError, OSError) as e:
+    except Exception as e:  # torch.load fails on garbage in many ways (IndexError, KeyError, UnpicklingError, ...)
         raise CheckpointError(f"{path} is not a readable checkpoint (corrupt, truncated or not a torch file): {e}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__

@@ -226,7 +226,11 @@ def test_corrupt_and_foreign_checkpoints(trained, tmp_path):
     (tmp_path / "trunc.pt").write_bytes(good[: len(good) // 2])
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_tracker(tmp_path / "trunc.pt")
-    (tmp_path / "noise.pt").write_bytes(os.urandom(1000))
+    for seed in range(20):  # random bytes break torch.load in many different ways
+        (tmp_path / "noise.pt").write_bytes(np.random.default_rng(seed).bytes(1000))
+        with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+            load_checkpoint(tmp_path / "noise.pt")
+    (tmp_path / "noise.pt").write_bytes(b"\x80\x02" + os.urandom(200))  # a pickle header, then noise
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_checkpoint(tmp_path / "noise.pt")
     torch.save({"state_dict": {"w": torch.zeros(3)}}, tmp_path / "foreign.pt")
