@@ -131,6 +131,11 @@ def _check_output(name: str, out, shape: tuple, start: int, step: int, plan: Win
         raise TrackerOutputError(f"tracker {name!r} returned shape {a.shape} {where}; the grid is {shape}")
     if a.dtype.kind not in "fiub":
         raise TrackerOutputError(f"tracker {name!r} returned dtype {a.dtype} {where}; probabilities must be numbers")
+    return _check_probabilities(name, a, where)
+
+
+def _check_probabilities(name: str, a: np.ndarray, where: str) -> np.ndarray:
+    """float32 copy-free view of a tracker's output, refused where it holds NaN or leaves [0, 1]."""
     a = a.astype(np.float32, copy=False)
     if np.isnan(a).any():
         raise TrackerOutputError(f"tracker {name!r} returned NaN in {int(np.isnan(a).sum())} cells {where}")
@@ -157,13 +162,7 @@ def _check_batch(name: str, out, shape: tuple, start: int) -> np.ndarray:
     a = np.asarray(out)
     if a.shape != shape:
         raise TrackerOutputError(f"tracker {name!r}: predict_windows returned shape {a.shape} {where}; expected {shape}")
-    a = a.astype(np.float32, copy=False)
-    if np.isnan(a).any():
-        raise TrackerOutputError(f"tracker {name!r} returned NaN in {int(np.isnan(a).sum())} cells {where}")
-    lo, hi = float(a.min()), float(a.max())
-    if lo < -1e-6 or hi > 1 + 1e-6:
-        raise TrackerOutputError(f"tracker {name!r} returned values in [{lo:g}, {hi:g}] {where}; probabilities lie in [0, 1]")
-    return a
+    return _check_probabilities(name, a, where)
 
 
 def _select_examples(seq: Sequence, plan: WindowPlan, count: int) -> np.ndarray:
