@@ -40,6 +40,7 @@ import torch
 from torch import distributed as dist
 from torch.nn import functional as F
 
+from trackcmp.atomic import atomic_path, save_figure
 from trackcmp.geometry import GridGeometry
 from trackcmp.metrics import batch_confusion, f1_from_counts
 from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
@@ -290,13 +291,11 @@ CSV_FIELDS = ["step", "train_loss", "val_loss", "val_f1", "val_f1_last", "lr", "
 
 
 def _write_csv(path: Path, history: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
         w.writeheader()
         for row in history:
             w.writerow({k: row.get(k, "") for k in CSV_FIELDS})
-    os.replace(tmp, path)
 
 
 def _make_optimizer(cfg: TrainConfig, params):
@@ -507,9 +506,4 @@ def plot_curves(csv_path, out_png) -> Path:
     ax[0].legend()
     ax[1].set(xlabel="step", ylabel="F1 (blanked frames)", title="validation F1", ylim=(0, 1))
     fig.tight_layout()
-    out_png = Path(out_png)
-    tmp = out_png.with_name(out_png.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, out_png)
-    return out_png
+    return save_figure(fig, out_png, dpi=120)
