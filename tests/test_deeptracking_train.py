@@ -1,10 +1,8 @@
 """Self-supervised training, checkpoints, the online filter and DDP, on tiny synthetic sequences."""
 
 import os
-import socket
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +10,7 @@ import torch
 
 import deeptracking.train as dtrain
 from deeptracking.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from deeptracking.filter import DeepTrackingFilter, load_tracker
+from deeptracking.filter import load_tracker
 from deeptracking.models import build_model
 from deeptracking.recurrence import Unrolled, schedule
 from deeptracking.synthetic import write_discs_sequence
@@ -246,19 +244,15 @@ def test_corrupt_and_foreign_checkpoints(trained, tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_ddp_two_gloo_processes_match_one_process(static_seq, tmp_path):
     args = ["train", str(static_seq), "--arch", "gru3dilconv_16", "--steps", "3", "--batch", "4", "--seq-len", "12",
             "--shown", "4", "--hidden", "2", "--lr", "0.003", "--val-every", "100", "--device", "cpu",
             "--threads", "1", "--no-progress"]
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
-           "--master_port", str(_free_port()), "-m", "trackcmp.cli", *args, "--out", str(tmp_path / "ddp")]
+    # --standalone lets torchrun pick and hold its own free port (a port probed here could be taken
+    # by another process before torchrun binds it).
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "trackcmp.cli", *args, "--out", str(tmp_path / "ddp")]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
     cfg = TrainConfig(arch="gru3dilconv_16", steps=3, batch=4, seq_len=12, shown=4, hidden=2, lr=0.003, val_every=100,
