@@ -81,7 +81,12 @@ class ScanRaytracer:
 
         Ranges below ``min_range_m`` are treated as no information: the beam marks nothing.
         """
-        angles, ranges = validate_scan(self.angles, ranges_m, max_range_m)
+        _, ranges = validate_scan(self.angles, ranges_m, max_range_m)
+        return self._trace(ranges, max_range_m, min_range_m, out)
+
+    def _trace(self, ranges: np.ndarray, max_range_m: float, min_range_m: float, out) -> np.ndarray:
+        """:meth:`trace` on ranges already checked by :func:`validate_scan` (float64, one per beam)."""
+        angles = self.angles
         g = self.geometry
         if out is None:
             out = np.zeros((2, g.rows, g.cols), dtype=np.uint8)
@@ -181,8 +186,9 @@ def scan_to_grid(
     geometry: the grid; default the static 20 x 20 m at 0.2 m grid.
     """
     geometry = geometry or GridGeometry.static_default()
-    validate_scan(angles_rad, ranges_m, max_range_m)
-    return raytracer_for(angles_rad, geometry).trace(ranges_m, max_range_m, min_range_m=min_range_m, out=out)
+    # Check before building (and caching) a traversal table for these angles.
+    angles, ranges = validate_scan(angles_rad, ranges_m, max_range_m)
+    return raytracer_for(angles, geometry)._trace(ranges, max_range_m, min_range_m, out)
 
 
 def azimuth_bins(n_bins: int) -> np.ndarray:
@@ -258,4 +264,5 @@ def cloud_to_grid(
     angles, ranges = cloud_to_scan(
         points, sensor_height_m, band_m=band_m, n_bins=n_bins, max_range_m=max_range_m, min_range_m=min_range_m
     )
-    return raytracer_for(angles, geometry).trace(ranges, max_range_m)
+    # cloud_to_scan's ranges are finite and non-negative or inf: no second check needed.
+    return raytracer_for(angles, geometry)._trace(ranges, max_range_m, 0.0, None)
