@@ -47,6 +47,19 @@ def write_text(path, text: str) -> Path:
     return Path(path)
 
 
+def json_default(o):
+    """``json.dump(..., default=json_default)``: numpy scalars and arrays, and paths, as plain JSON."""
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"cannot store a {type(o).__name__} as JSON")
+
+
 def save_figure(fig, path, **savefig_kwargs) -> Path:
     """Save a matplotlib figure atomically and close it."""
     import matplotlib.pyplot as plt

@@ -35,6 +35,7 @@ from typing import Iterator
 import numpy as np
 
 from . import se2
+from .atomic import json_default
 from .geometry import GridGeometry
 
 FORMAT_NAME = "trackcmp-sequence"
@@ -329,7 +330,7 @@ class SequenceWriter:
         }
         tmp_meta = self.tmp / "meta.json.tmp"
         with open(tmp_meta, "w") as fh:
-            json.dump(meta, fh, indent=2, default=_json_default)
+            json.dump(meta, fh, indent=2, default=json_default)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp_meta, self.tmp / "meta.json")
@@ -361,16 +362,6 @@ class SequenceWriter:
             self.close()
         else:
             self.abort()
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"cannot store {type(o).__name__} in meta.json")
 
 
 class Sequence:
@@ -543,9 +534,9 @@ class Sequence:
             f"on disk    {size / 1e6:.1f} MB",
         ]
         if self.sensor:
-            lines.append(f"sensor     {json.dumps(self.sensor, default=_json_default)}")
+            lines.append(f"sensor     {json.dumps(self.sensor, default=json_default)}")
         if self.provenance:
-            lines.append(f"provenance {json.dumps(self.provenance, default=_json_default)}")
+            lines.append(f"provenance {json.dumps(self.provenance, default=json_default)}")
         return "\n".join(lines)
 
 

@@ -31,16 +31,6 @@ def examples_path(results_path) -> Path:
     return p.with_name(p.stem + ".examples.npz")
 
 
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"cannot store {type(o).__name__} in a results file")
-
-
 def save_results(path, results: dict, examples: dict[str, np.ndarray] | None = None) -> Path:
     """Write ``results`` (and the example arrays) atomically; returns the JSON path."""
     path = Path(path)
@@ -49,7 +39,7 @@ def save_results(path, results: dict, examples: dict[str, np.ndarray] | None = N
         np.savez_compressed(buf, **examples)
         atomic.write_bytes(examples_path(path), buf.getvalue())
         results = dict(results, examples_file=examples_path(path).name)
-    text = json.dumps(results, indent=1, default=_json_default, allow_nan=False)
+    text = json.dumps(results, indent=1, default=atomic.json_default, allow_nan=False)
     atomic.write_bytes(path, text.encode())
     return path
 
