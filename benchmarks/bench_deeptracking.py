@@ -6,7 +6,8 @@ Prints, for gru3dilconvbias_48 at 101 x 101, batch 1:
 
 * the step time (median over rounds of the per-round median; the variants step in turn) of: the plain eager model
   (NCHW), eager channels-last, the fast path of the filter (:mod:`deeptracking.fast`) in float32
-  (and its earlier form that concatenates inputs and states), the fast path in bfloat16, and the filter's full ``step`` (numpy in, probabilities out);
+  (with its fused C kernels, and its earlier forms: elementwise work in torch ops, and concatenating
+  inputs and states), the fast path in bfloat16, and the filter's full ``step`` (numpy in, probabilities out);
 * a large float32 matmul measured in the same run (GFLOP/s), the step's FLOPs, the floor
   FLOPs / matmul rate, and the ratio of the fast float32 step to that floor;
 * F1 (threshold 0.5, visible cells of blanked frames) of float32 vs bfloat16 streaming on a toy
@@ -101,7 +102,12 @@ def main() -> None:
     model_cl = build_model("gru3dilconvbias_48", geom.shape).eval()
     model_cl.load_state_dict(model.state_dict())
     model_cl = model_cl.to(memory_format=cl)
-    fast32 = FastGRUStep(model_cl)
+    fast32 = FastGRUStep(model_cl)  # with the fused C kernels where they build
+    fast32_torch = FastGRUStep(model_cl, kernels=False)
+    if fast32.kernels is None:
+        from deeptracking import ckernels
+
+        print(f"C kernels unavailable ({ckernels.unavailable_reason()}): 'fast float32' is the torch path")
     fast16 = FastGRUStep(model_cl, dtype=torch.bfloat16)
     filt = DeepTrackingFilter(model_cl, geom)
 
@@ -112,6 +118,7 @@ def main() -> None:
         "eager NCHW": (model.step, lambda: init_state(model, 1), x_nchw),
         "eager channels-last": (model_cl.step, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "fast float32, concat": (fast32._step_concat, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
+        "fast float32, torch ew": (fast32_torch, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "fast float32": (fast32, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "fast bfloat16": (fast16, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "filter.step float32": (filter_step, lambda: (filt.reset(geom), None)[1], None),

@@ -11,7 +11,10 @@ It computes exactly what :meth:`DeepTrackingGRU.step` computes (the tests compar
   ``[input | h]`` for the gates and ``[input | r * h]`` for the candidate, and every new state is
   written straight into the buffers that read it next (``torch.cat`` was a fifth of the step);
 * the 1x1 decoder over the states is a matrix-vector product per layer on those buffers' strided
-  views, instead of a concatenation and a one-output convolution.
+  views, instead of a concatenation and a one-output convolution;
+* where a C compiler is found, the float32 elementwise work of a layer (bias maps, gates, r h,
+  tanh, the update, the copies into the next layer, the decoder) runs as two fused C passes
+  (:mod:`deeptracking.ckernels`) instead of eight torch passes over memory.
 
 Where the fused oneDNN operators are missing (another build, a GPU), it falls back
 to plain ``F.conv2d`` calls, which is still channels-last and in place.
@@ -23,6 +26,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from . import ckernels
 from .models import DeepTrackingGRU
 
 
@@ -62,15 +66,17 @@ class _Conv:
             self._packed = (shape, packed)
         return self._packed[1]
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, add_map: bool = True) -> torch.Tensor:
+        """conv(x) + bias (+ the bias map unless ``add_map`` is False: the C kernels add it)."""
+        add_map = add_map and self.map is not None
         if self.fused:
             op = torch.ops.mkldnn._convolution_pointwise
             w = self._weight_for(x)
-            if self.map is not None:
+            if add_map:
                 return op.binary(x, self.map, w, self.bias, self.padding, [1, 1], self.dilation, 1, "add", None, None, [], None)
             return op(x, w, self.bias, self.padding, [1, 1], self.dilation, 1, "none", [], None)
         y = F.conv2d(x, self.weight, self.bias, padding=self.padding, dilation=self.dilation)
-        return y.add_(self.map) if self.map is not None else y
+        return y.add_(self.map) if add_map else y
 
 
 class FastGRUStep:
@@ -84,9 +90,13 @@ class FastGRUStep:
     In float32 the returned state tensors are views of this object's own buffers, overwritten by
     the next call (clone them to keep them); passing them back in costs nothing, any other state
     (a fresh one, a warped one) is copied into the buffers first.
+
+    kernels: use the fused C kernels in float32 (``None``: where they build; ``False``: torch ops
+    only; ``True``: raise if they cannot be built).  Both give the same numbers to ~1e-7.
     """
 
-    def __init__(self, model: DeepTrackingGRU, fused: bool | None = None, dtype: torch.dtype = torch.float32):
+    def __init__(self, model: DeepTrackingGRU, fused: bool | None = None, dtype: torch.dtype = torch.float32,
+                 kernels: bool | None = None):
         if not isinstance(model, DeepTrackingGRU):
             raise TypeError(f"FastGRUStep runs ConvGRU models; got {type(model).__name__}")
         if dtype not in (torch.float32, torch.bfloat16):
@@ -114,6 +124,14 @@ class FastGRUStep:
         bias = model.decoder.bias.detach().float().view(1, 1, 1)
         self._decode_bias = (bias + dec_map.detach().float()[0] if dec_map is not None else bias.expand(1, *model.grid_shape)).contiguous()
         self._buffers = None  # (batch, rows, cols) -> per layer [input | h] and [input | r h], channels-last
+        # The fused C kernels (deeptracking/ckernels.py) for the float32 elementwise work: None
+        # asks for them where they build, False keeps the torch path, True insists.
+        self.kernels = None
+        if dtype == torch.float32 and kernels is not False:
+            self.kernels = ckernels.load()
+            if self.kernels is None and kernels:
+                raise RuntimeError(f"the C kernels are unavailable: {ckernels.unavailable_reason()}")
+        self.grid_shape = tuple(model.grid_shape)
 
     def _buffers_for(self, x: torch.Tensor):
         key = (x.shape[0], x.shape[2], x.shape[3], x.device)
@@ -129,7 +147,66 @@ class FastGRUStep:
     def __call__(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         if self.dtype == torch.bfloat16:
             return self._step_bf16(x, state)
+        if self.kernels is not None and x.device.type == "cpu":
+            return self._step_kernels(x, state)
         return self._step_buffered(x, state)
+
+    def _kernel_plan(self, x: torch.Tensor):
+        """The kernels' fixed arguments for x's batch and grid (pointers and pixel strides into the
+        persistent buffers, the bias maps and decoder weights), built once per buffer set."""
+        inputs, gates_in, cand_in = self._buffers_for(x)
+        if getattr(self, "_plan", (None,))[0] is not self._buffers:
+            ps, ptr = ckernels.pixel_stride, lambda t: t.data_ptr() if t is not None else None
+            n = len(self.layers)
+            hs = [gates_in[i][:, inputs[i]:] for i in range(n)]
+            decode = dict(self._decode)
+            layers = []
+            for i, (C, gates, candidate) in enumerate(self.layers):
+                h, q = hs[i], cand_in[i][:, inputs[i]:]
+                if i + 1 < n:
+                    o1, o2 = gates_in[i + 1][:, :C], cand_in[i + 1][:, :C]
+                    outs = (o1.data_ptr(), ps(o1), o2.data_ptr(), ps(o2))
+                else:
+                    outs = (None, 0, None, 0)
+                gates_args = (ptr(gates.map), h.data_ptr(), ps(h), q.data_ptr(), ps(q))
+                update_args = (ptr(candidate.map), h.data_ptr(), ps(h), *outs, ptr(decode.get(i)))
+                layers.append((C, gates, candidate, gates_in[i], cand_in[i], gates_args, update_args))
+            x_slots = [b[:, : inputs[0]] for b in (gates_in[0], cand_in[0])]
+            x_args = tuple(a for t in x_slots for a in (t.data_ptr(), ps(t)))
+            self._plan = (self._buffers, hs, x_slots, x_args, layers)
+        return self._plan[1:]
+
+    def _step_kernels(self, x, state):
+        """The buffered float32 step with its elementwise work in two fused C passes per layer:
+        after the gate convolution, z = sigmoid(. + map) and r h into the candidate's input;
+        after the candidate convolution, the update of h, its copies into the next layer's inputs
+        and the decoder's dot product.  The convolutions run without their bias maps, which the
+        kernels add while they read the outputs anyway."""
+        k = self.kernels
+        if x.dim() != 4 or tuple(x.shape[2:]) != self.grid_shape:
+            # the kernels index the bias maps by pixel: a grid of another size must not reach them
+            raise ValueError(f"input of shape (B, C, {self.grid_shape[0]}, {self.grid_shape[1]}) expected; got {tuple(x.shape)}")
+        hs, x_slots, x_args, layers = self._kernel_plan(x)
+        for h, s in zip(hs, state):
+            if s.data_ptr() != h.data_ptr() or s.stride() != h.stride():
+                h.copy_(s)
+        B, ci0, H, W = x.shape
+        hw = H * W
+        if x.dtype == torch.float32 and x.stride(1) == 1 and x.is_contiguous(memory_format=torch.channels_last):
+            k.dt_copy2(B * hw, ci0, x.data_ptr(), ci0, *x_args)
+        else:
+            for slot in x_slots:
+                slot.copy_(x)
+        logits = self._decode_bias.expand(B, H, W).clone()
+        lp = logits.data_ptr()
+        for C, gates, candidate, g_in, c_in, gates_args, update_args in layers:
+            g = gates(g_in, add_map=False)
+            gp, gs = g.data_ptr(), ckernels.pixel_stride(g)
+            k.dt_gru_gates(B, hw, C, gp, gs, *gates_args)
+            c = candidate(c_in, add_map=False)
+            cmap, *rest = update_args
+            k.dt_gru_update(B, hw, C, c.data_ptr(), ckernels.pixel_stride(c), cmap, gp, gs, *rest, lp)
+        return logits.view(B, 1, H, W), hs
 
     def _step_buffered(self, x, state):
         inputs, gates_in, cand_in = self._buffers_for(x)

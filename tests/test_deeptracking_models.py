@@ -146,8 +146,8 @@ def test_fast_inference_step_equals_model_step(name):
                 p.normal_(0, 0.5)
     cl = torch.channels_last
     x = (torch.rand(1, 2, 9, 12) > 0.5).float().contiguous(memory_format=cl)
-    for fused in (True, False):
-        fast = FastGRUStep(m, fused=fused)
+    for fused, kernels in ((True, None), (False, None), (True, False), (False, False)):  # C kernels where they build, and not
+        fast = FastGRUStep(m, fused=fused, kernels=kernels)
         with torch.inference_mode():
             sa = init_state(m, 1, memory_format=cl)
             sb = [s.clone() for s in sa]

@@ -1,0 +1,148 @@
+"""The fused elementwise C kernels of the float32 ConvGRU step (``gru_kernels.c``), built on first use.
+
+Why C: after its convolutions, a float32 step of gru3dilconvbias_48 spent about 1 ms of its
+~4.4 ms in eight separate elementwise passes per layer (bias maps, sigmoid, r * h, tanh, the
+update, two copies, the decoder), each streaming the maps through memory; the two fused
+kernels of a layer do the same arithmetic in a third of the time (``benchmarks/bench_deeptracking.py``).
+
+How: the source ships in the package and is compiled once per machine with the system C compiler
+(``$CC``, else ``cc``) and OpenMP, into ``$TRACKCMP_CACHE/kernels`` (default ``~/.cache/trackcmp``),
+keyed by the source, the flags, the compiler and the CPU; the build writes a temporary file and
+renames it, so concurrent first uses are safe.  Loaded into a process that already holds torch's
+``libgomp``, the kernels run in torch's own OpenMP threads.
+
+:func:`load` returns ``None`` (and the step keeps its torch path, with the same numbers) where no
+compiler or OpenMP is found, on a build failure, or when ``TRACKCMP_NO_C_KERNELS=1``;
+:func:`unavailable_reason` says why.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+
+SOURCE = Path(__file__).with_name("gru_kernels.c")
+VERSION = 1  # dt_version() of the source this module speaks to
+
+# -ffinite-math-only and -fno-signed-zeros let the compiler vectorise the clamps of exp (min/max);
+# the kernels' inputs are convolutions of checked, finite frames.  No -ffast-math: in a shared
+# library, GCC < 13 would link crtfastmath.o, which flushes denormals process-wide on load.
+FLAG_SETS = (
+    ["-O3", "-march=native", "-mprefer-vector-width=512"],
+    ["-O3", "-march=native"],
+    ["-O3"],
+)
+COMMON_FLAGS = ["-fno-math-errno", "-fno-trapping-math", "-ffinite-math-only", "-fno-signed-zeros",
+                "-ffp-contract=fast", "-fopenmp", "-fPIC", "-shared"]
+
+_L, _I, _P = ctypes.c_long, ctypes.c_int, ctypes.c_void_p
+_SIGNATURES = {
+    "dt_gru_gates": [_L, _L, _I, _P, _L, _P, _P, _L, _P, _L],
+    "dt_gru_update": [_L, _L, _I, _P, _L, _P, _P, _L, _P, _L, _P, _L, _P, _L, _P, _P],
+    "dt_copy2": [_L, _I, _P, _L, _P, _L, _P, _L],
+}
+
+_loaded: ctypes.CDLL | None = None
+_reason: str | None = None
+_tried = False
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("TRACKCMP_CACHE", Path.home() / ".cache" / "trackcmp")) / "kernels"
+
+
+def _cpu_signature() -> str:
+    """What -march=native depends on: the CPU's model and feature flags."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [ln for ln in f if ln.startswith(("model name", "flags", "Features", "CPU part"))]
+        return "".join(sorted(set(lines)))
+    except OSError:
+        return platform.processor() + platform.machine()
+
+
+def _compiler() -> str | None:
+    cc = os.environ.get("CC") or "cc"
+    return shutil.which(cc.split()[0]) and cc
+
+
+def _build(cc: str) -> Path:
+    src = SOURCE.read_bytes()
+    version = subprocess.run([*cc.split(), "--version"], capture_output=True, text=True, timeout=30).stdout
+    errors = []
+    for flags in FLAG_SETS:
+        args = flags + COMMON_FLAGS
+        key = hashlib.sha256(b"\0".join([src, " ".join(args).encode(), version.encode(), _cpu_signature().encode(),
+                                          torch.__version__.encode()])).hexdigest()[:16]
+        out = cache_dir() / f"gru_kernels-{key}.so"
+        if out.exists():
+            return out
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
+        os.close(fd)
+        try:
+            r = subprocess.run([*cc.split(), *args, str(SOURCE), "-o", tmp], capture_output=True, text=True, timeout=120)
+            if r.returncode == 0:
+                os.replace(tmp, out)
+                return out
+            errors.append(f"{' '.join(flags)}: {r.stderr.strip()[-300:]}")
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    raise RuntimeError("could not compile gru_kernels.c: " + " | ".join(errors))
+
+
+def load() -> ctypes.CDLL | None:
+    """The compiled kernels, or ``None`` where they cannot be built (see :func:`unavailable_reason`)."""
+    global _loaded, _reason, _tried
+    if _tried:
+        return _loaded
+    _tried = True
+    if os.environ.get("TRACKCMP_NO_C_KERNELS", "") not in ("", "0"):
+        _reason = "disabled by TRACKCMP_NO_C_KERNELS"
+        return None
+    if platform.system() not in ("Linux", "Darwin"):
+        _reason = f"not built on {platform.system()}"
+        return None
+    cc = _compiler()
+    if not cc:
+        _reason = "no C compiler (set CC, or install gcc/clang)"
+        return None
+    try:
+        lib = ctypes.CDLL(str(_build(cc)))
+        lib.dt_version.restype = ctypes.c_int
+        if lib.dt_version() != VERSION:
+            raise RuntimeError(f"kernel version {lib.dt_version()} != {VERSION}")
+        for name, argtypes in _SIGNATURES.items():
+            fn = getattr(lib, name)
+            fn.argtypes = argtypes
+            fn.restype = None
+    except (OSError, RuntimeError, subprocess.SubprocessError) as e:
+        _reason = str(e)
+        return None
+    _loaded = lib
+    return lib
+
+
+def unavailable_reason() -> str | None:
+    """Why :func:`load` returned ``None`` (``None`` if it has not been called or succeeded)."""
+    return _reason
+
+
+def pixel_stride(t: torch.Tensor) -> int:
+    """Floats between consecutive pixels of a channels-last float32 CPU view whose pixels are evenly
+    spaced across rows and images (every buffer of the fast step); raises otherwise, since the
+    kernels address pixel p at ``t.data_ptr() + p * stride``."""
+    B, C, H, W = t.shape
+    s = t.stride()
+    if t.dtype != torch.float32 or t.device.type != "cpu" or s[1] != 1 or s[2] != W * s[3] or (B > 1 and s[0] != H * s[2]):
+        raise ValueError(f"not an evenly spaced channels-last float32 CPU view: shape {tuple(t.shape)}, strides {s}, {t.dtype}")
+    return s[3]

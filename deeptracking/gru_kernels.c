@@ -1,0 +1,159 @@
+/* The elementwise part of one float32 ConvGRU step, fused into one pass per gate set.
+ *
+ * After the two convolutions of a layer, the eager step streams the gate and state maps through
+ * memory eight times (bias map, sigmoid, r*h, bias map, tanh, the update, two copies, the
+ * decoder); these kernels do the same arithmetic in two passes.  Compiled and loaded by
+ * deeptracking/ckernels.py; the tests compare every kernel with the torch path.
+ *
+ * Layout: every map is channels-last (NHWC), so pixel p's C channels are contiguous at
+ * base + p * stride; a batch is `batch` images of `hw` pixels, image b starting at
+ * base + b * hw * stride.  Bias maps (static memory) hold one image, contiguous.
+ * Parallel over pixels with OpenMP: loaded into a process that has torch's libgomp, the kernels run
+ * in torch's own thread pool, with torch.set_num_threads' thread count.
+ */
+#include <stdint.h>
+#include <string.h>
+
+#define DT_INLINE static inline __attribute__((always_inline))
+
+/* exp(x): x = n ln2 + r with |r| <= ln2 / 2, exp(r) by Cephes' degree-6 polynomial, 2^n from the
+ * exponent bits; written so that the compiler vectorises it (no libm call).  Relative error below
+ * 2e-7 on [-87, 88]; inputs outside are clamped (to exp ~1.6e-38 / ~1.7e38, never inf), so
+ * sigmoid saturates to 1 and to below 1e-38, tanh to exactly -1 and 1. */
+DT_INLINE float dt_exp(float x) {
+    x = __builtin_fminf(__builtin_fmaxf(x, -87.0f), 88.0f);
+    float fn = __builtin_floorf(x * 1.44269504088896341f + 0.5f);
+    int32_t n = (int32_t)fn;
+    float r = x - fn * 0.693359375f;
+    r = r - fn * -2.12194440e-4f;
+    float p = 1.9875691500e-4f;
+    p = p * r + 1.3981999507e-3f;
+    p = p * r + 8.3334519073e-3f;
+    p = p * r + 4.1665795894e-2f;
+    p = p * r + 1.6666665459e-1f;
+    p = p * r + 5.0000001201e-1f;
+    p = p * r * r + r + 1.0f;
+    int32_t bits = (n + 127) << 23;
+    float scale;
+    memcpy(&scale, &bits, sizeof scale);
+    return p * scale;
+}
+
+DT_INLINE float dt_sigmoid(float a) { return 1.0f / (1.0f + dt_exp(-a)); }
+DT_INLINE float dt_tanh(float a) { return 1.0f - 2.0f / (dt_exp(2.0f * a) + 1.0f); }
+
+/* Gates: g = [z_pre | r_pre] (2C channels, pixel stride gs) from the gate convolution, m its bias
+ * map (2C contiguous, or none); writes z = sigmoid(z_pre + m) over g's first C channels and
+ * q = sigmoid(r_pre + m) * h into q (the candidate convolution's input slot). */
+DT_INLINE void gates_body(long hw, const int C, const int has_map, float *g, long gs, const float *m,
+                          const float *h, long hs, float *q, long qs) {
+    #pragma omp for schedule(static)
+    for (long p = 0; p < hw; ++p) {
+        float *gp = g + p * gs;
+        const float *mp = has_map ? m + p * 2 * C : 0;
+        const float *hp = h + p * hs;
+        float *qp = q + p * qs;
+        #pragma omp simd
+        for (int k = 0; k < C; ++k) {
+            float zp = gp[k], rp = gp[C + k];
+            if (has_map) { zp += mp[k]; rp += mp[C + k]; }
+            gp[k] = dt_sigmoid(zp);
+            qp[k] = dt_sigmoid(rp) * hp[k];
+        }
+    }
+}
+
+/* Update: c (C channels, stride cs) from the candidate convolution, m its bias map (or none),
+ * z in g's first C channels; h <- h + z (tanh(c + m) - h) in place, copied into o1 and o2 (the next
+ * layer's two input slots) when outs, and logits[p] += w . h_new when dec (the 1x1 decoder). */
+DT_INLINE void update_body(long hw, const int C, const int has_map, const int outs, const int dec,
+                           const float *c, long cs, const float *m, const float *g, long gs,
+                           float *h, long hs, float *o1, long o1s, float *o2, long o2s,
+                           const float *w, float *logits) {
+    #pragma omp for schedule(static)
+    for (long p = 0; p < hw; ++p) {
+        const float *cp = c + p * cs, *zp = g + p * gs;
+        const float *mp = has_map ? m + p * C : 0;
+        float *hp = h + p * hs;
+        float *ap = outs ? o1 + p * o1s : 0, *bp = outs ? o2 + p * o2s : 0;
+        float acc = 0.0f;
+        #pragma omp simd reduction(+ : acc)
+        for (int k = 0; k < C; ++k) {
+            float cand = cp[k];
+            if (has_map) cand += mp[k];
+            float hn = hp[k] + zp[k] * (dt_tanh(cand) - hp[k]);
+            hp[k] = hn;
+            if (outs) { ap[k] = hn; bp[k] = hn; }
+            if (dec) acc += w[k] * hn;
+        }
+        if (dec) logits[p] += acc;
+    }
+}
+
+/* The public entry points open the parallel region and dispatch, inside it, to bodies
+ * specialised for C = 16 (every ConvGRU of the paper) and for which optional operands are
+ * present, so that the inner loops are one vector wide with no branches.  (Inside the region:
+ * the compiler outlines a region's body into its own function before it inlines, so constants
+ * passed from outside a region would not reach the loops.) */
+void dt_gru_gates(long batch, long hw, int C, float *g, long gs, const float *m, const float *h,
+                  long hs, float *q, long qs) {
+    for (long b = 0; b < batch; ++b) {
+        float *gb = g + b * hw * gs, *qb = q + b * hw * qs;
+        const float *hb = h + b * hw * hs;
+        #pragma omp parallel
+        {
+            if (C == 16) {
+                if (m) gates_body(hw, 16, 1, gb, gs, m, hb, hs, qb, qs);
+                else gates_body(hw, 16, 0, gb, gs, m, hb, hs, qb, qs);
+            } else {
+                if (m) gates_body(hw, C, 1, gb, gs, m, hb, hs, qb, qs);
+                else gates_body(hw, C, 0, gb, gs, m, hb, hs, qb, qs);
+            }
+        }
+    }
+}
+
+#define DT_UPDATE(CC, MAP, OUTS, DEC) \
+    update_body(hw, CC, MAP, OUTS, DEC, cb, cs, m, gb, gs, hb, hs, ab, o1s, bb, o2s, w, lb)
+#define DT_UPDATE_FLAGS(CC)                                                   \
+    do {                                                                      \
+        if (m) {                                                              \
+            if (outs) { if (w) DT_UPDATE(CC, 1, 1, 1); else DT_UPDATE(CC, 1, 1, 0); } \
+            else      { if (w) DT_UPDATE(CC, 1, 0, 1); else DT_UPDATE(CC, 1, 0, 0); } \
+        } else {                                                              \
+            if (outs) { if (w) DT_UPDATE(CC, 0, 1, 1); else DT_UPDATE(CC, 0, 1, 0); } \
+            else      { if (w) DT_UPDATE(CC, 0, 0, 1); else DT_UPDATE(CC, 0, 0, 0); } \
+        }                                                                     \
+    } while (0)
+
+void dt_gru_update(long batch, long hw, int C, const float *c, long cs, const float *m,
+                   const float *g, long gs, float *h, long hs, float *o1, long o1s, float *o2,
+                   long o2s, const float *w, float *logits) {
+    const int outs = o1 != 0 && o2 != 0;
+    for (long b = 0; b < batch; ++b) {
+        const float *cb = c + b * hw * cs, *gb = g + b * hw * gs;
+        float *hb = h + b * hw * hs;
+        float *ab = outs ? o1 + b * hw * o1s : 0, *bb = outs ? o2 + b * hw * o2s : 0;
+        float *lb = logits ? logits + b * hw : 0;
+        #pragma omp parallel
+        {
+            if (C == 16) DT_UPDATE_FLAGS(16);
+            else DT_UPDATE_FLAGS(C);
+        }
+    }
+}
+
+/* Copies n pixels of C channels from src into two channels-last slots (the first layer's input). */
+void dt_copy2(long n, int C, const float *src, long ss, float *d1, long d1s, float *d2, long d2s) {
+    #pragma omp parallel for schedule(static)
+    for (long p = 0; p < n; ++p) {
+        for (int k = 0; k < C; ++k) {
+            float v = src[p * ss + k];
+            d1[p * d1s + k] = v;
+            d2[p * d2s + k] = v;
+        }
+    }
+}
+
+/* The kernels' interface version: ckernels.py checks it after loading. */
+int dt_version(void) { return 1; }
