@@ -63,8 +63,11 @@ def bench_sim(frames: int, seeds: list[int]) -> None:
 
     # The reference is the lidar's true 6-DoF pose (planar pose and body roll/pitch, lidar_tilt.npy),
     # the frame its clouds are in.  "up rings cut" drops the points above 1 deg elevation (the 8
-    # up-looking rings of the HDL-32E-like lidar); 1 deg was chosen on seeds 10-12.
-    configs = (("KISS-ICP defaults", OdometryConfig()), ("up rings cut (<= 1 deg)", OdometryConfig(max_elevation_deg=1.0)))
+    # up-looking rings of the HDL-32E-like lidar); 1 deg was chosen on seeds 10-12.  "up rings and
+    # ground cut" also drops the points more than 1.5 m below the sensor (the ground, whose ring
+    # traces pull ICP toward zero motion); chosen on seeds 10-14 (300 and 1,200 frames).
+    configs = (("KISS-ICP defaults", OdometryConfig()), ("up rings cut (<= 1 deg)", OdometryConfig(max_elevation_deg=1.0)),
+               ("up rings and ground cut", OdometryConfig(max_elevation_deg=1.0, min_z_m=-1.5)))
     print(f"simulator driving, {frames} frames at 10 Hz, KISS-ICP through the sequence reader, vs the true 6-DoF lidar pose:")
     for seed in seeds:
         tmp = Path(tempfile.mkdtemp())
@@ -122,13 +125,14 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seeds", type=lambda v: [int(x) for x in v.split(",")], default=None,
-                    help="simulator seeds, comma-separated (default 0,1,2; 10,11,12 were used to choose settings)")
+                    help="simulator seeds, comma-separated (default 0,1,2; 10-14 were used to choose settings)")
+    ap.add_argument("--frames", type=int, default=None, help="frames per simulated drive (default 300; 100 with --quick)")
     a = ap.parse_args()
     runs = 3 if a.quick else a.runs
     if a.only in (None, "kitti"):
         bench_kitti(runs)
     if a.only in (None, "sim"):
-        bench_sim(100 if a.quick else 300, a.seeds or ([0] if a.quick else [0, 1, 2]))
+        bench_sim(a.frames or (100 if a.quick else 300), a.seeds or ([0] if a.quick else [0, 1, 2]))
     if a.only in (None, "carmen"):
         bench_carmen(["freiburg-079", "intel", "aces", "fhw", "csail"], 1000 if a.quick else None)
 

@@ -439,15 +439,16 @@ def test_kiss_icp_on_the_driving_simulator_recovers_its_true_poses(tmp_path):
     start = int(np.argmax(speed > 4.0))
     assert speed[start] > 4.0 and start + 40 <= len(reader), "the simulated ego never got moving"
     frames = [reader[i] for i in range(start, start + 40)]
-    # The simulated ground is perfectly flat: its ring pattern is identical in every sweep and
-    # would pin ICP to zero motion, so the ground is cut (real ground has texture).
-    res = run_odometry(frames, OdometryConfig(min_z_m=-1.5), kind="cloud")
+    # The setting chosen for the simulator's 32-ring lidar (benchmarks/RESULTS.md): without the flat
+    # ground, whose ring traces pull ICP toward zero motion, and the up rings, which bias its pitch.
+    res = run_odometry(frames, OdometryConfig(min_z_m=-1.5, max_elevation_deg=1.0), kind="cloud")
     assert res.error is None and res.valid.all() and len(res) == 40
     # KISS-ICP's first frames (a one-frame map, no velocity prior) lag by 10-25 cm; the drift target
     # of 1% of the distance travelled is checked from frame 5 on (evaluate re-bases on the first pose).
     ev = evaluate(res.reference[5:], res.poses[5:], res.valid[5:])
     assert ev["reference_path_m"] > 10
     assert ev["planar_drift_pct"] < 1.0, ev
+    assert ev["drift_pct"] < 1.0, ev  # in 3D too
     assert abs(ev["end_yaw_error_deg"]) < 0.5, ev
 
 

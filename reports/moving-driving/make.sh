@@ -12,13 +12,16 @@ work="${TRACKCMP_CACHE:-$HOME/.cache/trackcmp}/moving-driving"
 mkdir -p "$work"
 seq="$work/driving-f1200-s7-raw.tcseq"
 [ -d "$seq" ] || trackcmp simulate driving --frames 1200 --seed 7 --raw --out "$seq" --no-progress
-# --max-elevation 1: without the up-looking rings, which bias KISS-ICP's pitch on facades (benchmarks/RESULTS.md)
-[ -f "$work/odometry/egomotion.txt" ] || trackcmp odometry "$seq" --out "$work/odometry" --max-elevation 1 --no-progress
+# --max-elevation 1: without the up-looking rings, which bias KISS-ICP's pitch on facades; --min-z -1.5:
+# without the ground, whose sensor-fixed ring traces pull ICP toward zero motion on straight streets
+# (both chosen on other seeds; benchmarks/RESULTS.md, simulator odometry)
+odo="$work/odometry-elev1-minz1.5"
+[ -f "$odo/egomotion.txt" ] || trackcmp odometry "$seq" --out "$odo" --max-elevation 1 --min-z -1.5 --no-progress
 ck=deeptracking/checkpoints
 trackers=(-t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt"
           -t kalman -t kalman-imm -t persistence -t static)
 trackcmp evaluate "$seq" "${trackers[@]}" -o "$here/true-egomotion.json" --no-progress
-trackcmp evaluate "$seq" "${trackers[@]}" --egomotion "$work/odometry/egomotion.txt" -o "$here/kiss-icp-egomotion.json" --no-progress
-cp "$work/odometry/metrics.json" "$here/kiss-icp-odometry-metrics.json"
+trackcmp evaluate "$seq" "${trackers[@]}" --egomotion "$odo/egomotion.txt" -o "$here/kiss-icp-egomotion.json" --no-progress
+cp "$odo/metrics.json" "$here/kiss-icp-odometry-metrics.json"
 trackcmp report "$here/true-egomotion.json" "$here/kiss-icp-egomotion.json" --out "$here" \
   --title "moving-driving: STM against BaselineDT with true and KISS-ICP egomotion"

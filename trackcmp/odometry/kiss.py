@@ -49,9 +49,12 @@ class OdometryConfig:
         indoor geometry is fine, so a much smaller voxel than max_range / 100 is needed (tuned on the CARMEN logs).
     deskew: motion-compensate clouds with per-point times (or, for spinning lidars without them, times from azimuth).
     min_z_m: drop cloud points below this height in the sensor frame, metres (e.g. -1.5 for a lidar 1.73 m
-        up removes the ground).  Was needed on an earlier, perfectly flat and level simulated ground, whose
-        ring pattern is the same in every sweep whatever the motion and pins point-to-point ICP to zero
-        motion; the body tilt of the current simulator removed the need.
+        up removes the ground).  A flat ground's ring traces are the same in every sweep whatever the
+        motion, so point-to-point ICP matches each ring to its previous copy and reads "no motion";
+        wherever little else constrains the motion along the road (a straight street between plain
+        facades) that wins: with the up rings cut but the ground kept, 45 frames of a simulated drive
+        at 11 m/s were read as standing still.  With both cuts the simulator's drives stay under 1 %
+        drift (benchmarks/RESULTS.md, simulator odometry).
     max_elevation_deg: drop cloud points seen above this elevation in the sensor frame, degrees (None: keep
         all).  The few up-looking rings of a sparse lidar (an HDL-32E has 8 of 32 at +0.67..+10.67 deg) see
         mostly facades, whose ring traces creep down a wall as the car approaches it; point-to-point ICP
