@@ -30,7 +30,7 @@ from pathlib import Path
 import torch
 
 SOURCE = Path(__file__).with_name("gru_kernels.c")
-VERSION = 1  # dt_version() of the source this module speaks to
+VERSION = 2  # dt_version() of the source this module speaks to
 
 # -ffinite-math-only and -fno-signed-zeros let the compiler vectorise the clamps of exp (min/max);
 # the kernels' inputs are convolutions of checked, finite frames.  No -ffast-math: in a shared
@@ -47,7 +47,7 @@ _L, _I, _P = ctypes.c_long, ctypes.c_int, ctypes.c_void_p
 _SIGNATURES = {
     "dt_gru_gates": [_L, _L, _I, _P, _L, _P, _P, _L, _P, _L],
     "dt_gru_update": [_L, _L, _I, _P, _L, _P, _P, _L, _P, _L, _P, _L, _P, _L, _P, _P],
-    "dt_copy2": [_L, _I, _P, _L, _P, _L, _P, _L],
+    "dt_copy2": [_L, _L, _I, _P, _L, _L, _L, _P, _L, _P, _L],
 }
 
 _loaded: ctypes.CDLL | None = None

@@ -192,8 +192,9 @@ class FastGRUStep:
                 h.copy_(s)
         B, ci0, H, W = x.shape
         hw = H * W
-        if x.dtype == torch.float32 and x.stride(1) == 1 and x.is_contiguous(memory_format=torch.channels_last):
-            k.dt_copy2(B * hw, ci0, x.data_ptr(), ci0, *x_args)
+        if x.dtype == torch.float32 and x.device.type == "cpu" and x.stride(2) == W * x.stride(3):
+            # channels-last or NCHW alike: element (b, k, row, col) at b s0 + k s1 + (row W + col) s3
+            k.dt_copy2(B, hw, ci0, x.data_ptr(), x.stride(0), x.stride(1), x.stride(3), *x_args)
         else:
             for slot in x_slots:
                 slot.copy_(x)

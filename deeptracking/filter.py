@@ -68,6 +68,7 @@ class DeepTrackingFilter:
         self.name = name or f"{model.spec.name}{'+stm' if stm else ''}"
         self._state: list[torch.Tensor] | None = None
         self._x = torch.zeros(1, 2, *geometry.shape, device=self.device).contiguous(memory_format=self.memory_format)
+        self._blank = torch.zeros(1, 2, *geometry.shape)  # a blanked frame's input, for the C-kernel path
         # On a CPU the ConvGRU models step through the fused oneDNN path (same numbers, faster).
         self._fast = None
         if self.device.type == "cpu" and isinstance(self.model, DeepTrackingGRU):
@@ -107,10 +108,15 @@ class DeepTrackingFilter:
             if egomotion is None:
                 raise ValueError(f"{self.name} uses the spatial transformer: give the egomotion T_{{t,t-1}} (dx m, dy m, dyaw rad) on every step")
             self._state = warp_state(self._state, check_egomotion(egomotion, 1), self.geometry)
-        if frame is None:
+        x = None if frame is None else torch.from_numpy(np.ascontiguousarray(_check_frame(frame, self.geometry.shape), dtype=np.float32))[None]
+        if self._fast is not None and self._fast.kernels is not None:
+            # the C kernels copy the frame (any layout) straight into the step's input buffers
+            logits, self._state = self._fast(self._blank if x is None else x, self._state)
+            return torch.sigmoid(logits)[0, 0].numpy()
+        if x is None:
             self._x.zero_()
         else:
-            self._x.copy_(torch.from_numpy(np.ascontiguousarray(_check_frame(frame, self.geometry.shape), dtype=np.float32))[None])
+            self._x.copy_(x)
         if self._fast is not None:
             logits, self._state = self._fast(self._x, self._state)
         else:

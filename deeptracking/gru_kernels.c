@@ -143,17 +143,23 @@ void dt_gru_update(long batch, long hw, int C, const float *c, long cs, const fl
     }
 }
 
-/* Copies n pixels of C channels from src into two channels-last slots (the first layer's input). */
-void dt_copy2(long n, int C, const float *src, long ss, float *d1, long d1s, float *d2, long d2s) {
-    #pragma omp parallel for schedule(static)
-    for (long p = 0; p < n; ++p) {
-        for (int k = 0; k < C; ++k) {
-            float v = src[p * ss + k];
-            d1[p * d1s + k] = v;
-            d2[p * d2s + k] = v;
+/* Copies the input x (batch images of hw pixels and C channels, any layout: element (b, k, q) at
+ * src[b * bs + k * cs + q * ps]) into two channels-last slots (the first layer's two inputs). */
+void dt_copy2(long batch, long hw, int C, const float *src, long bs, long cs, long ps,
+              float *d1, long d1s, float *d2, long d2s) {
+    for (long b = 0; b < batch; ++b) {
+        const float *sb = src + b * bs;
+        float *ab = d1 + b * hw * d1s, *bb = d2 + b * hw * d2s;
+        #pragma omp parallel for schedule(static)
+        for (long q = 0; q < hw; ++q) {
+            for (int k = 0; k < C; ++k) {
+                float v = sb[k * cs + q * ps];
+                ab[q * d1s + k] = v;
+                bb[q * d2s + k] = v;
+            }
         }
     }
 }
 
 /* The kernels' interface version: ckernels.py checks it after loading. */
-int dt_version(void) { return 1; }
+int dt_version(void) { return 2; }

@@ -123,3 +123,25 @@ def test_a_failed_build_is_reported_not_raised(monkeypatch, tmp_path):
     assert ckernels.load() is None
     assert "could not compile" in ckernels.unavailable_reason()
     assert not list((tmp_path / "kernels").glob("*.tmp"))  # no half-written library left behind
+
+
+@needs_kernels
+def test_filter_streams_the_same_with_and_without_kernels(monkeypatch):
+    import numpy as np
+
+    from deeptracking.filter import DeepTrackingFilter
+    from trackcmp.geometry import GridGeometry
+
+    geom = GridGeometry(rows=9, cols=12, resolution_m=0.5, sensor_row=4, sensor_col=6)
+    m = _model("gru3dilconvbias_48")
+    with_kernels = DeepTrackingFilter(m, geom)
+    monkeypatch.setenv("TRACKCMP_NO_C_KERNELS", "1")
+    monkeypatch.setattr(ckernels, "_tried", False)
+    monkeypatch.setattr(ckernels, "_loaded", None)
+    without = DeepTrackingFilter(m, geom)
+    assert with_kernels._fast.kernels is not None and without._fast.kernels is None
+    rng = np.random.default_rng(0)
+    for t in range(6):  # shown frames as uint8 and float, then blanked ones
+        frame = None if t >= 3 else (rng.random((2, 9, 12)) < 0.4).astype(np.uint8 if t % 2 else np.float32)
+        a, b = with_kernels.step(frame), without.step(frame)
+        np.testing.assert_allclose(a, b, atol=1e-6)
