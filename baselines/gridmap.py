@@ -11,6 +11,7 @@ import numpy as np
 
 from trackcmp import se2
 from trackcmp.geometry import GridGeometry
+from trackcmp.tracker import check_frame as tracker_check_frame
 
 
 def check_egomotion(egomotion, step_index: int, require: bool) -> np.ndarray:
@@ -33,13 +34,9 @@ def check_egomotion(egomotion, step_index: int, require: bool) -> np.ndarray:
 
 
 def check_frame(frame, geometry: GridGeometry, step_index: int) -> np.ndarray:
-    """A (2, rows, cols) observation as uint8 {0, 1}; raises ValueError/TypeError naming the problem."""
-    g = np.asarray(frame)
-    want = (2,) + geometry.shape
-    if g.shape != want:
-        raise ValueError(f"step {step_index}: frame of shape {want} (visibility, occupancy) expected; got {g.shape}")
-    if g.dtype.kind not in "biuf":
-        raise TypeError(f"step {step_index}: frame must be numeric 0/1; got dtype {g.dtype}")
+    """A (2, rows, cols) observation as uint8 {0, 1}; raises ValueError/TypeError naming the problem
+    (the protocol's checks, :func:`trackcmp.tracker.check_frame`)."""
+    g = tracker_check_frame(frame, geometry.shape, f"step {step_index}: ")
     return (g > 0).astype(np.uint8, copy=False)
 
 

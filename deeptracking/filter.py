@@ -19,29 +19,13 @@ import numpy as np
 import torch
 
 from trackcmp.geometry import GridGeometry
+from trackcmp.tracker import check_frame
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .fast import FastGRUStep
 from .models import DeepTrackingGRU, init_state
 from .recurrence import Unrolled
 from .stm import check_egomotion, warp_state
-
-
-def _check_frame(frame, shape: tuple[int, int]) -> np.ndarray:
-    f = np.asarray(frame)
-    want = (2,) + tuple(shape)
-    if f.shape != want:
-        raise ValueError(f"frame of shape {want} (channels visibility, occupancy) expected; got {f.shape}")
-    if f.dtype.kind not in "biuf":
-        raise TypeError(f"frame must be numeric (bool, integer or float); got dtype {f.dtype}")
-    if f.dtype.kind == "f":
-        if not np.all(np.isfinite(f)):
-            raise ValueError(f"frame holds {int(np.sum(~np.isfinite(f)))} NaN or infinite values")
-        if f.min(initial=0) < 0 or f.max(initial=0) > 1:
-            raise ValueError("frame values must lie in [0, 1]")
-    elif f.dtype.kind != "b" and f.max(initial=0) > 1:
-        raise ValueError(f"frame values must be 0 or 1; found {int(f.max())}")
-    return f
 
 
 class DeepTrackingFilter:
@@ -108,7 +92,7 @@ class DeepTrackingFilter:
             if egomotion is None:
                 raise ValueError(f"{self.name} uses the spatial transformer: give the egomotion T_{{t,t-1}} (dx m, dy m, dyaw rad) on every step")
             self._state = warp_state(self._state, check_egomotion(egomotion, 1), self.geometry)
-        x = None if frame is None else torch.from_numpy(np.ascontiguousarray(_check_frame(frame, self.geometry.shape), dtype=np.float32))[None]
+        x = None if frame is None else torch.from_numpy(np.ascontiguousarray(check_frame(frame, self.geometry.shape), dtype=np.float32))[None]
         if self._fast is not None and self._fast.kernels is not None:
             # the C kernels copy the frame (any layout) straight into the step's input buffers
             logits, self._state = self._fast(self._blank if x is None else x, self._state)

@@ -280,6 +280,12 @@ def test_bad_input_gives_clear_errors():
         tr.step(blank_frame(), np.array([np.nan, 0, 0]))
     with pytest.raises(ValueError, match=r"frame of shape \(2, 51, 51\)"):
         tr.step(np.zeros((51, 51)), np.zeros(3))
+    nan = np.zeros((2, 51, 51), np.float32)
+    nan[1, 3, 4] = np.nan
+    with pytest.raises(ValueError, match=r"step \d+: frame holds 1 NaN"):  # not silently read as free
+        tr.step(nan, np.zeros(3))
+    with pytest.raises(ValueError, match=r"must be 0 or 1; found 3\.\.3"):
+        tr.step(np.full((2, 51, 51), 3, np.uint8), np.zeros(3))
     p = PersistenceTracker(require_egomotion=True)
     p.reset(G)
     p.step(blank_frame())
