@@ -132,6 +132,7 @@ class FastGRUStep:
             if self.kernels is None and kernels:
                 raise RuntimeError(f"the C kernels are unavailable: {ckernels.unavailable_reason()}")
         self.grid_shape = tuple(model.grid_shape)
+        self.input_channels = model.cells[0].gates.in_channels - model.cells[0].hidden_channels
 
     def _buffers_for(self, x: torch.Tensor):
         key = (x.shape[0], x.shape[2], x.shape[3], x.device)
@@ -183,9 +184,9 @@ class FastGRUStep:
         and the decoder's dot product.  The convolutions run without their bias maps, which the
         kernels add while they read the outputs anyway."""
         k = self.kernels
-        if x.dim() != 4 or tuple(x.shape[2:]) != self.grid_shape:
+        if x.dim() != 4 or x.shape[1] != self.input_channels or tuple(x.shape[2:]) != self.grid_shape:
             # the kernels index the bias maps by pixel: a grid of another size must not reach them
-            raise ValueError(f"input of shape (B, C, {self.grid_shape[0]}, {self.grid_shape[1]}) expected; got {tuple(x.shape)}")
+            raise ValueError(f"input of shape (B, {self.input_channels}, {self.grid_shape[0]}, {self.grid_shape[1]}) expected; got {tuple(x.shape)}")
         hs, x_slots, x_args, layers = self._kernel_plan(x)
         for h, s in zip(hs, state):
             if s.data_ptr() != h.data_ptr() or s.stride() != h.stride():

@@ -86,11 +86,13 @@ def test_gate_kernel_saturates_exactly_and_stays_finite():
 
 
 @needs_kernels
-def test_kernel_step_refuses_a_grid_of_another_size():
+def test_kernel_step_refuses_another_grid_size_or_channel_count():
     fast = FastGRUStep(_model("gru3dilconvbias_48"), kernels=True)
     state = [torch.zeros(1, 16, 10, 12).contiguous(memory_format=cl)] * 3
-    with torch.inference_mode(), pytest.raises(ValueError, match=r"\(B, C, 9, 12\) expected; got \(1, 2, 10, 12\)"):
+    with torch.inference_mode(), pytest.raises(ValueError, match=r"\(B, 2, 9, 12\) expected; got \(1, 2, 10, 12\)"):
         fast(torch.zeros(1, 2, 10, 12).contiguous(memory_format=cl), state)
+    with torch.inference_mode(), pytest.raises(ValueError, match=r"\(B, 2, 9, 12\) expected; got \(1, 3, 9, 12\)"):
+        fast(torch.zeros(1, 3, 9, 12), state)
 
 
 def test_pixel_stride_of_views_and_its_refusals():
