@@ -124,6 +124,7 @@ class FastGRUStep:
         bias = model.decoder.bias.detach().float().view(1, 1, 1)
         self._decode_bias = (bias + dec_map.detach().float()[0] if dec_map is not None else bias.expand(1, *model.grid_shape)).contiguous()
         self._buffers = None  # (batch, rows, cols) -> per layer [input | h] and [input | r h], channels-last
+        self._plan = None  # the C kernels' arguments for the current buffers (_kernel_plan)
         # The fused C kernels (deeptracking/ckernels.py) for the float32 elementwise work: None
         # asks for them where they build, False keeps the torch path, True insists.
         self.kernels = None
@@ -145,6 +146,13 @@ class FastGRUStep:
             self._buffers = (key, inputs, gates_in, cand_in)
         return self._buffers[1:]
 
+    @staticmethod
+    def _load_state(hs: list[torch.Tensor], state: list[torch.Tensor]) -> None:
+        """Copy ``state`` into the buffers' state views ``hs``, unless it already is those views."""
+        for h, s in zip(hs, state):
+            if s.data_ptr() != h.data_ptr() or s.stride() != h.stride():
+                h.copy_(s)
+
     def __call__(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         if self.dtype == torch.bfloat16:
             return self._step_bf16(x, state)
@@ -156,7 +164,7 @@ class FastGRUStep:
         """The kernels' fixed arguments for x's batch and grid (pointers and pixel strides into the
         persistent buffers, the bias maps and decoder weights), built once per buffer set."""
         inputs, gates_in, cand_in = self._buffers_for(x)
-        if getattr(self, "_plan", (None,))[0] is not self._buffers:
+        if self._plan is None or self._plan[0] is not self._buffers:
             ps, ptr = ckernels.pixel_stride, lambda t: t.data_ptr() if t is not None else None
             n = len(self.layers)
             hs = [gates_in[i][:, inputs[i]:] for i in range(n)]
@@ -188,12 +196,10 @@ class FastGRUStep:
             # the kernels index the bias maps by pixel: a grid of another size must not reach them
             raise ValueError(f"input of shape (B, {self.input_channels}, {self.grid_shape[0]}, {self.grid_shape[1]}) expected; got {tuple(x.shape)}")
         hs, x_slots, x_args, layers = self._kernel_plan(x)
-        for h, s in zip(hs, state):
-            if s.data_ptr() != h.data_ptr() or s.stride() != h.stride():
-                h.copy_(s)
+        self._load_state(hs, state)
         B, ci0, H, W = x.shape
         hw = H * W
-        if x.dtype == torch.float32 and x.device.type == "cpu" and x.stride(2) == W * x.stride(3):
+        if x.dtype == torch.float32 and x.stride(2) == W * x.stride(3):  # (x is on the CPU: __call__)
             # channels-last or NCHW alike: element (b, k, row, col) at b s0 + k s1 + (row W + col) s3
             k.dt_copy2(B, hw, ci0, x.data_ptr(), x.stride(0), x.stride(1), x.stride(3), *x_args)
         else:
@@ -214,9 +220,7 @@ class FastGRUStep:
         inputs, gates_in, cand_in = self._buffers_for(x)
         n = len(self.layers)
         hs = [gates_in[i][:, inputs[i]:] for i in range(n)]  # the states live in the gate buffers
-        for h, s in zip(hs, state):
-            if s.data_ptr() != h.data_ptr() or s.stride() != h.stride():
-                h.copy_(s)
+        self._load_state(hs, state)
         gates_in[0][:, : inputs[0]].copy_(x)
         cand_in[0][:, : inputs[0]].copy_(x)
         for i, (C, gates, candidate) in enumerate(self.layers):
