@@ -75,16 +75,22 @@ def _compiler() -> str | None:
 
 
 def _build(cc: str) -> Path:
+    """The library for the first flag set that compiles: a cached one if any flag set was built
+    before on this machine, else compiled now.  (Its own temp file per build, not
+    trackcmp.atomic's fixed ``.partial`` name: two processes may compile at once.)"""
     src = SOURCE.read_bytes()
     version = subprocess.run([*cc.split(), "--version"], capture_output=True, text=True, timeout=30).stdout
-    errors = []
+    common = b"\0".join([src, version.encode(), _cpu_signature().encode(), torch.__version__.encode()])
+    candidates = []
     for flags in FLAG_SETS:
         args = flags + COMMON_FLAGS
-        key = hashlib.sha256(b"\0".join([src, " ".join(args).encode(), version.encode(), _cpu_signature().encode(),
-                                          torch.__version__.encode()])).hexdigest()[:16]
-        out = cache_dir() / f"gru_kernels-{key}.so"
+        key = hashlib.sha256(common + b"\0" + " ".join(args).encode()).hexdigest()[:16]
+        candidates.append((flags, args, cache_dir() / f"gru_kernels-{key}.so"))
+    for _, _, out in candidates:
         if out.exists():
             return out
+    errors = []
+    for flags, args, out in candidates:
         out.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
         os.close(fd)
