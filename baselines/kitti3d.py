@@ -1,8 +1,10 @@
-"""3D box tracking of external detections, AB3DMOT-style (Weng et al., IROS 2020), in the lidar frame.
+"""3D box tracking of external detections, AB3DMOT-style (Weng et al., IROS 2020), in the world or the lidar frame.
 
-Each track is a ``filterpy`` Kalman filter on ``[x, y, z, yaw, l, w, h, vx, vy, vz]`` (box centre
-and size in metres, yaw radians, velocity m/s) with a constant-velocity model for the centre and
-constant yaw and size; the measurement is the detected box ``[x, y, z, yaw, l, w, h]``.  Per frame:
+Each track is a Kalman filter on ``[x, y, z, yaw, l, w, h, vx, vy, vz]`` (box centre and size in
+metres, yaw radians, velocity m/s) with a constant-velocity model for the centre and constant yaw
+and size; the measurement is the detected box ``[x, y, z, yaw, l, w, h]``.  The equations are
+``filterpy.kalman.KalmanFilter``'s (Joseph-form update; a test checks they agree) but all tracks
+are stepped at once with stacked arrays, so a frame of 50 objects costs well under 2 ms.  Per frame:
 predict all tracks, associate detections by the Mahalanobis distance of the box centre (innovation
 covariance of the filter, chi-square gate with 3 degrees of freedom; Hungarian or greedy), update
 (a detected heading more than 90 degrees from the track's is flipped by 180 degrees first, since a
@@ -10,9 +12,15 @@ box's front and back look alike), start a track per unmatched detection, drop tr
 more than ``max_age`` frames.  Tracks with ``min_hits`` detections that were updated this frame are
 reported, as in AB3DMOT.
 
-Detections of each object type are tracked separately.  The KITTI files hold no ego poses, so
-tracking is in the (moving) lidar frame, as AB3DMOT does in the camera frame; the process noise
-absorbs the ego-motion.
+Ego-compensation: given the lidar's pose in a world frame for every frame (``poses``, (N, 4, 4)
+``T_world_lidar``: from a pose file or KISS-ICP), detections are carried into the world frame and
+tracked there, with the *world* process noise (``world_accel_std``: the objects' own accelerations
+only) and a new track's velocity prior of zero in the world (a parked car stands still); the
+filtered boxes are carried back into each frame's lidar frame (and then the camera frame) for
+output.  Without poses, tracking is in the moving lidar frame, as AB3DMOT does in the camera frame,
+and the larger ``accel_std`` has to absorb the vehicle's own motion.
+
+Detections of each object type are tracked separately; track ids are unique over types.
 """
 
 from __future__ import annotations
@@ -20,7 +28,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 from pydantic import BaseModel, ConfigDict, Field
 
 from trackcmp.atomic import write_text
@@ -40,8 +47,10 @@ class Box3DConfig(BaseModel):
     association: str = Field("hungarian", pattern="^(hungarian|greedy)$")
     min_hits: int = Field(3, ge=1)
     max_age: int = Field(2, ge=0)
-    accel_std: float = Field(8.0, gt=0, description="white-noise acceleration of the relative motion, m/s^2")
-    yaw_rate_std: float = Field(0.5, gt=0, description="random-walk yaw rate, rad/s")
+    accel_std: float = Field(8.0, gt=0, description="white-noise acceleration of the motion relative to the moving lidar, m/s^2")
+    world_accel_std: float = Field(3.0, gt=0, description="white-noise acceleration in the world frame (with poses), m/s^2")
+    yaw_rate_std: float = Field(0.5, gt=0, description="random-walk yaw rate relative to the lidar, rad/s")
+    world_yaw_rate_std: float = Field(0.3, gt=0, description="random-walk yaw rate in the world frame, rad/s")
     position_std: float = Field(0.3, gt=0, description="detected centre std, metres")
     yaw_std: float = Field(0.3, gt=0, description="detected heading std, radians")
     size_std: float = Field(0.15, gt=0, description="detected l/w/h std, metres")
@@ -52,103 +61,151 @@ def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-class Box3DTracker:
-    """AB3DMOT-style tracker of lidar-frame boxes (N, 7) ``x y z l w h yaw``."""
+def box3d_model(config: Box3DConfig, world: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(F, Q, H, R) of the box filter; ``world`` picks the world-frame process noise."""
+    c = config
+    dt = c.frame_period_s
+    F = np.eye(10)
+    F[0, 7] = F[1, 8] = F[2, 9] = dt
+    Q = np.zeros((10, 10))
+    q = (c.world_accel_std if world else c.accel_std) ** 2
+    for p, v in ((0, 7), (1, 8), (2, 9)):
+        Q[p, p], Q[p, v], Q[v, p], Q[v, v] = q * dt**4 / 4, q * dt**3 / 2, q * dt**3 / 2, q * dt**2
+    Q[3, 3] = ((c.world_yaw_rate_std if world else c.yaw_rate_std) * dt) ** 2
+    Q[4:7, 4:7] = np.eye(3) * (0.01 * dt) ** 2  # sizes are constant; a trace of noise keeps P well-posed
+    H = np.zeros((7, 10))
+    H[np.arange(7), np.arange(7)] = 1
+    R = np.diag([c.position_std**2] * 3 + [c.yaw_std**2] + [c.size_std**2] * 3)
+    return F, Q, H, R
 
-    def __init__(self, config: Box3DConfig | None = None):
+
+class Box3DTracker:
+    """AB3DMOT-style tracker of boxes (N, 7) ``x y z l w h yaw`` in one frame of reference.
+
+    world: the boxes are given in a world frame (ego-compensated), which selects the world process noise.
+    """
+
+    def __init__(self, config: Box3DConfig | None = None, world: bool = False, first_id: int = 1):
         self.config = config or Box3DConfig()
-        c = self.config
-        dt = c.frame_period_s
-        F = np.eye(10)
-        F[0, 7] = F[1, 8] = F[2, 9] = dt
-        Q = np.zeros((10, 10))
-        q = c.accel_std**2
-        for p, v in ((0, 7), (1, 8), (2, 9)):
-            Q[p, p], Q[p, v], Q[v, p], Q[v, v] = q * dt**4 / 4, q * dt**3 / 2, q * dt**3 / 2, q * dt**2
-        Q[3, 3] = (c.yaw_rate_std * dt) ** 2
-        Q[4:7, 4:7] = np.eye(3) * (0.01 * dt) ** 2  # sizes are constant; a trace of noise keeps P well-posed
-        H = np.zeros((7, 10))
-        H[np.arange(7), np.arange(7)] = 1
-        R = np.diag([c.position_std**2] * 3 + [c.yaw_std**2] + [c.size_std**2] * 3)
-        self.F, self.Q, self.H, self.R = F, Q, H, R
-        self.gate = gate_threshold(c.gate_probability, 3)
-        self.filters: list[KalmanFilter] = []
-        self.ids: list[int] = []
-        self.hits: list[int] = []
-        self.since_update: list[int] = []
-        self._next_id = 1
+        self.world = world
+        self.F, self.Q, self.H, self.R = box3d_model(self.config, world)
+        self.gate = gate_threshold(self.config.gate_probability, 3)
+        self.x = np.zeros((0, 10))
+        self.P = np.zeros((0, 10, 10))
+        self.ids = np.zeros(0, np.int64)
+        self.hits = np.zeros(0, np.int64)
+        self.since_update = np.zeros(0, np.int64)
+        self.next_id = int(first_id)
+
+    def __len__(self) -> int:
+        return len(self.x)
 
     @staticmethod
-    def _measurement(box: np.ndarray) -> np.ndarray:
-        """(7,) x y z l w h yaw -> measurement order x y z yaw l w h."""
-        return np.array([box[0], box[1], box[2], box[6], box[3], box[4], box[5]])
+    def _measurement(boxes: np.ndarray) -> np.ndarray:
+        """(M, 7) x y z l w h yaw -> measurement order x y z yaw l w h."""
+        return boxes[:, [0, 1, 2, 6, 3, 4, 5]]
 
-    def _new_track(self, box: np.ndarray) -> None:
-        c = self.config
-        kf = KalmanFilter(dim_x=10, dim_z=7)
-        kf.F, kf.Q, kf.H, kf.R = self.F, self.Q, self.H, self.R
-        kf.x = np.zeros((10, 1))
-        kf.x[:7, 0] = self._measurement(box)
-        kf.P = np.diag(list(np.diag(self.R)) + [c.initial_speed_std**2] * 3)
-        self.filters.append(kf)
-        self.ids.append(self._next_id)
-        self._next_id += 1
-        self.hits.append(1)
-        self.since_update.append(0)
+    def _add(self, boxes: np.ndarray) -> None:
+        k = len(boxes)
+        x = np.zeros((k, 10))
+        x[:, :7] = self._measurement(boxes)
+        P = np.zeros((k, 10, 10))
+        P[:] = np.diag(list(np.diag(self.R)) + [self.config.initial_speed_std**2] * 3)
+        self.x = np.concatenate([self.x, x])
+        self.P = np.concatenate([self.P, P])
+        self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + k)])
+        self.next_id += k
+        self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
+        self.since_update = np.concatenate([self.since_update, np.zeros(k, np.int64)])
+
+    def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
+        """Kalman update of tracks ``rows`` with measurements z (k, 7), Joseph form as filterpy."""
+        x, P = self.x[rows], self.P[rows]
+        S = P[:, :7, :7] + self.R
+        K = P[:, :, :7] @ np.linalg.inv(S)  # (k, 10, 7) = P H^T S^-1
+        v = z - x[:, :7]
+        self.x[rows] = x + np.einsum("kij,kj->ki", K, v)
+        I_KH = np.eye(10) - K @ self.H
+        self.P[rows] = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K @ self.R @ np.swapaxes(K, 1, 2)
 
     def step(self, boxes: np.ndarray) -> list[tuple[int, np.ndarray, int]]:
-        """One frame of lidar boxes (M, 7); returns reported tracks as (track id, box (7,), detection index)."""
+        """One frame of boxes (M, 7); returns reported tracks as (track id, box (7,), detection index)."""
         boxes = np.asarray(boxes, float).reshape(-1, 7)
-        for kf in self.filters:
-            kf.predict()
-            kf.x[3, 0] = _wrap(kf.x[3, 0])
-        n = len(self.filters)
+        n = len(self.x)
+        if n:
+            self.x = self.x @ self.F.T
+            self.P = self.F @ self.P @ self.F.T + self.Q
+            self.x[:, 3] = _wrap(self.x[:, 3])
         if n and len(boxes):
-            pred = np.array([kf.x[:3, 0] for kf in self.filters])
-            S = np.array([kf.P[:3, :3] + self.R[:3, :3] for kf in self.filters])
-            a = associate(mahalanobis_sq(pred, S, boxes[:, :3]), self.gate, self.config.association)
+            S = self.P[:, :3, :3] + self.R[:3, :3]
+            a = associate(mahalanobis_sq(self.x[:, :3], S, boxes[:, :3]), self.gate, self.config.association)
             matches, unmatched = a.matches, a.unmatched_detections
         else:
             matches, unmatched = np.zeros((0, 2), np.int64), np.arange(len(boxes))
-        matched_det = {}
-        for i, j in matches:
-            kf = self.filters[i]
-            z = self._measurement(boxes[j])
+        det_of = np.full(n, -1, np.int64)
+        if len(matches):
+            ti, di = matches[:, 0], matches[:, 1]
+            z = self._measurement(boxes[di])
             # Front and back of a box look alike: take the heading nearest the track's.
-            d = _wrap(z[3] - kf.x[3, 0])
-            if abs(d) > np.pi / 2:
-                d = _wrap(d + np.pi)
-            z[3] = kf.x[3, 0] + d
-            kf.update(z.reshape(7, 1))
-            kf.x[3, 0] = _wrap(kf.x[3, 0])
-            self.hits[i] += 1
-            self.since_update[i] = 0
-            matched_det[int(i)] = int(j)
-        for i in range(n):
-            if i not in matched_det:
-                self.since_update[i] += 1
-        first_new = len(self.filters)
-        for j in unmatched:
-            self._new_track(boxes[j])
-        out = []
-        for i, kf in enumerate(self.filters):
-            det = matched_det.get(i, int(unmatched[i - first_new]) if i >= first_new else -1)
-            if self.since_update[i] == 0 and self.hits[i] >= self.config.min_hits:
-                x = kf.x[:, 0]
-                out.append((self.ids[i], np.array([x[0], x[1], x[2], x[4], x[5], x[6], x[3]]), det))
-        keep = [s <= self.config.max_age for s in self.since_update]
-        self.filters = [f for f, k in zip(self.filters, keep) if k]
-        self.ids = [v for v, k in zip(self.ids, keep) if k]
-        self.hits = [v for v, k in zip(self.hits, keep) if k]
-        self.since_update = [v for v, k in zip(self.since_update, keep) if k]
+            d = _wrap(z[:, 3] - self.x[ti, 3])
+            d = np.where(np.abs(d) > np.pi / 2, _wrap(d + np.pi), d)
+            z[:, 3] = self.x[ti, 3] + d
+            self._update(ti, z)
+            self.x[ti, 3] = _wrap(self.x[ti, 3])
+            self.hits[ti] += 1
+            det_of[ti] = di
+        self.since_update[:n] += 1
+        self.since_update[det_of >= 0] = 0
+        if len(unmatched):
+            self._add(boxes[unmatched])
+            det_of = np.concatenate([det_of, unmatched])
+        report = np.flatnonzero((self.since_update == 0) & (self.hits >= self.config.min_hits))
+        out = [(int(self.ids[i]), self.x[i, [0, 1, 2, 4, 5, 6, 3]].copy(), int(det_of[i])) for i in report]
+        keep = self.since_update <= self.config.max_age
+        if not keep.all():
+            self.x, self.P, self.ids = self.x[keep], self.P[keep], self.ids[keep]
+            self.hits, self.since_update = self.hits[keep], self.since_update[keep]
         return out
 
 
-def track_detections(detections: np.ndarray, calib: KittiCalib, config: Box3DConfig | None = None, types=None) -> np.ndarray:
+# ---------------------------------------------------------------------------------------------
+def transform_boxes(boxes7: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Boxes (N, 7) carried by the rigid transform T (4, 4): centre moved, heading rotated about z.
+
+    The heading is that of the rotated length axis projected onto the ground plane; the small roll
+    and pitch of a vehicle's pose do not tilt the box.
+    """
+    b = np.asarray(boxes7, float).reshape(-1, 7).copy()
+    if len(b) == 0:
+        return b
+    R, t = T[:3, :3], T[:3, 3]
+    b[:, :3] = b[:, :3] @ R.T + t
+    d = np.stack([np.cos(b[:, 6]), np.sin(b[:, 6]), np.zeros(len(b))], axis=-1) @ R.T
+    b[:, 6] = np.arctan2(d[:, 1], d[:, 0])
+    return b
+
+
+def lidar_poses(poses: np.ndarray, calib: KittiCalib, frame: str = "lidar") -> np.ndarray:
+    """``T_world_lidar`` (N, 4, 4) from poses of the lidar (``frame="lidar"``, as ``trackcmp odometry``
+    writes them) or of the rectified camera (``frame="camera"``, as KITTI odometry ground truth)."""
+    P = np.asarray(poses, float)
+    if P.ndim != 3 or P.shape[1:] != (4, 4):
+        raise ValueError(f"poses must be (N, 4, 4) matrices; got shape {P.shape}")
+    if frame == "lidar":
+        return P
+    if frame == "camera":
+        return P @ calib.velo_to_rect
+    raise ValueError(f"pose frame must be 'lidar' or 'camera'; got {frame!r}")
+
+
+def track_detections(
+    detections: np.ndarray, calib: KittiCalib, config: Box3DConfig | None = None, types=None, poses: np.ndarray | None = None
+) -> np.ndarray:
     """Track KITTI detections (BOX_DTYPE) of every type (or ``types``); results as BOX_DTYPE rows.
 
-    Result rows carry the track id, the filtered box (back in rectified camera coordinates), the
-    detection's 2D box and score; ids are unique across types.
+    poses: optional (N, 4, 4) ``T_world_lidar`` per frame (see :func:`lidar_poses`): track in the
+    world frame (ego-compensated).  Result rows carry the track id, the filtered box in each frame's
+    rectified camera coordinates, the detection's 2D box and score; ids are unique across types.
     """
     config = config or Box3DConfig()
     dets = detections
@@ -156,30 +213,45 @@ def track_detections(detections: np.ndarray, calib: KittiCalib, config: Box3DCon
         dets = dets[dets["score"] >= config.min_score]
     if types is not None:
         dets = dets[np.isin(dets["type"], list(types))]
+    last = int(dets["frame"].max(initial=-1))
+    if poses is not None:
+        poses = np.asarray(poses, float)
+        if len(poses) <= last:
+            raise ValueError(f"{len(poses)} poses for detections up to frame {last}: need one pose per frame")
+        if not np.all(np.isfinite(poses[: last + 1])):
+            raise ValueError("the poses hold NaN or infinite values")
+        inverse = np.linalg.inv(poses)
     rows = []
     next_id = 1
-    last = int(dets["frame"].max(initial=-1))
     for obj_type in sorted(set(dets["type"].tolist())):
         d = dets[dets["type"] == obj_type]
         boxes = boxes_to_lidar(d, calib)
-        tracker = Box3DTracker(config)
-        tracker._next_id = next_id
+        frames = d["frame"]
+        order = np.argsort(frames, kind="stable")
+        bounds = np.searchsorted(frames[order], np.arange(last + 2))
+        tracker = Box3DTracker(config, world=poses is not None, first_id=next_id)
         for f in range(last + 1):
-            sel = np.flatnonzero(d["frame"] == f)
-            for track_id, box, j in tracker.step(boxes[sel]):
-                cam = lidar_to_camera(box[None], calib)[0]
-                src = d[sel[j]]
-                r = np.zeros((), BOX_DTYPE)
-                r["frame"], r["track_id"], r["type"] = f, track_id, obj_type
-                r["truncated"], r["occluded"] = -1, -1
-                r["alpha"] = observation_angle(cam[0], cam[2], cam[3])
-                r["bbox"] = src["bbox"]
-                r["h"], r["w"], r["l"] = box[5], box[4], box[3]
-                r["x"], r["y"], r["z"], r["ry"] = cam
-                r["score"] = src["score"]
-                rows.append(r)
-        next_id = tracker._next_id
-    out = np.array(rows, BOX_DTYPE) if rows else np.zeros(0, BOX_DTYPE)
+            sel = order[bounds[f] : bounds[f + 1]]
+            b = boxes[sel] if poses is None else transform_boxes(boxes[sel], poses[f])
+            out = tracker.step(b)
+            if not out:
+                continue
+            est = np.array([o[1] for o in out])
+            if poses is not None:
+                est = transform_boxes(est, inverse[f])
+            cam = lidar_to_camera(est, calib)
+            r = np.zeros(len(out), BOX_DTYPE)
+            src = d[sel[[o[2] for o in out]]]
+            r["frame"], r["track_id"], r["type"] = f, [o[0] for o in out], obj_type
+            r["truncated"], r["occluded"] = -1, -1
+            r["alpha"] = observation_angle(cam[:, 0], cam[:, 2], cam[:, 3])
+            r["bbox"] = src["bbox"]
+            r["h"], r["w"], r["l"] = est[:, 5], est[:, 4], est[:, 3]
+            r["x"], r["y"], r["z"], r["ry"] = cam.T
+            r["score"] = src["score"]
+            rows.append(r)
+        next_id = tracker.next_id
+    out = np.concatenate(rows) if rows else np.zeros(0, BOX_DTYPE)
     return out[np.lexsort((out["track_id"], out["frame"]))] if len(out) else out
 
 

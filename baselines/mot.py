@@ -13,14 +13,16 @@ Two sources of ground truth:
   by default none: the simulator's ``static`` objects are parked cars and poles, which KITTI-style
   MOT counts as objects too);
 * KITTI tracking labels (:mod:`trackcmp.readers.kitti_tracking`) -- :func:`kitti_mot` scores KITTI
-  tracking results of one class against ``label_02`` in the lidar bird's-eye view; hypotheses on
-  boxes of the class's "similar" type (Van for Car, Person_sitting for Pedestrian) are ignored, as
-  the KITTI benchmark does.
+  tracking results of one class against ``label_02`` by ground-plane centre distance or 3D IoU,
+  with the KITTI devkit's rules (:class:`KittiRules`): neighbour classes (Van for Car,
+  Person_sitting for Pedestrian) and truncated / occluded boxes ignored, unmatched hypotheses in
+  DontCare regions or below 25 px ignored.
 """
 
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
@@ -65,6 +67,12 @@ def mot_summary(frames: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
         n += 1
     if n == 0:
         raise ValueError("no frames to score")
+    return _summarise(acc)
+
+
+def _summarise(acc) -> dict:
+    import motmetrics as mm
+
     mh = mm.metrics.create()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -112,32 +120,122 @@ def observed_objects(objects: np.ndarray, pose, geometry: GridGeometry, frame: n
 _SIMILAR = {"Car": ("Van",), "Pedestrian": ("Person_sitting",), "Cyclist": ()}
 
 
-def kitti_mot(results: np.ndarray, labels: np.ndarray, calib, object_type: str = "Car", max_distance_m: float = 2.0) -> dict:
+@dataclass(frozen=True)
+class KittiRules:
+    """How :func:`kitti_mot` scores, following the KITTI tracking devkit (``evaluate_tracking.py``).
+
+    match: ``dist`` (ground-plane centre distance <= ``max_distance_m``) or ``iou`` (3D IoU >= ``min_iou``),
+        in place of the devkit's 2D image-box overlap; the same rules apply to both.
+    neighbours: a ground-truth box of the neighbour class (Van for Car, Person_sitting for Pedestrian) is
+        ignored: a hypothesis matched to it is neither a true nor a false positive, and missing it is no miss.
+    max_truncation, max_occlusion: ground truth more truncated / occluded than this is ignored the same way
+        (devkit: 0 and 2).
+    dontcare: an unmatched hypothesis whose image box lies more than ``dontcare_overlap`` inside a DontCare
+        region (intersection over the hypothesis's box area) is ignored, not a false positive.
+    min_height_px: an unmatched hypothesis whose image box is at most this tall (pixels) is ignored (devkit: 25).
+    """
+
+    match: str = "dist"
+    max_distance_m: float = 2.0
+    min_iou: float = 0.25
+    neighbours: bool = True
+    max_truncation: float = 0.0
+    max_occlusion: int = 2
+    dontcare: bool = True
+    dontcare_overlap: float = 0.5
+    min_height_px: float = 25.0
+
+    def __post_init__(self):
+        if self.match not in ("dist", "iou"):
+            raise ValueError(f"match must be 'dist' or 'iou'; got {self.match!r}")
+        if not self.max_distance_m > 0:
+            raise ValueError(f"max_distance_m must be positive; got {self.max_distance_m}")
+        if not 0 < self.min_iou <= 1:
+            raise ValueError(f"min_iou must lie in (0, 1]; got {self.min_iou}")
+
+    @classmethod
+    def none(cls, match: str = "dist", **kw) -> "KittiRules":
+        """Plain matching: no neighbour, truncation, occlusion, DontCare or height rules."""
+        return cls(match=match, neighbours=False, max_truncation=np.inf, max_occlusion=10**9, dontcare=False, min_height_px=-np.inf, **kw)
+
+    def describe(self) -> str:
+        m = f"BEV centre distance <= {self.max_distance_m:g} m" if self.match == "dist" else f"3D IoU >= {self.min_iou:g}"
+        parts = [m]
+        if self.neighbours:
+            parts.append("neighbour classes ignored (Van for Car, Person_sitting for Pedestrian)")
+        if np.isfinite(self.max_truncation) or self.max_occlusion < 10**9:
+            parts.append(f"ground truth truncated > {self.max_truncation:g} or occluded > {self.max_occlusion} ignored")
+        if self.dontcare:
+            parts.append(f"unmatched hypotheses > {self.dontcare_overlap:g} inside DontCare ignored")
+        if np.isfinite(self.min_height_px):
+            parts.append(f"unmatched hypotheses <= {self.min_height_px:g} px tall ignored")
+        return "; ".join(parts)
+
+
+def kitti_mot(results: np.ndarray, labels: np.ndarray, calib, object_type: str = "Car", rules: KittiRules | None = None) -> dict:
     """MOTA / MOTP / IDF1 of KITTI tracking results (BOX_DTYPE) against labels for one object type.
 
-    Distances are between box centres in the lidar ground plane (metres).  Unmatched hypotheses
-    that lie within ``max_distance_m`` of a box of the similar type (Van for Car) are dropped.
+    Per frame, as the KITTI devkit: hypotheses of the type are matched one to one (Hungarian, minimum
+    cost) to the labelled boxes of the type and of its neighbour type; hypotheses matched to ignored
+    ground truth (see :class:`KittiRules`) and unmatched ones in DontCare regions or too small are
+    dropped, ignored ground truth is dropped, and motmetrics scores what is left (its matching keeps
+    last frame's pairs where they still qualify, as CLEAR MOT does).  ``motp`` is the mean match cost
+    (metres for ``dist``, 1 - IoU for ``iou``); ``motp_m`` the mean centre distance of the matched
+    pairs in metres under either matching.
     """
+    import motmetrics as mm
+    from scipy.optimize import linear_sum_assignment
+
     from trackcmp.readers.kitti_tracking import boxes_to_lidar
 
-    gt = labels[labels["type"] == object_type]
-    similar = labels[np.isin(labels["type"], list(_SIMILAR.get(object_type, ())))]
+    from .boxes import bev_distance, image_box_overlap, iou_3d
+
+    rules = rules or KittiRules()
+    neighbours = list(_SIMILAR.get(object_type, ())) if rules.neighbours else []
+    gt = labels[np.isin(labels["type"], [object_type] + neighbours)]
+    dontcare = labels[labels["type"] == "DontCare"]
     hyp = results[results["type"] == object_type]
-    gt_xy, sim_xy, hyp_xy = (boxes_to_lidar(b, calib)[:, :2] for b in (gt, similar, hyp))
+    gt_box, hyp_box = boxes_to_lidar(gt, calib), boxes_to_lidar(hyp, calib)
+    gt_ignored = (gt["type"] != object_type) | (gt["truncated"] > rules.max_truncation) | (gt["occluded"] > rules.max_occlusion)
+    hyp_height = hyp["bbox"][:, 3] - hyp["bbox"][:, 1] if len(hyp) else np.zeros(0)
     last = int(max(labels["frame"].max(initial=-1), results["frame"].max(initial=-1)))
     if last < 0:
         raise ValueError("no frames in the labels or the results")
-
-    def frames():
-        for f in range(last + 1):
-            gi, hi, si = gt["frame"] == f, hyp["frame"] == f, similar["frame"] == f
-            hx = hyp_xy[hi]
-            hid = hyp["track_id"][hi]
-            if si.any() and len(hx):
-                d_sim = np.sqrt(((hx[:, None] - sim_xy[si][None]) ** 2).sum(-1)).min(axis=1)
-                d_gt = np.sqrt(((hx[:, None] - gt_xy[gi][None]) ** 2).sum(-1)).min(axis=1) if gi.any() else np.full(len(hx), np.inf)
-                drop = (d_sim <= max_distance_m) & (d_sim < d_gt)
-                hx, hid = hx[~drop], hid[~drop]
-            yield gt["track_id"][gi], gt_xy[gi], hid, hx
-
-    return mot_summary(frames(), max_distance_m)
+    acc = mm.MOTAccumulator(auto_id=True)
+    centre_d: list[dict] = []
+    for f in range(last + 1):
+        gi, hi = np.flatnonzero(gt["frame"] == f), np.flatnonzero(hyp["frame"] == f)
+        dist = bev_distance(gt_box[gi], hyp_box[hi])
+        if rules.match == "dist":
+            cost, ok = dist, dist <= rules.max_distance_m
+        else:
+            iou = iou_3d(gt_box[gi], hyp_box[hi])
+            cost, ok = 1.0 - iou, iou >= rules.min_iou
+        matched_gt = np.full(len(hi), -1)
+        if ok.any():
+            r, c = linear_sum_assignment(np.where(ok, cost, 1e6))
+            good = ok[r, c]
+            matched_gt[c[good]] = r[good]
+        drop = np.zeros(len(hi), bool)
+        m = matched_gt >= 0
+        drop[m] = gt_ignored[gi][matched_gt[m]]
+        free = ~m
+        if free.any():
+            drop[free] |= hyp_height[hi][free] <= rules.min_height_px
+            dc = dontcare[dontcare["frame"] == f]
+            if rules.dontcare and len(dc):
+                drop[free] |= image_box_overlap(hyp["bbox"][hi][free], dc["bbox"]).max(axis=1) > rules.dontcare_overlap
+        keep_g = ~gt_ignored[gi]
+        keep_h = ~drop
+        d = np.where(ok, cost, np.nan)[np.ix_(keep_g, keep_h)]
+        g_ids, h_ids = gt["track_id"][gi][keep_g], hyp["track_id"][hi][keep_h]
+        acc.update(list(map(int, g_ids)), list(map(int, h_ids)), d)
+        dd, okk = dist[np.ix_(keep_g, keep_h)], ok[np.ix_(keep_g, keep_h)]
+        centre_d.append({(int(g_ids[i]), int(h_ids[j])): float(dd[i, j]) for i, j in zip(*np.nonzero(okk))})
+    out = _summarise(acc)
+    ev = acc.mot_events
+    pairs = ev[ev["Type"].isin(["MATCH", "SWITCH"])]
+    ds = [centre_d[int(fid)][(int(o), int(h))] for (fid, _), o, h in zip(pairs.index, pairs["OId"], pairs["HId"])]
+    out["motp_m"] = float(np.mean(ds)) if ds else float("nan")
+    out["rules"] = rules.describe()
+    return out

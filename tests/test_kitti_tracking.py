@@ -218,5 +218,155 @@ def test_cli_reports_bad_detection_files_cleanly(tmp_path, calib_file):
     empty_dir = tmp_path / "dets"
     empty_dir.mkdir()
     r = CliRunner().invoke(app, ["track", "--detections", str(empty_dir), "--calib", str(calib_file), "--out", str(tmp_path / "o.txt")])
-    assert r.exit_code == 2 and "has no calib.txt" in r.output
+    assert r.exit_code == 2 and "has neither calib.txt" in r.output
     assert not (tmp_path / "o.txt").exists()
+
+
+# --- world-frame tracking, layouts, KITTI scoring rules ----------------------------------------
+def _camera_rows(frame: int, boxes7: np.ndarray, calib, obj_type="Car", track_ids=None, score=9.0, bbox=(100, 100, 200, 200)):
+    cam = lidar_to_camera(boxes7, calib)
+    r = np.zeros(len(boxes7), BOX_DTYPE)
+    r["frame"], r["type"], r["score"] = frame, obj_type, score
+    r["track_id"] = -1 if track_ids is None else track_ids
+    r["bbox"] = bbox
+    r["l"], r["w"], r["h"] = boxes7[:, 3], boxes7[:, 4], boxes7[:, 5]
+    r["x"], r["y"], r["z"], r["ry"] = cam.T
+    return r
+
+
+def _se3(x, y, yaw, z=0.0):
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = x, y, z
+    return T
+
+
+def test_box_at_constant_world_velocity_from_a_turning_sensor_is_tracked_given_poses(calib_file):
+    """The sensor drives a 20 m circle at 8 m/s (turning 0.4 rad/s); a car crosses the world at (3, -2) m/s."""
+    from baselines.kitti3d import transform_boxes
+
+    calib = read_calib(calib_file)
+    rng = np.random.default_rng(0)
+    n, dt = 80, 0.1
+    poses, rows, truth = [], [], []
+    for f in range(n):
+        a = 0.4 * f * dt
+        T = _se3(20 * np.sin(a), 20 * (1 - np.cos(a)), a)
+        car_world = np.array([[15.0 + 3.0 * f * dt, 8.0 - 2.0 * f * dt, -0.8, 4.0, 1.8, 1.5, np.arctan2(-2, 3)]])
+        car_lidar = transform_boxes(car_world, np.linalg.inv(T))
+        truth.append(car_lidar[0])
+        noisy = car_lidar.copy()
+        noisy[:, :2] += rng.normal(0, 0.02, 2)
+        rows.append(_camera_rows(f, noisy, calib))
+        poses.append(T)
+    dets, poses, truth = np.concatenate(rows), np.array(poses), np.array(truth)
+    cfg = Box3DConfig(min_hits=3, position_std=0.05)
+
+    def errors(res):
+        assert len(set(res["track_id"].tolist())) == 1  # one track all along: no switch, no fragment
+        est = boxes_to_lidar(res, calib)
+        return np.hypot(*(est[:, :2] - truth[res["frame"], :2]).T)
+
+    world = track_detections(dets, calib, cfg, poses=poses)
+    assert len(world) == n - 2  # reported from the third frame on, every frame
+    err_world = errors(world)
+    assert err_world[10:].mean() < 0.05 and err_world.max() < 0.1
+    # Without poses the same filter lags the turning relative motion by far more.
+    err_sensor = errors(track_detections(dets, calib, cfg.model_copy(update={"accel_std": 3.0})))
+    assert err_sensor[10:].mean() > 3 * err_world[10:].mean()
+
+
+def test_vectorised_box_filter_matches_filterpy():
+    from filterpy.kalman import KalmanFilter
+
+    from baselines.kitti3d import box3d_model
+
+    cfg = Box3DConfig(min_hits=1)
+    tr = Box3DTracker(cfg)
+    F, Q, H, R = box3d_model(cfg)
+    b0 = np.array([[10.0, 2.0, -0.8, 4.0, 1.6, 1.5, 0.3]])
+    b1 = np.array([[10.5, 2.2, -0.7, 4.1, 1.7, 1.4, 0.35]])
+    tr.step(b0)
+    tr.step(b1)
+    kf = KalmanFilter(dim_x=10, dim_z=7)
+    kf.F, kf.Q, kf.H, kf.R = F, Q, H, R
+    kf.x = np.zeros((10, 1))
+    kf.x[:7, 0] = b0[0, [0, 1, 2, 6, 3, 4, 5]]
+    kf.P = np.diag(list(np.diag(R)) + [cfg.initial_speed_std**2] * 3)
+    kf.predict()
+    kf.update(b1[0, [0, 1, 2, 6, 3, 4, 5]].reshape(7, 1))
+    np.testing.assert_allclose(tr.x[0], kf.x[:, 0], atol=1e-12)
+    np.testing.assert_allclose(tr.P[0], kf.P, atol=1e-12)
+
+
+def test_pose_file_frames_and_bad_pose_counts(tmp_path, calib_file):
+    from baselines.kitti3d import lidar_poses
+
+    calib = read_calib(calib_file)
+    T_cam = _se3(1.0, 2.0, 0.3)
+    T_lidar = lidar_poses(T_cam[None], calib, "camera")[0]
+    # A point in the lidar frame reaches the same world point by either route.
+    p = np.array([5.0, -1.0, 0.5, 1.0])
+    np.testing.assert_allclose(T_lidar @ p, T_cam @ calib.velo_to_rect @ p)
+    dets = _moving_car_detections()
+    with pytest.raises(ValueError, match="need one pose per frame"):
+        track_detections(dets, calib, poses=np.tile(np.eye(4), (5, 1, 1)))
+
+
+def test_per_class_layout_gives_ids_unique_over_classes_and_prints_ms_per_frame(tmp_path, calib_file):
+    from trackcmp.cli import app
+
+    calib = read_calib(calib_file)
+    root = tmp_path / "dets"
+    for k, cls in enumerate(("Car", "Cyclist", "Pedestrian")):
+        (root / cls).mkdir(parents=True)
+        rows = [_camera_rows(f, np.array([[12.0 + 0.5 * f, 3.0 * k - 3, -0.8, 2.0, 1.0, 1.6, 0.0]]), calib, cls) for f in range(8)]
+        write_results(root / cls / "calib.txt", np.concatenate(rows))
+    out = tmp_path / "res.txt"
+    r = CliRunner().invoke(app, ["track", "--detections", str(root), "--calib", str(calib_file), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "Car, Cyclist, Pedestrian" in r.output and "ms per frame" in r.output
+    res = read_boxes(out)
+    ids_of = {t: set(res["track_id"][res["type"] == t].tolist()) for t in ("Car", "Cyclist", "Pedestrian")}
+    assert all(len(v) == 1 for v in ids_of.values())
+    assert len(set().union(*ids_of.values())) == 3  # one track per class, three distinct ids
+
+
+def test_dontcare_and_neighbour_rules_on_a_hand_built_frame(calib_file):
+    from baselines.mot import KittiRules
+
+    calib = read_calib(calib_file)
+    gt_car = _camera_rows(0, np.array([[10.0, 0.0, -0.8, 4.0, 1.6, 1.5, 0.0]]), calib, "Car", track_ids=[1])
+    gt_van = _camera_rows(0, np.array([[10.0, 6.0, -0.8, 5.0, 2.0, 2.0, 0.0]]), calib, "Van", track_ids=[2])
+    dc = np.zeros(1, BOX_DTYPE)
+    dc["frame"], dc["type"], dc["track_id"], dc["bbox"] = 0, "DontCare", -1, [400, 100, 600, 300]
+    labels = np.concatenate([gt_car, gt_van, dc])
+    hyp = np.concatenate([
+        _camera_rows(0, np.array([[10.3, 0.1, -0.8, 4.0, 1.6, 1.5, 0.0]]), calib, "Car", [11], bbox=(100, 100, 200, 200)),  # TP
+        _camera_rows(0, np.array([[10.1, 6.1, -0.8, 5.0, 2.0, 2.0, 0.0]]), calib, "Car", [12], bbox=(700, 100, 800, 200)),  # on the Van
+        _camera_rows(0, np.array([[30.0, -8.0, -0.8, 4.0, 1.6, 1.5, 0.0]]), calib, "Car", [13], bbox=(450, 150, 550, 250)),  # in DontCare
+        _camera_rows(0, np.array([[30.0, 9.0, -0.8, 4.0, 1.6, 1.5, 0.0]]), calib, "Car", [14], bbox=(900, 100, 1000, 200)),  # a real FP
+        _camera_rows(0, np.array([[40.0, 12.0, -0.8, 4.0, 1.6, 1.5, 0.0]]), calib, "Car", [15], bbox=(900, 100, 1000, 120)),  # 20 px: ignored
+    ])
+    m = kitti_mot(hyp, labels, calib, "Car")
+    assert (m["num_objects"], m["num_false_positives"], m["num_misses"]) == (1, 1, 0)
+    assert m["motp"] == pytest.approx(np.hypot(0.3, 0.1)) and m["mota"] == pytest.approx(0.0)
+    plain = kitti_mot(hyp, labels, calib, "Car", KittiRules.none())
+    assert (plain["num_objects"], plain["num_false_positives"]) == (1, 4)
+    # 3D IoU matching: the TP overlaps its box by (3.7 * 1.5) / (2 * 4 * 1.6 - 3.7 * 1.5) in BEV, full height.
+    iou = kitti_mot(hyp, labels, calib, "Car", KittiRules(match="iou"))
+    inter = 3.7 * 1.5
+    assert iou["num_false_positives"] == 1 and iou["motp"] == pytest.approx(1 - inter / (2 * 6.4 - inter), abs=1e-6)
+    assert iou["motp_m"] == pytest.approx(np.hypot(0.3, 0.1))
+
+
+def test_iou_3d_by_hand():
+    from baselines.boxes import iou_3d
+
+    a = np.array([[0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]])
+    b = np.array([[1.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0], [0.0, 0.0, 1.0, 2.0, 2.0, 2.0, 0.0], [0.0, 0.0, 0.0, 2.0, 2.0, 2.0, np.pi / 4], [9.0, 0, 0, 1, 1, 1, 0]])
+    got = iou_3d(a, b)[0]
+    # Half the base shared; half the height shared; a square and itself turned 45 degrees share 8 (sqrt2 - 1) of 4 + 4.
+    oct_area = 8 * (np.sqrt(2) - 1)
+    np.testing.assert_allclose(got, [4 / 12, 4 / 12, oct_area / (8 - oct_area), 0.0], atol=1e-9)

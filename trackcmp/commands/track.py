@@ -6,7 +6,9 @@ Two modes:
   IDF1 where the sequence has ground-truth objects, and writes the tracks as JSON with ``--out``;
   ``--tune`` first searches parameters on the training split and reports on the test split;
 * on KITTI-format detections (``--detections --calib``): AB3DMOT-style 3D box tracking, written in
-  the KITTI tracking result format; scored against ``label_02`` with ``--labels``.
+  the KITTI tracking result format (each frame's camera frame); in the world frame with ``--poses``
+  (a KITTI or TUM pose file) or ``--odometry RECORDING`` (KISS-ICP on the recording's clouds);
+  scored against ``label_02`` with ``--labels`` by the KITTI devkit's rules.
 """
 
 from __future__ import annotations
@@ -32,9 +34,24 @@ def _resolve(path: Path, calib: Path, what: str) -> Path:
     return path
 
 
+def _detection_files(path: Path, calib: Path) -> list[Path]:
+    """Detection files: a file; a folder of NNNN.txt (the one named like the calibration); or the
+    per-class layout DIR/<Class>/NNNN.txt (AB3DMOT's), whose classes are all read."""
+    if path.is_dir() and not (path / calib.name).is_file():
+        per_class = sorted(p / calib.name for p in path.iterdir() if p.is_dir() and (p / calib.name).is_file())
+        if per_class:
+            return per_class
+        raise FileNotFoundError(
+            f"detections directory {path} has neither {calib.name} (named after the calibration file) "
+            f"nor per-class folders <Class>/{calib.name}"
+        )
+    return [_resolve(path, calib, "detections")]
+
+
 def _fmt(m: dict) -> str:
+    motp = f"MOTP {m['motp']:.3f} m" if "motp_m" not in m or m.get("match", "dist") == "dist" else f"MOTP {m['motp']:.3f} (1 - IoU), {m['motp_m']:.3f} m"
     return (
-        f"MOTA {m['mota']:.3f}  MOTP {m['motp']:.3f} m  IDF1 {m['idf1']:.3f}  "
+        f"MOTA {m['mota']:.3f}  {motp}  IDF1 {m['idf1']:.3f}  "
         f"ID switches {m['num_switches']}  FP {m['num_false_positives']}  misses {m['num_misses']}  "
         f"objects {m['num_objects']} ({m['num_unique_objects']} unique)  frames {m['num_frames']}"
     )
@@ -60,17 +77,41 @@ def register(app: typer.Typer) -> None:
         trials: int = typer.Option(20, "--trials", help="Random-search trials for --tune."),
         seed: int = typer.Option(0, "--seed", help="Seed of the --tune search."),
         save_config: Optional[Path] = typer.Option(None, "--save-config", help="Write the tuned config JSON here."),
-        detections: Optional[Path] = typer.Option(None, "--detections", help="KITTI-format 3D detections: a file or a directory of NNNN.txt."),
+        detections: Optional[Path] = typer.Option(
+            None, "--detections", help="KITTI-format 3D detections: a file, a directory of NNNN.txt, or DIR/<Class>/NNNN.txt (all classes)."
+        ),
         calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (with --detections)."),
-        labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI label_02 file or directory, to score the 3D tracks."),
+        labels: Optional[Path] = typer.Option(
+            None,
+            "--labels",
+            help="KITTI label_02 file or directory, to score the 3D tracks per class with the KITTI devkit's rules: Van boxes "
+            "ignored for Car and Person_sitting for Pedestrian (a hypothesis on one is neither TP nor FP, missing one is no miss), "
+            "as are boxes truncated > 0 or occluded > 2; unmatched hypotheses > 50 % inside a DontCare region or <= 25 px tall "
+            "are ignored; matching by --match.",
+        ),
+        match: str = typer.Option("dist", "--match", help="Scoring match: dist (BEV centre distance <= --max-distance) or iou (3D IoU >= --min-iou)."),
+        min_iou: float = typer.Option(0.25, "--min-iou", help="3D IoU threshold of --match iou."),
+        no_kitti_rules: bool = typer.Option(False, "--no-kitti-rules", help="Score without the devkit's ignore rules (plain matching)."),
         min_score: Optional[float] = typer.Option(None, "--min-score", help="Drop detections scoring below this."),
+        poses: Optional[Path] = typer.Option(
+            None, "--poses", help="Track in the world frame with these poses, one per frame: a KITTI (3x4 per line) or TUM file."
+        ),
+        pose_frame: str = typer.Option("lidar", "--pose-frame", help="Whose poses --poses holds: lidar (as trackcmp odometry writes) or camera (rectified camera, as KITTI odometry)."),
+        odometry: Optional[Path] = typer.Option(
+            None, "--odometry", help="Track in the world frame with KISS-ICP poses of this recording's clouds (frame k = detection frame k)."
+        ),
+        min_z: Optional[float] = typer.Option(None, "--min-z", help="--odometry: drop points below this height (sensor frame, m)."),
+        max_elevation: Optional[float] = typer.Option(None, "--max-elevation", help="--odometry: drop points above this elevation (deg)."),
     ) -> None:
         """Run the classical Kalman baseline on a sequence, or 3D box tracking on KITTI detections."""
         if detections is not None or calib is not None:
             if sequence is not None:
                 fail("give either a SEQUENCE or --detections/--calib, not both")
-            _track_kitti(detections, calib, out, labels, min_score, config, max_distance)
+            _track_kitti(detections, calib, out, labels, min_score, config, max_distance, match, min_iou, no_kitti_rules,
+                         poses, pose_frame, odometry, min_z, max_elevation)
             return
+        if poses is not None or odometry is not None:
+            fail("--poses and --odometry go with --detections (a sequence carries its own egomotion)")
         if sequence is None:
             fail("give a SEQUENCE to track, or --detections DIR --calib FILE for KITTI 3D box tracking")
         _track_sequence(sequence, config, out, split, train_fraction, model, max_distance, tune, trials, seed, save_config)
@@ -124,9 +165,40 @@ def register(app: typer.Typer) -> None:
             _write_json_atomic(out, {"sequence": str(sequence), "frame_of_reference": "sequence world frame (metres, m/s)", "config": cfg.model_dump(), "frames": frames})
             typer.echo(f"wrote {out}")
 
-    def _track_kitti(detections, calib, out, labels, min_score, config, max_distance):
+    def _world_poses(poses, pose_frame, odometry, min_z, max_elevation, cal, n_frames):
+        """T_world_lidar (N, 4, 4) from --poses or --odometry, or None."""
+        import numpy as np
+
+        from baselines.kitti3d import lidar_poses
+
+        if poses is not None and odometry is not None:
+            fail("give --poses or --odometry, not both")
+        if poses is not None:
+            from ..odometry import read_pose_file
+
+            P, _ = read_pose_file(poses)
+            return lidar_poses(P, cal, pose_frame), f"poses from {poses} ({pose_frame} frame)"
+        if odometry is not None:
+            from ..odometry import OdometryConfig, run_odometry
+            from ..readers import open_source
+
+            reader = open_source(odometry, max_frames=n_frames)
+            result = run_odometry(reader, OdometryConfig(min_z_m=min_z, max_elevation_deg=max_elevation))
+            if len(result) < n_frames:
+                raise ValueError(f"KISS-ICP on {odometry} gave {len(result)} poses for {n_frames} frames" + (f": {result.error}" if result.error else ""))
+            if not np.all(result.valid[:n_frames]):
+                typer.echo(f"warning: KISS-ICP marked {int((~result.valid[:n_frames]).sum())} frames invalid", err=True)
+            return np.asarray(result.poses), f"KISS-ICP poses of {odometry} ({result.register_s / max(len(result), 1) * 1e3:.0f} ms a frame)"
+        return None, "lidar frame (no poses)"
+
+    def _track_kitti(detections, calib, out, labels, min_score, config, max_distance, match, min_iou, no_kitti_rules,
+                     poses, pose_frame, odometry, min_z, max_elevation):
+        import time
+
+        import numpy as np
+
         from baselines.kitti3d import Box3DConfig, track_detections, write_results
-        from baselines.mot import kitti_mot
+        from baselines.mot import KittiRules, kitti_mot
         from trackcmp.readers.kitti_tracking import read_calib, read_detections, read_labels
 
         if detections is None or calib is None:
@@ -134,22 +206,33 @@ def register(app: typer.Typer) -> None:
         if out is None:
             fail("KITTI 3D tracking needs --out RESULT.txt")
         try:
+            rules = (KittiRules.none if no_kitti_rules else KittiRules)(match=match, max_distance_m=max_distance, min_iou=min_iou)
             cfg = Box3DConfig(**json.loads(Path(config).read_text())) if config else Box3DConfig()
             if min_score is not None:
                 cfg = Box3DConfig(**{**cfg.model_dump(), "min_score": min_score})
             cal = read_calib(calib)
-            det_file = _resolve(detections, calib, "detections")
-            dets = read_detections(det_file)
-            results = track_detections(dets, cal, cfg)
+            det_files = _detection_files(detections, calib)
+            parts = [read_detections(f) for f in det_files]
+            dets = np.concatenate(parts) if parts else parts
+            n_frames = int(dets["frame"].max(initial=-1)) + 1
+            world, frame_note = _world_poses(poses, pose_frame, odometry, min_z, max_elevation, cal, n_frames)
+            t0 = time.perf_counter()
+            results = track_detections(dets, cal, cfg, poses=world)
+            seconds = time.perf_counter() - t0
             write_results(out, results)
         except (OSError, ValueError) as e:
             fail(str(e))
         n_tracks = len(set(results["track_id"].tolist()))
-        typer.echo(f"{det_file}: {len(dets)} detections -> {len(results)} boxes in {n_tracks} tracks; wrote {out}")
+        where = det_files[0] if len(det_files) == 1 else f"{detections} ({', '.join(f.parent.name for f in det_files)})"
+        typer.echo(f"{where}: {len(dets)} detections -> {len(results)} boxes in {n_tracks} tracks, tracked in the {frame_note}; wrote {out}")
+        typer.echo(f"{n_frames} frames in {seconds:.2f} s: {1e3 * seconds / max(n_frames, 1):.2f} ms per frame")
         if labels is not None:
             try:
                 lab = read_labels(_resolve(labels, calib, "labels"))
+                typer.echo(f"scoring: {rules.describe()}")
                 for obj_type in sorted(set(results["type"].tolist()) or set(dets["type"].tolist())):
-                    typer.echo(f"{obj_type}: " + _fmt(kitti_mot(results, lab, cal, obj_type, max_distance)))
+                    m = kitti_mot(results, lab, cal, obj_type, rules)
+                    m["match"] = rules.match
+                    typer.echo(f"{obj_type}: " + _fmt(m))
             except (OSError, ValueError) as e:
                 fail(str(e))
