@@ -55,6 +55,16 @@ class Box3DConfig(BaseModel):
     yaw_std: float = Field(0.3, gt=0, description="detected heading std, radians")
     size_std: float = Field(0.15, gt=0, description="detected l/w/h std, metres")
     initial_speed_std: float = Field(10.0, gt=0, description="std of a new track's unknown velocity, m/s")
+    motion_model: str = Field(
+        "imm", pattern="^(cv|imm)$",
+        description="cv: one constant-velocity filter; imm: an IMM of a nearly-still CV filter (still_accel_std) and the CV filter",
+    )
+    still_accel_std: float = Field(0.2, gt=0, description="white-noise acceleration of the IMM's nearly-still model, m/s^2")
+    switch_probability: float = Field(0.05, gt=0, lt=1, description="IMM: probability per frame of switching model")
+    still_prior: float = Field(0.5, gt=0, lt=1, description="IMM: a new track's probability of the nearly-still model")
+    still_initial_speed_std: float = Field(
+        0.5, gt=0, description="IMM: std of a new track's velocity in the nearly-still model, m/s (it is nearly still from birth)"
+    )
 
 
 def _wrap(a):
@@ -83,13 +93,34 @@ class Box3DTracker:
     """AB3DMOT-style tracker of boxes (N, 7) ``x y z l w h yaw`` in one frame of reference.
 
     world: the boxes are given in a world frame (ego-compensated), which selects the world process noise.
+
+    With ``motion_model="imm"`` each track runs an interacting multiple model filter (Blom and
+    Bar-Shalom) over two constant-velocity models that differ only in their process noise: a
+    nearly-still one (``still_accel_std``: a parked car, a waiting pedestrian, a car keeping pace
+    with the ego in the lidar frame) and the regular one; the model probabilities follow the
+    likelihood of the detected centre.  All tracks and models are stepped at once as arrays
+    ``x`` (N, M, 10), ``P`` (N, M, 10, 10), ``mu`` (N, M); with ``cv`` (M = 1) the steps are exactly
+    the Kalman filter's.
     """
 
     def __init__(self, config: Box3DConfig | None = None, world: bool = False, first_id: int = 1):
-        self.config = config or Box3DConfig()
+        self.config = c = config or Box3DConfig()
         self.world = world
-        self.F, self.Q, self.H, self.R = box3d_model(self.config, world)
-        self.gate = gate_threshold(self.config.gate_probability, 3)
+        self.F, Q, self.H, self.R = box3d_model(c, world)
+        if c.motion_model == "imm":
+            q_still = box3d_model(c.model_copy(update={"accel_std": c.still_accel_std, "world_accel_std": c.still_accel_std}), world)[1]
+            self.Qs = np.stack([q_still, Q])
+            p = c.switch_probability
+            self.M = np.array([[1 - p, p], [p, 1 - p]])
+            self.mu0 = np.array([c.still_prior, 1 - c.still_prior])
+        else:
+            self.Qs, self.M, self.mu0 = Q[None], np.ones((1, 1)), np.ones(1)
+        self.Q = Q
+        self.gate = gate_threshold(c.gate_probability, 3)
+        nm = len(self.mu0)
+        self.xm = np.zeros((0, nm, 10))
+        self.Pm = np.zeros((0, nm, 10, 10))
+        self.mu = np.zeros((0, nm))
         self.x = np.zeros((0, 10))
         self.P = np.zeros((0, 10, 10))
         self.ids = np.zeros(0, np.int64)
@@ -111,6 +142,13 @@ class Box3DTracker:
         x[:, :7] = self._measurement(boxes)
         P = np.zeros((k, 10, 10))
         P[:] = np.diag(list(np.diag(self.R)) + [self.config.initial_speed_std**2] * 3)
+        nm = len(self.mu0)
+        Pm = np.repeat(P[:, None], nm, 1)
+        if nm > 1:
+            Pm[:, 0, 7:, 7:] = np.eye(3) * self.config.still_initial_speed_std**2
+        self.xm = np.concatenate([self.xm, np.repeat(x[:, None], nm, 1)])
+        self.Pm = np.concatenate([self.Pm, Pm])
+        self.mu = np.concatenate([self.mu, np.tile(self.mu0, (k, 1))])
         self.x = np.concatenate([self.x, x])
         self.P = np.concatenate([self.P, P])
         self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + k)])
@@ -118,24 +156,62 @@ class Box3DTracker:
         self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
         self.since_update = np.concatenate([self.since_update, np.zeros(k, np.int64)])
 
+    def _unwrap_yaw(self) -> None:
+        """Headings of all models within pi of model 0's, so that mixing averages them correctly."""
+        if self.xm.shape[1] > 1 and len(self.xm):
+            ref = self.xm[:, :1, 3]
+            self.xm[..., 3] = ref + _wrap(self.xm[..., 3] - ref)
+
+    def _combine(self) -> None:
+        """The tracks' combined estimate (x, P) from the models' (moment matching)."""
+        self._unwrap_yaw()
+        w = self.mu[..., None]
+        self.x = (w * self.xm).sum(1)
+        d = self.xm - self.x[:, None]
+        self.P = (self.mu[..., None, None] * (self.Pm + d[..., :, None] * d[..., None, :])).sum(1)
+
+    def _predict(self) -> None:
+        if len(self.mu0) > 1:
+            self._unwrap_yaw()
+            # IMM mixing: c_j = sum_i M_ij mu_i, mu_i|j = M_ij mu_i / c_j.
+            c = self.mu @ self.M
+            mix = self.M[None] * self.mu[:, :, None] / np.maximum(c[:, None, :], 1e-300)  # (N, i, j)
+            x0 = np.einsum("nij,nik->njk", mix, self.xm)
+            d = self.xm[:, :, None] - x0[:, None]  # (N, i, j, 10)
+            P0 = np.einsum("nij,nijkl->njkl", mix, self.Pm[:, :, None] + d[..., :, None] * d[..., None, :])
+            self.xm, self.Pm, self.mu = x0, P0, c
+        self.xm = self.xm @ self.F.T
+        self.Pm = self.F @ self.Pm @ self.F.T + self.Qs[None]
+        self.xm[..., 3] = _wrap(self.xm[..., 3])
+        self._combine()
+
     def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
-        """Kalman update of tracks ``rows`` with measurements z (k, 7), Joseph form as filterpy."""
-        x, P = self.x[rows], self.P[rows]
-        S = P[:, :7, :7] + self.R
-        K = P[:, :, :7] @ np.linalg.inv(S)  # (k, 10, 7) = P H^T S^-1
-        v = z - x[:, :7]
-        self.x[rows] = x + np.einsum("kij,kj->ki", K, v)
+        """Update of tracks ``rows`` with measurements z (k, 7): each model's Kalman update (Joseph form,
+        as filterpy), then the model probabilities by the likelihood of the detected centre."""
+        nm = len(self.mu0)
+        x, P = self.xm[rows], self.Pm[rows]  # (k, M, 10), (k, M, 10, 10)
+        S = P[..., :7, :7] + self.R
+        S_inv = np.linalg.inv(S)
+        K = P[..., :, :7] @ S_inv  # (k, M, 10, 7) = P H^T S^-1
+        v = z[:, None, :] - x[..., :7]
+        self.xm[rows] = x + np.einsum("kmij,kmj->kmi", K, v)
         I_KH = np.eye(10) - K @ self.H
-        self.P[rows] = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K @ self.R @ np.swapaxes(K, 1, 2)
+        self.Pm[rows] = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
+        if nm > 1:
+            Sc, vc = S[..., :3, :3], v[..., :3]
+            d2 = np.einsum("kmi,kmij,kmj->km", vc, np.linalg.inv(Sc), vc)
+            log_l = -0.5 * d2 - 0.5 * np.log(np.linalg.det(Sc))
+            log_w = log_l + np.log(np.maximum(self.mu[rows], 1e-300))
+            w = np.exp(log_w - log_w.max(1, keepdims=True))
+            self.mu[rows] = w / w.sum(1, keepdims=True)
+        self._combine()
 
     def step(self, boxes: np.ndarray) -> list[tuple[int, np.ndarray, int]]:
         """One frame of boxes (M, 7); returns reported tracks as (track id, box (7,), detection index)."""
         boxes = np.asarray(boxes, float).reshape(-1, 7)
         n = len(self.x)
         if n:
-            self.x = self.x @ self.F.T
-            self.P = self.F @ self.P @ self.F.T + self.Q
-            self.x[:, 3] = _wrap(self.x[:, 3])
+            self._predict()
         if n and len(boxes):
             S = self.P[:, :3, :3] + self.R[:3, :3]
             a = associate(mahalanobis_sq(self.x[:, :3], S, boxes[:, :3]), self.gate, self.config.association)
@@ -151,6 +227,7 @@ class Box3DTracker:
             d = np.where(np.abs(d) > np.pi / 2, _wrap(d + np.pi), d)
             z[:, 3] = self.x[ti, 3] + d
             self._update(ti, z)
+            self.xm[ti, :, 3] = _wrap(self.xm[ti, :, 3])
             self.x[ti, 3] = _wrap(self.x[ti, 3])
             self.hits[ti] += 1
             det_of[ti] = di
@@ -164,6 +241,7 @@ class Box3DTracker:
         keep = self.since_update <= self.config.max_age
         if not keep.all():
             self.x, self.P, self.ids = self.x[keep], self.P[keep], self.ids[keep]
+            self.xm, self.Pm, self.mu = self.xm[keep], self.Pm[keep], self.mu[keep]
             self.hits, self.since_update = self.hits[keep], self.since_update[keep]
         return out
 

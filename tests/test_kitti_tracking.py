@@ -282,7 +282,7 @@ def test_vectorised_box_filter_matches_filterpy():
 
     from baselines.kitti3d import box3d_model
 
-    cfg = Box3DConfig(min_hits=1)
+    cfg = Box3DConfig(min_hits=1, motion_model="cv")
     tr = Box3DTracker(cfg)
     F, Q, H, R = box3d_model(cfg)
     b0 = np.array([[10.0, 2.0, -0.8, 4.0, 1.6, 1.5, 0.3]])
