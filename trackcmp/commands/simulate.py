@@ -110,3 +110,28 @@ def register(app: typer.Typer) -> None:
         fields = dict(frames=frames, seed=seed, rings=rings, azimuths=azimuths, mean_speed_mps=speed,
                       vehicles=vehicles, pedestrians=pedestrians)
         _run(DrivingConfig, fields, (noise_free, range_noise, dropout), out, raw, overwrite, progress)
+
+    @sim.command("detections")
+    def detections(
+        sequence: Path = typer.Argument(..., help="A driving sequence made with --raw (its clouds and objects)."),
+        out: Path = typer.Option(..., "--out", help="Folder for calib/, label_02/, detections/ and poses/ (KITTI layout)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the detector's noise."),
+        view: str = typer.Option("camera", "--view", help="camera (what the camera sees, as KITTI) or all (the whole round)."),
+        position_std: float = typer.Option(0.25, "--position-std", help="Detected centre std per ground axis, metres."),
+        detect_probability: float = typer.Option(0.9, "--detect-probability", help="Chance a visible object is detected."),
+        false_positives: float = typer.Option(0.3, "--false-positives", help="False detections per frame (Poisson mean)."),
+    ) -> None:
+        """KITTI-format 3D detections (noisy boxes, misses, false positives), labels, calibration and true poses of a drive."""
+        from ..cli import fail
+        from ..simulate.detections import DetectorNoise, export_detections
+
+        try:
+            noise = DetectorNoise(seed=seed, view=view, position_std_m=position_std, detect_probability=detect_probability,
+                                  false_positives_per_frame=false_positives)
+            s = export_detections(sequence, out, noise)
+        except (OSError, ValueError, KeyError) as e:
+            fail(str(e))
+        typer.echo(
+            f"{s['frames']} frames: {s['labels']} labelled boxes of {s['labelled_objects']} objects, {s['true_detections']} detections, "
+            f"{s['false_positives']} false positives, {s['missed']} missed -> {out}"
+        )
