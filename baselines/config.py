@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -40,7 +40,9 @@ class TrackerConfig(BaseModel):
     background_probability: float = Field(0.95, ge=0, le=1, description="occupancy probability given to background cells")
 
     # --- detection (baselines.detection) -------------------------------------------------------
-    cluster_distance_m: float = Field(0.45, ge=0, description="foreground cells closer than this belong to one object")
+    cluster_distance_m: float | None = Field(
+        None, ge=0, description="foreground cells closer than this belong to one object, metres (None: 2.25 cells, 0.45 m on 0.2 m cells)"
+    )
     min_cluster_cells: int = Field(1, ge=1, description="smaller clusters are dropped as noise")
     max_structure_fraction: float = Field(
         0.5, gt=0, le=1, description="a cluster with at least this fraction of background cells is structure, not an object"
@@ -61,7 +63,10 @@ class TrackerConfig(BaseModel):
     # --- motion model (baselines.kalman) ---------------------------------------------------------
     motion_model: Literal["cv", "imm"] = Field("cv", description="constant velocity, or IMM of still / CV / manoeuvring CV")
     process_noise_accel: float = Field(2.0, gt=0, description="white-noise acceleration std, m/s^2 (sets Q with dt)")
-    measurement_noise_m: float = Field(0.15, gt=0, description="std of a detected centroid, metres (R)")
+    measurement_noise_m: float | None = Field(
+        None, gt=0, description="std of a detected centroid, metres (R; None: 0.75 cells, 0.15 m on 0.2 m cells: a centroid of cells "
+        "jitters with the cell size)"
+    )
     initial_speed_std: float = Field(2.0, gt=0, description="std of the unknown velocity of a new track, m/s")
 
     # --- occupancy rendering (baselines.tracker) ---------------------------------------------------
@@ -82,21 +87,35 @@ class TrackerConfig(BaseModel):
         "so structure not yet learnt as background is not lost",
     )
     moving_speed_mps: float = Field(0.5, ge=0, description="a track faster than this (m/s) is moving: its cells are not persisted")
-    moving_min_travel_m: float = Field(
-        1.0,
+    moving_min_travel_m: float | None = Field(
+        None,
         ge=0,
         description="on a moving sensor a track must also have travelled this far before its cells leave the memory "
-        "(a wall's visible centroid creeps as the viewpoint moves); a static sensor has no such creep: speed alone decides",
+        "(a wall's visible centroid creeps as the viewpoint moves); a static sensor has no such creep: speed alone decides; "
+        "None: 5 cells, 1 m on 0.2 m cells",
     )
-    report_min_travel_m: float = Field(
-        1.0,
+    report_min_travel_m: float | None = Field(
+        None,
         ge=0,
         description="tracks() for MOT reports a confirmed track once it has moved this far from where it was born "
-        "(a model-free pipeline reports dynamic objects; static structure not yet learnt as background would be false positives)",
+        "(a model-free pipeline reports dynamic objects; static structure not yet learnt as background would be false positives); "
+        "None: 5 cells, 1 m on 0.2 m cells",
     )
     require_egomotion: bool = Field(
         False, description="the sensor moves: a step without egomotion (after the first) is an error, not a standstill"
     )
+
+    # Fields whose default (None) is stated in cells, and that many cells: the defaults were tuned on
+    # 0.2 m cells, where these are 0.45 m, 0.15 m, 1 m and 1 m; on other cells they scale with the cell.
+    CELL_DEFAULTS: ClassVar[dict[str, float]] = {"cluster_distance_m": 2.25, "measurement_noise_m": 0.75, "moving_min_travel_m": 5.0, "report_min_travel_m": 5.0}
+    TUNED_RESOLUTION_M: ClassVar[float] = 0.2
+
+    def for_resolution(self, resolution_m: float) -> "TrackerConfig":
+        """This config with every cell-scaled default (None) resolved for cells of ``resolution_m`` metres."""
+        if not resolution_m > 0:
+            raise ValueError(f"resolution_m must be positive; got {resolution_m}")
+        fill = {k: cells * resolution_m for k, cells in self.CELL_DEFAULTS.items() if getattr(self, k) is None}
+        return self.model_copy(update=fill) if fill else self
 
     @model_validator(mode="after")
     def _check(self) -> "TrackerConfig":

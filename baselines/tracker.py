@@ -56,7 +56,7 @@ TRACK_DTYPE = np.dtype(
     ]
 )
 
-_LEAVE_MARGIN_M = 2.0  # a track whose centre is this far outside the grid has left it
+_LEAVE_MARGIN_CELLS = 10  # a track whose centre is this many cells outside the grid has left it (2 m on 0.2 m cells)
 
 
 def _config_with(config: TrackerConfig | None, overrides: dict) -> TrackerConfig:
@@ -70,14 +70,16 @@ class KalmanOccupancyTracker:
     """Detect -> associate -> Kalman filter tracker that predicts occupancy (the Tracker protocol)."""
 
     def __init__(self, config: TrackerConfig | None = None, **overrides):
-        self.config = _config_with(config, overrides)
+        self.config = self.user_config = _config_with(config, overrides)
         self.name = "kalman" if self.config.motion_model == "cv" else f"kalman-{self.config.motion_model}"
         self.geometry: GridGeometry | None = None
 
     # ------------------------------------------------------------------------------------------
     def reset(self, geometry: GridGeometry) -> None:
-        cfg = self.config
+        # Defaults stated in cells (TrackerConfig.CELL_DEFAULTS) are resolved for this grid's cells.
+        self.config = cfg = self.user_config.for_resolution(geometry.resolution_m)
         self.geometry = geometry
+        self._leave_margin_m = _LEAVE_MARGIN_CELLS * geometry.resolution_m
         self.background = StaticBackground(
             geometry, cfg.background_hit_fraction, cfg.background_min_observations, cfg.background_decay
         )
@@ -203,7 +205,7 @@ class KalmanOccupancyTracker:
         dead |= self._coast > cfg.max_coast_frames
         dead |= self._position_std() > cfg.max_position_std_m
         p = gridmap.world_to_sensor(self.pose, self.bank.positions())
-        m = _LEAVE_MARGIN_M
+        m = self._leave_margin_m
         dead |= (p[:, 0] < g.x_min_m - m) | (p[:, 0] > g.x_max_m + m) | (p[:, 1] < g.y_min_m - m) | (p[:, 1] > g.y_max_m + m)
         dead |= ~np.all(np.isfinite(self.bank.positions()), axis=1)
         if dead.any():

@@ -43,6 +43,16 @@ SEARCH_SPACE: dict[str, tuple] = {
 }
 
 
+# Entries in metres that are really about cells: the ranges above are for 0.2 m cells and scale with the grid's.
+CELL_SCALED = ("measurement_noise_m", "cluster_distance_m")
+
+
+def space_for_resolution(space: dict, resolution_m: float) -> dict:
+    """The search space with its cell-scaled ranges (:data:`CELL_SCALED`) scaled from 0.2 m cells to ``resolution_m``."""
+    k = resolution_m / TrackerConfig.TUNED_RESOLUTION_M
+    return {n: ((spec[0], spec[1] * k, spec[2] * k) if n in CELL_SCALED and spec[0] in ("log", "uniform") else spec) for n, spec in space.items()}
+
+
 def sample(rng: np.random.Generator, space: dict = SEARCH_SPACE) -> dict:
     out = {}
     for name, spec in space.items():
@@ -96,6 +106,7 @@ def tune(
     if stop - start < shown + blanked:
         raise ValueError(f"the training split ({stop - start} frames) is shorter than one shown+blanked cycle ({shown + blanked})")
     base = config_for(seq, base)
+    space = space_for_resolution(space, seq.geometry.resolution_m)
     rng = np.random.default_rng(seed)
     results = []
     for k in range(trials):

@@ -416,3 +416,34 @@ def test_kalman_tracker_under_egomotion_predicts_in_the_current_sensor_frame():
         out = tr.step(None, ego)
     x_s = se2.apply(se2.inverse(pose), np.array([[2.0, 0.5]]))[0]
     assert cells_over(out) == box_cells(*x_s)
+
+
+# --- cell-size-aware defaults -------------------------------------------------------------------
+def test_cell_scaled_defaults_resolve_to_the_tuned_metres_on_0_2_m_cells_and_scale_with_the_cell():
+    from baselines.config import TrackerConfig
+
+    c = TrackerConfig().for_resolution(0.2)
+    assert (c.cluster_distance_m, c.measurement_noise_m, c.moving_min_travel_m, c.report_min_travel_m) == pytest.approx((0.45, 0.15, 1.0, 1.0))
+    c1 = TrackerConfig().for_resolution(1.0)
+    assert (c1.cluster_distance_m, c1.measurement_noise_m, c1.report_min_travel_m) == pytest.approx((2.25, 0.75, 5.0))
+    # A value the user gave is kept.
+    assert TrackerConfig(cluster_distance_m=0.6).for_resolution(1.0).cluster_distance_m == 0.6
+
+
+def test_kalman_beats_persistence_on_moving_discs_on_1_m_cells():
+    """The original DeepTracking setting: discs on 51 x 51 cells of 1 m.  The defaults in cells must carry over."""
+    from baselines import make_tracker
+    from baselines.config import TrackerConfig
+    from baselines.discs import blanked_f1, disc_scene
+
+    grids, _, g = disc_scene(frames=160, n_discs=6, seed=1, cell_m=1.0)
+    assert g.resolution_m == 1.0
+    cfg = TrackerConfig(frame_period_s=0.1)
+    kalman = blanked_f1(make_tracker("kalman", cfg), grids, g)
+    persistence = blanked_f1(make_tracker("persistence", cfg), grids, g)
+    assert kalman[4] > persistence[4] + 0.2, (kalman, persistence)
+    # With the metre values tuned for 0.2 m cells (clusters split below one 1 m cell, a 0.15 m centroid
+    # std gating out every jittering centroid) the margin at +5 is far smaller.
+    metres = TrackerConfig(frame_period_s=0.1, cluster_distance_m=0.45, measurement_noise_m=0.15, report_min_travel_m=1.0, moving_min_travel_m=1.0)
+    old = blanked_f1(make_tracker("kalman", metres), grids, g)
+    assert kalman[4] > old[4] + 0.1, (kalman, old)

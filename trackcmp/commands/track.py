@@ -153,6 +153,13 @@ def register(app: typer.Typer) -> None:
         except (OSError, ValueError) as e:
             fail(str(e))
         typer.echo(f"tracked frames {start}..{stop - 1} ({split} split) of {sequence} with the {cfg.motion_model} Kalman baseline")
+        res = seq.geometry.resolution_m
+        if not tune and config is None and abs(res - cfg.TUNED_RESOLUTION_M) > 1e-9:
+            typer.echo(
+                f"note: this grid has {res:g} m cells; the defaults were tuned on {cfg.TUNED_RESOLUTION_M:g} m cells (distances in cells "
+                f"scale with the cell, dynamics do not): `trackcmp track {sequence} --tune` searches them on this sequence's training split",
+                err=True,
+            )
         if seq.has_objects:
             typer.echo(_fmt(mot_of_run(seq, run, max_distance)))
         else:
