@@ -61,7 +61,12 @@ class TrackerConfig(BaseModel):
     max_position_std_m: float = Field(4.0, gt=0, description="a track whose position std grows beyond this is dropped")
 
     # --- motion model (baselines.kalman) ---------------------------------------------------------
-    motion_model: Literal["cv", "imm"] = Field("cv", description="constant velocity, or IMM of still / CV / manoeuvring CV")
+    motion_model: Literal["cv", "imm", "imm-ca", "imm-ctrv"] = Field(
+        "cv",
+        description="cv: constant velocity; imm: IMM of still / CV / manoeuvring CV; imm-ca: IMM of CV and constant acceleration; "
+        "imm-ctrv: IMM of CV and constant turn rate and velocity",
+    )
+    turn_rate_std: float = Field(0.5, gt=0, description="imm-ctrv: random-walk turn rate, rad/s per second; also a new track's turn-rate std, rad/s")
     process_noise_accel: float = Field(2.0, gt=0, description="white-noise acceleration std, m/s^2 (sets Q with dt)")
     measurement_noise_m: float | None = Field(
         None, gt=0, description="std of a detected centroid, metres (R; None: 0.75 cells, 0.15 m on 0.2 m cells: a centroid of cells "

@@ -11,6 +11,10 @@ Two banks of filters, one per motion model, with one interface (``add``, ``remov
 * :class:`IMMBank` -- going beyond: one ``filterpy.kalman.IMMEstimator`` per track mixing a
   nearly-still model, the constant-velocity model and a manoeuvring (high-noise) CV model, so that
   pedestrians who stop and cars that brake are followed without inflating every track's noise.
+* :class:`ManoeuvreIMMBank` -- a vectorised IMM over CV and a manoeuvre model on the common state
+  ``[px, py, vx, vy, ax, ay, w]``: constant acceleration (``imm-ca``) or constant turn rate and
+  velocity (``imm-ctrv``, an extended Kalman filter), so that a car turning at a crossing is
+  predicted along its arc rather than off on its tangent.
 
 Q and R are tied to the frame period ``dt`` (seconds): ``Q = G G^T sigma_a^2`` with
 ``G = [dt^2/2, dt]`` per axis (white-noise acceleration of std ``sigma_a`` m/s^2) and
@@ -176,9 +180,198 @@ class IMMBank:
             self.filters[int(r)].update(zi.reshape(2, 1))
 
 
-def make_bank(motion_model: str, dt: float, accel_std: float, meas_std: float, speed_std: float):
+# ---------------------------------------------------------------------------------------------
+# Vectorised IMM over manoeuvre models: CV, CA (constant acceleration), CTRV (constant turn rate and velocity).
+#
+# Every model works on one common state x = [px, py, vx, vy, ax, ay, w] (m, m/s, m/s^2, rad/s) so
+# that the IMM can mix them; a model that has no use for a component holds it near zero (its F
+# row is zero and its noise tiny), as is usual for IMMs of models of different order.
+STATE_DIM = 7
+_MEAS_H = np.zeros((2, STATE_DIM))
+_MEAS_H[0, 0] = _MEAS_H[1, 1] = 1.0
+
+
+def _cv_block(dt: float, q: float) -> np.ndarray:
+    return q * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+
+
+def manoeuvre_model(kind: str, dt: float, accel_std: float, turn_rate_std: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) of a linear model on the common state (``cv`` or ``ca``); for ``ctrv`` F is the Jacobian at w = 0
+    (the filter re-linearises it every step, see :func:`ctrv_predict`)."""
+    F = np.zeros((STATE_DIM, STATE_DIM))
+    Q = np.zeros((STATE_DIM, STATE_DIM))
+    F[0, 0] = F[1, 1] = F[2, 2] = F[3, 3] = 1.0
+    F[0, 2] = F[1, 3] = dt
+    held = 1e-6  # variance of a component the model holds at zero
+    if kind in ("cv", "ctrv"):
+        for p, v in ((0, 2), (1, 3)):
+            Q[np.ix_([p, v], [p, v])] = _cv_block(dt, accel_std**2)
+        Q[4, 4] = Q[5, 5] = held
+        if kind == "ctrv":
+            F[6, 6] = 1.0
+            Q[6, 6] = (turn_rate_std * dt) ** 2
+        else:
+            Q[6, 6] = held
+    elif kind == "ca":
+        F[0, 4] = F[1, 5] = dt**2 / 2
+        F[2, 4] = F[3, 5] = dt
+        F[4, 4] = F[5, 5] = 1.0
+        j = (2.0 * accel_std) ** 2  # white-noise jerk, (m/s^3)^2: the acceleration wanders by about accel_std in 0.5 s
+        blk = j * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2], [dt**3 / 6, dt**2 / 2, dt]])
+        for idx in ((0, 2, 4), (1, 3, 5)):
+            Q[np.ix_(idx, idx)] = blk
+        Q[6, 6] = held
+    else:
+        raise ValueError(f"unknown manoeuvre model {kind!r}; choose cv, ca or ctrv")
+    return F, Q
+
+
+def ctrv_predict(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Constant turn rate and velocity: states (..., 7) moved ``dt`` seconds along their arcs, and the Jacobians (..., 7, 7).
+
+    With w the turn rate, the velocity turns by w dt and the position follows the arc
+    p' = p + [sin(wT)/w, -(1 - cos(wT))/w; (1 - cos(wT))/w, sin(wT)/w] v (the limit w -> 0 is the straight line).
+    """
+    x = np.asarray(x, float)
+    w = x[..., 6]
+    T = dt
+    wt = w * T
+    small = np.abs(w) < 1e-4
+    ws = np.where(small, 1.0, w)
+    s, c = np.sin(wt), np.cos(wt)
+    A = np.where(small, T - w * w * T**3 / 6, s / ws)  # sin(wT)/w
+    B = np.where(small, w * T * T / 2, (1 - c) / ws)  # (1 - cos(wT))/w
+    # d/dw of A and B
+    dA = np.where(small, -w * T**3 / 3, (T * c * ws - s) / (ws * ws))
+    dB = np.where(small, T * T / 2, (T * s * ws - (1 - c)) / (ws * ws))
+    vx, vy = x[..., 2], x[..., 3]
+    out = np.zeros_like(x)
+    out[..., 0] = x[..., 0] + A * vx - B * vy
+    out[..., 1] = x[..., 1] + B * vx + A * vy
+    out[..., 2] = c * vx - s * vy
+    out[..., 3] = s * vx + c * vy
+    out[..., 6] = w
+    J = np.zeros(x.shape + (STATE_DIM,))
+    J[..., 0, 0] = J[..., 1, 1] = J[..., 6, 6] = 1.0
+    J[..., 0, 2], J[..., 0, 3], J[..., 0, 6] = A, -B, dA * vx - dB * vy
+    J[..., 1, 2], J[..., 1, 3], J[..., 1, 6] = B, A, dB * vx + dA * vy
+    J[..., 2, 2], J[..., 2, 3], J[..., 2, 6] = c, -s, T * (-s * vx - c * vy)
+    J[..., 3, 2], J[..., 3, 3], J[..., 3, 6] = s, c, T * (c * vx - s * vy)
+    return out, J
+
+
+class ManoeuvreIMMBank:
+    """All tracks' IMM filters over ``models`` (e.g. ("cv", "ctrv")) as stacked arrays, one interface with the other banks.
+
+    x (N, K, 7), P (N, K, 7, 7), mu (N, K).  Each step: IMM mixing with the Markov matrix (stay
+    probability ``stay``), each model's prediction (linear; CTRV as an extended Kalman filter, its
+    Jacobian taken at the mixed state), the positions' Kalman update in Joseph form and the model
+    probabilities from the likelihood of the measured centroid.  A new track starts with zero
+    velocity, acceleration and turn rate (std ``speed_std``, ``accel_std`` and ``turn_rate_std``).
+    """
+
+    def __init__(self, models, dt: float, accel_std: float, meas_std: float, speed_std: float, turn_rate_std: float = 0.5, stay: float = 0.95):
+        if not (dt > 0):
+            raise ValueError(f"frame period dt must be positive seconds; got {dt}")
+        self.models = tuple(models)
+        self.dt = dt
+        self.FQ = [manoeuvre_model(m, dt, accel_std, turn_rate_std) for m in self.models]
+        k = len(self.models)
+        self.Mk = np.full((k, k), (1 - stay) / max(k - 1, 1)) if k > 1 else np.ones((1, 1))
+        np.fill_diagonal(self.Mk, stay if k > 1 else 1.0)
+        self.mu0 = np.full(k, 1.0 / k)
+        self.R = np.eye(2) * meas_std**2
+        self.H = _MEAS_H
+        self.P0 = np.diag([meas_std**2, meas_std**2, speed_std**2, speed_std**2, accel_std**2, accel_std**2, turn_rate_std**2])
+        self.x = np.zeros((0, k, STATE_DIM))
+        self.P = np.zeros((0, k, STATE_DIM, STATE_DIM))
+        self.mu = np.zeros((0, k))
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def add(self, z: np.ndarray) -> None:
+        z = np.atleast_2d(np.asarray(z, float))
+        k = len(self.models)
+        x = np.zeros((len(z), k, STATE_DIM))
+        x[:, :, :2] = z[:, None, :]
+        self.x = np.concatenate([self.x, x])
+        self.P = np.concatenate([self.P, np.broadcast_to(self.P0, (len(z), k, STATE_DIM, STATE_DIM)).copy()])
+        self.mu = np.concatenate([self.mu, np.tile(self.mu0, (len(z), 1))])
+
+    def remove(self, keep: np.ndarray) -> None:
+        self.x, self.P, self.mu = self.x[keep], self.P[keep], self.mu[keep]
+
+    def predict(self) -> None:
+        if len(self.x) == 0:
+            return
+        if len(self.models) > 1:
+            c = self.mu @ self.Mk
+            mix = self.Mk[None] * self.mu[:, :, None] / np.maximum(c[:, None, :], 1e-300)
+            x0 = np.einsum("nij,nik->njk", mix, self.x)
+            d = self.x[:, :, None] - x0[:, None]
+            self.P = np.einsum("nij,nijkl->njkl", mix, self.P[:, :, None] + d[..., :, None] * d[..., None, :])
+            self.x, self.mu = x0, c
+        for j, (m, (F, Q)) in enumerate(zip(self.models, self.FQ)):
+            if m == "ctrv":
+                xj, J = ctrv_predict(self.x[:, j], self.dt)
+                self.x[:, j] = xj
+                self.P[:, j] = J @ self.P[:, j] @ np.swapaxes(J, 1, 2) + Q
+            else:
+                self.x[:, j] = self.x[:, j] @ F.T
+                self.P[:, j] = F @ self.P[:, j] @ F.T + Q
+
+    def _combined(self):
+        x = np.einsum("nk,nki->ni", self.mu, self.x)
+        return x
+
+    def positions(self) -> np.ndarray:
+        return self._combined()[:, :2]
+
+    def velocities(self) -> np.ndarray:
+        return self._combined()[:, 2:4]
+
+    def position_covs(self) -> np.ndarray:
+        if len(self.x) == 0:
+            return np.zeros((0, 2, 2))
+        p = self.positions()
+        d = self.x[..., :2] - p[:, None]
+        return np.einsum("nk,nkij->nij", self.mu, self.P[..., :2, :2] + d[..., :, None] * d[..., None, :])
+
+    def innovation_covs(self) -> np.ndarray:
+        return self.position_covs() + self.R
+
+    def update(self, rows: np.ndarray, z: np.ndarray) -> None:
+        if len(rows) == 0:
+            return
+        x, P = self.x[rows], self.P[rows]
+        S = P[..., :2, :2] + self.R  # (k, K, 2, 2)
+        det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+        S_inv = np.stack([np.stack([S[..., 1, 1], -S[..., 0, 1]], -1), np.stack([-S[..., 1, 0], S[..., 0, 0]], -1)], -2) / det[..., None, None]
+        K = P[..., :, :2] @ S_inv
+        v = np.asarray(z, float)[:, None, :] - x[..., :2]
+        self.x[rows] = x + np.einsum("nkij,nkj->nki", K, v)
+        I_KH = np.eye(STATE_DIM) - K @ self.H
+        self.P[rows] = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
+        if len(self.models) > 1:
+            d2 = np.einsum("nki,nkij,nkj->nk", v, S_inv, v)
+            log_w = -0.5 * d2 - 0.5 * np.log(det) + np.log(np.maximum(self.mu[rows], 1e-300))
+            w = np.exp(log_w - log_w.max(1, keepdims=True))
+            self.mu[rows] = w / w.sum(1, keepdims=True)
+
+
+MOTION_MODELS = ("cv", "imm", "imm-ca", "imm-ctrv")
+
+
+def make_bank(motion_model: str, dt: float, accel_std: float, meas_std: float, speed_std: float, turn_rate_std: float = 0.5):
+    """The filter bank of a motion model: ``cv``; ``imm`` (still / CV / manoeuvring CV, filterpy);
+    ``imm-ca`` (IMM of CV and constant acceleration); ``imm-ctrv`` (IMM of CV and constant turn rate)."""
     if motion_model == "cv":
         return ConstantVelocityBank(dt, accel_std, meas_std, speed_std)
     if motion_model == "imm":
         return IMMBank(dt, accel_std, meas_std, speed_std)
-    raise ValueError(f"motion_model must be 'cv' or 'imm'; got {motion_model!r}")
+    if motion_model == "imm-ca":
+        return ManoeuvreIMMBank(("cv", "ca"), dt, accel_std, meas_std, speed_std, turn_rate_std)
+    if motion_model == "imm-ctrv":
+        return ManoeuvreIMMBank(("cv", "ctrv"), dt, accel_std, meas_std, speed_std, turn_rate_std)
+    raise ValueError(f"motion_model must be one of {', '.join(MOTION_MODELS)}; got {motion_model!r}")

@@ -85,7 +85,8 @@ class KalmanOccupancyTracker:
         )
         self.segmenter = Segmenter(geometry, cfg.cluster_distance_m, cfg.min_cluster_cells)
         self.bank = make_bank(
-            cfg.motion_model, cfg.frame_period_s, cfg.process_noise_accel, cfg.measurement_noise_m, cfg.initial_speed_std
+            cfg.motion_model, cfg.frame_period_s, cfg.process_noise_accel, cfg.measurement_noise_m, cfg.initial_speed_std,
+            cfg.turn_rate_std,
         )
         self.gate = gate_threshold(cfg.gate_probability, 2)
         self.warper = gridmap.GridWarp(geometry)

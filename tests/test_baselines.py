@@ -447,3 +447,71 @@ def test_kalman_beats_persistence_on_moving_discs_on_1_m_cells():
     metres = TrackerConfig(frame_period_s=0.1, cluster_distance_m=0.45, measurement_noise_m=0.15, report_min_travel_m=1.0, moving_min_travel_m=1.0)
     old = blanked_f1(make_tracker("kalman", metres), grids, g)
     assert kalman[4] > old[4] + 0.1, (kalman, old)
+
+
+# --- manoeuvre models: CA, CTRV in a vectorised IMM ----------------------------------------------
+def test_ctrv_prediction_follows_the_arc_and_its_jacobian_is_right():
+    from baselines.kalman import ctrv_predict
+
+    v, w, dt = 5.0, 0.5, 0.1
+    x = np.array([10.0, 0.0, 0.0, v, 0.0, 0.0, w])  # on a circle of radius v / w = 10 m about the origin, going anticlockwise
+    for _ in range(20):
+        x, _ = ctrv_predict(x, dt)
+    a = w * 20 * dt
+    np.testing.assert_allclose(x[:4], [10 * np.cos(a), 10 * np.sin(a), -v * np.sin(a), v * np.cos(a)], atol=1e-9)
+    for w0 in (0.3, 1e-6):  # the general and the straight-line branch
+        x0 = np.array([1.0, 2.0, 3.0, -1.0, 0.0, 0.0, w0])
+        _, J = ctrv_predict(x0, dt)
+        num = np.zeros((7, 7))
+        for k in range(7):
+            e = np.zeros(7)
+            e[k] = 1e-6
+            num[:, k] = (ctrv_predict(x0 + e, dt)[0] - ctrv_predict(x0 - e, dt)[0]) / 2e-6
+        np.testing.assert_allclose(J, num, atol=1e-5)
+
+
+def test_single_cv_model_imm_is_the_constant_velocity_filter():
+    from baselines.kalman import ConstantVelocityBank, ManoeuvreIMMBank
+
+    a = ConstantVelocityBank(0.1, 2.0, 0.15, 2.0)
+    b = ManoeuvreIMMBank(("cv",), 0.1, 2.0, 0.15, 2.0)
+    z = np.array([[1.0, 2.0], [5.0, -1.0]])
+    a.add(z)
+    b.add(z)
+    for k in range(5):
+        a.predict()
+        b.predict()
+        zk = z + 0.3 * (k + 1)
+        a.update(np.array([0, 1]), zk)
+        b.update(np.array([0, 1]), zk)
+    np.testing.assert_allclose(b.positions(), a.positions(), atol=1e-9)
+    np.testing.assert_allclose(b.velocities(), a.velocities(), atol=1e-9)
+    np.testing.assert_allclose(b.position_covs(), a.position_covs(), atol=1e-9)
+
+
+@pytest.mark.parametrize("model,turning", [("imm-ctrv", True), ("imm-ca", False)])
+def test_manoeuvre_imm_predicts_a_manoeuvre_better_than_cv(model, turning):
+    """A car turning at 0.4 rad/s (or braking at 3 m/s^2), seen 40 frames with 0.05 m noise, then predicted
+    8 frames blind; mean error over 10 noise draws."""
+    from baselines.kalman import make_bank
+
+    dt, n, ahead = 0.1, 40, 8
+    t = np.arange(n + ahead) * dt
+    if turning:
+        path = np.stack([12 * np.sin(0.4 * t), 12 * (1 - np.cos(0.4 * t))], -1)  # 4.8 m/s on a 12 m circle
+    else:
+        path = np.stack([12 * t - 1.5 * t**2, 0 * t], -1)  # 12 m/s, braking at 3 m/s^2
+    errors = {"cv": [], model: []}
+    for seed in range(10):
+        noise = np.random.default_rng(seed).normal(0, 0.05, (n, 2))
+        for name in errors:
+            bank = make_bank(name, dt, 2.0, 0.05, 5.0)
+            bank.add(path[0] + noise[0])
+            for k in range(1, n):
+                bank.predict()
+                bank.update(np.array([0]), (path[k] + noise[k])[None])
+            for k in range(ahead):
+                bank.predict()
+            errors[name].append(float(np.hypot(*(bank.positions()[0] - path[n + ahead - 1]))))
+    mean = {k: np.mean(v) for k, v in errors.items()}
+    assert mean[model] < 0.6 * mean["cv"], mean

@@ -71,7 +71,7 @@ def register(app: typer.Typer) -> None:
         out: Optional[Path] = typer.Option(None, "--out", help="Tracks JSON (sequence) or KITTI result .txt (detections)."),
         split: str = typer.Option("all", "--split", help="Frames to track: all, train or test."),
         train_fraction: float = typer.Option(0.5, "--train-fraction", help="Share of frames in the training split."),
-        model: Optional[str] = typer.Option(None, "--model", help="Motion model: cv or imm (overrides the config)."),
+        model: Optional[str] = typer.Option(None, "--model", help="Motion model: cv, imm, imm-ca or imm-ctrv (overrides the config)."),
         max_distance: float = typer.Option(2.0, "--max-distance", help="MOT match distance between object centres, metres."),
         tune: bool = typer.Option(False, "--tune", help="Tune on the training split, then report on the test split."),
         trials: int = typer.Option(20, "--trials", help="Random-search trials for --tune."),
