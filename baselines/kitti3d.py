@@ -56,8 +56,9 @@ class Box3DConfig(BaseModel):
     size_std: float = Field(0.15, gt=0, description="detected l/w/h std, metres")
     initial_speed_std: float = Field(10.0, gt=0, description="std of a new track's unknown velocity, m/s")
     motion_model: str = Field(
-        "imm", pattern="^(cv|imm)$",
-        description="cv: one constant-velocity filter; imm: an IMM of a nearly-still CV filter (still_accel_std) and the CV filter",
+        "auto", pattern="^(cv|imm|auto)$",
+        description="cv: one constant-velocity filter; imm: an IMM of a nearly-still CV filter (still_accel_std) and the CV filter; "
+        "auto: imm in the world frame (where parked cars and waiting people are still), cv in the moving lidar frame (where nothing is)",
     )
     still_accel_std: float = Field(0.2, gt=0, description="white-noise acceleration of the IMM's nearly-still model, m/s^2")
     switch_probability: float = Field(0.05, gt=0, lt=1, description="IMM: probability per frame of switching model")
@@ -107,7 +108,7 @@ class Box3DTracker:
         self.config = c = config or Box3DConfig()
         self.world = world
         self.F, Q, self.H, self.R = box3d_model(c, world)
-        if c.motion_model == "imm":
+        if c.motion_model == "imm" or (c.motion_model == "auto" and world):
             q_still = box3d_model(c.model_copy(update={"accel_std": c.still_accel_std, "world_accel_std": c.still_accel_std}), world)[1]
             self.Qs = np.stack([q_still, Q])
             p = c.switch_probability

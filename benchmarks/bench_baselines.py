@@ -4,6 +4,20 @@ simulated sequence is available) MOTA / IDF1 and occupancy F1 per blanked frame.
     python benchmarks/bench_baselines.py                     # speed only
     python benchmarks/bench_baselines.py --sequence S.tcseq  # + accuracy on a sequence (test split)
     python benchmarks/bench_baselines.py --simulate           # + accuracy on fresh `trackcmp simulate` runs
+    python benchmarks/bench_baselines.py --no-speed --kitti ../shared/data/kitti-tracking-format   # 3D boxes, real KITTI
+    python benchmarks/bench_baselines.py --no-speed --drive   # 3D boxes on a simulated drive: with / without ego-compensation
+    python benchmarks/bench_baselines.py --no-speed --discs   # occupancy on 1 m cells (moving discs)
+    python benchmarks/bench_baselines.py --no-speed --models  # CV / IMM(CV, CA) / IMM(CV, CTRV) on the intersection
+    python benchmarks/bench_baselines.py --no-speed --box-speed   # 3D box tracker: ms per frame at 10..200 objects
+
+Real KITTI (``--kitti``): the 3D box tracker is tuned on sequence 0006 (coordinate search over
+:data:`BOX_SEARCH`, objective MOTA + IDF1 - MOTP/m of Car under the KITTI devkit's rules) and
+reported on 0001, which is never used for tuning; the shared data hold no clouds or poses for
+them, so this is without ego-compensation.  Simulated drive (``--drive``): two drives of the
+``driving`` scenario (seed 11 to tune on, seed 12 to report on), exported with
+``trackcmp.simulate.detections`` (noisy boxes, misses, false positives, all round); each way of
+tracking (lidar frame / world frame) is tuned on the first drive and reported on the second with
+true poses and with KISS-ICP's poses from the second drive's clouds.
 
 Speed: a 101 x 101 grid at 0.2 m (the static default), N objects of 3 x 3 cells moving at constant
 velocity (bouncing off the grid's edges) in front of a wall, ray-traced from a 360 degree scanner
@@ -15,6 +29,7 @@ over 3 repetitions.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -147,6 +162,194 @@ def accuracy(sequence_path: Path, config_path: Path | None = None) -> dict:
     return runs
 
 
+# ---------------------------------------------------------------------------------------------
+# 3D boxes
+BOX_SEARCH = {
+    "min_score": [None, 0.0, 1.0, 2.0, 3.0, 4.0],
+    "min_hits": [1, 2, 3],
+    "max_age": [1, 2, 4, 6],
+    "position_std": [0.15, 0.2, 0.3, 0.4],
+    "accel_std": [2.0, 4.0, 8.0, 12.0],
+    "world_accel_std": [1.5, 3.0, 6.0],
+    "gate_probability": [0.99, 0.999, 0.99999],
+}
+
+
+def _box_run(dets, calib, labels, cfg, poses=None, types=("Car",), rules=None):
+    from baselines.kitti3d import track_detections
+    from baselines.mot import kitti_mot
+
+    t0 = time.perf_counter()
+    res = track_detections(dets, calib, cfg, poses=poses)
+    seconds = time.perf_counter() - t0
+    frames = int(dets["frame"].max(initial=-1)) + 1
+    out = {t: kitti_mot(res, labels, calib, t, rules) for t in types}
+    out["ms_per_frame"] = 1e3 * seconds / max(frames, 1)
+    return out
+
+
+def _objective(m: dict, types) -> float:
+    return float(np.mean([m[t]["mota"] + m[t]["idf1"] - m[t]["motp"] for t in types]))
+
+
+def tune_boxes(dets, calib, labels, base, poses=None, types=("Car",), keys=None, passes=2, log=None):
+    """Coordinate search over :data:`BOX_SEARCH` (``keys``) from ``base``; returns (best config, objective)."""
+    from baselines.kitti3d import Box3DConfig
+
+    best = base
+    best_v = _objective(_box_run(dets, calib, labels, best, poses, types), types)
+    for _ in range(passes):
+        changed = False
+        for key in keys or BOX_SEARCH:
+            for value in BOX_SEARCH[key]:
+                if getattr(best, key) == value:
+                    continue
+                cfg = Box3DConfig(**{**best.model_dump(), key: value})
+                v = _objective(_box_run(dets, calib, labels, cfg, poses, types), types)
+                if v > best_v + 1e-9:
+                    best, best_v, changed = cfg, v, True
+        if log:
+            log(f"  tuning pass: objective {best_v:.4f}")
+        if not changed:
+            break
+    return best, best_v
+
+
+def _fmt_mot(m: dict) -> str:
+    return (f"MOTA {m['mota']:.3f}  IDF1 {m['idf1']:.3f}  MOTP {m['motp_m']:.3f} m  IDsw {m['num_switches']}  "
+            f"FP {m['num_false_positives']}  miss {m['num_misses']}  GT {m['num_objects']}")
+
+
+def kitti_real(root: Path) -> None:
+    from baselines.kitti3d import Box3DConfig
+    from baselines.mot import KittiRules
+    from trackcmp.readers.kitti_tracking import read_calib, read_detections, read_labels
+
+    def load(s):
+        return (read_detections(root / "pointrcnn" / "Car" / f"{s}.txt"), read_calib(root / "calib" / f"{s}.txt"), read_labels(root / "label_02" / f"{s}.txt"))
+
+    tune_set, report_set = load("0006"), load("0001")
+    print(f"\nreal KITTI (PointRCNN Car), load average {os.getloadavg()[0]:.1f}: tuned on 0006, reported on 0001; "
+          "KITTI devkit rules, BEV centre distance <= 2 m (3D IoU >= 0.25 alongside); lidar frame (no poses in the data)")
+    keys = [k for k in BOX_SEARCH if k != "world_accel_std"]
+    base = Box3DConfig(min_score=2.0)
+    best, v = tune_boxes(*tune_set, base, keys=keys, log=print)
+    print(f"  tuned on 0006: {json.dumps({k: getattr(best, k) for k in keys})}  (objective {v:.4f})")
+    for label, cfg in (("defaults, --min-score 2", base), ("tuned on 0006", best)):
+        for rules in (KittiRules(), KittiRules(match="iou")):
+            runs = [_box_run(*report_set, cfg, rules=rules) for _ in range(3)]
+            m = runs[0]["Car"]
+            ms = float(np.median([r["ms_per_frame"] for r in runs]))
+            print(f"  0001 {label:<24} match {rules.match:<4}: {_fmt_mot(m)}  {ms:.2f} ms/frame")
+
+
+def drive_boxes(frames: int = 600) -> None:
+    from baselines.kitti3d import Box3DConfig
+    from trackcmp.odometry import OdometryConfig, read_pose_file, run_odometry
+    from trackcmp.readers import open_source
+    from trackcmp.readers.kitti_tracking import read_calib, read_detections, read_labels
+    from trackcmp.simulate import DrivingConfig, simulate
+    from trackcmp.simulate.detections import DetectorNoise, export_detections
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_drive_"))
+    sets = {}
+    for role, seed in (("tune", 11), ("report", 12)):
+        seq = simulate(DrivingConfig(frames=frames, seed=seed), tmp / f"{role}.tcseq", raw=True, progress=False)
+        out = tmp / role
+        summary = export_detections(seq, out, DetectorNoise(view="all", seed=seed))
+        poses, _ = read_pose_file(out / "poses" / "0000.txt")
+        sets[role] = dict(dets=read_detections(out / "detections" / "0000.txt"), calib=read_calib(out / "calib" / "0000.txt"),
+                          labels=read_labels(out / "label_02" / "0000.txt"), poses=poses, seq=seq, summary=summary)
+    r = sets["report"]
+    t0 = time.perf_counter()
+    odo = run_odometry(open_source(r["seq"]), OdometryConfig(min_z_m=-1.5, max_elevation_deg=1.0))
+    kiss_s = time.perf_counter() - t0
+    kiss = np.asarray(odo.poses)
+    # KISS-ICP's world is its first frame; carry the true first pose over it only to report the drift.
+    T0 = r["poses"][0]
+    drift = np.hypot(*((T0 @ kiss[-1])[:2, 3] - r["poses"][-1][:2, 3]))
+    length = float(np.sum(np.hypot(*np.diff(r["poses"][:, :2, 3], axis=0).T)))
+    types = ("Car", "Pedestrian")
+    print(f"\nsimulated drive, {frames} frames at 10 Hz (seed 12; tuned on seed 11), load average {os.getloadavg()[0]:.1f}: "
+          f"{r['summary']['labels']} labelled boxes of {r['summary']['labelled_objects']} objects, "
+          f"{r['summary']['true_detections']} detections, {r['summary']['false_positives']} false, {r['summary']['missed']} missed; "
+          f"drive {length:.0f} m, KISS-ICP end-point error {drift:.2f} m ({kiss_s:.0f} s)")
+    noise = r["summary"]["noise"]
+    print(f"  detector noise: {json.dumps(noise)}")
+    t = sets["tune"]
+    keys = ["min_hits", "max_age", "position_std", "gate_probability"]
+    sensor, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), None, types, keys + ["accel_std"])
+    world, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), t["poses"], types, keys + ["world_accel_std"])
+    print(f"  tuned lidar frame: {json.dumps({k: getattr(sensor, k) for k in keys + ['accel_std']})}")
+    print(f"  tuned world frame: {json.dumps({k: getattr(world, k) for k in keys + ['world_accel_std']})}")
+    rows = [("lidar frame (no poses), tuned", sensor, None), ("world frame, true poses", world, r["poses"]),
+            ("world frame, KISS-ICP poses", world, kiss),
+            ("lidar frame, the world-tuned config", world, None)]
+    for label, cfg, poses in rows:
+        m = _box_run(r["dets"], r["calib"], r["labels"], cfg, poses, types)
+        for ty in types:
+            print(f"  {label:<38} {ty:<10}: {_fmt_mot(m[ty])}")
+
+
+def box_speed(counts=(10, 50, 100, 200), frames: int = 200) -> None:
+    """ms per frame of the 3D box tracker on synthetic boxes at constant velocity (lidar and world frame)."""
+    from baselines.kitti3d import Box3DConfig, Box3DTracker
+
+    print(f"\n3D box tracker speed, load average {os.getloadavg()[0]:.1f}: median ms per frame over {frames} frames after 20")
+    for world in (False, True):
+        cells = []
+        for n in counts:
+            rng = np.random.default_rng(0)
+            pos = rng.uniform([-40, -40], [40, 40], (n, 2))
+            vel = rng.normal(0, 5, (n, 2))
+            tr = Box3DTracker(Box3DConfig(), world=world)
+            times = []
+            for f in range(frames + 20):
+                p = pos + vel * 0.1 * f + rng.normal(0, 0.2, (n, 2))
+                boxes = np.column_stack([p, np.full(n, -0.8), np.full(n, 4.0), np.full(n, 1.8), np.full(n, 1.5), np.arctan2(vel[:, 1], vel[:, 0])])
+                boxes = boxes[rng.random(n) < 0.95]
+                t0 = time.perf_counter()
+                tr.step(boxes)
+                times.append(time.perf_counter() - t0)
+            cells.append(f"{n} objects {1e3 * np.median(times[20:]):.2f} ms ({len(tr)} tracks)")
+        print(f"  {'world (IMM)' if world else 'lidar (CV)':<12}: " + ";  ".join(cells))
+
+
+def discs() -> None:
+    from baselines import make_tracker
+    from baselines.config import TrackerConfig
+    from baselines.discs import blanked_f1, disc_scene
+
+    print(f"\nmoving discs on 1 m cells (51 x 51 m, 6 discs of 1.5 m radius at 2-5 m/s, 10 Hz, 400 frames; load {os.getloadavg()[0]:.1f}); "
+          "F1 per blanked frame 1..10 against the observation, 10 shown / 10 blanked:")
+    grids, _, g = disc_scene(frames=400, n_discs=6, seed=7, cell_m=1.0)
+    cfg = TrackerConfig(frame_period_s=0.1)
+    metres = TrackerConfig(frame_period_s=0.1, cluster_distance_m=0.45, measurement_noise_m=0.15, report_min_travel_m=1.0, moving_min_travel_m=1.0)
+    for label, tr in (("kalman (cells)", make_tracker("kalman", cfg)), ("kalman (metres of 0.2 m cells)", make_tracker("kalman", metres)),
+                      ("kalman-imm-ctrv (cells)", make_tracker("kalman", cfg, motion_model="imm-ctrv")),
+                      ("persistence", make_tracker("persistence", cfg))):
+        print(_row(label, list(blanked_f1(tr, grids, g))))
+
+
+def motion_models(frames: int = 400) -> None:
+    from baselines.config import TrackerConfig
+    from baselines.run import evaluate_sequence
+    from trackcmp.sequence import Sequence
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_models_"))
+    out = tmp / "intersection.tcseq"
+    subprocess.run(["trackcmp", "simulate", "intersection", "--frames", str(frames), "--seed", "1", "--out", str(out)], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    seq = Sequence(out)
+    print(f"\nmotion models on the intersection (frames {frames // 2}..{frames - 1}, test half, seed 1; load {os.getloadavg()[0]:.1f}):")
+    for model in ("cv", "imm-ca", "imm-ctrv", "imm"):
+        t0 = time.perf_counter()
+        r = evaluate_sequence(seq, TrackerConfig(motion_model=model), split="test", references=())
+        m, f1 = r["mot"], r["occupancy"]["kalman"]["f1_vs_observed"]
+        print(f"  {model:<9} MOTA {m['mota']:.3f}  MOTP {m['motp']:.3f} m  IDF1 {m['idf1']:.3f}  IDsw {m['num_switches']}  "
+              f"F1 +1 {f1[0]:.3f}  +5 {f1[4]:.3f}  +10 {f1[9]:.3f}  mean {np.mean(f1):.3f}  ({time.perf_counter() - t0:.0f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sequence", type=Path, action="append", default=[], help="a .tcseq with truth/objects")
@@ -154,9 +357,25 @@ def main() -> None:
     ap.add_argument("--simulate", action="store_true", help="simulate intersection and driving sequences first")
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--kitti", type=Path, help="KITTI tracking folder with label_02/, calib/, pointrcnn/Car/ (0001, 0006)")
+    ap.add_argument("--drive", action="store_true", help="3D boxes on a simulated drive, with and without ego-compensation")
+    ap.add_argument("--drive-frames", type=int, default=600)
+    ap.add_argument("--discs", action="store_true", help="occupancy tracking of moving discs on 1 m cells")
+    ap.add_argument("--models", action="store_true", help="CV / IMM(CV, CA) / IMM(CV, CTRV) on the intersection")
+    ap.add_argument("--box-speed", action="store_true", help="3D box tracker ms per frame")
     args = ap.parse_args()
     if not args.no_speed:
         speed()
+    if args.box_speed:
+        box_speed()
+    if args.kitti:
+        kitti_real(args.kitti)
+    if args.drive:
+        drive_boxes(args.drive_frames)
+    if args.discs:
+        discs()
+    if args.models:
+        motion_models(args.frames)
     seqs = list(args.sequence)
     if args.simulate:
         tmp = Path(tempfile.mkdtemp(prefix="bench_baselines_"))
