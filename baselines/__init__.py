@@ -3,9 +3,10 @@
 Modules, one per stage: :mod:`.config` (typed parameters), :mod:`.background` (static map),
 :mod:`.detection` (segmentation), :mod:`.association` (gating, Hungarian), :mod:`.kalman`
 (filters), :mod:`.render` (tracks -> occupancy), :mod:`.tracker` (the Kalman occupancy tracker),
-:mod:`.reference` (persistence, static), :mod:`.mot` (MOTA / MOTP / IDF1), :mod:`.run` (running a
-tracker over a sequence), :mod:`.tune` (parameter search on a training split), :mod:`.kitti3d`
-(AB3DMOT-style 3D box tracking of KITTI-format detections).
+:mod:`.reference` (persistence, static), :mod:`.mot` (MOTA / MOTP / IDF1, KITTI devkit rules), :mod:`.run`
+(running a tracker over a sequence), :mod:`.tune` (parameter search on a training split), :mod:`.kitti3d`
+(AB3DMOT-style 3D box tracking of KITTI-format detections, in the lidar or the world frame),
+:mod:`.boxes` (3D box IoU and distances), :mod:`.discs` (a moving-disc scene on coarse cells).
 """
 
 from __future__ import annotations

@@ -47,6 +47,9 @@ class Box3DConfig(BaseModel):
     association: str = Field("hungarian", pattern="^(hungarian|greedy)$")
     min_hits: int = Field(3, ge=1)
     max_age: int = Field(2, ge=0)
+    report_coast_frames: int = Field(
+        0, ge=0, description="also report a confirmed track for this many frames without a detection (its predicted box); 0 as AB3DMOT"
+    )
     accel_std: float = Field(8.0, gt=0, description="white-noise acceleration of the motion relative to the moving lidar, m/s^2")
     world_accel_std: float = Field(3.0, gt=0, description="white-noise acceleration in the world frame (with poses), m/s^2")
     yaw_rate_std: float = Field(0.5, gt=0, description="random-walk yaw rate relative to the lidar, rad/s")
@@ -62,7 +65,12 @@ class Box3DConfig(BaseModel):
     )
     still_accel_std: float = Field(0.2, gt=0, description="white-noise acceleration of the IMM's nearly-still model, m/s^2")
     switch_probability: float = Field(0.05, gt=0, lt=1, description="IMM: probability per frame of switching model")
-    still_prior: float = Field(0.5, gt=0, lt=1, description="IMM: a new track's probability of the nearly-still model")
+    still_model: str = Field(
+        "both", pattern="^(static|slow|both)$",
+        description="IMM's models besides CV: static (velocity reset to zero each frame, the centre wandering by still_accel_std * dt "
+        "a frame: a parked car), slow (constant velocity with still_accel_std: a walker), or both",
+    )
+    still_prior: float = Field(0.8, gt=0, lt=1, description="IMM: a new track's probability of the nearly-still model")
     still_initial_speed_std: float = Field(
         0.5, gt=0, description="IMM: std of a new track's velocity in the nearly-still model, m/s (it is nearly still from birth)"
     )
@@ -109,13 +117,26 @@ class Box3DTracker:
         self.world = world
         self.F, Q, self.H, self.R = box3d_model(c, world)
         if c.motion_model == "imm" or (c.motion_model == "auto" and world):
-            q_still = box3d_model(c.model_copy(update={"accel_std": c.still_accel_std, "world_accel_std": c.still_accel_std}), world)[1]
-            self.Qs = np.stack([q_still, Q])
+            q_slow = box3d_model(c.model_copy(update={"accel_std": c.still_accel_std, "world_accel_std": c.still_accel_std}), world)[1]
+            # At rest: the velocity is reset to zero each frame and the centre only wanders a little.
+            F_static = self.F.copy()
+            F_static[:3, 7:] = 0.0
+            F_static[7:, 7:] = 0.0
+            q_static = q_slow.copy()
+            q_static[:3, 7:] = q_static[7:, :3] = 0.0
+            q_static[:3, :3] = np.eye(3) * (c.still_accel_std * c.frame_period_s) ** 2
+            q_static[7:, 7:] = np.eye(3) * c.still_initial_speed_std**2
+            first = {"static": [(F_static, q_static)], "slow": [(self.F, q_slow)], "both": [(F_static, q_static), (self.F, q_slow)]}[c.still_model]
+            models = first + [(self.F, Q)]
+            self.Fs = np.stack([m[0] for m in models])
+            self.Qs = np.stack([m[1] for m in models])
+            k = len(models)
             p = c.switch_probability
-            self.M = np.array([[1 - p, p], [p, 1 - p]])
-            self.mu0 = np.array([c.still_prior, 1 - c.still_prior])
+            self.M = np.full((k, k), p / (k - 1))
+            np.fill_diagonal(self.M, 1 - p)
+            self.mu0 = np.array([c.still_prior / (k - 1)] * (k - 1) + [1 - c.still_prior])
         else:
-            self.Qs, self.M, self.mu0 = Q[None], np.ones((1, 1)), np.ones(1)
+            self.Fs, self.Qs, self.M, self.mu0 = self.F[None], Q[None], np.ones((1, 1)), np.ones(1)
         self.Q = Q
         self.gate = gate_threshold(c.gate_probability, 3)
         nm = len(self.mu0)
@@ -146,7 +167,7 @@ class Box3DTracker:
         nm = len(self.mu0)
         Pm = np.repeat(P[:, None], nm, 1)
         if nm > 1:
-            Pm[:, 0, 7:, 7:] = np.eye(3) * self.config.still_initial_speed_std**2
+            Pm[:, :-1, 7:, 7:] = np.eye(3) * self.config.still_initial_speed_std**2
         self.xm = np.concatenate([self.xm, np.repeat(x[:, None], nm, 1)])
         self.Pm = np.concatenate([self.Pm, Pm])
         self.mu = np.concatenate([self.mu, np.tile(self.mu0, (k, 1))])
@@ -181,8 +202,8 @@ class Box3DTracker:
             d = self.xm[:, :, None] - x0[:, None]  # (N, i, j, 10)
             P0 = np.einsum("nij,nijkl->njkl", mix, self.Pm[:, :, None] + d[..., :, None] * d[..., None, :])
             self.xm, self.Pm, self.mu = x0, P0, c
-        self.xm = self.xm @ self.F.T
-        self.Pm = self.F @ self.Pm @ self.F.T + self.Qs[None]
+        self.xm = np.einsum("mij,nmj->nmi", self.Fs, self.xm)
+        self.Pm = self.Fs[None] @ self.Pm @ np.swapaxes(self.Fs, -1, -2)[None] + self.Qs[None]
         self.xm[..., 3] = _wrap(self.xm[..., 3])
         self._combine()
 
@@ -237,7 +258,7 @@ class Box3DTracker:
         if len(unmatched):
             self._add(boxes[unmatched])
             det_of = np.concatenate([det_of, unmatched])
-        report = np.flatnonzero((self.since_update == 0) & (self.hits >= self.config.min_hits))
+        report = np.flatnonzero((self.since_update <= self.config.report_coast_frames) & (self.hits >= self.config.min_hits))
         out = [(int(self.ids[i]), self.x[i, [0, 1, 2, 4, 5, 6, 3]].copy(), int(det_of[i])) for i in report]
         keep = self.since_update <= self.config.max_age
         if not keep.all():
@@ -309,6 +330,7 @@ def track_detections(
         order = np.argsort(frames, kind="stable")
         bounds = np.searchsorted(frames[order], np.arange(last + 2))
         tracker = Box3DTracker(config, world=poses is not None, first_id=next_id)
+        last_det: dict[int, int] = {}  # track id -> row of d it was last updated with (a coasting track keeps its image box)
         for f in range(last + 1):
             sel = order[bounds[f] : bounds[f + 1]]
             b = boxes[sel] if poses is None else transform_boxes(boxes[sel], poses[f])
@@ -320,7 +342,10 @@ def track_detections(
                 est = transform_boxes(est, inverse[f])
             cam = lidar_to_camera(est, calib)
             r = np.zeros(len(out), BOX_DTYPE)
-            src = d[sel[[o[2] for o in out]]]
+            for tid, _, j in out:
+                if j >= 0:
+                    last_det[tid] = int(sel[j])
+            src = d[[last_det[o[0]] for o in out]]
             r["frame"], r["track_id"], r["type"] = f, [o[0] for o in out], obj_type
             r["truncated"], r["occluded"] = -1, -1
             r["alpha"] = observation_angle(cam[:, 0], cam[:, 2], cam[:, 3])

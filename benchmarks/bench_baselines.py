@@ -168,6 +168,7 @@ BOX_SEARCH = {
     "min_score": [None, 0.0, 1.0, 2.0, 3.0, 4.0],
     "min_hits": [1, 2, 3],
     "max_age": [1, 2, 4, 6],
+    "report_coast_frames": [0, 1, 2],
     "position_std": [0.15, 0.2, 0.3, 0.4],
     "accel_std": [2.0, 4.0, 8.0, 12.0],
     "world_accel_std": [1.5, 3.0, 6.0],
@@ -277,7 +278,7 @@ def drive_boxes(frames: int = 600) -> None:
     noise = r["summary"]["noise"]
     print(f"  detector noise: {json.dumps(noise)}")
     t = sets["tune"]
-    keys = ["min_hits", "max_age", "position_std", "gate_probability"]
+    keys = ["min_hits", "max_age", "report_coast_frames", "position_std", "gate_probability"]
     sensor, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), None, types, keys + ["accel_std"])
     world, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), t["poses"], types, keys + ["world_accel_std"])
     print(f"  tuned lidar frame: {json.dumps({k: getattr(sensor, k) for k in keys + ['accel_std']})}")

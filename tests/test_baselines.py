@@ -515,3 +515,20 @@ def test_manoeuvre_imm_predicts_a_manoeuvre_better_than_cv(model, turning):
             errors[name].append(float(np.hypot(*(bank.positions()[0] - path[n + ahead - 1]))))
     mean = {k: np.mean(v) for k, v in errors.items()}
     assert mean[model] < 0.6 * mean["cv"], mean
+
+
+def test_track_on_a_1_m_grid_offers_tune(tmp_path):
+    from typer.testing import CliRunner
+
+    from baselines.discs import disc_scene
+    from trackcmp.cli import app
+    from trackcmp.sequence import SequenceWriter
+
+    grids, truth, g = disc_scene(frames=30, n_discs=3, seed=0, cell_m=1.0)
+    path = tmp_path / "discs.tcseq"
+    with SequenceWriter(path, g, frame_rate_hz=10.0, has_truth=True) as w:
+        for t, (grid, tr) in enumerate(zip(grids, truth)):
+            w.append(grid, time_s=t / 10.0, pose=(0.0, 0.0, 0.0), truth=tr)
+    r = CliRunner().invoke(app, ["track", str(path)])
+    assert r.exit_code == 0, r.output
+    assert "1 m cells" in r.output and "--tune" in r.output
