@@ -370,3 +370,15 @@ def test_iou_3d_by_hand():
     # Half the base shared; half the height shared; a square and itself turned 45 degrees share 8 (sqrt2 - 1) of 4 + 4.
     oct_area = 8 * (np.sqrt(2) - 1)
     np.testing.assert_allclose(got, [4 / 12, 4 / 12, oct_area / (8 - oct_area), 0.0], atol=1e-9)
+
+
+def test_a_confirmed_track_coasts_through_a_missed_detection_only_when_asked():
+    box = lambda f: np.array([[10.0 + 0.5 * f, 0.0, -0.8, 4.0, 1.6, 1.5, 0.0]])  # noqa: E731
+    for coast, expected in ((0, []), (1, [1])):
+        tr = Box3DTracker(Box3DConfig(min_hits=2, report_coast_frames=coast, motion_model="cv"))
+        for f in range(4):
+            tr.step(box(f))
+        out = tr.step(np.zeros((0, 7)))  # frame 4: the detector misses it
+        assert [t for t, _, _ in out] == expected
+        if out:
+            assert out[0][2] == -1 and abs(out[0][1][0] - box(4)[0, 0]) < 0.1  # the predicted box, no detection
