@@ -47,6 +47,9 @@ class Box3DConfig(BaseModel):
     association: str = Field("hungarian", pattern="^(hungarian|greedy)$")
     min_hits: int = Field(3, ge=1)
     max_age: int = Field(2, ge=0)
+    birth_min_score: float | None = Field(
+        None, description="detections scoring below this only continue tracks (second association stage), never start one"
+    )
     report_coast_frames: int = Field(
         0, ge=0, description="also report a confirmed track for this many frames without a detection (its predicted box); 0 as AB3DMOT"
     )
@@ -228,18 +231,32 @@ class Box3DTracker:
             self.mu[rows] = w / w.sum(1, keepdims=True)
         self._combine()
 
-    def step(self, boxes: np.ndarray) -> list[tuple[int, np.ndarray, int]]:
-        """One frame of boxes (M, 7); returns reported tracks as (track id, box (7,), detection index)."""
+    def _associate(self, tracks: np.ndarray, dets: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gated assignment of detections ``dets`` to tracks ``tracks`` (indices): (matches (K, 2), free tracks, free detections)."""
+        if len(tracks) == 0 or len(dets) == 0:
+            return np.zeros((0, 2), np.int64), tracks, dets
+        S = self.P[tracks, :3, :3] + self.R[:3, :3]
+        a = associate(mahalanobis_sq(self.x[tracks, :3], S, boxes[dets, :3]), self.gate, self.config.association)
+        m = np.stack([tracks[a.matches[:, 0]], dets[a.matches[:, 1]]], -1) if len(a.matches) else np.zeros((0, 2), np.int64)
+        return m, tracks[a.unmatched_tracks], dets[a.unmatched_detections]
+
+    def step(self, boxes: np.ndarray, scores: np.ndarray | None = None) -> list[tuple[int, np.ndarray, int]]:
+        """One frame of boxes (M, 7) with their detection scores (M,) (None: all count as confident);
+        returns reported tracks as (track id, box (7,), detection index).
+
+        With ``birth_min_score`` the association has two stages (as ByteTrack): confident detections
+        are assigned first and may start tracks; the others may only continue the tracks left over.
+        """
         boxes = np.asarray(boxes, float).reshape(-1, 7)
         n = len(self.x)
         if n:
             self._predict()
-        if n and len(boxes):
-            S = self.P[:, :3, :3] + self.R[:3, :3]
-            a = associate(mahalanobis_sq(self.x[:, :3], S, boxes[:, :3]), self.gate, self.config.association)
-            matches, unmatched = a.matches, a.unmatched_detections
-        else:
-            matches, unmatched = np.zeros((0, 2), np.int64), np.arange(len(boxes))
+        confident = np.ones(len(boxes), bool)
+        if scores is not None and self.config.birth_min_score is not None:
+            confident = np.asarray(scores, float) >= self.config.birth_min_score
+        m1, free_t, unmatched = self._associate(np.arange(n), np.flatnonzero(confident), boxes)
+        m2, _, _ = self._associate(free_t, np.flatnonzero(~confident), boxes)
+        matches = np.concatenate([m1, m2]).astype(np.int64)
         det_of = np.full(n, -1, np.int64)
         if len(matches):
             ti, di = matches[:, 0], matches[:, 1]
@@ -334,7 +351,7 @@ def track_detections(
         for f in range(last + 1):
             sel = order[bounds[f] : bounds[f + 1]]
             b = boxes[sel] if poses is None else transform_boxes(boxes[sel], poses[f])
-            out = tracker.step(b)
+            out = tracker.step(b, d["score"][sel])
             if not out:
                 continue
             est = np.array([o[1] for o in out])

@@ -166,6 +166,7 @@ def accuracy(sequence_path: Path, config_path: Path | None = None) -> dict:
 # 3D boxes
 BOX_SEARCH = {
     "min_score": [None, 0.0, 1.0, 2.0, 3.0, 4.0],
+    "birth_min_score": [None, 0.5, 2.0, 3.0, 4.0],
     "min_hits": [1, 2, 3],
     "max_age": [1, 2, 4, 6],
     "report_coast_frames": [0, 1, 2],
@@ -236,7 +237,9 @@ def kitti_real(root: Path) -> None:
     base = Box3DConfig(min_score=2.0)
     best, v = tune_boxes(*tune_set, base, keys=keys, log=print)
     print(f"  tuned on 0006: {json.dumps({k: getattr(best, k) for k in keys})}  (objective {v:.4f})")
-    for label, cfg in (("defaults, --min-score 2", base), ("tuned on 0006", best)):
+    # Two-stage association, its thresholds chosen on 0006 by a small grid (min_score x birth_min_score x min_hits).
+    two_stage = Box3DConfig(min_score=None, birth_min_score=3.0, min_hits=2)
+    for label, cfg in (("defaults, --min-score 2", base), ("two-stage, chosen on 0006", two_stage), ("tuned on 0006", best)):
         for rules in (KittiRules(), KittiRules(match="iou")):
             runs = [_box_run(*report_set, cfg, rules=rules) for _ in range(3)]
             m = runs[0]["Car"]
@@ -278,7 +281,7 @@ def drive_boxes(frames: int = 600) -> None:
     noise = r["summary"]["noise"]
     print(f"  detector noise: {json.dumps(noise)}")
     t = sets["tune"]
-    keys = ["min_hits", "max_age", "report_coast_frames", "position_std", "gate_probability"]
+    keys = ["min_hits", "max_age", "report_coast_frames", "birth_min_score", "position_std", "gate_probability"]
     sensor, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), None, types, keys + ["accel_std"])
     world, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), t["poses"], types, keys + ["world_accel_std"])
     print(f"  tuned lidar frame: {json.dumps({k: getattr(sensor, k) for k in keys + ['accel_std']})}")

@@ -382,3 +382,14 @@ def test_a_confirmed_track_coasts_through_a_missed_detection_only_when_asked():
         assert [t for t, _, _ in out] == expected
         if out:
             assert out[0][2] == -1 and abs(out[0][1][0] - box(4)[0, 0]) < 0.1  # the predicted box, no detection
+
+
+def test_two_stage_association_lets_weak_detections_continue_but_not_start_tracks():
+    cfg = Box3DConfig(min_hits=1, birth_min_score=3.0, motion_model="cv")
+    tr = Box3DTracker(cfg)
+    car = np.array([[10.0, 0.0, -0.8, 4.0, 1.6, 1.5, 0.0]])
+    ghost = np.array([[30.0, 5.0, -0.8, 4.0, 1.6, 1.5, 0.0]])
+    assert [t for t, _, _ in tr.step(car, np.array([5.0]))] == [1]
+    # Next frame the car scores only 1 (a weak detection) and a weak ghost appears: the car's track goes on, no ghost track.
+    out = tr.step(np.concatenate([car, ghost]), np.array([1.0, 1.0]))
+    assert [(t, j) for t, _, j in out] == [(1, 0)] and len(tr) == 1

@@ -93,6 +93,9 @@ def register(app: typer.Typer) -> None:
         min_iou: float = typer.Option(0.25, "--min-iou", help="3D IoU threshold of --match iou."),
         no_kitti_rules: bool = typer.Option(False, "--no-kitti-rules", help="Score without the devkit's ignore rules (plain matching)."),
         min_score: Optional[float] = typer.Option(None, "--min-score", help="Drop detections scoring below this."),
+        birth_min_score: Optional[float] = typer.Option(
+            None, "--birth-min-score", help="Detections scoring below this only continue tracks, never start one (two-stage association)."
+        ),
         poses: Optional[Path] = typer.Option(
             None, "--poses", help="Track in the world frame with these poses, one per frame: a KITTI (3x4 per line) or TUM file."
         ),
@@ -108,7 +111,7 @@ def register(app: typer.Typer) -> None:
             if sequence is not None:
                 fail("give either a SEQUENCE or --detections/--calib, not both")
             _track_kitti(detections, calib, out, labels, min_score, config, max_distance, match, min_iou, no_kitti_rules,
-                         poses, pose_frame, odometry, min_z, max_elevation)
+                         poses, pose_frame, odometry, min_z, max_elevation, birth_min_score)
             return
         if poses is not None or odometry is not None:
             fail("--poses and --odometry go with --detections (a sequence carries its own egomotion)")
@@ -199,7 +202,7 @@ def register(app: typer.Typer) -> None:
         return None, "lidar frame (no poses)"
 
     def _track_kitti(detections, calib, out, labels, min_score, config, max_distance, match, min_iou, no_kitti_rules,
-                     poses, pose_frame, odometry, min_z, max_elevation):
+                     poses, pose_frame, odometry, min_z, max_elevation, birth_min_score=None):
         import time
 
         import numpy as np
@@ -217,6 +220,8 @@ def register(app: typer.Typer) -> None:
             cfg = Box3DConfig(**json.loads(Path(config).read_text())) if config else Box3DConfig()
             if min_score is not None:
                 cfg = Box3DConfig(**{**cfg.model_dump(), "min_score": min_score})
+            if birth_min_score is not None:
+                cfg = Box3DConfig(**{**cfg.model_dump(), "birth_min_score": birth_min_score})
             cal = read_calib(calib)
             det_files = _detection_files(detections, calib)
             parts = [read_detections(f) for f in det_files]
