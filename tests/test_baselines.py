@@ -532,3 +532,11 @@ def test_track_on_a_1_m_grid_offers_tune(tmp_path):
     r = CliRunner().invoke(app, ["track", str(path)])
     assert r.exit_code == 0, r.output
     assert "1 m cells" in r.output and "--tune" in r.output
+
+
+def test_tune_search_space_scales_its_cell_ranges_with_the_grid():
+    from baselines.tune import SEARCH_SPACE, space_for_resolution
+
+    s = space_for_resolution(SEARCH_SPACE, 1.0)
+    assert s["cluster_distance_m"][1:] == pytest.approx((1.25, 6.0))  # 0.25-1.2 m on 0.2 m cells, five times on 1 m cells
+    assert s["process_noise_accel"] == SEARCH_SPACE["process_noise_accel"]  # dynamics are physical: not scaled

@@ -62,6 +62,15 @@ def test_cli_exports_and_tracks_with_true_poses_and_kiss_icp(drive):
     r = CliRunner().invoke(app, args + ["--poses", str(out / "poses" / "0000.txt")])
     assert r.exit_code == 0, r.output
     assert "tracked in the poses from" in r.output and "Car: MOTA" in r.output and "ms per frame" in r.output
+    first = r.output
+    # The same poses as a TUM file give the same tracks.
+    from trackcmp.odometry import read_pose_file, write_tum
+
+    P, _ = read_pose_file(out / "poses" / "0000.txt")
+    write_tum(root / "poses.tum", P, np.arange(len(P)) * 0.1)
+    r = CliRunner().invoke(app, args + ["--poses", str(root / "poses.tum")])
+    assert r.exit_code == 0, r.output
+    assert [ln for ln in r.output.splitlines() if ln.startswith("Car:")] == [ln for ln in first.splitlines() if ln.startswith("Car:")]
     r = CliRunner().invoke(app, args + ["--odometry", str(seq_path), "--min-z", "-1.5", "--max-elevation", "1"])
     assert r.exit_code == 0, r.output
     assert "KISS-ICP poses" in r.output
