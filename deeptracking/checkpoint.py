@@ -26,12 +26,13 @@ import torch
 from trackcmp.geometry import GridGeometry
 
 from .models import ARCHITECTURES, build_model
+from trackcmp.errors import UserError
 
 FORMAT_NAME = "trackcmp-deeptracking-checkpoint"
 FORMAT_VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError):
     """A file that is not a usable DeepTracking checkpoint (corrupt, truncated, foreign, newer)."""
 
 

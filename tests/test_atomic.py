@@ -19,5 +19,10 @@ def test_write_replaces_and_failure_keeps_the_old_file(tmp_path):
     assert path.read_bytes() == b"second"
 
 
-def test_partial_path_keeps_the_suffix():
-    assert atomic.partial_path("a/fig.png").name == "fig.partial.png"
+def test_partial_path_keeps_the_suffix_and_is_unique():
+    import os
+    import re
+
+    a, b = atomic.partial_path("a/fig.png"), atomic.partial_path("a/fig.png")
+    assert re.fullmatch(rf"fig\.{os.getpid()}-[0-9a-f]{{8}}\.partial\.png", a.name), a.name
+    assert a != b and a.parent == b.parent == atomic.Path("a")

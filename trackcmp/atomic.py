@@ -1,22 +1,53 @@
 """Atomic file writes: write beside the target, flush to disk, then rename over it.
 
 A reader therefore sees the old file or the new one, never half of one, and a crash mid-write
-leaves the previous file intact (and at worst a ``*.partial`` file beside it).
+leaves the previous file intact (and at worst a ``*.partial`` file beside it).  Every temporary
+name is unique (process id plus a random suffix, in the target's own directory, so the rename
+never crosses a file system): two processes writing the same target never touch each other's
+temporary files, and the last complete write wins whole.
 """
 
 from __future__ import annotations
 
 import os
+import secrets
+import shutil
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+#: Every temporary name holds this marker (``NAME.<pid>-<hex>.partial[.suffix]``).
+PARTIAL_MARK = ".partial"
+
+
+def unique_tag() -> str:
+    """``<pid>-<8 hex digits>``: unique among processes, and among calls within one."""
+    return f"{os.getpid()}-{secrets.token_hex(4)}"
+
 
 def partial_path(path) -> Path:
-    """The temporary name used while ``path`` is written; it keeps the suffix so tools that
-    choose a format by extension (matplotlib, numpy) still write the right one."""
+    """A fresh temporary name beside ``path``, used while ``path`` is written; it keeps the suffix
+    so tools that choose a format by extension (matplotlib, numpy) still write the right one."""
     path = Path(path)
-    return path.with_name(f"{path.stem}.partial{path.suffix}")
+    return path.with_name(f"{path.stem}.{unique_tag()}{PARTIAL_MARK}{path.suffix}")
+
+
+def partial_dir(path) -> Path:
+    """A fresh temporary directory name beside the directory ``path`` (``NAME.<pid>-<hex>.partial``)."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.{unique_tag()}{PARTIAL_MARK}")
+
+
+def _remove(p: Path) -> None:
+    """Best-effort removal of a temporary file or directory: a failure to clean up must never hide
+    the error that made the cleanup necessary."""
+    try:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 @contextmanager
@@ -31,8 +62,29 @@ def atomic_path(path) -> Iterator[Path]:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        _remove(tmp)
         raise
+
+
+def replace_dir(new: Path, target: Path) -> Path:
+    """Move the complete directory ``new`` to ``target``, replacing a directory there.
+
+    The old directory is first renamed aside (a unique name), the new one renamed in, and only
+    then the old one deleted; if the second rename fails the old one is put back.
+    """
+    new, target = Path(new), Path(target)
+    if not target.exists() and not target.is_symlink():
+        os.replace(new, target)
+        return target
+    old = target.with_name(f"{target.name}.{unique_tag()}.old")
+    os.replace(target, old)
+    try:
+        os.replace(new, target)
+    except BaseException:
+        os.replace(old, target)
+        raise
+    _remove(old)
+    return target
 
 
 def write_bytes(path, data: bytes) -> Path:

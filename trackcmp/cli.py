@@ -6,8 +6,11 @@ from pathlib import Path
 
 import typer
 
+from .errors import report_failures
+
 app = typer.Typer(
     name="trackcmp",
+    cls=report_failures(),  # one top-level error handler: expected failures exit 2 in one line, bugs 1 with a traceback
     help="Compare probabilistic occupancy trackers head to head on laser and lidar data.",
     no_args_is_help=True,
     add_completion=False,
@@ -54,4 +57,4 @@ def main() -> None:  # pragma: no cover - console entry point
 
 
 if __name__ == "__main__":  # pragma: no cover
-    app()
+    main()

@@ -19,7 +19,7 @@ A sequence is N frames of partially observed occupancy grids around the sensor, 
 On disk a sequence is a directory (by convention ``NAME.tcseq``) holding ``meta.json`` and one
 ``.npy`` file per array.  Arrays are written frame by frame as they stream in and read back window
 by window, so neither side needs the sequence in memory: a 75-minute log at 8 Hz (36,000 frames of
-101 x 101) is 0.7 GB of grids.  A writer builds ``NAME.tcseq.partial`` and renames it into place
+101 x 101) is 0.7 GB of grids.  A writer builds ``NAME.tcseq.<pid>-<hex>.partial`` and renames it into place
 only when complete, so a crash never leaves a directory that looks valid.
 """
 
@@ -35,7 +35,8 @@ from typing import Iterator
 import numpy as np
 
 from . import se2
-from .atomic import json_default
+from .atomic import json_default, partial_dir, replace_dir
+from .errors import UserError
 from .geometry import GridGeometry
 
 FORMAT_NAME = "trackcmp-sequence"
@@ -60,7 +61,7 @@ OBJECT_DTYPE = np.dtype(
 )
 
 
-class SequenceFormatError(ValueError):
+class SequenceFormatError(UserError):
     """A file or directory that is not a readable trackcmp sequence (foreign, truncated, newer)."""
 
 
@@ -172,9 +173,11 @@ class SequenceWriter:
         object_classes: tuple[str, ...] = OBJECT_CLASSES,
         overwrite: bool = False,
     ):
+        from .outputs import SEQUENCE, check_output
+        from .validate import check_grid_budget
+
         self.path = Path(path)
-        if self.path.exists() and not overwrite:
-            raise FileExistsError(f"{self.path} exists; pass overwrite=True (--overwrite) to replace it")
+        check_output(self.path, SEQUENCE, overwrite=overwrite)  # only a sequence is replaced, and only with overwrite
         if not (frame_rate_hz > 0):
             raise ValueError(f"frame_rate_hz must be positive; got {frame_rate_hz}")
         self.geometry = geometry
@@ -183,10 +186,11 @@ class SequenceWriter:
         self.provenance = dict(provenance or {})
         self.object_classes = tuple(object_classes)
         self.overwrite = overwrite
-        self.tmp = self.path.with_name(self.path.name + ".partial")
-        if self.tmp.exists():
-            shutil.rmtree(self.tmp)
-        self.tmp.mkdir(parents=True)
+        check_grid_budget(geometry, channels=2 + int(has_truth))
+        # A name of this writer's own (pid + random), so concurrent writers never share files.
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = partial_dir(self.path)
+        self.tmp.mkdir()
         H, W = geometry.shape
         self._files: dict[str, _NpyAppender] = {
             "grids": _NpyAppender(self.tmp / "grids.npy", np.uint8, (2, H, W)),
@@ -334,17 +338,24 @@ class SequenceWriter:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp_meta, self.tmp / "meta.json")
-        if self.path.exists():
-            old = self.path.with_name(self.path.name + ".old")
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(self.path, old)
-            os.replace(self.tmp, self.path)
-            shutil.rmtree(old)
-        else:
-            os.replace(self.tmp, self.path)
+        self._move_into_place()
         self._closed = True
         return self.path
+
+    def _move_into_place(self) -> None:
+        """Rename the complete sequence to its path: over an old sequence only with overwrite, and
+        never over something that appeared at the path while this one was written."""
+        from .outputs import SEQUENCE, OutputExists
+
+        try:
+            if self.path.exists() and self.overwrite and SEQUENCE.recognise(self.path):
+                replace_dir(self.tmp, self.path)
+            else:
+                os.rename(self.tmp, self.path)  # fails on an existing non-empty directory: no clobbering
+        except OSError as e:
+            self.abort()
+            raise OutputExists(f"{self.path} was written by another process while this one was writing it; "
+                               f"this run's frames were discarded ({e.strerror or e})") from None
 
     def abort(self) -> None:
         """Drop everything written so far."""
@@ -407,6 +418,9 @@ class Sequence:
         if "clouds" in self._arrays:
             self.cloud_offsets = self._load_small("cloud_offsets.npy", self.frames + 1)
         self.scan_angles = np.load(self.path / "scan_angles.npy") if "scans" in self._arrays else None
+        from .validate import check_sequence_arrays
+
+        check_sequence_arrays(self)  # grid shape against meta.json; finite poses, egomotion and times
 
     def _open_array(self, name: str, rows: int) -> np.ndarray:
         file = self.path / f"{name}.npy"

@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from .. import atomic
+from ..errors import UserError
 
 SCHEMA_NAME = "trackcmp-results"
 SCHEMA_VERSION = 1
 SUPPORTED_SCHEMA_VERSIONS = (1,)
 
 
-class ResultsFormatError(ValueError):
+class ResultsFormatError(UserError):
     """A results file that this trackcmp cannot read (foreign, corrupt, or another schema version)."""
 
 

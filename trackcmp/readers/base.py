@@ -14,8 +14,10 @@ from typing import Iterator
 
 import numpy as np
 
+from ..errors import UserError
 
-class SourceError(ValueError):
+
+class SourceError(UserError):
     """A recording (or one of its frames) that cannot be read: truncated, malformed, empty, ..."""
 
 

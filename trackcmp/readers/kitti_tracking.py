@@ -31,8 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import UserError
 
-class KittiFormatError(ValueError):
+
+class KittiFormatError(UserError):
     """A KITTI label, detection or calibration file that cannot be read (with file and line)."""
 
 

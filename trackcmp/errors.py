@@ -1,0 +1,68 @@
+"""Expected failures: bad input, a refused output, a damaged file.
+
+Raise :class:`UserError` (or a subclass) for anything the user can fix; the command line's
+top-level handler (:mod:`trackcmp.cli`) prints it as one line ``trackcmp: error: ...`` and exits
+with status 2.  It subclasses ``ValueError`` so the commands' existing ``except ValueError`` paths
+keep reporting it the same way.  Any other exception is a bug: the handler prints the traceback,
+the trackcmp version and the command line, and exits with status 1.
+"""
+
+from __future__ import annotations
+
+
+class UserError(ValueError):
+    """An expected failure with a one-line message for the user (exit status 2)."""
+
+
+class OutputRefused(UserError):
+    """An ``--out`` that the output policy (:mod:`trackcmp.outputs`) will not write or replace."""
+
+
+class LimitExceeded(UserError):
+    """An input or option beyond a documented bound (grid cells, memory, frame numbers)."""
+
+
+class DamagedFile(UserError):
+    """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
+
+
+def report_failures():
+    """The click group class of the ``trackcmp`` app: its ``invoke`` is the one top-level error handler.
+
+    * :class:`UserError` (and the library's format errors, which subclass it): ``trackcmp: error:
+      MESSAGE`` on one line, exit status 2;
+    * click's own exits and usage errors (``typer.Exit``, ``typer.BadParameter``): unchanged;
+    * anything else is a bug: the traceback, the trackcmp version and the command line, exit status 1.
+    """
+    import sys
+    import traceback
+
+    import typer
+    from typer.core import TyperGroup
+    from typer.exceptions import TyperException
+
+    class _TrackcmpGroup(TyperGroup):
+        def invoke(self, ctx):
+            try:
+                return super().invoke(ctx)
+            except (typer.Exit, typer.Abort, TyperException):
+                raise
+            except UserError as e:
+                typer.echo(f"trackcmp: error: {one_line(e)}", err=True)
+                raise typer.Exit(code=2) from None
+            except Exception:
+                from . import __version__
+
+                traceback.print_exc()
+                typer.echo(f"trackcmp {__version__} failed unexpectedly (a bug; please report it with the traceback above)\n"
+                           f"command: {' '.join(sys.argv)}", err=True)
+                raise typer.Exit(code=1) from None
+
+    return _TrackcmpGroup
+
+
+def one_line(e: BaseException) -> str:
+    """The message of ``e`` on one line (a multi-line message keeps its first line and says how many more)."""
+    text = str(e).strip() or type(e).__name__
+    lines = text.splitlines()
+    return lines[0] if len(lines) == 1 else f"{lines[0]} (+{len(lines) - 1} more lines)"
