@@ -86,7 +86,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # torch.load fails on garbage in many ways (IndexError, KeyError, UnpicklingError, ...)
-        raise CheckpointError(f"{path} is not a readable checkpoint (corrupt, truncated or not a torch file): {e}") from None
+        # Not torch's own message: it advises weights_only=False, which would run a stranger's pickle.
+        raise CheckpointError(f"{path} is not a readable checkpoint (corrupt, truncated or not a torch file; {type(e).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise CheckpointError(f"{path} is not a DeepTracking checkpoint of trackcmp (format {found!r}, expected {FORMAT_NAME!r})")

@@ -41,6 +41,7 @@ from torch import distributed as dist
 from torch.nn import functional as F
 
 from trackcmp.atomic import atomic_path, save_figure
+from trackcmp.validate import check_grid_values
 from trackcmp.geometry import GridGeometry
 from trackcmp.metrics import batch_confusion, f1_from_counts
 from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
@@ -349,6 +350,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         raise ValueError(f"the global batch ({cfg.batch}) must be a multiple of the number of processes ({world})")
 
     seq = Sequence(sequence_path)
+    check_grid_values(seq.grids, str(seq.path))  # as the evaluator does: a grid of 2s or 255s is not a 0/1 grid
     geometry: GridGeometry = seq.geometry
     shown, hidden = resolve_schedule(cfg, seq)
     if cfg.seq_len <= shown:

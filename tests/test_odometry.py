@@ -375,7 +375,10 @@ def test_grids_keep_the_frames_before_a_fault(tmp_path):
     d, _ = _bin_folder(tmp_path, n=4)
     raw = (d / "000002.bin").read_bytes()
     (d / "000002.bin").write_bytes(raw[:-3])
-    rep = grid_source(open_source(d), tmp_path / "s.tcseq", GridConfig(egomotion="recording", extent_m=10, resolution_m=0.5))
+    cfg = GridConfig(egomotion="recording", extent_m=10, resolution_m=0.5)
+    rep = grid_source(open_source(d), tmp_path / "s.tcseq", cfg)  # damage: nothing kept unless asked (issue 14)
+    assert rep.frames == 2 and rep.path is None and rep.source_damaged and not (tmp_path / "s.tcseq").exists()
+    rep = grid_source(open_source(d), tmp_path / "s.tcseq", cfg, keep_partial=True)
     assert rep.frames == 2 and "truncated KITTI scan" in rep.error
     seq = Sequence(tmp_path / "s.tcseq")
     assert len(seq) == 2 and "truncated" in seq.provenance["stopped_early"]["reason"]

@@ -69,6 +69,14 @@ class GridConfig:
             raise ValueError(f"band_m must be (low, high) with low < high; got {self.band_m}")
         if self.noise_xy_m < 0 or self.noise_yaw_rad < 0:
             raise ValueError("noise sigmas must be non-negative")
+        from .validate import check_grid_budget, check_positive
+
+        check_positive(self.extent_m, "extent_m (--extent)", allow_none=True)
+        check_positive(self.resolution_m, "resolution_m (--resolution)")
+        check_positive(self.cloud_max_range_m, "cloud_max_range_m (--max-range)")
+        check_positive(self.min_range_m, "min_range_m", allow_zero=True)
+        check_positive(self.n_bins, "n_bins")
+        check_grid_budget(self.geometry)  # before any frame is read or any grid allocated
 
     @property
     def geometry(self) -> GridGeometry:
@@ -94,6 +102,7 @@ class GridReport:
     wall_s: float = 0.0
     invalid_frames: list = field(default_factory=list)
     dropped_points: int = 0
+    source_damaged: bool = False  # stopped on a truncated or corrupt source
 
     @property
     def rate_hz(self) -> float:
@@ -114,8 +123,13 @@ def _frame_rate(reader: Reader) -> float:
 
 
 def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odometry_config=None, progress: bool = False,
-                overwrite: bool = False, extra_provenance: dict | None = None) -> GridReport:
-    """Stream ``reader`` into a sequence at ``out``; returns a :class:`GridReport` (never raises for a bad frame)."""
+                overwrite: bool = False, extra_provenance: dict | None = None, keep_partial: bool = False) -> GridReport:
+    """Stream ``reader`` into a sequence at ``out``; returns a :class:`GridReport` (never raises for a bad frame).
+
+    A truncated or corrupt source stops the pass; the frames before the damage are written only
+    with ``keep_partial`` (otherwise nothing is written and an old output at ``out`` is kept).  An
+    odometry failure (``on_failure="stop"``) keeps the frames before it, as documented there.
+    """
     from .odometry.poses import read_pose_file, relative_to_first
     from .sequence import SequenceWriter
 
@@ -221,11 +235,12 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(hz=f"{report.frames / (time.perf_counter() - t_start):.1f}")
-    except (SourceError, OSError, RuntimeError, ValueError) as e:
+    except (SourceError, OSError, EOFError, RuntimeError, ValueError) as e:
         # RuntimeError covers OdometryFailure; ValueError a frame the writer refused.
         if isinstance(e, FileExistsError):
             raise
         report.error = str(e)
+        report.source_damaged = not isinstance(e, RuntimeError)  # RuntimeError: an odometry failure
         if writer is not None:
             writer.provenance["stopped_early"] = {"after_frames": report.frames, "reason": str(e)}
     finally:
@@ -233,7 +248,7 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
             bar.close()
     if writer is not None and report.invalid_frames:
         writer.provenance["invalid_odometry_frames"] = [[i, why] for i, why in report.invalid_frames]
-    if writer is not None and report.frames:
+    if writer is not None and report.frames and not (report.source_damaged and not keep_partial):
         report.path = writer.close()
     elif writer is not None:
         writer.abort()

@@ -135,6 +135,16 @@ def _within(a: Path, b: Path) -> bool:
     return a == b or b in a.parents
 
 
+def spec_inputs(specs) -> list[Path]:
+    """The files named by tracker specs (``NAME=PATH``, e.g. ``deeptracking=CKPT.pt``): inputs too."""
+    paths = []
+    for spec in specs or ():
+        arg = str(spec).partition("=")[2]
+        if arg and Path(arg).exists():
+            paths.append(Path(arg))
+    return paths
+
+
 def check_inputs(out, inputs: Iterable, *, option: str = "--out", allow_inputs_inside: bool = False) -> None:
     """Refuse an ``out`` that is an input, lies inside one or (unless ``allow_inputs_inside``) contains one."""
     o = _resolved(out)
@@ -239,3 +249,18 @@ def remove_stale(out_dir, previous: Iterable[str], written: Iterable[str], kind:
             (out_dir / name).unlink()
             gone.append(name)
     return gone
+
+
+def check_results_output(out, *, inputs: Iterable = (), overwrite: bool = False, option: str = "--out") -> Path:
+    """The policy for a results file and the ``.examples.npz`` written beside it.
+
+    ``inputs`` may hold tracker specs: the files they name (checkpoints) count as inputs.
+    """
+    from .evaluation.results import examples_path
+
+    inputs = [p for p in inputs if p is not None]
+    files = [p for p in inputs if not isinstance(p, str) or "=" not in p and Path(p).exists()]
+    files += spec_inputs([p for p in inputs if isinstance(p, str)])
+    check_output(out, RESULTS, inputs=files, overwrite=overwrite, option=option)
+    check_inputs(examples_path(out), files, option=option)
+    return Path(out)

@@ -306,9 +306,12 @@ def window_gif(results: dict, examples: dict, path, example: int = 0, threshold:
         return ims + [label]
 
     anim = FuncAnimation(fig, update, frames=len(horizons), blit=False)
+    from .atomic import atomic_path
+
     path = Path(path)
-    tmp = path.with_name(path.stem + ".partial.gif")
-    anim.save(tmp, writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with atomic_path(path) as tmp:  # a unique temporary name: concurrent reports never collide
+            anim.save(tmp, writer=PillowWriter(fps=fps))
+    finally:
+        plt.close(fig)
     return path

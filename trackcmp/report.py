@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, atomic
-from .evaluation.results import load_examples, load_results
+from .evaluation.results import check_results, load_examples, load_results
 
 
 @dataclass
@@ -318,7 +318,19 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
     if not paths:
         raise ValueError("no results files given")
     docs = [load_results(p) for p in paths]  # all checked before writing anything
+    for p, d in zip(paths, docs):
+        check_results(d, p)
     out = Path(out_dir)
+    from .outputs import staged_files
+
+    # Built in a staging directory inside ``out`` and moved into place only when complete: a failed
+    # report leaves the old one (or nothing, not an empty figures/) behind.
+    with staged_files(out) as stage:
+        _write_into(stage, paths, docs, title, gif)
+    return {"markdown": out / "report.md", "html": out / "report.html", "figures": out / "figures"}
+
+
+def _write_into(out: Path, paths: list[Path], docs: list[dict], title: str | None, gif: bool) -> None:
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     labels = []
@@ -338,4 +350,3 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
     page = out / "report.html"
     atomic.write_text(md, _markdown(title, blocks, out))
     atomic.write_text(page, _html(title, blocks))
-    return {"markdown": md, "html": page, "figures": fig_dir}

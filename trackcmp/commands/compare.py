@@ -54,46 +54,81 @@ def _run_trackcmp(cmd: list[str], out: Path, doing: str, failure: str, advice: s
 
 def simulate_cached(scenario: str, frames: int, seed: int, cache: Path, *, refresh: bool = False, progress: bool = True) -> Path:
     """Run ``trackcmp simulate SCENARIO`` once per (scenario, frames, seed) and reuse its output."""
+    from ..cache import entry_lock, prepare_entry
+
     path = cache / f"{scenario}-f{frames}-s{seed}.tcseq"
-    if path.is_dir() and (path / "meta.json").is_file() and not refresh:
-        typer.echo(f"using cached simulation {path}")
-        return path
-    if "simulate" not in _registered_commands():
-        raise RuntimeError(
-            "the simulator (`trackcmp simulate`) is not available in this installation; "
-            "give a sequence instead: trackcmp compare PATH.tcseq"
-        )
-    cache.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "trackcmp.cli", "simulate", scenario, "--frames", str(frames), "--seed", str(seed), "--out", str(path)]
-    if path.exists():
-        cmd.append("--overwrite")
-    if not progress:
-        cmd.append("--no-progress")
-    return _run_trackcmp(cmd, path, "simulating", "the simulation failed")
+    with entry_lock(path, typer.echo):  # a second compare waits here, then uses the first one's entry
+        if prepare_entry(path, refresh, "simulation", typer.echo):
+            return path
+        if "simulate" not in _registered_commands():
+            raise RuntimeError(
+                "the simulator (`trackcmp simulate`) is not available in this installation; "
+                "give a sequence instead: trackcmp compare PATH.tcseq"
+            )
+        cmd = [sys.executable, "-m", "trackcmp.cli", "simulate", scenario, "--frames", str(frames), "--seed", str(seed), "--out", str(path)]
+        if path.exists():
+            cmd.append("--overwrite")
+        if not progress:
+            cmd.append("--no-progress")
+        return _run_trackcmp(cmd, path, "simulating", "the simulation failed")
 
 
-def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | None = None, *, progress: bool = True) -> Path:
-    """A sequence path as is, or a recording converted by ``trackcmp grids`` into the cache."""
+def _is_sequence_dir(source: Path) -> bool:
+    return source.is_dir() and (source / "meta.json").is_file()
+
+
+def _source_name(source: Path, grids_options: list[str] | None = None) -> str:
+    """The run's name: a sequence's own, or a recording's folder name with the gridding options."""
+    if _is_sequence_dir(source):
+        return source.name.removesuffix(".tcseq")
+    opts = list(grids_options or [])
+    tag = "".join(c if c.isalnum() or c in "-_." else "_" for c in "-".join(o.lstrip("-") for o in opts))
+    return f"{source.resolve().name}{'-' + tag if tag else ''}"
+
+
+def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | None = None, *, progress: bool = True,
+                         refresh: bool = False) -> Path:
+    """A sequence path as is, or a recording converted by ``trackcmp grids`` into the cache.
+
+    The cache entry is keyed by the recording itself (resolved path, sizes and modification times
+    of its files) and the gridding options, and built under a lock (:mod:`trackcmp.cache`).
+    """
+    from ..cache import entry_lock, prepare_entry, recording_key
     from ..sequence import Sequence, SequenceFormatError
 
     try:
         Sequence(source)
         return source
     except SequenceFormatError:
-        pass
+        if _is_sequence_dir(source):
+            raise  # a damaged sequence is not a recording to convert
     if "grids" not in _registered_commands():
         raise RuntimeError(f"{source} is not a trackcmp sequence and `trackcmp grids` is not available to convert it")
-    cache.mkdir(parents=True, exist_ok=True)
     opts = list(grids_options or [])
-    tag = "".join(c if c.isalnum() or c in "-_." else "_" for c in "-".join(o.lstrip("-") for o in opts))
-    out = cache / f"{source.resolve().name}{'-' + tag if tag else ''}.tcseq"
-    if out.is_dir() and (out / "meta.json").is_file():
-        typer.echo(f"using cached grids {out}")
-        return out
-    cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts]
-    if not progress:
-        cmd.append("--no-progress")
-    return _run_trackcmp(cmd, out, "converting", f"`trackcmp grids` failed on {source}", "convert it yourself and pass the sequence")
+    out = cache / f"{_source_name(source, opts)}-{recording_key(source, opts)}.tcseq"
+    with entry_lock(out, typer.echo):
+        if prepare_entry(out, refresh, "grids", typer.echo):
+            return out
+        cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts]
+        if out.exists():
+            cmd.append("--overwrite")
+        if not progress:
+            cmd.append("--no-progress")
+        return _run_trackcmp(cmd, out, "converting", f"`trackcmp grids` failed on {source}", "convert it yourself and pass the sequence")
+
+
+def _grids_options(egomotion, extent) -> list[str]:
+    return (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
+
+
+def _check_outputs(out, source, scenario, trackers, egomotion, extent, overwrite) -> None:
+    """The output policy for compare's report directory: results.json and the report files."""
+    from ..outputs import REPORT, check_files_output, check_results_output
+
+    out_dir = out or Path("reports") / (scenario if source is None else _source_name(source, _grids_options(egomotion, extent)))
+    specs = [t.strip() for t in trackers.split(",")] if trackers else []
+    check_results_output(out_dir / "results.json", inputs=[source, *specs], overwrite=overwrite)
+    check_files_output(out_dir, REPORT, inputs=[source], overwrite=overwrite)
 
 
 def register(app: typer.Typer) -> None:
@@ -118,6 +153,8 @@ def register(app: typer.Typer) -> None:
         cache: Path = typer.Option(None, help="Cache for simulated/converted sequences (default $TRACKCMP_CACHE or ~/.cache/trackcmp)."),
         progress: bool = typer.Option(True, help="Show progress bars."),
         list_trackers: bool = typer.Option(False, "--list-trackers", help="List the trackers that can be built, and why others cannot, then exit."),
+        refresh: bool = typer.Option(False, "--refresh", help="Rebuild the cached simulation or converted recording."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier report (results.json, report.md, report.html, figures/) in --out."),
     ) -> None:
         """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
         if list_trackers:
@@ -140,19 +177,20 @@ def register(app: typer.Typer) -> None:
 
         t0 = time.perf_counter()
         cache_path = cache or cache_dir()
+        _check_outputs(out, source, scenario, trackers, egomotion, extent, overwrite)  # before simulating or converting
         try:
             if source is None:
                 if scenario not in SCENARIOS:
                     fail(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
                 n = frames or SCENARIOS[scenario]
-                seq_path = simulate_cached(scenario, n, seed, cache_path / "sim", progress=progress)
+                seq_path = simulate_cached(scenario, n, seed, cache_path / "sim", progress=progress, refresh=refresh)
                 name = scenario
             else:
                 if frames is not None:
                     fail("--frames applies to simulation only; it cannot be combined with a SOURCE")
                 opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
-                seq_path = sequence_from_source(source, cache_path / "grids", opts, progress=progress)
-                name = seq_path.name.removesuffix(".tcseq")
+                seq_path = sequence_from_source(source, cache_path / "grids", opts, progress=progress, refresh=refresh)
+                name = _source_name(source, opts)
             out_dir = out or Path("reports") / name
             specs = [s.strip() for s in trackers.split(",") if s.strip()] if trackers else None
             if specs is None:

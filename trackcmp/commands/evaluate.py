@@ -50,11 +50,15 @@ def register(app: typer.Typer) -> None:
         batched: str = typer.Option("auto", help="Use a tracker's batched predict_windows: auto, on, off."),
         egomotion: Path = typer.Option(None, help="Tell the trackers this egomotion instead of the sequence's: `trackcmp odometry`'s "
                                        "egomotion.txt or a KITTI/TUM pose file, one line per frame (scores still use the sequence's)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing results file."),
         progress: bool = typer.Option(True, help="Show a progress bar."),
     ) -> None:
         """Evaluate trackers on the same test windows of a sequence; write versioned results JSON."""
         from ..evaluation.registry import TrackerUnavailable
         from ..evaluation.session import evaluate_to_file
+        from ..outputs import check_results_output
+
+        check_results_output(out, inputs=[sequence, egomotion, *tracker], overwrite=overwrite)
 
         try:
             config = config_from_options(

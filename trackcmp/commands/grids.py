@@ -30,6 +30,7 @@ def register(app: typer.Typer) -> None:
         on_failure: str = typer.Option("stop", "--on-failure", help="KISS-ICP failure: stop (keep frames so far) or mark (flag and go on)."),
         raw: bool = typer.Option(False, "--raw", help="Store the raw scans or clouds in the sequence."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
+        keep_partial: bool = typer.Option(False, "--keep-partial", help="On a truncated or corrupt recording, keep the frames before the damage."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
         """Ray-trace every frame of a recording into a visibility/occupancy grid sequence, with egomotion."""
@@ -38,8 +39,11 @@ def register(app: typer.Typer) -> None:
         from ..odometry import OdometryConfig
         from ..readers import open_source
 
+        from ..outputs import SEQUENCE, check_output
+
         if len(band) != 2:
             fail(f"--band takes two heights (LOW HIGH); got {band}")
+        check_output(out, SEQUENCE, inputs=[source, egomotion if Path(egomotion).exists() else None], overwrite=overwrite)
         try:
             reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range)
             config = GridConfig(extent_m=extent, resolution_m=resolution, sensor_height_m=sensor_height, band_m=(band[0], band[1]),
@@ -47,13 +51,16 @@ def register(app: typer.Typer) -> None:
                                 noise_yaw_rad=noise_yaw, noise_seed=seed, store_raw=raw)
             odo = OdometryConfig(deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation, on_failure=on_failure)
             report = grid_source(reader, out, config, odometry_config=odo, progress=progress, overwrite=overwrite,
-                                 extra_provenance={"command": "trackcmp grids"})
+                                 keep_partial=keep_partial, extra_provenance={"command": "trackcmp grids"})
         except (OSError, ValueError) as e:
             fail(str(e))
-        if report.frames:
+        if report.path is not None:
             typer.echo(f"{report.frames} frames at {report.rate_hz:.1f} Hz (read {report.read_s:.2f} s, egomotion "
                        f"{report.register_s:.2f} s, grids {report.grid_s:.2f} s) -> {report.path}")
         if report.invalid_frames:
             typer.echo(f"{len(report.invalid_frames)} frames with failed odometry are marked in the provenance")
         if report.error:
-            fail(f"stopped after {report.frames} frames ({'kept in ' + str(report.path) if report.path else 'nothing written'}): {report.error}")
+            kept = f"kept in {report.path}" if report.path else (
+                "nothing written; --keep-partial keeps the frames before the damage" if report.source_damaged and report.frames
+                else "nothing written")
+            fail(f"stopped after {report.frames} frames ({kept}): {report.error}")

@@ -54,8 +54,9 @@ def _run(config_cls, fields: dict, noise_args, out: Path, raw: bool, overwrite: 
         config = config_cls(**{k: v for k, v in fields.items() if v is not None}, noise=noise)
     except ValueError as e:
         fail(f"bad option: {_explain(e)}")
-    if out.exists() and not overwrite:
-        fail(f"{out} exists; pass --overwrite to replace it")
+    from ..outputs import SEQUENCE, check_output
+
+    check_output(out, SEQUENCE, overwrite=overwrite)  # before simulating: only a sequence is replaced
     try:
         path = simulate(config, out, raw=raw, overwrite=overwrite, progress=progress)
     except (OSError, ValueError) as e:

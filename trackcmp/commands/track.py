@@ -64,8 +64,16 @@ def register(app: typer.Typer) -> None:
         calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (with --detections)."),
         labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI label_02 file or directory, to score the 3D tracks."),
         min_score: Optional[float] = typer.Option(None, "--min-score", help="Drop detections scoring below this."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out / --save-config of the same kind."),
     ) -> None:
         """Run the classical Kalman baseline on a sequence, or 3D box tracking on KITTI detections."""
+        from ..outputs import KITTI_RESULT, TRACKER_CONFIG, TRACKS, check_output
+
+        inputs = [sequence, config, detections, calib, labels]
+        if out is not None:  # checked before any tracking or tuning is done
+            check_output(out, KITTI_RESULT if (detections is not None or calib is not None) else TRACKS, inputs=inputs, overwrite=overwrite)
+        if save_config is not None:
+            check_output(save_config, TRACKER_CONFIG, inputs=inputs + [out], overwrite=overwrite, option="--save-config")
         if detections is not None or calib is not None:
             if sequence is not None:
                 fail("give either a SEQUENCE or --detections/--calib, not both")

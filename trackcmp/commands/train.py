@@ -43,6 +43,10 @@ def register(app: typer.Typer) -> None:
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
         """Train a learned tracker: shown frames in, blanked frames predicted, BCE on visible cells."""
+        from ..outputs import check_inputs, check_writable
+
+        check_inputs(out, [sequence])  # a run directory never holds or lies inside its training sequence
+        check_writable(out / "last.pt")  # before any training: a read-only --out fails now, not at the first checkpoint
         from deeptracking.checkpoint import CheckpointError
         from deeptracking.train import TrainConfig, TrainingDiverged, plot_curves
         from deeptracking.train import train as run_training

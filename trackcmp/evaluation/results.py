@@ -51,11 +51,15 @@ def save_results(path, results: dict, examples: dict[str, np.ndarray] | None = N
     """Write ``results`` (and the example arrays) atomically; returns the JSON path."""
     path = Path(path)
     if examples is not None:
+        results = dict(results, examples_file=examples_path(path).name)
+    try:  # serialised before anything is written: a result that cannot be stored leaves no orphan .npz
+        text = json.dumps(results, indent=1, default=atomic.json_default, allow_nan=False)
+    except ValueError as e:
+        raise ValueError(f"cannot store the results in {path}: they hold NaN or infinite numbers ({e})") from None
+    if examples is not None:
         buf = io.BytesIO()
         np.savez_compressed(buf, **quantise_predictions(examples))
         atomic.write_bytes(examples_path(path), buf.getvalue())
-        results = dict(results, examples_file=examples_path(path).name)
-    text = json.dumps(results, indent=1, default=atomic.json_default, allow_nan=False)
     atomic.write_bytes(path, text.encode())
     return path
 
@@ -81,6 +85,42 @@ def load_results(path) -> dict:
         raise ResultsFormatError(f"{path} holds no tracker results")
     doc["_path"] = str(path)
     return doc
+
+
+#: What a report reads of every results file (top-level sections, and per tracker's visible metrics).
+REQUIRED_SECTIONS = ("sequence", "protocol", "config", "trackers")
+REQUIRED_SEQUENCE = ("path", "frames", "frame_rate_hz", "geometry", "has_truth")
+REQUIRED_PROTOCOL = ("moving_sensor", "shown", "hidden", "stride", "split", "split_frames", "windows", "predictable_mask")
+REQUIRED_PER_HORIZON = ("f1_mean", "f1_ci_low", "f1_ci_high")
+
+
+def check_results(doc: dict, path) -> None:
+    """Check a results document holds what a report reads, before anything is written from it.
+
+    One place for the checks of a results file's content (sections, per-tracker metrics and their
+    lengths); raises :class:`ResultsFormatError` naming the file and the first thing missing.
+    """
+    def need(cond: bool, what: str) -> None:
+        if not cond:
+            raise ResultsFormatError(f"{path}: {what}; re-run `trackcmp evaluate` to write a complete results file")
+
+    for key in REQUIRED_SECTIONS:
+        need(isinstance(doc.get(key), dict), f"no {key!r} section")
+    for key in REQUIRED_SEQUENCE:
+        need(key in doc["sequence"], f"the sequence section lacks {key!r}")
+    for key in REQUIRED_PROTOCOL:
+        need(key in doc["protocol"], f"the protocol section lacks {key!r}")
+    horizons = None
+    for name, tr in doc["trackers"].items():
+        vis = (tr.get("metrics") or {}).get("visible") if isinstance(tr, dict) else None
+        need(isinstance(vis, dict), f"tracker {name!r} has no metrics (metrics.visible)")
+        h = vis.get("horizon")
+        need(isinstance(h, list) and len(h) > 0, f"tracker {name!r} has no horizon in metrics.visible")
+        for key in REQUIRED_PER_HORIZON:
+            need(isinstance(vis.get(key), list) and len(vis[key]) == len(h),
+                 f"tracker {name!r}: metrics.visible.{key} must hold one value per horizon ({len(h)})")
+        need(horizons is None or h == horizons, f"tracker {name!r} is scored on other horizons than the others")
+        horizons = h
 
 
 def load_examples(results: dict) -> dict[str, np.ndarray] | None:

@@ -96,6 +96,11 @@ class OdometryConfig:
     def __post_init__(self):
         if self.on_failure not in ("stop", "mark"):
             raise ValueError(f"on_failure must be 'stop' or 'mark'; got {self.on_failure!r}")
+        from ..validate import check_positive
+
+        check_positive(self.voxel_size_m, "voxel_size_m (--voxel-size)", allow_none=True)
+        check_positive(self.max_range_m, "max_range_m (--max-range)", allow_none=True)
+        check_positive(self.min_range_m, "min_range_m (--min-range)", allow_zero=True)
         for name in ("max_speed_mps", "max_yaw_rate_rad_s", "scan_voxel_size_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive; got {getattr(self, name)}")
@@ -330,6 +335,7 @@ class OdometryResult:
     register_s: float = 0.0
     wall_s: float = 0.0
     frame_stats: list = field(default_factory=list)
+    source_damaged: bool = False  # the run stopped on a truncated or corrupt source (not an odometry failure)
 
     def __len__(self) -> int:
         return len(self.times_s)
@@ -380,7 +386,7 @@ def run_odometry(
             total = None
     odo: KissOdometry | None = None
     times, poses, valid, refs, failures, stats = [], [], [], [], [], []
-    error = None
+    error, damaged = None, False
     reg_s = 0.0
     bar = None
     if progress:
@@ -394,8 +400,8 @@ def run_odometry(
             frame = next(it)
         except StopIteration:
             break
-        except (SourceError, OSError) as e:
-            error = str(e)
+        except (SourceError, OSError, EOFError) as e:
+            error, damaged = str(e), True
             break
         if odo is None:
             odo = KissOdometry(config, kind or frame.kind, frame.max_range_m)
@@ -432,4 +438,5 @@ def run_odometry(
         register_s=reg_s,
         wall_s=wall,
         frame_stats=stats,
+        source_damaged=damaged,
     )
