@@ -126,6 +126,10 @@ TRAIN_RUN = OutputKind("training run", "a metrics.csv or last.pt of `trackcmp tr
                        ("last.pt", "best.pt", "metrics.csv", "curves.png"))
 
 
+def _a(noun: str) -> str:
+    return ("an " if noun[:1] in "aeiou" else "a ") + noun
+
+
 def _resolved(p) -> Path:
     return Path(os.path.abspath(Path(p).expanduser())).resolve(strict=False)
 
@@ -210,7 +214,7 @@ def check_files_output(out_dir, kind: OutputKind, *, inputs: Iterable = (), over
     present = [n for n in kind.files if (out_dir / n).exists() or (out_dir / n).is_symlink()]
     if present:
         if not overwrite:
-            raise OutputExists(f"{out_dir} already holds a {kind.name} ({', '.join(present)}); pass --overwrite to replace it")
+            raise OutputExists(f"{out_dir} already holds {_a(kind.name)} ({', '.join(present)}); pass --overwrite to replace it")
         if not kind.recognise(out_dir):
             raise OutputRefused(f"{option} {out_dir} holds {', '.join(present)} but no {kind.marker}: "
                                 f"--overwrite replaces only a {kind.name}; choose another {option}")

@@ -127,3 +127,36 @@ def check_sequence_arrays(seq) -> None:
         check_finite(seq.times, f"{seq.path}: times.npy")
     except UserError as e:
         raise SequenceFormatError(str(e)) from None
+
+
+def kitti_recording_frames(calib) -> tuple[int, str] | None:
+    """The frame count of the KITTI tracking recording a calibration file belongs to, where its data
+    lie beside it (``ROOT/calib/NNNN.txt`` with ``ROOT/velodyne/NNNN/``, ``image_02/NNNN/`` or
+    ``oxts/NNNN.txt``); None where none is found."""
+    from pathlib import Path
+
+    calib = Path(calib)
+    root, seq = calib.parent.parent, calib.stem
+    for sub in ("velodyne", "image_02"):
+        d = root / sub / seq
+        if d.is_dir():
+            n = sum(1 for p in d.iterdir() if p.is_file())
+            if n:
+                return n, f"the {n} frames of {d}"
+    oxts = root / "oxts" / f"{seq}.txt"
+    if oxts.is_file():
+        n = sum(1 for line in open(oxts, errors="replace") if line.strip())
+        if n:
+            return n, f"the {n} lines of {oxts}"
+    return None
+
+
+def check_box_frames(frames, calib, what) -> None:
+    """Frame numbers of a KITTI detection or label file against the recording beside the calibration,
+    or against :data:`DEFAULT_MAX_FRAME_NUMBER` where no recording is found."""
+    found = kitti_recording_frames(calib)
+    if found is None:
+        limit = _env_int("TRACKCMP_MAX_FRAME_NUMBER", DEFAULT_MAX_FRAME_NUMBER)
+        check_frame_numbers(frames, limit, str(what), f"the limit without a recording beside {calib}; TRACKCMP_MAX_FRAME_NUMBER raises it")
+    else:
+        check_frame_numbers(frames, found[0], str(what), found[1])

@@ -136,6 +136,7 @@ def register(app: typer.Typer) -> None:
         from baselines.kitti3d import Box3DConfig, track_detections, write_results
         from baselines.mot import kitti_mot
         from trackcmp.readers.kitti_tracking import read_calib, read_detections, read_labels
+        from trackcmp.validate import check_box_frames
 
         if detections is None or calib is None:
             fail("KITTI 3D tracking needs both --detections and --calib")
@@ -148,6 +149,7 @@ def register(app: typer.Typer) -> None:
             cal = read_calib(calib)
             det_file = _resolve(detections, calib, "detections")
             dets = read_detections(det_file)
+            check_box_frames(dets["frame"], calib, det_file)  # before tracking loops over every frame number
             results = track_detections(dets, cal, cfg)
             write_results(out, results)
         except (OSError, ValueError) as e:
@@ -156,7 +158,9 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"{det_file}: {len(dets)} detections -> {len(results)} boxes in {n_tracks} tracks; wrote {out}")
         if labels is not None:
             try:
-                lab = read_labels(_resolve(labels, calib, "labels"))
+                lab_file = _resolve(labels, calib, "labels")
+                lab = read_labels(lab_file)
+                check_box_frames(lab["frame"], calib, lab_file)
                 for obj_type in sorted(set(results["type"].tolist()) or set(dets["type"].tolist())):
                     typer.echo(f"{obj_type}: " + _fmt(kitti_mot(results, lab, cal, obj_type, max_distance)))
             except (OSError, ValueError) as e:

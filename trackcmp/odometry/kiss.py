@@ -382,7 +382,7 @@ def run_odometry(
     if total is None:
         try:
             total = len(frames)  # type: ignore[arg-type]
-        except TypeError:
+        except (TypeError, SourceError):  # unknown, or a damaged source: its frames before the damage still count
             total = None
     odo: KissOdometry | None = None
     times, poses, valid, refs, failures, stats = [], [], [], [], [], []

@@ -1,4 +1,4 @@
-"""CARMEN robot logs (plain or gzip): ``FLASER``/``RLASER`` and ``ROBOTLASER1`` lines.
+"""CARMEN robot logs (plain, gzip or bz2): ``FLASER``/``RLASER`` and ``ROBOTLASER1`` lines.
 
 ``FLASER n r1..rn x y theta odom_x odom_y odom_theta ipc_timestamp hostname logger_timestamp``:
 the scan (n beams spread over 180 degrees from -90 degrees, 1 degree apart for 180/181 beams,
@@ -14,7 +14,6 @@ zero readings are no return.
 
 from __future__ import annotations
 
-import gzip
 from typing import Iterator
 
 import numpy as np
@@ -23,12 +22,11 @@ from .base import Frame, Reader, SourceError, clean_scan, pose_matrix_se2
 
 
 def open_text(path):
-    """Open a text file, transparently gunzipping (by its magic bytes, not its name)."""
-    with open(path, "rb") as fh:
-        magic = fh.read(2)
-    if magic == b"\x1f\x8b":
-        return gzip.open(path, "rt", encoding="ascii", errors="replace")
-    return open(path, "rt", encoding="ascii", errors="replace")
+    """Open a text file, transparently gunzipping or bunzipping (by its magic bytes, not its name); a
+    truncated or corrupt stream raises a one-line error naming the file and byte offset."""
+    from .compressed import open_checked_text
+
+    return open_checked_text(path)
 
 
 def flaser_angles(n: int, fov_rad: float = np.pi) -> np.ndarray:

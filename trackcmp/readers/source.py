@@ -15,12 +15,19 @@ READERS = ("kitti-bin", "pcd-folder", "rosbag", "carmen", "sequence")
 
 
 def _looks_like_carmen(path: Path) -> bool:
+    """True for a file with CARMEN lines; a damaged compressed file before any raises its one-line error."""
+    from .compressed import DamagedSource
+
     try:
         with open_text(path) as fh:
             for _, line in zip(range(2000), fh):
                 if line.split(" ", 1)[0] in ("FLASER", "RLASER", "ROBOTLASER1", "ODOM", "PARAM"):
                     return True
-    except (OSError, EOFError, UnicodeDecodeError):
+    except DamagedSource as e:
+        if e.args and "the file is" in str(e):
+            return False
+        raise
+    except (OSError, UnicodeDecodeError):
         return False
     return False
 
