@@ -129,6 +129,7 @@ def test_track_cli_on_a_sequence(tmp_path):
     assert r.exit_code == 2 and "min_hits" in r.output
     r = CliRunner().invoke(app, ["track", str(tmp_path / "nope.tcseq")])
     assert r.exit_code == 2 and "no such sequence" in r.output
-    r = CliRunner().invoke(app, ["track", str(seq.path), "--tune", "--trials", "2", "--save-config", str(cfg)])
+    best = tmp_path / "best.json"  # a new file: an existing one is replaced only with --overwrite (issue 14)
+    r = CliRunner().invoke(app, ["track", str(seq.path), "--tune", "--trials", "2", "--save-config", str(best)])
     assert r.exit_code == 0, r.output
-    assert "test split" in r.output and TrackerConfig.from_json(cfg).frame_period_s == pytest.approx(0.125)
+    assert "test split" in r.output and TrackerConfig.from_json(best).frame_period_s == pytest.approx(0.125)

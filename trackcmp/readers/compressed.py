@@ -25,11 +25,12 @@ class DamagedSource(SourceError, DamagedFile):
     """A recording file that is truncated or corrupt (a :class:`SourceError` and a ``DamagedFile``)."""
 
 
-def damaged(path, what: str, offset: int | None, size: int | None, cause: BaseException | None = None) -> DamagedSource:
+def damaged(path, what: str, offset: int | None, size: int | None, cause: BaseException | None = None,
+            hint: str = "") -> DamagedSource:
     where = f" at byte {offset:,}" if offset is not None else ""
     of = f" of {size:,}" if size is not None else ""
     why = f" ({type(cause).__name__}: {str(cause).strip() or 'end of data'})" if cause is not None else ""
-    return DamagedSource(f"{path}: {what} is truncated or corrupt{where}{of}{why}")
+    return DamagedSource(f"{path}: {what} is truncated or corrupt{where}{of}{why}{'; ' + hint if hint else ''}")
 
 
 class CheckedText:

@@ -59,6 +59,36 @@ def pointcloud2_to_array(msg, where: str) -> tuple[np.ndarray, np.ndarray | None
     return pts, times
 
 
+def ros1_truncation_offset(path: Path) -> int | None:
+    """Where a ROS1 bag's records stop being whole (a truncated file): the byte offset of the first
+    incomplete record, or None (not a ROS1 bag file, or all its records are complete)."""
+    import struct
+
+    path = Path(path)
+    if not path.is_file():
+        return None
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        if fh.read(13) != b"#ROSBAG V2.0\n":
+            return None
+        pos = 13
+        while pos < size:
+            fh.seek(pos)
+            head = fh.read(4)
+            if len(head) < 4:
+                return pos
+            (hlen,) = struct.unpack("<I", head)
+            if pos + 4 + hlen + 4 > size:
+                return pos
+            fh.seek(pos + 4 + hlen)
+            (dlen,) = struct.unpack("<I", fh.read(4))
+            end = pos + 8 + hlen + dlen
+            if end > size:
+                return pos
+            pos = end
+    return None
+
+
 class RosbagReader(Reader):
     """Frames from one topic of a ROS1 or ROS2 bag.
 
@@ -79,6 +109,12 @@ class RosbagReader(Reader):
                 topics = {t: (i.msgtype, i.msgcount) for t, i in bag.topics.items()}
                 duration_s = (bag.end_time - bag.start_time) * 1e-9
         except Exception as e:  # rosbags raises its own error classes for unreadable bags
+            from .compressed import damaged
+
+            offset = ros1_truncation_offset(self.path)
+            if offset is not None:
+                raise damaged(self.path, "the ROS1 bag", offset, self.path.stat().st_size,
+                              hint="its index is missing (`rosbag reindex` may recover the messages before the damage)") from None
             raise SourceError(f"{self.path}: cannot open the bag ({type(e).__name__}: {e})") from None
         listing = ", ".join(f"{t} ({m}, {c} messages)" for t, (m, c) in sorted(topics.items())) or "none"
         if topic is not None:
