@@ -181,7 +181,7 @@ def main() -> None:
         shutil.rmtree(cache, ignore_errors=True)
         out = work / "compare-report"
         t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "trackcmp.cli", "compare", "--out", str(out), "--cache", str(cache), "--no-progress"],
+        done = subprocess.run([sys.executable, "-m", "trackcmp.cli", "compare", "--out", str(out), "--cache", str(cache), "--no-progress", "--overwrite"],
                               capture_output=True, text=True)
         dt = time.perf_counter() - t0
         print(done.stdout[-3000:])

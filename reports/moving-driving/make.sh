@@ -20,8 +20,8 @@ odo="$work/odometry-elev1-minz1.5"
 ck=deeptracking/checkpoints
 trackers=(-t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt"
           -t kalman -t kalman-imm -t persistence -t static)
-trackcmp evaluate "$seq" "${trackers[@]}" -o "$here/true-egomotion.json" --no-progress
-trackcmp evaluate "$seq" "${trackers[@]}" --egomotion "$odo/egomotion.txt" -o "$here/kiss-icp-egomotion.json" --no-progress
+trackcmp evaluate "$seq" "${trackers[@]}" -o "$here/true-egomotion.json" --no-progress --overwrite
+trackcmp evaluate "$seq" "${trackers[@]}" --egomotion "$odo/egomotion.txt" -o "$here/kiss-icp-egomotion.json" --no-progress --overwrite
 cp "$odo/metrics.json" "$here/kiss-icp-odometry-metrics.json"
-trackcmp report "$here/true-egomotion.json" "$here/kiss-icp-egomotion.json" --out "$here" \
+trackcmp report "$here/true-egomotion.json" "$here/kiss-icp-egomotion.json" --out "$here" --overwrite \
   --title "moving-driving: STM against BaselineDT with true and KISS-ICP egomotion"

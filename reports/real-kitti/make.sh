@@ -15,5 +15,5 @@ seq="$work/kitti-raw-pcd-22.tcseq"
 [ -d "$seq" ] || trackcmp grids "$data" --egomotion kiss-icp --out "$seq" --no-progress
 ck=deeptracking/checkpoints
 trackcmp evaluate "$seq" -t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt" \
-  -t kalman -t kalman-imm -t persistence -t static --stride 1 -o "$here/kitti-raw-pcd-22.json" --no-progress
-trackcmp report "$here/kitti-raw-pcd-22.json" --out "$here" --title "real-kitti: 22 KITTI raw frames, KISS-ICP egomotion"
+  -t kalman -t kalman-imm -t persistence -t static --stride 1 -o "$here/kitti-raw-pcd-22.json" --no-progress --overwrite
+trackcmp report "$here/kitti-raw-pcd-22.json" --out "$here" --overwrite --title "real-kitti: 22 KITTI raw frames, KISS-ICP egomotion"

@@ -17,7 +17,7 @@ results=()
 for bag in "$data"/positive_*.bag; do
   name=$(basename "$bag" .bag)
   [ -d "$work/$name.tcseq" ] || trackcmp grids "$bag" --egomotion none --out "$work/$name.tcseq" --no-progress
-  trackcmp evaluate "$work/$name.tcseq" "${trackers[@]}" --shown 10 --hidden 10 -o "$here/$name.json" --no-progress
+  trackcmp evaluate "$work/$name.tcseq" "${trackers[@]}" --shown 10 --hidden 10 -o "$here/$name.json" --no-progress --overwrite
   results+=("$here/$name.json")
 done
-trackcmp report "${results[@]}" --out "$here" --title "real-static-laser: people in front of a static 2D laser (7 ROS bags)"
+trackcmp report "${results[@]}" --out "$here" --overwrite --title "real-static-laser: people in front of a static 2D laser (7 ROS bags)"

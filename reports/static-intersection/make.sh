@@ -12,5 +12,5 @@ trackers=""
 for ckpt in "$here"/checkpoints/*.pt deeptracking/checkpoints/intersection_gru3dilconvbias_48.pt; do
   trackers+="deeptracking=$ckpt,"
 done
-trackcmp compare --scenario intersection --frames 2400 --seed 7 --out "$here" --no-progress \
+trackcmp compare --scenario intersection --frames 2400 --seed 7 --out "$here" --overwrite --no-progress \
   --trackers "${trackers}kalman,kalman-imm,persistence,static"
