@@ -17,7 +17,6 @@ place, so an interruption never leaves a half-written checkpoint under the real 
 
 from __future__ import annotations
 
-import os
 import subprocess
 from pathlib import Path
 
