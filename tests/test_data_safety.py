@@ -304,11 +304,27 @@ def test_a_broken_cache_entry_is_rebuilt_with_a_message_and_refresh_rebuilds(tmp
     assert "simulating" in capfd.readouterr().out and (entry / "meta.json").stat().st_mtime_ns != stamp
 
 
-def test_the_cache_key_of_a_recording_is_what_it_is_not_its_folder_name(tmp_path):
-    from trackcmp.cache import recording_key
+def test_the_cache_key_of_a_recording_is_what_it_is_not_its_folder_name(tmp_path, monkeypatch, capsys):
+    from trackcmp.commands import compare
 
     a = pcd_folder(tmp_path / "one" / "pcd")
     b = pcd_folder(tmp_path / "two" / "pcd", frames=2)
+    converted = []
+
+    def fake_grids(cmd, out, *args, **kw):  # stands in for the `trackcmp grids` subprocess
+        converted.append(Path(cmd[cmd.index("grids") + 1]))
+        return tiny_sequence(out, frames=len(list(converted[-1].glob("*.pcd"))))
+
+    monkeypatch.setattr(compare, "_run_trackcmp", fake_grids)
+    cache = tmp_path / "cache"
+    sa = compare.sequence_from_source(a, cache, [], progress=False)
+    sb = compare.sequence_from_source(b, cache, [], progress=False)
+    assert sa != sb and converted == [a, b] and len(Sequence(sb)) == 2  # b's own grids, not a's
+    assert compare.sequence_from_source(a, cache, [], progress=False) == sa and converted == [a, b]
+    assert "using cached grids" in capsys.readouterr().out
+
+    from trackcmp.cache import recording_key
+
     assert recording_key(a) == recording_key(a)
     assert recording_key(a) != recording_key(b)  # same folder name, another recording
     assert recording_key(a) != recording_key(a, ["--extent", "10"])  # other gridding options

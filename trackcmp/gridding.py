@@ -26,6 +26,7 @@ import numpy as np
 from . import se2
 from .geometry import GridGeometry
 from .raytrace import cloud_to_grid, scan_to_grid
+from .errors import OutputRefused
 from .readers.base import Frame, Reader, SourceError
 
 EGOMOTION_METHODS = ("kiss-icp", "recording", "odometry", "none")
@@ -237,7 +238,7 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
                 bar.set_postfix(hz=f"{report.frames / (time.perf_counter() - t_start):.1f}")
     except (SourceError, OSError, EOFError, RuntimeError, ValueError) as e:
         # RuntimeError covers OdometryFailure; ValueError a frame the writer refused.
-        if isinstance(e, FileExistsError):
+        if isinstance(e, (FileExistsError, OutputRefused)):  # the output policy refused: not a fault of the source
             raise
         report.error = str(e)
         report.source_damaged = not isinstance(e, RuntimeError)  # RuntimeError: an odometry failure
