@@ -435,6 +435,24 @@ def test_an_unwritable_out_is_refused_before_the_work_starts(tmp_path):
     assert blocker.read_text() == "x"
 
 
+def test_a_read_only_out_is_refused_before_the_work_starts(tmp_path, monkeypatch):
+    """A directory without write permission (simulated: the tests may run as root, who writes anyway)."""
+    from trackcmp import outputs
+
+    seq = tiny_sequence(tmp_path / "s.tcseq")
+    ro = tmp_path / "read-only"
+    ro.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(outputs.os, "access", lambda p, mode: False if Path(p) == ro else real_access(p, mode))
+    for args in (["track", seq, "--out", ro / "t.json"], ["train", seq, "--out", ro / "run", "--steps", 1, "--no-progress"],
+                 ["track", seq, "--tune", "--trials", 1, "--save-config", ro / "c.json"],
+                 ["simulate", "intersection", "--frames", 3, "--out", ro / "x.tcseq", "--no-progress"]):
+        r = run(*args)
+        assert r.exit_code == 2 and f"the directory {ro} is not writable" in error_line(r), (args, r.output)
+        assert "trial" not in r.output
+    assert list(ro.iterdir()) == []
+
+
 def test_a_failed_cleanup_never_hides_the_real_error(tmp_path):
     from trackcmp import atomic
 

@@ -45,7 +45,7 @@ def register(app: typer.Typer) -> None:
         """Train a learned tracker: shown frames in, blanked frames predicted, BCE on visible cells."""
         from ..outputs import check_inputs, check_writable
 
-        check_inputs(out, [sequence])  # a run directory never holds or lies inside its training sequence
+        check_inputs(out, [sequence], allow_inputs_inside=True)  # a run directory is never, nor lies inside, its training sequence
         check_writable(out / "last.pt")  # before any training: a read-only --out fails now, not at the first checkpoint
         from deeptracking.checkpoint import CheckpointError
         from deeptracking.train import TrainConfig, TrainingDiverged, plot_curves
