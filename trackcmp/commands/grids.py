@@ -37,9 +37,8 @@ def register(app: typer.Typer) -> None:
         from ..cli import fail
         from ..gridding import GridConfig, grid_source
         from ..odometry import OdometryConfig
-        from ..readers import open_source
-
         from ..outputs import SEQUENCE, check_output
+        from ..readers import open_source
 
         if len(band) != 2:
             fail(f"--band takes two heights (LOW HIGH); got {band}")

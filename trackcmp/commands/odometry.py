@@ -36,10 +36,10 @@ def register(app: typer.Typer) -> None:
         from ..odometry import OdometryConfig, run_odometry
         from ..readers import open_source
 
-        if format not in ("kitti", "tum", "both"):
-            fail(f"--format must be kitti, tum or both; got {format!r}")
         from ..outputs import ODOMETRY, check_files_output, remove_stale, staged_files
 
+        if format not in ("kitti", "tum", "both"):
+            fail(f"--format must be kitti, tum or both; got {format!r}")
         check_files_output(out, ODOMETRY, inputs=[source], overwrite=overwrite)
         try:
             reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range)
