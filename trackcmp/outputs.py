@@ -227,7 +227,9 @@ def staged_files(out_dir) -> Iterator[Path]:
     stage.mkdir()
     try:
         yield stage
-        for entry in sorted(stage.iterdir(), key=lambda p: p.is_dir()):  # directories last: files first
+        # Directories (figures/) first, then the files that refer to them (report.md): a reader never
+        # finds a new report pointing at figures that are not there yet.
+        for entry in sorted(stage.iterdir(), key=lambda p: not p.is_dir()):
             target = out_dir / entry.name
             if entry.is_dir():
                 replace_dir(entry, target)
