@@ -17,7 +17,6 @@ place, so an interruption never leaves a half-written checkpoint under the real 
 
 from __future__ import annotations
 
-import os
 import subprocess
 from pathlib import Path
 
@@ -26,12 +25,13 @@ import torch
 from trackcmp.geometry import GridGeometry
 
 from .models import ARCHITECTURES, build_model
+from trackcmp.errors import UserError
 
 FORMAT_NAME = "trackcmp-deeptracking-checkpoint"
 FORMAT_VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError):
     """A file that is not a usable DeepTracking checkpoint (corrupt, truncated, foreign, newer)."""
 
 
@@ -57,16 +57,10 @@ def save_checkpoint(path, payload: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     data = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **payload}
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            torch.save(data, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    from trackcmp.atomic import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:  # a unique temporary name, fsynced, renamed in
+        torch.save(data, fh)
     return path
 
 
@@ -85,7 +79,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # torch.load fails on garbage in many ways (IndexError, KeyError, UnpicklingError, ...)
-        raise CheckpointError(f"{path} is not a readable checkpoint (corrupt, truncated or not a torch file): {e}") from None
+        # Not torch's own message: it advises weights_only=False, which would run a stranger's pickle.
+        raise CheckpointError(f"{path} is not a readable checkpoint (corrupt, truncated or not a torch file; {type(e).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise CheckpointError(f"{path} is not a DeepTracking checkpoint of trackcmp (format {found!r}, expected {FORMAT_NAME!r})")

@@ -58,7 +58,7 @@ def test_cli_exports_and_tracks_with_true_poses_and_kiss_icp(drive):
     r = CliRunner().invoke(app, ["simulate", "detections", str(seq_path), "--out", str(out), "--view", "all"])
     assert r.exit_code == 0, r.output
     args = ["track", "--detections", str(out / "detections"), "--calib", str(out / "calib" / "0000.txt"),
-            "--labels", str(out / "label_02"), "--out", str(root / "res.txt")]
+            "--labels", str(out / "label_02"), "--out", str(root / "res.txt"), "--overwrite"]
     r = CliRunner().invoke(app, args + ["--poses", str(out / "poses" / "0000.txt")])
     assert r.exit_code == 0, r.output
     assert "tracked in the poses from" in r.output and "Car: MOTA" in r.output and "ms per frame" in r.output

@@ -105,8 +105,16 @@ def register(app: typer.Typer) -> None:
         ),
         min_z: Optional[float] = typer.Option(None, "--min-z", help="--odometry: drop points below this height (sensor frame, m)."),
         max_elevation: Optional[float] = typer.Option(None, "--max-elevation", help="--odometry: drop points above this elevation (deg)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out / --save-config of the same kind."),
     ) -> None:
         """Run the classical Kalman baseline on a sequence, or 3D box tracking on KITTI detections."""
+        from ..outputs import KITTI_RESULT, TRACKER_CONFIG, TRACKS, check_output
+
+        inputs = [sequence, config, detections, calib, labels, poses, odometry]
+        if out is not None:  # checked before any tracking or tuning is done
+            check_output(out, KITTI_RESULT if (detections is not None or calib is not None) else TRACKS, inputs=inputs, overwrite=overwrite)
+        if save_config is not None:
+            check_output(save_config, TRACKER_CONFIG, inputs=inputs + [out], overwrite=overwrite, option="--save-config")
         if detections is not None or calib is not None:
             if sequence is not None:
                 fail("give either a SEQUENCE or --detections/--calib, not both")
@@ -210,6 +218,7 @@ def register(app: typer.Typer) -> None:
         from baselines.kitti3d import Box3DConfig, track_detections, write_results
         from baselines.mot import KittiRules, kitti_mot
         from trackcmp.readers.kitti_tracking import read_calib, read_detections, read_labels
+        from trackcmp.validate import check_box_frames
 
         if detections is None or calib is None:
             fail("KITTI 3D tracking needs both --detections and --calib")
@@ -225,6 +234,8 @@ def register(app: typer.Typer) -> None:
             cal = read_calib(calib)
             det_files = _detection_files(detections, calib)
             parts = [read_detections(f) for f in det_files]
+            for f, part in zip(det_files, parts):
+                check_box_frames(part["frame"], calib, f)  # before tracking loops over every frame number
             dets = np.concatenate(parts) if parts else parts
             n_frames = int(dets["frame"].max(initial=-1)) + 1
             world, frame_note = _world_poses(poses, pose_frame, odometry, min_z, max_elevation, cal, n_frames)
@@ -240,7 +251,9 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"{n_frames} frames in {seconds:.2f} s: {1e3 * seconds / max(n_frames, 1):.2f} ms per frame")
         if labels is not None:
             try:
-                lab = read_labels(_resolve(labels, calib, "labels"))
+                lab_file = _resolve(labels, calib, "labels")
+                lab = read_labels(lab_file)
+                check_box_frames(lab["frame"], calib, lab_file)
                 typer.echo(f"scoring: {rules.describe()}")
                 for obj_type in sorted(set(results["type"].tolist()) or set(dets["type"].tolist())):
                     m = kitti_mot(results, lab, cal, obj_type, rules)
