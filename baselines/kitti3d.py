@@ -10,7 +10,9 @@ covariance of the filter, chi-square gate with 3 degrees of freedom; Hungarian o
 (a detected heading more than 90 degrees from the track's is flipped by 180 degrees first, since a
 box's front and back look alike), start a track per unmatched detection, drop tracks unseen for
 more than ``max_age`` frames.  Tracks with ``min_hits`` detections that were updated this frame are
-reported, as in AB3DMOT.
+reported, as in AB3DMOT; with ``report_min_mean_score`` only those whose detections so far score
+that much on average (a causal form of AB3DMOT's trajectory-score threshold: a false positive
+rarely scores high frame after frame).
 
 Ego-compensation: given the lidar's pose in a world frame for every frame (``poses``, (N, 4, 4)
 ``T_world_lidar``: from a pose file or KISS-ICP), detections are carried into the world frame and
@@ -49,6 +51,11 @@ class Box3DConfig(BaseModel):
     max_age: int = Field(2, ge=0)
     birth_min_score: float | None = Field(
         None, description="detections scoring below this only continue tracks (second association stage), never start one"
+    )
+    report_min_mean_score: float | None = Field(
+        None,
+        description="report a track only while the mean score of the detections it was updated with is at least this "
+        "(causal: the mean so far; AB3DMOT applies such a threshold to whole trajectories after the fact); None reports all",
     )
     report_coast_frames: int = Field(
         0, ge=0, description="also report a confirmed track for this many frames without a detection (its predicted box); 0 as AB3DMOT"
@@ -151,6 +158,7 @@ class Box3DTracker:
         self.ids = np.zeros(0, np.int64)
         self.hits = np.zeros(0, np.int64)
         self.since_update = np.zeros(0, np.int64)
+        self.score_sum = np.zeros(0)  # sum of the scores of the detections each track was started or updated with
         self.next_id = int(first_id)
 
     def __len__(self) -> int:
@@ -161,7 +169,7 @@ class Box3DTracker:
         """(M, 7) x y z l w h yaw -> measurement order x y z yaw l w h."""
         return boxes[:, [0, 1, 2, 6, 3, 4, 5]]
 
-    def _add(self, boxes: np.ndarray) -> None:
+    def _add(self, boxes: np.ndarray, scores: np.ndarray) -> None:
         k = len(boxes)
         x = np.zeros((k, 10))
         x[:, :7] = self._measurement(boxes)
@@ -180,6 +188,7 @@ class Box3DTracker:
         self.next_id += k
         self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
         self.since_update = np.concatenate([self.since_update, np.zeros(k, np.int64)])
+        self.score_sum = np.concatenate([self.score_sum, scores])
 
     def _unwrap_yaw(self) -> None:
         """Headings of all models within pi of model 0's, so that mixing averages them correctly."""
@@ -248,12 +257,14 @@ class Box3DTracker:
         are assigned first and may start tracks; the others may only continue the tracks left over.
         """
         boxes = np.asarray(boxes, float).reshape(-1, 7)
+        # Without scores every detection counts as confident and scores +inf (no score rule can drop it).
+        det_scores = np.full(len(boxes), np.inf) if scores is None else np.asarray(scores, float).reshape(len(boxes))
         n = len(self.x)
         if n:
             self._predict()
         confident = np.ones(len(boxes), bool)
         if scores is not None and self.config.birth_min_score is not None:
-            confident = np.asarray(scores, float) >= self.config.birth_min_score
+            confident = det_scores >= self.config.birth_min_score
         m1, free_t, unmatched = self._associate(np.arange(n), np.flatnonzero(confident), boxes)
         m2, _, _ = self._associate(free_t, np.flatnonzero(~confident), boxes)
         matches = np.concatenate([m1, m2]).astype(np.int64)
@@ -269,19 +280,23 @@ class Box3DTracker:
             self.xm[ti, :, 3] = _wrap(self.xm[ti, :, 3])
             self.x[ti, 3] = _wrap(self.x[ti, 3])
             self.hits[ti] += 1
+            self.score_sum[ti] += det_scores[di]
             det_of[ti] = di
         self.since_update[:n] += 1
         self.since_update[det_of >= 0] = 0
         if len(unmatched):
-            self._add(boxes[unmatched])
+            self._add(boxes[unmatched], det_scores[unmatched])
             det_of = np.concatenate([det_of, unmatched])
-        report = np.flatnonzero((self.since_update <= self.config.report_coast_frames) & (self.hits >= self.config.min_hits))
+        shown = (self.since_update <= self.config.report_coast_frames) & (self.hits >= self.config.min_hits)
+        if self.config.report_min_mean_score is not None:
+            shown &= self.score_sum >= self.config.report_min_mean_score * self.hits
+        report = np.flatnonzero(shown)
         out = [(int(self.ids[i]), self.x[i, [0, 1, 2, 4, 5, 6, 3]].copy(), int(det_of[i])) for i in report]
         keep = self.since_update <= self.config.max_age
         if not keep.all():
             self.x, self.P, self.ids = self.x[keep], self.P[keep], self.ids[keep]
             self.xm, self.Pm, self.mu = self.xm[keep], self.Pm[keep], self.mu[keep]
-            self.hits, self.since_update = self.hits[keep], self.since_update[keep]
+            self.hits, self.since_update, self.score_sum = self.hits[keep], self.since_update[keep], self.score_sum[keep]
         return out
 
 
@@ -374,6 +389,20 @@ def track_detections(
         next_id = tracker.next_id
     out = np.concatenate(rows) if rows else np.zeros(0, BOX_DTYPE)
     return out[np.lexsort((out["track_id"], out["frame"]))] if len(out) else out
+
+
+def trajectory_score_filter(results: np.ndarray, min_mean_score: float) -> np.ndarray:
+    """Results (BOX_DTYPE) without the tracks whose rows score below ``min_mean_score`` on average.
+
+    AB3DMOT's post-processing (its per-class thresholds, e.g. 3.24 for PointRCNN cars, chosen on its
+    validation split): it needs each whole track, so it is hindsight, not something a tracker can do
+    online (:attr:`Box3DConfig.report_min_mean_score` is the online form).
+    """
+    if len(results) == 0:
+        return results
+    ids, inverse = np.unique(results["track_id"], return_inverse=True)
+    mean = np.bincount(inverse, weights=results["score"]) / np.bincount(inverse)
+    return results[mean[inverse] >= min_mean_score]
 
 
 def format_result_line(r) -> str:

@@ -393,3 +393,25 @@ def test_two_stage_association_lets_weak_detections_continue_but_not_start_track
     # Next frame the car scores only 1 (a weak detection) and a weak ghost appears: the car's track goes on, no ghost track.
     out = tr.step(np.concatenate([car, ghost]), np.array([1.0, 1.0]))
     assert [(t, j) for t, _, j in out] == [(1, 0)] and len(tr) == 1
+
+
+def test_report_min_mean_score_shows_a_track_only_while_its_detections_score_high_on_average():
+    box = np.array([[10.0, 0.0, -0.8, 4.0, 1.6, 1.5, 0.0]])
+    for threshold, expected in ((3.0, [[1], [1], [], [1]]), (3.5, [[1], [], [], []])):
+        tr = Box3DTracker(Box3DConfig(min_hits=1, report_min_mean_score=threshold, motion_model="cv"))
+        # Running means 5, (5 + 1) / 2 = 3, (6 + 1) / 3 = 2.33, (7 + 5) / 4 = 3.
+        shown = [[t for t, _, _ in tr.step(box, np.array([s]))] for s in (5.0, 1.0, 1.0, 5.0)]
+        assert shown == expected
+    # Without scores the rule cannot drop anything.
+    tr = Box3DTracker(Box3DConfig(min_hits=1, report_min_mean_score=3.0, motion_model="cv"))
+    assert [t for t, _, _ in tr.step(box)] == [1]
+
+
+def test_trajectory_score_filter_drops_whole_tracks_by_their_mean_score():
+    from baselines.kitti3d import trajectory_score_filter
+
+    r = np.zeros(5, BOX_DTYPE)
+    r["track_id"] = [1, 1, 2, 2, 3]
+    r["score"] = [5.0, 1.0, 2.0, 3.9, 4.0]  # means 3.0, 2.95, 4.0
+    assert trajectory_score_filter(r, 3.0)["track_id"].tolist() == [1, 1, 3]
+    assert len(trajectory_score_filter(r[:0], 3.0)) == 0
