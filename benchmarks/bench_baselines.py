@@ -167,6 +167,7 @@ def accuracy(sequence_path: Path, config_path: Path | None = None) -> dict:
 BOX_SEARCH = {
     "min_score": [None, 0.0, 1.0, 2.0, 3.0, 4.0],
     "birth_min_score": [None, 0.5, 2.0, 3.0, 4.0],
+    "report_min_mean_score": [None, 2.0, 3.0, 4.0, 5.0],
     "min_hits": [1, 2, 3],
     "max_age": [1, 2, 4, 6],
     "report_coast_frames": [0, 1, 2],
@@ -223,8 +224,8 @@ def _fmt_mot(m: dict) -> str:
 
 
 def kitti_real(root: Path) -> None:
-    from baselines.kitti3d import Box3DConfig
-    from baselines.mot import KittiRules
+    from baselines.kitti3d import Box3DConfig, track_detections, trajectory_score_filter
+    from baselines.mot import KittiRules, kitti_mot
     from trackcmp.readers.kitti_tracking import read_calib, read_detections, read_labels
 
     def load(s):
@@ -239,12 +240,24 @@ def kitti_real(root: Path) -> None:
     print(f"  tuned on 0006: {json.dumps({k: getattr(best, k) for k in keys})}  (objective {v:.4f})")
     # Two-stage association, its thresholds chosen on 0006 by a small grid (min_score x birth_min_score x min_hits).
     two_stage = Box3DConfig(min_score=None, birth_min_score=3.0, min_hits=2)
-    for label, cfg in (("defaults, --min-score 2", base), ("two-stage, chosen on 0006", two_stage), ("tuned on 0006", best)):
+    # AB3DMOT's PointRCNN Car threshold on the mean score of a trajectory (chosen by AB3DMOT on its validation
+    # split, which holds 0001 and 0006: not held out here), online (the mean so far) and in hindsight (whole tracks).
+    ab3dmot_car = 3.240738
+    online = Box3DConfig(report_min_mean_score=ab3dmot_car)
+    for label, cfg in (("defaults, --min-score 2", base), ("two-stage, chosen on 0006", two_stage), ("tuned on 0006", best),
+                       ("online mean score >= 3.24 (AB3DMOT's)", online)):
         for rules in (KittiRules(), KittiRules(match="iou")):
             runs = [_box_run(*report_set, cfg, rules=rules) for _ in range(3)]
             m = runs[0]["Car"]
             ms = float(np.median([r["ms_per_frame"] for r in runs]))
-            print(f"  0001 {label:<24} match {rules.match:<4}: {_fmt_mot(m)}  {ms:.2f} ms/frame")
+            print(f"  0001 {label:<38} match {rules.match:<4}: {_fmt_mot(m)}  {ms:.2f} ms/frame")
+    m = _box_run(*report_set, base, rules=KittiRules.none())["Car"]
+    print(f"  0001 {'defaults, --min-score 2, plain matching':<38} match dist: {_fmt_mot(m)}")
+    dets, calib, labels = report_set
+    hindsight = trajectory_score_filter(track_detections(dets, calib, Box3DConfig()), ab3dmot_car)
+    for rules in (KittiRules(), KittiRules.none()):
+        m = kitti_mot(hindsight, labels, calib, "Car", rules)
+        print(f"  0001 {'hindsight: tracks of mean score >= 3.24':<38} {'devkit' if rules.dontcare else 'plain'}: {_fmt_mot(m)}")
 
 
 def drive_boxes(frames: int = 600) -> None:
