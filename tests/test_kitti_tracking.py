@@ -415,3 +415,71 @@ def test_trajectory_score_filter_drops_whole_tracks_by_their_mean_score():
     r["score"] = [5.0, 1.0, 2.0, 3.9, 4.0]  # means 3.0, 2.95, 4.0
     assert trajectory_score_filter(r, 3.0)["track_id"].tolist() == [1, 1, 3]
     assert len(trajectory_score_filter(r[:0], 3.0)) == 0
+
+
+def _filterpy_box_tracker(cfg, frames):
+    """The box tracker as it was before vectorising (one filterpy KalmanFilter per track): the reference
+    that the lidar-frame default must reproduce exactly (KITTI 0001/0006 gave identical results)."""
+    from filterpy.kalman import KalmanFilter
+
+    from baselines.association import associate, gate_threshold, mahalanobis_sq
+    from baselines.kitti3d import _wrap, box3d_model
+
+    F, Q, H, R = box3d_model(cfg)
+    gate = gate_threshold(cfg.gate_probability, 3)
+    tracks, next_id, out = [], 1, []  # track: [kf, id, hits, since_update]
+    for boxes in frames:
+        z_all = boxes[:, [0, 1, 2, 6, 3, 4, 5]]
+        for t in tracks:
+            t[0].predict()
+            t[0].x[3, 0] = _wrap(t[0].x[3, 0])
+        matches, unmatched = np.zeros((0, 2), int), np.arange(len(boxes))
+        if tracks and len(boxes):
+            S = np.array([t[0].P[:3, :3] + R[:3, :3] for t in tracks])
+            a = associate(mahalanobis_sq(np.array([t[0].x[:3, 0] for t in tracks]), S, boxes[:, :3]), gate, cfg.association)
+            matches, unmatched = a.matches, a.unmatched_detections
+        for i, j in matches:
+            kf, z = tracks[i][0], z_all[j].copy()
+            d = _wrap(z[3] - kf.x[3, 0])
+            z[3] = kf.x[3, 0] + (_wrap(d + np.pi) if abs(d) > np.pi / 2 else d)
+            kf.update(z.reshape(7, 1))
+            kf.x[3, 0] = _wrap(kf.x[3, 0])
+            tracks[i][2] += 1
+        for i, t in enumerate(tracks):
+            t[3] = 0 if i in set(matches[:, 0].tolist()) else t[3] + 1
+        for j in unmatched:
+            kf = KalmanFilter(dim_x=10, dim_z=7)
+            kf.F, kf.Q, kf.H, kf.R = F, Q, H, R
+            kf.x = np.zeros((10, 1))
+            kf.x[:7, 0] = z_all[j]
+            kf.P = np.diag(list(np.diag(R)) + [cfg.initial_speed_std**2] * 3)
+            tracks.append([kf, next_id, 1, 0])
+            next_id += 1
+        out.append({t[1]: t[0].x[[0, 1, 2, 4, 5, 6, 3], 0].copy() for t in tracks if t[3] == 0 and t[2] >= cfg.min_hits})
+        tracks = [t for t in tracks if t[3] <= cfg.max_age]
+    return out
+
+
+def test_lidar_frame_default_tracker_reproduces_the_per_track_filterpy_tracker():
+    rng = np.random.default_rng(3)
+    frames = []
+    for f in range(40):
+        cars = [[5.0 + 1.2 * f, 3.0, -0.8, 4.0, 1.7, 1.5, 0.0], [40.0 - 0.8 * f, -4.0, -0.8, 4.2, 1.8, 1.5, np.pi],
+                [20.0, 8.0 + 0.3 * f, -0.8, 4.5, 1.9, 1.6, np.pi / 2]]
+        keep = [f % 7 != 3, f < 25, f >= 8]  # a missed frame now and then, a car leaving, a car arriving
+        b = np.array([c for c, k in zip(cars, keep) if k])
+        b[:, :3] += rng.normal(0, 0.15, (len(b), 3))
+        b[:, 6] += rng.normal(0, 0.05, len(b)) + np.pi * (rng.random(len(b)) < 0.1)  # some headings flipped
+        if f % 5 == 0:
+            b = np.concatenate([b, [[rng.uniform(0, 50), rng.uniform(-15, 15), -0.8, 4.0, 1.7, 1.5, 0.0]]])  # a false box
+        frames.append(b)
+    cfg = Box3DConfig()
+    assert cfg.motion_model == "auto"  # the default: CV in the lidar frame
+    reference = _filterpy_box_tracker(cfg, frames)
+    tr = Box3DTracker(cfg)
+    for f, b in enumerate(frames):
+        got = {t: box for t, box, _ in tr.step(b, np.full(len(b), 5.0))}
+        assert sorted(got) == sorted(reference[f]), f
+        for t in got:
+            np.testing.assert_allclose(got[t], reference[f][t], atol=1e-9)
+    assert sum(len(r) for r in reference) > 60  # the scene exercised reporting
