@@ -240,12 +240,31 @@ def kitti_real(root: Path) -> None:
     print(f"  tuned on 0006: {json.dumps({k: getattr(best, k) for k in keys})}  (objective {v:.4f})")
     # Two-stage association, its thresholds chosen on 0006 by a small grid (min_score x birth_min_score x min_hits).
     two_stage = Box3DConfig(min_score=None, birth_min_score=3.0, min_hits=2)
-    # AB3DMOT's PointRCNN Car threshold on the mean score of a trajectory (chosen by AB3DMOT on its validation
-    # split, which holds 0001 and 0006: not held out here), online (the mean so far) and in hindsight (whole tracks).
+    # A threshold on the mean detection score of a track, online (Box3DConfig.report_min_mean_score: the mean so
+    # far) and in hindsight (trajectory_score_filter: whole tracks, AB3DMOT's post-processing), chosen on 0006 by a
+    # grid, with and without --min-score 2.  AB3DMOT's own PointRCNN Car threshold 3.24 was chosen on its validation
+    # split, which holds 0001 and 0006: those rows are not held out.
+    dets6, calib6, labels6 = tune_set
+    thresholds = [1.0, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 6.0]
+    online, online_v = base, _objective(_box_run(*tune_set, base), ("Car",))
+    hind, hind_v = (base, None), -np.inf
+    for ms in (None, 2.0):
+        plain = Box3DConfig(min_score=ms)
+        res6 = track_detections(dets6, calib6, plain)
+        for th in thresholds:
+            cfg = Box3DConfig(min_score=ms, report_min_mean_score=th)
+            v = _objective(_box_run(*tune_set, cfg), ("Car",))
+            if v > online_v + 1e-9:
+                online, online_v = cfg, v
+            v = _objective({"Car": kitti_mot(trajectory_score_filter(res6, th), labels6, calib6, "Car")}, ("Car",))
+            if v > hind_v + 1e-9:
+                hind, hind_v = (plain, th), v
+    print(f"  online score rule chosen on 0006: min_score {online.min_score}, report_min_mean_score {online.report_min_mean_score} "
+          f"(objective {online_v:.4f}); hindsight: min_score {hind[0].min_score}, tracks of mean score >= {hind[1]} ({hind_v:.4f})")
     ab3dmot_car = 3.240738
-    online = Box3DConfig(report_min_mean_score=ab3dmot_car)
-    for label, cfg in (("defaults, --min-score 2", base), ("two-stage, chosen on 0006", two_stage), ("tuned on 0006", best),
-                       ("online mean score >= 3.24 (AB3DMOT's)", online)):
+    rows = (("defaults, --min-score 2", base), ("online score rule, chosen on 0006", online), ("two-stage, chosen on 0006", two_stage),
+            ("tuned on 0006", best), ("online mean score >= 3.24 (AB3DMOT's)", Box3DConfig(report_min_mean_score=ab3dmot_car)))
+    for label, cfg in rows:
         for rules in (KittiRules(), KittiRules(match="iou")):
             runs = [_box_run(*report_set, cfg, rules=rules) for _ in range(3)]
             m = runs[0]["Car"]
@@ -254,10 +273,11 @@ def kitti_real(root: Path) -> None:
     m = _box_run(*report_set, base, rules=KittiRules.none())["Car"]
     print(f"  0001 {'defaults, --min-score 2, plain matching':<38} match dist: {_fmt_mot(m)}")
     dets, calib, labels = report_set
-    hindsight = trajectory_score_filter(track_detections(dets, calib, Box3DConfig()), ab3dmot_car)
-    for rules in (KittiRules(), KittiRules.none()):
-        m = kitti_mot(hindsight, labels, calib, "Car", rules)
-        print(f"  0001 {'hindsight: tracks of mean score >= 3.24':<38} {'devkit' if rules.dontcare else 'plain'}: {_fmt_mot(m)}")
+    for label, cfg, th in (("hindsight, chosen on 0006", hind[0], hind[1]), ("hindsight, AB3DMOT's 3.24", Box3DConfig(), ab3dmot_car)):
+        res = trajectory_score_filter(track_detections(dets, calib, cfg), th)
+        for rules in (KittiRules(), KittiRules(match="iou"), KittiRules.none()):
+            name = "plain" if not rules.dontcare else rules.match
+            print(f"  0001 {label + f' (>= {th:g})':<38} {name:<10}: {_fmt_mot(kitti_mot(res, labels, calib, 'Car', rules))}")
 
 
 def drive_boxes(frames: int = 600) -> None:
