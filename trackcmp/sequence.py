@@ -11,6 +11,14 @@ A sequence is N frames of partially observed occupancy grids around the sensor, 
                  odometry (KISS-ICP) instead;
 * optional ground truth: ``truth`` (N, rows, cols) uint8, the unoccluded occupancy y_t, and the
   objects present in each frame (:data:`OBJECT_DTYPE`: id, class, world pose, velocity, footprint);
+* optional (format version 2) ``surface`` (N, rows, cols) uint16, the **visible-surface truth**: the
+  cells the sensor would observe on each object if no *other* object hid it (each object ray-traced
+  alone, so its own far side stays unseen), labelled :data:`SURFACE_NONE` (0), :data:`SURFACE_STATIC`
+  (1, static structure as the sensor sees it without any object) or ``SURFACE_OBJECT + k`` for the
+  k-th object of that frame's object list (:data:`SURFACE_OTHER` for an object not listed);
+  ``static`` (N, rows, cols) uint8, the static structure (walls, poles, parked cars) rasterised
+  in the sensor frame; ``ignore`` (N, rows, cols) uint8, cells left out of every score (KITTI
+  ``DontCare`` regions);
 * optional raw data: the 2D scan of each frame (``scans`` (N, beams) float32 with ``scan_angles``)
   and 3D clouds (``clouds`` (P, 4) float32 x y z intensity, frame f's points at
   ``cloud_offsets[f]:cloud_offsets[f+1]``);
@@ -39,8 +47,13 @@ from .atomic import json_default
 from .geometry import GridGeometry
 
 FORMAT_NAME = "trackcmp-sequence"
-FORMAT_VERSION = 1
-SUPPORTED_VERSIONS = (1,)
+#: Version 2 added the optional ``surface``, ``static`` and ``ignore`` arrays.  Version 1 sequences
+#: are still read (they have none of them); ``trackcmp upgrade`` regenerates simulated ones.
+FORMAT_VERSION = 2
+SUPPORTED_VERSIONS = (1, 2)
+#: Labels of the ``surface`` array.
+SURFACE_NONE, SURFACE_STATIC, SURFACE_OBJECT = 0, 1, 2
+SURFACE_OTHER = np.iinfo(np.uint16).max
 CHANNELS = ("visibility", "occupancy")
 VISIBILITY, OCCUPANCY = 0, 1
 
@@ -76,6 +89,9 @@ class Window:
     truth: np.ndarray | None = None  # (L, rows, cols) uint8
     objects: list[np.ndarray] | None = None  # per frame, OBJECT_DTYPE arrays
     scans: np.ndarray | None = None  # (L, beams) float32
+    surface: np.ndarray | None = None  # (L, rows, cols) uint16 visible-surface labels
+    static: np.ndarray | None = None  # (L, rows, cols) uint8 static structure
+    ignore: np.ndarray | None = None  # (L, rows, cols) uint8 cells left out of scores
 
     def __len__(self) -> int:
         return len(self.grids)
@@ -165,6 +181,9 @@ class SequenceWriter:
         frame_rate_hz: float,
         has_truth: bool = False,
         has_objects: bool = False,
+        has_surface: bool = False,
+        has_static: bool = False,
+        has_ignore: bool = False,
         scan_angles: np.ndarray | None = None,
         store_clouds: bool = False,
         sensor: dict | None = None,
@@ -199,6 +218,10 @@ class SequenceWriter:
         if has_objects:
             self._files["objects"] = _NpyAppender(self.tmp / "objects.npy", OBJECT_DTYPE, ())
             self._object_offsets = [0]
+        for name, on, dtype in (("surface", has_surface, np.uint16), ("static", has_static, np.uint8),
+                                ("ignore", has_ignore, np.uint8)):
+            if on:
+                self._files[name] = _NpyAppender(self.tmp / f"{name}.npy", dtype, (H, W))
         self.scan_angles = None
         if scan_angles is not None:
             self.scan_angles = np.asarray(scan_angles, dtype=np.float64)
@@ -223,6 +246,9 @@ class SequenceWriter:
         objects=None,
         scan=None,
         cloud=None,
+        surface=None,
+        static=None,
+        ignore=None,
     ) -> None:
         """Add one frame.
 
@@ -266,6 +292,17 @@ class SequenceWriter:
             objects = np.asarray(objects)
             if objects.dtype != OBJECT_DTYPE:
                 raise TypeError(f"frame {i}: objects must be an array of OBJECT_DTYPE")
+        extra = {}
+        for name, a in (("surface", surface), ("static", static), ("ignore", ignore)):
+            if (name in f) != (a is not None):
+                raise ValueError(f"frame {i}: this sequence {'expects' if name in f else 'was opened without'} a {name} array")
+            if a is not None:
+                a = np.asarray(a)
+                if a.shape != self.geometry.shape:
+                    raise ValueError(f"frame {i}: {name} of shape {self.geometry.shape} expected; got {a.shape}")
+                if a.dtype.kind not in "biu" or (a.size and int(a.min()) < 0):
+                    raise ValueError(f"frame {i}: {name} must hold non-negative whole numbers; got dtype {a.dtype}")
+                extra[name] = a
         if scan is not None and "scans" not in f:
             raise ValueError(f"frame {i}: a scan was given but the writer has no scan_angles")
         if scan is not None:
@@ -290,6 +327,8 @@ class SequenceWriter:
         f["egomotion"].append(np.asarray(ego)[None])
         if truth is not None:
             f["truth"].append(truth.astype(np.uint8)[None])
+        for name, a in extra.items():
+            f[name].append(a.astype(f[name].dtype)[None])
         if objects is not None:
             f["objects"].append(objects.reshape(-1))
             self._object_offsets.append(self._object_offsets[-1] + objects.size)
@@ -387,8 +426,10 @@ class Sequence:
             raise SequenceFormatError(f"{self.path} is not a trackcmp sequence (format is {meta.get('format') if isinstance(meta, dict) else None!r})")
         version = meta.get("version")
         if version not in SUPPORTED_VERSIONS:
+            newer = isinstance(version, int) and version > FORMAT_VERSION
             raise SequenceFormatError(
                 f"{self.path} has format version {version!r}; this trackcmp reads version(s) {SUPPORTED_VERSIONS}"
+                + ("; it was written by a newer trackcmp: upgrade trackcmp to read it" if newer else "")
             )
         if meta.get("channels") != list(CHANNELS):
             raise SequenceFormatError(f"{self.path}: channels {meta.get('channels')} differ from {list(CHANNELS)}")
@@ -458,6 +499,30 @@ class Sequence:
         return self._arrays.get("scans")
 
     @property
+    def surface(self) -> np.ndarray | None:
+        """(N, rows, cols) uint16 visible-surface truth labels (see the module docstring), or None."""
+        return self._arrays.get("surface")
+
+    @property
+    def static_map(self) -> np.ndarray | None:
+        """(N, rows, cols) uint8 static structure in each frame's sensor frame, or None."""
+        return self._arrays.get("static")
+
+    @property
+    def ignore(self) -> np.ndarray | None:
+        """(N, rows, cols) uint8 cells left out of every score (DontCare), or None."""
+        return self._arrays.get("ignore")
+
+    @property
+    def version(self) -> int:
+        return int(self.meta["version"])
+
+    @property
+    def outdated(self) -> bool:
+        """A sequence written in an older format version (``trackcmp upgrade`` brings it up to date)."""
+        return self.version < FORMAT_VERSION
+
+    @property
     def has_truth(self) -> bool:
         return "truth" in self._arrays
 
@@ -504,6 +569,9 @@ class Sequence:
             truth=self._read_rows("truth", start, stop) if self.has_truth else None,
             objects=[self.objects(f) for f in range(start, stop)] if self.has_objects else None,
             scans=self._read_rows("scans", start, stop) if self.scans is not None else None,
+            surface=self._read_rows("surface", start, stop) if "surface" in self._arrays else None,
+            static=self._read_rows("static", start, stop) if "static" in self._arrays else None,
+            ignore=self._read_rows("ignore", start, stop) if "ignore" in self._arrays else None,
         )
 
     def windows(self, length: int, stride: int | None = None, start: int = 0, stop: int | None = None) -> Iterator[Window]:
@@ -526,7 +594,10 @@ class Sequence:
             f"channels   {', '.join(CHANNELS)}",
             f"motion     {moved:.1f} m travelled",
             f"truth      {'unoccluded occupancy' if self.has_truth else 'none'}"
-            + (f", objects ({int(self.object_offsets[-1])} object-frames)" if self.has_objects else ""),
+            + (f", objects ({int(self.object_offsets[-1])} object-frames)" if self.has_objects else "")
+            + (", visible-surface truth" if "surface" in self._arrays else "")
+            + (", static map" if "static" in self._arrays else "")
+            + (", ignore regions" if "ignore" in self._arrays else ""),
             f"raw        {'scans (%d beams)' % self.scan_angles.size if self.scans is not None else 'no scans'}"
             + (", 3D clouds" if "clouds" in self._arrays else ""),
             f"occupancy  {float(self.grids[:: max(1, self.frames // 200), OCCUPANCY].mean()):.4f} of cells occupied, "

@@ -51,6 +51,12 @@ class EvaluationConfig:
         CPU) and steps one on the CPU: on the 2-core CPU, gru3dilconvbias_48 stepped at 59 ms per
         frame against 69 ms batched at load ~4 (the batch's maps fall out of cache), though
         batching won under heavy oversubscription (25-60 against 110-160 ms at load ~9).
+    static_share: on data without the simulator's static map, a cell occupied in more than this share
+        of the frames in which it is visible is static structure, left out of the headline
+        ``dynamic`` score (:mod:`trackcmp.evaluation.background`); static_margin_cells: static
+        structure is grown by this many cells first (range noise around walls).
+    episode_near_m: a hidden object counts as still predicted ("near") in a frame when a cell predicted
+        occupied lies within this many metres of one of its visible-surface cells (:mod:`.episodes`).
     """
 
     shown: int | None = None
@@ -67,6 +73,9 @@ class EvaluationConfig:
     max_windows: int | None = None
     chunk_frames: int = 2048
     batched: str = "auto"
+    static_share: float = 0.5
+    static_margin_cells: int = 1
+    episode_near_m: float = 1.0
 
     def __post_init__(self):
         for name in ("shown", "hidden", "stride", "max_windows"):
@@ -89,6 +98,12 @@ class EvaluationConfig:
             raise ValueError(f"examples must be >= 0; got {self.examples}")
         if self.batched not in ("auto", "on", "off"):
             raise ValueError(f"batched must be auto, on or off; got {self.batched!r}")
+        if not (0.0 < self.static_share < 1.0):
+            raise ValueError(f"static_share must lie strictly between 0 and 1; got {self.static_share}")
+        if self.static_margin_cells < 0:
+            raise ValueError(f"static_margin_cells must be >= 0; got {self.static_margin_cells}")
+        if not (self.episode_near_m >= 0):
+            raise ValueError(f"episode_near_m must be >= 0 metres; got {self.episode_near_m}")
         if self.chunk_frames < 1:
             raise ValueError(f"chunk_frames must be >= 1; got {self.chunk_frames}")
 

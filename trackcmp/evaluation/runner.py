@@ -5,16 +5,24 @@ stepped with the shown frames (``step(frame, egomotion)``; the first step of a w
 identity egomotion because nothing came before it) and then with ``step(None, egomotion)`` for the
 blanked frames.  Its L outputs are scored against
 
-* ``visible``:  the observed occupancy of the same frame on its visible cells (the paper's
+* ``dynamic``:  **the headline**: the observed occupancy on the visible cells that are not static
+  structure (:mod:`.background`: the simulator's static map, or a background estimated over the
+  sequence), so that walls do not decide the score;
+* ``visible``:  the observed occupancy of the same frame on all its visible cells (the paper's
   self-supervised F1; for a moving sensor, blanked frames also only on the predictable space);
-* ``truth``:    the simulator's unoccluded occupancy y_t on the whole grid (when the sequence has it);
-* ``occluded``: that truth on the cells *not visible in that frame's observation* only;
+* ``occluded``: the visible-surface truth (each object ray-traced alone, see
+  :mod:`trackcmp.simulate.surface`) on the cells *not visible in that frame's observation*, where
+  only tracking through occlusion can be right; a sequence without it (format version 1) falls
+  back to the full-footprint truth, which no tracker can reach (the targets say which);
+* ``truth``:    the simulator's full-footprint occupancy y_t on the whole grid (secondary: it holds
+  building and car interiors that no sensor sees);
 
-and, with object annotations, per object class: the recall of occluded truth cells of objects
-(``occlusion_recall_by_class``: every unseen cell of an object footprint, including the far side
-and interior of objects the sensor does see) and of objects hidden entirely in that frame
-(``hidden_object_recall_by_class``: no footprint cell visible; only a tracker that carried the
-object through the occlusion predicts these).
+and, with object annotations, per object class: the recall of the occluded visible-surface cells of
+objects (``occlusion_recall_by_class``) and of objects hidden entirely in that frame
+(``hidden_object_recall_by_class``: none of their visible-surface cells visible; only a tracker that
+carried the object through the occlusion predicts these), and the hidden-object episodes
+(``hidden_episodes``, :mod:`.episodes`).  Cells of the sequence's ``ignore`` array (KITTI DontCare
+regions) are left out of every score.
 
 Data are read once per chunk of windows and shared by all trackers; the frames handed to trackers
 are read-only so one tracker cannot alter what the next one sees.
@@ -34,16 +42,24 @@ from .. import __version__, se2
 from ..metrics import f1_from_counts
 from ..sequence import OCCUPANCY, VISIBILITY, Sequence
 from ..tracker import Tracker
+from ..sequence import SURFACE_OBJECT, SURFACE_OTHER
+from .background import StaticStructure, estimate_static
+from .episodes import EpisodeAccumulator, Episodes, find_episodes, window_pairs
 from .masks import footprint_raster, hidden_object_mask, predictable_masks
 from .protocol import EvaluationConfig, WindowPlan, plan_windows
 from .results import SCHEMA_NAME, SCHEMA_VERSION
-from .scoring import ClassRecallAccumulator, TargetAccumulator, bootstrap_indices, paired_differences
+from .scoring import ClassRecallAccumulator, PredictionCodes, TargetAccumulator, bootstrap_indices, paired_differences
 
 TARGETS_DOC = {
-    "visible": "observed occupancy x_{t+h} on its visible cells (and the predictable space for a moving sensor)",
-    "truth": "true unoccluded occupancy y_{t+h} on every cell of the grid",
-    "occluded": "true unoccluded occupancy y_{t+h} on the cells not visible in the observation x_{t+h}",
+    "dynamic": "observed occupancy x_{t+h} on its visible cells that are not static structure (headline)",
+    "visible": "observed occupancy x_{t+h} on all its visible cells (and the predictable space for a moving sensor)",
+    "truth": "full-footprint occupancy y_{t+h} on every cell of the grid (interiors included: capped below 1)",
+    "occluded": "visible-surface truth (each object ray-traced alone) on the cells not visible in the observation x_{t+h}",
+    "occluded_footprint": "full-footprint occupancy y_{t+h} on the cells not visible in the observation x_{t+h} "
+                          "(no visible-surface truth in this sequence)",
 }
+#: The order in which targets are reported; the first one present is the headline.
+TARGET_ORDER = ("dynamic", "visible", "occluded", "truth")
 
 
 #: Windows per call of a tracker's batched ``predict_windows`` (bounds memory: 32 x 20 x 101 x 101 floats).
@@ -67,15 +83,42 @@ class _WindowData:
     grids: np.ndarray  # (L, 2, rows, cols) uint8, read-only
     egomotion: np.ndarray  # (L, 3), row 0 replaced by the identity
     visible_mask: np.ndarray  # (L, rows, cols) bool
+    dynamic_mask: np.ndarray  # (L, rows, cols) bool: visible_mask without static structure
     occupancy: np.ndarray  # (L, rows, cols) uint8
-    truth: np.ndarray | None
+    truth: np.ndarray | None  # full footprints
     occluded_mask: np.ndarray | None
+    occluded_target: np.ndarray | None  # visible-surface truth (or footprints) scored on occluded_mask
+    all_mask: np.ndarray  # (L, rows, cols) bool: every cell not ignored
     labels: np.ndarray | None  # (L, rows, cols) int16 class index or -1
     hidden: np.ndarray | None  # (L, rows, cols) bool: cells of objects entirely unseen in that frame
+    positive: np.ndarray | None  # (L, rows, cols) bool: occluded object cells (per-class recall)
+    surface: np.ndarray | None  # (L, rows, cols) uint16 visible-surface labels
+    episodes: list  # hidden-object episodes scored in this window (episodes.window_pairs)
+
+
+def _surface_classes(surface: np.ndarray, objects: list[np.ndarray], visible: np.ndarray):
+    """Class index per cell (-1 none) and the cells of objects wholly unseen, from visible-surface labels."""
+    L = len(surface)
+    counts = np.array([len(o) for o in objects], np.int64)
+    K = int(counts.max(initial=0))
+    lut = np.full((L, K + SURFACE_OBJECT), -1, np.int16)  # per frame: label -> class
+    for j, o in enumerate(objects):
+        lut[j, SURFACE_OBJECT : SURFACE_OBJECT + len(o)] = o["cls"]
+    lab = surface.astype(np.int64)
+    on = (lab >= SURFACE_OBJECT) & (lab < SURFACE_OBJECT + counts[:, None, None]) & (lab != SURFACE_OTHER)
+    lab = np.where(on, lab, 0)
+    frame = np.broadcast_to(np.arange(L)[:, None, None], lab.shape)
+    labels = np.where(on, lut[frame, lab], -1).astype(np.int16)
+    code = frame * (K + SURFACE_OBJECT) + lab
+    n = L * (K + SURFACE_OBJECT)
+    seen = np.bincount(code[on & visible], minlength=n)
+    hidden = on & (seen[code] == 0)
+    return labels, hidden
 
 
 def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_index: int,
-             tracker_egomotion: np.ndarray | None = None) -> list[_WindowData]:
+             tracker_egomotion: np.ndarray | None = None, static: StaticStructure | None = None,
+             episodes: Episodes | None = None) -> list[_WindowData]:
     L, k = plan.length, plan.shown
     g = seq.geometry
     grids = chunk.grids
@@ -85,23 +128,40 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
         a = int(s) - chunk.start
         w_grids = grids[a : a + L]
         vis = w_grids[:, VISIBILITY] > 0
-        mask = vis
+        keep = None if chunk.ignore is None else chunk.ignore[a : a + L] == 0
+        mask = vis if keep is None else vis & keep
         if plan.predictable:
-            mask = vis.copy()
+            mask = mask.copy()
             mask[k:] &= predictable_masks(vis[k - 1], chunk.egomotion[a + k : a + L], g)
+        st = static.masks(None if chunk.static is None else chunk.static[a : a + L], chunk.poses[a : a + L])
+        dyn = mask & ~st
+        all_mask = np.ones(vis.shape, bool) if keep is None else keep
         # The masks above use the sequence's own egomotion; the trackers may be told another one.
         ego = np.array(chunk.egomotion[a : a + L] if tracker_egomotion is None else tracker_egomotion[int(s) : int(s) + L])
         ego[0] = se2.IDENTITY
         ego.flags.writeable = False
-        truth = occl = labels = hidden = None
+        truth = occl = occ_target = labels = hidden = positive = surface = None
+        pairs = []
+        if chunk.truth is not None or chunk.surface is not None:
+            occl = ~vis if keep is None else ~vis & keep
         if chunk.truth is not None:
             truth = chunk.truth[a : a + L]
-            occl = ~vis
+            occ_target = truth
+        if chunk.surface is not None:
+            surface = chunk.surface[a : a + L]
+            occ_target = surface > 0
             if chunk.objects is not None:
-                rasters = [footprint_raster(chunk.objects[a + j], chunk.poses[a + j], g) for j in range(L)]
-                labels = np.stack([r[0] for r in rasters])
-                hidden = np.stack([hidden_object_mask(r[1], vis[j]) for j, r in enumerate(rasters)])
-        out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, w_grids[:, OCCUPANCY], truth, occl, labels, hidden))
+                labels, hidden = _surface_classes(surface, chunk.objects[a : a + L], vis)
+                positive = (labels >= 0) & occl
+            if episodes is not None:
+                pairs = window_pairs(episodes, int(s), k, L)
+        elif truth is not None and chunk.objects is not None:
+            rasters = [footprint_raster(chunk.objects[a + j], chunk.poses[a + j], g) for j in range(L)]
+            labels = np.stack([r[0] for r in rasters])
+            hidden = np.stack([hidden_object_mask(r[1], vis[j]) for j, r in enumerate(rasters)])
+            positive = (truth > 0) & occl
+        out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, dyn, w_grids[:, OCCUPANCY], truth, occl,
+                               occ_target, all_mask, labels, hidden, positive, surface, pairs))
     return out
 
 
@@ -227,14 +287,24 @@ def evaluate(
             raise ValueError(f"tracker egomotion must be finite with shape ({seq.frames}, 3); got {tracker_egomotion.shape}")
     L = plan.length
     has_truth = seq.has_truth
-    has_labels = has_truth and seq.has_objects
+    has_surface = seq.surface is not None
+    has_labels = (has_truth or has_surface) and seq.has_objects
     names = list(trackers)
-    acc = {
-        n: {t: TargetAccumulator(L, config.threshold) for t in (("visible", "truth", "occluded") if has_truth else ("visible",))}
-        for n in names
-    }
+    t0 = time.perf_counter()
+    static = estimate_static(seq, moving=plan.moving, share=config.static_share, margin_cells=config.static_margin_cells,
+                             chunk_frames=config.chunk_frames)
+    episodes = find_episodes(seq, config.chunk_frames) if (has_surface and seq.has_objects) else None
+    background_s = time.perf_counter() - t0
+    targets = ["dynamic", "visible"]
+    if has_truth or has_surface:
+        targets.append("occluded")
+    if has_truth:
+        targets.append("truth")
+    acc = {n: {t: TargetAccumulator(L, config.threshold) for t in targets} for n in names}
     cls_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
     hid_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
+    ep_acc = {n: EpisodeAccumulator(seq.object_classes, g.resolution_m, config.episode_near_m, config.threshold)
+              for n in names} if episodes is not None else {}
     tracker_s = dict.fromkeys(names, 0.0)
     scoring_s = dict.fromkeys(names, 0.0)
     example_idx = _select_examples(seq, plan, config.examples)
@@ -247,14 +317,18 @@ def evaluate(
 
     def score(name: str, w: _WindowData, pred: np.ndarray) -> None:
         a = acc[name]
-        a["visible"].add(pred, w.occupancy, w.visible_mask)
+        codes = PredictionCodes(pred, config.threshold)  # binned once, shared by every target
+        a["dynamic"].add(codes, w.occupancy, w.dynamic_mask)
+        a["visible"].add(codes, w.occupancy, w.visible_mask)
+        if w.occluded_target is not None:
+            a["occluded"].add(codes, w.occluded_target, w.occluded_mask)
         if w.truth is not None:
-            a["truth"].add(pred, w.truth, np.ones_like(w.visible_mask))
-            a["occluded"].add(pred, w.truth, w.occluded_mask)
-            if w.labels is not None:
-                positive = (w.truth > 0) & w.occluded_mask
-                cls_acc[name].add(pred, w.labels, positive)
-                hid_acc[name].add(pred, w.labels, positive & w.hidden)
+            a["truth"].add(codes, w.truth, w.all_mask)
+        if w.labels is not None:
+            cls_acc[name].add(pred, w.labels, w.positive)
+            hid_acc[name].add(pred, w.labels, w.positive & w.hidden)
+        if w.episodes:
+            ep_acc[name].add(pred, w.surface, w.episodes)
         e = example_slot.get(w.index)
         if e is not None:
             example_pred[name][e] = pred
@@ -270,7 +344,7 @@ def evaluate(
         t0 = time.perf_counter()
         chunk = seq.window(int(starts[0]), int(starts[-1]) + L - int(starts[0]))
         t1 = time.perf_counter()
-        windows = _prepare(seq, plan, chunk, starts, first, tracker_egomotion)
+        windows = _prepare(seq, plan, chunk, starts, first, tracker_egomotion, static, episodes)
         prep_s += time.perf_counter() - t1
         read_s += t1 - t0
         for w in windows:
@@ -361,6 +435,8 @@ def evaluate(
         if name in cls_acc:
             entry["occlusion_recall_by_class"] = cls_acc[name].summary(plan.blanked)
             entry["hidden_object_recall_by_class"] = hid_acc[name].summary(plan.blanked)
+        if name in ep_acc:
+            entry["hidden_episodes"] = ep_acc[name].summary()
         tracker_results[name] = entry
         examples[f"pred_{k_}"] = example_pred[name]
         for t, a in acc[name].items():
@@ -385,19 +461,26 @@ def evaluate(
             "geometry": g.to_dict(),
             "has_truth": has_truth,
             "has_objects": seq.has_objects,
+            "has_surface": has_surface,
+            "format_version": seq.version,
             "object_classes": list(seq.object_classes),
             "sensor": seq.sensor,
             "provenance": seq.provenance,
         },
         "config": config.to_dict(),
         "protocol": plan.to_dict(),
-        "targets": {t: TARGETS_DOC[t] for t in acc[names[0]]},
+        "targets": {t: TARGETS_DOC["occluded_footprint" if (t == "occluded" and not has_surface) else t] for t in targets},
+        "headline": "dynamic",
+        "static_structure": static.to_dict(),
+        "truth_kind": "visible-surface" if has_surface else ("footprint" if has_truth else None),
+        "episodes_found": None if episodes is None else len(episodes),
         "trackers": tracker_results,
         "paired_f1": paired,
         "timing": {
             "wall_seconds": wall,
             "read_seconds": read_s,
             "prepare_seconds": prep_s,
+            "background_seconds": background_s,
             "windows": W,
             "frames_per_window": L,
         },

@@ -24,6 +24,24 @@ PROBABILITY_BINS = 1000
 RELIABILITY_BINS = 10
 
 
+class PredictionCodes:
+    """One window's prediction, binned once and shared by every target it is scored against.
+
+    code of a cell = ``step * 4 * bins + positive * bins + bin`` where ``positive`` = p >= threshold
+    and ``bin`` = floor(p * bins); each target adds ``2 * bins`` on its positive cells, so one
+    ``bincount`` gives a window's confusion counts per step *and* the probability histograms.
+    """
+
+    def __init__(self, prediction: np.ndarray, threshold: float, bins: int = PROBABILITY_BINS):
+        p = np.asarray(prediction)
+        self.prediction = p
+        self.steps, self.bins = p.shape[0], int(bins)
+        q = np.minimum((p * self.bins).astype(np.int32), self.bins - 1)
+        q += (p >= threshold).astype(np.int32) * self.bins
+        q += (np.arange(self.steps, dtype=np.int32) * (4 * self.bins))[:, None, None]
+        self.base = q
+
+
 class TargetAccumulator:
     """Scores of one tracker against one kind of target (e.g. visible observations), per step."""
 
@@ -35,29 +53,32 @@ class TargetAccumulator:
         self.prob_sum = np.zeros((steps, bins), np.float64)
         self.sq_err = np.zeros(steps, np.float64)
         self.cells = np.zeros(steps, np.int64)
-        self._offsets: np.ndarray | None = None
 
-    def add(self, prediction: np.ndarray, target: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Add one window: (steps, rows, cols) probabilities, binary target and boolean mask.
-
-        Returns this window's (steps, 4) counts.
+    def add(self, prediction, target: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Add one window: (steps, rows, cols) probabilities (or their :class:`PredictionCodes`),
+        binary target and boolean mask.  Returns this window's (steps, 4) counts.
         """
-        counts = batch_confusion(prediction, target, mask, self.threshold)
+        codes = prediction if isinstance(prediction, PredictionCodes) else PredictionCodes(prediction, self.threshold, self.bins)
+        L, B = self.steps, self.bins
+        sel = np.asarray(mask, dtype=bool)
+        t = np.asarray(target)[sel] > 0
+        code = codes.base[sel]
+        code += t.astype(np.int32) * (2 * B)
+        p = codes.prediction[sel]
+        hist = np.bincount(code, minlength=4 * L * B).reshape(L, 2, 2, B)  # step, target, predicted, bin
+        psum = np.bincount(code, weights=p, minlength=4 * L * B).reshape(L, 2, 2, B)
+        per = hist.sum(axis=-1)  # (L, target, predicted)
+        counts = np.stack([per[:, 1, 1], per[:, 0, 1], per[:, 1, 0], per[:, 0, 0]], axis=-1).astype(np.int64)
         self.window_counts.append(counts)
-        L = self.steps
-        if self._offsets is None or self._offsets.shape != prediction.shape:
-            self._offsets = np.broadcast_to((np.arange(L) * self.bins)[:, None, None], prediction.shape)
-        p = prediction[mask]
-        t = target[mask] > 0
-        q = np.minimum((p * self.bins).astype(np.int64), self.bins - 1) + self._offsets[mask]
-        n = L * self.bins
-        self.pos_hist += np.bincount(q[t], minlength=n).reshape(L, self.bins)
-        self.neg_hist += np.bincount(q[~t], minlength=n).reshape(L, self.bins)
-        self.prob_sum += np.bincount(q, weights=p, minlength=n).reshape(L, self.bins)
-        step = q // self.bins
-        err = p.astype(np.float64) - t
-        self.sq_err += np.bincount(step, weights=err * err, minlength=L)
-        self.cells += np.bincount(step, minlength=L)
+        self.pos_hist += hist[:, 1].sum(axis=1)
+        self.neg_hist += hist[:, 0].sum(axis=1)
+        self.prob_sum += psum.sum(axis=(1, 2))
+        # Brier: sum (p - t)^2 = sum p^2 - 2 sum_{t=1} p + #(t=1)
+        pf = p.astype(np.float64)
+        step = code // (4 * B)
+        p2 = np.bincount(step, weights=pf * pf, minlength=L)
+        self.sq_err += p2 - 2.0 * psum[:, 1].sum(axis=(1, 2)) + per[:, 1].sum(axis=1)
+        self.cells += per.sum(axis=(1, 2))
         return counts
 
     # ----------------------------------------------------------------------------------------

@@ -103,6 +103,7 @@ def simulate(config: ScenarioConfig, out_path, *, raw: bool = False, overwrite: 
     is_3d = isinstance(config, DrivingConfig)
     writer = SequenceWriter(
         out_path, sim.geometry, frame_rate_hz=sim.frame_rate_hz, has_truth=True, has_objects=True,
+        has_surface=True, has_static=True,
         scan_angles=sim.scan_angles if raw else None, store_clouds=raw and is_3d,
         sensor=sim.sensor_info(), provenance=provenance, overwrite=overwrite,
     )
@@ -113,6 +114,7 @@ def simulate(config: ScenarioConfig, out_path, *, raw: bool = False, overwrite: 
             writer.append(
                 f.grid, f.time_s, pose=f.pose, truth=f.truth, objects=f.objects,
                 scan=f.scan if raw else None, cloud=f.cloud if (raw and is_3d) else None,
+                surface=f.surface, static=f.static,
             )
             if raw and is_3d:
                 tilts.append(f.tilt)

@@ -36,7 +36,8 @@ from ..raytrace import cloud_to_scan, raytracer_for
 from .agents import CLASS_SPECS, PATH_STEP_M, AgentPool, PathTable, fillet
 from .config import DrivingConfig
 from .scene import STATIC_ID_BASE, SimFrame, near_grid, static_objects
-from .sensor import BeamCircle, MultiRingLidar
+from .sensor import BeamCircle, MultiRingLidar, PlanarScanner
+from .surface import visible_surface
 from .world import Shapes, rasterise
 
 LANE_OFFSET_M = 1.75
@@ -219,6 +220,8 @@ class DrivingSimulator:
         self.lidar = MultiRingLidar(self.beams, elevations, cfg.sensor_height_m, cfg.max_range_m)
         self.scan_angles = self.beams.angles
         self.tracer = raytracer_for(self.scan_angles, self.geometry)
+        g = self.geometry
+        self.surface_scanner = PlanarScanner(self.beams, float(np.hypot(g.x_max_m - g.x_min_m, g.y_max_m - g.y_min_m)))
         self.paths = PathTable()
         self.agents = AgentPool(self.paths)
         self._box = {}  # path id -> (junction index, s at its entry, s at its exit, (heading in, heading out))
@@ -498,7 +501,9 @@ class DrivingSimulator:
             a = self.agents
             others = np.ones(len(a), bool)
             others[k] = False
-            world_shapes = Shapes.concat([static.near(ex, ey, cfg.max_range_m), a.shapes().select(others)])
+            static_near = static.near(ex, ey, cfg.max_range_m)
+            agent_shapes = a.shapes().select(others)
+            world_shapes = Shapes.concat([static_near, agent_shapes])
             local = world_shapes.in_frame(pose)
             roll, pitch = self._body_tilt(dt)
             sweep = self.lidar.cast(local, roll_rad=roll, pitch_rad=pitch)
@@ -512,9 +517,18 @@ class DrivingSimulator:
             grid = self.tracer.trace(ranges, cfg.max_range_m)
             g = self.geometry
             reach = float(np.hypot(g.x_max_m - g.x_min_m, g.y_max_m - g.y_min_m))
-            truth = rasterise(local.near(0.0, 0.0, reach), g, min_height_m=cfg.band_m[0], max_base_m=cfg.band_m[1])
+            band = dict(min_height_m=cfg.band_m[0], max_base_m=cfg.band_m[1])
+            static_local = static_near.in_frame(pose).near(0.0, 0.0, reach)
+            agents_local = agent_shapes.in_frame(pose)
+            static_map = rasterise(static_local, g, **band)
+            truth = rasterise(agents_local.near(0.0, 0.0, reach), g, out=static_map.copy(), **band)
             x, y, _, _ = a.poses()
             sel = others & near_grid(x, y, pose, g, 5.0)
+            # Visible-surface truth: a planar cast in the height band the grid is cut from.
+            in_band = lambda s: s.select((s.height >= cfg.band_m[0]) & (s.base <= cfg.band_m[1]))  # noqa: E731
+            keep = (agents_local.height >= cfg.band_m[0]) & (agents_local.base <= cfg.band_m[1])
+            surface = visible_surface(g, self.surface_scanner, agents_local.select(keep), sel[others][keep],
+                                      in_band(static_local))
             p = self.world.parked
             psel = near_grid(p.x, p.y, pose, g, 5.0)
             objects = np.concatenate([
@@ -522,7 +536,8 @@ class DrivingSimulator:
                 static_objects(self.parked_ids[psel], p.x[psel], p.y[psel], se2.wrap_angle(p.yaw[psel]),
                                2 * p.half_length[psel], 2 * p.half_width[psel]),
             ])
-            yield SimFrame(f, f * dt, pose, grid, truth, objects, ranges, cloud, tilt=np.array([roll, pitch]))
+            yield SimFrame(f, f * dt, pose, grid, truth, objects, ranges, cloud, tilt=np.array([roll, pitch]),
+                           surface=surface, static=static_map)
             self._step(dt)
 
     def _body_tilt(self, dt: float) -> tuple[float, float]:

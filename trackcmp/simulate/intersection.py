@@ -30,6 +30,7 @@ from .agents import CLASS_SPECS, AgentPool, PathTable, fillet
 from .config import IntersectionConfig
 from .scene import SimFrame, near_grid
 from .sensor import BeamCircle, PlanarScanner, apply_scan_noise
+from .surface import object_slots, surface_from_hits
 from .world import Shapes, rasterise
 
 LANE_OFFSET_M = 1.625  # car lane centre from the street's centre line
@@ -273,11 +274,15 @@ class IntersectionSimulator:
             t = k * dt
             agents_world = self.agents.shapes()
             agents_local = agents_world.in_frame(self.pose)
-            true_ranges = np.minimum(self.static_ranges, self.scanner.cast(agents_local))
+            hits = self.scanner.cast_each(agents_local)  # each agent alone: the visible-surface truth
+            true_ranges = self.static_ranges.copy()
+            np.minimum.at(true_ranges, hits[1], hits[2])
             ranges = apply_scan_noise(true_ranges, noise.range_noise_m, noise.dropout, self.rng_noise)
             grid = self.tracer.trace(ranges, cfg.max_range_m)
             truth = rasterise(agents_local, self.geometry, out=self.static_truth.copy())
             x, y, _, _ = self.agents.poses()
-            objects = self.agents.objects(near_grid(x, y, self.pose, self.geometry, 5.0))
-            yield SimFrame(k, t, self.pose.copy(), grid, truth, objects, ranges)
+            listed = near_grid(x, y, self.pose, self.geometry, 5.0)
+            objects = self.agents.objects(listed)
+            surface = surface_from_hits(self.geometry, self.scanner, hits, object_slots(listed), self.static_ranges)
+            yield SimFrame(k, t, self.pose.copy(), grid, truth, objects, ranges, surface=surface, static=self.static_truth)
             self._step(t, dt)

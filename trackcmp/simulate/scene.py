@@ -24,7 +24,9 @@ class SimFrame:
     objects: OBJECT_DTYPE, world frame, the objects near the grid;
     scan: (beams,) float64 ranges in metres (inf = no return) at the simulator's ``scan_angles``;
     cloud: (P, 4) float32 x y z intensity in the sensor frame, or None for a 2D sensor;
-    tilt: the lidar's (roll, pitch) in radians against the level vehicle pose (driving), or None.
+    tilt: the lidar's (roll, pitch) in radians against the level vehicle pose (driving), or None;
+    surface: visible-surface truth labels, each object ray-traced alone (:mod:`.surface`);
+    static: the static structure's cells (walls, poles, parked cars), part of ``truth``.
     """
 
     index: int
@@ -36,6 +38,8 @@ class SimFrame:
     scan: np.ndarray
     cloud: np.ndarray | None = None
     tilt: np.ndarray | None = None  # (roll, pitch) of the lidar in radians, driving only
+    surface: np.ndarray | None = None  # (rows, cols) uint16 visible-surface labels (trackcmp.simulate.surface)
+    static: np.ndarray | None = None  # (rows, cols) uint8 static structure alone, rasterised like truth
 
 
 def near_grid(x, y, pose, geometry: GridGeometry, margin_m: float) -> np.ndarray:

@@ -127,15 +127,28 @@ class PlanarScanner:
         Shapes raised off the ground (base > 0: balconies, overhangs) pass over the scan plane.
         """
         ranges = np.full(self.beams.count, np.inf)
-        if np.any(shapes.base > 0):
-            shapes = shapes.select(shapes.base <= 0)
+        owner, beam, t_in = self.cast_each(shapes)
+        np.minimum.at(ranges, beam, t_in)
+        return ranges
+
+    def cast_each(self, shapes: Shapes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every shape cast *alone*: (owner, beam, range m) of each beam that would return from
+        shape ``owner`` if no other shape stood in the way, within ``max_range_m``.
+
+        A beam's range on a shape is where it enters it, so each shape hides its own far side
+        (self-occlusion is kept).  Shapes raised off the ground (base > 0) pass over the scan plane;
+        ``owner`` indexes ``shapes`` as given.
+        """
+        keep = np.flatnonzero(shapes.base <= 0)
+        if keep.size < len(shapes):
+            shapes = shapes.select(keep)
+        empty = np.zeros(0, np.int64)
         if len(shapes) == 0:
-            return ranges
+            return empty, empty, np.zeros(0)
         owner, beam = _sector_pairs(shapes, self.beams, self.max_range_m)
         t_in, _ = _entry_exit(shapes, owner, self._cos[beam], self._sin[beam])
-        np.minimum.at(ranges, beam, t_in)
-        ranges[ranges > self.max_range_m] = np.inf
-        return ranges
+        hit = t_in <= self.max_range_m
+        return keep[owner[hit]], beam[hit], t_in[hit]
 
 
 def tilt_rotation(roll_rad: float, pitch_rad: float) -> np.ndarray:
