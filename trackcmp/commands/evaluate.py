@@ -13,17 +13,49 @@ def config_from_options(**kw):
     return EvaluationConfig(**{k: v for k, v in kw.items() if v is not None})
 
 
+def _row(values, idx) -> str:
+    return " ".join(f"{'-' if values[i] is None else format(values[i], '.3f'):>6}" for i in idx)
+
+
 def print_summary(results: dict) -> None:
-    """A short table on stdout: F1 (visible) at the last shown frame and each blanked frame."""
+    """A short table on stdout: the headline F1 (dynamic cells: visible cells that are not static
+    structure) at the last shown frame and each blanked frame, with "all visible" beside it, and
+    the hidden-object episode recall where the sequence has visible-surface truth."""
     names = list(results["trackers"])
-    h = results["trackers"][names[0]]["metrics"]["visible"]["horizon"]
+    metrics0 = results["trackers"][names[0]]["metrics"]
+    h = metrics0["visible"]["horizon"]
     idx = [i for i, x in enumerate(h) if x >= 0]
-    width = max(len(n) for n in names) + 2
-    typer.echo("F1 (visible cells) by frames ahead:")
-    typer.echo(" " * width + " ".join(f"{('+' if h[i] > 0 else '') + str(h[i]):>6}" for i in idx))
-    for n in names:
-        f1 = results["trackers"][n]["metrics"]["visible"]["f1_mean"]
-        typer.echo(f"{n:<{width}}" + " ".join(f"{'-' if f1[i] is None else format(f1[i], '.3f'):>6}" for i in idx))
+    width = max(max(len(n) for n in names) + 2, 14)
+    head = " " * width + " ".join(f"{('+' if h[i] > 0 else '') + str(h[i]):>6}" for i in idx)
+    target_titles = [("dynamic", "F1, dynamic cells (visible, not static structure) by frames ahead -- the headline:"),
+                     ("visible", "F1, all visible cells:")]
+    if "occluded" in metrics0:
+        kind = results.get("truth_kind") or "footprint"
+        target_titles.append(("occluded", f"F1, occluded cells against the {kind} truth:"))
+    for target, title in target_titles:
+        if target not in metrics0:
+            continue
+        typer.echo(title)
+        typer.echo(head)
+        for n in names:
+            typer.echo(f"{n:<{width}}" + _row(results["trackers"][n]["metrics"][target]["f1_mean"], idx))
+    static = results.get("static_structure")
+    if static:
+        typer.echo(f"static structure: {static.get('rule')}")
+    eps = {n: results["trackers"][n].get("hidden_episodes") for n in names}
+    if any(e and e["all"]["episodes"] for e in eps.values()):
+        bins = list(next(e for e in eps.values() if e)["by_duration"])
+        near = next(e for e in eps.values() if e)["near_m"]
+        typer.echo(f"hidden-object episodes: recall of their visible-surface cells (share of frames with a prediction "
+                   f"within {near:g} m) by frames hidden:")
+        typer.echo(" " * width + " ".join(f"{b:>14}" for b in bins))
+        for n in names:
+            e = eps[n]
+            cells = []
+            for b in bins:
+                d = e["by_duration"][b] if e else None
+                cells.append(f"{'-':>14}" if not d or d["recall"] is None else f"{d['recall']:>6.3f} ({d['near']:.2f})")
+            typer.echo(f"{n:<{width}}" + " ".join(f"{c:>14}" for c in cells))
     for note in results.get("notes", []):
         typer.echo(f"note: {note}")
 
@@ -48,6 +80,8 @@ def register(app: typer.Typer) -> None:
         examples: int = typer.Option(3, help="Windows whose predictions are kept for figures."),
         max_windows: int = typer.Option(None, help="Evaluate at most this many windows, spread evenly."),
         batched: str = typer.Option("auto", help="Use a tracker's batched predict_windows: auto, on, off."),
+        static_share: float = typer.Option(0.5, help="Real data: a cell occupied in more than this share of the frames in which "
+                                           "it is visible is static structure, left out of the headline dynamic score."),
         egomotion: Path = typer.Option(None, help="Tell the trackers this egomotion instead of the sequence's: `trackcmp odometry`'s "
                                        "egomotion.txt or a KITTI/TUM pose file, one line per frame (scores still use the sequence's)."),
         progress: bool = typer.Option(True, help="Show a progress bar."),
@@ -60,7 +94,7 @@ def register(app: typer.Typer) -> None:
             config = config_from_options(
                 shown=shown, hidden=hidden, stride=stride, split=split, test_fraction=test_fraction, threshold=threshold,
                 predictable_mask=predictable, bootstrap=bootstrap, seed=seed, examples=examples, max_windows=max_windows,
-                batched=batched,
+                batched=batched, static_share=static_share,
             )
             path, results = evaluate_to_file(sequence, list(tracker), out, config, progress=progress, egomotion_file=egomotion)
         except (OSError, ValueError, TypeError, RuntimeError, TrackerUnavailable) as e:
