@@ -212,3 +212,43 @@ def test_perfect_tracker_through_occlusion_scores_one_on_surface_truth(tmp_path)
     assert ep["all"]["episodes"] == 1 and ep["all"]["recall"] == pytest.approx(1.0)
     assert ep["by_duration"]["6-10"]["episodes"] == 1  # hidden frames 2..7: 6 frames
     assert m["hidden_object_recall_by_class"]["car"]["recall_blanked"] == pytest.approx(1.0)
+
+
+def _downgrade(path, drop=("surface", "static")):
+    import json
+
+    m = json.loads((path / "meta.json").read_text())
+    m["version"] = 1
+    for k in drop:
+        m["arrays"].pop(k, None)
+    (path / "meta.json").write_text(json.dumps(m))
+
+
+def test_upgrade_regenerates_a_simulated_v1_sequence_and_bumps_a_real_one(tmp_path):
+    import json
+
+    from trackcmp.sequence import FORMAT_VERSION, SequenceFormatError
+    from trackcmp.simulate import IntersectionConfig, simulate
+    from trackcmp.upgrade import upgrade_sequence
+
+    sim = tmp_path / "sim.tcseq"
+    simulate(IntersectionConfig(frames=6, seed=2, warmup_s=2), sim, progress=False)
+    surface = np.array(Sequence(sim).surface)
+    _downgrade(sim)
+    old = Sequence(sim)
+    assert old.outdated and old.surface is None  # still read, without the new arrays
+    assert "regenerated" in upgrade_sequence(sim)
+    new = Sequence(sim)
+    assert new.version == FORMAT_VERSION and not new.outdated
+    np.testing.assert_array_equal(new.surface, surface)  # deterministic: the same truth again
+
+    grids = np.zeros((3, 2) + G.shape, np.uint8)
+    real = _write(tmp_path / "real.tcseq", grids).path
+    _downgrade(real)
+    assert "no ground truth" in upgrade_sequence(real)
+    assert Sequence(real).version == FORMAT_VERSION
+    m = json.loads((real / "meta.json").read_text())
+    m["version"] = FORMAT_VERSION + 1
+    (real / "meta.json").write_text(json.dumps(m))
+    with pytest.raises(SequenceFormatError, match="newer trackcmp"):
+        Sequence(real)

@@ -47,6 +47,7 @@ from .commands import train as _train; _train.register(app)  # noqa: E702
 from .commands import evaluate as _evaluate; _evaluate.register(app)  # noqa: E702
 from .commands import report as _report; _report.register(app)  # noqa: E702
 from .commands import compare as _compare; _compare.register(app)  # noqa: E702
+from .commands import upgrade as _upgrade; _upgrade.register(app)  # noqa: E702
 
 
 def main() -> None:  # pragma: no cover - console entry point

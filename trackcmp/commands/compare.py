@@ -56,8 +56,16 @@ def simulate_cached(scenario: str, frames: int, seed: int, cache: Path, *, refre
     """Run ``trackcmp simulate SCENARIO`` once per (scenario, frames, seed) and reuse its output."""
     path = cache / f"{scenario}-f{frames}-s{seed}.tcseq"
     if path.is_dir() and (path / "meta.json").is_file() and not refresh:
-        typer.echo(f"using cached simulation {path}")
-        return path
+        from ..sequence import Sequence, SequenceFormatError
+
+        try:
+            outdated = Sequence(path).outdated  # an older format lacks the visible-surface truth: simulate again
+        except SequenceFormatError:
+            outdated = True
+        if not outdated:
+            typer.echo(f"using cached simulation {path}")
+            return path
+        typer.echo(f"cached simulation {path} is of an older format: simulating it again")
     if "simulate" not in _registered_commands():
         raise RuntimeError(
             "the simulator (`trackcmp simulate`) is not available in this installation; "
