@@ -29,6 +29,9 @@ def register(app: typer.Typer) -> None:
         max_elevation: Optional[float] = typer.Option(None, "--max-elevation", help="KISS-ICP: drop cloud points seen above this elevation, degrees (e.g. 1 for a 32-ring lidar among facades)."),
         on_failure: str = typer.Option("stop", "--on-failure", help="KISS-ICP failure: stop (keep frames so far) or mark (flag and go on)."),
         raw: bool = typer.Option(False, "--raw", help="Store the raw scans or clouds in the sequence."),
+        labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI tracking label file (label_02/NNNN.txt) of this "
+                                              "recording: attach its boxes as objects with visible-surface truth; DontCare is ignored in scores."),
+        calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (calib/NNNN.txt), with --labels."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
@@ -40,6 +43,11 @@ def register(app: typer.Typer) -> None:
 
         if len(band) != 2:
             fail(f"--band takes two heights (LOW HIGH); got {band}")
+        if (labels is None) != (calib is None):
+            fail("--labels and --calib go together: the calibration places the labelled boxes in the lidar frame")
+        for f in (labels, calib):
+            if f is not None and not f.is_file():
+                fail(f"{f}: no such file")
         try:
             reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range)
             config = GridConfig(extent_m=extent, resolution_m=resolution, sensor_height_m=sensor_height, band_m=(band[0], band[1]),
@@ -55,5 +63,13 @@ def register(app: typer.Typer) -> None:
                        f"{report.register_s:.2f} s, grids {report.grid_s:.2f} s) -> {report.path}")
         if report.invalid_frames:
             typer.echo(f"{len(report.invalid_frames)} frames with failed odometry are marked in the provenance")
+        if labels is not None and report.path and not report.error:
+            from ..kitti_labels import attach_kitti_labels
+
+            try:
+                done = attach_kitti_labels(report.path, labels, calib)
+            except (OSError, ValueError) as e:
+                fail(f"{e} (the grids are kept, without labels, in {report.path})")
+            typer.echo(f"labels: {done['objects']} boxes on {done['frames']} frames, {done['dontcare']} DontCare regions ignored")
         if report.error:
             fail(f"stopped after {report.frames} frames ({'kept in ' + str(report.path) if report.path else 'nothing written'}): {report.error}")
