@@ -61,22 +61,67 @@ def test_report_contains_every_tracker_figure_and_table(tmp_path):
     md = out["markdown"].read_text()
     for name in ("last-frame", "half"):
         assert name in page and name in md
-    # Figures promised: F1 visible, AP, F1 truth, F1 occluded, class recall, hidden-object recall,
-    # reliability, odometry, 2 strips and the GIF = 11, each embedded as an <img> with base64 data.
+    # Figures promised: F1 dynamic (the headline, first), F1 all visible, AP, F1 truth, F1 occluded, class
+    # recall, hidden-object recall, reliability, odometry, 2 strips and the GIF = 12, each embedded as base64.
     imgs = re.findall(r"<img alt='([^']*)' src='data:image/(png|gif);base64,([A-Za-z0-9+/=]+)'>", page)
-    assert len(imgs) == 11, [i[0] for i in imgs]
+    assert len(imgs) == 12, [i[0] for i in imgs]
+    assert imgs[0][0] == "F1 against horizon: dynamic cells (the headline)"
     assert sum(1 for i in imgs if i[1] == "gif") == 1
     alts = {i[0] for i in imgs}
-    assert {"F1 against horizon", "F1 truth", "F1 occluded", "reliability", "odometry",
+    assert {"F1 against horizon: all visible cells", "F1 truth", "F1 occluded", "reliability", "odometry",
             "Tracking through occlusion, per object class", "Objects hidden entirely, per object class"} <= alts
     assert page.count("<table>") >= 6
     assert "ate_rmse_m" in page
     # Markdown references existing figure files, the HTML does not need them.
     refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert len(refs) == 11 and all((tmp_path / "rep" / r).is_file() for r in refs)
+    assert len(refs) == 12 and all((tmp_path / "rep" / r).is_file() for r in refs)
+    assert "## s\n" in md  # the section is named after the sequence (s.tcseq), not the output folder
     # The F1 table row of last-frame holds the numbers of the results.
     f1 = res["trackers"]["last-frame"]["metrics"]["visible"]["f1_mean"]
     assert f"{f1[10]:.3f}" in md
+    f1 = res["trackers"]["last-frame"]["metrics"]["dynamic"]["f1_mean"]
+    assert f"{f1[10]:.3f}" in md
+
+
+@pytest.mark.parametrize("corrupt, message", [
+    (lambda d: d["trackers"]["half"]["metrics"]["visible"]["f1_mean"].__setitem__(3, 5.0), r"visible.f1_mean\[3\] = 5.0 lies outside \[0, 1\]"),
+    (lambda d: d["trackers"]["half"].pop("metrics"), "has no metrics"),
+    (lambda d: d["trackers"]["half"]["metrics"]["dynamic"]["recall_mean"].pop(), "should hold 20 values"),
+    (lambda d: d["trackers"]["half"]["metrics"]["visible"].pop("f1_mean"), "visible.f1_mean is missing"),
+])
+def test_report_refuses_a_corrupt_results_file(tmp_path, corrupt, message):
+    seq = crossing_sequence(tmp_path / "s.tcseq", truth=False)
+    res, ex = evaluate(seq, {"half": Half()}, EvaluationConfig(bootstrap=0, examples=0), progress=False)
+    path = save_results(tmp_path / "r.json", res)
+    doc = json.loads(path.read_text())
+    corrupt(doc)
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=message):
+        write_report([path], tmp_path / "rep")
+    assert not (tmp_path / "rep" / "report.md").exists()
+    r = CliRunner().invoke(app, ["report", str(path), "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 2 and "corrupt" in r.output or "missing" in r.output or "should hold" in r.output
+
+
+def test_report_provenance_lists_only_options_of_the_sensor(tmp_path):
+    from trackcmp.report import _provenance_text
+
+    prov = {"made_by": "trackcmp grids", "source": {"kind": "scan", "topic": "right_scan"},
+            "options": {"resolution_m": 0.2, "sensor_height_m": 1.73, "n_bins": 1440, "cloud_max_range_m": 50.0, "extent_m": None}}
+    text = _provenance_text(prov, two_d=True)
+    assert "resolution_m=0.2" in text and "topic=right_scan" in text
+    assert "sensor_height_m" not in text and "n_bins" not in text and "cloud_max_range_m" not in text and "extent_m" not in text
+    assert "sensor_height_m=1.73" in _provenance_text(prov, two_d=False)
+
+
+def test_strips_crop_to_the_visible_region():
+    from trackcmp.plots import visible_region
+
+    grids = np.zeros((3, 2, 21, 21), np.uint8)
+    grids[0, 0, 5:8, 10:15] = 1
+    grids[2, 0, 9, 3] = 1
+    rs, cs = visible_region(grids, margin=1)
+    assert (rs.start, rs.stop, cs.start, cs.stop) == (4, 11, 2, 16)
 
 
 def test_report_notes_and_no_truth(tmp_path):

@@ -32,10 +32,23 @@ COLOURS = {
     "observed_occupied": (0.0, 0.0, 0.0),
 }
 TARGET_TITLES = {
-    "visible": "F1 on visible cells of the observed future frame",
-    "truth": "F1 against the true unoccluded occupancy (whole grid)",
+    "dynamic": "F1 on dynamic cells (visible, not static structure) of the observed future frame",
+    "visible": "F1 on all visible cells of the observed future frame",
+    "truth": "F1 against the full-footprint truth (whole grid)",
     "occluded": "F1 against the truth on occluded cells only",
 }
+
+
+def visible_region(grids: np.ndarray, margin: int = 2) -> tuple[slice, slice]:
+    """Rows and columns of the cells the sensor saw in any frame of a window (grids (L, 2, rows, cols)),
+    grown by ``margin`` cells: the strips crop to it so that unseen space does not shrink the view."""
+    seen = np.asarray(grids)[:, 0].any(axis=0)
+    if not seen.any():
+        return slice(None), slice(None)
+    r = np.flatnonzero(seen.any(axis=1))
+    c = np.flatnonzero(seen.any(axis=0))
+    H, W = seen.shape
+    return slice(max(int(r[0]) - margin, 0), min(int(r[-1]) + margin + 1, H)), slice(max(int(c[0]) - margin, 0), min(int(c[-1]) + margin + 1, W))
 
 
 def _series(results: dict, target: str, key: str, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -217,7 +230,7 @@ def observation_image(observation) -> np.ndarray:
     return img
 
 
-def _strip_steps(horizons: np.ndarray, max_columns: int = 12) -> np.ndarray:
+def _strip_steps(horizons: np.ndarray, max_columns: int = 8) -> np.ndarray:
     """Steps shown in a strip: the last two shown frames and the blanked ones (subsampled if many)."""
     shown = np.flatnonzero(horizons <= 0)[-2:]
     blank = np.flatnonzero(horizons >= 1)
@@ -237,16 +250,21 @@ def strip(results: dict, examples: dict, example: int = 0, threshold: float = 0.
     labels = examples["labels"][example] if "labels" in examples else None
     mask = examples["score_mask"][example]
     rows = 1 + len(names)
-    fig, axes = plt.subplots(rows, len(steps), figsize=(1.25 * len(steps) + 1.4, 1.3 * rows + 0.6), dpi=100, squeeze=False)
+    rs, cs = visible_region(grids)
+    h_cells, w_cells = observation_image(grids[0])[rs, cs].shape[:2]
+    # Fits a page ~10 inches wide whatever the number of columns; panels keep the crop's aspect.
+    panel = min(1.25, 9.0 / len(steps))
+    panel_h = panel * h_cells / max(w_cells, 1)
+    fig, axes = plt.subplots(rows, len(steps), figsize=(panel * len(steps) + 1.2, panel_h * rows + 0.7), dpi=110, squeeze=False)
     for j, s in enumerate(steps):
         h = int(horizons[s])
         ax = axes[0, j]
-        ax.imshow(observation_image(grids[s]), origin="lower", interpolation="nearest")
+        ax.imshow(observation_image(grids[s])[rs, cs], origin="lower", interpolation="nearest")
         ax.set_title("shown" if h <= 0 else f"+{h} blanked", fontsize=7, color="black" if h <= 0 else "darkred")
         for i, n in enumerate(names):
             pred = examples[f"pred_{i}"][example, s].astype(np.float32)
             axes[i + 1, j].imshow(
-                colour_cells(pred, grids[s], mask[s], threshold, None if truth is None else truth[s], None if labels is None else labels[s]),
+                colour_cells(pred, grids[s], mask[s], threshold, None if truth is None else truth[s], None if labels is None else labels[s])[rs, cs],
                 origin="lower",
                 interpolation="nearest",
             )
@@ -282,13 +300,14 @@ def window_gif(results: dict, examples: dict, path, example: int = 0, threshold:
     labels = examples["labels"][example] if "labels" in examples else None
     mask = examples["score_mask"][example]
     cols = 1 + len(names)
+    rs, cs = visible_region(grids)
     fig, axes = plt.subplots(1, cols, figsize=(1.7 * cols, 2.1), dpi=80, squeeze=False)
     axes = axes[0]
-    ims = [axes[0].imshow(observation_image(grids[0]), origin="lower", interpolation="nearest")]
+    ims = [axes[0].imshow(observation_image(grids[0])[rs, cs], origin="lower", interpolation="nearest")]
     axes[0].set_title("observed", fontsize=7)
     for i, n in enumerate(names):
         pred = examples[f"pred_{i}"][example, 0].astype(np.float32)
-        ims.append(axes[i + 1].imshow(colour_cells(pred, grids[0], mask[0], threshold, None if truth is None else truth[0], None if labels is None else labels[0]), origin="lower", interpolation="nearest"))
+        ims.append(axes[i + 1].imshow(colour_cells(pred, grids[0], mask[0], threshold, None if truth is None else truth[0], None if labels is None else labels[0])[rs, cs], origin="lower", interpolation="nearest"))
         axes[i + 1].set_title(n, fontsize=7)
     for a in axes:
         a.set_xticks([])
@@ -297,10 +316,10 @@ def window_gif(results: dict, examples: dict, path, example: int = 0, threshold:
 
     def update(s):
         h = int(horizons[s])
-        ims[0].set_data(observation_image(grids[s]))
+        ims[0].set_data(observation_image(grids[s])[rs, cs])
         for i in range(len(names)):
             pred = examples[f"pred_{i}"][example, s].astype(np.float32)
-            ims[i + 1].set_data(colour_cells(pred, grids[s], mask[s], threshold, None if truth is None else truth[s], None if labels is None else labels[s]))
+            ims[i + 1].set_data(colour_cells(pred, grids[s], mask[s], threshold, None if truth is None else truth[s], None if labels is None else labels[s])[rs, cs])
         label.set_text("shown frame" if h <= 0 else f"input blanked: +{h} frames ahead")
         label.set_color("black" if h <= 0 else "darkred")
         return ims + [label]

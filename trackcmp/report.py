@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, atomic
-from .evaluation.results import load_examples, load_results
+from .evaluation.results import check_metrics, load_examples, load_results
 
 
 @dataclass
@@ -46,14 +46,32 @@ def _mean(values, keep) -> float | None:
     return float(a.mean()) if a.size else None
 
 
-def _provenance_text(prov: dict) -> str:
-    """key=value of the provenance's plain fields; nested settings (e.g. a simulator config) in short."""
+#: Gridding options that only apply to 3D clouds (left out of the provenance of a 2D scan).
+CLOUD_ONLY_OPTIONS = frozenset({"sensor_height_m", "n_bins", "cloud_max_range_m", "band_m", "deskew", "min_z_m",
+                                "max_elevation_deg", "rings", "azimuths"})
+
+
+def _is_2d_scan(seq: dict) -> bool:
+    sensor = seq.get("sensor") or {}
+    prov = seq.get("provenance") or {}
+    src = prov.get("source") if isinstance(prov.get("source"), dict) else {}
+    return sensor.get("kind") == "scan" or src.get("kind") == "scan" or "fov_deg" in (prov.get("config") or {})
+
+
+def _provenance_text(prov: dict, two_d: bool = False) -> str:
+    """key=value of the provenance's plain fields; nested settings (e.g. a simulator config) in short.
+
+    Unset (None) values are left out, and so are the 3D-cloud options for a 2D laser scan.
+    """
     if not prov:
         return "not recorded"
+    skip = CLOUD_ONLY_OPTIONS if two_d else frozenset()
     parts = []
     for k, v in prov.items():
+        if v is None or k in skip:
+            continue
         if isinstance(v, dict):
-            text = ", ".join(f"{a}={b}" for a, b in v.items() if not isinstance(b, (dict, list)))
+            text = ", ".join(f"{a}={b}" for a, b in v.items() if not isinstance(b, (dict, list)) and b is not None and a not in skip)
             parts.append(f"{k}: {{{text[:240] + ('...' if len(text) > 240 else '')}}}")
         else:
             parts.append(f"{k}={v}")
@@ -74,13 +92,17 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     period = 1.0 / float(seq["frame_rate_hz"])
     out.append(_Block("h2", f"{label}"))
     prov = seq.get("provenance") or {}
+    metrics0 = res["trackers"][names[0]]["metrics"]
+    headline = "dynamic" if "dynamic" in metrics0 else "visible"
+    static = res.get("static_structure") or {}
+    truth_kind = res.get("truth_kind") or ("footprint" if seq["has_truth"] else None)
     out.append(
         _Block(
             "list",
             items=[
                 f"sequence: `{seq['path']}` ({seq['frames']} frames at {seq['frame_rate_hz']:g} Hz, "
                 f"{seq['geometry']['rows']} x {seq['geometry']['cols']} cells of {seq['geometry']['resolution_m']:g} m)",
-                f"provenance: {_provenance_text(prov)}",
+                f"provenance: {_provenance_text(prov, _is_2d_scan(seq))}",
                 f"sensor: {'moving' if proto['moving_sensor'] else 'static'}; windows of {proto['shown']} shown + "
                 f"{proto['hidden']} blanked frames ({proto['hidden'] * period:.2f} s ahead), every {proto['stride']} frames, "
                 f"split `{proto['split']}` (frames {proto['split_frames'][0]}..{proto['split_frames'][1] - 1}): {proto['windows']} windows, "
@@ -89,7 +111,13 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                 + (" and on the predictable space (cells visible in the last shown frame)" if proto["predictable_mask"] else "")
                 + f"; mean over windows with a {int(100 * res['config']['confidence'])}% bootstrap interval "
                 f"({res['config']['bootstrap']} resamples, seed {res['config']['seed']})",
-                f"ground truth: {'unoccluded occupancy' + (' and objects' if seq.get('has_objects') else '') if seq['has_truth'] else 'none (self-supervised scores only)'}",
+                "headline score: F1 on the **dynamic cells**, the visible cells that are not static structure "
+                f"({static.get('rule', 'not recorded')}), so that predicting walls does not win; 'all visible' beside it"
+                if headline == "dynamic" else "headline score: F1 on all visible cells (results written before dynamic-cell scores)",
+                "ground truth: " + ({"visible-surface": "visible-surface truth (each object ray-traced alone: what a perfect tracker "
+                                    "through occlusion could reach)" + (", full footprints (secondary)" if seq["has_truth"] else ""),
+                                    "footprint": "full-footprint occupancy (interiors included: no tracker reaches 1)"}.get(truth_kind, "none (self-supervised scores only)"))
+                + (" and objects" if seq.get("has_objects") and truth_kind else ""),
                 "trackers: " + ", ".join(f"{n} ({res['trackers'][n].get('family', 'custom')})" for n in names),
                 f"results written by trackcmp {res['trackcmp_version']} on {res['created_utc']}",
             ],
@@ -103,24 +131,30 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     shown = horizons <= 0
     slug = "".join(c if c.isalnum() else "-" for c in label).strip("-").lower()
 
-    # Figure: F1 against horizon (visible).
-    out.append(_Block("h3", "F1 against horizon (self-supervised, visible cells)"))
-    out.append(_Block("image", text="F1 against horizon", path=_save(plots.f1_vs_horizon(res, "visible"), fig_dir / f"{slug}-f1-visible.png")))
-    hdr = ["tracker", "shown (mean)", "0"] + [f"+{int(h)}" for h in horizons[blank]] + [f"CI at +{int(horizons[-1])}", "AP (blanked mean)", "Brier (blanked)"]
-    rows = []
-    for n in names:
-        m = res["trackers"][n]["metrics"]["visible"]
-        f1 = m["f1_mean"]
-        rows.append(
-            [n, _fmt(_mean(f1, shown)), _fmt(f1[int(np.flatnonzero(horizons == 0)[0])])]
-            + [_fmt(f1[i]) for i in np.flatnonzero(blank)]
-            + [f"{_fmt(m['f1_ci_low'][-1])}–{_fmt(m['f1_ci_high'][-1])}", _fmt(_mean(m["average_precision"], blank)), _fmt(_mean(m["brier"], blank), 4)]
-        )
-    out.append(_Block("table", header=hdr, rows=rows))
+    for target, heading in ((headline, "F1 against horizon: dynamic cells (the headline)" if headline == "dynamic"
+                             else "F1 against horizon (self-supervised, visible cells)"),
+                            ("visible", "F1 against horizon: all visible cells")):
+        if target == "visible" and headline == "visible":
+            continue
+        out.append(_Block("h3", heading))
+        out.append(_Block("image", text=heading, path=_save(plots.f1_vs_horizon(res, target), fig_dir / f"{slug}-f1-{target}.png")))
+        hdr = ["tracker", "shown (mean)", "0"] + [f"+{int(h)}" for h in horizons[blank]] + [f"CI at +{int(horizons[-1])}", "AP (blanked mean)", "Brier (blanked)"]
+        rows = []
+        for n in names:
+            m = res["trackers"][n]["metrics"][target]
+            f1 = m["f1_mean"]
+            rows.append(
+                [n, _fmt(_mean(f1, shown)), _fmt(f1[int(np.flatnonzero(horizons == 0)[0])])]
+                + [_fmt(f1[i]) for i in np.flatnonzero(blank)]
+                + [f"{_fmt(m['f1_ci_low'][-1])}–{_fmt(m['f1_ci_high'][-1])}", _fmt(_mean(m["average_precision"], blank)), _fmt(_mean(m["brier"], blank), 4)]
+            )
+        out.append(_Block("table", header=hdr, rows=rows))
     out.append(_Block("p", "F1 per frame averaged over windows (frames with no occupied cell in prediction and target left out); "
-                      "'shown' averages the filtering frames, 0 is the last shown frame, +h the h-th blanked frame."))
+                      "'shown' averages the filtering frames, 0 is the last shown frame, +h the h-th blanked frame."
+                      + (" Dynamic cells: visible cells off the static structure; all visible: every visible cell, walls included."
+                         if headline == "dynamic" else "")))
 
-    paired = (res.get("paired_f1") or {}).get("visible")
+    paired = (res.get("paired_f1") or {}).get(headline)
     if paired and len(names) > 1:
         last = len(horizons) - 1
         rows = []
@@ -142,43 +176,58 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                 cell = f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}]" if np.isfinite(lo) else f"{m:+.3f}"
                 row.append(f"**{cell}**" if sure else cell)
             rows.append(row)
-        out.append(_Block("p", f"Paired difference of F1 at +{int(horizons[last])} (row minus column) over the same windows, "
+        out.append(_Block("p", f"Paired difference of {headline} F1 at +{int(horizons[last])} (row minus column) over the same windows, "
                           "with its bootstrap interval; **bold** where the interval excludes 0."))
         out.append(_Block("table", header=["F1 row - column"] + names, rows=rows))
 
     out.append(_Block("h3", "Precision, recall and average precision"))
-    out.append(_Block("image", text="average precision", path=_save(plots.metric_vs_horizon(res, "average_precision", "average precision"), fig_dir / f"{slug}-ap.png")))
+    out.append(_Block("image", text="average precision", path=_save(plots.metric_vs_horizon(res, "average_precision", "average precision", headline), fig_dir / f"{slug}-ap.png")))
+    out.append(_Block("p", f"On the {headline} cells."))
     hdr = ["tracker"] + [f"P/R +{int(h)}" for h in horizons[blank]]
     rows = []
     for n in names:
-        m = res["trackers"][n]["metrics"]["visible"]
+        m = res["trackers"][n]["metrics"][headline]
         rows.append([n] + [f"{_fmt(m['precision_mean'][i], 2)}/{_fmt(m['recall_mean'][i], 2)}" for i in np.flatnonzero(blank)])
     out.append(_Block("table", header=hdr, rows=rows))
     hdr = ["tracker"] + [f"AP +{int(h)}" for h in horizons[blank]]
-    rows = [[n] + [_fmt(res["trackers"][n]["metrics"]["visible"]["average_precision"][i]) for i in np.flatnonzero(blank)] for n in names]
+    rows = [[n] + [_fmt(res["trackers"][n]["metrics"][headline]["average_precision"][i]) for i in np.flatnonzero(blank)] for n in names]
     out.append(_Block("table", header=hdr, rows=rows))
 
-    if seq["has_truth"]:
-        out.append(_Block("h3", "Against the true unoccluded occupancy"))
-        for target in ("truth", "occluded"):
+    truth_targets = [t for t in ("occluded", "truth") if t in metrics0]
+    if truth_targets:
+        out.append(_Block("h3", "Against the ground truth"))
+        for target in truth_targets:
             out.append(_Block("image", text=f"F1 {target}", path=_save(plots.f1_vs_horizon(res, target), fig_dir / f"{slug}-f1-{target}.png")))
         hdr = ["tracker", "target", "0"] + [f"+{int(h)}" for h in horizons[blank]] + ["Brier (blanked)"]
         rows = []
         for n in names:
-            for target in ("truth", "occluded"):
+            for target in truth_targets:
                 m = res["trackers"][n]["metrics"][target]
                 rows.append([n, target, _fmt(m["f1_mean"][int(np.flatnonzero(horizons == 0)[0])])] + [_fmt(m["f1_mean"][i]) for i in np.flatnonzero(blank)] + [_fmt(_mean(m["brier"], blank), 4)])
         out.append(_Block("table", header=hdr, rows=rows))
-        out.append(_Block("p", "`truth`: every cell of the grid; `occluded`: only cells not visible in that frame's observation "
-                          "(behind occluders or out of view), where only tracking through occlusion can be right."))
+        if truth_kind == "visible-surface":
+            out.append(_Block("p", "`occluded`: the visible-surface truth (the cells the sensor would see on each object were no other "
+                              "object in the way) on the cells not visible in that frame's observation, where only tracking through "
+                              "occlusion can be right: a perfect tracker reaches 1. `truth`: the full footprints on every cell "
+                              "(secondary: building and car interiors no sensor sees cap it well below 1)."))
+        else:
+            out.append(_Block("p", "`truth`: every cell of the grid; `occluded`: only cells not visible in that frame's observation "
+                              "(behind occluders or out of view), against full footprints, which no tracker can reach entirely."))
+        surf = truth_kind == "visible-surface"
         for key, heading, fname, explain in (
             ("occlusion_recall_by_class", "Tracking through occlusion, per object class", "class-recall",
-             "Recall over blanked frames of the cells inside an object's footprint that are truly occupied but not visible "
-             "in that frame's observation (this includes the unseen far side and interior of objects the sensor does see); n = such cells."),
+             ("Recall over blanked frames of objects' visible-surface cells that are not visible in that frame's observation; "
+              "n = such cells.") if surf else
+             ("Recall over blanked frames of the cells inside an object's footprint that are truly occupied but not visible "
+              "in that frame's observation (this includes the unseen far side and interior of objects the sensor does see); n = such cells.")),
             ("hidden_object_recall_by_class", "Objects hidden entirely, per object class", "hidden-recall",
-             "Recall over blanked frames of the footprint cells of objects of which no cell is visible in that frame's observation: "
-             "objects only a tracker that carried them through the occlusion can predict; n = such cells."),
+             ("Recall over blanked frames of the visible-surface cells of objects none of whose surface cells is visible in that frame: "
+              "objects only a tracker that carried them through the occlusion can predict; n = such cells.") if surf else
+             ("Recall over blanked frames of the footprint cells of objects of which no cell is visible in that frame's observation: "
+              "objects only a tracker that carried them through the occlusion can predict; n = such cells.")),
         ):
+            if key not in res["trackers"][names[0]]:
+                continue
             fig = plots.class_recall(res, key, heading.lower() + " (blanked frames)")
             if fig is None:
                 continue
@@ -189,9 +238,28 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
             rows = [[n] + [_fmt(res["trackers"][n][key][c]["recall_blanked"]) for c in classes] for n in names]
             out.append(_Block("table", header=hdr, rows=rows))
             out.append(_Block("p", explain))
+        eps = {n: res["trackers"][n].get("hidden_episodes") for n in names}
+        e0 = eps[names[0]]
+        if e0 and e0["all"]["episodes"]:
+            out.append(_Block("h3", "Hidden-object episodes: tracking through occlusion"))
+            bins = list(e0["by_duration"])
+            hdr = ["tracker", "all"] + [f"{b} frames (n={e0['by_duration'][b]['episodes']})" for b in bins] \
+                + [f"{c} (n={e0['by_class'][c]['episodes']})" for c in e0["by_class"]]
+
+            def cell(d):
+                return "–" if not d or d["recall"] is None else f"{d['recall']:.3f} ({d['near']:.2f})"
+
+            rows = [[n, cell(eps[n]["all"])] + [cell(eps[n]["by_duration"][b]) for b in bins]
+                    + [cell(eps[n]["by_class"].get(c)) for c in e0["by_class"]] for n in names]
+            out.append(_Block("table", header=hdr, rows=rows))
+            out.append(_Block("p", f"An episode: an object the sensor saw becomes wholly invisible (none of its visible-surface cells "
+                              f"observed) for k frames in a row ({res.get('episodes_found', '?')} in the sequence). Scored in each window "
+                              "whose shown frames include the frame before it and its first hidden frame, over its frames in the window: "
+                              f"mean over episodes of the recall of its visible-surface cells, and in brackets the share of its frames with "
+                              f"a cell predicted occupied within {e0['near_m']:g} m of them; by duration k and by class."))
 
     out.append(_Block("h3", "Calibration"))
-    cal_target = "truth" if seq["has_truth"] else "visible"
+    cal_target = "occluded" if "occluded" in metrics0 and truth_kind == "visible-surface" else ("truth" if "truth" in metrics0 else headline)
     out.append(_Block("image", text="reliability", path=_save(plots.reliability(res, cal_target), fig_dir / f"{slug}-reliability.png")))
     rows = [[n, _fmt(_mean(res["trackers"][n]["metrics"][cal_target]["brier"], blank), 4), _fmt(res["trackers"][n]["metrics"][cal_target]["reliability"]["expected_calibration_error"], 4)] for n in names]
     out.append(_Block("table", header=["tracker", f"Brier ({cal_target}, blanked)", "expected calibration error"], rows=rows))
@@ -228,24 +296,29 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
         rows.append([n, _fmt(t["ms_per_step"], 3), _fmt(t["tracker_seconds"], 2), _fmt(t["scoring_seconds"], 2)])
     out.append(_Block("table", header=["tracker", "ms per step", "tracker s", "scoring s"], rows=rows))
     tm = res["timing"]
-    out.append(_Block("p", f"evaluation wall time {tm['wall_seconds']:.1f} s (reading {tm['read_seconds']:.1f} s, preparing targets {tm['prepare_seconds']:.1f} s)."))
+    out.append(_Block("p", f"evaluation wall time {tm['wall_seconds']:.1f} s (reading {tm['read_seconds']:.1f} s, preparing targets {tm['prepare_seconds']:.1f} s"
+                      + (f", static structure and episodes {tm['background_seconds']:.1f} s" if "background_seconds" in tm else "") + ")."))
     return out
 
 
 def _overview(docs: list[dict], labels: list[str]) -> list[_Block]:
-    """One table over every results file: F1 (visible) at the first and the last blanked frame."""
+    """One table over every results file: the headline F1 (dynamic cells) at the first and last blanked frame,
+    with all-visible and occluded F1 beside it."""
     rows = []
     for lab, d in zip(labels, docs):
         for n, t in d["trackers"].items():
             m = t["metrics"]["visible"]
+            dyn = t["metrics"].get("dynamic")
             h = np.asarray(m["horizon"])
             first, last = int(np.flatnonzero(h == 1)[0]), len(h) - 1
             occl = t["metrics"].get("occluded")
-            rows.append([lab, n, t.get("family", "custom"), _fmt(m["f1_mean"][first]), _fmt(m["f1_mean"][last]),
+            rows.append([lab, n, t.get("family", "custom"), _fmt(dyn["f1_mean"][first]) if dyn else "–",
+                         _fmt(dyn["f1_mean"][last]) if dyn else "–", _fmt(m["f1_mean"][first]), _fmt(m["f1_mean"][last]),
                          f"+{int(h[last])}", _fmt(occl["f1_mean"][last]) if occl else "–"])
     return [
         _Block("h2", "Overview"),
-        _Block("table", header=["results", "tracker", "family", "F1 +1", "F1 last", "last horizon", "occluded F1 last"], rows=rows),
+        _Block("table", header=["results", "tracker", "family", "dynamic F1 +1", "dynamic F1 last", "all visible F1 +1",
+                                "all visible F1 last", "last horizon", "occluded F1 last"], rows=rows),
     ]
 
 
@@ -308,6 +381,12 @@ def _html(title: str, blocks: list[_Block]) -> str:
     return "\n".join(parts)
 
 
+def _sequence_label(doc: dict) -> str:
+    """The sequence's name (``NAME`` of ``NAME.tcseq``), the heading of its section."""
+    name = Path(str(doc["sequence"].get("path", "sequence"))).name
+    return name[: -len(".tcseq")] if name.endswith(".tcseq") else name
+
+
 def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool = True) -> dict[str, Path]:
     """Render one report from one or more results files; returns the paths written.
 
@@ -318,14 +397,19 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
     if not paths:
         raise ValueError("no results files given")
     docs = [load_results(p) for p in paths]  # all checked before writing anything
+    for p, d in zip(paths, docs):
+        check_metrics(d, str(p))
     out = Path(out_dir)
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    labels = []
-    for p, d in zip(paths, docs):
-        # `compare` writes NAME/results.json: the directory names the run.
-        base = p.parent.resolve().name if p.stem == "results" else p.stem
-        labels.append(base if base not in labels else f"{base}-{len(labels)}")
+    labels = [_sequence_label(d) for d in docs]
+    for i, (p, d) in enumerate(zip(paths, docs)):
+        if labels.count(labels[i]) > 1:  # the same sequence twice (e.g. two egomotions): name the results file too
+            run = p.parent.resolve().name if p.stem == "results" else p.stem
+            labels[i] = f"{labels[i]} ({run})"
+    for i in range(len(labels)):
+        if labels.count(labels[i]) > 1:
+            labels[i] = f"{labels[i]}-{i}"
     blocks: list[_Block] = []
     if len(docs) > 1:
         blocks += _overview(docs, labels)

@@ -82,6 +82,39 @@ def load_results(path) -> dict:
     return doc
 
 
+#: Per-horizon summaries that are shares in [0, 1] (null where undefined).
+UNIT_METRICS = ("f1_mean", "f1_ci_low", "f1_ci_high", "precision_mean", "recall_mean", "average_precision", "brier", "pooled_f1")
+
+
+def check_metrics(doc: dict, where: str) -> None:
+    """Refuse results whose metrics are missing, of the wrong length, or out of range, naming the first bad value."""
+    for name, t in doc["trackers"].items():
+        metrics = t.get("metrics") if isinstance(t, dict) else None
+        if not isinstance(metrics, dict) or not isinstance(metrics.get("visible"), dict):
+            raise ResultsFormatError(f"{where}: tracker {name!r} has no metrics (visible cells): the file is incomplete or corrupt")
+        horizon = metrics["visible"].get("horizon")
+        if not isinstance(horizon, list) or not horizon:
+            raise ResultsFormatError(f"{where}: tracker {name!r}: metrics visible.horizon is missing")
+        for target, m in metrics.items():
+            if not isinstance(m, dict):
+                raise ResultsFormatError(f"{where}: tracker {name!r}: metrics {target!r} is not a table of summaries")
+            for key in UNIT_METRICS:
+                if key not in m:
+                    if key in ("f1_mean",):
+                        raise ResultsFormatError(f"{where}: tracker {name!r}: metrics {target}.{key} is missing")
+                    continue
+                values = m[key]
+                if not isinstance(values, list) or len(values) != len(horizon):
+                    raise ResultsFormatError(f"{where}: tracker {name!r}: metrics {target}.{key} should hold {len(horizon)} "
+                                             f"values, one per horizon")
+                for i, v in enumerate(values):
+                    if v is None:
+                        continue
+                    if not isinstance(v, (int, float)) or isinstance(v, bool) or not (0.0 <= v <= 1.0):
+                        raise ResultsFormatError(f"{where}: tracker {name!r}: metrics {target}.{key}[{i}] = {v!r} "
+                                                 "lies outside [0, 1]: the file is corrupt")
+
+
 def load_examples(results: dict) -> dict[str, np.ndarray] | None:
     """The example windows saved beside a loaded results file, or None when there are none."""
     name = results.get("examples_file")

@@ -311,7 +311,7 @@ def evaluate(
     example_pred = {n: np.zeros((len(example_idx), L) + g.shape, np.float32) for n in names}
     example_slot = {int(w): e for e, w in enumerate(example_idx)}
     ex_grids = np.zeros((len(example_idx), L, 2) + g.shape, np.uint8)
-    ex_truth = np.zeros((len(example_idx), L) + g.shape, np.uint8) if has_truth else None
+    ex_truth = np.zeros((len(example_idx), L) + g.shape, np.uint8) if (has_truth or has_surface) else None
     ex_labels = np.full((len(example_idx), L) + g.shape, -1, np.int16) if has_labels else None
     ex_mask = np.zeros((len(example_idx), L) + g.shape, bool)
 
@@ -352,8 +352,8 @@ def evaluate(
             if e is not None:
                 ex_grids[e] = w.grids
                 ex_mask[e] = w.visible_mask
-                if ex_truth is not None:
-                    ex_truth[e] = w.truth
+                if ex_truth is not None:  # the occluded target: visible-surface truth where the sequence has it
+                    ex_truth[e] = w.occluded_target
                 if ex_labels is not None:
                     ex_labels[e] = w.labels
         for name in names:
