@@ -31,8 +31,15 @@ from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import OBJECT_DTYPE, Sequence, SequenceWriter
 
 
-def make_sequence(path: Path, frames: int, seed: int = 0) -> Sequence:
-    """Rectangles crossing a 101 x 101 grid at 0.5-2 m/s, a pillar casting a shadow; static sensor."""
+def make_sequence(path: Path, frames: int, seed: int = 0, surface: bool = True) -> Sequence:
+    """Rectangles crossing a 101 x 101 grid at 0.5-2 m/s, a pillar casting a shadow; static sensor.
+
+    surface: also store the visible-surface truth (each rectangle ray-traced alone) and an empty static
+    map (format version 2), as the simulator does; without it the evaluator falls back to footprints."""
+    from trackcmp.simulate.sensor import BeamCircle, PlanarScanner
+    from trackcmp.simulate.surface import visible_surface
+    from trackcmp.simulate.world import Shapes
+
     g = GridGeometry.static_default()
     rng = np.random.default_rng(seed)
     n_obj = 8
@@ -41,7 +48,10 @@ def make_sequence(path: Path, frames: int, seed: int = 0) -> Sequence:
     size = rng.uniform(0.4, 2.0, (n_obj, 2))
     xs, ys = g.cell_centres()
     shadow = (xs > 2) & (np.abs(ys) < 0.3 * xs)  # a wedge behind a pillar ahead of the sensor
+    scanner = PlanarScanner(BeamCircle(-np.pi, 2 * np.pi / 1440, 1440), 15.0)
+    empty = np.zeros(g.shape, np.uint8)
     with SequenceWriter(path, g, frame_rate_hz=8.0, has_truth=True, has_objects=True, overwrite=True,
+                        has_surface=surface, has_static=surface,
                         provenance={"made_by": "benchmarks/bench_evaluate.py", "seed": seed}) as w:
         for t in range(frames):
             pos += vel / 8.0
@@ -56,7 +66,11 @@ def make_sequence(path: Path, frames: int, seed: int = 0) -> Sequence:
             objs["x"], objs["y"] = pos[:, 0], pos[:, 1]
             objs["length"], objs["width"] = size[:, 0], size[:, 1]
             vis = (~shadow).astype(np.uint8)
-            w.append(np.stack([vis, truth & vis]), t / 8.0, pose=(0.0, 0.0, 0.0), truth=truth, objects=objs)
+            extra = {}
+            if surface:
+                boxes = Shapes.boxes(pos[:, 0], pos[:, 1], np.zeros(n_obj), size[:, 0], size[:, 1], np.ones(n_obj))
+                extra = {"surface": visible_surface(g, scanner, boxes, np.ones(n_obj, bool)), "static": empty}
+            w.append(np.stack([vis, truth & vis]), t / 8.0, pose=(0.0, 0.0, 0.0), truth=truth, objects=objs, **extra)
     return Sequence(path)
 
 
@@ -83,6 +97,10 @@ class TruthBlind(Sequence):
     def has_objects(self):
         return False
 
+    def __init__(self, path):
+        super().__init__(path)
+        self._arrays.pop("surface", None)  # a benchmark's shortcut: no visible-surface truth either
+
 
 def timed(seq, trackers, cfg):
     """Wall seconds and the results; the process CPU seconds go into res["timing"]["cpu_seconds"]
@@ -104,13 +122,16 @@ def main() -> None:
     ap.add_argument("--torch-threads", type=int, default=None)
     ap.add_argument("--compare", action="store_true", help="also time `trackcmp compare` with defaults")
     ap.add_argument("--workdir", type=Path, default=None)
+    ap.add_argument("--footprint-only", action="store_true",
+                    help="write the sequence without visible-surface truth and static map (the format-1 kind of sequence)")
     args = ap.parse_args()
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-eval-"))
     path = work / "bench.tcseq"
     t0 = time.perf_counter()
     if not (path / "meta.json").is_file():
-        make_sequence(path, args.frames)
-    print(f"sequence: {args.frames} frames of 101 x 101 at 8 Hz with truth and objects ({time.perf_counter() - t0:.1f} s to write)")
+        make_sequence(path, args.frames, surface=not args.footprint_only)
+    print(f"sequence: {args.frames} frames of 101 x 101 at 8 Hz with truth and objects"
+          f"{'' if args.footprint_only else ', visible-surface truth and static map'} ({time.perf_counter() - t0:.1f} s to write)")
     seq = Sequence(path)
     blind = TruthBlind(path)
     cfg = EvaluationConfig(bootstrap=1000)
@@ -139,8 +160,10 @@ def main() -> None:
         dt, res = timed(seq, {name: tr}, cfg)
         t = res["trackers"][name]["timing"]
         f1 = res["trackers"][name]["metrics"]["visible"]["f1_mean"]
+        dyn = res["trackers"][name]["metrics"].get("dynamic")
         print(f"{name}: {dt:.1f} s wall [{res['timing']['cpu_seconds']:.1f} s CPU] for {args.frames} frames ({t['ms_per_step']:.2f} ms per step in the tracker, "
-              f"{t['scoring_seconds']:.2f} s scoring); F1 +1 {f1[10]:.3f}, +10 {f1[-1]:.3f}")
+              f"{t['scoring_seconds']:.2f} s scoring); F1 +1 {f1[10]:.3f}, +10 {f1[-1]:.3f}"
+              + (f"; dynamic F1 +1 {dyn['f1_mean'][10]:.3f}" if dyn else ""))
 
     if not args.skip_learned:
         try:

@@ -2,6 +2,8 @@
 
 * :mod:`.protocol`  which windows are scored (shown / blanked frames, split by time, defaults);
 * :mod:`.masks`     visible, predictable-space and occluded masks; object footprints;
+* :mod:`.background` static structure (simulator map or background estimate) for the headline dynamic-cell score;
+* :mod:`.episodes`  hidden-object episodes (an object seen, then wholly invisible for k frames) and their scores;
 * :mod:`.scoring`   per-frame counts, F1 with bootstrap intervals, AP, Brier, reliability;
 * :mod:`.runner`    runs trackers through the Tracker protocol and scores them;
 * :mod:`.results`   versioned JSON results and example arrays, atomic writes;

@@ -68,14 +68,25 @@ def object_states(surface: np.ndarray, visible: np.ndarray, object_offsets: np.n
     object_offsets: (F + 1,) object rows of frame i at ``object_offsets[i]:object_offsets[i+1]``
     relative to the first.  Returns (rows,) uint8.
     """
+    row, flat = object_rows(surface, object_offsets)
     n = int(object_offsets[-1])
-    lab = surface.astype(np.int64) - SURFACE_OBJECT
-    counts = np.diff(np.asarray(object_offsets, np.int64))
-    on = (surface >= SURFACE_OBJECT) & (surface != SURFACE_OTHER) & (lab < counts[:, None, None])
-    row = lab + np.asarray(object_offsets[:-1], np.int64)[:, None, None]
-    cells = np.bincount(row[on], minlength=n)[:n]
-    seen = np.bincount(row[on & (visible > 0)], minlength=n)[:n]
+    cells = np.bincount(row, minlength=n)[:n]
+    seen = np.bincount(row[np.asarray(visible).reshape(-1)[flat] > 0], minlength=n)[:n]
     return np.where(seen > 0, SEEN, np.where(cells > 0, HIDDEN, ABSENT)).astype(np.uint8)
+
+
+def object_rows(surface: np.ndarray, object_offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cells of listed objects in F frames of surface labels, found sparsely: (object row, flat cell index).
+
+    object row = ``object_offsets[frame] + k`` for label ``SURFACE_OBJECT + k`` (k within that frame's list).
+    """
+    lab_all = np.asarray(surface).reshape(-1)
+    flat = np.flatnonzero(lab_all >= SURFACE_OBJECT)
+    lab = lab_all[flat].astype(np.int64) - SURFACE_OBJECT
+    frame = flat // int(np.prod(surface.shape[1:]))
+    offs = np.asarray(object_offsets, np.int64)
+    ok = (lab != SURFACE_OTHER - SURFACE_OBJECT) & (lab < np.diff(offs)[frame])
+    return offs[frame[ok]] + lab[ok], flat[ok]
 
 
 def find_episodes_in(frame: np.ndarray, obj_id: np.ndarray, cls: np.ndarray, slot: np.ndarray, state: np.ndarray) -> Episodes:

@@ -42,9 +42,8 @@ from .. import __version__, se2
 from ..metrics import f1_from_counts
 from ..sequence import OCCUPANCY, VISIBILITY, Sequence
 from ..tracker import Tracker
-from ..sequence import SURFACE_OBJECT, SURFACE_OTHER
 from .background import StaticStructure, estimate_static
-from .episodes import EpisodeAccumulator, Episodes, find_episodes, window_pairs
+from .episodes import EpisodeAccumulator, Episodes, find_episodes, object_rows, window_pairs
 from .masks import footprint_raster, hidden_object_mask, predictable_masks
 from .protocol import EvaluationConfig, WindowPlan, plan_windows
 from .results import SCHEMA_NAME, SCHEMA_VERSION
@@ -83,7 +82,7 @@ class _WindowData:
     grids: np.ndarray  # (L, 2, rows, cols) uint8, read-only
     egomotion: np.ndarray  # (L, 3), row 0 replaced by the identity
     visible_mask: np.ndarray  # (L, rows, cols) bool
-    dynamic_mask: np.ndarray  # (L, rows, cols) bool: visible_mask without static structure
+    dynamic_mask: np.ndarray  # (L, rows, cols) bool: not static structure (scored where visible_mask too)
     occupancy: np.ndarray  # (L, rows, cols) uint8
     truth: np.ndarray | None  # full footprints
     occluded_mask: np.ndarray | None
@@ -97,22 +96,19 @@ class _WindowData:
 
 
 def _surface_classes(surface: np.ndarray, objects: list[np.ndarray], visible: np.ndarray):
-    """Class index per cell (-1 none) and the cells of objects wholly unseen, from visible-surface labels."""
-    L = len(surface)
+    """Class index per cell (-1 none) and the cells of objects wholly unseen, from visible-surface labels
+    (sparse: only the labelled cells are touched)."""
     counts = np.array([len(o) for o in objects], np.int64)
-    K = int(counts.max(initial=0))
-    lut = np.full((L, K + SURFACE_OBJECT), -1, np.int16)  # per frame: label -> class
-    for j, o in enumerate(objects):
-        lut[j, SURFACE_OBJECT : SURFACE_OBJECT + len(o)] = o["cls"]
-    lab = surface.astype(np.int64)
-    on = (lab >= SURFACE_OBJECT) & (lab < SURFACE_OBJECT + counts[:, None, None]) & (lab != SURFACE_OTHER)
-    lab = np.where(on, lab, 0)
-    frame = np.broadcast_to(np.arange(L)[:, None, None], lab.shape)
-    labels = np.where(on, lut[frame, lab], -1).astype(np.int16)
-    code = frame * (K + SURFACE_OBJECT) + lab
-    n = L * (K + SURFACE_OBJECT)
-    seen = np.bincount(code[on & visible], minlength=n)
-    hidden = on & (seen[code] == 0)
+    offs = np.concatenate([[0], np.cumsum(counts)])
+    labels = np.full(surface.shape, -1, np.int16)
+    hidden = np.zeros(surface.shape, bool)
+    if offs[-1] == 0:
+        return labels, hidden
+    cls = np.concatenate([o["cls"] for o in objects]).astype(np.int16)
+    row, flat = object_rows(surface, offs)
+    labels.reshape(-1)[flat] = cls[row]
+    seen = np.bincount(row[visible.reshape(-1)[flat]], minlength=int(offs[-1]))
+    hidden.reshape(-1)[flat] = seen[row] == 0
     return labels, hidden
 
 
@@ -133,8 +129,7 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
         if plan.predictable:
             mask = mask.copy()
             mask[k:] &= predictable_masks(vis[k - 1], chunk.egomotion[a + k : a + L], g)
-        st = static.masks(None if chunk.static is None else chunk.static[a : a + L], chunk.poses[a : a + L])
-        dyn = mask & ~st
+        dyn = ~static.masks(None if chunk.static is None else chunk.static[a : a + L], chunk.poses[a : a + L])  # within mask
         all_mask = np.ones(vis.shape, bool) if keep is None else keep
         # The masks above use the sequence's own egomotion; the trackers may be told another one.
         ego = np.array(chunk.egomotion[a : a + L] if tracker_egomotion is None else tracker_egomotion[int(s) : int(s) + L])
@@ -318,8 +313,7 @@ def evaluate(
     def score(name: str, w: _WindowData, pred: np.ndarray) -> None:
         a = acc[name]
         codes = PredictionCodes(pred, config.threshold)  # binned once, shared by every target
-        a["dynamic"].add(codes, w.occupancy, w.dynamic_mask)
-        a["visible"].add(codes, w.occupancy, w.visible_mask)
+        a["visible"].add_with_subset(codes, w.occupancy, w.visible_mask, w.dynamic_mask, a["dynamic"])
         if w.occluded_target is not None:
             a["occluded"].add(codes, w.occluded_target, w.occluded_mask)
         if w.truth is not None:

@@ -58,15 +58,34 @@ class TargetAccumulator:
         """Add one window: (steps, rows, cols) probabilities (or their :class:`PredictionCodes`),
         binary target and boolean mask.  Returns this window's (steps, 4) counts.
         """
+        return self.add_with_subset(prediction, target, mask)
+
+    def add_with_subset(self, prediction, target: np.ndarray, mask: np.ndarray, subset: np.ndarray | None = None,
+                        subset_acc: "TargetAccumulator | None" = None) -> np.ndarray:
+        """:meth:`add`, and in the same pass add the cells of ``mask & subset`` to ``subset_acc``
+        (e.g. the dynamic cells among the visible ones: one gather and one bincount for both)."""
         codes = prediction if isinstance(prediction, PredictionCodes) else PredictionCodes(prediction, self.threshold, self.bins)
         L, B = self.steps, self.bins
         sel = np.asarray(mask, dtype=bool)
-        t = np.asarray(target)[sel] > 0
         code = codes.base[sel]
-        code += t.astype(np.int32) * (2 * B)
+        code += (np.asarray(target)[sel] > 0).astype(np.int32) * (2 * B)
+        halves = 1
+        if subset is not None:
+            code += np.asarray(subset)[sel].astype(np.int32) * (4 * L * B)
+            halves = 2
         p = codes.prediction[sel]
-        hist = np.bincount(code, minlength=4 * L * B).reshape(L, 2, 2, B)  # step, target, predicted, bin
-        psum = np.bincount(code, weights=p, minlength=4 * L * B).reshape(L, 2, 2, B)
+        n = halves * 4 * L * B
+        hist = np.bincount(code, minlength=n).reshape(halves, L, 2, 2, B)  # subset, step, target, predicted, bin
+        psum = np.bincount(code, weights=p, minlength=n).reshape(halves, L, 2, 2, B)
+        pf = p.astype(np.float64)
+        p2 = np.bincount(code // (4 * B), weights=pf * pf, minlength=halves * L).reshape(halves, L)
+        counts = self._accumulate(hist.sum(axis=0), psum.sum(axis=0), p2.sum(axis=0))
+        if subset is not None:
+            subset_acc._accumulate(hist[1], psum[1], p2[1])
+        return counts
+
+    def _accumulate(self, hist: np.ndarray, psum: np.ndarray, p2: np.ndarray) -> np.ndarray:
+        """Fold one window's (L, target, predicted, bins) histograms and sums into the totals."""
         per = hist.sum(axis=-1)  # (L, target, predicted)
         counts = np.stack([per[:, 1, 1], per[:, 0, 1], per[:, 1, 0], per[:, 0, 0]], axis=-1).astype(np.int64)
         self.window_counts.append(counts)
@@ -74,9 +93,6 @@ class TargetAccumulator:
         self.neg_hist += hist[:, 0].sum(axis=1)
         self.prob_sum += psum.sum(axis=(1, 2))
         # Brier: sum (p - t)^2 = sum p^2 - 2 sum_{t=1} p + #(t=1)
-        pf = p.astype(np.float64)
-        step = code // (4 * B)
-        p2 = np.bincount(step, weights=pf * pf, minlength=L)
         self.sq_err += p2 - 2.0 * psum[:, 1].sum(axis=(1, 2)) + per[:, 1].sum(axis=1)
         self.cells += per.sum(axis=(1, 2))
         return counts
