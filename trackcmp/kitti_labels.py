@@ -11,9 +11,11 @@ and then rewrites the sequence with, for every frame,
   a 360-degree planar scan of :data:`SURFACE_BEAMS` beams (its near sides, as for the simulator), so
   that the object, occlusion and hidden-object episode scores run on real lidar;
 * **ignore**: the cells of KITTI's ``DontCare`` regions, left out of every score.  A DontCare row is an
-  image rectangle (no 3D box), so its region on the grid is its viewing frustum: a cell is ignored
-  when a point of its centre column at any of :data:`DONTCARE_HEIGHTS_M` (lidar frame, the ground
-  lies near -1.73 m) projects into the rectangle in front of the camera.
+  image rectangle (no 3D box) at an unknown depth, so its region on the grid is its viewing frustum
+  within the obstacle band the grid is cut from: a cell is ignored when a point of its centre
+  column at one of :data:`DONTCARE_BAND_SAMPLES` heights evenly spread over the band (the
+  sequence's ``band_m`` above a ground ``sensor_height_m`` below the lidar; defaults 0.6-1.5 m and
+  1.73 m) projects into the rectangle, in front of the camera.
 
 KITTI labels only cover the front camera's field of view: objects elsewhere on the grid are not
 labelled, so the object scores are about labelled objects only (the dynamic and visible scores use
@@ -38,7 +40,9 @@ from .sequence import OBJECT_DTYPE, Sequence, SequenceWriter
 
 KITTI_CLASSES = ("car", "van", "truck", "pedestrian", "person_sitting", "cyclist", "tram", "misc")
 SURFACE_BEAMS = 2048
-DONTCARE_HEIGHTS_M = (-1.4, -1.0, -0.6, -0.2, 0.2)
+DONTCARE_BAND_SAMPLES = 4
+DEFAULT_BAND_M = (0.6, 1.5)
+DEFAULT_SENSOR_HEIGHT_M = 1.73
 #: Share of labelled boxes within 20 m that must hold an occupied observed cell (grown by 0.4 m).
 MIN_BOXES_ON_RETURNS = 0.3
 
@@ -125,12 +129,18 @@ def surface_labels(objects: np.ndarray, pose: np.ndarray, geometry: GridGeometry
     return visible_surface(geometry, scanner, _local_shapes(objects, pose), np.ones(len(objects), bool))
 
 
-def dontcare_projection(calib: KittiCalib, geometry: GridGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Image coordinates (u, v) of every cell centre column at DONTCARE_HEIGHTS_M, and whether in front of
-    the camera: three (heights, rows * cols) arrays."""
+def band_heights(sensor_height_m: float = DEFAULT_SENSOR_HEIGHT_M, band_m=DEFAULT_BAND_M) -> np.ndarray:
+    """Heights in the lidar frame (z up, metres) at which DontCare frusta are sampled: the obstacle band."""
+    return -float(sensor_height_m) + np.linspace(float(band_m[0]), float(band_m[1]), DONTCARE_BAND_SAMPLES)
+
+
+def dontcare_projection(calib: KittiCalib, geometry: GridGeometry, heights_m=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Image coordinates (u, v) of every cell centre column at ``heights_m`` (lidar frame; default
+    :func:`band_heights`), and whether in front of the camera: three (heights, rows * cols) arrays."""
+    heights_m = band_heights() if heights_m is None else np.asarray(heights_m, float)
     xs, ys = geometry.cell_centres()
     pts = []
-    for z in DONTCARE_HEIGHTS_M:
+    for z in heights_m:
         pts.append(np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, z)], axis=-1))
     rect = calib.velo_points_to_rect(np.concatenate(pts))
     homo = np.column_stack([rect, np.ones(len(rect))]) @ calib.P2.T
@@ -138,7 +148,7 @@ def dontcare_projection(calib: KittiCalib, geometry: GridGeometry) -> tuple[np.n
     with np.errstate(divide="ignore", invalid="ignore"):
         u = homo[:, 0] / homo[:, 2]
         v = homo[:, 1] / homo[:, 2]
-    shape = (len(DONTCARE_HEIGHTS_M), xs.size)
+    shape = (len(heights_m), xs.size)
     return u.reshape(shape), v.reshape(shape), front.reshape(shape)
 
 
@@ -204,7 +214,10 @@ def attach_kitti_labels(sequence_path, label_file, calib_file, *, check_fit: boo
     poses = np.asarray(seq.poses, np.float64)
     objects = objects_per_frame(labels, calib, poses, seq.frame_rate_hz)
     fit = _check_fit(seq, objects, f"{label_file} with {calib_file}") if check_fit else {}
-    proj = dontcare_projection(calib, g)
+    sensor = seq.sensor if isinstance(seq.sensor, dict) else {}
+    options = (seq.provenance.get("options") or {}) if isinstance(seq.provenance, dict) else {}
+    heights = band_heights(sensor.get("sensor_height_m") or DEFAULT_SENSOR_HEIGHT_M, options.get("band_m") or DEFAULT_BAND_M)
+    proj = dontcare_projection(calib, g, heights)
     dc = labels[labels["type"] == "DontCare"]
     dc_frames = dc["frame"].astype(np.int64)
     scanner = surface_scanner(g)
