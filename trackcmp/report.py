@@ -206,9 +206,9 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                 rows.append([n, target, _fmt(m["f1_mean"][int(np.flatnonzero(horizons == 0)[0])])] + [_fmt(m["f1_mean"][i]) for i in np.flatnonzero(blank)] + [_fmt(_mean(m["brier"], blank), 4)])
         out.append(_Block("table", header=hdr, rows=rows))
         if truth_kind == "visible-surface":
-            out.append(_Block("p", "`occluded`: the visible-surface truth (the cells the sensor would see on each object were no other "
-                              "object in the way) on the cells not visible in that frame's observation, where only tracking through "
-                              "occlusion can be right: a perfect tracker reaches 1. `truth`: the full footprints on every cell "
+            out.append(_Block("p", "`occluded`: the visible-surface truth of the objects (the cells the sensor would see on each object "
+                              "were no other object in the way) on the cells not visible in that frame's observation and off the static "
+                              "structure, where only tracking through occlusion can be right: a perfect tracker reaches 1. `truth`: the full footprints on every cell "
                               "(secondary: building and car interiors no sensor sees cap it well below 1)."))
         else:
             out.append(_Block("p", "`truth`: every cell of the grid; `occluded`: only cells not visible in that frame's observation "

@@ -10,10 +10,12 @@ blanked frames.  Its L outputs are scored against
   sequence), so that walls do not decide the score;
 * ``visible``:  the observed occupancy of the same frame on all its visible cells (the paper's
   self-supervised F1; for a moving sensor, blanked frames also only on the predictable space);
-* ``occluded``: the visible-surface truth (each object ray-traced alone, see
-  :mod:`trackcmp.simulate.surface`) on the cells *not visible in that frame's observation*, where
-  only tracking through occlusion can be right; a sequence without it (format version 1) falls
-  back to the full-footprint truth, which no tracker can reach (the targets say which);
+* ``occluded``: the objects' visible-surface truth (each object ray-traced alone, see
+  :mod:`trackcmp.simulate.surface`) on the cells *not visible in that frame's observation* and not
+  static structure, where only tracking through occlusion can be right (a perfect tracker reaches
+  1; walls hidden behind a passing car are left out, as in the dynamic score); a sequence without
+  it (format version 1) falls back to the full-footprint truth on every unseen cell, which no
+  tracker can reach (the targets say which);
 * ``truth``:    the simulator's full-footprint occupancy y_t on the whole grid (secondary: it holds
   building and car interiors that no sensor sees);
 
@@ -42,6 +44,7 @@ from .. import __version__, se2
 from ..metrics import f1_from_counts
 from ..sequence import OCCUPANCY, VISIBILITY, Sequence
 from ..tracker import Tracker
+from ..sequence import SURFACE_OBJECT
 from .background import StaticStructure, estimate_static
 from .episodes import EpisodeAccumulator, Episodes, find_episodes, object_rows, window_pairs
 from .masks import footprint_raster, hidden_object_mask, predictable_masks
@@ -53,7 +56,8 @@ TARGETS_DOC = {
     "dynamic": "observed occupancy x_{t+h} on its visible cells that are not static structure (headline)",
     "visible": "observed occupancy x_{t+h} on all its visible cells (and the predictable space for a moving sensor)",
     "truth": "full-footprint occupancy y_{t+h} on every cell of the grid (interiors included: capped below 1)",
-    "occluded": "visible-surface truth (each object ray-traced alone) on the cells not visible in the observation x_{t+h}",
+    "occluded": "visible-surface truth of the objects (each ray-traced alone) on the cells not visible in the observation "
+                "x_{t+h} and not static structure",
     "occluded_footprint": "full-footprint occupancy y_{t+h} on the cells not visible in the observation x_{t+h} "
                           "(no visible-surface truth in this sequence)",
 }
@@ -144,7 +148,9 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
             occ_target = truth
         if chunk.surface is not None:
             surface = chunk.surface[a : a + L]
-            occ_target = surface > 0
+            # Objects' visible surfaces, off the static structure: walls behind an occluder are not tracking.
+            occ_target = surface >= SURFACE_OBJECT
+            occl = occl & dyn
             if chunk.objects is not None:
                 labels, hidden = _surface_classes(surface, chunk.objects[a : a + L], vis)
                 positive = (labels >= 0) & occl
