@@ -52,13 +52,28 @@ def _run_trackcmp(cmd: list[str], out: Path, doing: str, failure: str, advice: s
     return out
 
 
+def _outdated(path: Path) -> bool:
+    """A cached sequence of an older format (without the visible-surface truth) is simulated again."""
+    if not (path / "meta.json").is_file():
+        return False
+    from ..sequence import Sequence, SequenceFormatError
+
+    try:
+        return Sequence(path).outdated
+    except (SequenceFormatError, OSError, ValueError):
+        return False  # an unreadable entry is the cache's to rebuild (prepare_entry says why)
+
+
 def simulate_cached(scenario: str, frames: int, seed: int, cache: Path, *, refresh: bool = False, progress: bool = True) -> Path:
     """Run ``trackcmp simulate SCENARIO`` once per (scenario, frames, seed) and reuse its output."""
     from ..cache import entry_lock, prepare_entry
 
     path = cache / f"{scenario}-f{frames}-s{seed}.tcseq"
     with entry_lock(path, typer.echo):  # a second compare waits here, then uses the first one's entry
-        if prepare_entry(path, refresh, "simulation", typer.echo):
+        outdated = _outdated(path)
+        if outdated:
+            typer.echo(f"cached simulation {path} is of an older format: simulating it again")
+        if prepare_entry(path, refresh or outdated, "simulation", typer.echo):
             return path
         if "simulate" not in _registered_commands():
             raise RuntimeError(

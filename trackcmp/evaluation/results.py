@@ -87,6 +87,39 @@ def load_results(path) -> dict:
     return doc
 
 
+#: Per-horizon summaries that are shares in [0, 1] (null where undefined).
+UNIT_METRICS = ("f1_mean", "f1_ci_low", "f1_ci_high", "precision_mean", "recall_mean", "average_precision", "brier", "pooled_f1")
+
+
+def check_metrics(doc: dict, where: str) -> None:
+    """Refuse results whose metrics are missing, of the wrong length, or out of range, naming the first bad value."""
+    for name, t in doc["trackers"].items():
+        metrics = t.get("metrics") if isinstance(t, dict) else None
+        if not isinstance(metrics, dict) or not isinstance(metrics.get("visible"), dict):
+            raise ResultsFormatError(f"{where}: tracker {name!r} has no metrics (visible cells): the file is incomplete or corrupt")
+        horizon = metrics["visible"].get("horizon")
+        if not isinstance(horizon, list) or not horizon:
+            raise ResultsFormatError(f"{where}: tracker {name!r}: metrics visible.horizon is missing")
+        for target, m in metrics.items():
+            if not isinstance(m, dict):
+                raise ResultsFormatError(f"{where}: tracker {name!r}: metrics {target!r} is not a table of summaries")
+            for key in UNIT_METRICS:
+                if key not in m:
+                    if key in ("f1_mean",):
+                        raise ResultsFormatError(f"{where}: tracker {name!r}: metrics {target}.{key} is missing")
+                    continue
+                values = m[key]
+                if not isinstance(values, list) or len(values) != len(horizon):
+                    raise ResultsFormatError(f"{where}: tracker {name!r}: metrics {target}.{key} should hold {len(horizon)} "
+                                             f"values, one per horizon")
+                for i, v in enumerate(values):
+                    if v is None:
+                        continue
+                    if not isinstance(v, (int, float)) or isinstance(v, bool) or not (0.0 <= v <= 1.0):
+                        raise ResultsFormatError(f"{where}: tracker {name!r}: metrics {target}.{key}[{i}] = {v!r} "
+                                                 "lies outside [0, 1]: the file is corrupt")
+
+
 #: What a report reads of every results file (top-level sections, and per tracker's visible metrics).
 REQUIRED_SECTIONS = ("sequence", "protocol", "config", "trackers")
 REQUIRED_SEQUENCE = ("path", "frames", "frame_rate_hz", "geometry", "has_truth")
@@ -110,15 +143,12 @@ def check_results(doc: dict, path) -> None:
         need(key in doc["sequence"], f"the sequence section lacks {key!r}")
     for key in REQUIRED_PROTOCOL:
         need(key in doc["protocol"], f"the protocol section lacks {key!r}")
+    check_metrics(doc, str(path))  # every tracker's summaries present, one per horizon, in range
     horizons = None
     for name, tr in doc["trackers"].items():
-        vis = (tr.get("metrics") or {}).get("visible") if isinstance(tr, dict) else None
-        need(isinstance(vis, dict), f"tracker {name!r} has no metrics (metrics.visible)")
-        h = vis.get("horizon")
-        need(isinstance(h, list) and len(h) > 0, f"tracker {name!r} has no horizon in metrics.visible")
+        h = tr["metrics"]["visible"]["horizon"]
         for key in REQUIRED_PER_HORIZON:
-            need(isinstance(vis.get(key), list) and len(vis[key]) == len(h),
-                 f"tracker {name!r}: metrics.visible.{key} must hold one value per horizon ({len(h)})")
+            need(isinstance(tr["metrics"]["visible"].get(key), list), f"tracker {name!r}: metrics.visible.{key} is missing")
         need(horizons is None or h == horizons, f"tracker {name!r} is scored on other horizons than the others")
         horizons = h
 
