@@ -187,9 +187,11 @@ def build_model(name: str, grid_shape: tuple[int, int] = (101, 101)) -> nn.Modul
     return cls(spec, (rows, cols))
 
 
-def init_state(model: nn.Module, batch: int, device=None, dtype=torch.float32, memory_format=torch.contiguous_format):
-    """The all-zero state h_0 for ``batch`` sequences."""
-    rows, cols = model.grid_shape
+def init_state(model: nn.Module, batch: int, device=None, dtype=torch.float32, memory_format=torch.contiguous_format,
+               shape: tuple[int, int] | None = None):
+    """The all-zero state h_0 for ``batch`` sequences (of ``shape`` cells; default the model's grid,
+    another only for a model without bias maps, e.g. on training crops)."""
+    rows, cols = model.grid_shape if shape is None else shape
     return [
         torch.zeros(batch, c, rows, cols, device=device, dtype=dtype).contiguous(memory_format=memory_format)
         for c in model.state_channels

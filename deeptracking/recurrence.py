@@ -14,6 +14,7 @@ from torch import nn
 
 from trackcmp.geometry import GridGeometry
 
+from . import fused as fused_mod
 from .models import init_state
 from .stm import warp_state
 
@@ -39,27 +40,37 @@ class Unrolled(nn.Module):
 
     forward(inputs, egomotion) -> logits (B, T, rows, cols), where inputs (B, T, 2, rows, cols) are
     already blanked (zeros where hidden) and egomotion (B, T, 3) holds T_{t,t-1} per frame
-    (needed only with ``stm``; frame 0's is unused since h_0 = 0).
+    (needed only with ``stm``; frame 0's is unused since h_0 = 0).  The state takes the inputs'
+    dtype (bf16 inputs: a bf16 state) and size: a model without bias maps also runs on crops
+    smaller than its grid (:mod:`deeptracking.crops`; not with the STM, whose warp is the grid's).
+
+    fused: step ConvGRU models through :mod:`deeptracking.fused` (one autograd node per cell, same
+        numbers, faster training); other models, or ``fused=False``, use the model's own step.
     """
 
-    def __init__(self, model: nn.Module, geometry: GridGeometry, stm: bool = False):
+    def __init__(self, model: nn.Module, geometry: GridGeometry, stm: bool = False, fused: bool = False):
         super().__init__()
         if tuple(model.grid_shape) != geometry.shape:
             raise ValueError(f"model is built for {model.grid_shape} grids; geometry is {geometry.shape}")
         self.model = model
         self.geometry = geometry
         self.stm = bool(stm)
+        self.fused = bool(fused) and fused_mod.supports(model)
 
     def forward(self, inputs: torch.Tensor, egomotion: torch.Tensor | None = None) -> torch.Tensor:
         B, T = inputs.shape[:2]
         if self.stm and egomotion is None:
             raise ValueError("a model with the spatial transformer needs the egomotion of every frame")
         ego = egomotion.detach().cpu().numpy() if self.stm else None
-        state = init_state(self.model, B, device=inputs.device, dtype=inputs.dtype)
+        shape = tuple(inputs.shape[-2:])
+        if self.stm and shape != self.geometry.shape:
+            raise ValueError(f"the spatial transformer warps whole {self.geometry.shape} grids; got inputs of {shape}")
+        state = init_state(self.model, B, device=inputs.device, dtype=inputs.dtype, shape=shape)
+        step = (lambda x, s: fused_mod.gru_step(self.model, x, s)) if self.fused else self.model.step
         outputs = []
         for t in range(T):
             if self.stm and t > 0:
                 state = warp_state(state, ego[:, t], self.geometry)
-            y, state = self.model.step(inputs[:, t], state)
+            y, state = step(inputs[:, t], state)
             outputs.append(y[:, 0])
         return torch.stack(outputs, dim=1)

@@ -46,6 +46,7 @@ from trackcmp.metrics import batch_confusion, f1_from_counts
 from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
 
 from .checkpoint import code_version, load_checkpoint, save_checkpoint
+from .crops import DEFAULT_MARGIN, check_croppable, crop_batch, draw_offsets, scored_fraction
 from .models import build_model, get_spec
 from .recurrence import Unrolled, last_shown, schedule
 from .stm import chain_egomotion, predictable_mask
@@ -67,6 +68,13 @@ class TrainConfig:
     predictable_space: "visible" (cells visible in the last shown frame) or "grid" (its whole grid).
     val_every / checkpoint_every: in optimiser steps.
     threads: torch CPU threads (None: torch's default).
+    bf16: bf16 convolutions; the training forward also keeps inputs and state in bf16 (float32
+        master weights, float32 loss); validation runs as the filter does.
+    fused: train ConvGRU models through :mod:`deeptracking.fused` (same numbers as autograd, faster);
+        False: the reference autograd path.
+    crop / crop_margin: train on random crop x crop windows (cells) of the grid, scoring only cells
+        at least crop_margin inside an edge that is not the grid's (:mod:`deeptracking.crops`);
+        None: the full grid.  Not for the bias-map architectures or the STM.
     """
 
     arch: str = "gru3dilconvbias_48"
@@ -91,6 +99,9 @@ class TrainConfig:
     predictable_space: str = "visible"
     threads: int | None = None
     progress: bool = True
+    fused: bool = True
+    crop: int | None = None
+    crop_margin: int = DEFAULT_MARGIN
 
     def validate(self) -> "TrainConfig":
         get_spec(self.arch)
@@ -115,6 +126,8 @@ class TrainConfig:
             raise ValueError("give both shown and hidden, or neither (for the defaults)")
         if self.shown is not None and (self.shown < 1 or self.hidden < 1):
             raise ValueError(f"shown and hidden must be at least 1 frame; got {self.shown} / {self.hidden}")
+        if self.crop is not None:
+            check_croppable(get_spec(self.arch), None, int(self.crop), int(self.crop_margin), self.stm)
         return self
 
     @property
@@ -211,6 +224,15 @@ def make_batch(seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int,
             pm = predictable_mask(src, T_ts, seq.geometry, batch=len(windows), device=device)
             weight[:, t] = weight[:, t] * pm.float()
     return Batch(inputs, target, weight, ego, ~show)
+
+
+def training_loss(net, b: Batch, cfg: TrainConfig) -> torch.Tensor:
+    """The mean masked BCE of one training batch (the forward of a training step).  Under bf16 the
+    inputs, and so the state, are bf16: no float32 state converted before every convolution."""
+    inputs = b.inputs.to(torch.bfloat16) if cfg.bf16 else b.inputs
+    with torch.autocast(b.inputs.device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+        logits = net(inputs, b.egomotion)
+    return masked_bce(logits, b.target, b.weight).mean()
 
 
 def masked_bce(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -359,7 +381,9 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, geometry.shape).to(device)
-    net = Unrolled(model, geometry, stm=cfg.stm)
+    net = Unrolled(model, geometry, stm=cfg.stm, fused=cfg.fused)
+    if cfg.crop is not None:
+        check_croppable(get_spec(cfg.arch), geometry.shape, int(cfg.crop), int(cfg.crop_margin), cfg.stm)
     optimizer = _make_optimizer(cfg, model.parameters())
     sampler = np.random.default_rng(cfg.seed)
     step, history, best_f1, recent = 0, [], -1.0, []
@@ -432,9 +456,12 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
             starts = sampler.integers(lo, hi - cfg.seq_len + 1, size=cfg.batch)
             mine = starts[rank::world]
             b = make_batch(seq, mine, cfg, shown, hidden, device)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
-                logits = train_model(b.inputs, b.egomotion)
-            loss = masked_bce(logits, b.target, b.weight).mean()
+            cells = 1.0
+            if cfg.crop is not None:  # offsets for the global batch from the sampler: ranks stay in step
+                offsets = draw_offsets(sampler, cfg.batch, geometry.shape, int(cfg.crop))[rank::world]
+                b = crop_batch(b, offsets, int(cfg.crop), int(cfg.crop_margin))
+                cells = scored_fraction(int(cfg.crop), geometry.shape, int(cfg.crop_margin), offsets)
+            loss = training_loss(train_model, b, cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip if cfg.grad_clip > 0 else float("inf"))
@@ -446,7 +473,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
                 raise TrainingDiverged(f"training stopped at step {step + 1}: the loss or its gradient is NaN or infinite; {kept}")
             optimizer.step()
             step += 1
-            frames_done += cfg.batch * cfg.seq_len
+            frames_done += cfg.batch * cfg.seq_len * cells  # with crops: scored cells / grid cells
             recent.append(float(loss.detach()))
             row = {"step": step, "train_loss": float(np.mean(recent[-10:])), "lr": cfg.learning_rate}
             is_best = False

@@ -38,7 +38,10 @@ def register(app: typer.Typer) -> None:
         device: str = typer.Option("auto", help="auto, cpu or cuda."),
         seed: int = typer.Option(0, help="Seed of the initial weights and of the window sampler."),
         threads: int = typer.Option(None, help="torch CPU threads."),
-        bf16: bool = typer.Option(False, "--bf16", help="bfloat16 autocast for the convolutions."),
+        bf16: bool = typer.Option(False, "--bf16", help="bfloat16 convolutions, inputs and state in training (float32 weights and loss)."),
+        crop: int = typer.Option(None, "--crop", help="Train on random CROP x CROP-cell windows of the grid (not the bias-map models or --stm)."),
+        crop_margin: int = typer.Option(8, "--crop-margin", help="Cells inside a crop's inner edges left out of the loss."),
+        fused: bool = typer.Option(True, "--fused/--reference", help="Fused ConvGRU training step, or the reference autograd one."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
@@ -52,7 +55,7 @@ def register(app: typer.Typer) -> None:
             cfg = TrainConfig(
                 arch=arch, stm=stm, seq_len=seq_len, shown=shown, hidden=hidden, batch=batch, steps=steps, lr=lr,
                 optimizer=optimizer, grad_clip=grad_clip, val_fraction=val_fraction, val_every=val_every,
-                checkpoint_every=checkpoint_every, seed=seed, device=device, bf16=bf16,
+                checkpoint_every=checkpoint_every, seed=seed, device=device, bf16=bf16, crop=crop, crop_margin=crop_margin, fused=fused,
                 predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
             ).validate()
             result = run_training(sequence, out, cfg, resume=resume)

@@ -1,0 +1,102 @@
+"""The fused training path (deeptracking.fused) against the reference autograd path."""
+
+import numpy as np
+import pytest
+import torch
+
+from deeptracking import fused
+from deeptracking.models import build_model
+from deeptracking.recurrence import Unrolled
+from deeptracking.train import masked_bce
+from trackcmp.geometry import GridGeometry
+
+GEOM = GridGeometry(rows=20, cols=22, resolution_m=0.5, sensor_row=10, sensor_col=11)
+
+
+def _data(B=2, T=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    vis = (torch.rand(B, T, GEOM.rows, GEOM.cols, generator=g) < 0.7).float()
+    occ = (torch.rand(B, T, GEOM.rows, GEOM.cols, generator=g) < 0.3).float() * vis
+    inputs = torch.stack([vis, occ], dim=2)
+    inputs[:, T // 2 :] = 0  # blanked frames
+    ego = torch.zeros(B, T, 3, dtype=torch.float64)
+    ego[:, 1:, 0] = 0.4  # metres per frame: the STM warps by almost a cell
+    ego[:, 1:, 2] = 0.05
+    return inputs, occ, vis, ego
+
+
+def _loss_and_grads(arch, stm, fused_path, precision, seed=0):
+    torch.manual_seed(1)
+    model = build_model(arch, GEOM.shape)
+    with torch.no_grad():  # non-zero bias maps, so that their gradients and additions are tested
+        for n, p in model.named_parameters():
+            if n.endswith("_map"):
+                p.normal_(0, 0.3)
+    net = Unrolled(model, GEOM, stm=stm, fused=fused_path)
+    inputs, target, weight, ego = _data(seed=seed)
+    bf16 = precision == "bf16"
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        logits = net(inputs.to(torch.bfloat16) if bf16 else inputs, ego)
+    loss = masked_bce(logits, target, weight).mean()
+    loss.backward()
+    return float(loss.detach()), {n: p.grad.detach().clone() for n, p in model.named_parameters()}
+
+
+def _rel(a, b):
+    return float((a.float() - b.float()).norm() / b.float().norm().clamp_min(1e-12))
+
+
+@pytest.mark.parametrize("arch", ["gru3dilconv_48", "gru3dilconvbias_16"])
+@pytest.mark.parametrize("stm", [False, True])
+def test_fused_matches_reference_float32(arch, stm):
+    loss_ref, g_ref = _loss_and_grads(arch, stm, False, "float32")
+    loss_f, g_f = _loss_and_grads(arch, stm, True, "float32")
+    assert loss_f == pytest.approx(loss_ref, rel=1e-6)
+    assert set(g_f) == set(g_ref)
+    for n in g_ref:
+        assert _rel(g_f[n], g_ref[n]) < 1e-4, n  # float32 rounding of a different summation order
+
+
+@pytest.mark.parametrize("arch", ["gru3dilconv_48", "gru3dilconvbias_16"])
+@pytest.mark.parametrize("stm", [False, True])
+def test_fused_matches_reference_bf16(arch, stm):
+    # the same precision on both sides: bf16 inputs and state, bf16 convolutions (autocast for the reference)
+    loss_ref, g_ref = _loss_and_grads(arch, stm, False, "bf16")
+    loss_f, g_f = _loss_and_grads(arch, stm, True, "bf16")
+    assert loss_f == pytest.approx(loss_ref, rel=1e-2)
+    for n in g_ref:
+        assert _rel(g_f[n], g_ref[n]) < 5e-2, n  # bf16 has 8 mantissa bits; orders of rounding differ
+    # and bf16 stays near float32
+    loss_32, g_32 = _loss_and_grads(arch, stm, False, "float32")
+    assert loss_f == pytest.approx(loss_32, rel=2e-2)
+    for n in g_32:
+        assert _rel(g_f[n], g_32[n]) < 1e-1, n
+
+
+def test_fused_path_is_used_only_for_convgru_stacks():
+    assert fused.supports(build_model("gru3_16_a", GEOM.shape))
+    assert not fused.supports(build_model("rnn16", GEOM.shape))
+    assert not Unrolled(build_model("rnn16", GEOM.shape), GEOM, fused=True).fused
+    assert Unrolled(build_model("gru3dilconv_16", GEOM.shape), GEOM, fused=True).fused
+
+
+def test_fused_cell_refuses_mixed_dtypes():
+    cell = build_model("gru3dilconv_16", GEOM.shape).cells[0]
+    x = torch.zeros(1, 2, *GEOM.shape, dtype=torch.bfloat16)
+    with pytest.raises(ValueError, match="one dtype"):
+        fused.cell_forward(cell, x, torch.zeros(1, 16, *GEOM.shape))
+
+
+def test_fused_cell_input_gradient_matches_autograd():
+    # the first layer's input gradient is not needed in training, but a deeper cell's is: check it directly
+    torch.manual_seed(0)
+    cell = build_model("gru3dilconvbias_16", GEOM.shape).cells[1]
+    x = torch.randn(2, 16, *GEOM.shape, requires_grad=True)
+    h = torch.randn(2, 16, *GEOM.shape, requires_grad=True)
+    up = torch.randn(2, 16, *GEOM.shape)
+    (cell(x, h) * up).sum().backward()
+    gx, gh = x.grad.clone(), h.grad.clone()
+    x.grad = h.grad = None
+    (fused.cell_forward(cell, x, h) * up).sum().backward()
+    np.testing.assert_allclose(x.grad.numpy(), gx.numpy(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(h.grad.numpy(), gh.numpy(), rtol=1e-4, atol=1e-5)
