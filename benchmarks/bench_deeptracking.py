@@ -12,8 +12,11 @@ Prints, for gru3dilconvbias_48 at 101 x 101, batch 1:
   FLOPs / matmul rate, and the ratio of the fast float32 step to that floor;
 * F1 (threshold 0.5, visible cells of blanked frames) of float32 vs bfloat16 streaming on a toy
   disc sequence after a short training (or on ``--checkpoint`` / ``--sequence``);
-* training throughput in frames/s (batch 4 x 20-frame windows, full BPTT) in float32 and bf16
-  autocast.
+* training throughput in frames/s (4 x 20-frame windows, full BPTT, Adam) of gru3dilconv_48 and
+  gru3dilconvbias_48, float32 and bf16, the reference autograd path and the fused one
+  (:mod:`deeptracking.fused`), and for gru3dilconv_48 on random ``--crop`` crops (frames = scored
+  cells / 10,201), against the float32 and bf16 matmul roofs of the same run
+  (``--only-train``: this part alone).
 
 The development machine's two cores are shared with other jobs; say so when recording figures.
 """
@@ -77,6 +80,9 @@ def main() -> None:
     ap.add_argument("--throughput-steps", type=int, default=3)
     ap.add_argument("--checkpoint", type=Path, default=None)
     ap.add_argument("--sequence", type=Path, default=None)
+    ap.add_argument("--crop", type=int, default=64, help="crop edge (cells) of the cropped training variants")
+    ap.add_argument("--crop-margin", type=int, default=8)
+    ap.add_argument("--only-train", action="store_true", help="training throughput only (toy sequence)")
     ap.add_argument("--only-step", action="store_true", help="step times only (no F1 check, no training throughput)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -87,6 +93,15 @@ def main() -> None:
     from trackcmp.geometry import GridGeometry
 
     geom = GridGeometry.static_default()
+    if args.only_train:
+        from deeptracking.synthetic import write_discs_sequence
+        from trackcmp.sequence import Sequence
+
+        tmp = Path(tempfile.mkdtemp(prefix="bench_dt_"))
+        seq = Sequence(args.sequence or write_discs_sequence(tmp / "discs.tcseq", geom, frames=240, discs=8, radius_m=1.0, speed_mps=3.0, seed=3))
+        train_throughput(seq, args.throughput_steps, max(matmul_gflops() for _ in range(3)),
+                         max(bf16_matmul_gflops() for _ in range(3)), args.crop, args.crop_margin)
+        return
     torch.manual_seed(0)
     model = build_model("gru3dilconvbias_48", geom.shape).eval()
     with torch.no_grad():  # non-zero static memory so that its additions are not optimised away
@@ -124,9 +139,10 @@ def main() -> None:
         "filter.step float32": (filter_step, lambda: (filt.reset(geom), None)[1], None),
     }
     per = {k: [] for k in variants}
-    rates = []
+    rates, rates16 = [], []
     for _ in range(args.rounds):
         rates.append(matmul_gflops())
+        rates16.append(bf16_matmul_gflops())
         for name, t in time_steps_interleaved(variants, args.steps).items():
             per[name].append(t)
     flops = conv_flops(model, geom.shape)
@@ -134,10 +150,13 @@ def main() -> None:
     floor_ms = flops / (rate * 1e9) * 1e3
     print(f"threads {args.threads}; rounds {args.rounds} x {args.steps} steps; gru3dilconvbias_48 at 101 x 101, batch 1")
     print(f"float32 matmul 2048^3: best {rate:.0f} GFLOP/s (rounds: {', '.join(f'{r:.0f}' for r in rates)})")
+    floor16_ms = flops / (max(rates16) * 1e9) * 1e3
+    print(f"bf16 matmul 2048^3: best {max(rates16):.0f} GFLOP/s -> bf16 floor {floor16_ms:.2f} ms")
     print(f"step FLOPs {flops / 1e9:.3f} GFLOP -> floor {floor_ms:.2f} ms")
     for name, ts in per.items():
         med = statistics.median(ts) * 1e3
-        print(f"  {name:<22} median {med:6.2f} ms  best round {min(ts) * 1e3:6.2f} ms  ratio to floor {med / floor_ms:4.2f}")
+        extra = f"  ratio to bf16 floor {med / floor16_ms:5.2f}" if "bfloat16" in name else ""
+        print(f"  {name:<22} median {med:6.2f} ms  best round {min(ts) * 1e3:6.2f} ms  ratio to floor {med / floor_ms:4.2f}{extra}")
 
     if args.only_step:
         return
@@ -175,27 +194,79 @@ def main() -> None:
     print(f"F1 on blanked frames: float32 {f1[False]:.4f}  bfloat16 {f1[True]:.4f}  difference {abs(f1[True] - f1[False]):.4f}")
 
     # training throughput
-    from deeptracking.recurrence import Unrolled
-    from deeptracking.train import make_batch, masked_bce
+    train_throughput(seq, args.throughput_steps, rate, bf16_matmul_gflops(), args.crop, args.crop_margin)
 
-    for bf16 in (False, True):
-        torch.manual_seed(0)
-        net = Unrolled(build_model("gru3dilconvbias_48", geom.shape), geom)
-        opt = torch.optim.Adam(net.parameters(), 1e-3)
-        cfg = TrainConfig(seq_len=20, shown=10, hidden=10, batch=4)
-        b = make_batch(seq, [0, 20, 40, 60], cfg, 10, 10, torch.device("cpu"))
-        ts = []
-        for i in range(args.throughput_steps + 1):
+
+def bf16_matmul_gflops(n: int = 2048, reps: int = 15) -> float:
+    a, b = torch.randn(n, n).bfloat16(), torch.randn(n, n).bfloat16()
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        a @ b
+        ts.append(time.perf_counter() - t)
+    return 2 * n**3 / min(ts) / 1e9
+
+
+def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float, crop: int, margin: int) -> None:
+    """Frames/s of one optimiser step (Adam, full BPTT over 4 x 20-frame windows), each variant once per
+    round in turn; with crops, frames = scored cells / grid cells.  Roof = 3 x forward FLOPs per frame at
+    the float32 / bf16 matmul rate of this run."""
+    from deeptracking.crops import crop_batch, draw_offsets, scored_fraction
+    from deeptracking.models import build_model
+    from deeptracking.recurrence import Unrolled
+    from deeptracking.train import TrainConfig, make_batch, training_loss
+
+    geom = seq.geometry
+    cfg = TrainConfig(seq_len=20, shown=10, hidden=10, batch=4)
+    full = make_batch(seq, [0, 20, 40, 60], cfg, 10, 10, torch.device("cpu"))
+    n_crops = max(1, round(4 * geom.rows * geom.cols / crop**2))  # about the full batch's cells computed
+    rng = np.random.default_rng(0)
+    starts = rng.integers(0, seq.frames - 20, size=n_crops)
+    offsets = draw_offsets(rng, n_crops, geom.shape, crop)
+    cropped = crop_batch(make_batch(seq, starts, cfg, 10, 10, torch.device("cpu")), offsets, crop, margin)
+    crop_frames = 20 * n_crops * scored_fraction(crop, geom.shape, margin, offsets)
+    variants = {}
+    for arch in ("gru3dilconv_48", "gru3dilconvbias_48"):
+        for bf16 in (False, True):
+            for fused in (False, True):
+                for use_crop in ((False, True) if arch == "gru3dilconv_48" and fused else (False,)):
+                    name = f"{arch} {'bf16' if bf16 else 'float32'} {'fused' if fused else 'reference'}" + (f" crop {crop}" if use_crop else "")
+                    torch.manual_seed(0)
+                    model = build_model(arch, geom.shape)
+                    net = Unrolled(model, geom, fused=fused)
+                    opt = torch.optim.Adam(model.parameters(), 1e-3)
+                    b = cropped if use_crop else full
+                    # the reference bf16 path is the earlier one: autocast with a float32 state
+                    c = TrainConfig(seq_len=20, shown=10, hidden=10, bf16=bf16 and fused)
+                    variants[name] = (net, opt, b, c, bf16 and not fused, crop_frames if use_crop else 80.0)
+    fwd_flops = conv_flops(build_model("gru3dilconv_48", geom.shape), geom.shape)
+    ts = {k: [] for k in variants}
+    for r in range(rounds + 1):
+        for name, (net, opt, b, c, autocast, _) in variants.items():
             t = time.perf_counter()
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                logits = net(b.inputs)
-            loss = masked_bce(logits, b.target, b.weight).mean()
-            opt.zero_grad()
+            if autocast:
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    logits = net(b.inputs)
+                from deeptracking.train import masked_bce
+
+                loss = masked_bce(logits, b.target, b.weight).mean()
+            else:
+                loss = training_loss(net, b, c)
+            opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            ts.append(time.perf_counter() - t)
-        s = statistics.median(ts[1:])
-        print(f"training {'bf16 autocast' if bf16 else 'float32'}: {s:.2f} s per batch of 4 x 20 frames = {80 / s:.0f} frames/s")
+            if r > 0:  # the first round builds oneDNN primitives
+                ts[name].append(time.perf_counter() - t)
+    roof32 = f32_gflops * 1e9 / (3 * fwd_flops)
+    roof16 = bf16_gflops * 1e9 / (3 * fwd_flops)
+    print(f"training: 3 x {fwd_flops / 1e9:.3f} GFLOP a frame; roof {roof32:.0f} frames/s float32 ({f32_gflops:.0f} GFLOP/s), "
+          f"{roof16:.0f} frames/s bf16 ({bf16_gflops:.0f} GFLOP/s); crops {n_crops} x {crop}^2, margin {margin}, "
+          f"{crop_frames / 20 / n_crops:.3f} of a grid scored per crop")
+    for name, v in ts.items():
+        fr = variants[name][5]
+        med = statistics.median(v)
+        roof = roof16 if " bf16 " in name else roof32
+        print(f"  {name:<40} {med:6.3f} s/batch  {fr / med:6.1f} frames/s  (best {fr / min(v):6.1f})  of roof {fr / med / roof:5.3f}")
 
 
 if __name__ == "__main__":

@@ -70,8 +70,9 @@ class TrainConfig:
     threads: torch CPU threads (None: torch's default).
     bf16: bf16 convolutions; the training forward also keeps inputs and state in bf16 (float32
         master weights, float32 loss); validation runs as the filter does.
-    fused: train ConvGRU models through :mod:`deeptracking.fused` (same numbers as autograd, faster);
-        False: the reference autograd path.
+    fused: train ConvGRU models through :mod:`deeptracking.fused` (one autograd node per cell, the
+        same numbers as autograd; on this CPU no faster yet, see benchmarks/RESULTS.md); False: the
+        reference autograd path.
     crop / crop_margin: train on random crop x crop windows (cells) of the grid, scoring only cells
         at least crop_margin inside an edge that is not the grid's (:mod:`deeptracking.crops`);
         None: the full grid.  Not for the bias-map architectures or the STM.
@@ -99,7 +100,7 @@ class TrainConfig:
     predictable_space: str = "visible"
     threads: int | None = None
     progress: bool = True
-    fused: bool = True
+    fused: bool = False
     crop: int | None = None
     crop_margin: int = DEFAULT_MARGIN
 

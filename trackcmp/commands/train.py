@@ -41,7 +41,7 @@ def register(app: typer.Typer) -> None:
         bf16: bool = typer.Option(False, "--bf16", help="bfloat16 convolutions, inputs and state in training (float32 weights and loss)."),
         crop: int = typer.Option(None, "--crop", help="Train on random CROP x CROP-cell windows of the grid (not the bias-map models or --stm)."),
         crop_margin: int = typer.Option(8, "--crop-margin", help="Cells inside a crop's inner edges left out of the loss."),
-        fused: bool = typer.Option(True, "--fused/--reference", help="Fused ConvGRU training step, or the reference autograd one."),
+        fused: bool = typer.Option(False, "--fused/--reference", help="Fused ConvGRU training step (one autograd node per cell), or the reference autograd one."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
