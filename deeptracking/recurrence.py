@@ -8,6 +8,8 @@ the moving-sensor default 5 / 5 at 10 Hz.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
 from torch import nn
@@ -45,7 +47,9 @@ class Unrolled(nn.Module):
     smaller than its grid (:mod:`deeptracking.crops`; not with the STM, whose warp is the grid's).
 
     fused: step ConvGRU models through :mod:`deeptracking.fused` (one autograd node per cell, same
-        numbers, faster training); other models, or ``fused=False``, use the model's own step.
+        numbers); other models, or ``fused=False``, use the model's own step.  Where the fused
+        step fails (an operator this CPU or torch build lacks), a RuntimeWarning says why and the
+        model's own step takes over for the rest of the run.
     """
 
     def __init__(self, model: nn.Module, geometry: GridGeometry, stm: bool = False, fused: bool = False):
@@ -66,11 +70,21 @@ class Unrolled(nn.Module):
         if self.stm and shape != self.geometry.shape:
             raise ValueError(f"the spatial transformer warps whole {self.geometry.shape} grids; got inputs of {shape}")
         state = init_state(self.model, B, device=inputs.device, dtype=inputs.dtype, shape=shape)
-        step = (lambda x, s: fused_mod.gru_step(self.model, x, s)) if self.fused else self.model.step
         outputs = []
         for t in range(T):
             if self.stm and t > 0:
                 state = warp_state(state, ego[:, t], self.geometry)
-            y, state = step(inputs[:, t], state)
+            y, state = self._step(inputs[:, t], state)
             outputs.append(y[:, 0])
         return torch.stack(outputs, dim=1)
+
+    def _step(self, x, state):
+        if not self.fused:
+            return self.model.step(x, state)
+        try:
+            return fused_mod.gru_step(self.model, x, state)
+        except RuntimeError as e:  # e.g. an operator this CPU or torch build lacks for the dtype
+            warnings.warn(f"the fused ConvGRU step failed ({str(e).splitlines()[0]}); training goes on with the reference autograd path",
+                          RuntimeWarning, stacklevel=3)
+            self.fused = False
+            return self.model.step(x, state)

@@ -100,3 +100,20 @@ def test_fused_cell_input_gradient_matches_autograd():
     (fused.cell_forward(cell, x, h) * up).sum().backward()
     np.testing.assert_allclose(x.grad.numpy(), gx.numpy(), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(h.grad.numpy(), gh.numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_a_failing_fused_step_falls_back_to_the_reference_path_with_a_warning(monkeypatch):
+    torch.manual_seed(0)
+    model = build_model("gru3dilconv_16", GEOM.shape)
+    inputs = _data()[0]
+    expect = Unrolled(model, GEOM, fused=False)(inputs)
+
+    def broken(*a, **k):
+        raise RuntimeError("\"convolution_backward\" not implemented for 'BFloat16'\nmore detail")
+
+    monkeypatch.setattr(fused, "gru_step", broken)
+    net = Unrolled(model, GEOM, fused=True)
+    with pytest.warns(RuntimeWarning, match="not implemented for 'BFloat16'.*reference autograd path"):
+        got = net(inputs)
+    assert not net.fused  # and it stays on the reference path, without warning again
+    torch.testing.assert_close(got, expect)
