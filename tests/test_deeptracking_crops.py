@@ -9,7 +9,6 @@ from deeptracking.models import get_spec
 from deeptracking.synthetic import write_discs_sequence
 from deeptracking.train import Batch, TrainConfig, train
 from trackcmp.geometry import GridGeometry
-from trackcmp.sequence import Sequence
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -91,5 +90,7 @@ def test_crop_training_on_a_crop_sized_grid_equals_full_grid_training(small_seq,
 def test_crop_training_trains_smaller_windows_and_counts_scored_cells(small_seq, tmp_path):
     r = train(small_seq, tmp_path / "c", _cfg(crop=7, crop_margin=1, steps=3))
     assert r.step == 3 and np.isfinite(r.history[-1]["train_loss"])
-    # frames/s counts scored cells only: at most (7 x 7) / (11 x 11) of the full grid's per window
-    assert Sequence(small_seq).geometry.shape == (11, 11)
+    # frames/s counts scored cells only: between (7 - 2)^2 and 7^2 of the 11 x 11 grid's per window frame
+    last = r.history[-1]
+    frames = last["frames_per_s"] * last["elapsed_s"]
+    assert 3 * 2 * 8 * 25 / 121 - 1e-6 <= frames <= 3 * 2 * 8 * 49 / 121 + 1e-6
