@@ -71,6 +71,15 @@ class OdometryConfig:
         keyframe logs (tens of metres), so scans use a fixed one unless ``fixed_threshold_m`` is set.
     on_failure: "stop" (keep what was done, report) or "mark" (flag the frame invalid, predict its pose, go on).
     max_threads: KISS-ICP threads (0 = all cores).
+    scan_matcher: 2D scans: "point-to-line" (:mod:`trackcmp.odometry.scan2d`, the default: fit for tens of
+        returns) or "kiss-icp" (KISS-ICP's point-to-point on the planar cloud, as before).
+    scan_map_scans, scan_min_points, scan_degeneracy_ratio: the point-to-line matcher's local map (last
+        scans kept), fewest returns it registers, and the eigenvalue ratio below which a direction of the
+        fit is unobserved (kept at the prior); see :mod:`trackcmp.odometry.scan2d`.
+    scan_point_sigma_m: the matcher's per-return residual sigma, metres (weighs the scan against a wheel prior;
+        0.2 chosen on the aces and csail corrected logs, from 0.05, 0.1, 0.2).
+    wheel_sigma: the wheel prior's sigma per increment: (xy m, xy per metre travelled, yaw rad, yaw per
+        radian turned); the point-to-line matcher fuses the wheels' increment with this uncertainty.
     """
 
     max_range_m: float | None = None
@@ -92,6 +101,12 @@ class OdometryConfig:
     scan_fixed_threshold_m: float | None = 0.5
     on_failure: str = "stop"
     max_threads: int = 0
+    scan_matcher: str = "point-to-line"
+    scan_map_scans: int = 5
+    scan_min_points: int = 8
+    scan_degeneracy_ratio: float = 0.02
+    scan_point_sigma_m: float = 0.2
+    wheel_sigma: tuple = (0.02, 0.05, float(np.radians(1.0)), 0.05)
 
     def __post_init__(self):
         if self.on_failure not in ("stop", "mark"):
@@ -103,6 +118,10 @@ class OdometryConfig:
             raise ValueError(f"max_range_m ({self.max_range_m}) must exceed min_range_m ({self.min_range_m})")
         if self.max_elevation_deg is not None and not -90 < self.max_elevation_deg < 90:
             raise ValueError(f"max_elevation_deg must lie in (-90, 90) degrees; got {self.max_elevation_deg}")
+        if self.scan_matcher not in ("point-to-line", "kiss-icp"):
+            raise ValueError(f"scan_matcher must be 'point-to-line' or 'kiss-icp'; got {self.scan_matcher!r}")
+        if self.scan_map_scans < 1 or self.scan_min_points < 3:
+            raise ValueError("scan_map_scans must be at least 1 and scan_min_points at least 3")
         if not 0 <= self.min_inlier_fraction <= 1:
             raise ValueError(f"min_inlier_fraction must lie in [0, 1]; got {self.min_inlier_fraction}")
 
@@ -186,8 +205,12 @@ class KissOdometry:
         self._tree = None
         self.frames = 0
 
-    def register(self, frame: Frame) -> FrameOdometry:
-        """Register one frame; returns its pose, or raises :class:`OdometryFailure` (on_failure="stop")."""
+    def register(self, frame: Frame, prior: np.ndarray | None = None) -> FrameOdometry:
+        """Register one frame; returns its pose, or raises :class:`OdometryFailure` (on_failure="stop").
+
+        prior: the wheels' increment T_{prev,cur} (4x4, sensor frame), or None.  Given, it replaces the
+        constant-velocity guess and, where registration fails, is used instead (marked; never stops).
+        """
 
         t0 = time.perf_counter()
         k, c = self.kiss, self.config
@@ -212,7 +235,7 @@ class KissOdometry:
         # frame never reaches the map.
         pre = k.preprocessor.preprocess(points, np.asarray(times, np.float64), k.last_delta)
         source, frame_downsample = k.voxelize(pre) if len(pre) else (pre, pre)
-        prediction = orthonormalised(k.last_pose @ k.last_delta)
+        prediction = orthonormalised(k.last_pose @ (k.last_delta if prior is None else np.asarray(prior, float)))
         fail = None
         inliers = float("nan")
         new_pose = prediction
@@ -245,8 +268,10 @@ class KissOdometry:
                             f"points lie within {self.inlier_radius_m:g} m of the previous frame "
                             f"(need {100 * c.min_inlier_fraction:.0f}%)")
         if fail is not None:
-            if c.on_failure == "stop":
+            if c.on_failure == "stop" and prior is None:
                 raise OdometryFailure(i, fail)
+            if prior is not None:
+                fail = f"{fail}: the wheel odometry prior is used"
             # Never feed the failed registration to the map.  Restart KISS-ICP's map from this frame at
             # the constant-velocity prediction (its own pose stays unknown, marked invalid), so that the
             # motion between the frames that follow is measured again instead of every later frame
@@ -255,8 +280,8 @@ class KissOdometry:
             if len(frame_downsample):
                 k.local_map.update(frame_downsample, prediction)
                 self._remember(source, prediction)
+            k.last_delta = orthonormalised(np.linalg.inv(k.last_pose) @ prediction) if prior is not None else np.eye(4)
             k.last_pose = prediction
-            k.last_delta = np.eye(4)
             self._last_time = frame.time_s
             self.frames += 1
             return FrameOdometry(i, frame.time_s, prediction.copy(), False, fail, len(source), inliers, time.perf_counter() - t0)
@@ -316,7 +341,9 @@ class OdometryResult:
     """Poses of a run (world = first sensor frame), which frames are trusted, and how fast it went.
 
     times_s (N,), poses (N, 4, 4) estimated T_w_sensor, valid (N,) bool, reference (N, 4, 4) the
-    recording's reference poses (NaN where a frame has none) or None, failures [(index, reason)],
+    recording's reference poses (NaN where a frame has none) or None, odometry (N, 4, 4) the recording's
+    own odometry poses of the sensor (wheels; NaN where none) or None, method: the egomotion method
+    that made ``poses`` (:mod:`trackcmp.odometry.egomotion`), failures [(index, reason)],
     error: why the run stopped early (None if it read the whole source), register_s: seconds spent
     in registration, wall_s: seconds for the whole loop (reading included).
     """
@@ -325,6 +352,8 @@ class OdometryResult:
     poses: np.ndarray
     valid: np.ndarray
     reference: np.ndarray | None = None
+    odometry: np.ndarray | None = None
+    method: str = "kiss-icp"
     failures: list = field(default_factory=list)
     error: str | None = None
     register_s: float = 0.0
@@ -364,29 +393,34 @@ def run_odometry(
     progress: bool = False,
     total: int | None = None,
     on_frame: Callable[[Frame, FrameOdometry], None] | None = None,
+    egomotion: str = "kiss-icp",
 ) -> OdometryResult:
-    """Run KISS-ICP over a stream of frames (a reader).  Never raises for bad frames: a source error or
-    an odometry failure (with on_failure="stop") ends the run and is reported in ``result.error``,
-    with every frame before it kept.
+    """Run scan registration (or any egomotion method) over a stream of frames (a reader).  Never raises
+    for bad frames: a source error or an odometry failure (with on_failure="stop") ends the run and is
+    reported in ``result.error``, with every frame before it kept.
 
     on_frame: called with each frame and its odometry (e.g. to grid it in the same pass).
+    egomotion: one of :data:`trackcmp.odometry.egomotion.METHODS` or a pose file (default KISS-ICP alone;
+        raises ValueError up front where the recording lacks what the method needs).
     """
+    from .egomotion import Egomotion
+
     config = config or OdometryConfig()
+    ego = Egomotion(egomotion, frames, config)
     kind = kind or getattr(frames, "kind", None)
     if total is None:
         try:
             total = len(frames)  # type: ignore[arg-type]
         except TypeError:
             total = None
-    odo: KissOdometry | None = None
-    times, poses, valid, refs, failures, stats = [], [], [], [], [], []
+    times, poses, valid, refs, odos, failures, stats = [], [], [], [], [], [], []
     error = None
     reg_s = 0.0
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="frame", desc="kiss-icp", dynamic_ncols=True)
+        bar = tqdm(total=total, unit="frame", desc=ego.method, dynamic_ncols=True)
     t_start = time.perf_counter()
     it = iter(frames)
     while True:
@@ -397,10 +431,8 @@ def run_odometry(
         except (SourceError, OSError) as e:
             error = str(e)
             break
-        if odo is None:
-            odo = KissOdometry(config, kind or frame.kind, frame.max_range_m)
         try:
-            r = odo.register(frame)
+            r = ego.step(frame)
         except (OdometryFailure, SourceError) as e:
             error = str(e)
             break
@@ -409,6 +441,7 @@ def run_odometry(
         poses.append(r.pose)
         valid.append(r.valid)
         refs.append(frame.pose if frame.pose is not None else np.full((4, 4), np.nan))
+        odos.append(frame.odometry if frame.odometry is not None else np.full((4, 4), np.nan))
         stats.append({"index": r.index, "source_points": r.source_points, "inlier_fraction": r.inlier_fraction,
                       "dropped_points": frame.dropped_points})
         if not r.valid:
@@ -420,13 +453,21 @@ def run_odometry(
             bar.set_postfix(hz=f"{len(times) / (time.perf_counter() - t_start):.1f}")
     if bar is not None:
         bar.close()
+    if error is None:
+        try:
+            ego.finish()
+        except SourceError as e:
+            error = str(e)
     wall = time.perf_counter() - t_start
     ref = np.asarray(refs) if refs and not np.all(np.isnan(np.asarray(refs))) else None
+    wheels = np.asarray(odos) if odos and not np.all(np.isnan(np.asarray(odos))) else None
     return OdometryResult(
         times_s=np.asarray(times, dtype=np.float64),
         poses=np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4),
         valid=np.asarray(valid, dtype=bool),
         reference=ref,
+        odometry=wheels,
+        method=ego.method,
         failures=failures,
         error=error,
         register_s=reg_s,

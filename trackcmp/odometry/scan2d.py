@@ -1,0 +1,315 @@
+"""Planar scan registration for 2D lasers: point-to-line ICP against a local map of recent scans.
+
+KISS-ICP is built for dense 3D sweeps; a planar laser gives tens to a few hundred returns, and a
+point-to-point fit on so few points jitters (on the CARMEN logs its short-relation error was 3x the
+wheels').  This matcher is the 2D path of every ``kiss-icp`` egomotion on scans (kiss-icp's
+own pipeline on scans stays available as ``OdometryConfig(scan_matcher="kiss-icp")``).
+
+How it decides, frame by frame:
+
+1. **Points.**  The scan's returns within [min range, max range].  Its density sets the scales:
+   ``spacing`` = median distance between neighbouring returns; the final correspondence scale
+   sigma = clip(2 x spacing, 0.03, 0.3) m.
+2. **Map.**  The last ``scan_map_scans`` accepted scans in the world frame, each point with the normal
+   of the line through its neighbouring beams (PCA over +-2 beams, only across gaps below
+   ``4 x spacing``); an isolated return (a leg, a pole) has no line and is matched point-to-point.
+3. **Guess.**  The prior increment: the wheels' (odometry poses of consecutive frames) where the
+   method has them, else the constant-velocity prediction (the last increment, scaled by the time step).
+4. **Fit.**  Gauss-Newton on (x, y, yaw) with a Cauchy kernel, the correspondence scale shrinking
+   0.5 m -> 0.2 m -> sigma (correspondences farther than 3 sigma are dropped).
+5. **Degeneracy.**  The fit's information matrix (yaw scaled by the scan's median range so all three
+   directions are in metres) is split into eigen-directions; a direction whose eigenvalue is below
+   ``scan_degeneracy_ratio`` of the largest is not observed (a corridor's axis).  Along it the prior is
+   kept and the fit moves only in the observed directions; the frame is marked (valid=False, reason
+   "degenerate ...") and the run goes on.  Fewer than ``scan_min_points`` returns: the prior alone, marked.
+6. **Checks.**  The fitted increment must be plausible (max speed, max yaw rate), agree with a wheel
+   prior within ``0.3 m + 0.5 |d|`` and ``10 deg + 0.5 |dyaw|``, and at least ``min_inlier_fraction`` of
+   the points must land within 3 sigma of the map.  Without wheels, a failed check first retries from no
+   motion and from yaw offsets (``scan_yaw_search_deg``; keyframe logs turn 30-45 deg between scans).
+   A frame that still fails takes the prior, marked; only with ``on_failure="stop"`` and no wheel prior
+   does the run stop there.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..readers.base import Frame, SourceError
+
+
+def se2_matrix(x: float, y: float, yaw: float) -> np.ndarray:
+    """4x4 SE(3) matrix of a planar pose (metres, radians)."""
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[0, 3], T[1, 3] = x, y
+    return T
+
+
+def se2_of(T: np.ndarray) -> np.ndarray:
+    """(x, y, yaw) of a 4x4 pose (its planar part)."""
+    return np.array([T[0, 3], T[1, 3], np.arctan2(T[1, 0], T[0, 0])])
+
+
+def scan_normals(points: np.ndarray, max_gap_m: float, half_window: int = 2) -> np.ndarray:
+    """(N, 2) unit normals of an angle-ordered scan's points from the beams around each (PCA over
+    +-half_window beams that are within ``max_gap_m`` of their neighbour); NaN where a point has no line."""
+    n = len(points)
+    out = np.full((n, 2), np.nan)
+    if n < 3:
+        return out
+    gap = np.linalg.norm(np.diff(points, axis=0), axis=1) <= max_gap_m  # (n-1,) link i <-> i+1
+    # Collect, for each point, the neighbours reachable through unbroken links.
+    idx = np.arange(n)
+    members = [idx]
+    ok_left = np.ones(n, bool)
+    ok_right = np.ones(n, bool)
+    for k in range(1, half_window + 1):
+        left = idx - k
+        ok_left = ok_left & (left >= 0) & np.r_[False, gap][np.clip(left + 1, 0, n - 1)]
+        right = idx + k
+        ok_right = ok_right & (right < n) & np.r_[gap, False][np.clip(right - 1, 0, n - 1)]
+        members.append(np.where(ok_left, np.clip(left, 0, n - 1), idx))
+        members.append(np.where(ok_right, np.clip(right, 0, n - 1), idx))
+    M = np.stack(members, axis=1)  # (n, 2w+1) neighbour indices (self where unreachable)
+    count = 1 + sum((M[:, j] != idx).astype(int) for j in range(1, M.shape[1]))
+    nb = points[M]  # (n, w, 2)
+    mean = nb.mean(axis=1, keepdims=True)
+    d = nb - mean
+    cxx, cxy, cyy = (d[..., 0] ** 2).sum(1), (d[..., 0] * d[..., 1]).sum(1), (d[..., 1] ** 2).sum(1)
+    # Smallest-eigenvalue eigenvector of [[cxx, cxy], [cxy, cyy]] = the line's normal.
+    ang = 0.5 * np.arctan2(2 * cxy, cxx - cyy)  # direction of the line
+    normal = np.stack([-np.sin(ang), np.cos(ang)], axis=1)
+    tr = cxx + cyy
+    lam_small = 0.5 * (tr - np.sqrt((cxx - cyy) ** 2 + 4 * cxy**2))
+    # A line needs 3+ points and little spread across it.
+    good = (count >= 3) & (lam_small <= 0.05 * np.maximum(tr, 1e-12))
+    out[good] = normal[good]
+    return out
+
+
+def median_spacing(points: np.ndarray) -> float:
+    """Median distance between neighbouring returns of an angle-ordered scan, metres."""
+    if len(points) < 2:
+        return 0.1
+    d = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    d = d[d > 0]
+    return float(np.median(d)) if d.size else 0.1
+
+
+class ScanRegistration2D:
+    """Point-to-line ICP of 2D scans against a local map, one :meth:`register` call per frame.
+
+    Same interface as :class:`trackcmp.odometry.kiss.KissOdometry`: ``register(frame, prior=None)``
+    returns a :class:`~trackcmp.odometry.kiss.FrameOdometry` with the sensor pose in the world (the
+    first frame's sensor frame).  prior: the wheels' increment T_{prev,cur} (4x4, sensor frame) or None.
+    """
+
+    def __init__(self, config=None, scan_max_range_m: float | None = None):
+        from .kiss import OdometryConfig
+
+        self.config = c = config or OdometryConfig()
+        self.max_range_m = float(c.max_range_m or scan_max_range_m or 50.0)
+        self.min_range_m = float(c.min_range_m)
+        self.pose = np.eye(4)
+        self.last_delta = np.eye(4)
+        self._last_dt: float | None = None
+        self._last_time: float | None = None
+        self._map: list[tuple[np.ndarray, np.ndarray]] = []  # (world points, world normals) per scan
+        self.frames = 0
+        self.voxel_size_m = 0.0  # (for messages shared with KissOdometry)
+
+    # -- map ---------------------------------------------------------------------------------
+    def _map_arrays(self):
+        P = np.concatenate([m[0] for m in self._map])
+        N = np.concatenate([m[1] for m in self._map])
+        from scipy.spatial import cKDTree
+
+        return P, N, cKDTree(P)
+
+    def _add_to_map(self, pts: np.ndarray, normals: np.ndarray, pose: np.ndarray) -> None:
+        R, t = pose[:2, :2], pose[:2, 3]
+        self._map.append((pts @ R.T + t, normals @ R.T))
+        del self._map[: max(0, len(self._map) - self.config.scan_map_scans)]
+
+    # -- fit ---------------------------------------------------------------------------------
+    def _fit(self, src: np.ndarray, guess: np.ndarray, tree, mapP, mapN, sigma_final: float, r_scale: float,
+             prior_info: np.ndarray | None = None):
+        """Gauss-Newton from ``guess`` (x, y, yaw world pose); returns (x, y, yaw), inlier fraction,
+        degenerate eigen-directions (list of unit 3-vectors in scaled coordinates).
+
+        prior_info: 3x3 information matrix (world x, y, yaw) of a wheel prior centred on ``guess``: the
+        fit then minimises scan residuals / point sigma^2 + the prior's Mahalanobis term, so that
+        directions the scan barely observes stay near the wheels.  Without it, unobserved directions
+        are frozen at the guess (projection onto the observed eigen-directions).
+        """
+        c = self.config
+        x0 = guess.astype(float).copy()
+        x = x0.copy()
+        point_var = c.scan_point_sigma_m**2
+        S = np.array([1.0, 1.0, 1.0 / r_scale])  # z = x / S: yaw times the median range, metres
+        degenerate: list = []
+        for sigma in (max(0.5, 2 * sigma_final), max(0.2, sigma_final), sigma_final):
+            for _ in range(12):
+                cth, sth = np.cos(x[2]), np.sin(x[2])
+                rp = src @ np.array([[cth, -sth], [sth, cth]]).T
+                p = rp + x[:2]
+                d, j = tree.query(p, k=1, distance_upper_bound=3 * sigma)
+                ok = np.isfinite(d)
+                if ok.sum() < 3:
+                    return x, 0.0, degenerate
+                pp, rr, q, n = p[ok], rp[ok], mapP[j[ok]], mapN[j[ok]]
+                line = np.isfinite(n[:, 0])
+                # Point-to-line rows for points matched to a line; two point-to-point rows otherwise.
+                nn = np.concatenate([n[line], np.tile([[1.0, 0.0]], ((~line).sum(), 1)), np.tile([[0.0, 1.0]], ((~line).sum(), 1))])
+                P_ = np.concatenate([pp[line], pp[~line], pp[~line]])
+                Q_ = np.concatenate([q[line], q[~line], q[~line]])
+                R_ = np.concatenate([rr[line], rr[~line], rr[~line]])
+                r = ((P_ - Q_) * nn).sum(1)
+                J = np.column_stack([nn[:, 0], nn[:, 1], nn[:, 0] * -R_[:, 1] + nn[:, 1] * R_[:, 0]])
+                w = 1.0 / (1.0 + (r / sigma) ** 2)  # Cauchy kernel
+                H = (J * w[:, None]).T @ J
+                g = (J * w[:, None]).T @ r
+                Hs = np.outer(S, S) * H  # in scaled coordinates z = x / S (yaw as metres at the median range)
+                evals, evecs = np.linalg.eigh(Hs)
+                lam_max = max(evals[-1], 1e-12)
+                observed = evals >= c.scan_degeneracy_ratio * lam_max
+                if prior_info is not None:
+                    dx = x - x0
+                    dx[2] = np.angle(np.exp(1j * dx[2]))
+                    step = -np.linalg.solve(H / point_var + prior_info, g / point_var + prior_info @ dx)
+                else:
+                    # Solve in the observed eigen-directions only; the unobserved keep the guess's value.
+                    coef = -(evecs.T @ (S * g))
+                    coef = np.where(observed, coef / np.where(observed, evals, 1.0), 0.0)
+                    step = S * (evecs @ coef)
+                x = x + step
+                degenerate = [evecs[:, i] for i in range(3) if not observed[i]]
+                if np.abs(step[:2]).max() < 1e-4 and abs(step[2]) < 1e-5:
+                    break
+        cth, sth = np.cos(x[2]), np.sin(x[2])
+        p = src @ np.array([[cth, -sth], [sth, cth]]).T + x[:2]
+        d, _ = tree.query(p, k=1, distance_upper_bound=3 * sigma_final)
+        return x, float(np.mean(np.isfinite(d))), degenerate
+
+    # -- per frame ---------------------------------------------------------------------------
+    def register(self, frame: Frame, prior: np.ndarray | None = None):
+        from .kiss import FrameOdometry, OdometryFailure
+
+        t0 = time.perf_counter()
+        c = self.config
+        i = frame.index
+        dt = None if self._last_time is None else frame.time_s - self._last_time
+        if dt is not None and not dt > 0:
+            raise SourceError(f"frame {i}: time {frame.time_s} s is not after the previous frame's {self._last_time} s")
+        pts3 = frame.returns()
+        rng = np.hypot(pts3[:, 0], pts3[:, 1])
+        keep = (rng <= self.max_range_m) & (rng >= self.min_range_m)
+        src = pts3[keep, :2]
+        spacing = median_spacing(src)
+        normals = scan_normals(src, max_gap_m=max(4 * spacing, 0.05))
+        # The guess: the wheels' increment, else constant velocity scaled to this time step.
+        if prior is not None:
+            delta_guess, prior_kind = np.asarray(prior, float), "wheel odometry"
+        else:
+            delta_guess = self.last_delta
+            if dt is not None and self._last_dt:
+                v = se2_of(self.last_delta) * (dt / self._last_dt)
+                delta_guess = se2_matrix(*v)
+            prior_kind = "constant velocity"
+        guess_pose = self.pose @ delta_guess
+        if not self._map:  # the first frame defines the world
+            new_pose, valid, reason, inliers = self.pose, True, "", 1.0
+            if len(src) == 0:
+                valid, reason = False, "no returns in range"
+        elif len(src) < c.scan_min_points:
+            new_pose, valid, inliers = guess_pose, False, float("nan")
+            reason = (f"only {len(src)} returns within {self.min_range_m:g}-{self.max_range_m:g} m "
+                      f"(at least {c.scan_min_points} are needed): the {prior_kind} prior is used")
+        else:
+            mapP, mapN, tree = self._map_arrays()
+            sigma = float(np.clip(2 * spacing, 0.03, 0.3))
+            r_scale = float(max(np.median(np.hypot(src[:, 0], src[:, 1])), 1.0))
+            info = self._prior_info(prior) if prior is not None else None
+            x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info)
+            fail = self._check(x, guess_pose, prior, dt, inliers)
+            if prior is None and (fail or inliers < c.retry_below_fraction):
+                # No wheels: the constant-velocity guess may be far off (a turn starts or stops,
+                # keyframe logs); retry from no motion and from yaw offsets, keep the best fit.
+                best = (inliers if not fail else -1.0, x, degen)
+                for g in self._other_guesses(guess_pose):
+                    xb, ib, db = self._fit(src, se2_of(g), tree, mapP, mapN, sigma, r_scale)
+                    if ib > best[0] and not self._check(xb, g, None, dt, ib):
+                        best = (ib, xb, db)
+                        if ib >= c.retry_below_fraction:
+                            break
+                inliers, x, degen = best
+                inliers = max(inliers, 0.0)
+                fail = self._check(x, guess_pose, None, dt, inliers)
+            if fail:
+                if c.on_failure == "stop" and prior is None:
+                    raise OdometryFailure(i, fail)
+                new_pose, valid, reason = guess_pose, False, f"{fail}: the {prior_kind} prior is used"
+            else:
+                new_pose = se2_matrix(*x)
+                valid, reason = True, ""
+                if degen:
+                    dirs = ", ".join(_direction_name(v) for v in degen)
+                    valid, reason = False, f"degenerate scan geometry (unobserved: {dirs}): the {prior_kind} prior is kept there"
+        delta = np.linalg.inv(self.pose) @ new_pose
+        if len(src):
+            self._add_to_map(src, normals, new_pose)
+        self.last_delta = delta
+        self._last_dt = dt
+        self.pose = new_pose
+        self._last_time = frame.time_s
+        self.frames += 1
+        return FrameOdometry(i, frame.time_s, new_pose.copy(), valid, reason, int(len(src)), float(inliers), time.perf_counter() - t0)
+
+    def _prior_info(self, prior: np.ndarray) -> np.ndarray:
+        """Information matrix (world x, y, yaw) of a wheel increment, from ``config.wheel_sigma``."""
+        s_xy, s_xy_m, s_yaw, s_yaw_rad = self.config.wheel_sigma
+        p = se2_of(prior)
+        dist = float(np.hypot(p[0], p[1]))
+        sig_xy = s_xy + s_xy_m * dist
+        sig_yaw = s_yaw + s_yaw_rad * abs(p[2])
+        yaw = np.arctan2(self.pose[1, 0], self.pose[0, 0])
+        R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+        info = np.zeros((3, 3))
+        info[:2, :2] = R @ np.diag([1 / sig_xy**2, 1 / sig_xy**2]) @ R.T
+        info[2, 2] = 1 / sig_yaw**2
+        return info
+
+    def _check(self, x, guess_pose, prior, dt, inliers) -> str | None:
+        c = self.config
+        if not np.all(np.isfinite(x)):
+            return "registration returned a non-finite pose"
+        delta = se2_of(np.linalg.inv(self.pose) @ se2_matrix(*x))
+        dist, ang = float(np.hypot(delta[0], delta[1])), abs(float(delta[2]))
+        if dt is not None and dist > c.max_speed_mps * dt:
+            return f"implausible jump of {dist:.2f} m in {dt:.3f} s"
+        if dt is not None and ang > c.max_yaw_rate_rad_s * dt:
+            return f"implausible rotation of {np.degrees(ang):.1f} deg in {dt:.3f} s"
+        if prior is not None:
+            p = se2_of(prior)
+            dev = se2_of(np.linalg.inv(guess_pose) @ se2_matrix(*x))
+            if np.hypot(dev[0], dev[1]) > 0.3 + 0.5 * np.hypot(p[0], p[1]) or abs(dev[2]) > np.radians(10) + 0.5 * abs(p[2]):
+                return (f"registration disagrees with the wheels by {np.hypot(dev[0], dev[1]):.2f} m / "
+                        f"{np.degrees(abs(dev[2])):.1f} deg")
+        if inliers < c.min_inlier_fraction:
+            return (f"registration did not converge onto the map: {100 * inliers:.0f}% of the points lie on it "
+                    f"(need {100 * c.min_inlier_fraction:.0f}%)")
+        return None
+
+    def _other_guesses(self, guess_pose):
+        yield self.pose.copy()
+        for deg in self.config.scan_yaw_search_deg:
+            yield guess_pose @ se2_matrix(0.0, 0.0, np.radians(deg))
+
+
+def _direction_name(v: np.ndarray) -> str:
+    """Say which motion a (scaled) eigen-direction is mostly: along x, along y or yaw."""
+    k = int(np.argmax(np.abs(v)))
+    return ("translation along x", "translation along y", "yaw")[k]
