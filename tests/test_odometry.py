@@ -269,8 +269,14 @@ def test_grids_from_carmen_with_the_recordings_odometry(tmp_path):
     line = "FLASER 5 1 2 3 2 1 {x} 0 {a} {ox} 0 {oa} {t} host {t}\n"
     log = "".join(line.format(x=0.5 * k, a=0.1 * k, ox=0.4 * k, oa=0.05 * k, t=1.0 + k) for k in range(4))
     (tmp_path / "c.log").write_text(log)
-    for method, step, turn in (("recording", 0.5, 0.1), ("odometry", 0.4, 0.05)):
-        rep = grid_source(open_source(tmp_path / "c.log"), tmp_path / f"{method}.tcseq",
+    # A raw log: the laser line's pose is the laser's odometry, and there is no reference ...
+    with pytest.raises(ValueError, match="no reference poses"):
+        grid_source(open_source(tmp_path / "c.log"), tmp_path / "x.tcseq", GridConfig(egomotion="recording", extent_m=10, resolution_m=0.5))
+    from trackcmp.readers.carmen import CarmenReader
+
+    # ... unless the user says the poses are a reference (a corrected log), which then has no wheel odometry.
+    for method, step, turn, poses in (("recording", 0.5, 0.1, "reference"), ("odometry", 0.5, 0.1, "auto")):
+        rep = grid_source(CarmenReader(tmp_path / "c.log", poses=poses), tmp_path / f"{method}.tcseq",
                           GridConfig(egomotion=method, extent_m=10, resolution_m=0.5))
         assert rep.error is None and rep.frames == 4
         seq = Sequence(tmp_path / f"{method}.tcseq")

@@ -280,9 +280,11 @@ def test_carmen_flaser_plain_and_gzip(tmp_path):
         f0, f1 = list(r)
         np.testing.assert_allclose(f0.angles_rad, np.radians([-90, -45, 0, 45, 90]))
         assert np.isinf(f0.ranges_m[2]) and f0.ranges_m[3] == 3.0  # 50 m is the "no return" code
-        np.testing.assert_allclose(f0.pose[:2, 3], [1, 2])
-        assert np.arctan2(f0.pose[1, 0], f0.pose[0, 0]) == pytest.approx(0.5)
-        np.testing.assert_allclose(f0.odometry[:2, 3], [1.1, 2.1])
+        # A raw log (pose and odometry fields differ, no "corrected" in the name): the laser pose is the
+        # laser's odometry pose (the ODOM line's stamp is before the scans), and there is no reference.
+        assert f0.pose is None and not r.has_poses and r.has_odometry
+        np.testing.assert_allclose(f0.odometry[:2, 3], [1, 2])
+        assert np.arctan2(f0.odometry[1, 0], f0.odometry[0, 0]) == pytest.approx(0.5)
         assert f1.time_s > f0.time_s  # a repeated stamp is moved one nominal period on
 
 
@@ -300,7 +302,7 @@ def test_carmen_robotlaser1(tmp_path):
     f = next(iter(open_source(tmp_path / "r.log")))
     np.testing.assert_allclose(f.angles_rad, [-0.5, 0.0, 0.5])
     assert f.max_range_m == 8.0 and f.time_s == 12.5
-    np.testing.assert_allclose(f.pose[:2, 3], [1, 2])
+    np.testing.assert_allclose(f.odometry[:2, 3], [1, 2])  # raw log: the laser pose is odometry
 
 
 def test_malformed_carmen_line_names_the_line(tmp_path):

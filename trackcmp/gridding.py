@@ -4,11 +4,8 @@ For every frame of a reader (:func:`trackcmp.readers.open_source`): a 2D scan is
 is (:func:`trackcmp.raytrace.scan_to_grid`); a 3D cloud is first cut to a height band and reduced to
 a 360 degree scan (:func:`trackcmp.raytrace.cloud_to_grid`).  The sensor pose of each frame comes from
 
-* ``"kiss-icp"``   -- KISS-ICP registering the same frames (:class:`trackcmp.odometry.KissOdometry`);
-* ``"recording"``  -- the recording's own reference poses (KITTI poses.txt, CARMEN corrected poses, simulator);
-* ``"odometry"``   -- the recording's own odometry poses (CARMEN ``odom_x odom_y odom_theta``);
-* ``"none"``       -- a static sensor: pose (0, 0, 0) throughout;
-* a pose file      -- KITTI or TUM poses, one per frame (:func:`trackcmp.odometry.read_pose_file`).
+any method of :mod:`trackcmp.odometry.egomotion` (``auto``, ``kiss-icp``, ``kiss-icp+odometry``,
+``odometry``, ``recording``, ``none`` or a KITTI/TUM pose file, TUM matched by timestamp).
 
 Optional seeded noise perturbs the egomotion handed to the trackers (the stored poses stay clean).
 A source or odometry fault ends the pass: the frames before it are written as a complete
@@ -28,7 +25,7 @@ from .geometry import GridGeometry
 from .raytrace import cloud_to_grid, scan_to_grid
 from .readers.base import Frame, Reader, SourceError
 
-EGOMOTION_METHODS = ("kiss-icp", "recording", "odometry", "none")
+from .odometry.egomotion import METHODS as EGOMOTION_METHODS  # noqa: E402
 
 
 @dataclass
@@ -55,7 +52,7 @@ class GridConfig:
     n_bins: int = 1440
     cloud_max_range_m: float = 50.0
     min_range_m: float = 0.0
-    egomotion: str = "kiss-icp"
+    egomotion: str = "auto"
     noise_xy_m: float = 0.0
     noise_yaw_rad: float = 0.0
     noise_seed: int = 0
@@ -116,26 +113,15 @@ def _frame_rate(reader: Reader) -> float:
 def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odometry_config=None, progress: bool = False,
                 overwrite: bool = False, extra_provenance: dict | None = None) -> GridReport:
     """Stream ``reader`` into a sequence at ``out``; returns a :class:`GridReport` (never raises for a bad frame)."""
-    from .odometry.poses import read_pose_file, relative_to_first
+    from .odometry.egomotion import Egomotion
+    from .odometry.kiss import OdometryConfig
     from .sequence import SequenceWriter
 
     config = config or GridConfig()
     geometry = config.geometry
-    method = config.egomotion
-    file_poses = None
-    if method not in EGOMOTION_METHODS:
-        P, _ = read_pose_file(method)
-        file_poses = se2.from_matrix(relative_to_first(P))
-        method = "file"
-    if method == "recording" and not reader.has_poses:
-        raise ValueError(f"{reader.path}: the recording has no reference poses; use --egomotion kiss-icp, none or a pose file")
-    if method == "odometry" and not reader.has_odometry:
-        raise ValueError(f"{reader.path}: the recording carries no odometry; use --egomotion kiss-icp, recording, none or a pose file")
-    odo = None
-    if method == "kiss-icp":
-        from .odometry.kiss import OdometryConfig
-
-        odometry_config = odometry_config or OdometryConfig()
+    odometry_config = odometry_config or OdometryConfig()
+    egomotion = Egomotion(config.egomotion, reader, odometry_config)
+    method = egomotion.method
     rng = np.random.default_rng(config.noise_seed)
     noisy = config.noise_xy_m > 0 or config.noise_yaw_rad > 0
     provenance = {
@@ -143,7 +129,8 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
         "source": reader.describe(),
         "egomotion": {"method": method, "file": config.egomotion if method == "file" else None,
                       "noise": {"xy_m": config.noise_xy_m, "yaw_rad": config.noise_yaw_rad, "seed": config.noise_seed} if noisy else None,
-                      "kiss_icp": odometry_config.to_dict() if method == "kiss-icp" else None},
+                      "requested": config.egomotion,
+                      "kiss_icp": odometry_config.to_dict() if method.startswith("kiss-icp") else None},
         "options": config.to_dict(),
         **(extra_provenance or {}),
     }
@@ -151,7 +138,6 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
               "band_m": list(config.band_m) if reader.kind == "cloud" else None}
     writer = None
     report = GridReport(path=None, frames=0)
-    ref0 = None
     bar = None
     if progress:
         from tqdm import tqdm
@@ -173,28 +159,11 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
             t1 = time.perf_counter()
             report.read_s += t1 - t0
             report.dropped_points += frame.dropped_points
-            # Pose of this frame.
-            if method == "kiss-icp":
-                from .odometry.kiss import KissOdometry
-
-                if odo is None:
-                    odo = KissOdometry(odometry_config, frame.kind, frame.max_range_m)
-                r = odo.register(frame)
-                pose = se2.from_matrix(r.pose)
-                if not r.valid:
-                    report.invalid_frames.append((frame.index, r.reason))
-            elif method in ("recording", "odometry"):
-                T = frame.pose if method == "recording" else frame.odometry
-                if T is None:
-                    raise SourceError(f"{frame.source}: frame {frame.index} has no {'reference' if method == 'recording' else 'odometry'} pose")
-                ref0 = T if ref0 is None else ref0
-                pose = se2.from_matrix(np.linalg.inv(ref0) @ T)
-            elif method == "file":
-                if frame.index >= len(file_poses):
-                    raise SourceError(f"{config.egomotion}: {len(file_poses)} poses, but the recording has more frames")
-                pose = file_poses[frame.index]
-            else:
-                pose = se2.IDENTITY.copy()
+            # Pose of this frame (trackcmp.odometry.egomotion).
+            r = egomotion.step(frame)
+            pose = se2.from_matrix(r.pose)
+            if not r.valid:
+                report.invalid_frames.append((frame.index, r.reason))
             t2 = time.perf_counter()
             report.register_s += t2 - t1
             grid = frame_grid(frame, config, geometry)
@@ -221,6 +190,7 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(hz=f"{report.frames / (time.perf_counter() - t_start):.1f}")
+        egomotion.finish()
     except (SourceError, OSError, RuntimeError, ValueError) as e:
         # RuntimeError covers OdometryFailure; ValueError a frame the writer refused.
         if isinstance(e, FileExistsError):

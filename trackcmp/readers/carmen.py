@@ -8,6 +8,17 @@ SLAM-corrected pose, used as the reference pose) and the raw odometry pose.
 m rem1..remm laser_x laser_y laser_theta robot_x robot_y robot_theta tv rv fwd side turn
 ipc_timestamp hostname logger_timestamp`` carries its own angles and maximum range.
 
+``ODOM x y theta tv rv accel ipc_timestamp hostname logger_timestamp``: the robot's wheel odometry.
+
+Which pose stream is which (``poses``): in a *corrected* log (its name says ``corrected``, or the laser
+lines' pose and odometry fields agree) the laser pose is the SLAM-corrected reference, and there is no
+wheel odometry (the odometry fields repeat the corrected pose; the ODOM lines of these logs are not
+trusted either).  In a *raw* log the laser pose is the odometry pose of the laser (the robot's
+odometry composed with the laser mount): it is the odometry stream, there is no reference; where the
+log has ODOM lines, the odometry at each scan is interpolated from them at the scan's stamp and
+composed with ``robot_frontlaser_offset`` (metres forward); outside their span (or without them) the
+laser line's pose is used.
+
 Readings at or beyond ``max_range_m`` (SICK scanners report 50, 80, 81.91 m for no return) and
 zero readings are no return.
 """
@@ -31,6 +42,40 @@ def open_text(path):
     return open(path, "rt", encoding="ascii", errors="replace")
 
 
+def read_odom_lines(path) -> tuple[np.ndarray, np.ndarray]:
+    """A CARMEN log's ``ODOM`` lines: (times (N,) s, poses (N, 3) x m, y m, theta rad), in file order."""
+    times, poses = [], []
+    with open_text(path) as fh:
+        for lineno, line in enumerate(fh, 1):
+            if not line.startswith("ODOM "):
+                continue
+            v = line.split()
+            try:
+                x, y, th = float(v[1]), float(v[2]), float(v[3])
+                t = float(v[7])
+            except (ValueError, IndexError):
+                raise SourceError(f"{path}, line {lineno}: malformed ODOM line (ODOM x y theta tv rv accel timestamp host logger_timestamp)") from None
+            if not np.all(np.isfinite([x, y, th, t])):
+                raise SourceError(f"{path}, line {lineno}: ODOM line has a non-finite value")
+            times.append(t)
+            poses.append((x, y, th))
+    return np.asarray(times, float), np.asarray(poses, float).reshape(-1, 3)
+
+
+def interpolate_se2(times, poses, t: float) -> np.ndarray | None:
+    """Pose (x, y, theta) at ``t`` interpolated between stamped (N, 3) poses (theta on the circle); None outside."""
+    if len(times) == 0 or t < times[0] or t > times[-1]:
+        return None
+    j = int(np.searchsorted(times, t))
+    if j == 0 or times[j] == t:
+        return poses[j].copy()
+    a, b = times[j - 1], times[j]
+    u = (t - a) / (b - a) if b > a else 0.0
+    p, q = poses[j - 1], poses[j]
+    dth = np.angle(np.exp(1j * (q[2] - p[2])))
+    return np.array([p[0] + u * (q[0] - p[0]), p[1] + u * (q[1] - p[1]), np.angle(np.exp(1j * (p[2] + u * dth)))])
+
+
 def flaser_angles(n: int, fov_rad: float = np.pi) -> np.ndarray:
     """Beam angles (radians) of an n-beam FLASER scan over ``fov_rad`` centred on +x."""
     step = fov_rad / (n - 1) if n % 2 == 1 else fov_rad / n
@@ -44,15 +89,17 @@ class CarmenReader(Reader):
     max_range_m: readings at or beyond this are no return (default 50 m, below the SICK's max-range codes).
     nominal_period_s: time step given to a frame whose stamp does not advance past the previous
         one's (the corrected logs are keyframes about 1 m apart, often with zero or rounded stamps).
+    poses: what the laser lines' pose is: "reference" (a corrected log), "odometry" (a raw log) or
+        "auto" (decided as the module docstring says).
     """
 
     name = "carmen"
     kind = "scan"
     has_poses = True
-    has_odometry = True
+    has_odometry = False
 
     def __init__(self, path, *, laser: str = "front", max_range_m: float = 50.0, fov_rad: float = np.pi,
-                 nominal_period_s: float = 1.0, max_frames: int | None = None):
+                 nominal_period_s: float = 1.0, max_frames: int | None = None, poses: str = "auto"):
         super().__init__(path, max_frames=max_frames)
         if laser not in ("front", "rear"):
             raise ValueError(f"laser must be 'front' or 'rear'; got {laser!r}")
@@ -67,6 +114,40 @@ class CarmenReader(Reader):
         self.nominal_period_s = float(nominal_period_s)
         self.frame_rate_hz = 1.0 / self.nominal_period_s
         self._count: int | None = None
+        if poses not in ("auto", "reference", "odometry"):
+            raise ValueError(f"poses must be auto, reference or odometry; got {poses!r}")
+        self.laser_offset_m = 0.0
+        agree, checked = None, 0
+        with open_text(self.path) as fh:
+            for lineno, line in enumerate(fh, 1):
+                tag = line.split(" ", 1)[0]
+                if tag == "PARAM" and line.split()[1:2] == [f"robot_{'front' if laser == 'front' else 'rear'}laser_offset"]:
+                    try:
+                        self.laser_offset_m = float(line.split()[2])
+                    except (ValueError, IndexError):
+                        pass
+                elif tag in self.tags and checked < 50:
+                    # The first 50 scans decide whether the pose and odometry fields repeat each other.
+                    checked += 1
+                    try:
+                        _, _, _, pose, odom, _ = self.parse_line(line.split(), f"{self.path}, line {lineno}")
+                        same = bool(np.allclose(pose, odom, atol=1e-6))
+                    except SourceError:
+                        same = False
+                    agree = same if agree is None else (agree and same)
+                if checked >= 50 and lineno > 2000:
+                    break
+        if poses == "auto":
+            poses = "reference" if ("corrected" in self.path.name.lower() or agree) else "odometry"
+        self.poses = poses
+        self.has_poses = poses == "reference"
+        self.has_odometry = poses == "odometry"
+        self.odometry_note = ("in a corrected log the odometry fields repeat the corrected poses; no wheel odometry"
+                              if poses == "reference" else "")
+        self._odom_track = read_odom_lines(self.path) if self.has_odometry else (np.zeros(0), np.zeros((0, 3)))
+        if len(self._odom_track[0]) and np.any(np.diff(self._odom_track[0]) < 0):
+            order = np.argsort(self._odom_track[0], kind="stable")
+            self._odom_track = (self._odom_track[0][order], self._odom_track[1][order])
 
     def __len__(self) -> int:
         if self._count is None:  # one cheap pass: these logs are a few MB
@@ -124,14 +205,29 @@ class CarmenReader(Reader):
                 where = f"{self.path}, line {lineno}"
                 angles, ranges, cap, pose, odom, t = self.parse_line(line.split(), where)
                 angles, ranges, nan = clean_scan(angles, ranges, cap, where)
+                stamp = t
                 if not t > last_t:
                     # Many corrected logs store rounded (1.13486e+09) or zero stamps: where the stamp
                     # does not advance, the frame is placed one nominal period after the previous one.
                     t = last_t + self.nominal_period_s if np.isfinite(last_t) else 0.0
                 last_t = t
+                ref = odometry = None
+                if self.has_poses:
+                    ref = pose_matrix_se2(*pose)
+                else:
+                    # The laser's odometry pose: from the ODOM lines at the scan's own stamp where there are
+                    # some (robot pose composed with the laser mount), else the laser line's pose.
+                    o = interpolate_se2(*self._odom_track, stamp)
+                    if o is not None:
+                        odometry = pose_matrix_se2(*o) @ pose_matrix_se2(self.laser_offset_m, 0.0, 0.0)
+                    else:  # outside the ODOM lines' span (or none): the laser line's own odometry pose
+                        odometry = pose_matrix_se2(*pose)
                 yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
-                            pose=pose_matrix_se2(*pose), odometry=pose_matrix_se2(*odom), dropped_points=nan, source=where)
+                            pose=ref, odometry=odometry, dropped_points=nan, source=where)
                 i += 1
 
     def describe(self) -> dict:
-        return {**super().describe(), "laser": self.laser, "max_range_m": self.max_range_m}
+        return {**super().describe(), "laser": self.laser, "max_range_m": self.max_range_m,
+                "reference_poses": "laser line pose (SLAM-corrected)" if self.has_poses else None,
+                "odometry": ({"kind": "odometry", "from": "ODOM lines" if len(self._odom_track[0]) else "laser line pose",
+                              "laser_offset_m": self.laser_offset_m} if self.has_odometry else {"kind": None, "why_none": self.odometry_note})}

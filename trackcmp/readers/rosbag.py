@@ -4,6 +4,13 @@ Reads ``sensor_msgs/LaserScan`` (-> 2D scans) and ``sensor_msgs/PointCloud2`` (-
 per-point time field ``t``/``time``/``timestamp`` is kept for deskewing).  The topic is the user's
 choice, or found automatically when the bag holds exactly one topic of a supported type.
 Frame times are the messages' header stamps (the bag's receive time where a stamp is zero).
+
+Odometry: a ``nav_msgs/Odometry`` topic (``odom_topic``, or found automatically: the only one, else
+``/odom``) gives the robot's pose in its odometry frame; ``/tf`` and ``/tf_static`` give the chain from
+the odometry message's child frame (``base_link``) to the scan's ``frame_id`` (the sensor mount).  Each
+frame's ``odometry`` is then T_odom_sensor at the scan's stamp, every moving link interpolated (linear in
+translation, slerp in rotation).  Without an Odometry topic, a ``/tf`` chain from a frame named ``odom``
+to the scan's frame serves the same.  ROS bags carry no reference poses (``has_poses`` is False).
 """
 
 from __future__ import annotations
@@ -18,6 +25,8 @@ from .base import Frame, Reader, SourceError, clean_scan, finite_cloud
 LASERSCAN = "sensor_msgs/msg/LaserScan"
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 SUPPORTED = (LASERSCAN, POINTCLOUD2)
+ODOMETRY = "nav_msgs/msg/Odometry"
+TFMESSAGE = "tf2_msgs/msg/TFMessage"
 _PF_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 _INTENSITY = ("intensity", "i", "reflectivity", "reflectance")
 _TIME = ("t", "time", "timestamp", "timestamps", "offset_time")
@@ -59,16 +68,112 @@ def pointcloud2_to_array(msg, where: str) -> tuple[np.ndarray, np.ndarray | None
     return pts, times
 
 
+def _frame_id(name: str) -> str:
+    return str(name).lstrip("/")
+
+
+def _transform(translation, rotation) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    q = np.array([rotation.x, rotation.y, rotation.z, rotation.w], float)
+    T[:3, :3] = Rotation.from_quat(q / max(np.linalg.norm(q), 1e-12)).as_matrix()
+    T[:3, 3] = [translation.x, translation.y, translation.z]
+    return T
+
+
+class TransformBuffer:
+    """Static and time-stamped transforms T_parent_child, looked up along a chain at any time.
+
+    tolerance_s: a moving link is held at its first/last transform up to this far outside its stamps.
+    """
+
+    def __init__(self, tolerance_s: float = 0.2):
+        self.static: dict[str, tuple[str, np.ndarray]] = {}
+        self.dynamic: dict[str, tuple[str, list, list]] = {}
+        self.tolerance_s = tolerance_s
+
+    def add(self, parent: str, child: str, t: float, T: np.ndarray, static: bool = False) -> None:
+        parent, child = _frame_id(parent), _frame_id(child)
+        if static:
+            self.static[child] = (parent, T)
+            return
+        entry = self.dynamic.setdefault(child, (parent, [], []))
+        entry[1].append(t)
+        entry[2].append(T)
+
+    def drop(self, child: str) -> None:
+        self.dynamic.pop(_frame_id(child), None)
+
+    def finalize(self) -> None:
+        for child, (parent, ts, Ts) in list(self.dynamic.items()):
+            order = np.argsort(ts, kind="stable")
+            self.dynamic[child] = (parent, np.asarray(ts, float)[order], np.asarray(Ts, float)[order])
+
+    def parent(self, child: str) -> str | None:
+        child = _frame_id(child)
+        if child in self.dynamic:
+            return self.dynamic[child][0]
+        if child in self.static:
+            return self.static[child][0]
+        return None
+
+    def chain(self, target: str, source: str) -> list[str] | None:
+        """Frames from ``source`` up to ``target`` (inclusive), or None where they do not connect."""
+        f, out = _frame_id(source), [_frame_id(source)]
+        target = _frame_id(target)
+        while f != target:
+            f = self.parent(f)
+            if f is None or f in out or len(out) > 64:
+                return None
+            out.append(f)
+        return out
+
+    def _edge(self, child: str, t: float) -> np.ndarray | None:
+        from scipy.spatial.transform import Rotation, Slerp
+
+        if child in self.dynamic:
+            _, ts, Ts = self.dynamic[child]
+            if t < ts[0] - self.tolerance_s or t > ts[-1] + self.tolerance_s:
+                return None
+            if t <= ts[0] or len(ts) == 1:
+                return Ts[0]
+            if t >= ts[-1]:
+                return Ts[-1]
+            j = int(np.searchsorted(ts, t))
+            u = (t - ts[j - 1]) / (ts[j] - ts[j - 1]) if ts[j] > ts[j - 1] else 0.0
+            T = np.eye(4)
+            T[:3, 3] = (1 - u) * Ts[j - 1][:3, 3] + u * Ts[j][:3, 3]
+            T[:3, :3] = Slerp([0.0, 1.0], Rotation.from_matrix(Ts[j - 1 : j + 1, :3, :3]))([u]).as_matrix()[0]
+            return T
+        return self.static[child][1]
+
+    def lookup(self, target: str, source: str, t: float) -> np.ndarray | None:
+        """T_target_source at time ``t`` (4x4), or None (frames not connected, or ``t`` outside a moving link's stamps)."""
+        frames = self.chain(target, source)
+        if frames is None:
+            return None
+        T = np.eye(4)
+        for child in frames[:-1]:  # source ... up to the child of target
+            E = self._edge(child, t)
+            if E is None:
+                return None
+            T = E @ T
+        return T
+
+
 class RosbagReader(Reader):
     """Frames from one topic of a ROS1 or ROS2 bag.
 
     topic: the topic to read; None = the only LaserScan or PointCloud2 topic in the bag.
     max_range_m: cap for LaserScan ranges (default the message's ``range_max``).
+    odom_topic: the nav_msgs/Odometry topic (None: the only one, else ``/odom``; see the module docstring).
     """
 
     name = "rosbag"
 
-    def __init__(self, path, *, topic: str | None = None, max_range_m: float | None = None, max_frames: int | None = None):
+    def __init__(self, path, *, topic: str | None = None, max_range_m: float | None = None, max_frames: int | None = None,
+                 odom_topic: str | None = None):
         super().__init__(path, max_frames=max_frames)
         from rosbags.highlevel import AnyReader
 
@@ -100,6 +205,80 @@ class RosbagReader(Reader):
         self.max_range_m = max_range_m
         if self.kind == "cloud":
             self.has_point_times = None  # known once the first message is read
+        self.odom_topic = None
+        self.odometry_frame: str | None = None
+        self.sensor_frame: str | None = None
+        self.sensor_mount: np.ndarray | None = None
+        self.odometry_note = ""
+        self.tf = TransformBuffer()
+        self._find_odometry(topics, odom_topic, listing)
+
+    def _find_odometry(self, topics: dict, odom_topic: str | None, listing: str) -> None:
+        """Read the odometry topic and /tf, /tf_static once; decide whether frames get odometry."""
+        from rosbags.highlevel import AnyReader
+
+        odoms = [t for t, (m, _) in topics.items() if m == ODOMETRY]
+        if odom_topic is not None:
+            if odom_topic not in topics or topics[odom_topic][0] != ODOMETRY:
+                raise SourceError(f"{self.path}: no nav_msgs/Odometry topic {odom_topic!r}; topics: {listing}")
+            chosen = odom_topic
+        elif len(odoms) == 1:
+            chosen = odoms[0]
+        elif "/odom" in odoms:
+            chosen = "/odom"
+        else:
+            chosen = None
+            if odoms:
+                self.odometry_note = f"it has {len(odoms)} Odometry topics ({', '.join(sorted(odoms))}); choose one with --odom-topic"
+        tf_topics = [t for t, (m, _) in topics.items() if m == TFMESSAGE]
+        odom_edge = None
+        odom_samples: list = []
+        try:
+            with AnyReader([self.path]) as bag:
+                conns = [c for c in bag.connections if c.topic in tf_topics or c.topic == chosen]
+                for conn, bag_ns, raw in bag.messages(connections=conns):
+                    msg = bag.deserialize(raw, conn.msgtype)
+                    if conn.msgtype == ODOMETRY:
+                        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec or bag_ns * 1e-9
+                        odom_edge = (_frame_id(msg.header.frame_id), _frame_id(msg.child_frame_id))
+                        odom_samples.append((t, _transform(msg.pose.pose.position, msg.pose.pose.orientation)))
+                        continue
+                    static = conn.topic.endswith("tf_static")
+                    for tr in msg.transforms:
+                        t = tr.header.stamp.sec + 1e-9 * tr.header.stamp.nanosec or bag_ns * 1e-9
+                        self.tf.add(tr.header.frame_id, tr.child_frame_id, t, _transform(tr.transform.translation, tr.transform.rotation), static)
+                scan_conns = [c for c in bag.connections if c.topic == self.topic]
+                for conn, _, raw in bag.messages(connections=scan_conns):
+                    self.sensor_frame = _frame_id(bag.deserialize(raw, conn.msgtype).header.frame_id)
+                    break
+        except SourceError:
+            raise
+        except Exception as e:
+            self.odometry_note = f"its odometry/TF messages cannot be read ({type(e).__name__}: {e})"
+            return
+        if odom_edge is not None:
+            # /tf may carry the same link too (published from the same odometry): the Odometry topic wins.
+            self.tf.drop(odom_edge[1])
+            for t, T in odom_samples:
+                self.tf.add(*odom_edge, t, T)
+        self.tf.finalize()
+        if chosen is not None:
+            self.odom_topic = chosen
+            self.odometry_frame = odom_edge[0] if odom_edge else None
+        elif "odom" in self.tf.dynamic or any(p == "odom" for p, *_ in self.tf.dynamic.values()):
+            self.odometry_frame = "odom"
+        if self.odometry_frame is None:
+            self.odometry_note = self.odometry_note or "it has no nav_msgs/Odometry topic and no /tf from an 'odom' frame"
+            return
+        if not self.sensor_frame or self.tf.chain(self.odometry_frame, self.sensor_frame) is None:
+            self.odometry_note = (f"its odometry frame {self.odometry_frame!r} does not connect to the scan's frame "
+                                  f"{self.sensor_frame!r} through /tf and /tf_static")
+            return
+        self.has_odometry = True
+        base = odom_edge[1] if odom_edge else None
+        if base and self.tf.chain(base, self.sensor_frame) is not None:
+            ts = [v[1][0] for v in self.tf.dynamic.values()]
+            self.sensor_mount = self.tf.lookup(base, self.sensor_frame, float(min(ts)) if ts else 0.0)
 
     def __len__(self) -> int:
         return self._limit(self.count)
@@ -125,12 +304,21 @@ class RosbagReader(Reader):
                     cap = float(self.max_range_m or msg.range_max)
                     angles, ranges, nan = clean_scan(angles, np.asarray(msg.ranges), cap, where, min_range_m=float(msg.range_min))
                     yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
-                                dropped_points=nan, source=where)
+                                odometry=self._odometry_at(t), dropped_points=nan, source=where)
                 else:
                     pts, times = pointcloud2_to_array(msg, where)
                     cloud, dropped, keep = finite_cloud(pts, where)
                     yield Frame(index=i, time_s=t, points=cloud, point_times_s=None if times is None else times[keep],
-                                dropped_points=dropped, source=where)
+                                odometry=self._odometry_at(t), dropped_points=dropped, source=where)
+
+    def _odometry_at(self, t: float) -> np.ndarray | None:
+        if not self.has_odometry:
+            return None
+        return self.tf.lookup(self.odometry_frame, self.sensor_frame, t)
 
     def describe(self) -> dict:
-        return {**super().describe(), "topic": self.topic, "msgtype": self.msgtype, "messages": self.count}
+        return {**super().describe(), "topic": self.topic, "msgtype": self.msgtype, "messages": self.count,
+                "reference_poses": None,
+                "odometry": ({"kind": "odometry", "topic": self.odom_topic, "frame": self.odometry_frame, "sensor_frame": self.sensor_frame,
+                              "sensor_mount": None if self.sensor_mount is None else np.round(self.sensor_mount, 6).tolist()}
+                             if self.has_odometry else {"kind": None, "why_none": self.odometry_note})}

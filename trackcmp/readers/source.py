@@ -26,7 +26,7 @@ def _looks_like_carmen(path: Path) -> bool:
 
 
 def open_source(path, topic: str | None = None, *, reader: str | None = None, max_frames: int | None = None,
-                max_range_m: float | None = None, frame_rate_hz: float = 10.0) -> Reader:
+                max_range_m: float | None = None, frame_rate_hz: float = 10.0, odom_topic: str | None = None) -> Reader:
     """A reader for ``path``:
 
     * a trackcmp sequence directory (``meta.json``) with stored clouds or scans -> :class:`SequenceReader`;
@@ -38,6 +38,7 @@ def open_source(path, topic: str | None = None, *, reader: str | None = None, ma
     reader: force one of :data:`READERS` instead of guessing.
     max_range_m: scans: readings beyond are no return (bags: default the message's range_max; CARMEN: 50 m).
     frame_rate_hz: folder readers without a times file stamp frames at this rate.
+    odom_topic: ROS bags: the nav_msgs/Odometry topic (default: found automatically).
     """
     path = Path(path)
     if not path.exists():
@@ -60,10 +61,12 @@ def open_source(path, topic: str | None = None, *, reader: str | None = None, ma
             raise SourceError(f"{path}: not a recognised recording (KITTI .bin folder, PCD folder, ROS bag, CARMEN log, trackcmp sequence)")
     if topic is not None and reader != "rosbag":
         raise SourceError(f"{path}: --topic applies to ROS bags only; this is read as {reader}")
+    if odom_topic is not None and reader != "rosbag":
+        raise SourceError(f"{path}: --odom-topic applies to ROS bags only; this is read as {reader}")
     if reader == "sequence":
         return SequenceReader(path, max_range_m=max_range_m, max_frames=max_frames)
     if reader == "rosbag":
-        return RosbagReader(path, topic=topic, max_range_m=max_range_m, max_frames=max_frames)
+        return RosbagReader(path, topic=topic, max_range_m=max_range_m, max_frames=max_frames, odom_topic=odom_topic)
     if reader == "kitti-bin":
         return KittiBinReader(path, frame_rate_hz=frame_rate_hz, max_frames=max_frames)
     if reader == "pcd-folder":
