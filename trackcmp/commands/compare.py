@@ -17,6 +17,9 @@ from pathlib import Path
 
 import typer
 
+from ..odometry.egomotion import HELP as _EGOMOTION_HELP
+from .odometry import DESKEW as _DESKEW, MAX_ELEVATION as _MAX_ELEVATION, MIN_Z as _MIN_Z, VOXEL_SIZE as _VOXEL_SIZE, grids_args
+
 SCENARIOS = {
     # scenario: (default frames, frame rate Hz) -- 180 s at 8 Hz; 120 s at 10 Hz
     "intersection": 1440,
@@ -107,7 +110,13 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(DEFAULT_SEED, help="Seed of the simulation."),
         out: Path = typer.Option(None, help="Report directory (default reports/<scenario or sequence name>)."),
         trackers: str = typer.Option(None, help="Comma-separated tracker specs (default: every available tracker)."),
-        egomotion: str = typer.Option(None, help="For a recording SOURCE: egomotion for `trackcmp grids` (kiss-icp, recording, none)."),
+        egomotion: str = typer.Option(None, help="For a recording SOURCE: egomotion for `trackcmp grids`: " + _EGOMOTION_HELP + " (default auto)."),
+        odom_topic: str = typer.Option(None, help="For a recording SOURCE: the bag's nav_msgs/Odometry topic (default: found automatically)."),
+        on_failure: str = typer.Option("mark", help="For a recording SOURCE: a failed registration is marked and the prior used (mark), or stops the conversion (stop)."),
+        deskew: bool = _DESKEW,
+        min_z: float = _MIN_Z,
+        max_elevation: float = _MAX_ELEVATION,
+        voxel_size: float = _VOXEL_SIZE,
         extent: float = typer.Option(None, help="For a recording SOURCE: grid side in metres for `trackcmp grids`."),
         split: str = typer.Option("all", help="all, train or test split (by time) of the sequence."),
         shown: int = typer.Option(None, help="Frames shown per window (default by sensor motion)."),
@@ -150,7 +159,8 @@ def register(app: typer.Typer) -> None:
             else:
                 if frames is not None:
                     fail("--frames applies to simulation only; it cannot be combined with a SOURCE")
-                opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
+                opts = grids_args(egomotion=egomotion, odom_topic=odom_topic, on_failure=on_failure, deskew=deskew, min_z=min_z,
+                                  max_elevation=max_elevation, voxel_size=voxel_size) + (["--extent", str(extent)] if extent else [])
                 seq_path = sequence_from_source(source, cache_path / "grids", opts, progress=progress)
                 name = seq_path.name.removesuffix(".tcseq")
             out_dir = out or Path("reports") / name

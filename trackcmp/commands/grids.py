@@ -7,27 +7,31 @@ from typing import List, Optional
 
 import typer
 
+from .odometry import DESKEW, EGOMOTION, MAX_ELEVATION, MIN_Z, ODOM_TOPIC, VOXEL_SIZE, on_failure as on_failure_option
+
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def grids(
         source: Path = typer.Argument(..., help="KITTI .bin folder, PCD folder, ROS1/ROS2 bag, CARMEN log or sequence with raw data."),
         out: Path = typer.Option(..., "--out", help="Sequence to write (NAME.tcseq)."),
-        egomotion: str = typer.Option("kiss-icp", "--egomotion", help="kiss-icp, recording (reference poses), odometry (the recording's odometry), none (static sensor) or a KITTI/TUM pose file."),
+        egomotion: str = EGOMOTION,
         extent: float = typer.Option(None, "--extent", help="Grid side, metres (default 20.2 = 101 cells for a static sensor, --egomotion none; else 18.2 = 91 cells)."),
         resolution: float = typer.Option(0.2, "--resolution", help="Cell size, metres."),
         sensor_height: float = typer.Option(1.73, "--sensor-height", help="Lidar height above the ground, metres (3D clouds)."),
         band: List[float] = typer.Option([0.6, 1.5], "--band", help="Obstacle heights above the ground: LOW HIGH metres (3D clouds)."),
         topic: Optional[str] = typer.Option(None, "--topic", help="Bag topic (default: the only LaserScan/PointCloud2 topic)."),
+        odom_topic: Optional[str] = ODOM_TOPIC,
         max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Read at most this many frames."),
         max_range: Optional[float] = typer.Option(None, "--max-range", help="Scans: no return beyond this; clouds: bins beyond are empty (default 50 m)."),
         noise_xy: float = typer.Option(0.0, "--noise-xy", help="Std of Gaussian noise on each frame's egomotion dx, dy, metres."),
         noise_yaw: float = typer.Option(0.0, "--noise-yaw", help="Std of Gaussian noise on each frame's egomotion dyaw, radians."),
         seed: int = typer.Option(0, "--seed", help="Seed of the egomotion noise."),
-        deskew: bool = typer.Option(False, "--deskew", help="KISS-ICP: motion-compensate 3D clouds."),
-        min_z: Optional[float] = typer.Option(None, "--min-z", help="KISS-ICP: drop cloud points below this height (sensor frame, metres)."),
-        max_elevation: Optional[float] = typer.Option(None, "--max-elevation", help="KISS-ICP: drop cloud points seen above this elevation, degrees (e.g. 1 for a 32-ring lidar among facades)."),
-        on_failure: str = typer.Option("stop", "--on-failure", help="KISS-ICP failure: stop (keep frames so far) or mark (flag and go on)."),
+        deskew: bool = DESKEW,
+        min_z: Optional[float] = MIN_Z,
+        max_elevation: Optional[float] = MAX_ELEVATION,
+        voxel_size: Optional[float] = VOXEL_SIZE,
+        on_failure: str = on_failure_option("stop"),
         raw: bool = typer.Option(False, "--raw", help="Store the raw scans or clouds in the sequence."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
@@ -41,11 +45,11 @@ def register(app: typer.Typer) -> None:
         if len(band) != 2:
             fail(f"--band takes two heights (LOW HIGH); got {band}")
         try:
-            reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range)
+            reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic)
             config = GridConfig(extent_m=extent, resolution_m=resolution, sensor_height_m=sensor_height, band_m=(band[0], band[1]),
                                 cloud_max_range_m=max_range or 50.0, egomotion=egomotion, noise_xy_m=noise_xy,
                                 noise_yaw_rad=noise_yaw, noise_seed=seed, store_raw=raw)
-            odo = OdometryConfig(deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation, on_failure=on_failure)
+            odo = OdometryConfig(deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation, voxel_size_m=voxel_size, on_failure=on_failure)
             report = grid_source(reader, out, config, odometry_config=odo, progress=progress, overwrite=overwrite,
                                  extra_provenance={"command": "trackcmp grids"})
         except (OSError, ValueError) as e:
@@ -54,6 +58,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"{report.frames} frames at {report.rate_hz:.1f} Hz (read {report.read_s:.2f} s, egomotion "
                        f"{report.register_s:.2f} s, grids {report.grid_s:.2f} s) -> {report.path}")
         if report.invalid_frames:
-            typer.echo(f"{len(report.invalid_frames)} frames with failed odometry are marked in the provenance")
+            typer.echo(f"{len(report.invalid_frames)} frames with failed or degenerate egomotion are marked in the provenance "
+                       f"(first: frame {report.invalid_frames[0][0]}: {report.invalid_frames[0][1]})")
         if report.error:
             fail(f"stopped after {report.frames} frames ({'kept in ' + str(report.path) if report.path else 'nothing written'}): {report.error}")

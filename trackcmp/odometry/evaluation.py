@@ -138,7 +138,7 @@ def plot_trajectories(path, estimate, reference=None, *, title: str = "", labels
     fig, ax = plt.subplots(figsize=(6, 6), dpi=120)
     if reference is not None:
         ref = relative_to_first(np.asarray(reference, float))
-        ax.plot(ref[:, 0, 3], ref[:, 1, 3], "k-", lw=1.5, label=labels[1])
+        ax.plot(ref[:, 0, 3], ref[:, 1, 3], "k-", lw=1.5, label=labels[1] or "reference")
     ax.plot(est[:, 0, 3], est[:, 1, 3], "-", color="tab:red", lw=1.2, label=labels[0])
     ax.plot(est[0, 0, 3], est[0, 1, 3], "go", label="start")
     ax.set_aspect("equal", adjustable="datalim")

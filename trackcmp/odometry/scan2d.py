@@ -14,7 +14,8 @@ How it decides, frame by frame:
    of the line through its neighbouring beams (PCA over +-2 beams, only across gaps below
    ``4 x spacing``); an isolated return (a leg, a pole) has no line and is matched point-to-point.
 3. **Guess.**  The prior increment: the wheels' (odometry poses of consecutive frames) where the
-   method has them, else the constant-velocity prediction (the last increment, scaled by the time step).
+   method has them, else the constant-velocity prediction (the last increment, scaled by the time step;
+   no motion after a marked frame, whose increment is not trusted).
 4. **Fit.**  Gauss-Newton on (x, y, yaw) with a Cauchy kernel, the correspondence scale shrinking
    0.5 m -> 0.2 m -> sigma (correspondences farther than 3 sigma are dropped).
 5. **Degeneracy.**  The fit's information matrix (yaw scaled by the scan's median range so all three
@@ -117,6 +118,7 @@ class ScanRegistration2D:
         self.last_delta = np.eye(4)
         self._last_dt: float | None = None
         self._last_time: float | None = None
+        self._last_valid = True
         self._map: list[tuple[np.ndarray, np.ndarray]] = []  # (world points, world normals) per scan
         self.frames = 0
         self.voxel_size_m = 0.0  # (for messages shared with KissOdometry)
@@ -152,7 +154,7 @@ class ScanRegistration2D:
         S = np.array([1.0, 1.0, 1.0 / r_scale])  # z = x / S: yaw times the median range, metres
         degenerate: list = []
         for sigma in (max(0.5, 2 * sigma_final), max(0.2, sigma_final), sigma_final):
-            for _ in range(12):
+            for _ in range(8):
                 cth, sth = np.cos(x[2]), np.sin(x[2])
                 rp = src @ np.array([[cth, -sth], [sth, cth]]).T
                 p = rp + x[:2]
@@ -161,14 +163,14 @@ class ScanRegistration2D:
                 if ok.sum() < 3:
                     return x, 0.0, degenerate
                 pp, rr, q, n = p[ok], rp[ok], mapP[j[ok]], mapN[j[ok]]
+                diff = pp - q
+                # Point-to-line where the map point lies on a line; an isolated map point (a leg, a pole)
+                # is matched point-to-point, through the unit vector of its residual.
                 line = np.isfinite(n[:, 0])
-                # Point-to-line rows for points matched to a line; two point-to-point rows otherwise.
-                nn = np.concatenate([n[line], np.tile([[1.0, 0.0]], ((~line).sum(), 1)), np.tile([[0.0, 1.0]], ((~line).sum(), 1))])
-                P_ = np.concatenate([pp[line], pp[~line], pp[~line]])
-                Q_ = np.concatenate([q[line], q[~line], q[~line]])
-                R_ = np.concatenate([rr[line], rr[~line], rr[~line]])
-                r = ((P_ - Q_) * nn).sum(1)
-                J = np.column_stack([nn[:, 0], nn[:, 1], nn[:, 0] * -R_[:, 1] + nn[:, 1] * R_[:, 0]])
+                dist = np.hypot(diff[:, 0], diff[:, 1])
+                nn = np.where(line[:, None], n, diff / np.maximum(dist, 1e-9)[:, None])
+                r = (diff * nn).sum(1)
+                J = np.column_stack([nn[:, 0], nn[:, 1], -nn[:, 0] * rr[:, 1] + nn[:, 1] * rr[:, 0]])
                 w = 1.0 / (1.0 + (r / sigma) ** 2)  # Cauchy kernel
                 H = (J * w[:, None]).T @ J
                 g = (J * w[:, None]).T @ r
@@ -213,12 +215,15 @@ class ScanRegistration2D:
         # The guess: the wheels' increment, else constant velocity scaled to this time step.
         if prior is not None:
             delta_guess, prior_kind = np.asarray(prior, float), "wheel odometry"
-        else:
+        elif self._last_valid:
             delta_guess = self.last_delta
             if dt is not None and self._last_dt:
                 v = se2_of(self.last_delta) * (dt / self._last_dt)
                 delta_guess = se2_matrix(*v)
             prior_kind = "constant velocity"
+        else:
+            # After a marked frame its increment is not trusted: extrapolating it compounds the error.
+            delta_guess, prior_kind = np.eye(4), "no-motion"
         guess_pose = self.pose @ delta_guess
         if not self._map:  # the first frame defines the world
             new_pose, valid, reason, inliers = self.pose, True, "", 1.0
@@ -235,16 +240,15 @@ class ScanRegistration2D:
             info = self._prior_info(prior) if prior is not None else None
             x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info)
             fail = self._check(x, guess_pose, prior, dt, inliers)
-            if prior is None and (fail or inliers < c.retry_below_fraction):
+            if prior is None and fail:
                 # No wheels: the constant-velocity guess may be far off (a turn starts or stops,
-                # keyframe logs); retry from no motion and from yaw offsets, keep the best fit.
-                best = (inliers if not fail else -1.0, x, degen)
-                for g in self._other_guesses(guess_pose):
+                # keyframe logs); retry from the best-overlapping of no motion and yaw offsets.
+                best = (-1.0, x, degen)
+                guesses = sorted(self._other_guesses(guess_pose), key=lambda g: -self._overlap(src, g, tree, 3 * sigma))
+                for g in guesses[:3]:
                     xb, ib, db = self._fit(src, se2_of(g), tree, mapP, mapN, sigma, r_scale)
                     if ib > best[0] and not self._check(xb, g, None, dt, ib):
                         best = (ib, xb, db)
-                        if ib >= c.retry_below_fraction:
-                            break
                 inliers, x, degen = best
                 inliers = max(inliers, 0.0)
                 fail = self._check(x, guess_pose, None, dt, inliers)
@@ -262,6 +266,7 @@ class ScanRegistration2D:
         if len(src):
             self._add_to_map(src, normals, new_pose)
         self.last_delta = delta
+        self._last_valid = valid
         self._last_dt = dt
         self.pose = new_pose
         self._last_time = frame.time_s
@@ -303,10 +308,18 @@ class ScanRegistration2D:
                     f"(need {100 * c.min_inlier_fraction:.0f}%)")
         return None
 
+    @staticmethod
+    def _overlap(src, pose, tree, radius) -> float:
+        p = src @ pose[:2, :2].T + pose[:2, 3]
+        d, _ = tree.query(p, k=1, distance_upper_bound=radius)
+        return float(np.mean(np.isfinite(d)))
+
     def _other_guesses(self, guess_pose):
         yield self.pose.copy()
         for deg in self.config.scan_yaw_search_deg:
             yield guess_pose @ se2_matrix(0.0, 0.0, np.radians(deg))
+        for dx in self.config.scan_forward_search_m:
+            yield guess_pose @ se2_matrix(dx, 0.0, 0.0)
 
 
 def _direction_name(v: np.ndarray) -> str:
