@@ -12,7 +12,7 @@ How it decides, frame by frame:
    sigma = clip(2 x spacing, 0.03, 0.3) m.
 2. **Map.**  The last ``scan_map_scans`` accepted scans in the world frame, each point with the normal
    of the line through its neighbouring beams (PCA over +-2 beams, only across gaps below
-   ``4 x spacing``); an isolated return (a leg, a pole) has no line and is matched point-to-point.
+   ``max(4 x spacing, range / 4)``, and only where the beams lie on a line); an isolated return (a leg, a pole) has no line and is matched point-to-point.
 3. **Guess.**  The prior increment: the wheels' (odometry poses of consecutive frames) where the
    method has them, else the constant-velocity prediction (the last increment, scaled by the time step;
    no motion after a marked frame, whose increment is not trusted).
@@ -54,14 +54,15 @@ def se2_of(T: np.ndarray) -> np.ndarray:
     return np.array([T[0, 3], T[1, 3], np.arctan2(T[1, 0], T[0, 0])])
 
 
-def scan_normals(points: np.ndarray, max_gap_m: float, half_window: int = 2) -> np.ndarray:
+def scan_normals(points: np.ndarray, max_gap_m, half_window: int = 2) -> np.ndarray:
     """(N, 2) unit normals of an angle-ordered scan's points from the beams around each (PCA over
     +-half_window beams that are within ``max_gap_m`` of their neighbour); NaN where a point has no line."""
     n = len(points)
     out = np.full((n, 2), np.nan)
     if n < 3:
         return out
-    gap = np.linalg.norm(np.diff(points, axis=0), axis=1) <= max_gap_m  # (n-1,) link i <-> i+1
+    limit = np.broadcast_to(np.asarray(max_gap_m, float), (n,))
+    gap = np.linalg.norm(np.diff(points, axis=0), axis=1) <= np.minimum(limit[:-1], limit[1:])  # link i <-> i+1
     # Collect, for each point, the neighbours reachable through unbroken links.
     idx = np.arange(n)
     members = [idx]
@@ -86,7 +87,7 @@ def scan_normals(points: np.ndarray, max_gap_m: float, half_window: int = 2) -> 
     tr = cxx + cyy
     lam_small = 0.5 * (tr - np.sqrt((cxx - cyy) ** 2 + 4 * cxy**2))
     # A line needs 3+ points and little spread across it.
-    good = (count >= 3) & (lam_small <= 0.05 * np.maximum(tr, 1e-12))
+    good = (count >= 3) & (lam_small <= 0.01 * np.maximum(tr, 1e-12))
     out[good] = normal[good]
     return out
 
@@ -211,7 +212,9 @@ class ScanRegistration2D:
         keep = (rng <= self.max_range_m) & (rng >= self.min_range_m)
         src = pts3[keep, :2]
         spacing = median_spacing(src)
-        normals = scan_normals(src, max_gap_m=max(4 * spacing, 0.05))
+        # Neighbouring beams belong to one surface up to 4 x the median spacing, or a quarter of the range
+        # (far returns on a wall seen at a grazing angle are spread out; the line test rejects corners).
+        normals = scan_normals(src, max_gap_m=np.maximum(max(4 * spacing, 0.05), 0.25 * np.hypot(src[:, 0], src[:, 1])))
         # The guess: the wheels' increment, else constant velocity scaled to this time step.
         if prior is not None:
             delta_guess, prior_kind = np.asarray(prior, float), "wheel odometry"
