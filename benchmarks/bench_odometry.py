@@ -1,7 +1,8 @@
 """Odometry and real data: KISS-ICP speed end to end, simulator drift, CARMEN 2D relative error.
 
     python benchmarks/bench_odometry.py                # everything (a few minutes on 2 cores)
-    python benchmarks/bench_odometry.py --only kitti   # or sim, carmen
+    python benchmarks/bench_odometry.py --only kitti   # or sim, carmen, relations, simwheels
+    python benchmarks/bench_odometry.py --only relations --logs aces,csail   # the 2D logs' relation errors
     python benchmarks/bench_odometry.py --quick        # fewer runs / frames
     python benchmarks/bench_odometry.py --only sim --seeds 10,11,12   # the seeds settings were chosen on
 
@@ -119,9 +120,106 @@ def bench_carmen(names: list[str], max_frames: int | None) -> None:
               f"invalid {ev['invalid_frames']} ({100 * ev['invalid_frames'] / len(res):.0f} %), {res.rate_hz:.0f} Hz")
 
 
+class _WithWheels(list):
+    """Frames of a corrected log carrying simulated wheel odometry (the logs have none of their own)."""
+
+    has_odometry, has_poses, kind = True, True, "scan"
+
+    def __init__(self, frames, name):
+        super().__init__(frames)
+        self.path = name
+
+
+def bench_relations(names: list[str], seeds: list[int]) -> None:
+    """Short-relation errors on the corrected CARMEN logs: relations from the corrected poses (frame i to
+    i + 1, 2, 3, 5, 10, 20, 50), wheels simulated with trackcmp.odometry.wheels.WheelNoise (defaults,
+    sized to the raw ACES log's own wheels), scan registration with and without the wheel prior."""
+    import numpy as np
+
+    from trackcmp.odometry import OdometryConfig, run_odometry
+    from trackcmp.odometry.relations import relation_errors, relations_from_poses
+    from trackcmp.odometry.wheels import simulate_wheel_odometry
+    from trackcmp.readers import open_source
+    from trackcmp.readers.base import pose_matrix_se2
+
+    print("CARMEN corrected logs, relation errors (<= 2 s: translation m / rotation deg, mean), target: registration <= wheels / 2:")
+    for name in names:
+        path = DATA / "carmen-corrected" / f"{name}-corrected.log.gz"
+        if not path.exists():
+            print(f"  {name}: absent, skipped")
+            continue
+        frames = list(open_source(path))
+        ref = np.array([[f.pose[0, 3], f.pose[1, 3], np.arctan2(f.pose[1, 0], f.pose[0, 0])] for f in frames])
+        t = np.array([f.time_s for f in frames])
+        rel = relations_from_poses(t, ref)
+        for seed in seeds:
+            odo = simulate_wheel_odometry(ref, seed=seed)
+            for f, o in zip(frames, odo):
+                f.odometry = pose_matrix_se2(*o)
+            w = relation_errors(t, odo, rel)["by_length"]["<= 2 s"]
+            row = [f"  {name:18s} seed {seed}: {len(frames)} scans, {w['relations']} short relations; wheels "
+                   f"{w['translation_m']['mean']:.3f} m / {w['rotation_deg']['mean']:.2f} deg"]
+            for method in ("kiss-icp+odometry", "kiss-icp"):
+                t0 = time.perf_counter()
+                res = run_odometry(_WithWheels(frames, name), OdometryConfig(on_failure="mark"), egomotion=method)
+                wall = time.perf_counter() - t0
+                e = relation_errors(res.times_s, res.poses, rel)["by_length"]["<= 2 s"]
+                ok = e["translation_m"]["mean"] <= w["translation_m"]["mean"] / 2 and e["rotation_deg"]["mean"] <= w["rotation_deg"]["mean"] / 2
+                row.append(f"{method} {e['translation_m']['mean']:.3f} m / {e['rotation_deg']['mean']:.2f} deg "
+                           f"({'meets' if ok else 'misses'} half), {len(res) / wall:.0f} scans/s, marked {len(res.failures)}, "
+                           f"{'complete' if res.error is None and len(res) == len(frames) else 'STOPPED: ' + str(res.error)}")
+            print("; ".join(row))
+
+
+def bench_simwheels(frames: int, seeds: list[int]) -> None:
+    """Simulator driving: the band scans of `trackcmp grids` (2D, 1440 bins) with simulated noisy wheels."""
+    try:
+        from trackcmp.simulate import DrivingConfig, simulate
+    except ImportError:
+        print("simwheels: trackcmp.simulate not available, skipped")
+        return
+    import numpy as np
+
+    from trackcmp.odometry import OdometryConfig, run_odometry
+    from trackcmp.odometry.relations import relation_errors, relations_from_poses
+    from trackcmp.odometry.wheels import simulate_wheel_odometry
+    from trackcmp.readers import open_source
+    from trackcmp.readers.base import Frame, pose_matrix_se2
+    from trackcmp.raytrace import cloud_to_scan
+
+    print(f"simulator driving, {frames} frames, band scans (0.6-1.5 m above ground, 1440 bins, 50 m) + simulated wheels, relations from the true poses:")
+    for seed in seeds:
+        tmp = Path(tempfile.mkdtemp())
+        try:
+            path = simulate(DrivingConfig(frames=frames, seed=seed), tmp / "d.tcseq", raw=True, progress=False)
+            scans = []
+            for f in open_source(path):
+                ang, rng = cloud_to_scan(f.points, 1.73, band_m=(0.6, 1.5), n_bins=1440, max_range_m=50.0)
+                scans.append(Frame(index=f.index, time_s=f.time_s, angles_rad=ang, ranges_m=rng, max_range_m=50.0, pose=f.pose))
+            ref = np.array([[f.pose[0, 3], f.pose[1, 3], np.arctan2(f.pose[1, 0], f.pose[0, 0])] for f in scans])
+            t = np.array([f.time_s for f in scans])
+            odo = simulate_wheel_odometry(ref, seed=seed)
+            for f, o in zip(scans, odo):
+                f.odometry = pose_matrix_se2(*o)
+            rel = relations_from_poses(t, ref, steps=(1, 2, 5, 10, 20, 50))
+            w = relation_errors(t, odo, rel)["by_length"]["<= 2 s"]
+            row = [f"  seed {seed}: wheels {w['translation_m']['mean']:.3f} m / {w['rotation_deg']['mean']:.2f} deg"]
+            for method in ("kiss-icp+odometry", "kiss-icp"):
+                t0 = time.perf_counter()
+                res = run_odometry(_WithWheels(scans, "sim"), OdometryConfig(on_failure="mark"), egomotion=method)
+                wall = time.perf_counter() - t0
+                e = relation_errors(res.times_s, res.poses, rel)["by_length"]["<= 2 s"]
+                row.append(f"{method} {e['translation_m']['mean']:.3f} m / {e['rotation_deg']['mean']:.2f} deg, "
+                           f"{len(res) / wall:.0f} scans/s, marked {len(res.failures)}")
+            print("; ".join(row))
+        finally:
+            shutil.rmtree(tmp)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["kitti", "sim", "carmen"])
+    ap.add_argument("--only", choices=["kitti", "sim", "carmen", "relations", "simwheels"])
+    ap.add_argument("--logs", type=lambda v: v.split(","), default=None, help="corrected CARMEN logs for --only relations (default: all 13)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seeds", type=lambda v: [int(x) for x in v.split(",")], default=None,
@@ -135,6 +233,11 @@ def main() -> None:
         bench_sim(a.frames or (100 if a.quick else 300), a.seeds or ([0] if a.quick else [0, 1, 2]))
     if a.only in (None, "carmen"):
         bench_carmen(["freiburg-079", "intel", "aces", "fhw", "csail"], 1000 if a.quick else None)
+    if a.only in (None, "relations"):
+        logs = a.logs or sorted(p.name.removesuffix("-corrected.log.gz") for p in (DATA / "carmen-corrected").glob("*-corrected.log.gz"))
+        bench_relations(logs, [0])
+    if a.only in (None, "simwheels"):
+        bench_simwheels(a.frames or (100 if a.quick else 300), a.seeds or [0])
 
 
 if __name__ == "__main__":

@@ -76,6 +76,9 @@ class OdometryConfig:
     scan_map_scans, scan_min_points, scan_degeneracy_ratio: the point-to-line matcher's local map (last
         scans kept), fewest returns it registers, and the eigenvalue ratio below which a direction of the
         fit is unobserved (kept at the prior); see :mod:`trackcmp.odometry.scan2d`.
+    scan_retries: without wheels, a poor fit (overlap below ``retry_below_fraction``) is refitted from this
+        many of the best-overlapping other guesses (no motion, ``scan_yaw_search_deg``, ``scan_forward_search_m``).
+    scan_max_points: the matcher registers at most this many returns of a scan (an even subset; the map keeps all).
     scan_point_sigma_m: the matcher's per-return residual sigma, metres (weighs the scan against a wheel prior;
         0.2 chosen on the aces and csail corrected logs, from 0.05, 0.1, 0.2).
     wheel_sigma: the wheel prior's sigma per increment: (xy m, xy per metre travelled, yaw rad, yaw per
@@ -106,6 +109,8 @@ class OdometryConfig:
     scan_min_points: int = 8
     scan_degeneracy_ratio: float = 0.02
     scan_point_sigma_m: float = 0.2
+    scan_max_points: int = 200
+    scan_retries: int = 5
     wheel_sigma: tuple = (0.02, 0.05, float(np.radians(1.0)), 0.05)
 
     def __post_init__(self):

@@ -130,7 +130,7 @@ class ScanRegistration2D:
         N = np.concatenate([m[1] for m in self._map])
         from scipy.spatial import cKDTree
 
-        return P, N, cKDTree(P)
+        return P, N, cKDTree(P, balanced_tree=False, compact_nodes=False)  # built every frame: build fast
 
     def _add_to_map(self, pts: np.ndarray, normals: np.ndarray, pose: np.ndarray) -> None:
         R, t = pose[:2, :2], pose[:2, 3]
@@ -154,7 +154,10 @@ class ScanRegistration2D:
         point_var = c.scan_point_sigma_m**2
         S = np.array([1.0, 1.0, 1.0 / r_scale])  # z = x / S: yaw times the median range, metres
         degenerate: list = []
-        for sigma in (max(0.5, 2 * sigma_final), max(0.2, sigma_final), sigma_final):
+        stages = (max(0.5, 2 * sigma_final), max(0.2, sigma_final), sigma_final)
+        if prior_info is not None:
+            stages = stages[1:]  # a wheel guess is good to centimetres: no need for the widest stage
+        for sigma in stages:
             for _ in range(8):
                 cth, sth = np.cos(x[2]), np.sin(x[2])
                 rp = src @ np.array([[cth, -sth], [sth, cth]]).T
@@ -190,7 +193,7 @@ class ScanRegistration2D:
                     step = S * (evecs @ coef)
                 x = x + step
                 degenerate = [evecs[:, i] for i in range(3) if not observed[i]]
-                if np.abs(step[:2]).max() < 1e-4 and abs(step[2]) < 1e-5:
+                if np.abs(step[:2]).max() < 5e-4 and abs(step[2]) < 5e-5:
                     break
         cth, sth = np.cos(x[2]), np.sin(x[2])
         p = src @ np.array([[cth, -sth], [sth, cth]]).T + x[:2]
@@ -210,7 +213,7 @@ class ScanRegistration2D:
         pts3 = frame.returns()
         rng = np.hypot(pts3[:, 0], pts3[:, 1])
         keep = (rng <= self.max_range_m) & (rng >= self.min_range_m)
-        src = pts3[keep, :2]
+        src = full = pts3[keep, :2]
         spacing = median_spacing(src)
         # Neighbouring beams belong to one surface up to 4 x the median spacing, or a quarter of the range
         # (far returns on a wall seen at a grazing angle are spread out; the line test rejects corners).
@@ -238,17 +241,22 @@ class ScanRegistration2D:
                       f"(at least {c.scan_min_points} are needed): the {prior_kind} prior is used")
         else:
             mapP, mapN, tree = self._map_arrays()
+            if len(src) > c.scan_max_points:
+                # Register an even subset of a dense scan (the map keeps every return): the fit's cost
+                # is its nearest-neighbour queries, and a few hundred returns constrain a planar pose.
+                src = src[:: int(np.ceil(len(src) / c.scan_max_points))]
             sigma = float(np.clip(2 * spacing, 0.03, 0.3))
             r_scale = float(max(np.median(np.hypot(src[:, 0], src[:, 1])), 1.0))
             info = self._prior_info(prior) if prior is not None else None
             x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info)
             fail = self._check(x, guess_pose, prior, dt, inliers)
-            if prior is None and fail:
-                # No wheels: the constant-velocity guess may be far off (a turn starts or stops,
-                # keyframe logs); retry from the best-overlapping of no motion and yaw offsets.
-                best = (-1.0, x, degen)
-                guesses = sorted(self._other_guesses(guess_pose), key=lambda g: -self._overlap(src, g, tree, 3 * sigma))
-                for g in guesses[:3]:
+            if prior is None and (fail or inliers < c.retry_below_fraction):
+                # No wheels: the constant-velocity guess may be far off (a turn starts or stops; keyframe
+                # logs turn 45 deg between scans).  Rank no motion, yaw offsets and forward offsets by how
+                # well the scan overlaps the map from there, fit from the best few, keep the best fit.
+                best = (-1.0 if fail else inliers, x, degen)
+                guesses = sorted(self._other_guesses(guess_pose), key=lambda g: -self._overlap(src, g, tree, max(3 * sigma, 0.5)))
+                for g in guesses[: c.scan_retries]:
                     xb, ib, db = self._fit(src, se2_of(g), tree, mapP, mapN, sigma, r_scale)
                     if ib > best[0] and not self._check(xb, g, None, dt, ib):
                         best = (ib, xb, db)
@@ -266,8 +274,8 @@ class ScanRegistration2D:
                     dirs = ", ".join(_direction_name(v) for v in degen)
                     valid, reason = False, f"degenerate scan geometry (unobserved: {dirs}): the {prior_kind} prior is kept there"
         delta = np.linalg.inv(self.pose) @ new_pose
-        if len(src):
-            self._add_to_map(src, normals, new_pose)
+        if len(full):
+            self._add_to_map(full, normals, new_pose)
         self.last_delta = delta
         self._last_valid = valid
         self._last_dt = dt
@@ -321,6 +329,7 @@ class ScanRegistration2D:
         yield self.pose.copy()
         for deg in self.config.scan_yaw_search_deg:
             yield guess_pose @ se2_matrix(0.0, 0.0, np.radians(deg))
+            yield self.pose @ se2_matrix(0.0, 0.0, np.radians(deg))
         for dx in self.config.scan_forward_search_m:
             yield guess_pose @ se2_matrix(dx, 0.0, 0.0)
 
