@@ -319,3 +319,43 @@ def test_bag_odometry_egomotion_and_registration_agree_with_the_truth(tmp_path):
         assert res.error is None and len(res) == 30 and res.odometry is not None
         est = np.array([se2_of(T) for T in res.poses])
         assert np.abs(est[:, :2] - truth[:, :2]).max() < (1e-6 if method == "odometry" else 0.03), method
+
+
+def test_compare_runs_end_to_end_on_a_moving_bag_with_odom_and_tf(tmp_path):
+    import importlib.util
+    import json
+
+    from typer.testing import CliRunner
+
+    from trackcmp.cli import app
+
+    if importlib.util.find_spec("baselines") is None:
+        pytest.skip("baselines package absent")
+    _write_bag(tmp_path / "moving.bag", 1, n_scans=60)
+    # Default egomotion (auto -> registration with the wheel prior) and --on-failure; two quick trackers.
+    r = CliRunner().invoke(app, ["compare", str(tmp_path / "moving.bag"), "--trackers", "persistence,kalman", "--out", str(tmp_path / "rep"),
+                                 "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    seq = next((tmp_path / "cache" / "grids").glob("moving.bag*.tcseq"))
+    meta = json.loads((seq / "meta.json").read_text())
+    prov = json.dumps(meta)
+    assert '"kiss-icp+odometry"' in prov and "stopped_early" not in prov
+    assert (tmp_path / "rep" / "report.html").is_file()
+
+
+def test_odometry_command_scores_relations_and_says_what_it_compares_against(tmp_path):
+    from typer.testing import CliRunner
+
+    from trackcmp.cli import app
+    from trackcmp.odometry.relations import write_relations
+
+    _write_bag(tmp_path / "m.bag", 1, n_scans=20)
+    truth = np.array([se2_of(_compose(_motion(t), _turret(t), MOUNT)) for t in 0.1 * np.arange(20)])
+    write_relations(tmp_path / "rel.txt", relations_from_poses(1000.0 + 0.1 * np.arange(20), truth, steps=(1, 5)))
+    r = CliRunner().invoke(app, ["odometry", str(tmp_path / "m.bag"), "--out", str(tmp_path / "o"), "--relations", str(tmp_path / "rel.txt"),
+                                 "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "kiss-icp+odometry" in r.output and "vs wheel odometry" in r.output and "vs reference" not in r.output
+    assert "<= 2 s" in r.output and "wheel odometry:" in r.output
+    bad = CliRunner().invoke(app, ["odometry", str(tmp_path / "m.bag"), "--out", str(tmp_path / "o2"), "--egomotion", "recording"])
+    assert bad.exit_code != 0 and "no reference poses" in bad.output
