@@ -1,5 +1,7 @@
-"""Egomotion: KISS-ICP odometry on recordings, pose files, noise, and evaluation against reference poses."""
+"""Egomotion: scan registration (KISS-ICP for clouds, point-to-line for 2D scans), the recording's own
+odometry, pose files, noise, and evaluation against reference poses and relations."""
 
+from .egomotion import METHODS as EGOMOTION_METHODS, Egomotion, PoseTrack, make_registration  # noqa: F401
 from .kiss import FrameOdometry, KissOdometry, OdometryConfig, OdometryFailure, OdometryResult, run_odometry  # noqa: F401
 from .poses import (  # noqa: F401
     egomotion_from_se3,
@@ -10,3 +12,5 @@ from .poses import (  # noqa: F401
     write_kitti,
     write_tum,
 )
+from .relations import read_relations, relation_errors, relations_from_poses, write_relations  # noqa: F401
+from .scan2d import ScanRegistration2D  # noqa: F401

@@ -25,8 +25,10 @@ How it decides, frame by frame:
    "degenerate ...") and the run goes on.  Fewer than ``scan_min_points`` returns: the prior alone, marked.
 6. **Checks.**  The fitted increment must be plausible (max speed, max yaw rate), agree with a wheel
    prior within ``0.3 m + 0.5 |d|`` and ``10 deg + 0.5 |dyaw|``, and at least ``min_inlier_fraction`` of
-   the points must land within 3 sigma of the map.  Without wheels, a failed check first retries from no
-   motion and from yaw offsets (``scan_yaw_search_deg``; keyframe logs turn 30-45 deg between scans).
+   the points must land within 3 sigma of the map.  Without wheels, a failed check (or, between scans more
+   than 0.5 s apart, an overlap below ``retry_below_fraction``) first retries from the best-overlapping
+   of no motion, yaw offsets and forward offsets (``scan_yaw_search_deg``, ``scan_forward_search_m``;
+   keyframe logs turn 30-45 deg between scans), keeping the best fit.
    A frame that still fails takes the prior, marked; only with ``on_failure="stop"`` and no wheel prior
    does the run stop there.
 """
@@ -250,7 +252,8 @@ class ScanRegistration2D:
             info = self._prior_info(prior) if prior is not None else None
             x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info)
             fail = self._check(x, guess_pose, prior, dt, inliers)
-            if prior is None and (fail or inliers < c.retry_below_fraction):
+            slow = dt is not None and dt > 0.5  # keyframe logs: the constant-velocity guess means little
+            if prior is None and (fail or (slow and inliers < c.retry_below_fraction)):
                 # No wheels: the constant-velocity guess may be far off (a turn starts or stops; keyframe
                 # logs turn 45 deg between scans).  Rank no motion, yaw offsets and forward offsets by how
                 # well the scan overlaps the map from there, fit from the best few, keep the best fit.
