@@ -160,13 +160,13 @@ def bench_relations(names: list[str], seeds: list[int]) -> None:
             row = [f"  {name:18s} seed {seed}: {len(frames)} scans, {w['relations']} short relations; wheels "
                    f"{w['translation_m']['mean']:.3f} m / {w['rotation_deg']['mean']:.2f} deg"]
             for method in ("kiss-icp+odometry", "kiss-icp"):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 res = run_odometry(_WithWheels(frames, name), OdometryConfig(on_failure="mark"), egomotion=method)
-                wall = time.perf_counter() - t0
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 e = relation_errors(res.times_s, res.poses, rel)["by_length"]["<= 2 s"]
                 ok = e["translation_m"]["mean"] <= w["translation_m"]["mean"] / 2 and e["rotation_deg"]["mean"] <= w["rotation_deg"]["mean"] / 2
                 row.append(f"{method} {e['translation_m']['mean']:.3f} m / {e['rotation_deg']['mean']:.2f} deg "
-                           f"({'meets' if ok else 'misses'} half), {len(res) / wall:.0f} scans/s, marked {len(res.failures)}, "
+                           f"({'meets' if ok else 'misses'} half), {len(res) / wall:.0f} scans/s ({len(res) / cpu:.0f} per CPU s), marked {len(res.failures)}, "
                            f"{'complete' if res.error is None and len(res) == len(frames) else 'STOPPED: ' + str(res.error)}")
             print("; ".join(row))
 
@@ -205,12 +205,12 @@ def bench_simwheels(frames: int, seeds: list[int]) -> None:
             w = relation_errors(t, odo, rel)["by_length"]["<= 2 s"]
             row = [f"  seed {seed}: wheels {w['translation_m']['mean']:.3f} m / {w['rotation_deg']['mean']:.2f} deg"]
             for method in ("kiss-icp+odometry", "kiss-icp"):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 res = run_odometry(_WithWheels(scans, "sim"), OdometryConfig(on_failure="mark"), egomotion=method)
-                wall = time.perf_counter() - t0
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 e = relation_errors(res.times_s, res.poses, rel)["by_length"]["<= 2 s"]
                 row.append(f"{method} {e['translation_m']['mean']:.3f} m / {e['rotation_deg']['mean']:.2f} deg, "
-                           f"{len(res) / wall:.0f} scans/s, marked {len(res.failures)}")
+                           f"{len(res) / wall:.0f} scans/s ({len(res) / cpu:.0f} per CPU s), marked {len(res.failures)}")
             print("; ".join(row))
         finally:
             shutil.rmtree(tmp)
