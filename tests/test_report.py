@@ -247,3 +247,24 @@ def test_learned_checkpoint_through_the_cli(tmp_path):
                                                   "model": build_model("rnn16", other.shape).state_dict()})
     r = CliRunner().invoke(app, ["evaluate", str(seq.path), "-t", f"deeptracking={bad}", "--out", str(tmp_path / "x.json")])
     assert r.exit_code == 2 and "cannot run on this sequence's grid" in r.output
+
+
+def test_compare_default_out_replaces_its_own_report_and_nothing_else(tmp_path, monkeypatch):
+    """The main job, re-run without --out, regenerates reports/<name>/; a folder whose report.md is not
+    one trackcmp generated is refused, and an explicit --out still needs --overwrite."""
+    if importlib.util.find_spec("baselines") is None:
+        pytest.skip("baselines package absent")
+    crossing_sequence(tmp_path / "user.tcseq")
+    monkeypatch.chdir(tmp_path)
+    args = ["compare", str(tmp_path / "user.tcseq"), "--trackers", "persistence", "--bootstrap", "0", "--no-gif", "--no-progress"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    first = (tmp_path / "reports" / "user" / "results.json").stat().st_mtime_ns
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "reports" / "user" / "results.json").stat().st_mtime_ns != first
+    r = CliRunner().invoke(app, args + ["--out", str(tmp_path / "reports" / "user")])
+    assert r.exit_code == 2 and "--overwrite" in r.output
+    (tmp_path / "reports" / "user" / "report.md").write_text("my own notes\n")
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2 and (tmp_path / "reports" / "user" / "report.md").read_text() == "my own notes\n"

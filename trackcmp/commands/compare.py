@@ -17,6 +17,9 @@ from pathlib import Path
 
 import typer
 
+from ..odometry.egomotion import HELP as _EGOMOTION_HELP
+from .odometry import DESKEW as _DESKEW, MAX_ELEVATION as _MAX_ELEVATION, MIN_Z as _MIN_Z, VOXEL_SIZE as _VOXEL_SIZE, grids_args
+
 SCENARIOS = {
     # scenario: (default frames, frame rate Hz) -- 180 s at 8 Hz; 120 s at 10 Hz
     "intersection": 1440,
@@ -132,15 +135,27 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
         return _run_trackcmp(cmd, out, "converting", f"`trackcmp grids` failed on {source}", "convert it yourself and pass the sequence")
 
 
-def _grids_options(egomotion, extent) -> list[str]:
-    return (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
+def _name_options(opts: list[str]) -> list[str]:
+    """The gridding options that name a report: all but compare's own default ``--on-failure mark``."""
+    out, i = [], 0
+    while i < len(opts):
+        if opts[i] == "--on-failure" and i + 1 < len(opts) and opts[i + 1] == "mark":
+            i += 2
+            continue
+        out.append(opts[i])
+        i += 1
+    return out
 
 
-def _check_outputs(out, source, scenario, trackers, egomotion, extent, overwrite) -> None:
+def default_out(source, scenario, opts) -> Path:
+    """compare's report folder when no --out is given: reports/<scenario or recording name>."""
+    return Path("reports") / (scenario if source is None else _source_name(source, _name_options(opts)))
+
+
+def _check_outputs(out_dir: Path, source, trackers, overwrite) -> None:
     """The output policy for compare's report directory: results.json and the report files."""
     from ..outputs import REPORT, check_files_output, check_results_output
 
-    out_dir = out or Path("reports") / (scenario if source is None else _source_name(source, _grids_options(egomotion, extent)))
     specs = [t.strip() for t in trackers.split(",")] if trackers else []
     check_results_output(out_dir / "results.json", inputs=[source, *specs], overwrite=overwrite)
     check_files_output(out_dir, REPORT, inputs=[source], overwrite=overwrite)
@@ -155,9 +170,15 @@ def register(app: typer.Typer) -> None:
         scenario: str = typer.Option("intersection", help="Scenario simulated when no SOURCE is given: intersection or driving."),
         frames: int = typer.Option(None, help="Frames to simulate (default 1440 for intersection = 3 min at 8 Hz, 1200 for driving)."),
         seed: int = typer.Option(DEFAULT_SEED, help="Seed of the simulation."),
-        out: Path = typer.Option(None, help="Report directory (default reports/<scenario or sequence name>)."),
+        out: Path = typer.Option(None, help="Report directory (default reports/<scenario or sequence name>, whose earlier generated report is replaced; an explicit --out needs --overwrite for that)."),
         trackers: str = typer.Option(None, help="Comma-separated tracker specs (default: every available tracker)."),
-        egomotion: str = typer.Option(None, help="For a recording SOURCE: egomotion for `trackcmp grids` (kiss-icp, recording, none)."),
+        egomotion: str = typer.Option(None, help="For a recording SOURCE: egomotion for `trackcmp grids`: " + _EGOMOTION_HELP + " (default auto)."),
+        odom_topic: str = typer.Option(None, help="For a recording SOURCE: the bag's nav_msgs/Odometry topic (default: found automatically)."),
+        on_failure: str = typer.Option("mark", help="For a recording SOURCE: a failed registration is marked and the prior used (mark), or stops the conversion (stop)."),
+        deskew: bool = _DESKEW,
+        min_z: float = _MIN_Z,
+        max_elevation: float = _MAX_ELEVATION,
+        voxel_size: float = _VOXEL_SIZE,
         extent: float = typer.Option(None, help="For a recording SOURCE: grid side in metres for `trackcmp grids`."),
         split: str = typer.Option("all", help="all, train or test split (by time) of the sequence."),
         shown: int = typer.Option(None, help="Frames shown per window (default by sensor motion)."),
@@ -192,7 +213,12 @@ def register(app: typer.Typer) -> None:
 
         t0 = time.perf_counter()
         cache_path = cache or cache_dir()
-        _check_outputs(out, source, scenario, trackers, egomotion, extent, overwrite)  # before simulating or converting
+        opts = grids_args(egomotion=egomotion, odom_topic=odom_topic, on_failure=on_failure, deskew=deskew, min_z=min_z,
+                          max_elevation=max_elevation, voxel_size=voxel_size) + (["--extent", str(extent)] if extent else [])
+        # Without --out the report goes to its default folder, reports/<name>/, whose earlier *generated*
+        # report it replaces (the main job, re-run, regenerates it); anything else there is still refused.
+        out_dir = out or default_out(source, scenario, opts)
+        _check_outputs(out_dir, source, trackers, overwrite or out is None)  # before simulating or converting
         try:
             if source is None:
                 if scenario not in SCENARIOS:
@@ -203,10 +229,8 @@ def register(app: typer.Typer) -> None:
             else:
                 if frames is not None:
                     fail("--frames applies to simulation only; it cannot be combined with a SOURCE")
-                opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
                 seq_path = sequence_from_source(source, cache_path / "grids", opts, progress=progress, refresh=refresh)
-                name = _source_name(source, opts)
-            out_dir = out or Path("reports") / name
+                name = _source_name(source, _name_options(opts))
             specs = [s.strip() for s in trackers.split(",") if s.strip()] if trackers else None
             if specs is None:
                 # The note also goes into the results (and the report) through the tracker build notes.
