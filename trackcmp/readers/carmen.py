@@ -30,6 +30,7 @@ from typing import Iterator
 import numpy as np
 
 from .base import Frame, Reader, SourceError, clean_scan, pose_matrix_se2
+from .compressed import DamagedSource
 
 
 def open_text(path):
@@ -41,22 +42,28 @@ def open_text(path):
 
 
 def read_odom_lines(path) -> tuple[np.ndarray, np.ndarray]:
-    """A CARMEN log's ``ODOM`` lines: (times (N,) s, poses (N, 3) x m, y m, theta rad), in file order."""
+    """A CARMEN log's ``ODOM`` lines: (times (N,) s, poses (N, 3) x m, y m, theta rad), in file order.
+
+    In a truncated or corrupt log, the lines before the damage (reading its scans reports the damage).
+    """
     times, poses = [], []
-    with open_text(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            if not line.startswith("ODOM "):
-                continue
-            v = line.split()
-            try:
-                x, y, th = float(v[1]), float(v[2]), float(v[3])
-                t = float(v[7])
-            except (ValueError, IndexError):
-                raise SourceError(f"{path}, line {lineno}: malformed ODOM line (ODOM x y theta tv rv accel timestamp host logger_timestamp)") from None
-            if not np.all(np.isfinite([x, y, th, t])):
-                raise SourceError(f"{path}, line {lineno}: ODOM line has a non-finite value")
-            times.append(t)
-            poses.append((x, y, th))
+    try:
+        with open_text(path) as fh:
+            for lineno, line in enumerate(fh, 1):
+                if not line.startswith("ODOM "):
+                    continue
+                v = line.split()
+                try:
+                    x, y, th = float(v[1]), float(v[2]), float(v[3])
+                    t = float(v[7])
+                except (ValueError, IndexError):
+                    raise SourceError(f"{path}, line {lineno}: malformed ODOM line (ODOM x y theta tv rv accel timestamp host logger_timestamp)") from None
+                if not np.all(np.isfinite([x, y, th, t])):
+                    raise SourceError(f"{path}, line {lineno}: ODOM line has a non-finite value")
+                times.append(t)
+                poses.append((x, y, th))
+    except DamagedSource:
+        pass
     return np.asarray(times, float), np.asarray(poses, float).reshape(-1, 3)
 
 
@@ -115,6 +122,25 @@ class CarmenReader(Reader):
         if poses not in ("auto", "reference", "odometry"):
             raise ValueError(f"poses must be auto, reference or odometry; got {poses!r}")
         self.laser_offset_m = 0.0
+        self._fields_agree = None
+        try:
+            self._probe_header(laser)
+        except DamagedSource:
+            pass  # damage beyond the probed lines: reading the frames stops there, as for any damaged log
+        if poses == "auto":
+            poses = "reference" if ("corrected" in self.path.name.lower() or self._fields_agree) else "odometry"
+        self.poses = poses
+        self.has_poses = poses == "reference"
+        self.has_odometry = poses == "odometry"
+        self.odometry_note = ("in a corrected log the odometry fields repeat the corrected poses; no wheel odometry"
+                              if poses == "reference" else "")
+        self._odom_track = read_odom_lines(self.path) if self.has_odometry else (np.zeros(0), np.zeros((0, 3)))
+        if len(self._odom_track[0]) and np.any(np.diff(self._odom_track[0]) < 0):
+            order = np.argsort(self._odom_track[0], kind="stable")
+            self._odom_track = (self._odom_track[0][order], self._odom_track[1][order])
+
+    def _probe_header(self, laser: str) -> None:
+        """The laser offset (PARAM lines) and whether the first 50 scans' pose and odometry fields agree."""
         agree, checked = None, 0
         with open_text(self.path) as fh:
             for lineno, line in enumerate(fh, 1):
@@ -133,19 +159,9 @@ class CarmenReader(Reader):
                     except SourceError:
                         same = False
                     agree = same if agree is None else (agree and same)
+                    self._fields_agree = agree  # kept as it goes: damage further on ends the probe, not the reader
                 if checked >= 50 and lineno > 2000:
                     break
-        if poses == "auto":
-            poses = "reference" if ("corrected" in self.path.name.lower() or agree) else "odometry"
-        self.poses = poses
-        self.has_poses = poses == "reference"
-        self.has_odometry = poses == "odometry"
-        self.odometry_note = ("in a corrected log the odometry fields repeat the corrected poses; no wheel odometry"
-                              if poses == "reference" else "")
-        self._odom_track = read_odom_lines(self.path) if self.has_odometry else (np.zeros(0), np.zeros((0, 3)))
-        if len(self._odom_track[0]) and np.any(np.diff(self._odom_track[0]) < 0):
-            order = np.argsort(self._odom_track[0], kind="stable")
-            self._odom_track = (self._odom_track[0][order], self._odom_track[1][order])
 
     def __len__(self) -> int:
         if self._count is None:  # one cheap pass: these logs are a few MB
