@@ -72,6 +72,10 @@ def make_simulator(config: ScenarioConfig):
         return IntersectionSimulator(config)
     if isinstance(config, DrivingConfig):
         return DrivingSimulator(config)
+    from .worlds import World, WorldSimulator  # varied worlds (trackcmp.simulate.worlds)
+
+    if isinstance(config, World):
+        return WorldSimulator(config)
     raise TypeError(f"config must be an IntersectionConfig or a DrivingConfig; got {type(config).__name__}")
 
 

@@ -130,14 +130,14 @@ class IntersectionSimulator:
         self.rng_world, self.rng_traffic, self.rng_noise = (np.random.default_rng(s) for s in seeds)
         self.geometry = GridGeometry.static_default()
         self.frame_rate_hz = cfg.frame_rate_hz
-        self.pose = SENSOR_POSE.copy()
+        self.pose = np.asarray(self._sensor_pose(), dtype=float)
         fov = np.radians(cfg.fov_deg)
         step = np.radians(cfg.step_deg)
         self.beams = BeamCircle(-fov / 2 if cfg.fov_deg < 360 else -np.pi, step, cfg.beams)
         self.scanner = PlanarScanner(self.beams, cfg.max_range_m)
         self.scan_angles = self.beams.angles
         self.signals = SignalPlan(cfg)
-        self.static_world = Shapes.concat([_buildings(self.rng_world), _poles(self.rng_world)])
+        self.static_world = self._static_world()
         # The sensor does not move: its view of the static world is computed once.
         self.static_local = self.static_world.in_frame(self.pose).near(0.0, 0.0, cfg.max_range_m)
         self.static_truth = rasterise(self.static_local, self.geometry)
@@ -150,6 +150,15 @@ class IntersectionSimulator:
         self._pending = np.zeros(len(self._vehicle_sources), np.int64)
         self._ped_pending = 0
         self.tracer = raytracer_for(self.scan_angles, self.geometry)
+
+    # ---------------------------------------------------------------- scene (hooks for other layouts)
+    def _sensor_pose(self) -> np.ndarray:
+        """The sensor's fixed world pose (x m, y m, yaw rad); :mod:`.worlds` overrides it."""
+        return SENSOR_POSE.copy()
+
+    def _static_world(self) -> Shapes:
+        """Everything that never moves, world frame; :mod:`.worlds` overrides it with a generated layout."""
+        return Shapes.concat([_buildings(self.rng_world), _poles(self.rng_world)])
 
     # ---------------------------------------------------------------- paths
     def _vehicle_path(self, heading: str, turn: str, lane: str) -> int:

@@ -1,0 +1,108 @@
+"""The varied-world generator: seeded, reproducible, varied, disjoint seed splits, truth consistent with grids."""
+
+import numpy as np
+import pytest
+
+from trackcmp.geometry import GridGeometry
+from trackcmp.simulate import iter_frames
+from trackcmp.simulate.worlds import (
+    LAYOUTS, SEED_RANGES, World, WorldSimulator, build_static, draw_world, split_of_seed, training_world_seed,
+    world_seed,
+)
+
+
+def _frames(world):
+    return list(WorldSimulator(world).frames())
+
+
+def test_same_seed_same_world_and_frames():
+    a, b = draw_world(world_seed("val", 3), frames=12), draw_world(world_seed("val", 3), frames=12)
+    assert a == b
+    fa, fb = _frames(a), _frames(b)
+    for x, y in zip(fa, fb):
+        assert np.array_equal(x.grid, y.grid) and np.array_equal(x.truth, y.truth)
+        assert np.array_equal(x.objects, y.objects)
+    # a World survives JSON (the provenance of a sequence or a checkpoint) unchanged
+    assert World.model_validate_json(a.model_dump_json()) == a
+
+
+def test_worlds_differ_in_layout_sensor_and_traffic():
+    worlds = [draw_world(world_seed("train", i), frames=1) for i in range(40)]
+    assert {w.layout for w in worlds} == set(LAYOUTS)
+    for field in ("sensor_height_m", "rotation_rad"):
+        assert len({getattr(w, field) for w in worlds}) == 40
+    assert len({w.sim.fov_deg for w in worlds}) >= 3 and len({w.sim.step_deg for w in worlds}) >= 3
+    assert len({round(w.main.building_line_m, 6) for w in worlds}) == 40
+    ped = [w.sim.pedestrian_rate_hz for w in worlds]
+    car = [w.sim.car_rate_hz for w in worlds]
+    assert max(ped) > 1.0 and min(ped) < 0.5
+    assert any(c < 0.02 and p > 1.0 for c, p in zip(car, ped))  # pedestrian-dominant worlds
+    assert any(w.main.parking_m > 0 for w in worlds) and any(w.main.parking_m == 0 for w in worlds)
+    # the static scenes differ too, not only their parameters
+    s0, s1 = build_static(worlds[0]), build_static(worlds[1])
+    assert len(s0) != len(s1) or not np.allclose(s0.x, s1.x)
+
+
+def test_validation_and_test_seeds_never_meet_training_seeds():
+    ranges = sorted(SEED_RANGES.values())
+    assert all(a[1] <= b[0] for a, b in zip(ranges, ranges[1:]))  # disjoint
+    train = {training_world_seed(s, i) for s in range(3) for i in range(3000)}
+    assert {split_of_seed(x) for x in train} == {"train"}
+    assert len(train) == 9000  # streams differ and do not repeat
+    assert split_of_seed(world_seed("val", 0)) == "val" and split_of_seed(world_seed("test", 999)) == "test"
+    with pytest.raises(ValueError, match="outside"):
+        world_seed("val", SEED_RANGES["val"][1] - SEED_RANGES["val"][0])
+    with pytest.raises(ValueError, match="split must be"):
+        world_seed("holdout", 0)
+    assert training_world_seed(5, 17) == training_world_seed(5, 17)
+
+
+@pytest.mark.parametrize("index", range(6))
+def test_truth_is_consistent_with_the_grids(index):
+    """Noise-free: every observed occupied cell is in the truth, occupancy lies within visibility, the
+    sensor stands in free space, and every road user inside the grid occupies its cell in the truth."""
+    world = draw_world(world_seed("test", index), frames=16, noise_free=True)
+    g = GridGeometry.static_default()
+    seen = 0
+    sim = WorldSimulator(world)
+    assert sim.static_truth[g.sensor_row, g.sensor_col] == 0  # the sensor does not stand inside anything
+    sensor_cell_taken = sees = 0
+    for f in sim.frames():
+        occ = f.grid[1] == 1
+        assert not np.any(occ & (f.truth == 0)), f"{world.describe()}: frame {f.index} observed outside the truth"
+        assert np.all(f.grid[1] <= f.grid[0])
+        sensor_cell_taken += int(f.truth[g.sensor_row, g.sensor_col])
+        sees += int(f.grid[0].sum() > 200)  # it sees some of its surroundings
+        seen += int(occ.sum())
+        # road users: the cell under each centre is occupied in the truth
+        c, s = np.cos(-f.pose[2]), np.sin(-f.pose[2])
+        dx, dy = f.objects["x"] - f.pose[0], f.objects["y"] - f.pose[1]
+        lx, ly = c * dx - s * dy, s * dx + c * dy
+        col = np.round(lx / g.resolution_m).astype(int) + g.sensor_col
+        row = np.round(ly / g.resolution_m).astype(int) + g.sensor_row
+        inside = (row >= 0) & (row < g.rows) & (col >= 0) & (col < g.cols)
+        assert np.all(f.truth[row[inside], col[inside]] == 1)
+    assert seen > 0
+    # people do not stand in front of it (now and then one brushes past and hides everything)
+    assert sensor_cell_taken <= 3 and sees >= 12
+
+
+def test_low_things_are_left_out_for_a_high_sensor():
+    low = draw_world(world_seed("train", 11), frames=1)
+    for h in (0.3, 1.15):
+        w = World(**{**low.model_dump(), "sensor_height_m": h})
+        assert np.all(build_static(w).height > h)
+    lo = World(**{**low.model_dump(), "sensor_height_m": 0.3})
+    hi = World(**{**low.model_dump(), "sensor_height_m": 1.15})
+    assert len(build_static(lo)) >= len(build_static(hi))
+
+
+def test_a_world_runs_through_the_simulate_api(tmp_path):
+    from trackcmp.sequence import Sequence
+    from trackcmp.simulate import simulate
+
+    w = draw_world(world_seed("val", 1), frames=5)
+    assert len(list(iter_frames(w))) == 5
+    seq = Sequence(simulate(w, tmp_path / "w.tcseq", progress=False))
+    assert seq.frames == 5 and seq.has_truth
+    assert seq.provenance["scenario"] == "world" and seq.provenance["config"]["seed"] == w.seed
