@@ -13,12 +13,18 @@ Per sequence of a batch the masked BCE is summed over cells and frames and divid
 (rows x cols x scored frames), so that samples are independent and a batch split over
 DistributedDataParallel ranks gives the same gradient as one process.
 
-Data: the sequence is split by time into a training part (the first ``1 - val_fraction`` of the
-frames) and a validation part (the rest); windows never cross the boundary.  Training windows of
-``seq_len`` frames start at random frames (seeded generator, whose state is checkpointed, so
-resuming replays exactly the same batches); validation windows are fixed, evenly spaced and do not
-overlap.  Windows are read one at a time from disk (:meth:`Sequence.window`), never the whole
-sequence.
+Data (:mod:`deeptracking.data`): one or several sequences (files or folders, mixed by weight), each
+split by time into a training part (the first ``1 - val_fraction`` of the frames) and a validation
+part (the rest), and/or a stream of varied simulated worlds with their own validation worlds;
+windows never cross a boundary.  Training windows of ``seq_len`` frames start at random frames,
+drawn as a pure function of (seed, step), so resuming replays exactly the same batches; a prefetch
+thread builds the coming batches while the optimiser runs.  Validation windows are fixed, evenly
+spaced and do not overlap.  Windows are read one at a time from disk (:meth:`Sequence.window`),
+never the whole sequence.
+
+Run control (:mod:`deeptracking.runcontrol`): ``time_budget_s`` stops cleanly at a checkpoint
+before the budget runs out; ``train(..., init=CKPT)`` fine-tunes from a checkpoint of the same
+architecture and grid; every checkpoint carries the run's convergence verdict.
 
 Devices and scale: ``device="auto"`` is CUDA when present, else CPU.  Under ``torchrun``
 (``WORLD_SIZE`` > 1) every rank draws the same global batch and trains on its share
@@ -46,8 +52,10 @@ from trackcmp.metrics import batch_confusion, f1_from_counts
 from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
 
 from .checkpoint import code_version, load_checkpoint, save_checkpoint
+from .data import Prefetcher, open_training_data
 from .models import build_model, get_spec
 from .recurrence import Unrolled, last_shown, schedule
+from .runcontrol import convergence, load_init
 from .stm import chain_egomotion, predictable_mask
 
 STATIC_SCHEDULE = (10, 10)  # shown, hidden: static sensor at 8 Hz
@@ -91,6 +99,8 @@ class TrainConfig:
     predictable_space: str = "visible"
     threads: int | None = None
     progress: bool = True
+    time_budget_s: float | None = None  # stop cleanly (checkpointed) before this many seconds of this invocation
+    prefetch: int = 2  # batches built ahead by the prefetch thread
 
     def validate(self) -> "TrainConfig":
         get_spec(self.arch)
@@ -111,6 +121,8 @@ class TrainConfig:
             raise ValueError(f"predictable_space must be visible or grid; got {self.predictable_space!r}")
         if self.device not in ("auto", "cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ValueError(f"device must be auto, cpu or cuda; got {self.device!r}")
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise ValueError(f"time_budget_s must be a positive number of seconds; got {self.time_budget_s}")
         if (self.shown is None) != (self.hidden is None):
             raise ValueError("give both shown and hidden, or neither (for the defaults)")
         if self.shown is not None and (self.shown < 1 or self.hidden < 1):
@@ -150,10 +162,13 @@ def is_moving(seq: Sequence) -> bool:
     return float(np.mean(np.hypot(e[:, 0], e[:, 1]))) >= MOVING_THRESHOLD_M or float(np.mean(np.abs(e[:, 2]))) > 1e-3
 
 
-def resolve_schedule(cfg: TrainConfig, seq: Sequence) -> tuple[int, int]:
+def resolve_schedule(cfg: TrainConfig, seq) -> tuple[int, int]:
+    """(shown, hidden) of the config, or the default for the sensor's motion of ``seq`` (a Sequence, or
+    anything with a ``moving`` flag such as :class:`deeptracking.data.TrainingData`)."""
     if cfg.shown is not None:
         return int(cfg.shown), int(cfg.hidden)
-    return MOVING_SCHEDULE if is_moving(seq) else STATIC_SCHEDULE
+    moving = seq.moving if hasattr(seq, "moving") else is_moving(seq)
+    return MOVING_SCHEDULE if moving else STATIC_SCHEDULE
 
 
 @dataclass
@@ -304,35 +319,28 @@ def _make_optimizer(cfg: TrainConfig, params):
     return torch.optim.Adagrad(params, lr=cfg.learning_rate)
 
 
-def _data_provenance(seq: Sequence, split: Split, shown: int, hidden: int) -> dict:
-    import hashlib
-
-    meta_bytes = (seq.path / "meta.json").read_bytes()
-    return {
-        "sequence": str(seq.path.resolve()),
-        "meta_sha256": hashlib.sha256(meta_bytes).hexdigest(),
-        "frames": seq.frames,
-        "frame_rate_hz": seq.frame_rate_hz,
-        "provenance": seq.provenance,
-        "moving": is_moving(seq),
-        "schedule": {"shown": shown, "hidden": hidden},
-        **split.to_dict(),
-    }
-
-
 @dataclass
 class TrainResult:
     step: int
     history: list[dict] = field(default_factory=list)
     checkpoint: Path | None = None
     best_checkpoint: Path | None = None
+    stopped: str = "steps"  # "steps" (all done), "stop_after" or "time budget"
+    convergence: dict = field(default_factory=dict)
+    frames_seen: int = 0
+    data_stats: dict = field(default_factory=dict)
 
 
-def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_after: int | None = None) -> TrainResult:
+def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_after: int | None = None,
+          init=None) -> TrainResult:
     """Train (or resume) a model; checkpoints ``last.pt`` / ``best.pt`` and ``metrics.csv`` in ``out_dir``.
 
+    sequence_path: the training data: a sequence, a folder of sequences, a list of them (or of
+        (path, weight) pairs), a :class:`deeptracking.data.WorldStreamConfig`, or a mixture
+        (:func:`deeptracking.data.open_training_data`).
     stop_after: stop (saving a checkpoint) after this many optimiser steps in total, as an
         interruption would; the run can be resumed to ``cfg.steps`` later.
+    init: a checkpoint to start from (fine-tuning; same architecture and grid), when not resuming.
     Raises :class:`TrainingDiverged` on a NaN/inf loss, keeping the last good checkpoint.
     """
     cfg.validate()
@@ -348,12 +356,12 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     if cfg.batch % world != 0:
         raise ValueError(f"the global batch ({cfg.batch}) must be a multiple of the number of processes ({world})")
 
-    seq = Sequence(sequence_path)
-    geometry: GridGeometry = seq.geometry
-    shown, hidden = resolve_schedule(cfg, seq)
+    data = open_training_data(sequence_path, cfg.seed)
+    geometry: GridGeometry = data.geometry
+    shown, hidden = resolve_schedule(cfg, data)
     if cfg.seq_len <= shown:
         raise ValueError(f"seq_len ({cfg.seq_len}) must exceed the shown frames ({shown}) so that some frames are predicted")
-    split = split_by_time(seq.frames, cfg.seq_len, cfg.val_fraction)
+    data.prepare(cfg.seq_len, cfg.val_fraction)
     out_dir = Path(out_dir)
     last_path, best_path, csv_path = out_dir / "last.pt", out_dir / "best.pt", out_dir / "metrics.csv"
 
@@ -361,8 +369,8 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     model = build_model(cfg.arch, geometry.shape).to(device)
     net = Unrolled(model, geometry, stm=cfg.stm)
     optimizer = _make_optimizer(cfg, model.parameters())
-    sampler = np.random.default_rng(cfg.seed)
     step, history, best_f1, recent = 0, [], -1.0, []
+    init_info = None
 
     if resume and last_path.is_file():
         ck = load_checkpoint(last_path, map_location=device)
@@ -372,12 +380,17 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
                 raise ValueError(f"cannot resume {last_path}: it was trained with {key}={getattr(saved, key)!r}, now {getattr(cfg, key)!r}")
         if ck["geometry"] != geometry.to_dict():
             raise ValueError(f"cannot resume {last_path}: its grid {ck['geometry']} differs from the sequence's {geometry.to_dict()}")
-        if ck.get("data", {}).get("meta_sha256") != _data_provenance(seq, split, shown, hidden)["meta_sha256"]:
-            raise ValueError(f"cannot resume {last_path}: it was trained on another sequence ({ck.get('data', {}).get('sequence')})")
+        saved_data = ck.get("data", {})
+        same = saved_data.get("fingerprint") == data.fingerprint()
+        if "fingerprint" not in saved_data and len(data.sources) == 1:  # a run begun before deeptracking.data
+            same = saved_data.get("meta_sha256") == data.provenance().get("meta_sha256")
+        if not same:
+            was = ck.get("data", {}).get("sequence") or ck.get("data", {}).get("sources")
+            raise ValueError(f"cannot resume {last_path}: it was trained on another sequence or data source ({was})")
         model.load_state_dict(ck["model"])
         optimizer.load_state_dict(ck["optimizer"])
-        sampler.bit_generator.state = ck["rng"]["sampler"]
         torch.set_rng_state(ck["rng"]["torch"].cpu())
+        init_info = ck.get("init")
         step, history = int(ck["step"]), list(ck["history"])
         recent = list(ck.get("recent_losses", []))
         best_f1 = max([h["val_f1"] for h in history if "val_f1" in h and not math.isnan(h["val_f1"])], default=-1.0)
@@ -385,13 +398,15 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         pass  # nothing to resume: start afresh
     elif last_path.exists():
         raise FileExistsError(f"{last_path} exists; pass --resume to continue that run or choose another --out")
+    if init is not None and step == 0:
+        init_info = load_init(model, init, cfg.arch, geometry)
 
     train_model = net
     if distributed:
         train_model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
 
-    provenance = _data_provenance(seq, split, shown, hidden)
-    val_starts = validation_starts(split, cfg.seq_len, cfg.val_windows)
+    provenance = {**data.provenance(), "schedule": {"shown": shown, "hidden": hidden}}
+    val_starts = data.val_starts(cfg.seq_len, cfg.val_windows)
     target_steps = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
 
     def payload() -> dict:
@@ -401,7 +416,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
             "geometry": geometry.to_dict(),
             "model": model.state_dict(),
             "optimizer": optimizer.state_dict(),
-            "rng": {"sampler": sampler.bit_generator.state, "torch": torch.get_rng_state()},
+            "rng": {"sampler": {"scheme": "per-step", "seed": cfg.seed, "next_step": step}, "torch": torch.get_rng_state()},
             "recent_losses": list(recent[-10:]),
             "step": step,
             "history": history,
@@ -409,6 +424,9 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
             "data": provenance,
             "code": code_version(),
             "schedule": {"shown": shown, "hidden": hidden, "seq_len": cfg.seq_len},
+            "frames_seen": step * cfg.batch * cfg.seq_len,
+            "convergence": convergence(history),
+            "init": init_info,
         }
 
     def checkpoint(is_best: bool = False) -> None:
@@ -424,14 +442,18 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         from tqdm import tqdm
 
         bar = tqdm(total=target_steps, initial=step, desc=f"train {cfg.arch}{'+stm' if cfg.stm else ''}", unit="step")
-    lo, hi = split.train
     t0 = time.perf_counter()
-    frames_done, last_val = 0, {}
+    frames_done, last_val, stopped, step_s = 0, {}, "steps", 0.0
+
+    def batch_for(k: int) -> Batch:
+        keys = data.starts_for_step(k, cfg.batch, cfg.seq_len)[rank::world]
+        return make_batch(data.train_view, keys, cfg, shown, hidden, device)
+
+    batches = Prefetcher(batch_for, step, target_steps, depth=cfg.prefetch)
     try:
         while step < target_steps:
-            starts = sampler.integers(lo, hi - cfg.seq_len + 1, size=cfg.batch)
-            mine = starts[rank::world]
-            b = make_batch(seq, mine, cfg, shown, hidden, device)
+            t_step = time.perf_counter()
+            b = batches.get()
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
                 logits = train_model(b.inputs, b.egomotion)
             loss = masked_bce(logits, b.target, b.weight).mean()
@@ -452,7 +474,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
             is_best = False
             if step % cfg.val_every == 0 or step == target_steps:
                 if rank == 0:
-                    last_val = evaluate(net, seq, val_starts, cfg, shown, hidden, device)
+                    last_val = evaluate(net, data.val_view, val_starts, cfg, shown, hidden, device)
                     row.update(last_val)
                     if not math.isnan(last_val["val_f1"]) and last_val["val_f1"] > best_f1:
                         best_f1, is_best = last_val["val_f1"], True
@@ -461,9 +483,11 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
             elapsed = time.perf_counter() - t0
             row["frames_per_s"] = frames_done / elapsed if elapsed > 0 else float("nan")
             row["elapsed_s"] = elapsed
-            if "val_f1" in row or step % cfg.checkpoint_every == 0 or step == target_steps:
+            step_s = max(step_s * 0.9 + 0.1 * (time.perf_counter() - t_step), time.perf_counter() - t_step) if step_s else time.perf_counter() - t_step
+            out_of_time = _out_of_time(cfg, elapsed, step_s, distributed, device)
+            if "val_f1" in row or step % cfg.checkpoint_every == 0 or step == target_steps or out_of_time:
                 history.append(row)
-            if step % cfg.checkpoint_every == 0 or step == target_steps or is_best:
+            if step % cfg.checkpoint_every == 0 or step == target_steps or is_best or out_of_time:
                 checkpoint(is_best)
             if bar is not None:
                 bar.update(1)
@@ -471,10 +495,41 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
                 if last_val:
                     post["val_f1"] = f"{last_val['val_f1']:.3f}"
                 bar.set_postfix(post)
+            if out_of_time and step < target_steps:
+                stopped = "time budget"
+                break
     finally:
+        batches.close()
         if bar is not None:
             bar.close()
-    return TrainResult(step, history, last_path if last_path.exists() else None, best_path if best_path.exists() else None)
+    if stopped == "steps" and step < cfg.steps:
+        stopped = "stop_after"
+    verdict = convergence(history)
+    if rank == 0:
+        from trackcmp.atomic import write_text
+        import json
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_text(out_dir / "convergence.json", json.dumps({
+            **verdict, "stopped": stopped, "frames_seen": step * cfg.batch * cfg.seq_len, "data": data.describe(),
+            "data_stats": data.stats()}, indent=2) + "\n")
+    stats = data.stats()
+    data.close()
+    return TrainResult(step, history, last_path if last_path.exists() else None, best_path if best_path.exists() else None,
+                       stopped=stopped, convergence=verdict, frames_seen=step * cfg.batch * cfg.seq_len, data_stats=stats)
+
+
+def _out_of_time(cfg: TrainConfig, elapsed_s: float, step_s: float, distributed: bool, device) -> bool:
+    """True when another step (at the recent step time, plus a validation's worth of margin) would
+    overrun the time budget; all ranks agree."""
+    if cfg.time_budget_s is None:
+        return False
+    out = elapsed_s + 2.0 * step_s > cfg.time_budget_s
+    if distributed:
+        flag = torch.tensor([1.0 if out else 0.0], device=device)
+        dist.all_reduce(flag)
+        out = bool(flag.item() > 0)
+    return out
 
 
 def _saved_step(path: Path):

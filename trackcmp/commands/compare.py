@@ -118,6 +118,15 @@ def register(app: typer.Typer) -> None:
         cache: Path = typer.Option(None, help="Cache for simulated/converted sequences (default $TRACKCMP_CACHE or ~/.cache/trackcmp)."),
         progress: bool = typer.Option(True, help="Show progress bars."),
         list_trackers: bool = typer.Option(False, "--list-trackers", help="List the trackers that can be built, and why others cannot, then exit."),
+        train: bool = typer.Option(False, "--train", help="Train a learned tracker on part of SOURCE (by time, or by file for a folder) and compare on the rest."),
+        train_budget: str = typer.Option("10m", "--train-budget", help="With --train: training time budget (e.g. 10m, 1h)."),
+        train_steps: int = typer.Option(100_000, "--train-steps", help="With --train: at most this many optimiser steps."),
+        init: Path = typer.Option(None, "--init", help="With --train: fine-tune from this checkpoint (same architecture and grid)."),
+        arch: str = typer.Option("gru3dilconv_48", "--arch", help="With --train: the architecture trained."),
+        test_fraction: float = typer.Option(0.3, "--test-fraction", help="With --train: share of the frames (or files) tested on."),
+        seq_len: int = typer.Option(40, "--seq-len", help="With --train: frames per training window."),
+        batch: int = typer.Option(4, "--batch", help="With --train: windows per mini-batch."),
+        train_seed: int = typer.Option(0, "--train-seed", help="With --train: seed of the weights and of the window sampler."),
     ) -> None:
         """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
         if list_trackers:
@@ -129,6 +138,15 @@ def register(app: typer.Typer) -> None:
             for n in notes:
                 typer.echo(f"note: {n}")
             typer.echo("also: deeptracking=CHECKPOINT.pt, or module:Class[=ARG] for any Tracker class")
+            return
+        if train:
+            from .selftrain_cli import compare_train
+
+            compare_train(source=source, out=out, cache=cache or cache_dir(), egomotion=egomotion, extent=extent,
+                          trackers=trackers, shown=shown, hidden=hidden, max_windows=max_windows, bootstrap=bootstrap,
+                          gif=gif, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
+                          arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
+                          split=split, frames=frames)
             return
         import time
 

@@ -1,4 +1,8 @@
-"""``trackcmp train``: self-supervised training of a DeepTracking model on one sequence.
+"""``trackcmp train``: self-supervised training of a DeepTracking model.
+
+Training data: one or several sequences or recordings (files, or folders of them; recordings are
+converted by ``trackcmp grids`` into the cache first), mixed by ``--weight``, and/or ``--worlds``, a
+stream of freshly generated varied worlds (:mod:`trackcmp.simulate.worlds`, :mod:`deeptracking.data`).
 
 Works alone (CPU, or CUDA with ``--device auto``) and under ``torchrun`` (one process per GPU or
 CPU worker; DistributedDataParallel, the global batch split over the processes)::
@@ -9,6 +13,7 @@ CPU worker; DistributedDataParallel, the global batch split over the processes):
 from __future__ import annotations
 
 from pathlib import Path
+from typing import List, Optional
 
 import typer
 
@@ -18,7 +23,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def train(
-        sequence: Path = typer.Argument(..., help="The training sequence (NAME.tcseq); its last --val-fraction is held out."),
+        sequence: Optional[List[Path]] = typer.Argument(None, help="Training sequences or recordings (files or folders); the last --val-fraction of each is held out."),
         arch: str = typer.Option("gru3dilconvbias_48", help="Architecture: rnn16, rnn48, gru3_16_a, gru3dilconv_16/_48, gru3dilconvbias_16/_48."),
         stm: bool = typer.Option(False, "--stm/--no-stm", help="Warp the hidden state with the egomotion (Spatial Transformer)."),
         out: Path = typer.Option(..., "--out", "-o", help="Run directory: last.pt, best.pt, metrics.csv, curves.png."),
@@ -40,13 +45,32 @@ def register(app: typer.Typer) -> None:
         threads: int = typer.Option(None, help="torch CPU threads."),
         bf16: bool = typer.Option(False, "--bf16", help="bfloat16 autocast for the convolutions."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
+        time_budget: str = typer.Option(None, "--time-budget", help="Stop cleanly at a checkpoint before this much time (90m, 2h, 1h30m, 3600)."),
+        init: Path = typer.Option(None, "--init", help="Fine-tune from this checkpoint (same architecture and grid)."),
+        weight: Optional[List[float]] = typer.Option(None, "--weight", help="Sampling weight of each SEQUENCE in order (default 1 each)."),
+        worlds: bool = typer.Option(False, "--worlds", help="Also (or only) train on a stream of freshly generated varied worlds (static 101 x 101 grid)."),
+        worlds_weight: float = typer.Option(1.0, "--worlds-weight", help="Sampling weight of the world stream beside SEQUENCEs."),
+        world_frames: int = typer.Option(120, "--world-frames", help="Frames simulated per generated world."),
+        world_pool: int = typer.Option(4, "--world-pool", help="Worlds live at once (a batch mixes them)."),
+        world_uses: int = typer.Option(4, "--world-uses", help="Windows drawn from each world before it is replaced (1: a new world every window)."),
+        val_worlds: int = typer.Option(16, "--val-worlds", help="Validation worlds (seed range never trained on)."),
+        data_workers: int = typer.Option(0, "--data-workers", help="Processes generating worlds ahead (0: the prefetch thread)."),
+        prefetch: int = typer.Option(2, "--prefetch", help="Batches built ahead in a background thread."),
+        egomotion: str = typer.Option(None, "--egomotion", help="For recordings: egomotion for `trackcmp grids` (none for a static sensor)."),
+        extent: float = typer.Option(None, "--extent", help="For recordings: grid side in metres for `trackcmp grids`."),
+        cache: Path = typer.Option(None, help="Where converted recordings are kept (default $TRACKCMP_CACHE or ~/.cache/trackcmp)."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
         """Train a learned tracker: shown frames in, blanked frames predicted, BCE on visible cells."""
         from deeptracking.checkpoint import CheckpointError
+        from deeptracking.data import WorldStreamConfig
+        from deeptracking.runcontrol import parse_duration
         from deeptracking.train import TrainConfig, TrainingDiverged, plot_curves
         from deeptracking.train import train as run_training
         from trackcmp.sequence import SequenceFormatError
+
+        from .compare import cache_dir
+        from .selftrain import training_sequences
 
         try:
             cfg = TrainConfig(
@@ -54,11 +78,25 @@ def register(app: typer.Typer) -> None:
                 optimizer=optimizer, grad_clip=grad_clip, val_fraction=val_fraction, val_every=val_every,
                 checkpoint_every=checkpoint_every, seed=seed, device=device, bf16=bf16,
                 predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
+                time_budget_s=parse_duration(time_budget) if time_budget else None, prefetch=prefetch,
             ).validate()
-            result = run_training(sequence, out, cfg, resume=resume)
+            sequences = list(sequence or [])
+            if not sequences and not worlds:
+                fail("give training SEQUENCEs or recordings, or --worlds")
+            if weight and len(weight) != len(sequences):
+                fail(f"--weight was given {len(weight)} times for {len(sequences)} SEQUENCEs; give one per SEQUENCE or none")
+            grids_opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
+            data: list = []
+            for k, src in enumerate(sequences):
+                w = weight[k] if weight else 1.0
+                data += [(p, w) for p in training_sequences(src, (cache or cache_dir()) / "grids", grids_opts, progress=progress)]
+            if worlds:
+                data.append(WorldStreamConfig(world_frames=world_frames, pool=world_pool, uses_per_world=world_uses,
+                                              val_worlds=val_worlds, workers=data_workers, weight=worlds_weight))
+            result = run_training(data, out, cfg, resume=resume, init=init)
         except TrainingDiverged as e:
             fail(str(e))
-        except (ValueError, TypeError, FileNotFoundError, FileExistsError, CheckpointError, SequenceFormatError) as e:
+        except (ValueError, TypeError, FileNotFoundError, FileExistsError, CheckpointError, SequenceFormatError, RuntimeError) as e:
             fail(str(e))
         import os
 
@@ -73,3 +111,5 @@ def register(app: typer.Typer) -> None:
             if last:
                 msg += f"; validation F1 {last['val_f1']:.3f} (last blanked frame {last['val_f1_last']:.3f})"
             typer.echo(msg)
+            why = {"time budget": "stopped by --time-budget (continue with --resume)", "steps": "all steps done"}.get(result.stopped, result.stopped)
+            typer.echo(f"{why}; {result.frames_seen:,} training frames seen; {result.convergence.get('reason', '')}")

@@ -1,0 +1,93 @@
+"""Run control of training: time budgets, the convergence rule, and fine-tuning from a checkpoint.
+
+* :func:`parse_duration`: ``"90m"``, ``"2h"``, ``"1h30m"``, ``"45s"``, ``"3600"`` (seconds) -> seconds.
+* :func:`convergence`: a run is *converged* when its validation F1 at the last blanked frame
+  (``val_f1_last``) gained less than :data:`CONVERGED_GAIN` over the last :data:`LAST_SHARE` of its
+  steps: the best value in that last stretch minus the best value before it.
+* :func:`load_init`: load the weights of a checkpoint into a fresh model of the same architecture
+  and grid (fine-tuning); anything else is a clear error.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+CONVERGED_GAIN = 0.005
+LAST_SHARE = 0.2
+MIN_VALIDATIONS = 5  # fewer points than this say nothing about a plateau
+
+_UNITS = {"d": 86400.0, "h": 3600.0, "m": 60.0, "s": 1.0}
+
+
+def parse_duration(text) -> float:
+    """Seconds in a duration such as ``"90m"``, ``"1h30m"``, ``"2.5h"``, ``"45s"`` or ``"3600"``."""
+    if isinstance(text, (int, float)):
+        value = float(text)
+    else:
+        s = str(text).strip().lower().replace(" ", "")
+        if re.fullmatch(r"\d+(\.\d+)?", s):
+            value = float(s)
+        else:
+            parts = re.findall(r"(\d+(?:\.\d+)?)([dhms])", s)
+            if not parts or "".join(a + b for a, b in parts) != s:
+                raise ValueError(f"cannot read the duration {text!r}: use e.g. 90m, 1h30m, 2.5h, 45s or a number of seconds")
+            value = sum(float(a) * _UNITS[b] for a, b in parts)
+    if not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"a duration must be a positive time; got {text!r}")
+    return value
+
+
+def convergence(history: list[dict], key: str = "val_f1_last") -> dict:
+    """The convergence verdict of a run from its metrics history (see the module docstring).
+
+    Returns ``converged`` (bool), ``gain`` (best ``key`` in the last 20 % of steps minus the best before,
+    None when undecidable), ``steps``, ``since_step`` (where the last stretch starts), ``validations`` and
+    ``reason`` (one line).
+    """
+    points = [(int(h["step"]), float(h[key])) for h in history if key in h and h[key] == h[key]]
+    if not points:
+        return {"converged": False, "gain": None, "steps": 0, "since_step": None, "validations": 0,
+                "reason": "no validation yet"}
+    last_step = points[-1][0]
+    since = last_step * (1.0 - LAST_SHARE)
+    before = [v for s, v in points if s <= since]
+    after = [v for s, v in points if s > since]
+    out = {"steps": last_step, "since_step": int(math.floor(since)), "validations": len(points), "rule":
+           f"best {key} over the last {LAST_SHARE:.0%} of steps gained < {CONVERGED_GAIN} on the best before"}
+    if len(points) < MIN_VALIDATIONS or not before or not after:
+        return {**out, "converged": False, "gain": None,
+                "reason": f"too few validations ({len(points)}; at least {MIN_VALIDATIONS}, some in the last {LAST_SHARE:.0%})"}
+    gain = max(after) - max(before)
+    ok = gain < CONVERGED_GAIN
+    return {**out, "converged": bool(ok), "gain": float(gain),
+            "reason": (f"converged: {key} gained {gain:+.4f} since step {out['since_step']}" if ok
+                       else f"not converged: {key} still gained {gain:+.4f} since step {out['since_step']}")}
+
+
+def load_init(model, path, arch: str, geometry) -> dict:
+    """Load checkpoint ``path``'s weights into ``model`` (architecture ``arch`` on ``geometry``).
+
+    Raises ValueError naming both sides when the architecture or the grid differ.  Returns a short
+    provenance dict (path, architecture, step, its data).
+    """
+    from trackcmp.geometry import GridGeometry
+
+    from .checkpoint import CheckpointError, load_checkpoint
+
+    ck = load_checkpoint(path)
+    if ck["architecture"] != arch:
+        raise ValueError(f"cannot fine-tune from {ck['path']}: it is a {ck['architecture']} model and this run trains {arch}; "
+                         f"pass --arch {ck['architecture']} or another --init")
+    g = GridGeometry.from_dict(ck["geometry"])
+    if g != geometry:
+        raise ValueError(f"cannot fine-tune from {ck['path']}: its grid is {g.rows} x {g.cols} at {g.resolution_m} m "
+                         f"(sensor cell {g.sensor_row}, {g.sensor_col}), the training data's is {geometry.rows} x "
+                         f"{geometry.cols} at {geometry.resolution_m} m (sensor cell {geometry.sensor_row}, {geometry.sensor_col})")
+    try:
+        model.load_state_dict(ck["model"])
+    except (RuntimeError, KeyError) as e:
+        raise CheckpointError(f"{ck['path']}: its weights do not fit {arch}: {e}") from None
+    data = ck.get("data") or {}
+    return {"path": str(ck["path"]), "architecture": arch, "step": ck.get("step"),
+            "trained_on": data.get("sequence") or [s.get("kind") for s in data.get("sources", [])]}

@@ -1,0 +1,289 @@
+"""Training data sources (sequences by weight, folders, streamed worlds), prefetching and run control."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from deeptracking.checkpoint import load_checkpoint
+from deeptracking.data import (
+    Prefetcher, SequenceSource, TrainingData, WorldStream, WorldStreamConfig, open_training_data, split_key,
+)
+from deeptracking.models import build_model
+from deeptracking.runcontrol import convergence, load_init, parse_duration
+from deeptracking.synthetic import disc_ranges, write_discs_sequence
+from deeptracking.train import TrainConfig, train
+from trackcmp.geometry import GridGeometry
+from trackcmp.simulate.worlds import SEED_RANGES, WorldRanges, split_of_seed
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+GEOM = GridGeometry.centred(4.0, 0.4)  # 11 x 11 cells
+
+
+def tiny(**kw):
+    base = dict(arch="gru3dilconv_16", seq_len=12, shown=4, hidden=2, batch=2, steps=6, lr=3e-3,
+                val_every=100, checkpoint_every=3, val_windows=2, progress=False)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def seqs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("seqs")
+    a = write_discs_sequence(d / "a.tcseq", GEOM, frames=90, discs=2, radius_m=0.5, speed_mps=1.2, seed=1)
+    b = write_discs_sequence(d / "b.tcseq", GEOM, frames=60, discs=1, radius_m=0.5, speed_mps=0.8, seed=2)
+    return a, b
+
+
+# ------------------------------------------------------------------ sources
+
+
+def test_sequences_are_sampled_by_weight_and_never_from_validation(seqs):
+    data = open_training_data([(seqs[0], 3.0), (seqs[1], 1.0)], seed=5)
+    data.prepare(12, 0.2)
+    picks = []
+    for step in range(400):
+        for key in data.starts_for_step(step, 4, 12):
+            item, frame = split_key(key)
+            src = item >> 20
+            lo, hi = data.sources[src].split.train
+            assert lo <= frame and frame + 12 <= hi  # inside the training part only
+            picks.append(src)
+    share = np.mean(np.asarray(picks) == 0)
+    assert 0.72 < share < 0.78  # 3 : 1
+    assert data.starts_for_step(17, 4, 12) == data.starts_for_step(17, 4, 12)  # a pure function of the step
+    assert data.starts_for_step(17, 4, 12) != data.starts_for_step(18, 4, 12)
+    for key in data.val_starts(12, 4):
+        item, frame = split_key(key)
+        lo, hi = data.sources[item >> 20].split.val
+        assert lo <= frame and frame + 12 <= hi
+    w = data.train_view.window(data.starts_for_step(0, 4, 12)[0], 12)
+    assert w.grids.shape == (12, 2, 11, 11)
+
+
+def test_folder_of_sequences_and_bad_mixtures(seqs, tmp_path):
+    data = open_training_data(seqs[0].parent, seed=0)
+    assert [s.path.name for s in data.sources] == ["a.tcseq", "b.tcseq"]
+    other = write_discs_sequence(tmp_path / "c.tcseq", GridGeometry.centred(6.0, 0.4), frames=40, seed=3)
+    with pytest.raises(ValueError, match="different grids"):
+        open_training_data([seqs[0], other], seed=0)
+    moving = write_discs_sequence(tmp_path / "m.tcseq", GEOM, frames=40, sensor_speed_mps=3.0, seed=3)
+    with pytest.raises(ValueError, match="moving and a static"):
+        open_training_data([seqs[0], moving], seed=0)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no trackcmp sequences"):
+        open_training_data(tmp_path / "empty", seed=0)
+    with pytest.raises(ValueError, match="positive"):
+        open_training_data([(seqs[0], 0.0)], seed=0)
+    with pytest.raises(FileNotFoundError):
+        open_training_data(tmp_path / "nope", seed=0)
+
+
+def test_world_stream_pool_seeds_and_validation_worlds():
+    ws = WorldStream(WorldStreamConfig(world_frames=30, pool=2, uses_per_world=3, val_worlds=2), run_seed=4)
+    data = TrainingData([ws], seed=4)
+    data.prepare(12, 0.2)
+    assert data.geometry == GridGeometry.static_default() and not data.moving
+    worlds_by_step = []
+    for step in range(6):
+        keys = data.starts_for_step(step, 2, 12)
+        subs = [split_key(k)[0] & ((1 << 20) - 1) for k in keys]
+        worlds_by_step.append(subs)
+        assert len(set(subs)) == 2  # each batch mixes the pool's two worlds
+        assert all(s % 2 == 0 for s in subs)  # training items only
+        assert all(split_of_seed(ws.world_seed_of(s)) == "train" for s in subs)
+    # a pool of 2 used 3 times each: worlds 0, 1 for three steps, then 2, 3
+    assert worlds_by_step[0] == worlds_by_step[2] and set(worlds_by_step[3]) == {4, 6}
+    val = data.val_starts(12, 16)
+    assert len(val) == 2
+    for key in val:
+        sub = split_key(key)[0] & ((1 << 20) - 1)
+        assert sub % 2 == 1 and split_of_seed(ws.world_seed_of(sub)) == "val"
+    w = data.val_view.window(val[0], 12)
+    assert w.grids.shape == (12, 2, 101, 101) and w.grids[:, 0].sum() > 0
+    again = WorldStream(WorldStreamConfig(world_frames=30, pool=2, uses_per_world=3, val_worlds=2), run_seed=4)
+    assert np.array_equal(again.window(1, 0, 12).grids, w.grids)  # regenerated identically
+    assert ws.generated == 1 and ws.seed == 4
+    with pytest.raises(ValueError, match="world_frames"):
+        WorldStreamConfig(world_frames=8).validate(12)
+    assert SEED_RANGES["val"][0] <= ws.world_seed_of(1) < SEED_RANGES["val"][1]
+
+
+def test_prefetcher_keeps_order_and_passes_errors_on():
+    made = []
+
+    def make(k):
+        made.append(k)
+        if k == 5:
+            raise KeyError("broken window")
+        return k * 10
+
+    p = Prefetcher(make, 2, 8, depth=2)
+    assert [p.get() for _ in range(3)] == [20, 30, 40]
+    with pytest.raises(KeyError, match="broken window"):
+        p.get()
+    p.close()
+    q = Prefetcher(lambda k: time.sleep(0.01) or k, 0, 1000, depth=3)
+    assert q.get() == 0
+    q.close()  # stops the thread early
+    assert not q._thread.is_alive()
+
+
+def test_training_on_streamed_worlds_replays_on_resume(tmp_path):
+    quick = WorldRanges(warmup_s=(4.0, 6.0))
+    worlds = WorldStreamConfig(world_frames=14, pool=2, uses_per_world=1, val_worlds=1, ranges=quick)
+    cfg = tiny(steps=2, checkpoint_every=1, val_every=2, seq_len=12, shown=4, hidden=2)
+    full = train(worlds, tmp_path / "full", cfg)
+    part = train(worlds, tmp_path / "part", cfg, stop_after=1)
+    resumed = train(worlds, tmp_path / "part", cfg, resume=True)
+    assert full.step == resumed.step == 2 and part.step == 1
+    a, b = load_checkpoint(tmp_path / "full" / "last.pt"), load_checkpoint(tmp_path / "part" / "last.pt")
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert a["data"]["sources"][0]["kind"] == "worlds" and a["frames_seen"] == 2 * 2 * 12
+    assert full.data_stats["worlds"]["worlds_generated"] == 5  # 1 validation + 2 per step
+    assert "val_f1_last" in full.history[-1]
+    with pytest.raises(ValueError, match="another sequence or data source"):
+        train(WorldStreamConfig(world_frames=14, pool=2, uses_per_world=2, val_worlds=1, ranges=quick), tmp_path / "part", cfg,
+              resume=True)
+
+
+# ------------------------------------------------------------------ run control
+
+
+def test_parse_duration():
+    assert parse_duration("90m") == 5400 and parse_duration("1h30m") == 5400 and parse_duration("2.5h") == 9000
+    assert parse_duration("45s") == 45 and parse_duration("3600") == 3600 and parse_duration(12) == 12
+    for bad in ("soon", "10x", "-5", "0", "1h 2q"):
+        with pytest.raises(ValueError, match="duration"):
+            parse_duration(bad)
+
+
+def test_convergence_rule():
+    flat = [{"step": s, "val_f1_last": 0.70 + 0.001 * (s >= 500)} for s in range(100, 1100, 100)]
+    rising = [{"step": s, "val_f1_last": 0.5 + s / 10000} for s in range(100, 1100, 100)]
+    v = convergence(flat)
+    assert v["converged"] and v["gain"] == pytest.approx(0.0) and v["since_step"] == 800
+    r = convergence(rising)
+    assert not r["converged"] and r["gain"] == pytest.approx(0.02) and "not converged" in r["reason"]
+    few = convergence(flat[:3])
+    assert not few["converged"] and few["gain"] is None and "too few" in few["reason"]
+    assert not convergence([{"step": 3, "train_loss": 1.0}])["converged"]
+    # only the last 20 % counts: an early rise does not matter
+    late_flat = [{"step": s, "val_f1_last": min(0.8, s / 500)} for s in range(100, 2100, 100)]
+    assert convergence(late_flat)["converged"]
+
+
+def test_time_budget_stops_at_a_checkpoint_and_resume_equals_uninterrupted(seqs, tmp_path):
+    cfg = tiny(steps=6, checkpoint_every=100)
+    full = train(seqs[0], tmp_path / "full", cfg)
+    short = train(seqs[0], tmp_path / "part", tiny(steps=6, checkpoint_every=100, time_budget_s=1e-6))
+    assert short.stopped == "time budget" and short.step == 1
+    assert load_checkpoint(tmp_path / "part" / "last.pt")["step"] == 1  # saved although not a checkpoint step
+    verdict = json.loads((tmp_path / "part" / "convergence.json").read_text())
+    assert verdict["stopped"] == "time budget" and verdict["frames_seen"] == 1 * 2 * 12
+    resumed = train(seqs[0], tmp_path / "part", cfg, resume=True)
+    assert resumed.step == 6 and resumed.stopped == "steps"
+    a, b = load_checkpoint(tmp_path / "full" / "last.pt"), load_checkpoint(tmp_path / "part" / "last.pt")
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    with pytest.raises(ValueError, match="time_budget_s"):
+        tiny(time_budget_s=0).validate()
+
+
+def test_init_fine_tunes_only_a_matching_architecture_and_grid(seqs, tmp_path):
+    train(seqs[0], tmp_path / "base", tiny(steps=2))
+    base = load_checkpoint(tmp_path / "base" / "last.pt")
+    model = build_model("gru3dilconv_16", GEOM.shape)
+    info = load_init(model, tmp_path / "base" / "last.pt", "gru3dilconv_16", GEOM)
+    assert info["step"] == 2
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, base["model"][k])
+    with pytest.raises(ValueError, match="it is a gru3dilconv_16 model and this run trains rnn16"):
+        load_init(build_model("rnn16", GEOM.shape), tmp_path / "base" / "last.pt", "rnn16", GEOM)
+    big = GridGeometry.centred(6.0, 0.4)
+    with pytest.raises(ValueError, match=r"its grid is 11 x 11 at 0.4 m .* the training data's is 17 x 17"):
+        load_init(build_model("gru3dilconv_16", big.shape), tmp_path / "base" / "last.pt", "gru3dilconv_16", big)
+    # through train(): the fine-tuned run starts from the base weights and records where they came from
+    r = train(seqs[1], tmp_path / "ft", tiny(steps=1), init=tmp_path / "base" / "last.pt")
+    ck = load_checkpoint(tmp_path / "ft" / "last.pt")
+    assert ck["init"]["path"].endswith("last.pt") and r.step == 1
+    with pytest.raises(ValueError, match="rnn16"):
+        train(seqs[1], tmp_path / "ft2", tiny(steps=1, arch="rnn16"), init=tmp_path / "base" / "last.pt")
+
+
+# ------------------------------------------------------------------ the CLI on recordings
+
+
+def _carmen_recording(path, frames: int, people: bool = True, seed: int = 0):
+    """A CARMEN log of a static 181-beam laser at 8 Hz watching discs (people) walk past in front of a
+    wall 9 m away; ``people=False``: nothing but a wall 25 m away, outside the grid."""
+    rng = np.random.default_rng(seed)
+    angles = np.radians(np.linspace(-90, 90, 181))
+    pos = rng.uniform([0.5, -4], [6, 4], size=(4, 2))  # x forward, y left
+    vel = rng.uniform(-1.2, 1.2, size=(4, 2))
+    lines = []
+    for f in range(frames):
+        r = np.minimum(disc_ranges(np.zeros(2), angles, pos, 0.3), 9.0) if people else np.full(181, 25.0)
+        lines.append("FLASER 181 %s 0 0 0 0 0 0 %.6f host %.6f\n" % (" ".join(f"{x:.3f}" for x in r), f / 8.0, f / 8.0))
+        pos = pos + vel / 8.0
+        out = (pos[:, 0] < 0.5) | (pos[:, 0] > 7) | (pos[:, 1] < -5) | (pos[:, 1] > 5)
+        vel[out] *= -1
+    path.write_text("".join(lines))
+    return path
+
+
+def test_cli_train_on_a_recording_and_clean_errors(tmp_path, monkeypatch):
+    from trackcmp.cli import app
+
+    monkeypatch.setenv("TRACKCMP_CACHE", str(tmp_path / "cache"))
+    rec = _carmen_recording(tmp_path / "static.log", 60)
+    runner = CliRunner()
+    r = runner.invoke(app, ["train", str(rec), "--egomotion", "none", "--arch", "gru3dilconv_16", "--out", str(tmp_path / "run"),
+                            "--steps", "2", "--batch", "2", "--seq-len", "12", "--shown", "4", "--hidden", "2",
+                            "--val-every", "2", "--no-progress", "--time-budget", "5m"])
+    assert r.exit_code == 0, r.output
+    assert "all steps done" in r.output and "training frames seen" in r.output
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["geometry"] == GridGeometry.static_default().to_dict()
+    r = runner.invoke(app, ["train", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "give training SEQUENCEs" in r.output
+    r = runner.invoke(app, ["train", str(rec), "--egomotion", "none", "--out", str(tmp_path / "y"), "--weight", "1", "--weight", "2"])
+    assert r.exit_code == 2 and "--weight was given 2 times for 1" in r.output
+    r = runner.invoke(app, ["train", str(rec), "--egomotion", "none", "--out", str(tmp_path / "z"), "--time-budget", "soon"])
+    assert r.exit_code == 2 and "cannot read the duration" in r.output
+
+
+def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
+    from trackcmp.cli import app
+
+    monkeypatch.setenv("TRACKCMP_CACHE", str(tmp_path / "cache"))
+    rec = _carmen_recording(tmp_path / "people.log", 100)
+    runner = CliRunner()
+    args = ["compare", str(rec), "--train", "--egomotion", "none", "--arch", "gru3dilconv_16", "--train-steps", "3",
+            "--train-budget", "2m", "--seq-len", "12", "--batch", "2", "--shown", "4", "--hidden", "2",
+            "--bootstrap", "20", "--no-gif", "--no-progress", "--out", str(tmp_path / "report")]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "split by time: frames 0-69 train, 70-99 test (of 100)" in r.output
+    (found,) = (tmp_path / "report").glob("people*-test-70-100.json")
+    results = json.loads(found.read_text())
+    names = list(results["trackers"])
+    assert "selftrained-gru3dilconv_16" in names and {"kalman", "persistence", "static"} <= set(names)
+    st = results["self_training"]
+    assert st["steps"] == 3 and "by time" in st["split"]
+    # the test part is never trained on: the model's training data is the first 70 frames only
+    ck = load_checkpoint(st["checkpoint"])
+    assert ck["data"]["frames"] == 70 and ck["data"]["provenance"]["frames_of_source"] == [0, 70]
+    assert (tmp_path / "report" / "report.md").is_file()
+
+    short = _carmen_recording(tmp_path / "short.log", 30)
+    r = runner.invoke(app, [*args[:1], str(short), *args[2:-1], str(tmp_path / "r2")])
+    assert r.exit_code == 2
+    assert "30 frames are too few to split by time: the training part (21 frames) needs at least 24" in r.output
+    empty = _carmen_recording(tmp_path / "empty.log", 100, people=False)
+    r = runner.invoke(app, [*args[:1], str(empty), *args[2:-1], str(tmp_path / "r3")])
+    assert r.exit_code == 2 and "no visible occupancy in 100 frames (0 occupied cells observed)" in r.output

@@ -1,0 +1,179 @@
+"""Self-supervised training on the user's own data: recordings as training sources, and ``compare --train``.
+
+``trackcmp compare RECORDING --train`` splits the data with no overlap (by time for one recording:
+the first ``1 - test_fraction`` of its frames train, the rest test; by file for a folder of
+recordings: the last files, in name order, test), trains (or, with ``--init``, fine-tunes) a learned
+tracker on the training part within a time budget (the trainer holds out the last part of it for
+validation), then compares it against kalman, persistence and static on the test part.  No labels
+are needed: the network learns to predict the occupancy it will observe.
+
+The training run lives in the cache (``selftrain/NAME-...``), outside the report; run the same
+command again and it continues from its last checkpoint (the same split, architecture and seed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+RECORDING_SUFFIXES = (".bag", ".db3", ".mcap", ".log", ".gz", ".clf")
+
+
+def _is_sequence(p: Path) -> bool:
+    return (p / "meta.json").is_file()
+
+
+def recording_files(folder: Path) -> list[Path]:
+    """The sequences or recording files in a folder, in name order (empty when the folder is itself one
+    recording, such as a KITTI or PCD folder)."""
+    seqs = sorted(q for q in folder.iterdir() if _is_sequence(q))
+    if seqs:
+        return seqs
+    return sorted(q for q in folder.iterdir() if q.is_file() and q.name.lower().endswith(RECORDING_SUFFIXES))
+
+
+def training_sequences(src: Path, cache: Path, grids_options: list[str] | None = None, *, progress: bool = True) -> list[Path]:
+    """Sequences for a training source: a sequence as is; a folder of sequences or recordings, each; a
+    recording (file or KITTI/PCD folder) converted by ``trackcmp grids`` into ``cache``."""
+    from .compare import sequence_from_source
+
+    src = Path(src)
+    if not src.exists():
+        raise FileNotFoundError(f"{src}: no such sequence, recording or folder")
+    if _is_sequence(src):
+        return [src]
+    if src.is_dir():
+        files = recording_files(src)
+        if files:
+            return [f if _is_sequence(f) else sequence_from_source(f, cache, grids_options, progress=progress) for f in files]
+    return [sequence_from_source(src, cache, grids_options, progress=progress)]
+
+
+# ------------------------------------------------------------------------------------------------
+# Splitting
+
+
+@dataclass
+class SplitPlan:
+    train: list[Path]
+    test: list[Path]
+    how: str  # one line for the report
+
+
+def occupied_cells(path: Path, chunk: int = 512) -> tuple[int, int]:
+    """(frames, observed occupied cells over all frames) of a sequence, read in chunks."""
+    from ..sequence import OCCUPANCY, Sequence
+
+    seq = Sequence(path)
+    total = 0
+    for s in range(0, seq.frames, chunk):
+        n = min(chunk, seq.frames - s)
+        total += int(np.count_nonzero(seq.window(s, n).grids[:, OCCUPANCY]))
+    return seq.frames, total
+
+
+def write_part(src: Path, lo: int, hi: int, out: Path) -> Path:
+    """Frames [lo, hi) of sequence ``src`` as their own sequence ``out`` (atomic; egomotion kept)."""
+    from ..sequence import Sequence, SequenceWriter
+
+    seq = Sequence(src)
+    if (out / "meta.json").is_file():
+        return out
+    prov = {**(seq.provenance or {}), "part_of": str(Path(src).resolve()), "frames_of_source": [lo, hi]}
+    with SequenceWriter(out, seq.geometry, frame_rate_hz=seq.frame_rate_hz, has_truth=seq.has_truth,
+                        sensor=seq.sensor, provenance=prov, overwrite=True) as w:
+        for s in range(lo, hi, 256):
+            win = seq.window(s, min(256, hi - s))
+            for k in range(len(win)):
+                w.append(win.grids[k], float(win.times[k]), pose=win.poses[k],
+                         egomotion=np.zeros(3) if s + k == lo else win.egomotion[k],
+                         truth=win.truth[k] if win.truth is not None else None)
+    return out
+
+
+def plan_split(sequences: list[Path], test_fraction: float, min_train_frames: int, min_test_frames: int, work: Path) -> SplitPlan:
+    """Split by file (several sequences) or by time (one), with no overlap; clear errors naming the numbers."""
+    if not 0 < test_fraction < 1:
+        raise ValueError(f"--test-fraction must lie strictly between 0 and 1; got {test_fraction}")
+    for p in sequences:
+        frames, occ = occupied_cells(p)
+        if occ == 0:
+            raise ValueError(f"{p}: no visible occupancy in {frames} frames (0 occupied cells observed): nothing to learn "
+                             "from or to score; check the recording's topic, range and --extent")
+    if len(sequences) >= 2:
+        n_test = max(1, int(round(len(sequences) * test_fraction)))
+        n_test = min(n_test, len(sequences) - 1)
+        train, test = sequences[:-n_test], sequences[-n_test:]
+        return SplitPlan(train, test, f"by file: {len(train)} recordings train ({', '.join(p.name for p in train)}), "
+                                      f"{len(test)} test ({', '.join(p.name for p in test)})")
+    from ..sequence import Sequence
+
+    src = sequences[0]
+    frames = Sequence(src).frames
+    n_test = int(round(frames * test_fraction))
+    n_train = frames - n_test
+    if n_train < min_train_frames or n_test < min_test_frames:
+        raise ValueError(
+            f"{src}: {frames} frames are too few to split by time: the training part ({n_train} frames) needs at least "
+            f"{min_train_frames} (two windows of --seq-len, for training and validation) and the test part ({n_test}) at "
+            f"least {min_test_frames} (one evaluation window); record longer, or pass a shorter --seq-len or another --test-fraction")
+    work.mkdir(parents=True, exist_ok=True)
+    stem = src.name.removesuffix(".tcseq")
+    train = write_part(src, 0, n_train, work / f"{stem}-train-0-{n_train}.tcseq")
+    test = write_part(src, n_train, frames, work / f"{stem}-test-{n_train}-{frames}.tcseq")
+    return SplitPlan([train], [test], f"by time: frames 0-{n_train - 1} train, {n_train}-{frames - 1} test (of {frames})")
+
+
+def run_name(plan: SplitPlan, cfg, init) -> str:
+    """A stable name for the training run of this split and configuration (so a re-run resumes it)."""
+    key = json.dumps({"train": [str(p.resolve()) for p in plan.train], "arch": cfg.arch, "seed": cfg.seed,
+                      "seq_len": cfg.seq_len, "batch": cfg.batch, "init": str(init) if init else None}, sort_keys=True)
+    return f"{plan.train[0].name.removesuffix('.tcseq')}-{cfg.arch}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
+
+
+def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options: list[str], cfg, init, test_fraction: float,
+                      trackers: list[str] | None, shown: int | None, hidden: int | None, max_windows: int | None,
+                      bootstrap: int, gif: bool, progress: bool, echo=print) -> dict:
+    """``compare --train`` (see the module docstring); returns the paths written and the training result."""
+    from deeptracking.train import train as run_training
+
+    from ..evaluation import EvaluationConfig
+    from ..evaluation.session import evaluate_to_file
+    from ..report import write_report
+
+    sequences = training_sequences(source, cache / "grids", grids_options, progress=progress)
+    eval_len = (shown or 10) + (hidden or 10)
+    plan = plan_split(sequences, test_fraction, 2 * cfg.seq_len, eval_len, cache / "splits")
+    echo(f"split {plan.how}")
+    run_dir = cache / "selftrain" / run_name(plan, cfg, init)
+    resume = (run_dir / "last.pt").is_file()
+    echo(("continuing" if resume else "training") + f" {cfg.arch} on the training part for at most "
+         f"{cfg.time_budget_s:.0f} s ({'fine-tuning ' + str(init) if init else 'from scratch'}); run {run_dir}")
+    result = run_training(plan.train, run_dir, cfg, resume=resume, init=init)
+    ckpt = result.best_checkpoint or result.checkpoint
+    if ckpt is None:
+        raise RuntimeError(f"training on {plan.how} saved no checkpoint")
+    from deeptracking.checkpoint import export_checkpoint
+
+    ckpt = export_checkpoint(ckpt, run_dir / f"selftrained-{cfg.arch}.pt")  # named for the report; inference only
+    echo(f"trained {result.step} steps ({result.frames_seen:,} frames seen; stopped: {result.stopped}); {result.convergence.get('reason')}")
+    specs = [f"deeptracking={ckpt}", "kalman", "persistence", "static"] + [t for t in (trackers or []) if t]
+    note = (f"compare --train: the learned tracker {ckpt} was trained self-supervised on {plan.how}; "
+            f"{result.step} steps, {result.frames_seen:,} frames seen, {result.convergence.get('reason')}")
+    config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
+    results_paths = []
+    for test in plan.test:
+        name = test.name.removesuffix(".tcseq")
+        path, results = evaluate_to_file(test, specs, out_dir / f"{name}.json", config, progress=progress, notes=[note],
+                                         extra={"self_training": {"split": plan.how, "checkpoint": str(ckpt),
+                                                                  "steps": result.step, "frames_seen": result.frames_seen,
+                                                                  "convergence": result.convergence}})
+        results_paths.append(path)
+        echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {test}")
+    title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
+    paths = write_report(results_paths, out_dir, title=title, gif=gif)
+    return {"report": paths, "results": results_paths, "checkpoint": ckpt, "run_dir": run_dir, "training": result}

@@ -1,0 +1,52 @@
+"""The command-line side of ``trackcmp compare --train`` (checks its options, runs :mod:`.selftrain`)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+
+
+def compare_train(*, source: Path | None, out: Path | None, cache: Path, egomotion: str | None, extent: float | None,
+                  trackers: str | None, shown: int | None, hidden: int | None, max_windows: int | None, bootstrap: int,
+                  gif: bool, progress: bool, train_budget: str, train_steps: int, init: Path | None, arch: str,
+                  test_fraction: float, seq_len: int, batch: int, seed: int, split: str, frames: int | None) -> None:
+    from deeptracking.checkpoint import CheckpointError
+    from deeptracking.runcontrol import parse_duration
+    from deeptracking.train import TrainConfig, TrainingDiverged
+
+    from ..cli import fail
+    from ..evaluation.registry import TrackerUnavailable
+    from ..sequence import SequenceFormatError
+    from .evaluate import print_summary
+    from .selftrain import train_and_compare
+
+    t0 = time.perf_counter()
+    if source is None:
+        fail("--train needs a SOURCE: your recording, a folder of recordings, or a sequence")
+    if split != "all":
+        fail("--train splits SOURCE itself (see --test-fraction); leave --split at all")
+    if frames is not None:
+        fail("--frames applies to simulation only")
+    try:
+        cfg = TrainConfig(arch=arch, seq_len=seq_len, batch=batch, steps=train_steps, shown=shown, hidden=hidden, seed=seed,
+                          time_budget_s=parse_duration(train_budget), progress=progress, val_every=50,
+                          checkpoint_every=50).validate()
+        opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
+        name = Path(source).name.removesuffix(".tcseq")
+        out_dir = out or Path("reports") / f"{name}-selftrained"
+        extra = [t.strip() for t in trackers.split(",")] if trackers else None
+        done = train_and_compare(source, cache=cache, out_dir=out_dir, grids_options=opts, cfg=cfg, init=init,
+                                 test_fraction=test_fraction, trackers=extra, shown=shown, hidden=hidden,
+                                 max_windows=max_windows, bootstrap=bootstrap, gif=gif, progress=progress, echo=typer.echo)
+    except TrainingDiverged as e:
+        fail(str(e))
+    except (OSError, ValueError, TypeError, RuntimeError, TrackerUnavailable, CheckpointError, SequenceFormatError) as e:
+        fail(str(e))
+    from ..evaluation.results import load_results
+
+    for p in done["results"]:
+        print_summary(load_results(p))
+    typer.echo(f"report: {done['report']['html']}\n        {done['report']['markdown']}\nmodel: {done['checkpoint']}")
+    typer.echo(f"compare --train finished in {time.perf_counter() - t0:.1f} s")
