@@ -106,3 +106,19 @@ def test_a_world_runs_through_the_simulate_api(tmp_path):
     seq = Sequence(simulate(w, tmp_path / "w.tcseq", progress=False))
     assert seq.frames == 5 and seq.has_truth
     assert seq.provenance["scenario"] == "world" and seq.provenance["config"]["seed"] == w.seed
+
+
+def test_unseen_worlds_in_one_sequence_for_pooled_evaluation(tmp_path):
+    from trackcmp.sequence import Sequence
+    from trackcmp.simulate.worlds import write_worlds_sequence
+
+    seq = Sequence(write_worlds_sequence(tmp_path / "t.tcseq", "test", 2, 10, first=3))
+    assert seq.frames == 20 and seq.has_truth and not seq.sensor["moving"]
+    assert np.all(seq.egomotion == 0)
+    worlds = seq.provenance["worlds"]
+    assert [w["seed"] for w in worlds] == [world_seed("test", 3), world_seed("test", 4)]
+    assert worlds[1]["frames"] == [10, 20]
+    poses = np.asarray(seq.poses)
+    assert np.all(poses[:10] == poses[0]) and np.all(poses[10:] == poses[10]) and not np.allclose(poses[0], poses[10])
+    one = _frames(draw_world(world_seed("test", 4), frames=10))
+    assert np.array_equal(seq.window(10, 10).grids, np.stack([f.grid for f in one]))

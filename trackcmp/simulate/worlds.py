@@ -776,3 +776,41 @@ def simulate_world(world: World, out_path, **kwargs):
     from . import simulate
 
     return simulate(world, out_path, **kwargs)
+
+
+def write_worlds_sequence(out_path, split: str, count: int, frames: int, *, first: int = 0, overwrite: bool = False,
+                          ranges: WorldRanges | None = None, progress: bool = False):
+    """Worlds ``first .. first + count - 1`` of ``split``, ``frames`` frames each, one after another in one
+    sequence (for pooled evaluation on unseen worlds).
+
+    Each world's frames start a new scene with the identity egomotion; make ``frames`` a multiple of the
+    evaluation window (shown + hidden) so that no window spans two worlds.  The provenance lists every
+    world (and the frames it occupies).
+    """
+    from tqdm import tqdm
+
+    from .. import __version__
+    from ..geometry import GridGeometry
+    from ..sequence import SequenceWriter
+
+    if count < 1 or frames < 1:
+        raise ValueError(f"count and frames must be at least 1; got {count}, {frames}")
+    worlds = [draw_world(world_seed(split, first + i), frames=frames, ranges=ranges) for i in range(count)]
+    provenance = {
+        "source": "trackcmp.simulate", "scenario": "worlds", "split": split, "frames_per_world": frames,
+        "worlds": [{"seed": w.seed, "frames": [i * frames, (i + 1) * frames], "description": w.describe(),
+                    "world": w.model_dump(mode="json")} for i, w in enumerate(worlds)],
+        "trackcmp_version": __version__,
+    }
+    sensor = {"type": "planar laser scanner, simulated (varied worlds)", "moving": False, "rate_hz": FRAME_RATE_HZ}
+    writer = SequenceWriter(out_path, GridGeometry.static_default(), frame_rate_hz=FRAME_RATE_HZ, has_truth=True,
+                            has_objects=True, sensor=sensor, provenance=provenance, overwrite=overwrite)
+    dt = 1.0 / FRAME_RATE_HZ
+    with writer, tqdm(total=count * frames, desc=f"simulate {count} {split} worlds", unit="frame", disable=not progress,
+                      leave=False) as bar:
+        for i, w in enumerate(worlds):
+            for f in WorldSimulator(w).frames():
+                writer.append(f.grid, (i * frames + f.index) * dt, pose=f.pose, egomotion=np.zeros(3), truth=f.truth,
+                              objects=f.objects)
+                bar.update(1)
+    return out_path
