@@ -132,6 +132,7 @@ class WorldStreamConfig:
     workers: int = 0
     weight: float = 1.0
     ranges: object = None  # trackcmp.simulate.worlds.WorldRanges (None: its defaults)
+    kind: str = "static"  # "static": varied static-laser worlds (101 x 101); "driving": varied drives (91 x 91)
 
     def validate(self, seq_len: int) -> "WorldStreamConfig":
         if self.world_frames < seq_len:
@@ -139,21 +140,26 @@ class WorldStreamConfig:
         for name in ("pool", "uses_per_world", "val_worlds", "val_windows_per_world", "cache_worlds"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"worlds: {name} must be at least 1; got {getattr(self, name)}")
+        if self.kind not in ("static", "driving"):
+            raise ValueError(f"worlds: kind must be static or driving; got {self.kind!r}")
         if self.workers < 0:
             raise ValueError(f"worlds: workers must be >= 0; got {self.workers}")
         return self
 
 
-def world_arrays(seed: int, frames: int, ranges=None) -> tuple[np.ndarray, np.ndarray]:
-    """(grids (frames, 2, rows, cols) uint8, truth (frames, rows, cols) uint8) of world ``seed``."""
-    from trackcmp.simulate.worlds import WorldSimulator, draw_world
+def world_arrays(seed: int, frames: int, ranges=None, kind: str = "static") -> tuple[np.ndarray, np.ndarray]:
+    """(grids (frames, 2, rows, cols) uint8, egomotion (frames, 3)) of world ``seed``: a varied static
+    world, or (``kind="driving"``) a varied drive."""
+    from trackcmp import se2
+    from trackcmp.simulate import make_simulator
+    from trackcmp.simulate.worlds import draw_driving, draw_world
 
-    world = draw_world(seed, frames=frames, ranges=ranges)
-    grids, truth = [], []
-    for f in WorldSimulator(world).frames():
+    config = draw_driving(seed, frames=frames) if kind == "driving" else draw_world(seed, frames=frames, ranges=ranges)
+    grids, poses = [], []
+    for f in make_simulator(config).frames():
         grids.append(f.grid)
-        truth.append(f.truth)
-    return np.stack(grids), np.stack(truth)
+        poses.append(f.pose)
+    return np.stack(grids), se2.egomotion_from_poses(np.asarray(poses))
 
 
 class WorldStream:
@@ -165,14 +171,16 @@ class WorldStream:
     kind = "worlds"
 
     def __init__(self, config: WorldStreamConfig, run_seed: int):
+        from trackcmp.simulate import DrivingConfig
         from trackcmp.simulate.worlds import FRAME_RATE_HZ
 
         self.config = config
         self.seed = int(run_seed if config.seed is None else config.seed)
         self.weight = float(config.weight)
-        self.geometry = GridGeometry.static_default()
-        self.moving = False
-        self.frame_rate_hz = FRAME_RATE_HZ
+        driving = config.kind == "driving"
+        self.geometry = GridGeometry.moving_default() if driving else GridGeometry.static_default()
+        self.moving = driving
+        self.frame_rate_hz = DrivingConfig().frame_rate_hz if driving else FRAME_RATE_HZ
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._lock = threading.Lock()
         self._pool = ProcessPoolExecutor(config.workers) if config.workers > 0 else None
@@ -204,9 +212,9 @@ class WorldStream:
             if sub in self._cache or sub in self._futures:
                 return
             self._futures[sub] = self._pool.submit(world_arrays, self.world_seed_of(sub), self.config.world_frames,
-                                                 self.config.ranges)
+                                                 self.config.ranges, self.config.kind)
 
-    def _grids(self, sub: int) -> np.ndarray:
+    def _arrays(self, sub: int) -> tuple[np.ndarray, np.ndarray]:
         import time
 
         with self._lock:
@@ -215,26 +223,25 @@ class WorldStream:
                 return self._cache[sub]
             fut = self._futures.pop(sub, None)
         t = time.perf_counter()
-        grids = fut.result()[0] if fut is not None else world_arrays(self.world_seed_of(sub), self.config.world_frames,
-                                                                             self.config.ranges)[0]
+        arrays = fut.result() if fut is not None else world_arrays(self.world_seed_of(sub), self.config.world_frames,
+                                                                   self.config.ranges, self.config.kind)
         with self._lock:
             self.generated += 1
             self.generation_s += time.perf_counter() - t
-            self._cache[sub] = grids
+            self._cache[sub] = arrays
             keep = self.config.cache_worlds + self.config.val_worlds
             while len(self._cache) > keep:
                 old = next(k for k in self._cache if k % 2 == 0)  # evict the oldest training world
                 del self._cache[old]
-        return grids
+        return arrays
 
     def window(self, sub: int, frame: int, length: int) -> Window:
-        grids = self._grids(sub)
+        grids, ego = self._arrays(sub)
         if frame < 0 or frame + length > len(grids):
             raise IndexError(f"window {frame}..{frame + length - 1} lies outside world frames 0..{len(grids) - 1}")
-        g = grids[frame: frame + length]
-        zeros = np.zeros((length, 3))
-        return Window(start=frame, grids=g, times=np.arange(frame, frame + length) / self.frame_rate_hz,
-                      poses=zeros, egomotion=zeros)
+        ego = ego[frame: frame + length].copy()  # ego[0] is T_{start,start-1}, as Sequence.window gives it
+        return Window(start=frame, grids=grids[frame: frame + length], times=np.arange(frame, frame + length) / self.frame_rate_hz,
+                      poses=np.zeros((length, 3)), egomotion=ego)
 
     def val_windows(self, seq_len: int, n: int) -> list[tuple[int, int]]:
         c = self.config
@@ -254,7 +261,7 @@ class WorldStream:
             "kind": self.kind, "weight": self.weight, "stream_seed": self.seed,
             "config": {k: v for k, v in self.config.__dict__.items() if k not in skip},
             "ranges": (self.config.ranges or WorldRanges()).model_dump(mode="json"), "seed_ranges": SEED_RANGES,
-            "frame_rate_hz": self.frame_rate_hz, "moving": False,
+            "frame_rate_hz": self.frame_rate_hz, "moving": self.moving,
         }
 
     def fingerprint(self) -> str:

@@ -287,3 +287,21 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     empty = _carmen_recording(tmp_path / "empty.log", 100, people=False)
     r = runner.invoke(app, [*args[:1], str(empty), *args[2:-1], str(tmp_path / "r3")])
     assert r.exit_code == 2 and "no visible occupancy in 100 frames (0 occupied cells observed)" in r.output
+
+
+def test_driving_world_stream_has_egomotion_and_the_moving_grid():
+    from trackcmp.simulate.worlds import draw_driving, world_seed
+
+    configs = [draw_driving(world_seed("train", i), frames=5) for i in range(12)]
+    assert len({c.rings for c in configs}) >= 2 and len({c.sensor_height_m for c in configs}) == 12
+    assert draw_driving(world_seed("val", 2), frames=5) == draw_driving(world_seed("val", 2), frames=5)
+    ws = WorldStream(WorldStreamConfig(world_frames=12, pool=1, uses_per_world=1, val_worlds=1, kind="driving"), run_seed=0)
+    data = TrainingData([ws], seed=0)
+    data.prepare(12, 0.2)
+    assert data.moving and data.geometry == GridGeometry.moving_default()
+    w = data.train_view.window(data.starts_for_step(0, 1, 12)[0], 12)
+    assert w.grids.shape == (12, 2, 91, 91)
+    assert np.all(np.hypot(w.egomotion[1:, 0], w.egomotion[1:, 1]) < 3.0)  # metres a frame at 10 Hz
+    assert np.hypot(w.egomotion[1:, 0], w.egomotion[1:, 1]).sum() > 0.1  # the ego drives
+    with pytest.raises(ValueError, match="kind must be"):
+        WorldStreamConfig(kind="flying").validate(12)

@@ -48,7 +48,8 @@ def register(app: typer.Typer) -> None:
         time_budget: str = typer.Option(None, "--time-budget", help="Stop cleanly at a checkpoint before this much time (90m, 2h, 1h30m, 3600)."),
         init: Path = typer.Option(None, "--init", help="Fine-tune from this checkpoint (same architecture and grid)."),
         weight: Optional[List[float]] = typer.Option(None, "--weight", help="Sampling weight of each SEQUENCE in order (default 1 each)."),
-        worlds: bool = typer.Option(False, "--worlds", help="Also (or only) train on a stream of freshly generated varied worlds (static 101 x 101 grid)."),
+        worlds: bool = typer.Option(False, "--worlds", help="Also (or only) train on a stream of freshly generated varied worlds."),
+        world_kind: str = typer.Option("static", "--world-kind", help="static (a static laser, 101 x 101) or driving (a lidar car, 91 x 91)."),
         worlds_weight: float = typer.Option(1.0, "--worlds-weight", help="Sampling weight of the world stream beside SEQUENCEs."),
         world_frames: int = typer.Option(120, "--world-frames", help="Frames simulated per generated world."),
         world_pool: int = typer.Option(4, "--world-pool", help="Worlds live at once (a batch mixes them)."),
@@ -92,7 +93,8 @@ def register(app: typer.Typer) -> None:
                 data += [(p, w) for p in training_sequences(src, (cache or cache_dir()) / "grids", grids_opts, progress=progress)]
             if worlds:
                 data.append(WorldStreamConfig(world_frames=world_frames, pool=world_pool, uses_per_world=world_uses,
-                                              val_worlds=val_worlds, workers=data_workers, weight=worlds_weight))
+                                              val_worlds=val_worlds, workers=data_workers, weight=worlds_weight,
+                                              kind=world_kind).validate(cfg.seq_len))
             result = run_training(data, out, cfg, resume=resume, init=init)
         except TrainingDiverged as e:
             fail(str(e))

@@ -814,3 +814,38 @@ def write_worlds_sequence(out_path, split: str, count: int, frames: int, *, firs
                               objects=f.objects)
                 bar.update(1)
     return out_path
+
+
+# ------------------------------------------------------------------------------------------------
+# The moving scenario, varied likewise
+
+LIDAR_MODELS = {  # rings, elevation min / max (deg): common spinning lidars
+    "vlp16": (16, -15.0, 15.0),
+    "hdl32": (32, -30.67, 10.67),
+    "os1-64": (64, -22.5, 22.5),
+    "hdl64": (64, -24.9, 2.0),
+}
+
+
+def draw_driving(seed: int, frames: int = 200, *, noise_free: bool = False):
+    """A varied :class:`DrivingConfig` for world ``seed`` (same seed ranges as the static worlds): the
+    lidar model (rings, elevations, azimuths, height, range, noise), the ego's speed, the traffic
+    (pedestrians dominant in some), the street grid's size and the body's tilt."""
+    from .config import DrivingConfig
+
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD417E]))
+    name = str(rng.choice(list(LIDAR_MODELS)))
+    rings, lo, hi = LIDAR_MODELS[name]
+    crowd = rng.random() < 0.3
+    noise = NoiseConfig.noise_free() if noise_free else NoiseConfig(
+        range_noise_m=float(rng.uniform(0.005, 0.04)), dropout=float(rng.uniform(0.0, 0.04)))
+    return DrivingConfig(
+        frames=frames, seed=int(rng.integers(0, 2**31)), noise=noise, rings=rings,
+        azimuths=int(rng.choice([512, 1024, 1024, 2048])), elevation_min_deg=lo, elevation_max_deg=hi,
+        sensor_height_m=float(rng.uniform(1.5, 2.2)), max_range_m=float(rng.uniform(40.0, 120.0)),
+        mean_speed_mps=float(rng.uniform(6.0, 14.0)), speed_sd_mps=float(rng.uniform(0.5, 2.5)),
+        vehicles=int(rng.integers(3, 15) if crowd else rng.integers(10, 50)),
+        pedestrians=int(rng.integers(80, 200) if crowd else rng.integers(10, 90)),
+        blocks=int(rng.integers(4, 10)), warmup_s=float(rng.uniform(3.0, 8.0)),
+        body_tilt_sd_deg=float(rng.uniform(0.0, 0.3)),
+    )
