@@ -43,7 +43,8 @@ import numpy as np
 from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import Sequence, SequenceFormatError, Window
 
-KEY_BITS = 40  # frames per item: up to 2**40; items (sources, worlds): up to 2**23
+KEY_BITS = 40  # frames per item: up to 2**40 (keys are Python ints: no upper limit on items)
+SUB_BITS = 32  # an item is (source << SUB_BITS) | the source's own item (a world of a stream)
 
 
 def make_key(item: int, frame: int) -> int:
@@ -285,8 +286,7 @@ class WindowView:
 
     def window(self, key: int, length: int) -> Window:
         item, frame = split_key(key)
-        source = item >> 20
-        return self.data.sources[source].window(item & ((1 << 20) - 1), frame, length)
+        return self.data.sources[item >> SUB_BITS].window(item & ((1 << SUB_BITS) - 1), frame, length)
 
 
 def expand_paths(paths) -> list[Path]:
@@ -346,7 +346,7 @@ class TrainingData:
         for b in range(batch):
             k = int(rng.choice(len(self.sources), p=self.probabilities)) if len(self.sources) > 1 else 0
             sub, frame = self.sources[k].train_window(rng, step * batch + b, seq_len)
-            keys.append(make_key((k << 20) | sub, frame))
+            keys.append(make_key((k << SUB_BITS) | sub, frame))
         return keys
 
     def val_starts(self, seq_len: int, n: int) -> list[int]:
@@ -354,7 +354,7 @@ class TrainingData:
         per = max(1, n // len(self.sources))
         out = []
         for k, s in enumerate(self.sources):
-            out += [make_key((k << 20) | sub, frame) for sub, frame in s.val_windows(seq_len, per)]
+            out += [make_key((k << SUB_BITS) | sub, frame) for sub, frame in s.val_windows(seq_len, per)]
         return out
 
     def provenance(self) -> dict:

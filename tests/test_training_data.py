@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from deeptracking.checkpoint import load_checkpoint
 from deeptracking.data import (
-    Prefetcher, SequenceSource, TrainingData, WorldStream, WorldStreamConfig, open_training_data, split_key,
+    SUB_BITS, Prefetcher, TrainingData, WorldStream, WorldStreamConfig, open_training_data, split_key,
 )
 from deeptracking.models import build_model
 from deeptracking.runcontrol import convergence, load_init, parse_duration
@@ -49,7 +49,7 @@ def test_sequences_are_sampled_by_weight_and_never_from_validation(seqs):
     for step in range(400):
         for key in data.starts_for_step(step, 4, 12):
             item, frame = split_key(key)
-            src = item >> 20
+            src = item >> SUB_BITS
             lo, hi = data.sources[src].split.train
             assert lo <= frame and frame + 12 <= hi  # inside the training part only
             picks.append(src)
@@ -59,7 +59,7 @@ def test_sequences_are_sampled_by_weight_and_never_from_validation(seqs):
     assert data.starts_for_step(17, 4, 12) != data.starts_for_step(18, 4, 12)
     for key in data.val_starts(12, 4):
         item, frame = split_key(key)
-        lo, hi = data.sources[item >> 20].split.val
+        lo, hi = data.sources[item >> SUB_BITS].split.val
         assert lo <= frame and frame + 12 <= hi
     w = data.train_view.window(data.starts_for_step(0, 4, 12)[0], 12)
     assert w.grids.shape == (12, 2, 11, 11)
@@ -91,7 +91,7 @@ def test_world_stream_pool_seeds_and_validation_worlds():
     worlds_by_step = []
     for step in range(6):
         keys = data.starts_for_step(step, 2, 12)
-        subs = [split_key(k)[0] & ((1 << 20) - 1) for k in keys]
+        subs = [split_key(k)[0] & ((1 << SUB_BITS) - 1) for k in keys]
         worlds_by_step.append(subs)
         assert len(set(subs)) == 2  # each batch mixes the pool's two worlds
         assert all(s % 2 == 0 for s in subs)  # training items only
@@ -101,7 +101,7 @@ def test_world_stream_pool_seeds_and_validation_worlds():
     val = data.val_starts(12, 16)
     assert len(val) == 2
     for key in val:
-        sub = split_key(key)[0] & ((1 << 20) - 1)
+        sub = split_key(key)[0] & ((1 << SUB_BITS) - 1)
         assert sub % 2 == 1 and split_of_seed(ws.world_seed_of(sub)) == "val"
     w = data.val_view.window(val[0], 12)
     assert w.grids.shape == (12, 2, 101, 101) and w.grids[:, 0].sum() > 0
