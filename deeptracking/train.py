@@ -325,7 +325,7 @@ class TrainResult:
     history: list[dict] = field(default_factory=list)
     checkpoint: Path | None = None
     best_checkpoint: Path | None = None
-    stopped: str = "steps"  # "steps" (all done), "stop_after" or "time budget"
+    stopped: str = "steps"  # "steps" (all done), "stop_after", "time budget" or "signal" (SIGTERM / Ctrl-C)
     convergence: dict = field(default_factory=dict)
     frames_seen: int = 0
     data_stats: dict = field(default_factory=dict)
@@ -450,6 +450,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         return make_batch(data.train_view, keys, cfg, shown, hidden, device)
 
     batches = Prefetcher(batch_for, step, target_steps, depth=cfg.prefetch)
+    stop_request = StopRequest()
     try:
         while step < target_steps:
             t_step = time.perf_counter()
@@ -484,7 +485,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
             row["frames_per_s"] = frames_done / elapsed if elapsed > 0 else float("nan")
             row["elapsed_s"] = elapsed
             step_s = max(step_s * 0.9 + 0.1 * (time.perf_counter() - t_step), time.perf_counter() - t_step) if step_s else time.perf_counter() - t_step
-            out_of_time = _out_of_time(cfg, elapsed, step_s, distributed, device)
+            out_of_time = _out_of_time(cfg, elapsed, step_s, distributed, device) or stop_request.asked(distributed, device)
             if "val_f1" in row or step % cfg.checkpoint_every == 0 or step == target_steps or out_of_time:
                 history.append(row)
             if step % cfg.checkpoint_every == 0 or step == target_steps or is_best or out_of_time:
@@ -496,9 +497,10 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
                     post["val_f1"] = f"{last_val['val_f1']:.3f}"
                 bar.set_postfix(post)
             if out_of_time and step < target_steps:
-                stopped = "time budget"
+                stopped = "signal" if stop_request.signalled else "time budget"
                 break
     finally:
+        stop_request.restore()
         batches.close()
         if bar is not None:
             bar.close()
@@ -517,6 +519,41 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     data.close()
     return TrainResult(step, history, last_path if last_path.exists() else None, best_path if best_path.exists() else None,
                        stopped=stopped, convergence=verdict, frames_seen=step * cfg.batch * cfg.seq_len, data_stats=stats)
+
+
+class StopRequest:
+    """SIGTERM or Ctrl-C during training asks for a clean stop: the step in progress finishes, a
+    checkpoint is saved and train() returns (``stopped="signal"``); a second signal stops at once."""
+
+    def __init__(self):
+        import signal
+        import threading
+
+        self.signalled = False
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._old[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.signalled:  # asked twice: do not wait for the step
+            self.restore()
+            raise KeyboardInterrupt
+        self.signalled = True
+
+    def asked(self, distributed: bool, device) -> bool:
+        if not distributed:
+            return self.signalled
+        flag = torch.tensor([1.0 if self.signalled else 0.0], device=device)
+        dist.all_reduce(flag)
+        return bool(flag.item() > 0)
+
+    def restore(self) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
 
 
 def _out_of_time(cfg: TrainConfig, elapsed_s: float, step_s: float, distributed: bool, device) -> bool:

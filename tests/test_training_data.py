@@ -305,3 +305,26 @@ def test_driving_world_stream_has_egomotion_and_the_moving_grid():
     assert np.hypot(w.egomotion[1:, 0], w.egomotion[1:, 1]).sum() > 0.1  # the ego drives
     with pytest.raises(ValueError, match="kind must be"):
         WorldStreamConfig(kind="flying").validate(12)
+
+
+def test_sigterm_stops_cleanly_at_a_checkpoint(seqs, tmp_path, monkeypatch):
+    import os
+    import signal
+
+    import deeptracking.train as dtrain
+
+    calls = {"n": 0}
+    real = dtrain.masked_bce
+
+    def signalling(logits, target, weight):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            os.kill(os.getpid(), signal.SIGTERM)  # as `kill PID` would, in the middle of step 2
+        return real(logits, target, weight)
+
+    monkeypatch.setattr(dtrain, "masked_bce", signalling)
+    before = signal.getsignal(signal.SIGTERM)
+    r = train(seqs[0], tmp_path / "sig", tiny(steps=6, checkpoint_every=100))
+    assert r.stopped == "signal" and r.step == 2
+    assert load_checkpoint(tmp_path / "sig" / "last.pt")["step"] == 2
+    assert signal.getsignal(signal.SIGTERM) is before  # the handler is put back

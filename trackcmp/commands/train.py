@@ -113,5 +113,6 @@ def register(app: typer.Typer) -> None:
             if last:
                 msg += f"; validation F1 {last['val_f1']:.3f} (last blanked frame {last['val_f1_last']:.3f})"
             typer.echo(msg)
-            why = {"time budget": "stopped by --time-budget (continue with --resume)", "steps": "all steps done"}.get(result.stopped, result.stopped)
+            why = {"time budget": "stopped by --time-budget (continue with --resume)", "steps": "all steps done",
+                   "signal": "stopped cleanly on a signal (continue with --resume)"}.get(result.stopped, result.stopped)
             typer.echo(f"{why}; {result.frames_seen:,} training frames seen; {result.convergence.get('reason', '')}")
