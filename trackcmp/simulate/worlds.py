@@ -596,8 +596,8 @@ def signal_plan(world: World) -> PhasePlan:
     c = world.sim
     if world.layout == "crossing":
         groups = [{FROM_SOUTH}, {FROM_WEST}, {FROM_NORTH}, {FROM_EAST}]
-    elif world.layout == "tee":
-        groups = [{FROM_WEST, FROM_EAST}, {FROM_NORTH}]
+    elif world.layout == "tee":  # split phasing: a left turn into the stem never meets oncoming traffic
+        groups = [{FROM_WEST}, {FROM_EAST}, {FROM_NORTH}]
     elif world.layout == "straight" and world.midblock_crossing_m is not None:
         groups = [{FROM_WEST, FROM_EAST}]
     else:
