@@ -1,13 +1,14 @@
 """Generalisation to unseen worlds: pooled F1 of trackers on test worlds no training run ever draws.
 
-Simulates ``--worlds`` worlds of the test seed range (:mod:`trackcmp.simulate.worlds`), ``--frames``
+Simulates the first test world of each layout (crossing, T-junction, straight street, plaza), or
+``--worlds N`` consecutive ones from ``--first``, of the test seed range (:mod:`trackcmp.simulate.worlds`), ``--frames``
 frames each (a multiple of the window, so that no window spans two worlds), into one sequence in the
 cache, evaluates every tracker on the same windows with the shared evaluator (window bootstrap
 intervals, pooled over all worlds) and prints F1 at each blanked horizon and the paired difference of
 each learned tracker against kalman at the last one.
 
     python benchmarks/bench_generalisation.py -t deeptracking=deeptracking/checkpoints/X.pt \
-        -t kalman -t persistence -t static [--worlds 5] [--frames 200] [--out results.json]
+        -t kalman -t persistence -t static [--worlds 5 --first 0] [--frames 200] [--out results.json]
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pathlib import Path
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-t", "--tracker", action="append", required=True, help="tracker spec (as trackcmp evaluate -t)")
-    ap.add_argument("--worlds", type=int, default=5, help="test worlds, pooled")
+    ap.add_argument("--worlds", type=int, default=None, help="consecutive test worlds, pooled (default: one of each layout)")
     ap.add_argument("--first", type=int, default=0, help="index of the first test world")
     ap.add_argument("--frames", type=int, default=200, help="frames per world (a multiple of shown + hidden)")
     ap.add_argument("--shown", type=int, default=10)
@@ -34,15 +35,16 @@ def main() -> None:
 
     from trackcmp.evaluation import EvaluationConfig
     from trackcmp.evaluation.session import evaluate_to_file
-    from trackcmp.simulate.worlds import write_worlds_sequence
+    from trackcmp.simulate.worlds import first_of_each_layout, write_worlds_sequence
 
     cache = Path(os.environ.get("TRACKCMP_CACHE", Path.home() / ".cache" / "trackcmp")) / "worlds"
     cache.mkdir(parents=True, exist_ok=True)
-    seq = cache / f"test-{args.first}-{args.first + args.worlds - 1}-f{args.frames}.tcseq"
+    indices = first_of_each_layout("test") if args.worlds is None else list(range(args.first, args.first + args.worlds))
+    seq = cache / f"test-{'-'.join(map(str, indices))}-f{args.frames}.tcseq"
     if not (seq / "meta.json").is_file():
         t = time.perf_counter()
-        write_worlds_sequence(seq, "test", args.worlds, args.frames, first=args.first, overwrite=True)
-        print(f"simulated {args.worlds} test worlds x {args.frames} frames in {time.perf_counter() - t:.1f} s -> {seq}")
+        write_worlds_sequence(seq, "test", indices, args.frames, overwrite=True)
+        print(f"simulated test worlds {indices} x {args.frames} frames in {time.perf_counter() - t:.1f} s -> {seq}")
     out = args.out or cache / f"{seq.stem}-results.json"
     t = time.perf_counter()
     config = EvaluationConfig(shown=args.shown, hidden=args.hidden, split="all", bootstrap=args.bootstrap)

@@ -110,9 +110,9 @@ def test_a_world_runs_through_the_simulate_api(tmp_path):
 
 def test_unseen_worlds_in_one_sequence_for_pooled_evaluation(tmp_path):
     from trackcmp.sequence import Sequence
-    from trackcmp.simulate.worlds import write_worlds_sequence
+    from trackcmp.simulate.worlds import first_of_each_layout, write_worlds_sequence
 
-    seq = Sequence(write_worlds_sequence(tmp_path / "t.tcseq", "test", 2, 10, first=3))
+    seq = Sequence(write_worlds_sequence(tmp_path / "t.tcseq", "test", [3, 4], 10))
     assert seq.frames == 20 and seq.has_truth and not seq.sensor["moving"]
     assert np.all(seq.egomotion == 0)
     worlds = seq.provenance["worlds"]
@@ -122,3 +122,7 @@ def test_unseen_worlds_in_one_sequence_for_pooled_evaluation(tmp_path):
     assert np.all(poses[:10] == poses[0]) and np.all(poses[10:] == poses[10]) and not np.allclose(poses[0], poses[10])
     one = _frames(draw_world(world_seed("test", 4), frames=10))
     assert np.array_equal(seq.window(10, 10).grids, np.stack([f.grid for f in one]))
+    picks = first_of_each_layout("val")
+    assert [draw_world(world_seed("val", i), 1).layout for i in picks] == list(LAYOUTS)
+    assert all(draw_world(world_seed("val", j), 1).layout != draw_world(world_seed("val", i), 1).layout
+               for i in picks for j in range(i))  # each is the first of its layout

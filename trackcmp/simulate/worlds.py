@@ -778,10 +778,22 @@ def simulate_world(world: World, out_path, **kwargs):
     return simulate(world, out_path, **kwargs)
 
 
-def write_worlds_sequence(out_path, split: str, count: int, frames: int, *, first: int = 0, overwrite: bool = False,
+def first_of_each_layout(split: str, frames: int = 1, ranges: WorldRanges | None = None) -> list[int]:
+    """Indices of the first world of each layout (in :data:`LAYOUTS` order) in ``split``: a test set that
+    covers every layout, chosen by layout alone."""
+    found: dict[str, int] = {}
+    i = 0
+    while len(found) < len(LAYOUTS):
+        lay = draw_world(world_seed(split, i), frames=frames, ranges=ranges).layout
+        found.setdefault(lay, i)
+        i += 1
+    return [found[k] for k in LAYOUTS]
+
+
+def write_worlds_sequence(out_path, split: str, indices, frames: int, *, overwrite: bool = False,
                           ranges: WorldRanges | None = None, progress: bool = False):
-    """Worlds ``first .. first + count - 1`` of ``split``, ``frames`` frames each, one after another in one
-    sequence (for pooled evaluation on unseen worlds).
+    """Worlds ``indices`` of ``split``, ``frames`` frames each, one after another in one sequence (for
+    pooled evaluation on unseen worlds).
 
     Each world's frames start a new scene with the identity egomotion; make ``frames`` a multiple of the
     evaluation window (shown + hidden) so that no window spans two worlds.  The provenance lists every
@@ -793,9 +805,11 @@ def write_worlds_sequence(out_path, split: str, count: int, frames: int, *, firs
     from ..geometry import GridGeometry
     from ..sequence import SequenceWriter
 
-    if count < 1 or frames < 1:
-        raise ValueError(f"count and frames must be at least 1; got {count}, {frames}")
-    worlds = [draw_world(world_seed(split, first + i), frames=frames, ranges=ranges) for i in range(count)]
+    indices = [int(i) for i in indices]
+    if not indices or frames < 1:
+        raise ValueError(f"give at least one world and one frame; got worlds {indices}, {frames} frames")
+    count = len(indices)
+    worlds = [draw_world(world_seed(split, i), frames=frames, ranges=ranges) for i in indices]
     provenance = {
         "source": "trackcmp.simulate", "scenario": "worlds", "split": split, "frames_per_world": frames,
         "worlds": [{"seed": w.seed, "frames": [i * frames, (i + 1) * frames], "description": w.describe(),
