@@ -17,6 +17,7 @@ from deeptracking.runcontrol import convergence, load_init, parse_duration
 from deeptracking.synthetic import disc_ranges, write_discs_sequence
 from deeptracking.train import TrainConfig, train
 from trackcmp.geometry import GridGeometry
+from trackcmp.sequence import Sequence
 from trackcmp.simulate.worlds import SEED_RANGES, WorldRanges, split_of_seed
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -328,3 +329,25 @@ def test_sigterm_stops_cleanly_at_a_checkpoint(seqs, tmp_path, monkeypatch):
     assert r.stopped == "signal" and r.step == 2
     assert load_checkpoint(tmp_path / "sig" / "last.pt")["step"] == 2
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is put back
+
+
+def test_a_folder_of_real_recordings_splits_by_file(tmp_path):
+    from pathlib import Path
+
+    from trackcmp.commands.selftrain import plan_split, training_sequences
+
+    data = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "laser-static-people"
+    if not data.is_dir():
+        pytest.skip("../shared/data/laser-static-people is absent (real ROS bags)")
+    folder = tmp_path / "bags"  # three of the seven bags keep the test quick (one conversion each)
+    folder.mkdir()
+    for i in (1, 2, 3):
+        (folder / f"positive_{i}.bag").symlink_to((data / f"positive_{i}.bag").resolve())
+    seqs = training_sequences(folder, tmp_path / "grids", ["--egomotion", "none"], progress=False)
+    assert len(seqs) == 3 and all(Sequence(s).geometry == GridGeometry.static_default() for s in seqs)
+    plan = plan_split(seqs, 0.3, 80, 20, tmp_path / "splits")
+    assert [p.name.split(".")[0] for p in plan.train] == ["positive_1", "positive_2"]
+    assert [p.name.split(".")[0] for p in plan.test] == ["positive_3"]
+    data_ = open_training_data(plan.train, seed=0)
+    data_.prepare(40, 0.2)
+    assert len(data_.sources) == 2 and not data_.moving
