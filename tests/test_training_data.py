@@ -351,3 +351,21 @@ def test_a_folder_of_real_recordings_splits_by_file(tmp_path):
     data_ = open_training_data(plan.train, seed=0)
     data_.prepare(40, 0.2)
     assert len(data_.sources) == 2 and not data_.moving
+
+
+def test_worlds_generated_in_worker_processes_equal_the_threads_own():
+    quick = WorldRanges(warmup_s=(2.0, 3.0))
+    cfg = dict(world_frames=12, pool=2, uses_per_world=1, val_worlds=1, ranges=quick)
+    local = TrainingData([WorldStream(WorldStreamConfig(**cfg), run_seed=3)], seed=3)
+    pooled = TrainingData([WorldStream(WorldStreamConfig(**cfg, workers=1), run_seed=3)], seed=3)
+    try:
+        for data in (local, pooled):
+            data.prepare(12, 0.2)
+        for step in range(2):
+            ka, kb = local.starts_for_step(step, 2, 12), pooled.starts_for_step(step, 2, 12)
+            assert ka == kb
+            for k in ka:
+                assert np.array_equal(local.train_view.window(k, 12).grids, pooled.train_view.window(k, 12).grids)
+        assert pooled.sources[0]._futures  # the next block's worlds were handed to the worker ahead of need
+    finally:
+        pooled.close()
