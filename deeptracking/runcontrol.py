@@ -3,7 +3,8 @@
 * :func:`parse_duration`: ``"90m"``, ``"2h"``, ``"1h30m"``, ``"45s"``, ``"3600"`` (seconds) -> seconds.
 * :func:`convergence`: a run is *converged* when its validation F1 at the last blanked frame
   (``val_f1_last``) gained less than :data:`CONVERGED_GAIN` over the last :data:`LAST_SHARE` of its
-  steps: the best value in that last stretch minus the best value before it.
+  steps: the best value in that last stretch minus the best value before it (at least
+  :data:`MIN_VALIDATIONS` validations, and a run still at F1 ~0 has not converged).
 * :func:`load_init`: load the weights of a checkpoint into a fresh model of the same architecture
   and grid (fine-tuning); anything else is a clear error.
 """
@@ -16,6 +17,7 @@ import re
 CONVERGED_GAIN = 0.005
 LAST_SHARE = 0.2
 MIN_VALIDATIONS = 5  # fewer points than this say nothing about a plateau
+NOTHING_LEARNED_F1 = 0.01  # a run flat at (almost) zero F1 has not started, it has not converged
 
 _UNITS = {"d": 86400.0, "h": 3600.0, "m": 60.0, "s": 1.0}
 
@@ -58,6 +60,9 @@ def convergence(history: list[dict], key: str = "val_f1_last") -> dict:
     if len(points) < MIN_VALIDATIONS or not before or not after:
         return {**out, "converged": False, "gain": None,
                 "reason": f"too few validations ({len(points)}; at least {MIN_VALIDATIONS}, some in the last {LAST_SHARE:.0%})"}
+    if max(v for _, v in points) <= NOTHING_LEARNED_F1:  # flat at zero: it has not begun to predict anything
+        return {**out, "converged": False, "gain": None,
+                "reason": f"not converged: {key} is still {max(v for _, v in points):.3f} (nothing predicted yet)"}
     gain = max(after) - max(before)
     ok = gain < CONVERGED_GAIN
     return {**out, "converged": bool(ok), "gain": float(gain),

@@ -174,6 +174,8 @@ def test_convergence_rule():
     few = convergence(flat[:3])
     assert not few["converged"] and few["gain"] is None and "too few" in few["reason"]
     assert not convergence([{"step": 3, "train_loss": 1.0}])["converged"]
+    zero = convergence([{"step": s, "val_f1_last": 0.0} for s in range(50, 550, 50)])
+    assert not zero["converged"] and "nothing predicted yet" in zero["reason"]
     # only the last 20 % counts: an early rise does not matter
     late_flat = [{"step": s, "val_f1_last": min(0.8, s / 500)} for s in range(100, 2100, 100)]
     assert convergence(late_flat)["converged"]
