@@ -35,6 +35,7 @@ validates, logs and saves.
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import time
@@ -46,7 +47,7 @@ import torch
 from torch import distributed as dist
 from torch.nn import functional as F
 
-from trackcmp.atomic import atomic_path, save_figure
+from trackcmp.atomic import atomic_path, save_figure, write_text
 from trackcmp.geometry import GridGeometry
 from trackcmp.metrics import batch_confusion, f1_from_counts
 from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
@@ -484,7 +485,8 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
             elapsed = time.perf_counter() - t0
             row["frames_per_s"] = frames_done / elapsed if elapsed > 0 else float("nan")
             row["elapsed_s"] = elapsed
-            step_s = max(step_s * 0.9 + 0.1 * (time.perf_counter() - t_step), time.perf_counter() - t_step) if step_s else time.perf_counter() - t_step
+            dt = time.perf_counter() - t_step  # a validation step counts in full: the budget must hold the next one too
+            step_s = dt if not step_s else max(dt, 0.9 * step_s + 0.1 * dt)
             out_of_time = _out_of_time(cfg, elapsed, step_s, distributed, device) or stop_request.asked(distributed, device)
             if "val_f1" in row or step % cfg.checkpoint_every == 0 or step == target_steps or out_of_time:
                 history.append(row)
@@ -502,21 +504,18 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     finally:
         stop_request.restore()
         batches.close()
+        stats = data.stats()
+        data.close()
         if bar is not None:
             bar.close()
     if stopped == "steps" and step < cfg.steps:
         stopped = "stop_after"
     verdict = convergence(history)
     if rank == 0:
-        from trackcmp.atomic import write_text
-        import json
-
         out_dir.mkdir(parents=True, exist_ok=True)
         write_text(out_dir / "convergence.json", json.dumps({
             **verdict, "stopped": stopped, "frames_seen": step * cfg.batch * cfg.seq_len, "data": data.describe(),
-            "data_stats": data.stats()}, indent=2) + "\n")
-    stats = data.stats()
-    data.close()
+            "data_stats": stats}, indent=2) + "\n")
     return TrainResult(step, history, last_path if last_path.exists() else None, best_path if best_path.exists() else None,
                        stopped=stopped, convergence=verdict, frames_seen=step * cfg.batch * cfg.seq_len, data_stats=stats)
 
