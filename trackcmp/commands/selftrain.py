@@ -121,8 +121,9 @@ def plan_split(sequences: list[Path], test_fraction: float, min_train_frames: in
             f"{src}: {frames} frames are too few to split by time: the training part ({n_train} frames) needs at least "
             f"{min_train_frames} (two windows of --seq-len, for training and validation) and the test part ({n_test}) at "
             f"least {min_test_frames} (one evaluation window); record longer, or pass a shorter --seq-len or another --test-fraction")
-    work.mkdir(parents=True, exist_ok=True)
     stem = src.name.removesuffix(".tcseq")
+    work = work / f"{stem}-{hashlib.sha256((src / 'meta.json').read_bytes()).hexdigest()[:10]}"  # a re-made source splits anew
+    work.mkdir(parents=True, exist_ok=True)
     train = write_part(src, 0, n_train, work / f"{stem}-train-0-{n_train}.tcseq")
     test = write_part(src, n_train, frames, work / f"{stem}-test-{n_train}-{frames}.tcseq")
     return SplitPlan([train], [test], f"by time: frames 0-{n_train - 1} train, {n_train}-{frames - 1} test (of {frames})")
