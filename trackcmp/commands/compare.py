@@ -191,6 +191,15 @@ def register(app: typer.Typer) -> None:
         list_trackers: bool = typer.Option(False, "--list-trackers", help="List the trackers that can be built, and why others cannot, then exit."),
         refresh: bool = typer.Option(False, "--refresh", help="Rebuild the cached simulation or converted recording."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier report (results.json, report.md, report.html, figures/) in --out."),
+        train: bool = typer.Option(False, "--train", help="Train a learned tracker on part of SOURCE (by time, or by file for a folder) and compare on the rest."),
+        train_budget: str = typer.Option("10m", "--train-budget", help="With --train: training time budget (e.g. 10m, 1h)."),
+        train_steps: int = typer.Option(100_000, "--train-steps", help="With --train: at most this many optimiser steps."),
+        init: Path = typer.Option(None, "--init", help="With --train: fine-tune from this checkpoint (same architecture and grid)."),
+        arch: str = typer.Option("gru3dilconv_48", "--arch", help="With --train: the architecture trained."),
+        test_fraction: float = typer.Option(0.3, "--test-fraction", help="With --train: share of the frames (or files) tested on."),
+        seq_len: int = typer.Option(40, "--seq-len", help="With --train: frames per training window."),
+        batch: int = typer.Option(4, "--batch", help="With --train: windows per mini-batch."),
+        train_seed: int = typer.Option(0, "--train-seed", help="With --train: seed of the weights and of the window sampler."),
     ) -> None:
         """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
         if list_trackers:
@@ -203,6 +212,17 @@ def register(app: typer.Typer) -> None:
                 typer.echo(f"note: {n}")
             typer.echo("also: deeptracking=CHECKPOINT.pt, or module:Class[=ARG] for any Tracker class")
             return
+        opts = grids_args(egomotion=egomotion, odom_topic=odom_topic, on_failure=on_failure, deskew=deskew, min_z=min_z,
+                          max_elevation=max_elevation, voxel_size=voxel_size) + (["--extent", str(extent)] if extent else [])
+        if train:
+            from .selftrain_cli import compare_train
+
+            compare_train(source=source, out=out, overwrite=overwrite, cache=cache or cache_dir(), grids_options=opts,
+                          trackers=trackers, shown=shown, hidden=hidden, max_windows=max_windows, bootstrap=bootstrap,
+                          gif=gif, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
+                          arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
+                          split=split, frames=frames)
+            return
         import time
 
         from ..evaluation import EvaluationConfig
@@ -213,8 +233,6 @@ def register(app: typer.Typer) -> None:
 
         t0 = time.perf_counter()
         cache_path = cache or cache_dir()
-        opts = grids_args(egomotion=egomotion, odom_topic=odom_topic, on_failure=on_failure, deskew=deskew, min_z=min_z,
-                          max_elevation=max_elevation, voxel_size=voxel_size) + (["--extent", str(extent)] if extent else [])
         # Without --out the report goes to its default folder, reports/<name>/, whose earlier *generated*
         # report it replaces (the main job, re-run, regenerates it); anything else there is still refused.
         out_dir = out or default_out(source, scenario, opts)
