@@ -371,7 +371,8 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     world, rank, local_rank = _dist_env()
     distributed = world > 1
     device = resolve_device(cfg.device, local_rank)
-    if distributed and not dist.is_initialized():
+    own_group = distributed and not dist.is_initialized()
+    if own_group:
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
     if device.type == "cuda":
         torch.cuda.set_device(device)
@@ -547,6 +548,11 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         write_text(out_dir / "convergence.json", json.dumps({
             **verdict, "stopped": stopped, "frames_seen": step * cfg.batch * cfg.seq_len, "data": data.describe(),
             "data_stats": stats}, indent=2) + "\n")
+    if own_group:
+        # Every rank waits for rank 0's last writes, then the group is torn down: a process that exits
+        # with a live gloo group can abort ("terminate called without an active exception").
+        dist.barrier()
+        dist.destroy_process_group()
     return TrainResult(step, history, last_path if last_path.exists() else None, best_path if best_path.exists() else None,
                        stopped=stopped, convergence=verdict, frames_seen=step * cfg.batch * cfg.seq_len, data_stats=stats)
 
