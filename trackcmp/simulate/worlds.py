@@ -45,7 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .agents import CLASS_SPECS, fillet
 from .config import IntersectionConfig, NoiseConfig
-from .intersection import FROM_EAST, FROM_NORTH, FROM_SOUTH, FROM_WEST, WALK, IntersectionSimulator
+from .intersection import FROM_EAST, FROM_NORTH, FROM_SOUTH, FROM_WEST, WALK, IntersectionSimulator, SignalPlan
 from .world import BOX, Shapes
 
 LAYOUTS = ("crossing", "tee", "straight", "plaza")
@@ -518,8 +518,9 @@ def _right(d):
     return np.array([d[1], -d[0]])
 
 
-class PhasePlan:
-    """A fixed-time signal cycle over the groups that exist (same interface as :class:`.intersection.SignalPlan`)."""
+class PhasePlan(SignalPlan):
+    """A fixed-time signal cycle over the groups that exist (:class:`.intersection.SignalPlan`'s lookup
+    over phases of this layout's own)."""
 
     def __init__(self, groups_in_turn: list[set], green_s: float, walk_s: float, walk: bool):
         amber, clear = 3.0, 1.0
@@ -533,14 +534,6 @@ class PhasePlan:
             self.phases = [(1.0, set())]
         self.ends = np.cumsum([d for d, _ in self.phases])
         self.cycle = float(self.ends[-1])
-
-    def open_groups(self, t: float) -> np.ndarray:
-        k = int(np.searchsorted(self.ends, t % self.cycle, side="right"))
-        state = np.zeros(WALK + 2, bool)
-        for g in self.phases[min(k, len(self.phases) - 1)][1]:
-            state[g] = True
-        state[-1] = True
-        return state
 
 
 def _street_of(heading: str, world: World) -> Street:
