@@ -370,6 +370,21 @@ class TrainingData:
         parts = [f"{s.kind}:{s.weight}:{s.fingerprint()}" for s in self.sources]
         return hashlib.sha256("|".join(parts).encode()).hexdigest()
 
+    def matches(self, saved_sources) -> bool:
+        """True when a checkpoint's saved source provenance describes these sources.  Fields added to
+        the provenance since are filled with the defaults that older runs had (a world stream's
+        ``kind`` was always "static" before driving worlds existed), so those runs still resume."""
+        if not isinstance(saved_sources, list) or len(saved_sources) != len(self.sources):
+            return False
+        for s, old in zip(self.sources, saved_sources):
+            old = json.loads(json.dumps(old, default=str))
+            if isinstance(old, dict) and old.get("kind") == "worlds" and isinstance(old.get("config"), dict):
+                old["config"].setdefault("kind", "static")
+            now = json.loads(json.dumps(s.provenance(), default=str))
+            if json.dumps(old, sort_keys=True) != json.dumps(now, sort_keys=True):
+                return False
+        return True
+
     def describe(self) -> str:
         out = []
         for s in self.sources:

@@ -408,7 +408,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         if ck["geometry"] != geometry.to_dict():
             raise ValueError(f"cannot resume {last_path}: its grid {ck['geometry']} differs from the sequence's {geometry.to_dict()}")
         saved_data = ck.get("data", {})
-        same = saved_data.get("fingerprint") == data.fingerprint()
+        same = saved_data.get("fingerprint") == data.fingerprint() or data.matches(saved_data.get("sources"))
         if "fingerprint" not in saved_data and len(data.sources) == 1:  # a run begun before deeptracking.data
             same = saved_data.get("meta_sha256") == data.provenance().get("meta_sha256")
         if not same:

@@ -153,6 +153,27 @@ def test_training_on_streamed_worlds_replays_on_resume(tmp_path):
               resume=True)
 
 
+def test_a_world_run_saved_before_world_kinds_existed_still_resumes(tmp_path):
+    """Checkpoints of world streams from before ``kind`` was added (always static) resume; another stream does not."""
+    from deeptracking.checkpoint import save_checkpoint
+
+    quick = WorldRanges(warmup_s=(4.0, 6.0))
+    worlds = WorldStreamConfig(world_frames=14, pool=2, uses_per_world=1, val_worlds=1, ranges=quick)
+    cfg = tiny(steps=2, checkpoint_every=1, val_every=2, seq_len=12, shown=4, hidden=2)
+    train(worlds, tmp_path / "old", cfg, stop_after=1)
+    ck = load_checkpoint(tmp_path / "old" / "last.pt")
+    del ck["data"]["sources"][0]["config"]["kind"]
+    ck["data"]["fingerprint"] = "made by an older trackcmp"
+    save_checkpoint(tmp_path / "old" / "last.pt", {k: v for k, v in ck.items() if k not in ("format", "version", "path")})
+    assert train(worlds, tmp_path / "old", cfg, resume=True).step == 2
+    ck = load_checkpoint(tmp_path / "old" / "last.pt")
+    ck["data"]["sources"][0]["config"]["kind"] = "driving"
+    ck["data"]["fingerprint"] = "made by an older trackcmp"
+    save_checkpoint(tmp_path / "old" / "last.pt", {k: v for k, v in ck.items() if k not in ("format", "version", "path")})
+    with pytest.raises(ValueError, match="another sequence or data source"):
+        train(worlds, tmp_path / "old", tiny(steps=3, checkpoint_every=1, val_every=2, seq_len=12, shown=4, hidden=2), resume=True)
+
+
 # ------------------------------------------------------------------ run control
 
 
