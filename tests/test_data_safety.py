@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from fakes import TINY_CALIB
+
 from trackcmp import __version__
 from trackcmp.cli import app
 from trackcmp.geometry import GridGeometry
@@ -346,16 +348,6 @@ def test_a_huge_grid_is_refused_before_anything_is_allocated(tmp_path):
             env={"TRACKCMP_MAX_FRAME_BYTES": str(1 << 20)})
     assert r.exit_code == 2 and "over the limit of 1 MiB" in error_line(r)
     assert not (tmp_path / "s.tcseq").exists()
-
-
-TINY_CALIB = """P0: 700 0 600 0 0 700 180 0 0 0 1 0
-P1: 700 0 600 -380 0 700 180 0 0 0 1 0
-P2: 700 0 600 45 0 700 180 0.2 0 0 1 0.003
-P3: 700 0 600 -340 0 700 180 2.2 0 0 1 0.003
-R0_rect: 1 0 0 0 1 0 0 0 1
-Tr_velo_to_cam: 0 -1 0 0.0 0 0 -1 -0.08 1 0 0 -0.27
-Tr_imu_to_velo: 1 0 0 -0.8 0 1 0 0.3 0 0 1 -0.8
-"""
 
 
 def test_detection_frame_numbers_are_checked_against_the_recording(tmp_path):

@@ -44,20 +44,29 @@ def write_tum(path, poses, times_s) -> Path:
     return Path(path)
 
 
-def read_pose_file(path) -> tuple[np.ndarray, np.ndarray | None]:
-    """Read a KITTI (12 columns) or TUM (8 columns) pose file: (poses (N, 4, 4), times (N,) or None)."""
-    from scipy.spatial.transform import Rotation
-
+def number_lines(path, *, commas: bool = False) -> list[tuple[int, list[float]]]:
+    """(line number, numbers) of each non-blank, non-``#`` line of a text file of numbers (pose and
+    relation files); a line that is not all numbers is a ValueError naming it.  ``commas``: commas
+    separate numbers too."""
     path = Path(path)
-    rows = []
+    out = []
     for k, line in enumerate(path.read_text().splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         try:
-            rows.append([float(v) for v in line.replace(",", " ").split()])
+            out.append((k, [float(v) for v in (line.replace(",", " ") if commas else line).split()]))
         except ValueError:
             raise ValueError(f"{path}, line {k}: not a line of numbers") from None
+    return out
+
+
+def read_pose_file(path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read a KITTI (12 columns) or TUM (8 columns) pose file: (poses (N, 4, 4), times (N,) or None)."""
+    from scipy.spatial.transform import Rotation
+
+    path = Path(path)
+    rows = [v for _, v in number_lines(path, commas=True)]
     if not rows:
         raise ValueError(f"{path}: no poses")
     widths = {len(r) for r in rows}

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_text
+from .poses import number_lines
 
 #: Relation-length buckets, seconds: (label, lower exclusive, upper inclusive).
 DEFAULT_BUCKETS = (("<= 2 s", 0.0, 2.0), ("2-10 s", 2.0, 10.0), ("> 10 s", 10.0, np.inf))
@@ -28,14 +29,7 @@ def read_relations(path) -> np.ndarray:
     """(R, 5) float: t1, t2, dx, dy, dyaw of a relation file (z, roll and pitch are ignored: planar)."""
     path = Path(path)
     rows = []
-    for k, line in enumerate(path.read_text().splitlines(), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        try:
-            v = [float(x) for x in line.split()]
-        except ValueError:
-            raise ValueError(f"{path}, line {k}: not a line of numbers") from None
+    for k, v in number_lines(path):
         if len(v) != 8:
             raise ValueError(f"{path}, line {k}: a relation has 8 numbers (t1 t2 x y z roll pitch yaw); got {len(v)}")
         rows.append([v[0], v[1], v[2], v[3], v[7]])
