@@ -13,10 +13,10 @@ Prints, for gru3dilconvbias_48 at 101 x 101, batch 1:
 * F1 (threshold 0.5, visible cells of blanked frames) of float32 vs bfloat16 streaming on a toy
   disc sequence after a short training (or on ``--checkpoint`` / ``--sequence``);
 * training throughput in frames/s (4 x 20-frame windows, full BPTT, Adam) of gru3dilconv_48 and
-  gru3dilconvbias_48, float32 and bf16, the reference autograd path and the fused one
-  (:mod:`deeptracking.fused`), and for gru3dilconv_48 on random ``--crop`` crops (frames = scored
-  cells / 10,201), against the float32 and bf16 matmul roofs of the same run
-  (``--only-train``: this part alone).
+  gru3dilconvbias_48: the reference autograd path, the compiled step (:mod:`deeptracking.accel`),
+  the fused one (:mod:`deeptracking.fused`), bf16 (marked where the CPU only emulates it), and on
+  random ``--crop`` crops (frames = scored cells / 10,201), against the float32 and bf16 matmul
+  roofs of the same run, with the CPU's features (``--only-train``: this part alone).
 
 The development machine's two cores are shared with other jobs; say so when recording figures.
 """
@@ -149,6 +149,9 @@ def main() -> None:
     rate = max(rates)
     floor_ms = flops / (rate * 1e9) * 1e3
     print(f"threads {args.threads}; rounds {args.rounds} x {args.steps} steps; gru3dilconvbias_48 at 101 x 101, batch 1")
+    from deeptracking.accel import cpu_features, native_bf16
+
+    print(f"CPU {cpu_features()}: bf16 {'native' if native_bf16('cpu') else 'EMULATED (no AMX / AVX512-BF16; the filter runs float32 when asked for bf16)'}")
     print(f"float32 matmul 2048^3: best {rate:.0f} GFLOP/s (rounds: {', '.join(f'{r:.0f}' for r in rates)})")
     floor16_ms = flops / (max(rates16) * 1e9) * 1e3
     print(f"bf16 matmul 2048^3: best {max(rates16):.0f} GFLOP/s -> bf16 floor {floor16_ms:.2f} ms")
@@ -210,12 +213,19 @@ def bf16_matmul_gflops(n: int = 2048, reps: int = 15) -> float:
 def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float, crop: int, margin: int) -> None:
     """Frames/s of one optimiser step (Adam, full BPTT over 4 x 20-frame windows), each variant once per
     round in turn; with crops, frames = scored cells / grid cells.  Roof = 3 x forward FLOPs per frame at
-    the float32 / bf16 matmul rate of this run."""
+    the float32 / bf16 matmul rate of this run.  Variants: the reference autograd path, the compiled step
+    (:mod:`deeptracking.accel`, compiled before the rounds), the fused step (:mod:`deeptracking.fused`),
+    bf16 with bf16 inputs and state (forced where the CPU only emulates bf16, and marked so), crops."""
+    import os
+    import warnings
+
+    from deeptracking.accel import FORCE_BF16_ENV, cpu_features, native_bf16
     from deeptracking.crops import crop_batch, draw_offsets, scored_fraction
     from deeptracking.models import build_model
     from deeptracking.recurrence import Unrolled
     from deeptracking.train import TrainConfig, make_batch, training_loss
 
+    os.environ[FORCE_BF16_ENV] = "1"  # measure bf16 also where it is emulated (marked below)
     geom = seq.geometry
     cfg = TrainConfig(seq_len=20, shown=10, hidden=10, batch=4)
     full = make_batch(seq, [0, 20, 40, 60], cfg, 10, 10, torch.device("cpu"))
@@ -225,48 +235,72 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float, cr
     offsets = draw_offsets(rng, n_crops, geom.shape, crop)
     cropped = crop_batch(make_batch(seq, starts, cfg, 10, 10, torch.device("cpu")), offsets, crop, margin)
     crop_frames = 20 * n_crops * scored_fraction(crop, geom.shape, margin, offsets)
+    plans = [  # (arch, precision, path, crop)
+        ("gru3dilconv_48", "float32", "reference", False),
+        ("gru3dilconv_48", "float32", "compiled", False),
+        ("gru3dilconv_48", "float32", "fused", False),
+        ("gru3dilconv_48", "bf16", "reference", False),
+        ("gru3dilconv_48", "bf16", "compiled", False),
+        ("gru3dilconv_48", "float32", "compiled", True),
+        ("gru3dilconvbias_48", "float32", "reference", False),
+        ("gru3dilconvbias_48", "float32", "compiled", False),
+    ]
     variants = {}
-    for arch in ("gru3dilconv_48", "gru3dilconvbias_48"):
-        for bf16 in (False, True):
-            for fused in (False, True):
-                for use_crop in ((False, True) if arch == "gru3dilconv_48" and fused else (False,)):
-                    name = f"{arch} {'bf16' if bf16 else 'float32'} {'fused' if fused else 'reference'}" + (f" crop {crop}" if use_crop else "")
-                    torch.manual_seed(0)
-                    model = build_model(arch, geom.shape)
-                    net = Unrolled(model, geom, fused=fused)
-                    opt = torch.optim.Adam(model.parameters(), 1e-3)
-                    b = cropped if use_crop else full
-                    # the reference bf16 path is the earlier one: autocast with a float32 state
-                    c = TrainConfig(seq_len=20, shown=10, hidden=10, bf16=bf16 and fused)
-                    variants[name] = (net, opt, b, c, bf16 and not fused, crop_frames if use_crop else 80.0)
+    for arch, precision, path, use_crop in plans:
+        name = f"{arch} {precision} {path}" + (f" crop {crop}" if use_crop else "")
+        torch.manual_seed(0)
+        model = build_model(arch, geom.shape)
+        net = Unrolled(model, geom, fused=path == "fused", compiled=path == "compiled")
+        opt = torch.optim.Adam(model.parameters(), 1e-3)
+        c = TrainConfig(seq_len=20, shown=10, hidden=10, bf16=precision == "bf16")
+        variants[name] = (net, opt, cropped if use_crop else full, c, crop_frames if use_crop else 80.0)
     fwd_flops = conv_flops(build_model("gru3dilconv_48", geom.shape), geom.shape)
-    ts = {k: [] for k in variants}
-    for r in range(rounds + 1):
-        for name, (net, opt, b, c, autocast, _) in variants.items():
-            t = time.perf_counter()
-            if autocast:
-                with torch.autocast("cpu", dtype=torch.bfloat16):
-                    logits = net(b.inputs)
-                from deeptracking.train import masked_bce
 
-                loss = masked_bce(logits, b.target, b.weight).mean()
-            else:
-                loss = training_loss(net, b, c)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            if r > 0:  # the first round builds oneDNN primitives
-                ts[name].append(time.perf_counter() - t)
+    def one_step(net, opt, b, c):
+        loss = training_loss(net, b, c)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    compile_s = {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        for name, (net, opt, b, c, _) in variants.items():  # warm-up: oneDNN primitives, compilation
+            t = time.perf_counter()
+            one_step(net, opt, b, c)
+            if net.compiled is not None:
+                compile_s[name] = time.perf_counter() - t
+    for w in caught:
+        print(f"  warning: {w.message}")
+    ts = {k: [] for k in variants}
+    cpu = {k: [] for k in variants}  # process CPU time: what the step costs where other jobs share the cores
+    for _ in range(rounds):
+        for name, (net, opt, b, c, _) in variants.items():
+            t, tc = time.perf_counter(), time.process_time()
+            one_step(net, opt, b, c)
+            ts[name].append(time.perf_counter() - t)
+            cpu[name].append(time.process_time() - tc)
     roof32 = f32_gflops * 1e9 / (3 * fwd_flops)
     roof16 = bf16_gflops * 1e9 / (3 * fwd_flops)
+    native = native_bf16("cpu")
+    print(f"training: CPU {cpu_features()}; bf16 {'native' if native else 'EMULATED (no AMX / AVX512-BF16): --bf16 trains in float32'}")
     print(f"training: 3 x {fwd_flops / 1e9:.3f} GFLOP a frame; roof {roof32:.0f} frames/s float32 ({f32_gflops:.0f} GFLOP/s), "
           f"{roof16:.0f} frames/s bf16 ({bf16_gflops:.0f} GFLOP/s); crops {n_crops} x {crop}^2, margin {margin}, "
-          f"{crop_frames / 20 / n_crops:.3f} of a grid scored per crop")
+          f"{crop_frames / 20 / n_crops:.3f} of a grid scored per crop; first compiled step (compilation) "
+          + ", ".join(f"{k} {v:.0f} s" for k, v in compile_s.items()))
+    print(f"  (per CPU second: frames / process CPU time, all threads; with --threads 1 what one free core gives)")
+    ref = {}
     for name, v in ts.items():
-        fr = variants[name][5]
-        med = statistics.median(v)
+        fr = variants[name][4]
+        med, cmed = statistics.median(v), statistics.median(cpu[name])
         roof = roof16 if " bf16 " in name else roof32
-        print(f"  {name:<40} {med:6.3f} s/batch  {fr / med:6.1f} frames/s  (best {fr / min(v):6.1f})  of roof {fr / med / roof:5.3f}")
+        key = tuple(name.split()[:2])
+        if " reference" in name and "crop" not in name:
+            ref[key] = (med, cmed)
+        base = ref.get(key) if "crop" not in name else None
+        vs = f"  {base[0] / med:4.2f}x / {base[1] / cmed:4.2f}x reference (wall / CPU)" if base else ""
+        print(f"  {name:<44} {med:6.3f} s/batch  {fr / med:6.1f} frames/s  (best {fr / min(v):6.1f})  of roof {fr / med / roof:5.3f}"
+              f"  {fr / cmed:6.1f} frames/CPU-s{vs}")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,8 @@ evaluation); it gives the same numbers as stepping each window alone.
 Inference runs under ``torch.inference_mode`` with channels-last tensors; on a CPU the ConvGRU
 models step through :class:`deeptracking.fast.FastGRUStep` (fused oneDNN convolutions).
 ``bf16=True`` runs in bfloat16 (AMX on recent Intel CPUs): bf16 weights and convolutions in ``step`` (float32 state),
-bf16 autocast in ``predict_windows``; the spatial transformer always samples in float32.
+bf16 autocast in ``predict_windows``; the spatial transformer always samples in float32.  Where the
+hardware has no native bf16 the filter runs in float32 and says so (:func:`deeptracking.accel.resolve_bf16`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import torch
 from trackcmp.geometry import GridGeometry
 from trackcmp.tracker import check_frame
 
+from .accel import resolve_bf16
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .fast import FastGRUStep
 from .models import DeepTrackingGRU, init_state
@@ -48,7 +50,7 @@ class DeepTrackingFilter:
             p.requires_grad_(False)
         self.geometry = geometry
         self.stm = bool(stm)
-        self.bf16 = bool(bf16)
+        self.bf16 = resolve_bf16(bool(bf16), self.device, what="the filter")  # float32 where bf16 is only emulated
         self.name = name or f"{model.spec.name}{'+stm' if stm else ''}"
         self._state: list[torch.Tensor] | None = None
         self._x = torch.zeros(1, 2, *geometry.shape, device=self.device).contiguous(memory_format=self.memory_format)

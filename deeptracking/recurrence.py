@@ -17,6 +17,7 @@ from torch import nn
 from trackcmp.geometry import GridGeometry
 
 from . import fused as fused_mod
+from .accel import CompiledStep
 from .models import init_state
 from .stm import warp_state
 
@@ -50,16 +51,23 @@ class Unrolled(nn.Module):
         numbers); other models, or ``fused=False``, use the model's own step.  Where the fused
         step fails (an operator this CPU or torch build lacks), a RuntimeWarning says why and the
         model's own step takes over for the rest of the run.
+    compiled: run training forwards through the model's step compiled by ``torch.compile``
+        (:class:`deeptracking.accel.CompiledStep`; same numbers within float rounding, falls back to
+        the eager step with a message where compilation fails).  Not together with ``fused``.
     """
 
-    def __init__(self, model: nn.Module, geometry: GridGeometry, stm: bool = False, fused: bool = False):
+    def __init__(self, model: nn.Module, geometry: GridGeometry, stm: bool = False, fused: bool = False,
+                 compiled: bool = False):
         super().__init__()
         if tuple(model.grid_shape) != geometry.shape:
             raise ValueError(f"model is built for {model.grid_shape} grids; geometry is {geometry.shape}")
         self.model = model
         self.geometry = geometry
         self.stm = bool(stm)
+        if fused and compiled:
+            raise ValueError("choose the fused step or the compiled step, not both")
         self.fused = bool(fused) and fused_mod.supports(model)
+        self.compiled = CompiledStep(model) if compiled else None
 
     def forward(self, inputs: torch.Tensor, egomotion: torch.Tensor | None = None) -> torch.Tensor:
         B, T = inputs.shape[:2]
@@ -79,6 +87,8 @@ class Unrolled(nn.Module):
         return torch.stack(outputs, dim=1)
 
     def _step(self, x, state):
+        if self.compiled is not None:
+            return self.compiled(x, state)
         if not self.fused:
             return self.model.step(x, state)
         try:

@@ -39,7 +39,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +52,7 @@ from trackcmp.geometry import GridGeometry
 from trackcmp.metrics import batch_confusion, f1_from_counts
 from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
 
+from .accel import resolve_bf16
 from .checkpoint import code_version, load_checkpoint, save_checkpoint
 from .crops import DEFAULT_MARGIN, check_croppable, crop_batch, draw_offsets, scored_fraction
 from .data import Prefetcher, open_training_data
@@ -78,10 +79,15 @@ class TrainConfig:
     val_every / checkpoint_every: in optimiser steps.
     threads: torch CPU threads (None: torch's default).
     bf16: bf16 convolutions; the training forward also keeps inputs and state in bf16 (float32
-        master weights, float32 loss); validation runs as the filter does.
+        master weights, float32 loss); validation runs as the filter does.  On hardware without
+        native bf16 (no AMX / AVX512-BF16) the run uses float32 and says so
+        (:func:`deeptracking.accel.resolve_bf16`).
     fused: train ConvGRU models through :mod:`deeptracking.fused` (one autograd node per cell, the
         same numbers as autograd; on this CPU no faster yet, see benchmarks/RESULTS.md); False: the
         reference autograd path.
+    compile: train through the model's step compiled by ``torch.compile``
+        (:mod:`deeptracking.accel`: the elementwise work of forward and backward fused; ~20 s to
+        compile; falls back to the eager step with a message where compilation fails).
     crop / crop_margin: train on random crop x crop windows (cells) of the grid, scoring only cells
         at least crop_margin inside an edge that is not the grid's (:mod:`deeptracking.crops`);
         None: the full grid.  Not for the bias-map architectures or the STM.
@@ -110,6 +116,7 @@ class TrainConfig:
     threads: int | None = None
     progress: bool = True
     fused: bool = False
+    compile: bool = False
     crop: int | None = None
     crop_margin: int = DEFAULT_MARGIN
     time_budget_s: float | None = None  # stop cleanly (checkpointed) before this many seconds of this invocation
@@ -142,6 +149,8 @@ class TrainConfig:
             raise ValueError(f"shown and hidden must be at least 1 frame; got {self.shown} / {self.hidden}")
         if self.crop is not None:
             check_croppable(get_spec(self.arch), None, int(self.crop), int(self.crop_margin), self.stm)
+        if self.fused and self.compile:
+            raise ValueError("choose --fused or --compile, not both")
         return self
 
     @property
@@ -371,6 +380,8 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     world, rank, local_rank = _dist_env()
     distributed = world > 1
     device = resolve_device(cfg.device, local_rank)
+    if cfg.bf16 and not resolve_bf16(True, device):
+        cfg = replace(cfg, bf16=False)  # what the run does is what its checkpoints record
     own_group = distributed and not dist.is_initialized()
     if own_group:
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
@@ -392,7 +403,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, geometry.shape).to(device)
-    net = Unrolled(model, geometry, stm=cfg.stm, fused=cfg.fused)
+    net = Unrolled(model, geometry, stm=cfg.stm, fused=cfg.fused, compiled=cfg.compile)
     if cfg.crop is not None:
         check_croppable(get_spec(cfg.arch), geometry.shape, int(cfg.crop), int(cfg.crop_margin), cfg.stm)
     optimizer = _make_optimizer(cfg, model.parameters())

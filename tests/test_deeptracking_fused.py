@@ -1,10 +1,13 @@
-"""The fused training path (deeptracking.fused) against the reference autograd path."""
+"""The fused (deeptracking.fused) and compiled (deeptracking.accel) training paths against the reference
+autograd path, and the fallbacks where the hardware or the compiler cannot serve them."""
+
+import warnings
 
 import numpy as np
 import pytest
 import torch
 
-from deeptracking import fused
+from deeptracking import accel, fused
 from deeptracking.models import build_model
 from deeptracking.recurrence import Unrolled
 from deeptracking.train import masked_bce
@@ -25,14 +28,14 @@ def _data(B=2, T=6, seed=0):
     return inputs, occ, vis, ego
 
 
-def _loss_and_grads(arch, stm, fused_path, precision, seed=0):
+def _loss_and_grads(arch, stm, fused_path, precision, seed=0, compiled=False):
     torch.manual_seed(1)
     model = build_model(arch, GEOM.shape)
     with torch.no_grad():  # non-zero bias maps, so that their gradients and additions are tested
         for n, p in model.named_parameters():
             if n.endswith("_map"):
                 p.normal_(0, 0.3)
-    net = Unrolled(model, GEOM, stm=stm, fused=fused_path)
+    net = Unrolled(model, GEOM, stm=stm, fused=fused_path, compiled=compiled)
     inputs, target, weight, ego = _data(seed=seed)
     bf16 = precision == "bf16"
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -117,3 +120,95 @@ def test_a_failing_fused_step_falls_back_to_the_reference_path_with_a_warning(mo
         got = net(inputs)
     assert not net.fused  # and it stays on the reference path, without warning again
     torch.testing.assert_close(got, expect)
+
+
+# ------------------------------------------------------------------------------------------------
+# The compiled step (torch.compile of the model's step; one inductor compilation per case, ~20 s cold)
+
+
+@pytest.mark.parametrize("arch, stm, precision", [  # two compilations cover: bias maps or none, STM or none, both precisions
+    ("gru3dilconvbias_16", True, "float32"),
+    ("gru3dilconv_16", False, "bf16"),
+])
+def test_compiled_step_matches_reference(arch, stm, precision, monkeypatch):
+    monkeypatch.setenv(accel.FORCE_BF16_ENV, "1")  # the bf16 numerics on any CPU
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # a fallback would make this test vacuous
+        loss_c, g_c = _loss_and_grads(arch, stm, False, precision, compiled=True)
+    loss_ref, g_ref = _loss_and_grads(arch, stm, False, precision)
+    tol_loss, tol_grad = (1e-5, 1e-4) if precision == "float32" else (1e-2, 5e-2)
+    assert loss_c == pytest.approx(loss_ref, rel=tol_loss)
+    assert set(g_c) == set(g_ref)
+    for n in g_ref:
+        assert _rel(g_c[n], g_ref[n]) < tol_grad, n
+
+
+def test_failed_compile_falls_back_to_the_eager_step_with_a_message(monkeypatch):
+    def broken(fn, **kwargs):
+        def call(*a, **k):
+            raise RuntimeError("CppCompileError: no C++ compiler found\nmore lines")
+        return call
+
+    loss_ref, g_ref = _loss_and_grads("gru3dilconvbias_16", True, False, "float32")
+    monkeypatch.setattr(torch, "compile", broken)
+    with pytest.warns(RuntimeWarning, match="compiled training step failed .*no C\\+\\+ compiler found.*eager step"):
+        loss_c, g_c = _loss_and_grads("gru3dilconvbias_16", True, False, "float32", compiled=True)
+    assert loss_c == loss_ref
+    for n in g_ref:
+        assert torch.equal(g_c[n], g_ref[n]), n
+
+
+def test_compiled_and_fused_are_alternatives():
+    from deeptracking.train import TrainConfig
+
+    with pytest.raises(ValueError, match="not both"):
+        Unrolled(build_model("gru3dilconv_16", GEOM.shape), GEOM, fused=True, compiled=True)
+    with pytest.raises(ValueError, match="--fused or --compile, not both"):
+        TrainConfig(fused=True, compile=True).validate()
+
+
+def test_validation_forwards_do_not_use_the_compiled_graph(monkeypatch):
+    calls = []
+
+    def counting(fn, **kwargs):
+        def call(*a, **k):
+            calls.append(1)
+            return fn(*a, **k)
+        return call
+
+    monkeypatch.setattr(torch, "compile", counting)
+    net = Unrolled(build_model("gru3dilconv_16", GEOM.shape), GEOM, compiled=True)
+    inputs = _data(T=3)[0]
+    with torch.no_grad():
+        net(inputs)
+    assert calls == []  # no-grad forwards (validation) take the eager step: no second compilation
+    net(inputs)
+    assert len(calls) == 3
+
+
+# ------------------------------------------------------------------------------------------------
+# bf16 only where the hardware computes it
+
+
+def test_bf16_request_on_hardware_without_native_bf16_runs_float32_with_a_message(monkeypatch):
+    monkeypatch.delenv(accel.FORCE_BF16_ENV, raising=False)
+    monkeypatch.setattr(accel, "native_bf16", lambda device="cpu": False)
+    with pytest.warns(RuntimeWarning, match="neither AMX nor AVX512-BF16.*training runs in float32"):
+        assert accel.resolve_bf16(True, "cpu") is False
+    assert accel.resolve_bf16(False, "cpu") is False
+    monkeypatch.setenv(accel.FORCE_BF16_ENV, "1")
+    assert accel.resolve_bf16(True, "cpu") is True
+    monkeypatch.setattr(accel, "native_bf16", lambda device="cpu": True)
+    monkeypatch.delenv(accel.FORCE_BF16_ENV)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert accel.resolve_bf16(True, "cpu") is True
+
+
+def test_native_bf16_reads_the_cpu_probes(monkeypatch):
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
+    assert accel.native_bf16("cpu") is False
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True, raising=False)
+    assert accel.native_bf16("cpu") is True
+    assert set(accel.cpu_features()) >= {"capability", "amx_tile", "avx512_bf16"}

@@ -186,7 +186,8 @@ def test_filter_batched_equals_streaming_and_meets_protocol(trained, moving_seq)
     np.testing.assert_allclose(batched, streamed, atol=1e-5)
 
 
-def test_bf16_path_close_to_float32(trained, static_seq):
+def test_bf16_path_close_to_float32(trained, static_seq, monkeypatch):
+    monkeypatch.setenv("TRACKCMP_FORCE_BF16", "1")  # the bf16 numerics, also on a CPU without native bf16
     seq = Sequence(static_seq)
     w = seq.window(0, 10)
     a = load_tracker(trained[0]).predict_windows(w.grids[None], 6)
@@ -287,7 +288,23 @@ def test_cli_train_errors_are_clean(static_seq, tmp_path):
     assert "trained rnn16 for 2 steps" in r.output and (tmp_path / "ok" / "curves.png").is_file()
 
 
-def test_bf16_autocast_and_adagrad_training_run(static_seq, tmp_path):
+def test_bf16_autocast_and_adagrad_training_run(static_seq, tmp_path, monkeypatch):
+    monkeypatch.setenv("TRACKCMP_FORCE_BF16", "1")
     r = train(static_seq, tmp_path / "bf", tiny(steps=2, bf16=True, optimizer="adagrad", lr=None))
     assert r.step == 2 and np.isfinite(r.history[-1]["train_loss"])
     assert load_checkpoint(tmp_path / "bf" / "last.pt")["config"]["optimizer"] == "adagrad"
+    assert load_checkpoint(tmp_path / "bf" / "last.pt")["config"]["bf16"] is True
+
+
+def test_bf16_training_on_a_cpu_without_native_bf16_runs_float32_and_records_it(static_seq, tmp_path, monkeypatch):
+    from deeptracking import accel
+
+    monkeypatch.delenv("TRACKCMP_FORCE_BF16", raising=False)
+    monkeypatch.setattr(accel, "native_bf16", lambda device="cpu": False)
+    with pytest.warns(RuntimeWarning, match="bf16 would be emulated.*training runs in float32"):
+        r = train(static_seq, tmp_path / "nb", tiny(steps=2, bf16=True))
+    assert r.step == 2
+    assert load_checkpoint(tmp_path / "nb" / "last.pt")["config"]["bf16"] is False  # what the run did
+    with pytest.warns(RuntimeWarning, match="the filter runs in float32"):
+        f = load_tracker(tmp_path / "nb" / "last.pt", bf16=True)
+    assert f.bf16 is False
