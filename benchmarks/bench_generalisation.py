@@ -9,6 +9,10 @@ each learned tracker against kalman at the last one.
 
     python benchmarks/bench_generalisation.py -t deeptracking=deeptracking/checkpoints/X.pt \
         -t kalman -t persistence -t static [--worlds 5 --first 0] [--frames 200] [--out results.json]
+
+``--kind driving`` does the same for the moving trackers on unseen varied drives
+(:func:`trackcmp.simulate.worlds.write_driving_worlds_sequence`; default 4 drives, windows of 5 + 5,
+the predictable-space mask and the true egomotion, as ``trackcmp compare --scenario driving``).
 """
 
 from __future__ import annotations
@@ -22,28 +26,35 @@ from pathlib import Path
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-t", "--tracker", action="append", required=True, help="tracker spec (as trackcmp evaluate -t)")
-    ap.add_argument("--worlds", type=int, default=None, help="consecutive test worlds, pooled (default: one of each layout)")
+    ap.add_argument("--kind", choices=("static", "driving"), default="static", help="static-laser worlds or varied drives")
+    ap.add_argument("--worlds", type=int, default=None, help="consecutive test worlds, pooled (default: one of each layout; 4 drives)")
     ap.add_argument("--first", type=int, default=0, help="index of the first test world")
     ap.add_argument("--frames", type=int, default=200, help="frames per world (a multiple of shown + hidden)")
-    ap.add_argument("--shown", type=int, default=10)
-    ap.add_argument("--hidden", type=int, default=10)
+    ap.add_argument("--shown", type=int, default=None, help="default 10 static, 5 driving")
+    ap.add_argument("--hidden", type=int, default=None, help="default 10 static, 5 driving")
     ap.add_argument("--bootstrap", type=int, default=1000)
     ap.add_argument("--out", type=Path, default=None, help="results.json (default: in the cache)")
     args = ap.parse_args()
+    driving = args.kind == "driving"
+    args.shown = args.shown or (5 if driving else 10)
+    args.hidden = args.hidden or (5 if driving else 10)
+    if driving and args.worlds is None:
+        args.worlds = 4
     if args.frames % (args.shown + args.hidden):
         ap.error(f"--frames ({args.frames}) must be a multiple of shown + hidden ({args.shown + args.hidden})")
 
     from trackcmp.evaluation import EvaluationConfig
     from trackcmp.evaluation.session import evaluate_to_file
-    from trackcmp.simulate.worlds import first_of_each_layout, write_worlds_sequence
+    from trackcmp.simulate.worlds import first_of_each_layout, write_driving_worlds_sequence, write_worlds_sequence
 
     cache = Path(os.environ.get("TRACKCMP_CACHE", Path.home() / ".cache" / "trackcmp")) / "worlds"
     cache.mkdir(parents=True, exist_ok=True)
     indices = first_of_each_layout("test") if args.worlds is None else list(range(args.first, args.first + args.worlds))
-    seq = cache / f"test-{'-'.join(map(str, indices))}-f{args.frames}.tcseq"
+    seq = cache / f"test-{'drives-' if driving else ''}{'-'.join(map(str, indices))}-f{args.frames}.tcseq"
     if not (seq / "meta.json").is_file():
         t = time.perf_counter()
-        write_worlds_sequence(seq, "test", indices, args.frames, overwrite=True)
+        write = write_driving_worlds_sequence if driving else write_worlds_sequence
+        write(seq, "test", indices, args.frames, overwrite=True)
         print(f"simulated test worlds {indices} x {args.frames} frames in {time.perf_counter() - t:.1f} s -> {seq}")
     out = args.out or cache / f"{seq.stem}-results.json"
     t = time.perf_counter()

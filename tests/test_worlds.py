@@ -126,3 +126,21 @@ def test_unseen_worlds_in_one_sequence_for_pooled_evaluation(tmp_path):
     assert [draw_world(world_seed("val", i), 1).layout for i in picks] == list(LAYOUTS)
     assert all(draw_world(world_seed("val", j), 1).layout != draw_world(world_seed("val", i), 1).layout
                for i in picks for j in range(i))  # each is the first of its layout
+
+
+def test_unseen_drives_in_one_sequence_for_pooled_evaluation(tmp_path):
+    from trackcmp import se2
+    from trackcmp.sequence import Sequence
+    from trackcmp.simulate import make_simulator
+    from trackcmp.simulate.worlds import draw_driving, write_driving_worlds_sequence
+
+    seq = Sequence(write_driving_worlds_sequence(tmp_path / "d.tcseq", "test", [0, 2], 5))
+    assert seq.frames == 10 and seq.has_truth and seq.geometry.shape == (91, 91)
+    worlds = seq.provenance["worlds"]
+    assert [w["seed"] for w in worlds] == [world_seed("test", 0), world_seed("test", 2)] and worlds[1]["frames"] == [5, 10]
+    ego, poses = np.asarray(seq.egomotion), np.asarray(seq.poses)
+    assert np.all(ego[[0, 5]] == 0)  # a new drive starts a new scene
+    np.testing.assert_allclose(ego[1:5], se2.egomotion_from_poses(poses[:5])[1:], atol=1e-9)  # the true motion within a drive
+    assert np.all(np.abs(ego[1:5, 0]) > 0)  # the ego vehicle drives
+    second = list(make_simulator(draw_driving(world_seed("test", 2), frames=5)).frames())
+    assert np.array_equal(seq.window(5, 5).grids, np.stack([f.grid for f in second]))

@@ -823,6 +823,51 @@ def write_worlds_sequence(out_path, split: str, indices, frames: int, *, overwri
     return out_path
 
 
+
+def write_driving_worlds_sequence(out_path, split: str, indices, frames: int, *, overwrite: bool = False,
+                                  progress: bool = False):
+    """Varied drives ``indices`` of ``split`` (:func:`draw_driving`), ``frames`` frames each, one after
+    another in one sequence (for pooled evaluation of the moving trackers on unseen drives).
+
+    Each drive's first frame carries the identity egomotion (a new scene); within a drive the egomotion
+    is the true one between consecutive lidar poses.  Make ``frames`` a multiple of the evaluation
+    window so that no window spans two drives.  Truth, objects, visible surfaces and the static map
+    are stored as :func:`trackcmp.simulate.simulate` stores them.
+    """
+    from tqdm import tqdm
+
+    from .. import __version__, se2
+    from ..geometry import GridGeometry
+    from ..sequence import SequenceWriter
+    from . import make_simulator
+
+    indices = [int(i) for i in indices]
+    if not indices or frames < 1:
+        raise ValueError(f"give at least one drive and one frame; got drives {indices}, {frames} frames")
+    configs = [draw_driving(world_seed(split, i), frames=frames) for i in indices]
+    sims = [make_simulator(c) for c in configs]
+    provenance = {
+        "source": "trackcmp.simulate", "scenario": "driving-worlds", "split": split, "frames_per_world": frames,
+        "worlds": [{"seed": world_seed(split, i), "frames": [k * frames, (k + 1) * frames], "config": c.model_dump(mode="json")}
+                   for k, (i, c) in enumerate(zip(indices, configs))],
+        "trackcmp_version": __version__,
+    }
+    rate = sims[0].frame_rate_hz
+    writer = SequenceWriter(out_path, GridGeometry.moving_default(), frame_rate_hz=rate, has_truth=True, has_objects=True,
+                            has_surface=True, has_static=True, sensor=sims[0].sensor_info(), provenance=provenance,
+                            overwrite=overwrite)
+    with writer, tqdm(total=len(sims) * frames, desc=f"simulate {len(sims)} {split} drives", unit="frame",
+                      disable=not progress, leave=False) as bar:
+        for k, sim in enumerate(sims):
+            previous = None
+            for f in sim.frames():
+                ego = np.zeros(3) if previous is None else se2.egomotion_from_poses(np.stack([previous, f.pose]))[1]
+                writer.append(f.grid, (k * frames + f.index) / rate, pose=f.pose, egomotion=ego, truth=f.truth,
+                              objects=f.objects, surface=f.surface, static=f.static)
+                previous = np.asarray(f.pose, dtype=np.float64)
+                bar.update(1)
+    return out_path
+
 # ------------------------------------------------------------------------------------------------
 # The moving scenario, varied likewise
 
