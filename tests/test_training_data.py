@@ -392,3 +392,18 @@ def test_worlds_generated_in_worker_processes_equal_the_threads_own():
         assert pooled.sources[0]._futures  # the next block's worlds were handed to the worker ahead of need
     finally:
         pooled.close()
+
+
+def test_compare_train_names_results_by_the_recording_not_the_cache_entry(tmp_path):
+    from trackcmp.commands.selftrain import display_names
+
+    folder = tmp_path / "bags"
+    folder.mkdir()
+    for name in ("positive_6.bag", "positive_7.log.gz"):
+        (folder / name).write_bytes(b"x")
+    cached = [tmp_path / "cache" / "positive_6.bag-egomotion-none-10e600aac53b.tcseq",
+              tmp_path / "cache" / "positive_7.log.gz-egomotion-none-b700a9323008.tcseq"]
+    assert display_names(folder, cached) == {cached[0]: "positive_6", cached[1]: "positive_7.log"}
+    one = tmp_path / "cache" / "walk.bag-egomotion-none-0123456789.tcseq"
+    assert display_names(folder / "positive_6.bag", [one]) == {one: "positive_6"}
+    assert display_names(folder, cached[:1]) == {cached[0]: cached[0].name.removesuffix(".tcseq")}  # no guessing when they differ

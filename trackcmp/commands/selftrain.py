@@ -53,6 +53,16 @@ def training_sequences(src: Path, cache: Path, grids_options: list[str] | None =
     return [sequence_from_source(src, cache, grids_options, progress=progress)]
 
 
+def display_names(src: Path, sequences: list[Path]) -> dict[Path, str]:
+    """A short name for each of :func:`training_sequences`' results: the recording's own stem
+    (``positive_6`` for ``positive_6.bag``), not the cache entry's keyed name."""
+    src = Path(src)
+    files = recording_files(src) if src.is_dir() and not _is_sequence(src) else [src]
+    if len(files) != len(sequences):
+        return {p: p.name.removesuffix(".tcseq") for p in sequences}
+    return {p: (f.name.removesuffix(".tcseq") if _is_sequence(f) else f.stem) for p, f in zip(sequences, files)}
+
+
 # ------------------------------------------------------------------------------------------------
 # Splitting
 
@@ -147,6 +157,7 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
     from ..report import write_report
 
     sequences = training_sequences(source, cache / "grids", grids_options, progress=progress)
+    names = display_names(source, sequences)
     eval_len = (shown or 10) + (hidden or 10)
     plan = plan_split(sequences, test_fraction, 2 * cfg.seq_len, eval_len, cache / "splits")
     echo(f"split {plan.how}")
@@ -168,7 +179,7 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
     config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
     results_paths = []
     for test in plan.test:
-        name = test.name.removesuffix(".tcseq")
+        name = names.get(test, test.name.removesuffix(".tcseq"))
         path, results = evaluate_to_file(test, specs, out_dir / f"{name}.json", config, progress=progress, notes=[note],
                                          extra={"self_training": {"split": plan.how, "checkpoint": str(ckpt),
                                                                   "steps": result.step, "frames_seen": result.frames_seen,
