@@ -89,6 +89,28 @@ def test_wheel_prior_fallback_in_a_corridor_is_marked_and_does_not_stop():
     assert res2.method == "kiss-icp" and res2.error is None and len(res2) == 12 and res2.failures
 
 
+def test_without_wheels_the_constant_velocity_prior_carries_the_unobserved_axis_of_a_corridor():
+    # A corridor (walls at y = +-1.5) with an end wall at x = 6 that leaves the 8 m range after frame 6:
+    # the robot backs away along -x at 3 m/s (0.3 m per 0.1 s), so from then on x is unobserved.
+    walls = np.array([[-50, -1.5, 50, -1.5], [-50, 1.5, 50, 1.5], [6, -1.5, 6, 1.5]], float)
+    step, n = -0.3, 16
+    frames = [scan_frame(k, 0.1 * k, (step * k, 0.0, 0.0), n=181, segments=walls, max_range=8.0) for k in range(n)]
+    res = {}
+    for label, sigma in (("prior", OdometryConfig().scan_motion_sigma), ("guess only", None)):
+        reg = ScanRegistration2D(OdometryConfig(on_failure="mark", scan_motion_sigma=sigma))
+        res[label] = [reg.register(f) for f in frames]
+    prior = res["prior"]
+    # While the end wall is in range the scan observes x: valid and exact (the prior does not bias it).
+    assert all(r.valid for r in prior[1:6])
+    assert max(abs(se2_of(r.pose)[0] - step * r.index) for r in prior[:6]) < 0.02
+    # After it: marked degenerate along x, and x carried on at the learnt velocity, not stalled.
+    late = prior[8:]
+    assert all(not r.valid and "degenerate" in r.reason and "along x" in r.reason for r in late)
+    assert abs(se2_of(prior[-1].pose)[0] - step * (n - 1)) < 0.1
+    # As a guess only (no prior factor), a degenerate frame is not trusted and the next guess is no motion.
+    assert abs(se2_of(res["guess only"][-1].pose)[0] - step * (n - 1)) > 1.0
+
+
 def test_relation_errors_on_known_perturbation():
     t = np.arange(10.0)
     ref = np.column_stack([t, np.zeros(10), np.zeros(10)])

@@ -73,9 +73,16 @@ class OdometryConfig:
     max_threads: KISS-ICP threads (0 = all cores).
     scan_matcher: 2D scans: "point-to-line" (:mod:`trackcmp.odometry.scan2d`, the default: fit for tens of
         returns) or "kiss-icp" (KISS-ICP's point-to-point on the planar cloud, as before).
-    scan_map_scans, scan_min_points, scan_degeneracy_ratio: the point-to-line matcher's local map (last
-        scans kept), fewest returns it registers, and the eigenvalue ratio below which a direction of the
-        fit is unobserved (kept at the prior); see :mod:`trackcmp.odometry.scan2d`.
+    scan_map_scans, scan_min_points, scan_degeneracy_ratio: the point-to-line matcher's local map (at least
+        the last ``scan_map_scans`` scans), fewest returns it registers, and the eigenvalue ratio below which
+        a direction of the fit is unobserved (kept at the prior); see :mod:`trackcmp.odometry.scan2d`.
+    scan_map_seconds, scan_map_max_scans: the local map also keeps every scan of the last
+        ``scan_map_seconds``, up to ``scan_map_max_scans`` (a 10 Hz laser with a narrow view sees too little
+        structure in 5 scans; 1.5 s / 15 chosen on the person-following bag).
+    scan_motion_sigma: without wheels, the constant-velocity prediction is fused in the fit as a prior
+        with this sigma (xy m, xy m per second of the step, yaw rad, yaw rad per second), for steps up to
+        0.5 s (None: a guess only, as before); the velocity is an exponential average of the trusted
+        increments with weight ``scan_velocity_alpha`` on the newest (both chosen on the person-following bag).
     scan_retries: without wheels, a poor fit (overlap below ``retry_below_fraction``) is refitted from this
         many of the best-overlapping other guesses (no motion, ``scan_yaw_search_deg``, ``scan_forward_search_m``).
     scan_max_points: the matcher registers at most this many returns of a scan (an even subset; the map keeps all).
@@ -111,6 +118,10 @@ class OdometryConfig:
     scan_point_sigma_m: float = 0.2
     scan_max_points: int = 200
     scan_retries: int = 5
+    scan_map_seconds: float = 1.5
+    scan_map_max_scans: int = 15
+    scan_motion_sigma: tuple | None = (0.01, 1.0, 0.01, 1.0)
+    scan_velocity_alpha: float = 0.5
     wheel_sigma: tuple = (0.02, 0.05, float(np.radians(1.0)), 0.05)
 
     def __post_init__(self):
@@ -132,6 +143,13 @@ class OdometryConfig:
             raise ValueError(f"scan_matcher must be 'point-to-line' or 'kiss-icp'; got {self.scan_matcher!r}")
         if self.scan_map_scans < 1 or self.scan_min_points < 3:
             raise ValueError("scan_map_scans must be at least 1 and scan_min_points at least 3")
+        if self.scan_map_max_scans < self.scan_map_scans or not self.scan_map_seconds >= 0:
+            raise ValueError("scan_map_max_scans must be at least scan_map_scans, and scan_map_seconds at least 0")
+        if not 0 < self.scan_velocity_alpha <= 1:
+            raise ValueError(f"scan_velocity_alpha must lie in (0, 1]; got {self.scan_velocity_alpha}")
+        if self.scan_motion_sigma is not None and (len(self.scan_motion_sigma) != 4 or not all(v >= 0 for v in self.scan_motion_sigma)
+                                                   or not (self.scan_motion_sigma[0] > 0 and self.scan_motion_sigma[2] > 0)):
+            raise ValueError(f"scan_motion_sigma must be None or 4 sigmas (xy m > 0, xy m/s, yaw rad > 0, yaw rad/s); got {self.scan_motion_sigma}")
         if not 0 <= self.min_inlier_fraction <= 1:
             raise ValueError(f"min_inlier_fraction must lie in [0, 1]; got {self.min_inlier_fraction}")
 

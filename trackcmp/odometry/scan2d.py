@@ -10,12 +10,18 @@ How it decides, frame by frame:
 1. **Points.**  The scan's returns within [min range, max range].  Its density sets the scales:
    ``spacing`` = median distance between neighbouring returns; the final correspondence scale
    sigma = clip(2 x spacing, 0.03, 0.3) m.
-2. **Map.**  The last ``scan_map_scans`` accepted scans in the world frame, each point with the normal
+2. **Map.**  The last ``scan_map_scans`` scans in the world frame (and every scan of the last
+   ``scan_map_seconds``, up to ``scan_map_max_scans``), each point with the normal
    of the line through its neighbouring beams (PCA over +-2 beams, only across gaps below
    ``max(4 x spacing, range / 4)``, and only where the beams lie on a line); an isolated return (a leg, a pole) has no line and is matched point-to-point.
-3. **Guess.**  The prior increment: the wheels' (odometry poses of consecutive frames) where the
-   method has them, else the constant-velocity prediction (the last increment, scaled by the time step;
-   no motion after a marked frame, whose increment is not trusted).
+3. **Guess and prior.**  The prior increment: the wheels' (odometry poses of consecutive frames) where the
+   method has them, else the constant-velocity prediction (an exponential average of the trusted
+   increments' velocities, ``scan_velocity_alpha``, times the time step; no motion after a frame whose
+   registration failed).  The wheels' increment enters the fit as a prior factor whose covariance grows
+   with the increment (``wheel_sigma``); without wheels the constant-velocity prediction does, with a
+   sigma growing with the time step (``scan_motion_sigma``, steps up to 0.5 s: at keyframe rates the
+   prediction means little and is only a guess; nor before a velocity is known).  A degenerate frame's increment is trusted there: the
+   prior held its unobserved direction.
 4. **Fit.**  Gauss-Newton on (x, y, yaw) with a Cauchy kernel, the correspondence scale shrinking
    0.5 m -> 0.2 m -> sigma (correspondences farther than 3 sigma are dropped).
 5. **Degeneracy.**  The fit's information matrix (yaw scaled by the scan's median range so all three
@@ -119,10 +125,11 @@ class ScanRegistration2D:
         self.min_range_m = float(c.min_range_m)
         self.pose = np.eye(4)
         self.last_delta = np.eye(4)
-        self._last_dt: float | None = None
         self._last_time: float | None = None
         self._last_valid = True
-        self._map: list[tuple[np.ndarray, np.ndarray]] = []  # (world points, world normals) per scan
+        self._last_trusted = True  # the last increment may be extrapolated (valid, or degenerate and held by a prior)
+        self._vel: np.ndarray | None = None  # averaged (x, y, yaw) per second of the trusted increments
+        self._map: list[tuple[np.ndarray, np.ndarray, float]] = []  # (world points, world normals, time) per scan
         self.frames = 0
         self.voxel_size_m = 0.0  # (for messages shared with KissOdometry)
 
@@ -134,21 +141,28 @@ class ScanRegistration2D:
 
         return P, N, cKDTree(P, balanced_tree=False, compact_nodes=False)  # built every frame: build fast
 
-    def _add_to_map(self, pts: np.ndarray, normals: np.ndarray, pose: np.ndarray) -> None:
+    def _add_to_map(self, pts: np.ndarray, normals: np.ndarray, pose: np.ndarray, time_s: float) -> None:
+        c = self.config
         R, t = pose[:2, :2], pose[:2, 3]
-        self._map.append((pts @ R.T + t, normals @ R.T))
-        del self._map[: max(0, len(self._map) - self.config.scan_map_scans)]
+        self._map.append((pts @ R.T + t, normals @ R.T, time_s))
+        # Keep the last scan_map_scans scans, and those of the last scan_map_seconds up to scan_map_max_scans.
+        keep = c.scan_map_scans
+        while keep < min(len(self._map), c.scan_map_max_scans) and time_s - self._map[-keep - 1][2] <= c.scan_map_seconds:
+            keep += 1
+        del self._map[: max(0, len(self._map) - keep)]
 
     # -- fit ---------------------------------------------------------------------------------
     def _fit(self, src: np.ndarray, guess: np.ndarray, tree, mapP, mapN, sigma_final: float, r_scale: float,
-             prior_info: np.ndarray | None = None):
+             prior_info: np.ndarray | None = None, wide: bool = False):
         """Gauss-Newton from ``guess`` (x, y, yaw world pose); returns (x, y, yaw), inlier fraction,
         degenerate eigen-directions (list of unit 3-vectors in scaled coordinates).
 
-        prior_info: 3x3 information matrix (world x, y, yaw) of a wheel prior centred on ``guess``: the
-        fit then minimises scan residuals / point sigma^2 + the prior's Mahalanobis term, so that
-        directions the scan barely observes stay near the wheels.  Without it, unobserved directions
-        are frozen at the guess (projection onto the observed eigen-directions).
+        prior_info: 3x3 information matrix (world x, y, yaw) of a prior centred on ``guess`` (the wheels, or
+        the constant-velocity prediction): the fit then minimises scan residuals / point sigma^2 + the
+        prior's Mahalanobis term, so that directions the scan barely observes stay near the prior.  Without
+        it, unobserved directions are frozen at the guess (projection onto the observed eigen-directions).
+        wide: start from the widest correspondence scale even with a prior (a constant-velocity guess is
+        not good to centimetres as the wheels' is).
         """
         c = self.config
         x0 = guess.astype(float).copy()
@@ -157,7 +171,7 @@ class ScanRegistration2D:
         S = np.array([1.0, 1.0, 1.0 / r_scale])  # z = x / S: yaw times the median range, metres
         degenerate: list = []
         stages = (max(0.5, 2 * sigma_final), max(0.2, sigma_final), sigma_final)
-        if prior_info is not None:
+        if prior_info is not None and not wide:
             stages = stages[1:]  # a wheel guess is good to centimetres: no need for the widest stage
         for sigma in stages:
             for _ in range(8):
@@ -223,11 +237,10 @@ class ScanRegistration2D:
         # The guess: the wheels' increment, else constant velocity scaled to this time step.
         if prior is not None:
             delta_guess, prior_kind = np.asarray(prior, float), "wheel odometry"
-        elif self._last_valid:
+        elif self._last_valid or (self._last_trusted and c.scan_motion_sigma is not None):
             delta_guess = self.last_delta
-            if dt is not None and self._last_dt:
-                v = se2_of(self.last_delta) * (dt / self._last_dt)
-                delta_guess = se2_matrix(*v)
+            if dt is not None and self._vel is not None:
+                delta_guess = se2_matrix(*(self._vel * dt))
             prior_kind = "constant velocity"
         else:
             # After a marked frame its increment is not trusted: extrapolating it compounds the error.
@@ -249,8 +262,11 @@ class ScanRegistration2D:
                 src = src[:: int(np.ceil(len(src) / c.scan_max_points))]
             sigma = float(np.clip(2 * spacing, 0.03, 0.3))
             r_scale = float(max(np.median(np.hypot(src[:, 0], src[:, 1])), 1.0))
-            info = self._prior_info(prior) if prior is not None else None
-            x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info)
+            info, wide = (self._prior_info(prior) if prior is not None else None), False
+            if (prior is None and c.scan_motion_sigma is not None and prior_kind == "constant velocity" and self._vel is not None
+                    and dt is not None and dt <= 0.5):
+                info, wide = self._motion_info(dt), True
+            x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info, wide)
             fail = self._check(x, guess_pose, prior, dt, inliers)
             slow = dt is not None and dt > 0.5  # keyframe logs: the constant-velocity guess means little
             if prior is None and (fail or (slow and inliers < c.retry_below_fraction)):
@@ -278,10 +294,16 @@ class ScanRegistration2D:
                     valid, reason = False, f"degenerate scan geometry (unobserved: {dirs}): the {prior_kind} prior is kept there"
         delta = np.linalg.inv(self.pose) @ new_pose
         if len(full):
-            self._add_to_map(full, normals, new_pose)
+            self._add_to_map(full, normals, new_pose, frame.time_s)
         self.last_delta = delta
+        self._last_trusted = valid or reason.startswith("degenerate")
+        if dt is not None and self._last_trusted:
+            v = se2_of(delta) / dt
+            a = c.scan_velocity_alpha
+            self._vel = v if self._vel is None else (1 - a) * self._vel + a * v
+        elif not self._last_trusted:
+            self._vel = None
         self._last_valid = valid
-        self._last_dt = dt
         self.pose = new_pose
         self._last_time = frame.time_s
         self.frames += 1
@@ -300,6 +322,12 @@ class ScanRegistration2D:
         info[:2, :2] = R @ np.diag([1 / sig_xy**2, 1 / sig_xy**2]) @ R.T
         info[2, 2] = 1 / sig_yaw**2
         return info
+
+    def _motion_info(self, dt: float) -> np.ndarray:
+        """Information matrix (world x, y, yaw) of the constant-velocity prediction over ``dt`` seconds
+        (``config.scan_motion_sigma``: xy m, xy m per second, yaw rad, yaw rad per second)."""
+        s_xy, s_xy_s, s_yaw, s_yaw_s = self.config.scan_motion_sigma
+        return np.diag([1 / (s_xy + s_xy_s * dt) ** 2] * 2 + [1 / (s_yaw + s_yaw_s * dt) ** 2])
 
     def _check(self, x, guess_pose, prior, dt, inliers) -> str | None:
         c = self.config
