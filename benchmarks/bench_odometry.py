@@ -5,6 +5,7 @@
     python benchmarks/bench_odometry.py --only relations --logs aces,csail   # the 2D logs' relation errors
     python benchmarks/bench_odometry.py --quick        # fewer runs / frames
     python benchmarks/bench_odometry.py --only sim --seeds 10,11,12   # the seeds settings were chosen on
+    python benchmarks/bench_odometry.py --only relations --set scan_map_scans=10   # an OdometryConfig field changed
 
 Figures are medians over ``--runs`` repetitions where timing is concerned.
 """
@@ -130,7 +131,7 @@ class _WithWheels(list):
         self.path = name
 
 
-def bench_relations(names: list[str], seeds: list[int]) -> None:
+def bench_relations(names: list[str], seeds: list[int], overrides: dict | None = None) -> None:
     """Short-relation errors on the corrected CARMEN logs: relations from the corrected poses (frame i to
     i + 1, 2, 3, 5, 10, 20, 50), wheels simulated with trackcmp.odometry.wheels.WheelNoise (defaults,
     sized to the raw ACES log's own wheels), scan registration with and without the wheel prior."""
@@ -161,7 +162,7 @@ def bench_relations(names: list[str], seeds: list[int]) -> None:
                    f"{w['translation_m']['mean']:.3f} m / {w['rotation_deg']['mean']:.2f} deg"]
             for method in ("kiss-icp+odometry", "kiss-icp"):
                 t0, c0 = time.perf_counter(), time.process_time()
-                res = run_odometry(_WithWheels(frames, name), OdometryConfig(on_failure="mark"), egomotion=method)
+                res = run_odometry(_WithWheels(frames, name), OdometryConfig(on_failure="mark", **(overrides or {})), egomotion=method)
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 e = relation_errors(res.times_s, res.poses, rel)["by_length"]["<= 2 s"]
                 ok = e["translation_m"]["mean"] <= w["translation_m"]["mean"] / 2 and e["rotation_deg"]["mean"] <= w["rotation_deg"]["mean"] / 2
@@ -171,7 +172,7 @@ def bench_relations(names: list[str], seeds: list[int]) -> None:
             print("; ".join(row))
 
 
-def bench_simwheels(frames: int, seeds: list[int]) -> None:
+def bench_simwheels(frames: int, seeds: list[int], overrides: dict | None = None) -> None:
     """Simulator driving: the band scans of `trackcmp grids` (2D, 1440 bins) with simulated noisy wheels."""
     try:
         from trackcmp.simulate import DrivingConfig, simulate
@@ -206,7 +207,7 @@ def bench_simwheels(frames: int, seeds: list[int]) -> None:
             row = [f"  seed {seed}: wheels {w['translation_m']['mean']:.3f} m / {w['rotation_deg']['mean']:.2f} deg"]
             for method in ("kiss-icp+odometry", "kiss-icp"):
                 t0, c0 = time.perf_counter(), time.process_time()
-                res = run_odometry(_WithWheels(scans, "sim"), OdometryConfig(on_failure="mark"), egomotion=method)
+                res = run_odometry(_WithWheels(scans, "sim"), OdometryConfig(on_failure="mark", **(overrides or {})), egomotion=method)
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 e = relation_errors(res.times_s, res.poses, rel)["by_length"]["<= 2 s"]
                 row.append(f"{method} {e['translation_m']['mean']:.3f} m / {e['rotation_deg']['mean']:.2f} deg, "
@@ -225,7 +226,17 @@ def main() -> None:
     ap.add_argument("--seeds", type=lambda v: [int(x) for x in v.split(",")], default=None,
                     help="simulator seeds, comma-separated (default 0,1,2; 10-14 were used to choose settings)")
     ap.add_argument("--frames", type=int, default=None, help="frames per simulated drive (default 300; 100 with --quick)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="--only relations/simwheels: set an OdometryConfig field (a Python literal), e.g. scan_motion_sigma=None; repeatable")
     a = ap.parse_args()
+    import ast
+
+    overrides = {}
+    for item in a.set:
+        key, sep, val = item.partition("=")
+        if not sep:
+            ap.error(f"--set takes FIELD=VALUE; got {item!r}")
+        overrides[key.strip()] = ast.literal_eval(val.strip())
     runs = 3 if a.quick else a.runs
     if a.only in (None, "kitti"):
         bench_kitti(runs)
@@ -235,9 +246,9 @@ def main() -> None:
         bench_carmen(["freiburg-079", "intel", "aces", "fhw", "csail"], 1000 if a.quick else None)
     if a.only in (None, "relations"):
         logs = a.logs or sorted(p.name.removesuffix("-corrected.log.gz") for p in (DATA / "carmen-corrected").glob("*-corrected.log.gz"))
-        bench_relations(logs, [0])
+        bench_relations(logs, [0], overrides)
     if a.only in (None, "simwheels"):
-        bench_simwheels(a.frames or (100 if a.quick else 300), a.seeds or [0])
+        bench_simwheels(a.frames or (100 if a.quick else 300), a.seeds or [0], overrides)
 
 
 if __name__ == "__main__":
