@@ -529,6 +529,17 @@ def test_unexpected_failures_print_traceback_version_and_command(tmp_path, monke
     assert f"trackcmp {__version__} failed unexpectedly" in r.output and "command:" in r.output
 
 
+def test_a_closed_output_pipe_is_not_reported_as_a_bug(tmp_path, monkeypatch):
+    seq = tiny_sequence(tmp_path / "s.tcseq")
+
+    def closed(self):
+        raise BrokenPipeError(32, "Broken pipe")  # as `trackcmp info SEQ | head -1` gives once head exits
+
+    monkeypatch.setattr(Sequence, "summary", closed)
+    r = run("info", seq)
+    assert r.exit_code == 141 and "a bug" not in r.output and "Traceback" not in r.output
+
+
 def test_expected_failures_exit_2_with_one_line(tmp_path, monkeypatch):
     from trackcmp.errors import UserError
 

@@ -32,6 +32,8 @@ def report_failures():
     * :class:`UserError` (and the library's format errors, which subclass it): ``trackcmp: error:
       MESSAGE`` on one line, exit status 2;
     * click's own exits and usage errors (``typer.Exit``, ``typer.BadParameter``): unchanged;
+    * a closed output pipe (``trackcmp ... --help | head``): silent, exit status 141 as a shell gives
+      for SIGPIPE (the reader wanted no more; nothing failed);
     * anything else is a bug: the traceback, the trackcmp version and the command line, exit status 1.
     """
     import sys
@@ -50,6 +52,14 @@ def report_failures():
             except UserError as e:
                 typer.echo(f"trackcmp: error: {one_line(e)}", err=True)
                 raise typer.Exit(code=2) from None
+            except BrokenPipeError:
+                import os
+
+                try:  # further writes (interpreter shutdown flushing stdout) must not raise again
+                    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                except (OSError, ValueError):  # no real stdout (e.g. under a test runner)
+                    pass
+                raise typer.Exit(code=141) from None
             except Exception:
                 from . import __version__
 
