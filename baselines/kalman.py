@@ -8,9 +8,11 @@ Two banks of filters, one per motion model, with one interface (``add``, ``remov
   (Joseph-form update; the test suite checks the two agree), but all tracks are stepped at once
   with stacked numpy arrays: a Python filter object per track would cost ~20 us each per frame,
   and the 50-object budget is 2 ms for the whole frame.
-* :class:`IMMBank` -- going beyond: one ``filterpy.kalman.IMMEstimator`` per track mixing a
-  nearly-still model, the constant-velocity model and a manoeuvring (high-noise) CV model, so that
-  pedestrians who stop and cars that brake are followed without inflating every track's noise.
+* :class:`IMMBank` -- going beyond: an IMM per track mixing a nearly-still model, the
+  constant-velocity model and a manoeuvring (high-noise) CV model, so that pedestrians who stop and
+  cars that brake are followed without inflating every track's noise; the equations are
+  ``filterpy.kalman.IMMEstimator``'s (:class:`FilterpyIMMBank`, one estimator per track, is the
+  reference a test holds it to), stepped for all tracks at once.
 * :class:`ManoeuvreIMMBank` -- a vectorised IMM over CV and a manoeuvre model on the common state
   ``[px, py, vx, vy, ax, ay, w]``: constant acceleration (``imm-ca``) or constant turn rate and
   velocity (``imm-ctrv``, an extended Kalman filter), so that a car turning at a crossing is
@@ -22,6 +24,8 @@ Q and R are tied to the frame period ``dt`` (seconds): ``Q = G G^T sigma_a^2`` w
 """
 
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 from filterpy.kalman import IMMEstimator, KalmanFilter
@@ -118,13 +122,8 @@ class ConstantVelocityBank:
         self.P[rows] = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K @ self.R @ np.swapaxes(K, 1, 2)
 
 
-class IMMBank:
-    """One ``filterpy`` IMMEstimator per track over {nearly still, CV, manoeuvring CV}.
-
-    still: velocity is damped to ~0 each frame with a small position noise (a parked car, a waiting pedestrian).
-    cv: the constant-velocity model with ``accel_std``.
-    manoeuvre: constant velocity with ``manoeuvre_factor`` times the acceleration noise.
-    """
+class _StillCVManoeuvre:
+    """The models of the ``imm`` option: {nearly still, CV, manoeuvring CV} with their Markov matrix and prior."""
 
     def __init__(self, dt: float, accel_std: float, meas_std: float, speed_std: float, manoeuvre_factor: float = 4.0):
         self.dt = dt
@@ -137,6 +136,114 @@ class IMMBank:
         self.meas_std, self.speed_std = float(meas_std), float(speed_std)
         self.mu0 = np.array([0.2, 0.6, 0.2])
         self.M = np.array([[0.90, 0.08, 0.02], [0.04, 0.92, 0.04], [0.02, 0.18, 0.80]])
+        self.Fs = np.stack([self.F_still, self.F, self.F])
+        self.Qs = np.stack([self.Q_still, self.Q, self.Q_man])
+
+
+class IMMBank(_StillCVManoeuvre):
+    """All tracks' IMM filters over {nearly still, CV, manoeuvring CV} as stacked arrays: x (N, 3, 4), P (N, 3, 4, 4).
+
+    still: velocity is damped to ~0 each frame with a small position noise (a parked car, a waiting pedestrian).
+    cv: the constant-velocity model with ``accel_std``.
+    manoeuvre: constant velocity with ``manoeuvre_factor`` times the acceleration noise.
+
+    The steps are exactly those of one ``filterpy.kalman.IMMEstimator`` per track (:class:`FilterpyIMMBank`,
+    which a test holds it to), including filterpy's conventions: the model probabilities ``mu`` and the
+    mixing weights change only on an update (a coasting track is mixed with its last weights), and a
+    likelihood that underflows counts as the smallest positive float.
+    """
+
+    def __init__(self, dt: float, accel_std: float, meas_std: float, speed_std: float, manoeuvre_factor: float = 4.0):
+        super().__init__(dt, accel_std, meas_std, speed_std, manoeuvre_factor)
+        self._FT = np.swapaxes(self.Fs, 1, 2)
+        self.xm = np.zeros((0, 3, 4))
+        self.Pm = np.zeros((0, 3, 4, 4))
+        self.mu = np.zeros((0, 3))
+        self.omega = np.zeros((0, 3, 3))  # omega[n, i, j] = P(model i before | model j now), filterpy's omega
+        self.x = np.zeros((0, 4))
+        self.P = np.zeros((0, 4, 4))
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def _mixing(self, mu: np.ndarray) -> np.ndarray:
+        cbar = mu @ self.M
+        return self.M[None] * mu[:, :, None] / cbar[:, None, :]
+
+    def _combine(self, rows=slice(None)) -> None:
+        mu, xm, Pm = self.mu[rows], self.xm[rows], self.Pm[rows]
+        x = np.einsum("nk,nki->ni", mu, xm)
+        d = xm - x[:, None]
+        self.x[rows] = x
+        self.P[rows] = np.einsum("nk,nkij->nij", mu, Pm + d[..., :, None] * d[..., None, :])
+
+    def add(self, z: np.ndarray) -> None:
+        x, P = initial_state(z, self.meas_std, self.speed_std)
+        k = len(x)
+        mu = np.tile(self.mu0 / self.mu0.sum(), (k, 1))
+        self.xm = np.concatenate([self.xm, np.repeat(x[:, None], 3, 1)])
+        self.Pm = np.concatenate([self.Pm, np.repeat(P[:, None], 3, 1)])
+        self.mu = np.concatenate([self.mu, mu])
+        self.omega = np.concatenate([self.omega, self._mixing(mu)])
+        self.x = np.concatenate([self.x, x])
+        self.P = np.concatenate([self.P, P])
+
+    def remove(self, keep: np.ndarray) -> None:
+        self.xm, self.Pm, self.mu, self.omega = self.xm[keep], self.Pm[keep], self.mu[keep], self.omega[keep]
+        self.x, self.P = self.x[keep], self.P[keep]
+
+    def predict(self) -> None:
+        if len(self.x) == 0:
+            return
+        w = self.omega
+        x0 = np.einsum("nij,nik->njk", w, self.xm)  # mixed initial state of model j
+        d = self.xm[:, :, None] - x0[:, None]  # (N, i, j, 4)
+        P0 = np.einsum("nij,nijkl->njkl", w, self.Pm[:, :, None] + d[..., :, None] * d[..., None, :])
+        self.xm = np.einsum("mij,nmj->nmi", self.Fs, x0)
+        self.Pm = self.Fs[None] @ P0 @ self._FT[None] + self.Qs[None]
+        self._combine()
+
+    def positions(self) -> np.ndarray:
+        return self.x[:, :2]
+
+    def velocities(self) -> np.ndarray:
+        return self.x[:, 2:]
+
+    def position_covs(self) -> np.ndarray:
+        return self.P[:, :2, :2]
+
+    def innovation_covs(self) -> np.ndarray:
+        return self.position_covs() + self.R
+
+    def update(self, rows: np.ndarray, z: np.ndarray) -> None:
+        """Each model's Kalman update of tracks ``rows`` (Joseph form), then mu from the likelihoods, as filterpy."""
+        rows = np.asarray(rows, np.int64)
+        if len(rows) == 0:
+            return
+        x, P = self.xm[rows], self.Pm[rows]
+        S = P[..., :2, :2] + self.R  # (k, 3, 2, 2)
+        det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+        S_inv = np.stack([np.stack([S[..., 1, 1], -S[..., 0, 1]], -1), np.stack([-S[..., 1, 0], S[..., 0, 0]], -1)], -2) / det[..., None, None]
+        K = P[..., :, :2] @ S_inv  # (k, 3, 4, 2)
+        v = np.asarray(z, float)[:, None, :] - x[..., :2]
+        self.xm[rows] = x + np.einsum("nkij,nkj->nki", K, v)
+        I_KH = np.eye(4) - K @ self.H
+        self.Pm[rows] = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
+        d2 = np.einsum("nki,nkij,nkj->nk", v, S_inv, v)
+        lik = np.maximum(np.exp(-0.5 * d2 - np.log(2 * np.pi) - 0.5 * np.log(det)), sys.float_info.min)
+        cbar = self.mu[rows] @ self.M
+        mu = cbar * lik
+        mu /= mu.sum(1, keepdims=True)
+        self.mu[rows] = mu
+        self.omega[rows] = self._mixing(mu)
+        self._combine(rows)
+
+
+class FilterpyIMMBank(_StillCVManoeuvre):
+    """The reference of :class:`IMMBank`: one ``filterpy.kalman.IMMEstimator`` per track (~0.3 ms a track and frame)."""
+
+    def __init__(self, dt: float, accel_std: float, meas_std: float, speed_std: float, manoeuvre_factor: float = 4.0):
+        super().__init__(dt, accel_std, meas_std, speed_std, manoeuvre_factor)
         self.filters: list[IMMEstimator] = []
 
     def __len__(self) -> int:
@@ -364,7 +471,7 @@ MOTION_MODELS = ("cv", "imm", "imm-ca", "imm-ctrv")
 
 
 def make_bank(motion_model: str, dt: float, accel_std: float, meas_std: float, speed_std: float, turn_rate_std: float = 0.5):
-    """The filter bank of a motion model: ``cv``; ``imm`` (still / CV / manoeuvring CV, filterpy);
+    """The filter bank of a motion model: ``cv``; ``imm`` (still / CV / manoeuvring CV);
     ``imm-ca`` (IMM of CV and constant acceleration); ``imm-ctrv`` (IMM of CV and constant turn rate)."""
     if motion_model == "cv":
         return ConstantVelocityBank(dt, accel_std, meas_std, speed_std)

@@ -330,6 +330,39 @@ def test_batched_constant_velocity_equals_filterpy():
         np.testing.assert_allclose(bank.P[i], kf.P, atol=1e-10)
 
 
+def test_vectorised_imm_bank_equals_one_filterpy_imm_per_track():
+    """The ``imm`` bank against one filterpy IMMEstimator per track: births, coasting (several predicts without
+    an update), updates of a subset with a far-off measurement (likelihoods that differ by orders) and removals."""
+    from baselines.kalman import FilterpyIMMBank, IMMBank
+
+    rng = np.random.default_rng(3)
+    a, b = IMMBank(DT, 1.5, 0.15, 2.0), FilterpyIMMBank(DT, 1.5, 0.15, 2.0)
+    for bank in (a, b):
+        bank.add(rng.normal(size=(4, 2)) * 0 + np.arange(8).reshape(4, 2))
+    for t in range(25):
+        for bank in (a, b):
+            bank.predict()
+        n = len(a)
+        rows = np.flatnonzero(rng.random(n) < 0.6)
+        z = a.positions()[rows] + rng.normal(0, 0.3, (len(rows), 2))
+        if len(rows) and t % 7 == 3:
+            z[0] += 2.5  # a jump: the manoeuvre model's likelihood dominates
+        for bank in (a, b):
+            bank.update(rows, z)
+        if t % 5 == 4:
+            keep = rng.random(n) < 0.8
+            born = rng.normal(size=(2, 2)) * 3
+            for bank in (a, b):
+                bank.remove(keep)
+                bank.add(born)
+        assert len(a) == len(b)
+        np.testing.assert_allclose(a.positions(), b.positions(), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.velocities(), b.velocities(), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.position_covs(), b.position_covs(), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(a.mu, np.array([f.mu for f in b.filters]).reshape(-1, 3), atol=1e-9)
+    assert a.mu[:, 2].max() > 0.5 > a.mu[:, 2].min()  # the models really were told apart
+
+
 def test_imm_tracks_a_constant_velocity_object():
     tr = make_tracker("kalman-imm", spread_scale=0.0)
     tr.reset(G)
