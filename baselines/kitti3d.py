@@ -84,6 +84,44 @@ class Box3DConfig(BaseModel):
     still_initial_speed_std: float = Field(
         0.5, gt=0, description="IMM: std of a new track's velocity in the nearly-still model, m/s (it is nearly still from birth)"
     )
+    # Track existence from the detection scores (a sequential log-likelihood-ratio track score, Blackman and Popoli).
+    score_offset: float = Field(0.0, description="a detection's log-odds of being real is score_scale * (score - score_offset)")
+    score_scale: float = Field(1.0, gt=0, description="see score_offset (PointRCNN's scores are logits: scale 1)")
+    confirm_log_odds: float | None = Field(
+        None,
+        description="report a track only while its existence log-odds (the sum of its detections' log-odds, miss_log_odds per "
+        "frame without one, at most max_log_odds) reach this; None: off (min_hits alone confirms)",
+    )
+    miss_log_odds: float = Field(-1.0, le=0, description="existence log-odds added for a frame without a detection")
+    max_log_odds: float = Field(10.0, gt=0, description="cap of the existence log-odds, so that a long track can still fade")
+    output_box: str = Field(
+        "filtered", pattern="^(filtered|detection)$",
+        description="box reported for a track updated this frame: the filter's estimate or the detection it was updated with",
+    )
+    score_noise_slope: float = Field(
+        0.0, ge=0,
+        description="measurement noise falls with the detection score: every std of R is multiplied by "
+        "exp(-score_noise_slope * (score - score_noise_ref)) (PointRCNN's centre error falls by about e^-0.2 per score unit); 0: one R for all",
+    )
+    score_noise_ref: float = Field(0.0, description="the score at which R is position_std, yaw_std, size_std (see score_noise_slope)")
+    per_type: dict[str, dict] = Field(
+        default_factory=dict,
+        description="settings of one object type over the others, e.g. {\"Pedestrian\": {\"world_accel_std\": 1.0}} "
+        "(its own motion models, noise and birth rules)",
+    )
+
+    def for_type(self, obj_type: str) -> "Box3DConfig":
+        """The config of one object type: these settings with ``per_type[obj_type]`` over them (validated)."""
+        over = self.per_type.get(obj_type)
+        if not over:
+            return self
+        if "per_type" in over:
+            raise ValueError(f"per_type[{obj_type!r}] cannot hold per_type")
+        return Box3DConfig(**{**self.model_dump(exclude={"per_type"}), **over})
+
+    def model_post_init(self, _ctx) -> None:
+        for t in self.per_type:
+            self.for_type(t)  # a bad override fails when the config is made, not mid-run
 
 
 def _wrap(a):
@@ -159,6 +197,7 @@ class Box3DTracker:
         self.hits = np.zeros(0, np.int64)
         self.since_update = np.zeros(0, np.int64)
         self.score_sum = np.zeros(0)  # sum of the scores of the detections each track was started or updated with
+        self.log_odds = np.zeros(0)  # existence log-odds (Box3DConfig.confirm_log_odds)
         self.next_id = int(first_id)
 
     def __len__(self) -> int:
@@ -189,6 +228,13 @@ class Box3DTracker:
         self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
         self.since_update = np.concatenate([self.since_update, np.zeros(k, np.int64)])
         self.score_sum = np.concatenate([self.score_sum, scores])
+        self.log_odds = np.concatenate([self.log_odds, np.minimum(self._det_log_odds(scores), self.config.max_log_odds)])
+
+    def _det_log_odds(self, scores: np.ndarray) -> np.ndarray:
+        """A detection's log-odds of being a real object (+inf for detections without a score)."""
+        c = self.config
+        with np.errstate(invalid="ignore"):
+            return np.where(np.isinf(scores), np.inf, c.score_scale * (scores - c.score_offset))
 
     def _unwrap_yaw(self) -> None:
         """Headings of all models within pi of model 0's, so that mixing averages them correctly."""
@@ -219,18 +265,28 @@ class Box3DTracker:
         self.xm[..., 3] = _wrap(self.xm[..., 3])
         self._combine()
 
-    def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
+    def _measurement_noise(self, scores: np.ndarray) -> np.ndarray | None:
+        """R (k, 1, 7, 7) of each detection (``score_noise_slope``), or None where every detection has ``self.R``."""
+        c = self.config
+        if not (c.score_noise_slope > 0 and np.all(np.isfinite(scores))):
+            return None
+        factor = np.exp(np.clip(-2.0 * c.score_noise_slope * (scores - c.score_noise_ref), -14.0, 14.0))
+        return self.R[None, None] * factor[:, None, None, None]
+
+    def _update(self, rows: np.ndarray, z: np.ndarray, R: np.ndarray | None = None) -> None:
         """Update of tracks ``rows`` with measurements z (k, 7): each model's Kalman update (Joseph form,
-        as filterpy), then the model probabilities by the likelihood of the detected centre."""
+        as filterpy), then the model probabilities by the likelihood of the detected centre.
+        R: optional (k, 1, 7, 7) measurement noise per detection (default ``self.R``)."""
         nm = len(self.mu0)
         x, P = self.xm[rows], self.Pm[rows]  # (k, M, 10), (k, M, 10, 10)
-        S = P[..., :7, :7] + self.R
+        R = self.R if R is None else R
+        S = P[..., :7, :7] + R
         S_inv = np.linalg.inv(S)
         K = P[..., :, :7] @ S_inv  # (k, M, 10, 7) = P H^T S^-1
         v = z[:, None, :] - x[..., :7]
         self.xm[rows] = x + np.einsum("kmij,kmj->kmi", K, v)
         I_KH = np.eye(10) - K @ self.H
-        self.Pm[rows] = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
+        self.Pm[rows] = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)
         if nm > 1:
             Sc, vc = S[..., :3, :3], v[..., :3]
             d2 = np.einsum("kmi,kmij,kmj->km", vc, np.linalg.inv(Sc), vc)
@@ -276,12 +332,14 @@ class Box3DTracker:
             d = _wrap(z[:, 3] - self.x[ti, 3])
             d = np.where(np.abs(d) > np.pi / 2, _wrap(d + np.pi), d)
             z[:, 3] = self.x[ti, 3] + d
-            self._update(ti, z)
+            self._update(ti, z, self._measurement_noise(det_scores[di]))
             self.xm[ti, :, 3] = _wrap(self.xm[ti, :, 3])
             self.x[ti, 3] = _wrap(self.x[ti, 3])
             self.hits[ti] += 1
             self.score_sum[ti] += det_scores[di]
+            self.log_odds[ti] = np.minimum(self.log_odds[ti] + self._det_log_odds(det_scores[di]), self.config.max_log_odds)
             det_of[ti] = di
+        self.log_odds[:n][det_of < 0] += self.config.miss_log_odds
         self.since_update[:n] += 1
         self.since_update[det_of >= 0] = 0
         if len(unmatched):
@@ -290,13 +348,24 @@ class Box3DTracker:
         shown = (self.since_update <= self.config.report_coast_frames) & (self.hits >= self.config.min_hits)
         if self.config.report_min_mean_score is not None:
             shown &= self.score_sum >= self.config.report_min_mean_score * self.hits
+        if self.config.confirm_log_odds is not None:
+            shown &= self.log_odds >= self.config.confirm_log_odds
         report = np.flatnonzero(shown)
-        out = [(int(self.ids[i]), self.x[i, [0, 1, 2, 4, 5, 6, 3]].copy(), int(det_of[i])) for i in report]
+        est = self.x[:, [0, 1, 2, 4, 5, 6, 3]]
+        if self.config.output_box == "detection":
+            seen = det_of >= 0
+            est = est.copy()
+            est[seen] = boxes[det_of[seen]]
+            # the detection's heading, turned by pi where the track's front is the detection's back
+            flip = np.abs(_wrap(est[seen, 6] - self.x[seen, 3])) > np.pi / 2
+            est[np.flatnonzero(seen)[flip], 6] = _wrap(est[np.flatnonzero(seen)[flip], 6] + np.pi)
+        out = [(int(self.ids[i]), est[i].copy(), int(det_of[i])) for i in report]
         keep = self.since_update <= self.config.max_age
         if not keep.all():
             self.x, self.P, self.ids = self.x[keep], self.P[keep], self.ids[keep]
             self.xm, self.Pm, self.mu = self.xm[keep], self.Pm[keep], self.mu[keep]
             self.hits, self.since_update, self.score_sum = self.hits[keep], self.since_update[keep], self.score_sum[keep]
+            self.log_odds = self.log_odds[keep]
         return out
 
 
@@ -341,8 +410,6 @@ def track_detections(
     """
     config = config or Box3DConfig()
     dets = detections
-    if config.min_score is not None:
-        dets = dets[dets["score"] >= config.min_score]
     if types is not None:
         dets = dets[np.isin(dets["type"], list(types))]
     last = int(dets["frame"].max(initial=-1))
@@ -356,12 +423,15 @@ def track_detections(
     rows = []
     next_id = 1
     for obj_type in sorted(set(dets["type"].tolist())):
+        cfg = config.for_type(obj_type)
         d = dets[dets["type"] == obj_type]
+        if cfg.min_score is not None:
+            d = d[d["score"] >= cfg.min_score]
         boxes = boxes_to_lidar(d, calib)
         frames = d["frame"]
         order = np.argsort(frames, kind="stable")
         bounds = np.searchsorted(frames[order], np.arange(last + 2))
-        tracker = Box3DTracker(config, world=poses is not None, first_id=next_id)
+        tracker = Box3DTracker(cfg, world=poses is not None, first_id=next_id)
         last_det: dict[int, int] = {}  # track id -> row of d it was last updated with (a coasting track keeps its image box)
         for f in range(last + 1):
             sel = order[bounds[f] : bounds[f + 1]]

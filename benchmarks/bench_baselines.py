@@ -176,6 +176,20 @@ BOX_SEARCH = {
     "world_accel_std": [1.5, 3.0, 6.0],
     "gate_probability": [0.99, 0.999, 0.99999],
 }
+# One object type's own settings (Box3DConfig.per_type), searched with that type's objective alone.
+TYPE_SEARCH = {
+    "initial_speed_std": [2.0, 5.0, 10.0, 20.0],
+    "still_initial_speed_std": [0.5, 1.0, 1.5, 2.0],
+    "world_accel_std": [1.5, 2.0, 3.0, 4.0, 6.0],
+    "still_accel_std": [0.02, 0.05, 0.1, 0.2],
+    "still_model": ["static", "slow", "both"],
+    "switch_probability": [0.01, 0.05, 0.2],
+    "accel_std": [4.0, 6.0, 8.0, 12.0],
+    "position_std": [0.2, 0.3, 0.4],
+    "gate_probability": [0.99, 0.999, 0.99999],
+    "max_age": [2, 4, 8],
+    "report_coast_frames": [0, 1, 2],
+}
 
 
 def _box_run(dets, calib, labels, cfg, poses=None, types=("Car",), rules=None):
@@ -216,6 +230,32 @@ def tune_boxes(dets, calib, labels, base, poses=None, types=("Car",), keys=None,
         if not changed:
             break
     return best, best_v
+
+
+def tune_type(dets, calib, labels, base, obj_type, poses=None, keys=None, passes=2, log=None):
+    """Coordinate search over :data:`TYPE_SEARCH` (``keys``) of ``base.per_type[obj_type]``, that type's objective alone."""
+    from baselines.kitti3d import Box3DConfig
+
+    def with_(over):
+        return Box3DConfig(**{**base.model_dump(), "per_type": {**base.per_type, obj_type: over}})
+
+    over = dict(base.per_type.get(obj_type, {}))
+    best_v = _objective(_box_run(dets, calib, labels, with_(over), poses, (obj_type,)), (obj_type,))
+    for _ in range(passes):
+        changed = False
+        for key in keys or TYPE_SEARCH:
+            for value in TYPE_SEARCH[key]:
+                if getattr(with_(over).for_type(obj_type), key) == value:
+                    continue
+                trial = {**over, key: value}
+                v = _objective(_box_run(dets, calib, labels, with_(trial), poses, (obj_type,)), (obj_type,))
+                if v > best_v + 1e-9:
+                    over, best_v, changed = trial, v, True
+        if log:
+            log(f"  tuning {obj_type} pass: objective {best_v:.4f}")
+        if not changed:
+            break
+    return with_(over), best_v
 
 
 def _fmt_mot(m: dict) -> str:
@@ -262,7 +302,14 @@ def kitti_real(root: Path) -> None:
     print(f"  online score rule chosen on 0006: min_score {online.min_score}, report_min_mean_score {online.report_min_mean_score} "
           f"(objective {online_v:.4f}); hindsight: min_score {hind[0].min_score}, tracks of mean score >= {hind[1]} ({hind_v:.4f})")
     ab3dmot_car = 3.240738
-    rows = (("defaults, --min-score 2", base), ("online score rule, chosen on 0006", online), ("two-stage, chosen on 0006", two_stage),
+    from baselines.calibrate import fit_scores
+
+    fit = fit_scores(*tune_set, "Car", noise_ref=2.0)
+    print(f"  PointRCNN Car scores on 0006: {json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in fit.items()})}")
+    preset = Box3DConfig(**json.loads((Path(__file__).resolve().parents[1] / "baselines" / "presets" / "kitti_pointrcnn_car.json").read_text()))
+    v = _objective(_box_run(*tune_set, preset), ("Car",))
+    print(f"  score-aware preset (baselines/presets/kitti_pointrcnn_car.json) on 0006: objective {v:.4f}")
+    rows = (("score-aware preset (from 0006)", preset), ("defaults, --min-score 2", base), ("online score rule, chosen on 0006", online), ("two-stage, chosen on 0006", two_stage),
             ("tuned on 0006", best), ("online mean score >= 3.24 (AB3DMOT's)", Box3DConfig(report_min_mean_score=ab3dmot_car)))
     for label, cfg in rows:
         for rules in (KittiRules(), KittiRules(match="iou")):
@@ -281,6 +328,7 @@ def kitti_real(root: Path) -> None:
 
 
 def drive_boxes(frames: int = 600) -> None:
+    from baselines.calibrate import fit_scores
     from baselines.kitti3d import Box3DConfig
     from trackcmp.odometry import OdometryConfig, read_pose_file, run_odometry
     from trackcmp.readers import open_source
@@ -314,18 +362,36 @@ def drive_boxes(frames: int = 600) -> None:
     noise = r["summary"]["noise"]
     print(f"  detector noise: {json.dumps(noise)}")
     t = sets["tune"]
+    # The existence rule's settings from the tuning drive's detections (baselines.calibrate): a logistic fit of
+    # real / false on the score and the detection probability (a frame without a detection: log(1 - P_D)).
+    fit = fit_scores(t["dets"], t["calib"], t["labels"], "Car")
+    exist = dict(score_scale=round(fit["score_scale"], 2), score_offset=round(fit["score_offset"], 3), confirm_log_odds=2.94,
+                 miss_log_odds=round(float(np.log(1.0 - fit["detection_probability"])), 2))
+    print(f"  scores on seed 11 (Car): {json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in fit.items()})}; "
+          f"existence rule {json.dumps(exist)}")
     keys = ["min_hits", "max_age", "report_coast_frames", "birth_min_score", "position_std", "gate_probability"]
-    sensor, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), None, types, keys + ["accel_std"])
-    world, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), t["poses"], types, keys + ["world_accel_std"])
+    base = Box3DConfig(**exist)
+    sensor, _ = tune_boxes(t["dets"], t["calib"], t["labels"], base, None, types, keys + ["accel_std"])
+    world, _ = tune_boxes(t["dets"], t["calib"], t["labels"], base, t["poses"], types, keys + ["world_accel_std"])
     print(f"  tuned lidar frame: {json.dumps({k: getattr(sensor, k) for k in keys + ['accel_std']})}")
     print(f"  tuned world frame: {json.dumps({k: getattr(world, k) for k in keys + ['world_accel_std']})}")
+    # Pedestrians' own model set and noise, searched on seed 11 with the pedestrian objective alone, in each frame.
+    world_keys = ["initial_speed_std", "still_initial_speed_std", "world_accel_std", "still_accel_std", "still_model",
+                  "switch_probability", "position_std", "gate_probability", "max_age", "report_coast_frames"]
+    lidar_keys = ["initial_speed_std", "accel_std", "position_std", "gate_probability", "max_age", "report_coast_frames"]
+    sensor_p, _ = tune_type(t["dets"], t["calib"], t["labels"], sensor, "Pedestrian", None, lidar_keys)
+    world_p, _ = tune_type(t["dets"], t["calib"], t["labels"], world, "Pedestrian", t["poses"], world_keys)
+    print(f"  pedestrians, lidar frame: {json.dumps(sensor_p.per_type['Pedestrian'])}")
+    print(f"  pedestrians, world frame: {json.dumps(world_p.per_type['Pedestrian'])}")
     rows = [("lidar frame (no poses), tuned", sensor, None), ("world frame, true poses", world, r["poses"]),
             ("world frame, KISS-ICP poses", world, kiss),
-            ("lidar frame, the world-tuned config", world, None)]
+            ("lidar frame, the world-tuned config", world, None),
+            ("lidar frame, per-class", sensor_p, None), ("world frame, per-class, true poses", world_p, r["poses"]),
+            ("world frame, per-class, KISS-ICP poses", world_p, kiss)]
     for label, cfg, poses in rows:
         m = _box_run(r["dets"], r["calib"], r["labels"], cfg, poses, types)
         for ty in types:
-            print(f"  {label:<38} {ty:<10}: {_fmt_mot(m[ty])}")
+            print(f"  {label:<38} {ty:<10}: {_fmt_mot(m[ty])}", flush=True)
 
 
 def box_speed(counts=(10, 50, 100, 200), frames: int = 200) -> None:

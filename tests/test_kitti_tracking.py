@@ -475,3 +475,122 @@ def test_lidar_frame_default_tracker_reproduces_the_per_track_filterpy_tracker()
         for t in got:
             np.testing.assert_allclose(got[t], reference[f][t], atol=1e-9)
     assert sum(len(r) for r in reference) > 60  # the scene exercised reporting
+
+
+def test_existence_log_odds_confirm_a_strong_detection_at_once_and_a_weak_track_never():
+    """Existence: log-odds per detection 1.0 * (score - 1); confirmed at 2.94; a frame without a detection costs 2."""
+    cfg = Box3DConfig(min_hits=1, max_age=5, motion_model="cv", score_offset=1.0, confirm_log_odds=2.94, miss_log_odds=-2.0)
+    car = lambda f: np.array([[10.0 + 0.5 * f, 0.0, -0.8, 4.0, 1.6, 1.5, 0.0]])  # noqa: E731
+    tr = Box3DTracker(cfg)
+    assert [t for t, _, _ in tr.step(car(0), np.array([9.0]))] == [1]  # log-odds 8: shown from its first frame
+    tr = Box3DTracker(cfg)
+    # Score 2.5 -> +1.5 a frame: shown from the second frame (3.0), not after a miss (1.0), again once back at 2.5 + 1.5 = 4.0.
+    shown = [[t for t, _, _ in tr.step(*((car(f), np.array([2.5])) if f != 2 else (np.zeros((0, 7)), np.zeros(0))))] for f in range(5)]
+    assert shown == [[], [1], [], [], [1]]
+    assert tr.log_odds[0] == pytest.approx(1.5 + 1.5 - 2.0 + 1.5 + 1.5)
+    tr = Box3DTracker(cfg)
+    shown = [tr.step(car(f), np.array([0.5])) for f in range(8)]  # a low-scoring ghost: its log-odds only fall
+    assert all(not s for s in shown) and tr.log_odds[0] == pytest.approx(-4.0)
+    # The cap: after a long run of strong detections the track still fades within a few misses.
+    tr = Box3DTracker(cfg.model_copy(update={"max_log_odds": 6.0}))
+    for f in range(10):
+        tr.step(car(f), np.array([9.0]))
+    assert tr.log_odds[0] == 6.0
+    # Without scores every detection is certain (the rule cannot drop anything).
+    assert [t for t, _, _ in Box3DTracker(cfg).step(car(0))] == [1]
+
+
+def test_score_aware_noise_trusts_a_confident_detection_more():
+    """R scales by exp(-2 * slope * (score - ref)): a high-scoring detection pulls the box nearly onto it, a weak one barely."""
+    cfg = Box3DConfig(min_hits=1, motion_model="cv", position_std=0.3, score_noise_slope=0.5, score_noise_ref=2.0)
+    start = np.array([[10.0, 0.0, -0.8, 4.0, 1.6, 1.5, 0.0]])
+    moved = start + [[0.0, 0.6, 0, 0, 0, 0, 0]]  # 0.6 m to the side
+    def pull(cfg, score):
+        tr = Box3DTracker(cfg)
+        for _ in range(6):
+            tr.step(start, np.array([2.0]))  # at the reference score: R as configured
+        ((_, box, _),) = tr.step(moved, np.array([score]))
+        return box[1] / 0.6
+
+    plain = pull(cfg.model_copy(update={"score_noise_slope": 0.0}), 8.0)
+    assert pull(cfg, 2.0) == pytest.approx(plain, abs=1e-12)
+    assert pull(cfg, 8.0) > 0.95 > plain and pull(cfg, -4.0) < 0.05 < plain
+    # Without scores every detection has R as configured.
+    tr = Box3DTracker(cfg)
+    assert tr._measurement_noise(np.array([np.inf])) is None
+
+
+def test_detection_box_output_and_per_type_settings(calib_file):
+    tr = Box3DTracker(Box3DConfig(min_hits=1, motion_model="cv", output_box="detection"))
+    car = np.array([[10.0, 0.0, -0.8, 4.0, 1.6, 1.5, 0.0]])
+    for f in range(4):
+        tr.step(car + [[0.5 * f, 0, 0, 0, 0, 0, 0]])
+    flipped = car + [[2.2, 0.1, 0, 0, 0, 0, np.pi]]  # the detector turned its heading round
+    (_, box, j), = tr.step(flipped)
+    np.testing.assert_allclose(box[:6], flipped[0, :6])  # the detection's box, not the filter's
+    assert j == 0 and abs(box[6]) < 1e-9  # its heading taken the track's way round
+    calib = read_calib(calib_file)
+    cfg = Box3DConfig(min_hits=3, per_type={"Pedestrian": {"min_hits": 1, "still_model": "slow"}})
+    assert cfg.for_type("Pedestrian").min_hits == 1 and cfg.for_type("Car") is cfg
+    assert Box3DConfig(**cfg.model_dump()) == cfg
+    with pytest.raises(ValueError, match="bogus"):
+        Box3DConfig(per_type={"Car": {"bogus": 1}})
+    rows = np.concatenate([_camera_rows(f, car + [[0.5 * f, 0, 0, 0, 0, 0, 0]], calib, t) for f in range(2) for t in ("Car", "Pedestrian")])
+    res = track_detections(rows, calib, cfg)
+    assert res["type"].tolist() == ["Pedestrian", "Pedestrian"]  # the car needs three hits, the pedestrian one
+
+
+def test_score_calibration_recovers_a_known_logistic_and_noise_slope(calib_file):
+    from baselines.calibrate import fit_scores
+
+    calib = read_calib(calib_file)
+    rng = np.random.default_rng(0)
+    rows, labels = [], []
+    for f in range(150):
+        gt = np.array([[12.0 + 0.3 * f % 20, 4.0 * k - 6.0, -0.8, 4.0, 1.6, 1.5, 0.0] for k in range(4)])
+        lab = _camera_rows(f, gt, calib, track_ids=np.arange(4))
+        lab["truncated"], lab["occluded"] = 0, 0
+        labels.append(lab)
+        # Real detections: score ~ U(0, 10), centre std 0.4 * exp(-0.15 * (score - 2)); false ones: score ~ U(-2, 4), 30 m away.
+        s = rng.uniform(0, 10, 4)
+        std = 0.4 * np.exp(-0.15 * (s - 2.0))
+        det = gt.copy()
+        det[:, :2] += rng.normal(size=(4, 2)) * std[:, None]
+        ghost = np.array([[40.0, rng.uniform(-5, 5), -0.8, 4.0, 1.6, 1.5, 0.0]])
+        rows += [_camera_rows(f, det, calib, score=s), _camera_rows(f, ghost, calib, score=rng.uniform(-2, 4))]
+    dets = np.concatenate(rows)
+    # The false detections' scores overlap the real ones' on 0..4: P(real | s) = 4 * 0.1 / (4 * 0.1 + 1 / 6) for s in (0, 4).
+    fit = fit_scores(dets, calib, np.concatenate(labels), "Car", noise_ref=2.0)
+    assert (fit["real"], fit["false"], fit["ignored"]) == (600, 150, 0)
+    assert fit["detection_probability"] == 1.0
+    assert fit["score_noise_slope"] == pytest.approx(0.15, abs=0.03)
+    assert fit["position_std"] == pytest.approx(0.4, rel=0.1)
+    # Logistic: log-odds zero somewhere inside the overlap, rising with the score.
+    assert 0.0 < fit["score_offset"] < 4.0 and fit["score_scale"] > 0.5
+
+
+PRESET = Path(__file__).resolve().parents[1] / "baselines" / "presets" / "kitti_pointrcnn_car.json"
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared KITTI tracking files not present")
+def test_pointrcnn_preset_is_what_sequence_0006_gives_and_runs_from_the_cli(tmp_path):
+    """The preset's calibration is the fit on 0006 (the tuning sequence; 0001 is held out), rounded."""
+    import json
+
+    from baselines.calibrate import fit_scores
+    from trackcmp.cli import app
+
+    cfg = Box3DConfig(**json.loads(PRESET.read_text()))
+    s = "0006"
+    fit = fit_scores(read_detections(DATA / "pointrcnn" / "Car" / f"{s}.txt"), read_calib(DATA / "calib" / f"{s}.txt"),
+                     read_labels(DATA / "label_02" / f"{s}.txt"), "Car", noise_ref=cfg.score_noise_ref)
+    assert cfg.score_scale == pytest.approx(fit["score_scale"], abs=0.01)
+    assert cfg.score_offset == pytest.approx(fit["score_offset"], abs=0.01)
+    assert cfg.score_noise_slope == pytest.approx(fit["score_noise_slope"], abs=0.02)
+    assert cfg.position_std == pytest.approx(fit["position_std"], abs=0.03)
+    out = tmp_path / "0006.txt"
+    r = CliRunner().invoke(app, ["track", "--detections", str(DATA / "pointrcnn" / "Car"), "--calib", str(DATA / "calib" / f"{s}.txt"),
+                                 "--labels", str(DATA / "label_02"), "--out", str(out), "--config", str(PRESET)])
+    assert r.exit_code == 0, r.output
+    mota, idf1 = (float(r.output.split(k)[1].split()[0]) for k in ("MOTA", "IDF1"))
+    assert mota > 0.93 and idf1 > 0.95  # the plain defaults give 0.906 / 0.857 on 0006
