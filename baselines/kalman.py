@@ -216,23 +216,28 @@ class IMMBank(_StillCVManoeuvre):
         return self.position_covs() + self.R
 
     def update(self, rows: np.ndarray, z: np.ndarray) -> None:
-        """Each model's Kalman update of tracks ``rows`` (Joseph form), then mu from the likelihoods, as filterpy."""
+        """Each model's Kalman update of tracks ``rows``, then mu from the likelihoods, as filterpy.
+
+        The covariance update is P - K H P, which equals filterpy's Joseph form to rounding for the optimal gain
+        (the test holds the two to 1e-9) at a third of the cost; it is symmetrised after each update."""
         rows = np.asarray(rows, np.int64)
         if len(rows) == 0:
             return
         x, P = self.xm[rows], self.Pm[rows]
-        S = P[..., :2, :2] + self.R  # (k, 3, 2, 2)
+        PHt = P[..., :, :2]  # (k, 3, 4, 2) = P H^T
+        S = PHt[..., :2, :] + self.R  # (k, 3, 2, 2)
         det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-        S_inv = np.stack([np.stack([S[..., 1, 1], -S[..., 0, 1]], -1), np.stack([-S[..., 1, 0], S[..., 0, 0]], -1)], -2) / det[..., None, None]
-        K = P[..., :, :2] @ S_inv  # (k, 3, 4, 2)
-        v = np.asarray(z, float)[:, None, :] - x[..., :2]
-        self.xm[rows] = x + np.einsum("nkij,nkj->nki", K, v)
-        I_KH = np.eye(4) - K @ self.H
-        self.Pm[rows] = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
-        d2 = np.einsum("nki,nkij,nkj->nk", v, S_inv, v)
+        S_inv = np.empty_like(S)
+        S_inv[..., 0, 0], S_inv[..., 1, 1] = S[..., 1, 1] / det, S[..., 0, 0] / det
+        S_inv[..., 0, 1], S_inv[..., 1, 0] = -S[..., 0, 1] / det, -S[..., 1, 0] / det
+        K = PHt @ S_inv  # (k, 3, 4, 2)
+        v = np.asarray(z, float)[:, None, :] - x[..., :2]  # (k, 3, 2)
+        self.xm[rows] = x + (K @ v[..., None])[..., 0]
+        P = P - K @ P[..., :2, :]
+        self.Pm[rows] = 0.5 * (P + np.swapaxes(P, -1, -2))
+        d2 = (v[..., None, :] @ S_inv @ v[..., None])[..., 0, 0]
         lik = np.maximum(np.exp(-0.5 * d2 - np.log(2 * np.pi) - 0.5 * np.log(det)), sys.float_info.min)
-        cbar = self.mu[rows] @ self.M
-        mu = cbar * lik
+        mu = (self.mu[rows] @ self.M) * lik
         mu /= mu.sum(1, keepdims=True)
         self.mu[rows] = mu
         self.omega[rows] = self._mixing(mu)

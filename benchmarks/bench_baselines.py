@@ -79,9 +79,10 @@ def synthetic_frames(n_objects: int, frames: int, geometry: GridGeometry, seed: 
     return out
 
 
-def time_steps(tracker_name: str, n_objects: int, geometry: GridGeometry, repeats: int = 3) -> dict:
-    """Median per-step cost in ms (wall clock and this thread's CPU time), observed and blanked frames."""
-    frames = synthetic_frames(n_objects, 70, geometry)
+def time_steps(tracker_name: str, n_objects: int, geometry: GridGeometry, repeats: int = 3, frames=None) -> dict:
+    """Per-step cost in ms (wall clock and this thread's CPU time), observed and blanked frames: the medians, and the
+    raw times (``times``) to pool over interleaved runs."""
+    frames = synthetic_frames(n_objects, 70, geometry) if frames is None else frames
     wall = {"observed": [], "blanked": []}
     cpu = {"observed": [], "blanked": []}
     n_tracks = 0
@@ -107,25 +108,39 @@ def time_steps(tracker_name: str, n_objects: int, geometry: GridGeometry, repeat
     out = {f"{k}_wall_ms": 1e3 * float(np.median(v)) for k, v in wall.items()}
     out.update({f"{k}_cpu_ms": 1e3 * float(np.median(v)) for k, v in cpu.items()})
     out["tracks"] = n_tracks
+    out["times"] = (wall, cpu)
     return out
 
 
-def speed(counts=(0, 10, 50, 100, 200), trackers=("kalman", "kalman-imm", "persistence", "static")) -> None:
+def speed(counts=(0, 10, 50, 100, 200), trackers=("kalman", "kalman-imm", "persistence", "static"), rounds: int = 3) -> None:
+    """The trackers interleaved: each round runs every tracker once on every object count, so that a change of the
+    machine's load hits all of them alike; the figure is the median over the pooled steps of all rounds."""
     g = GridGeometry.static_default()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"speed: {g.describe()}; ray-traced frames; load average {load:.1f} on {os.cpu_count()} cores")
+    print(f"speed: {g.describe()}; ray-traced frames; load average {load:.1f} on {os.cpu_count()} cores; "
+          f"{rounds} interleaved rounds")
     print("median ms per step, observed / blanked frames; wall clock [this thread's CPU time]")
+    frames = {n: synthetic_frames(n, 70, g) for n in counts}
+    pooled = {(name, n): ({"observed": [], "blanked": []}, {"observed": [], "blanked": []}, 0) for name in trackers for n in counts}
+    for _ in range(rounds):
+        for n in counts:
+            for name in trackers:
+                r = time_steps(name, n, g, repeats=1, frames=frames[n])
+                wall, cpu, _ = pooled[(name, n)]
+                for k in wall:
+                    wall[k] += r["times"][0][k]
+                    cpu[k] += r["times"][1][k]
+                pooled[(name, n)] = (wall, cpu, r["tracks"])
     print(f"{'tracker':<12}" + "".join(f"{str(n) + ' objects':>28}" for n in counts))
     for name in trackers:
         cells, tracks = [], []
         for n in counts:
-            if name == "kalman-imm" and n > 50:
-                cells.append(f"{'-':>28}")
-                continue
-            r = time_steps(name, n, g, repeats=1 if name == "kalman-imm" else 3)
-            cells.append(f"{r['observed_wall_ms']:6.2f} /{r['blanked_wall_ms']:6.2f} [{r['observed_cpu_ms']:5.2f} /{r['blanked_cpu_ms']:5.2f}]")
-            tracks.append(r["tracks"])
+            wall, cpu, nt = pooled[(name, n)]
+            med = {f"{a}_{k}": 1e3 * float(np.median(v[k])) for a, v in (("wall", wall), ("cpu", cpu)) for k in v}
+            cells.append(f"{med['wall_observed']:6.2f} /{med['wall_blanked']:6.2f} [{med['cpu_observed']:5.2f} /{med['cpu_blanked']:5.2f}]")
+            tracks.append(nt)
         print(f"{name:<12}" + "".join(f"{c:>28}" for c in cells) + (f"   tracks at the end: {tracks}" if name.startswith("kalman") else ""))
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 
 def _row(label: str, f1: list[float]) -> str:
@@ -230,6 +245,14 @@ def tune_boxes(dets, calib, labels, base, poses=None, types=("Car",), keys=None,
         if not changed:
             break
     return best, best_v
+
+
+# Pedestrians in the world frame: an IMM of a walker at nearly constant velocity (0.02 m/s^2) and a manoeuvring CV
+# model (4 m/s^2: stopping, turning, stepping aside), no model at rest, speeds within about 2 m/s a priori.  Found on
+# seed 11 by coordinate searches over TYPE_SEARCH (pedestrian objective alone, starting from the walker models).
+WALKER_WORLD = {"still_model": "slow", "still_accel_std": 0.02, "world_accel_std": 4.0, "switch_probability": 0.01,
+                "initial_speed_std": 2.0, "still_initial_speed_std": 2.0, "position_std": 0.3, "gate_probability": 0.999,
+                "max_age": 8, "report_coast_frames": 1}
 
 
 def tune_type(dets, calib, labels, base, obj_type, poses=None, keys=None, passes=2, log=None):
@@ -380,7 +403,14 @@ def drive_boxes(frames: int = 600) -> None:
                   "switch_probability", "position_std", "gate_probability", "max_age", "report_coast_frames"]
     lidar_keys = ["initial_speed_std", "accel_std", "position_std", "gate_probability", "max_age", "report_coast_frames"]
     sensor_p, _ = tune_type(t["dets"], t["calib"], t["labels"], sensor, "Pedestrian", None, lidar_keys)
-    world_p, _ = tune_type(t["dets"], t["calib"], t["labels"], world, "Pedestrian", t["poses"], world_keys)
+    world_p, world_v = tune_type(t["dets"], t["calib"], t["labels"], world, "Pedestrian", t["poses"], world_keys)
+    # The coordinate search is greedy and starts from the joint config; the walker model set (WALKER_WORLD, found by
+    # the same search on seed 11 from another start) is kept instead where it scores higher on seed 11.
+    walker = Box3DConfig(**{**world.model_dump(), "per_type": {"Pedestrian": WALKER_WORLD}})
+    walker_v = _objective(_box_run(t["dets"], t["calib"], t["labels"], walker, t["poses"], ("Pedestrian",)), ("Pedestrian",))
+    print(f"  pedestrians, world frame, seed 11 objective: search from the joint config {world_v:.4f}, walker set {walker_v:.4f}")
+    if walker_v > world_v:
+        world_p = walker
     print(f"  pedestrians, lidar frame: {json.dumps(sensor_p.per_type['Pedestrian'])}")
     print(f"  pedestrians, world frame: {json.dumps(world_p.per_type['Pedestrian'])}")
     rows = [("lidar frame (no poses), tuned", sensor, None), ("world frame, true poses", world, r["poses"]),
