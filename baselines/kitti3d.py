@@ -14,6 +14,16 @@ reported, as in AB3DMOT; with ``report_min_mean_score`` only those whose detecti
 that much on average (a causal form of AB3DMOT's trajectory-score threshold: a false positive
 rarely scores high frame after frame).
 
+Score-aware rules (off by default; ``baselines/presets/kitti_pointrcnn_car.json`` turns them on for
+PointRCNN cars, ``baselines.calibrate`` fits them on a labelled tuning sequence): ``confirm_log_odds``
+reports a track while its *existence log-odds* -- the sum of its detections' log-odds of being real,
+``score_scale * (score - score_offset)``, with ``miss_log_odds`` for each frame without one, capped at
+``max_log_odds`` -- reach the threshold, so a strong detection is reported from its first frame and a
+run of weak ones never (a sequential likelihood-ratio track score); ``score_noise_slope`` makes R
+smaller for confident detections, whose boxes are the more accurate; ``output_box="detection"``
+reports the matched detection's box instead of the filter's.  ``per_type`` gives one object type its
+own settings (e.g. pedestrians' motion models in the world frame).
+
 Ego-compensation: given the lidar's pose in a world frame for every frame (``poses``, (N, 4, 4)
 ``T_world_lidar``: from a pose file or KISS-ICP), detections are carried into the world frame and
 tracked there, with the *world* process noise (``world_accel_std``: the objects' own accelerations
