@@ -171,11 +171,12 @@ class IMMBank(_StillCVManoeuvre):
         return self.M[None] * mu[:, :, None] / cbar[:, None, :]
 
     def _combine(self, rows=slice(None)) -> None:
-        mu, xm, Pm = self.mu[rows], self.xm[rows], self.Pm[rows]
-        x = np.einsum("nk,nki->ni", mu, xm)
+        mu, xm, Pm = self.mu[rows][:, None, :], self.xm[rows], self.Pm[rows]  # (n, 1, 3)
+        x = (mu @ xm)[:, 0]
         d = xm - x[:, None]
+        n = len(x)
         self.x[rows] = x
-        self.P[rows] = np.einsum("nk,nkij->nij", mu, Pm + d[..., :, None] * d[..., None, :])
+        self.P[rows] = (mu @ Pm.reshape(n, 3, 16)).reshape(n, 4, 4) + np.swapaxes(d * mu[:, 0, :, None], -1, -2) @ d
 
     def add(self, z: np.ndarray) -> None:
         x, P = initial_state(z, self.meas_std, self.speed_std)
@@ -195,11 +196,13 @@ class IMMBank(_StillCVManoeuvre):
     def predict(self) -> None:
         if len(self.x) == 0:
             return
-        w = self.omega
-        x0 = np.einsum("nij,nik->njk", w, self.xm)  # mixed initial state of model j
-        d = self.xm[:, :, None] - x0[:, None]  # (N, i, j, 4)
-        P0 = np.einsum("nij,nijkl->njkl", w, self.Pm[:, :, None] + d[..., :, None] * d[..., None, :])
-        self.xm = np.einsum("mij,nmj->nmi", self.Fs, x0)
+        n = len(self.x)
+        wt = np.swapaxes(self.omega, 1, 2)  # (N, j, i): weight of model i in model j's mixed start
+        x0 = wt @ self.xm  # (N, j, 4)
+        d = self.xm[:, None, :, :] - x0[:, :, None, :]  # (N, j, i, 4)
+        spread = np.swapaxes(d * wt[..., None], -1, -2) @ d  # sum_i w_ij d d^T, (N, j, 4, 4)
+        P0 = (wt @ self.Pm.reshape(n, 3, 16)).reshape(n, 3, 4, 4) + spread
+        self.xm = (self.Fs[None] @ x0[..., None])[..., 0]
         self.Pm = self.Fs[None] @ P0 @ self._FT[None] + self.Qs[None]
         self._combine()
 
