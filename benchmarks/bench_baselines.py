@@ -13,11 +13,14 @@ simulated sequence is available) MOTA / IDF1 and occupancy F1 per blanked frame.
 Real KITTI (``--kitti``): the 3D box tracker is tuned on sequence 0006 (coordinate search over
 :data:`BOX_SEARCH`, objective MOTA + IDF1 - MOTP/m of Car under the KITTI devkit's rules) and
 reported on 0001, which is never used for tuning; the shared data hold no clouds or poses for
-them, so this is without ego-compensation.  Simulated drive (``--drive``): two drives of the
+them, so this is without ego-compensation; the first row is the score-aware preset
+``baselines/presets/kitti_pointrcnn_car.json``, whose calibration (``baselines.calibrate.fit_scores`` on
+0006) is printed.  Simulated drive (``--drive``): two drives of the
 ``driving`` scenario (seed 11 to tune on, seed 12 to report on), exported with
 ``trackcmp.simulate.detections`` (noisy boxes, misses, false positives, all round); each way of
 tracking (lidar frame / world frame) is tuned on the first drive and reported on the second with
-true poses and with KISS-ICP's poses from the second drive's clouds.
+true poses and with KISS-ICP's poses from the second drive's clouds; the existence rule is calibrated on
+the first drive, and pedestrians get their own settings (``Box3DConfig.per_type``) searched on it too.
 
 Speed: a 101 x 101 grid at 0.2 m (the static default), N objects of 3 x 3 cells moving at constant
 velocity (bouncing off the grid's edges) in front of a wall, ray-traced from a 360 degree scanner
