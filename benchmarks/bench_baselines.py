@@ -13,11 +13,14 @@ simulated sequence is available) MOTA / IDF1 and occupancy F1 per blanked frame.
 Real KITTI (``--kitti``): the 3D box tracker is tuned on sequence 0006 (coordinate search over
 :data:`BOX_SEARCH`, objective MOTA + IDF1 - MOTP/m of Car under the KITTI devkit's rules) and
 reported on 0001, which is never used for tuning; the shared data hold no clouds or poses for
-them, so this is without ego-compensation.  Simulated drive (``--drive``): two drives of the
+them, so this is without ego-compensation; the first row is the score-aware preset
+``baselines/presets/kitti_pointrcnn_car.json``, whose calibration (``baselines.calibrate.fit_scores`` on
+0006) is printed.  Simulated drive (``--drive``): two drives of the
 ``driving`` scenario (seed 11 to tune on, seed 12 to report on), exported with
 ``trackcmp.simulate.detections`` (noisy boxes, misses, false positives, all round); each way of
 tracking (lidar frame / world frame) is tuned on the first drive and reported on the second with
-true poses and with KISS-ICP's poses from the second drive's clouds.
+true poses and with KISS-ICP's poses from the second drive's clouds; the existence rule is calibrated on
+the first drive, and pedestrians get their own settings (``Box3DConfig.per_type``) searched on it too.
 
 Speed: a 101 x 101 grid at 0.2 m (the static default), N objects of 3 x 3 cells moving at constant
 velocity (bouncing off the grid's edges) in front of a wall, ray-traced from a 360 degree scanner
@@ -79,9 +82,10 @@ def synthetic_frames(n_objects: int, frames: int, geometry: GridGeometry, seed: 
     return out
 
 
-def time_steps(tracker_name: str, n_objects: int, geometry: GridGeometry, repeats: int = 3) -> dict:
-    """Median per-step cost in ms (wall clock and this thread's CPU time), observed and blanked frames."""
-    frames = synthetic_frames(n_objects, 70, geometry)
+def time_steps(tracker_name: str, n_objects: int, geometry: GridGeometry, repeats: int = 3, frames=None) -> dict:
+    """Per-step cost in ms (wall clock and this thread's CPU time), observed and blanked frames: the medians, and the
+    raw times (``times``) to pool over interleaved runs."""
+    frames = synthetic_frames(n_objects, 70, geometry) if frames is None else frames
     wall = {"observed": [], "blanked": []}
     cpu = {"observed": [], "blanked": []}
     n_tracks = 0
@@ -107,25 +111,39 @@ def time_steps(tracker_name: str, n_objects: int, geometry: GridGeometry, repeat
     out = {f"{k}_wall_ms": 1e3 * float(np.median(v)) for k, v in wall.items()}
     out.update({f"{k}_cpu_ms": 1e3 * float(np.median(v)) for k, v in cpu.items()})
     out["tracks"] = n_tracks
+    out["times"] = (wall, cpu)
     return out
 
 
-def speed(counts=(0, 10, 50, 100, 200), trackers=("kalman", "kalman-imm", "persistence", "static")) -> None:
+def speed(counts=(0, 10, 50, 100, 200), trackers=("kalman", "kalman-imm", "persistence", "static"), rounds: int = 3) -> None:
+    """The trackers interleaved: each round runs every tracker once on every object count, so that a change of the
+    machine's load hits all of them alike; the figure is the median over the pooled steps of all rounds."""
     g = GridGeometry.static_default()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"speed: {g.describe()}; ray-traced frames; load average {load:.1f} on {os.cpu_count()} cores")
+    print(f"speed: {g.describe()}; ray-traced frames; load average {load:.1f} on {os.cpu_count()} cores; "
+          f"{rounds} interleaved rounds")
     print("median ms per step, observed / blanked frames; wall clock [this thread's CPU time]")
+    frames = {n: synthetic_frames(n, 70, g) for n in counts}
+    pooled = {(name, n): ({"observed": [], "blanked": []}, {"observed": [], "blanked": []}, 0) for name in trackers for n in counts}
+    for _ in range(rounds):
+        for n in counts:
+            for name in trackers:
+                r = time_steps(name, n, g, repeats=1, frames=frames[n])
+                wall, cpu, _ = pooled[(name, n)]
+                for k in wall:
+                    wall[k] += r["times"][0][k]
+                    cpu[k] += r["times"][1][k]
+                pooled[(name, n)] = (wall, cpu, r["tracks"])
     print(f"{'tracker':<12}" + "".join(f"{str(n) + ' objects':>28}" for n in counts))
     for name in trackers:
         cells, tracks = [], []
         for n in counts:
-            if name == "kalman-imm" and n > 50:
-                cells.append(f"{'-':>28}")
-                continue
-            r = time_steps(name, n, g, repeats=1 if name == "kalman-imm" else 3)
-            cells.append(f"{r['observed_wall_ms']:6.2f} /{r['blanked_wall_ms']:6.2f} [{r['observed_cpu_ms']:5.2f} /{r['blanked_cpu_ms']:5.2f}]")
-            tracks.append(r["tracks"])
+            wall, cpu, nt = pooled[(name, n)]
+            med = {f"{a}_{k}": 1e3 * float(np.median(v[k])) for a, v in (("wall", wall), ("cpu", cpu)) for k in v}
+            cells.append(f"{med['wall_observed']:6.2f} /{med['wall_blanked']:6.2f} [{med['cpu_observed']:5.2f} /{med['cpu_blanked']:5.2f}]")
+            tracks.append(nt)
         print(f"{name:<12}" + "".join(f"{c:>28}" for c in cells) + (f"   tracks at the end: {tracks}" if name.startswith("kalman") else ""))
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 
 def _row(label: str, f1: list[float]) -> str:
@@ -176,6 +194,20 @@ BOX_SEARCH = {
     "world_accel_std": [1.5, 3.0, 6.0],
     "gate_probability": [0.99, 0.999, 0.99999],
 }
+# One object type's own settings (Box3DConfig.per_type), searched with that type's objective alone.
+TYPE_SEARCH = {
+    "initial_speed_std": [2.0, 5.0, 10.0, 20.0],
+    "still_initial_speed_std": [0.5, 1.0, 1.5, 2.0],
+    "world_accel_std": [1.5, 2.0, 3.0, 4.0, 6.0],
+    "still_accel_std": [0.02, 0.05, 0.1, 0.2],
+    "still_model": ["static", "slow", "both"],
+    "switch_probability": [0.01, 0.05, 0.2],
+    "accel_std": [4.0, 6.0, 8.0, 12.0],
+    "position_std": [0.2, 0.3, 0.4],
+    "gate_probability": [0.99, 0.999, 0.99999],
+    "max_age": [2, 4, 8],
+    "report_coast_frames": [0, 1, 2],
+}
 
 
 def _box_run(dets, calib, labels, cfg, poses=None, types=("Car",), rules=None):
@@ -216,6 +248,40 @@ def tune_boxes(dets, calib, labels, base, poses=None, types=("Car",), keys=None,
         if not changed:
             break
     return best, best_v
+
+
+# Pedestrians in the world frame: an IMM of a walker at nearly constant velocity (0.02 m/s^2) and a manoeuvring CV
+# model (4 m/s^2: stopping, turning, stepping aside), no model at rest, speeds within about 2 m/s a priori.  Found on
+# seed 11 by coordinate searches over TYPE_SEARCH (pedestrian objective alone, starting from the walker models).
+WALKER_WORLD = {"still_model": "slow", "still_accel_std": 0.02, "world_accel_std": 4.0, "switch_probability": 0.01,
+                "initial_speed_std": 2.0, "still_initial_speed_std": 2.0, "position_std": 0.3, "gate_probability": 0.999,
+                "max_age": 8, "report_coast_frames": 1}
+
+
+def tune_type(dets, calib, labels, base, obj_type, poses=None, keys=None, passes=2, log=None):
+    """Coordinate search over :data:`TYPE_SEARCH` (``keys``) of ``base.per_type[obj_type]``, that type's objective alone."""
+    from baselines.kitti3d import Box3DConfig
+
+    def with_(over):
+        return Box3DConfig(**{**base.model_dump(), "per_type": {**base.per_type, obj_type: over}})
+
+    over = dict(base.per_type.get(obj_type, {}))
+    best_v = _objective(_box_run(dets, calib, labels, with_(over), poses, (obj_type,)), (obj_type,))
+    for _ in range(passes):
+        changed = False
+        for key in keys or TYPE_SEARCH:
+            for value in TYPE_SEARCH[key]:
+                if getattr(with_(over).for_type(obj_type), key) == value:
+                    continue
+                trial = {**over, key: value}
+                v = _objective(_box_run(dets, calib, labels, with_(trial), poses, (obj_type,)), (obj_type,))
+                if v > best_v + 1e-9:
+                    over, best_v, changed = trial, v, True
+        if log:
+            log(f"  tuning {obj_type} pass: objective {best_v:.4f}")
+        if not changed:
+            break
+    return with_(over), best_v
 
 
 def _fmt_mot(m: dict) -> str:
@@ -262,7 +328,14 @@ def kitti_real(root: Path) -> None:
     print(f"  online score rule chosen on 0006: min_score {online.min_score}, report_min_mean_score {online.report_min_mean_score} "
           f"(objective {online_v:.4f}); hindsight: min_score {hind[0].min_score}, tracks of mean score >= {hind[1]} ({hind_v:.4f})")
     ab3dmot_car = 3.240738
-    rows = (("defaults, --min-score 2", base), ("online score rule, chosen on 0006", online), ("two-stage, chosen on 0006", two_stage),
+    from baselines.calibrate import fit_scores
+
+    fit = fit_scores(*tune_set, "Car", noise_ref=2.0)
+    print(f"  PointRCNN Car scores on 0006: {json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in fit.items()})}")
+    preset = Box3DConfig(**json.loads((Path(__file__).resolve().parents[1] / "baselines" / "presets" / "kitti_pointrcnn_car.json").read_text()))
+    v = _objective(_box_run(*tune_set, preset), ("Car",))
+    print(f"  score-aware preset (baselines/presets/kitti_pointrcnn_car.json) on 0006: objective {v:.4f}")
+    rows = (("score-aware preset (from 0006)", preset), ("defaults, --min-score 2", base), ("online score rule, chosen on 0006", online), ("two-stage, chosen on 0006", two_stage),
             ("tuned on 0006", best), ("online mean score >= 3.24 (AB3DMOT's)", Box3DConfig(report_min_mean_score=ab3dmot_car)))
     for label, cfg in rows:
         for rules in (KittiRules(), KittiRules(match="iou")):
@@ -281,6 +354,7 @@ def kitti_real(root: Path) -> None:
 
 
 def drive_boxes(frames: int = 600) -> None:
+    from baselines.calibrate import fit_scores
     from baselines.kitti3d import Box3DConfig
     from trackcmp.odometry import OdometryConfig, read_pose_file, run_odometry
     from trackcmp.readers import open_source
@@ -314,18 +388,43 @@ def drive_boxes(frames: int = 600) -> None:
     noise = r["summary"]["noise"]
     print(f"  detector noise: {json.dumps(noise)}")
     t = sets["tune"]
+    # The existence rule's settings from the tuning drive's detections (baselines.calibrate): a logistic fit of
+    # real / false on the score and the detection probability (a frame without a detection: log(1 - P_D)).
+    fit = fit_scores(t["dets"], t["calib"], t["labels"], "Car")
+    exist = dict(score_scale=round(fit["score_scale"], 2), score_offset=round(fit["score_offset"], 3), confirm_log_odds=2.94,
+                 miss_log_odds=round(float(np.log(1.0 - fit["detection_probability"])), 2))
+    print(f"  scores on seed 11 (Car): {json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in fit.items()})}; "
+          f"existence rule {json.dumps(exist)}")
     keys = ["min_hits", "max_age", "report_coast_frames", "birth_min_score", "position_std", "gate_probability"]
-    sensor, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), None, types, keys + ["accel_std"])
-    world, _ = tune_boxes(t["dets"], t["calib"], t["labels"], Box3DConfig(), t["poses"], types, keys + ["world_accel_std"])
+    base = Box3DConfig(**exist)
+    sensor, _ = tune_boxes(t["dets"], t["calib"], t["labels"], base, None, types, keys + ["accel_std"])
+    world, _ = tune_boxes(t["dets"], t["calib"], t["labels"], base, t["poses"], types, keys + ["world_accel_std"])
     print(f"  tuned lidar frame: {json.dumps({k: getattr(sensor, k) for k in keys + ['accel_std']})}")
     print(f"  tuned world frame: {json.dumps({k: getattr(world, k) for k in keys + ['world_accel_std']})}")
+    # Pedestrians' own model set and noise, searched on seed 11 with the pedestrian objective alone, in each frame.
+    world_keys = ["initial_speed_std", "still_initial_speed_std", "world_accel_std", "still_accel_std", "still_model",
+                  "switch_probability", "position_std", "gate_probability", "max_age", "report_coast_frames"]
+    lidar_keys = ["initial_speed_std", "accel_std", "position_std", "gate_probability", "max_age", "report_coast_frames"]
+    sensor_p, _ = tune_type(t["dets"], t["calib"], t["labels"], sensor, "Pedestrian", None, lidar_keys)
+    world_p, world_v = tune_type(t["dets"], t["calib"], t["labels"], world, "Pedestrian", t["poses"], world_keys)
+    # The coordinate search is greedy and starts from the joint config; the walker model set (WALKER_WORLD, found by
+    # the same search on seed 11 from another start) is kept instead where it scores higher on seed 11.
+    walker = Box3DConfig(**{**world.model_dump(), "per_type": {"Pedestrian": WALKER_WORLD}})
+    walker_v = _objective(_box_run(t["dets"], t["calib"], t["labels"], walker, t["poses"], ("Pedestrian",)), ("Pedestrian",))
+    print(f"  pedestrians, world frame, seed 11 objective: search from the joint config {world_v:.4f}, walker set {walker_v:.4f}")
+    if walker_v > world_v:
+        world_p = walker
+    print(f"  pedestrians, lidar frame: {json.dumps(sensor_p.per_type['Pedestrian'])}")
+    print(f"  pedestrians, world frame: {json.dumps(world_p.per_type['Pedestrian'])}")
     rows = [("lidar frame (no poses), tuned", sensor, None), ("world frame, true poses", world, r["poses"]),
             ("world frame, KISS-ICP poses", world, kiss),
-            ("lidar frame, the world-tuned config", world, None)]
+            ("lidar frame, the world-tuned config", world, None),
+            ("lidar frame, per-class", sensor_p, None), ("world frame, per-class, true poses", world_p, r["poses"]),
+            ("world frame, per-class, KISS-ICP poses", world_p, kiss)]
     for label, cfg, poses in rows:
         m = _box_run(r["dets"], r["calib"], r["labels"], cfg, poses, types)
         for ty in types:
-            print(f"  {label:<38} {ty:<10}: {_fmt_mot(m[ty])}")
+            print(f"  {label:<38} {ty:<10}: {_fmt_mot(m[ty])}", flush=True)
 
 
 def box_speed(counts=(10, 50, 100, 200), frames: int = 200) -> None:
