@@ -1,23 +1,18 @@
 #!/usr/bin/env bash
-# real-static-laser: self-supervised F1 on real recordings of a static 2D laser watching people
-# (../shared/data/laser-static-people: 7 ROS1 bags, /scan, 7.5 Hz).  Learned models trained on the
-# simulator's intersection only (sim-to-real: never trained on these bags), the Kalman tracker and
-# the references; windows of 10 shown + 10 blanked frames, grids of 101 x 101 cells of 0.2 m.
-# Run from the repository root:  bash reports/real-static-laser/make.sh [DATA_DIR]
+# real-static-laser: self-supervised training on the user's own recordings (the paper's point: no
+# labels), tested on recordings it never trained on.  ../shared/data/laser-static-people holds 7 ROS1
+# bags of a static 2D laser watching people (/scan, 7.5 Hz).  `trackcmp compare --train` splits the
+# folder by file (the last 30 %: positive_6 and positive_7 are the test bags), fine-tunes the shipped
+# varied-world model on the training bags (each split by time into training and validation parts)
+# for the time budget, and compares it on the test bags against the same model before fine-tuning
+# (simulator only), the one-crossing bias-memory model, the Kalman trackers and the references;
+# windows of 10 shown + 10 blanked frames on grids of 101 x 101 cells of 0.2 m.
+# Run from the repository root:  bash reports/real-static-laser/make.sh [DATA_DIR] [TRAIN_BUDGET]
+# (the training run is kept in the trackcmp cache and continued, not repeated, by a second call)
 set -euo pipefail
-here=reports/real-static-laser
 data="${1:-../shared/data/laser-static-people}"
-work="${TRACKCMP_CACHE:-$HOME/.cache/trackcmp}/real-static-laser"
-mkdir -p "$work"
-ck=reports/static-intersection/checkpoints
-trackers=(-t "deeptracking=deeptracking/checkpoints/intersection_gru3dilconvbias_48.pt"
-          -t "deeptracking=$ck/gru3dilconv_48-s750.pt" -t "deeptracking=$ck/rnn16-s2000.pt"
-          -t kalman -t kalman-imm -t persistence -t static)
-results=()
-for bag in "$data"/positive_*.bag; do
-  name=$(basename "$bag" .bag)
-  [ -d "$work/$name.tcseq" ] || trackcmp grids "$bag" --egomotion none --out "$work/$name.tcseq" --no-progress
-  trackcmp evaluate "$work/$name.tcseq" "${trackers[@]}" --shown 10 --hidden 10 -o "$here/$name.json" --no-progress --overwrite
-  results+=("$here/$name.json")
-done
-trackcmp report "${results[@]}" --out "$here" --overwrite --title "real-static-laser: people in front of a static 2D laser (7 ROS bags)"
+budget="${2:-30m}"
+ck=deeptracking/checkpoints
+trackcmp compare "$data" --train --egomotion none --init "$ck/worlds_gru3dilconv_48.pt" --train-budget "$budget" \
+  --test-fraction 0.3 --trackers "deeptracking=$ck/worlds_gru3dilconv_48.pt,deeptracking=$ck/intersection_gru3dilconvbias_48.pt,kalman-imm" \
+  --out reports/real-static-laser --overwrite --no-progress
