@@ -38,7 +38,7 @@ if name == "trivial":
 elif name == "learned":
     from deeptracking.filter import load_tracker
     from trackcmp.evaluation.registry import shipped_checkpoints
-    tr = load_tracker([c for c in shipped_checkpoints() if "intersection" in c.name][0]); mw = 12
+    tr = load_tracker([c for c in shipped_checkpoints() if "worlds" in c.name][0]); mw = 12
 else:
     import baselines
     tr = baselines.make_tracker(name, None, frame_period_s=0.125)

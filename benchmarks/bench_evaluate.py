@@ -176,7 +176,7 @@ def main() -> None:
             torch.manual_seed(0)
             if args.torch_threads:
                 torch.set_num_threads(args.torch_threads)
-            ckpts = [p for p in shipped_checkpoints() if "intersection" in p.name] or shipped_checkpoints()
+            ckpts = [p for p in shipped_checkpoints() if "worlds" in p.name]  # the static 101 x 101 model
             g = seq.geometry
             if ckpts:
                 from deeptracking.filter import load_tracker

@@ -14,5 +14,5 @@ data="${1:-../shared/data/laser-static-people}"
 budget="${2:-30m}"
 ck=deeptracking/checkpoints
 trackcmp compare "$data" --train --egomotion none --init "$ck/worlds_gru3dilconv_48.pt" --train-budget "$budget" \
-  --test-fraction 0.3 --trackers "deeptracking=$ck/worlds_gru3dilconv_48.pt,deeptracking=$ck/intersection_gru3dilconvbias_48.pt,kalman-imm" \
+  --test-fraction 0.3 --trackers "deeptracking=$ck/worlds_gru3dilconv_48.pt,deeptracking=reports/static-intersection/checkpoints/intersection_gru3dilconvbias_48.pt,kalman-imm" \
   --out reports/real-static-laser --overwrite --no-progress
