@@ -17,7 +17,7 @@ seq="$work/driving-f1200-s7-raw.tcseq"
 # (both chosen on other seeds; benchmarks/RESULTS.md, simulator odometry)
 odo="$work/odometry-elev1-minz1.5"
 [ -f "$odo/egomotion.txt" ] || trackcmp odometry "$seq" --out "$odo" --max-elevation 1 --min-z -1.5 --no-progress
-ck=deeptracking/checkpoints
+ck=reports/moving-driving/checkpoints
 trackers=(-t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt"
           -t kalman -t kalman-imm -t persistence -t static)
 trackcmp evaluate "$seq" "${trackers[@]}" -o "$here/true-egomotion.json" --no-progress --overwrite
