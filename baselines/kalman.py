@@ -70,7 +70,24 @@ def make_cv_filter(z, dt: float, accel_std: float, meas_std: float, speed_std: f
     return kf
 
 
-class ConstantVelocityBank:
+class _StackedEstimate:
+    """The read-out of a bank whose per-track estimate is stacked as ``x`` (N, 4) = [x, y, vx, vy] and
+    ``P`` (N, 4, 4), with measurement noise ``R`` (2, 2): what the tracker's association and rendering read."""
+
+    def positions(self) -> np.ndarray:
+        return self.x[:, :2]
+
+    def velocities(self) -> np.ndarray:
+        return self.x[:, 2:]
+
+    def position_covs(self) -> np.ndarray:
+        return self.P[:, :2, :2]
+
+    def innovation_covs(self) -> np.ndarray:
+        return self.position_covs() + self.R
+
+
+class ConstantVelocityBank(_StackedEstimate):
     """All tracks' constant-velocity filters as stacked arrays (N, 4) and (N, 4, 4)."""
 
     def __init__(self, dt: float, accel_std: float, meas_std: float, speed_std: float):
@@ -94,18 +111,6 @@ class ConstantVelocityBank:
         if len(self.x):
             self.x = self.x @ self.F.T
             self.P = self.F @ self.P @ self.F.T + self.Q
-
-    def positions(self) -> np.ndarray:
-        return self.x[:, :2]
-
-    def velocities(self) -> np.ndarray:
-        return self.x[:, 2:]
-
-    def position_covs(self) -> np.ndarray:
-        return self.P[:, :2, :2]
-
-    def innovation_covs(self) -> np.ndarray:
-        return self.P[:, :2, :2] + self.R
 
     def update(self, rows: np.ndarray, z: np.ndarray) -> None:
         """Kalman update of tracks ``rows`` with measured positions z (k, 2), Joseph form as filterpy."""
@@ -140,7 +145,7 @@ class _StillCVManoeuvre:
         self.Qs = np.stack([self.Q_still, self.Q, self.Q_man])
 
 
-class IMMBank(_StillCVManoeuvre):
+class IMMBank(_StillCVManoeuvre, _StackedEstimate):
     """All tracks' IMM filters over {nearly still, CV, manoeuvring CV} as stacked arrays: x (N, 3, 4), P (N, 3, 4, 4).
 
     still: velocity is damped to ~0 each frame with a small position noise (a parked car, a waiting pedestrian).
@@ -205,18 +210,6 @@ class IMMBank(_StillCVManoeuvre):
         self.xm = (self.Fs[None] @ x0[..., None])[..., 0]
         self.Pm = self.Fs[None] @ P0 @ self._FT[None] + self.Qs[None]
         self._combine()
-
-    def positions(self) -> np.ndarray:
-        return self.x[:, :2]
-
-    def velocities(self) -> np.ndarray:
-        return self.x[:, 2:]
-
-    def position_covs(self) -> np.ndarray:
-        return self.P[:, :2, :2]
-
-    def innovation_covs(self) -> np.ndarray:
-        return self.position_covs() + self.R
 
     def update(self, rows: np.ndarray, z: np.ndarray) -> None:
         """Each model's Kalman update of tracks ``rows``, then mu from the likelihoods, as filterpy.
