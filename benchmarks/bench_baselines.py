@@ -227,27 +227,35 @@ def _objective(m: dict, types) -> float:
     return float(np.mean([m[t]["mota"] + m[t]["idf1"] - m[t]["motp"] for t in types]))
 
 
+def _coordinate_search(state, grid: dict, keys, read, change, score, passes: int, log, label: str):
+    """Greedy coordinate search: each value of ``grid[key]`` (for ``keys``, default all) that differs from
+    ``read(state, key)`` is tried as ``change(state, key, value)`` and kept when ``score`` rises; ``passes``
+    sweeps at most, stopping early after a sweep that changed nothing.  Returns (best state, its score)."""
+    best_v = score(state)
+    for _ in range(passes):
+        changed = False
+        for key in keys or grid:
+            for value in grid[key]:
+                if read(state, key) == value:
+                    continue
+                trial = change(state, key, value)
+                v = score(trial)
+                if v > best_v + 1e-9:
+                    state, best_v, changed = trial, v, True
+        if log:
+            log(f"  {label} pass: objective {best_v:.4f}")
+        if not changed:
+            break
+    return state, best_v
+
+
 def tune_boxes(dets, calib, labels, base, poses=None, types=("Car",), keys=None, passes=2, log=None):
     """Coordinate search over :data:`BOX_SEARCH` (``keys``) from ``base``; returns (best config, objective)."""
     from baselines.kitti3d import Box3DConfig
 
-    best = base
-    best_v = _objective(_box_run(dets, calib, labels, best, poses, types), types)
-    for _ in range(passes):
-        changed = False
-        for key in keys or BOX_SEARCH:
-            for value in BOX_SEARCH[key]:
-                if getattr(best, key) == value:
-                    continue
-                cfg = Box3DConfig(**{**best.model_dump(), key: value})
-                v = _objective(_box_run(dets, calib, labels, cfg, poses, types), types)
-                if v > best_v + 1e-9:
-                    best, best_v, changed = cfg, v, True
-        if log:
-            log(f"  tuning pass: objective {best_v:.4f}")
-        if not changed:
-            break
-    return best, best_v
+    return _coordinate_search(
+        base, BOX_SEARCH, keys, getattr, lambda cfg, key, value: Box3DConfig(**{**cfg.model_dump(), key: value}),
+        lambda cfg: _objective(_box_run(dets, calib, labels, cfg, poses, types), types), passes, log, "tuning")
 
 
 # Pedestrians in the world frame: an IMM of a walker at nearly constant velocity (0.02 m/s^2) and a manoeuvring CV
@@ -265,22 +273,11 @@ def tune_type(dets, calib, labels, base, obj_type, poses=None, keys=None, passes
     def with_(over):
         return Box3DConfig(**{**base.model_dump(), "per_type": {**base.per_type, obj_type: over}})
 
-    over = dict(base.per_type.get(obj_type, {}))
-    best_v = _objective(_box_run(dets, calib, labels, with_(over), poses, (obj_type,)), (obj_type,))
-    for _ in range(passes):
-        changed = False
-        for key in keys or TYPE_SEARCH:
-            for value in TYPE_SEARCH[key]:
-                if getattr(with_(over).for_type(obj_type), key) == value:
-                    continue
-                trial = {**over, key: value}
-                v = _objective(_box_run(dets, calib, labels, with_(trial), poses, (obj_type,)), (obj_type,))
-                if v > best_v + 1e-9:
-                    over, best_v, changed = trial, v, True
-        if log:
-            log(f"  tuning {obj_type} pass: objective {best_v:.4f}")
-        if not changed:
-            break
+    over, best_v = _coordinate_search(
+        dict(base.per_type.get(obj_type, {})), TYPE_SEARCH, keys, lambda o, key: getattr(with_(o).for_type(obj_type), key),
+        lambda o, key, value: {**o, key: value},
+        lambda o: _objective(_box_run(dets, calib, labels, with_(o), poses, (obj_type,)), (obj_type,)),
+        passes, log, f"tuning {obj_type}")
     return with_(over), best_v
 
 
