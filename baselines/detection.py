@@ -110,28 +110,27 @@ class Segmenter:
         linked = (other > 0) & (other != lab[:, None])
         if not linked.any():
             return lab, n
-        pairs = np.stack([np.broadcast_to(lab[:, None], other.shape)[linked], other[linked]], axis=-1)
-        # Union-find over the (few) labels that touch through a long link.
-        parent = np.arange(n + 1)
+        # Labels that touch through a long link are one object: union-find over the (few) linked
+        # pairs, each set rooted at its smallest label; then the sets are numbered in that order
+        # (background 0 stays 0).
+        i = np.broadcast_to(lab[:, None], other.shape)[linked].astype(np.int64)
+        j = other[linked].astype(np.int64)
+        parent = list(range(n + 1))
 
-        def find(i: int) -> int:
-            while parent[i] != i:
-                parent[i] = parent[parent[i]]
-                i = parent[i]
-            return i
+        def find(x: int) -> int:
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
 
-        for i, j in np.unique(np.sort(pairs, axis=1), axis=0):
-            ri, rj = find(int(i)), find(int(j))
+        for key in np.unique(np.minimum(i, j) * (n + 1) + np.maximum(i, j)).tolist():
+            ri, rj = find(key // (n + 1)), find(key % (n + 1))
             if ri != rj:
                 parent[max(ri, rj)] = min(ri, rj)
-        roots = parent
-        while True:  # pointer jumping until every label points at its root
-            nxt = roots[roots]
-            if np.array_equal(nxt, roots):
-                break
-            roots = nxt
-        uniq, remap = np.unique(roots, return_inverse=True)  # root 0 (background) stays 0
-        return remap[lab], len(uniq) - 1
+        roots = np.array([find(x) for x in range(n + 1)])
+        is_root = roots == np.arange(n + 1)
+        number = np.cumsum(is_root) - 1  # the rank of each root among the roots
+        return number[roots][lab], int(is_root.sum()) - 1
 
     def __call__(self, foreground: np.ndarray, pose, structure: np.ndarray | None = None, max_structure_fraction: float = 0.5) -> Detections:
         """Objects in a (rows, cols) bool mask observed at sensor pose ``pose``.

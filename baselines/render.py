@@ -99,46 +99,52 @@ def render_tracks(
     row, col = row - M, col - M
     sigma = covs * (spread_scale**2)
     radius = kernel_radius(sigma, g.resolution_m, max_radius) if spread_scale > 0 else np.zeros(n, np.int64)
-    # Tracks are drawn in a few groups of one kernel size each (radii rounded up to 1, 2, 4, 8, ...):
-    # an uncertain coasting track must not make every sharp track pay for its wide kernel.
+    # Each track's kernel is as wide as its own uncertainty needs (an uncertain coasting track must not
+    # make every sharp track pay for its wide kernel), rounded up to 1, 2, 4, 8, ... cells.
     bucket = np.where(radius > 0, 2 ** np.ceil(np.log2(np.maximum(radius, 1))).astype(np.int64), 0)
     bucket = np.minimum(bucket, max(int(max_radius), 0))
-    groups = np.unique(bucket)
-    position = np.zeros(n, np.int64)  # index of each track within its group
-    for R in groups:
-        members = np.flatnonzero(bucket == R)
-        position[members] = np.arange(len(members))
-        if len(groups) == 1:
-            _splat(out, g, row, col, owner, sigma, int(R), min_weight)
-            break
-        sel = bucket[owner] == R
-        if sel.any():
-            _splat(out, g, row[sel], col[sel], position[owner[sel]], sigma[members], int(R), min_weight)
+    track, dr, dc, w = _kernel_entries(sigma, bucket, g.resolution_m, min_weight)
+    _splat(out, g, row, col, owner, n, track, dr, dc, w)
     np.clip(out, 0.0, 1.0, out=out)
     return out.reshape(g.shape).astype(np.float32)
 
 
-def _splat(out: np.ndarray, g: GridGeometry, row, col, owner, sigma, R: int, min_weight: float) -> None:
-    """Add every footprint cell's displacement kernel (radius R) of its track into ``out`` (flat)."""
-    n = len(sigma)
-    if R == 0:
-        w = np.ones((n, 1))
-        dr = dc = np.zeros(1, np.int64)
-    else:
-        w = displacement_kernels(sigma, g.resolution_m, R)  # (n, K)
-        dr, dc = square_offsets(R)
-    # Each track's significant kernel entries, then every (footprint cell, entry) pair of the same
-    # track by ragged expansion: the work is proportional to what is actually drawn.
-    significant = w >= min_weight
-    sig_k = np.nonzero(significant)[1]  # sorted by track
-    per_track = significant.sum(axis=1)
+def _kernel_entries(sigma: np.ndarray, radius: np.ndarray, resolution_m: float, min_weight: float):
+    """The significant entries of every track's displacement kernel (track i's over a square of
+    ``radius[i]`` cells, as :func:`displacement_kernels`), as flat arrays (track, row offset, col
+    offset, weight) ordered by track.
+
+    Evaluated on each kernel's own square only, all tracks in one pass: a per-size pass costs more in
+    overhead than the few hundred entries it computes."""
+    side = 2 * radius + 1
+    track = np.repeat(np.arange(len(radius)), side * side)
+    # Entry j of track i's square, row-major: (j // side - r, j % side - r).
+    j = np.arange(len(track)) - np.repeat(np.cumsum(side * side) - side * side, side * side)
+    dr, dc = j // side[track] - radius[track], j % side[track] - radius[track]
+    floor = (0.05 * resolution_m) ** 2  # keeps the kernel a delta, not a NaN, when the spread is zero
+    a, b, c = sigma[:, 0, 0] + floor, sigma[:, 0, 1], sigma[:, 1, 1] + floor
+    det = a * c - b * b
+    dx, dy = dc * resolution_m, dr * resolution_m  # col offset = x, row offset = y
+    # Squared Mahalanobis length [dx dy] C^-1 [dx dy]^T: >= 0 and 0 at the centre, so no kernel underflows.
+    m = ((c / det)[track] * dx * dx - (2 * b / det)[track] * dx * dy + (a / det)[track] * dy * dy)
+    w = np.exp(-0.5 * m)
+    w /= np.bincount(track, w, minlength=len(radius))[track]
+    keep = w >= min_weight
+    return track[keep], dr[keep], dc[keep], w[keep]
+
+
+def _splat(out: np.ndarray, g: GridGeometry, row, col, owner, n: int, track, dr, dc, w) -> None:
+    """Add, for every footprint cell (row, col) of track ``owner``, that track's kernel entries
+    (``track``-ordered flat arrays) into ``out`` (flat, rows * cols)."""
+    # Every (footprint cell, kernel entry) pair of the same track by ragged expansion: the work is
+    # proportional to what is actually drawn.
+    per_track = np.bincount(track, minlength=n)
     first = np.cumsum(per_track) - per_track
     reps = per_track[owner]
     cell_of_pair = np.repeat(np.arange(len(owner)), reps)
     within = np.arange(int(reps.sum())) - np.repeat(np.cumsum(reps) - reps, reps)
-    k = sig_k[first[owner[cell_of_pair]] + within]
-    rr = row[cell_of_pair] + dr[k]
-    cc = col[cell_of_pair] + dc[k]
-    ww = w[owner[cell_of_pair], k]
+    e = first[owner[cell_of_pair]] + within
+    rr = row[cell_of_pair] + dr[e]
+    cc = col[cell_of_pair] + dc[e]
     inside = (rr >= 0) & (rr < g.rows) & (cc >= 0) & (cc < g.cols)
-    out += np.bincount((rr * g.cols + cc)[inside], ww[inside], minlength=g.rows * g.cols)
+    out += np.bincount((rr * g.cols + cc)[inside], w[e][inside], minlength=g.rows * g.cols)

@@ -148,7 +148,7 @@ class KalmanOccupancyTracker:
             anchors = dets.centroids.copy()
             anchors[di] = self.bank.positions()[ti]
             dets.anchor_footprints(anchors)
-        for i, j in zip(ti, di):
+        for i, j in zip(ti.tolist(), di.tolist()):
             self._footprints[i] = dets.footprint(j)
         if cfg.persist_static_occupancy:
             vis = obs[0] > 0
@@ -159,8 +159,9 @@ class KalmanOccupancyTracker:
             # On a moving sensor only tracks that have really travelled: a wall's centroid creeps as more of it comes into view.
             min_travel = cfg.moving_min_travel_m if self.sensor_moved else 0.0
             mover = (speed > cfg.moving_speed_mps) & drawn & (self._travelled[ti] >= min_travel)
-            for j in di[mover]:
-                self.memory.reshape(-1)[dets.flat_cells[dets.offsets[j] : dets.offsets[j + 1]]] = 0
+            moving = np.zeros(len(dets), bool)
+            moving[di[mover]] = True
+            self.memory.reshape(-1)[dets.flat_cells[np.repeat(moving, np.diff(dets.offsets))]] = 0
         self._hits[ti] += 1
         self._misses[ti] = 0
         self._coast[ti] = 0

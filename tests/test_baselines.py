@@ -411,6 +411,23 @@ def test_render_spreads_probability_by_position_uncertainty():
     assert blur[25, 26] / blur[25, 25] == pytest.approx(np.exp(-0.5 / var), rel=1e-4)
 
 
+def test_render_of_tracks_with_different_kernel_sizes_is_the_sum_of_each_alone():
+    # One call draws kernels of radius 0, 1, 2, 4 and 8 cells together (and footprints of 1-3 cells);
+    # apart, they must not overlap, so the joint rendering is each track's own added up.
+    centres = np.array([[-3.0, -3.0], [-3.0, 2.0], [2.0, -3.0], [2.4, 2.2], [0.0, 0.0]])
+    stds = np.array([0.0, 0.05, 0.12, 0.25, 0.5])  # metres; 3 std over 0.2 m cells -> radii 0, 1, 2, 4, 8
+    covs = np.array([np.diag([s * s, 0.5 * s * s]) for s in stds])
+    covs[3, 0, 1] = covs[3, 1, 0] = 0.3 * stds[3] ** 2  # one correlated
+    fps = [np.zeros((1, 2)), np.array([[0.0, 0.0], [0.2, 0.0]]), np.array([[0.0, 0.0], [0.0, 0.2], [0.2, 0.2]]),
+           np.zeros((1, 2)), np.array([[0.0, 0.0], [-0.2, 0.0]])]
+    joint = render_tracks(G, centres, covs, fps, max_radius=8)
+    alone = [render_tracks(G, centres[i : i + 1], covs[i : i + 1], fps[i : i + 1], max_radius=8) for i in range(5)]
+    np.testing.assert_allclose(joint, sum(alone), atol=1e-6)
+    for a, fp in zip(alone, fps):  # a footprint cell's mass, less the dropped tail and what clipping at 1 cuts
+        assert 0.9 * len(fp) <= a.sum() <= len(fp) + 1e-4
+    assert np.count_nonzero(alone[0]) == 1 and np.count_nonzero(alone[4]) > 100  # a delta; a wide kernel
+
+
 def test_persistence_warps_under_egomotion():
     p = PersistenceTracker()
     p.reset(G)

@@ -34,17 +34,21 @@ def compose(A, B) -> np.ndarray:
     """``A @ B``: apply B first, then A."""
     A, B = _as_xyyaw(A), _as_xyyaw(B)
     c, s = np.cos(A[..., 2]), np.sin(A[..., 2])
-    x = A[..., 0] + c * B[..., 0] - s * B[..., 1]
-    y = A[..., 1] + s * B[..., 0] + c * B[..., 1]
-    return np.stack([x, y, wrap_angle(A[..., 2] + B[..., 2])], axis=-1)
+    out = np.empty(np.broadcast_shapes(A.shape, B.shape))  # filled column by column: np.stack costs more on small arrays
+    out[..., 0] = A[..., 0] + c * B[..., 0] - s * B[..., 1]
+    out[..., 1] = A[..., 1] + s * B[..., 0] + c * B[..., 1]
+    out[..., 2] = wrap_angle(A[..., 2] + B[..., 2])
+    return out
 
 
 def inverse(T) -> np.ndarray:
     T = _as_xyyaw(T)
     c, s = np.cos(T[..., 2]), np.sin(T[..., 2])
-    x = -(c * T[..., 0] + s * T[..., 1])
-    y = -(-s * T[..., 0] + c * T[..., 1])
-    return np.stack([x, y, wrap_angle(-T[..., 2])], axis=-1)
+    out = np.empty(T.shape)
+    out[..., 0] = -(c * T[..., 0] + s * T[..., 1])
+    out[..., 1] = -(-s * T[..., 0] + c * T[..., 1])
+    out[..., 2] = wrap_angle(-T[..., 2])
+    return out
 
 
 def apply(T, points) -> np.ndarray:
@@ -52,7 +56,10 @@ def apply(T, points) -> np.ndarray:
     T = _as_xyyaw(T)
     p = np.asarray(points, dtype=float)
     c, s = np.cos(T[2]), np.sin(T[2])
-    return np.stack([c * p[..., 0] - s * p[..., 1] + T[0], s * p[..., 0] + c * p[..., 1] + T[1]], axis=-1)
+    out = np.empty(p.shape)
+    out[..., 0] = c * p[..., 0] - s * p[..., 1] + T[0]
+    out[..., 1] = s * p[..., 0] + c * p[..., 1] + T[1]
+    return out
 
 
 def egomotion_from_poses(poses) -> np.ndarray:
