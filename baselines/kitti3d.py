@@ -138,6 +138,38 @@ def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+def _spd_inverse(S: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of symmetric positive definite matrices (..., n, n) through their Cholesky
+    factors, row by row over the whole stack: for a frame's few hundred 7 x 7 innovation covariances
+    this is faster than ``np.linalg.inv``, which it falls back to where a matrix is not positive definite."""
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return np.linalg.inv(S)
+    n = S.shape[-1]
+    X = np.zeros(S.shape)  # L^-1 (lower triangular) by forward substitution
+    r = 1.0 / np.diagonal(L, axis1=-2, axis2=-1)
+    for i in range(n):
+        X[..., i, i] = r[..., i]
+        if i:
+            X[..., i, :i] = -np.einsum("...k,...kj->...j", L[..., i, :i], X[..., :i, :i]) * r[..., i, None]
+    return np.swapaxes(X, -1, -2) @ X  # S^-1 = L^-T L^-1
+
+
+def _inv_det_3x3(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses and determinants of a stack of 3 x 3 matrices (..., 3, 3) by the adjugate: for the
+    few hundred tiny matrices of a frame this is several times cheaper than ``np.linalg.inv`` and ``det``."""
+    a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
+    d, e, f = A[..., 1, 0], A[..., 1, 1], A[..., 1, 2]
+    g, h, i = A[..., 2, 0], A[..., 2, 1], A[..., 2, 2]
+    adj = np.empty(A.shape)
+    adj[..., 0, 0], adj[..., 0, 1], adj[..., 0, 2] = e * i - f * h, c * h - b * i, b * f - c * e
+    adj[..., 1, 0], adj[..., 1, 1], adj[..., 1, 2] = f * g - d * i, a * i - c * g, c * d - a * f
+    adj[..., 2, 0], adj[..., 2, 1], adj[..., 2, 2] = d * h - e * g, b * g - a * h, a * e - b * d
+    det = a * adj[..., 0, 0] + b * adj[..., 1, 0] + c * adj[..., 2, 0]
+    return adj / det[..., None, None], det
+
+
 def box3d_model(config: Box3DConfig, world: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(F, Q, H, R) of the box filter; ``world`` picks the world-frame process noise."""
     c = config
@@ -255,10 +287,11 @@ class Box3DTracker:
     def _combine(self) -> None:
         """The tracks' combined estimate (x, P) from the models' (moment matching)."""
         self._unwrap_yaw()
-        w = self.mu[..., None]
-        self.x = (w * self.xm).sum(1)
-        d = self.xm - self.x[:, None]
-        self.P = (self.mu[..., None, None] * (self.Pm + d[..., :, None] * d[..., None, :])).sum(1)
+        n, nm = self.mu.shape
+        mu = self.mu[:, None, :]  # (N, 1, M): the weighted sums over the models as batched matmuls
+        self.x = (mu @ self.xm)[:, 0]
+        d = self.xm - self.x[:, None]  # (N, M, 10)
+        self.P = (mu @ self.Pm.reshape(n, nm, 100)).reshape(n, 10, 10) + np.swapaxes(d * self.mu[..., None], -1, -2) @ d
 
     def _predict(self) -> None:
         if len(self.mu0) > 1:
@@ -267,8 +300,11 @@ class Box3DTracker:
             c = self.mu @ self.M
             mix = self.M[None] * self.mu[:, :, None] / np.maximum(c[:, None, :], 1e-300)  # (N, i, j)
             x0 = np.einsum("nij,nik->njk", mix, self.xm)
-            d = self.xm[:, :, None] - x0[:, None]  # (N, i, j, 10)
-            P0 = np.einsum("nij,nijkl->njkl", mix, self.Pm[:, :, None] + d[..., :, None] * d[..., None, :])
+            # P0_j = sum_i mix_ij (Pm_i + d_ij d_ij^T) with d_ij = xm_i - x0_j, as batched matmuls
+            n, nm = self.mu.shape
+            wt = np.swapaxes(mix, 1, 2)  # (N, j, i)
+            d = self.xm[:, None] - x0[:, :, None]  # (N, j, i, 10)
+            P0 = (wt @ self.Pm.reshape(n, nm, 100)).reshape(n, nm, 10, 10) + np.swapaxes(d * wt[..., None], -1, -2) @ d
             self.xm, self.Pm, self.mu = x0, P0, c
         self.xm = np.einsum("mij,nmj->nmi", self.Fs, self.xm)
         self.Pm = self.Fs[None] @ self.Pm @ np.swapaxes(self.Fs, -1, -2)[None] + self.Qs[None]
@@ -284,23 +320,26 @@ class Box3DTracker:
         return self.R[None, None] * factor[:, None, None, None]
 
     def _update(self, rows: np.ndarray, z: np.ndarray, R: np.ndarray | None = None) -> None:
-        """Update of tracks ``rows`` with measurements z (k, 7): each model's Kalman update (Joseph form,
-        as filterpy), then the model probabilities by the likelihood of the detected centre.
+        """Update of tracks ``rows`` with measurements z (k, 7): each model's Kalman update (as filterpy's,
+        to rounding), then the model probabilities by the likelihood of the detected centre.
         R: optional (k, 1, 7, 7) measurement noise per detection (default ``self.R``)."""
         nm = len(self.mu0)
         x, P = self.xm[rows], self.Pm[rows]  # (k, M, 10), (k, M, 10, 10)
         R = self.R if R is None else R
         S = P[..., :7, :7] + R
-        S_inv = np.linalg.inv(S)
+        S_inv = _spd_inverse(S)
         K = P[..., :, :7] @ S_inv  # (k, M, 10, 7) = P H^T S^-1
         v = z[:, None, :] - x[..., :7]
         self.xm[rows] = x + np.einsum("kmij,kmj->kmi", K, v)
-        I_KH = np.eye(10) - K @ self.H
-        self.Pm[rows] = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)
+        # P - K H P: filterpy's Joseph form to rounding for this (optimal) gain, at a fifth of the cost;
+        # symmetrised so that rounding cannot make it drift from symmetric.
+        P = P - K @ P[..., :7, :]
+        self.Pm[rows] = 0.5 * (P + np.swapaxes(P, -1, -2))
         if nm > 1:
             Sc, vc = S[..., :3, :3], v[..., :3]
-            d2 = np.einsum("kmi,kmij,kmj->km", vc, np.linalg.inv(Sc), vc)
-            log_l = -0.5 * d2 - 0.5 * np.log(np.linalg.det(Sc))
+            Sc_inv, det = _inv_det_3x3(Sc)
+            d2 = np.einsum("kmi,kmij,kmj->km", vc, Sc_inv, vc)
+            log_l = -0.5 * d2 - 0.5 * np.log(det)
             log_w = log_l + np.log(np.maximum(self.mu[rows], 1e-300))
             w = np.exp(log_w - log_w.max(1, keepdims=True))
             self.mu[rows] = w / w.sum(1, keepdims=True)
