@@ -302,7 +302,10 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     # the test part is never trained on: the model's training data is the first 70 frames only
     ck = load_checkpoint(st["checkpoint"])
     assert ck["data"]["frames"] == 70 and ck["data"]["provenance"]["frames_of_source"] == [0, 70]
-    assert (tmp_path / "report" / "report.md").is_file()
+    # the report's headings are the results' names, not the cache entry's hash-keyed sequence name
+    assert results["sequence_name"] == found.stem
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert found.stem == "people-test-70-100" and "## people-test-70-100\n" in report and "## people.log-egomotion" not in report
 
     short = _carmen_recording(tmp_path / "short.log", 30)
     r = runner.invoke(app, [*args[:1], str(short), *args[2:-1], str(tmp_path / "r2")])

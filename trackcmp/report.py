@@ -382,7 +382,11 @@ def _html(title: str, blocks: list[_Block]) -> str:
 
 
 def _sequence_label(doc: dict) -> str:
-    """The sequence's name (``NAME`` of ``NAME.tcseq``), the heading of its section."""
+    """The heading of a results file's section: the name its writer gave the data (``sequence_name``,
+    e.g. the recording a cached, hash-keyed conversion came from), else the sequence's (``NAME`` of
+    ``NAME.tcseq``)."""
+    if isinstance(doc.get("sequence_name"), str) and doc["sequence_name"]:
+        return doc["sequence_name"]
     name = Path(str(doc["sequence"].get("path", "sequence"))).name
     return name[: -len(".tcseq")] if name.endswith(".tcseq") else name
 

@@ -63,6 +63,18 @@ def display_names(src: Path, sequences: list[Path]) -> dict[Path, str]:
     return {p: (f.name.removesuffix(".tcseq") if _is_sequence(f) else f.stem) for p, f in zip(sequences, files)}
 
 
+def part_name(test: Path, sequences: list[Path], names: dict[Path, str]) -> str:
+    """The name of a test part: its recording's display name, with the frames for a part split by time
+    (``walk-test-700-1000``), else the sequence's own."""
+    if test in names:
+        return names[test]
+    stem = test.name.removesuffix(".tcseq")
+    head, sep, frames = stem.rpartition("-test-")
+    if sep and len(sequences) == 1 and sequences[0] in names:
+        return f"{names[sequences[0]]}-test-{frames}"
+    return stem
+
+
 # ------------------------------------------------------------------------------------------------
 # Splitting
 
@@ -105,8 +117,11 @@ def write_part(src: Path, lo: int, hi: int, out: Path) -> Path:
     return out
 
 
-def plan_split(sequences: list[Path], test_fraction: float, min_train_frames: int, min_test_frames: int, work: Path) -> SplitPlan:
-    """Split by file (several sequences) or by time (one), with no overlap; clear errors naming the numbers."""
+def plan_split(sequences: list[Path], test_fraction: float, min_train_frames: int, min_test_frames: int, work: Path,
+               names: dict[Path, str] | None = None) -> SplitPlan:
+    """Split by file (several sequences) or by time (one), with no overlap; clear errors naming the numbers.
+    ``names``: what to call each sequence in the plan's description (default its file name)."""
+    label = (lambda p: names.get(p, p.name)) if names else (lambda p: p.name)
     if not 0 < test_fraction < 1:
         raise ValueError(f"--test-fraction must lie strictly between 0 and 1; got {test_fraction}")
     for p in sequences:
@@ -118,8 +133,8 @@ def plan_split(sequences: list[Path], test_fraction: float, min_train_frames: in
         n_test = max(1, int(round(len(sequences) * test_fraction)))
         n_test = min(n_test, len(sequences) - 1)
         train, test = sequences[:-n_test], sequences[-n_test:]
-        return SplitPlan(train, test, f"by file: {len(train)} recordings train ({', '.join(p.name for p in train)}), "
-                                      f"{len(test)} test ({', '.join(p.name for p in test)})")
+        return SplitPlan(train, test, f"by file: {len(train)} recordings train ({', '.join(map(label, train))}), "
+                                      f"{len(test)} test ({', '.join(map(label, test))})")
     from ..sequence import Sequence
 
     src = sequences[0]
@@ -159,7 +174,7 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
     sequences = training_sequences(source, cache / "grids", grids_options, progress=progress)
     names = display_names(source, sequences)
     eval_len = (shown or 10) + (hidden or 10)
-    plan = plan_split(sequences, test_fraction, 2 * cfg.seq_len, eval_len, cache / "splits")
+    plan = plan_split(sequences, test_fraction, 2 * cfg.seq_len, eval_len, cache / "splits", names)
     echo(f"split {plan.how}")
     run_dir = cache / "selftrain" / run_name(plan, cfg, init)
     resume = (run_dir / "last.pt").is_file()
@@ -179,9 +194,9 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
     config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
     results_paths = []
     for test in plan.test:
-        name = names.get(test, test.name.removesuffix(".tcseq"))
+        name = part_name(test, sequences, names)
         path, results = evaluate_to_file(test, specs, out_dir / f"{name}.json", config, progress=progress, notes=[note],
-                                         extra={"self_training": {"split": plan.how, "checkpoint": str(ckpt),
+                                         extra={"sequence_name": name, "self_training": {"split": plan.how, "checkpoint": str(ckpt),
                                                                   "steps": result.step, "frames_seen": result.frames_seen,
                                                                   "convergence": result.convergence}})
         results_paths.append(path)
