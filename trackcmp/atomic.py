@@ -1,7 +1,8 @@
 """Atomic file writes: write beside the target, flush to disk, then rename over it.
 
 A reader therefore sees the old file or the new one, never half of one, and a crash mid-write
-leaves the previous file intact (and at worst a ``*.partial`` file beside it).  Every temporary
+leaves the previous file intact (and at worst a ``*.partial`` file beside it, which the next write
+into that directory sweeps away once its writer is gone: :func:`sweep_stale`).  Every temporary
 name is unique (process id plus a random suffix, in the target's own directory, so the rename
 never crosses a file system): two processes writing the same target never touch each other's
 temporary files, and the last complete write wins whole.
@@ -10,8 +11,10 @@ temporary files, and the last complete write wins whole.
 from __future__ import annotations
 
 import os
+import re
 import secrets
 import shutil
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -38,6 +41,48 @@ def partial_dir(path) -> Path:
     return path.with_name(f"{path.name}.{unique_tag()}{PARTIAL_MARK}")
 
 
+#: The temporary names this module makes: ``.<pid>-<hex>.partial`` (a staging directory),
+#: ``NAME.<pid>-<hex>.partial[.suffix]`` and ``NAME.<pid>-<hex>.old`` (a directory being replaced).
+_TEMP_NAME = re.compile(r"(?:^|\.)(\d+)-[0-9a-f]{8}(?:\.partial(?:\.[^.]+)?|\.old)$")
+#: Leftovers younger than this are never swept, even of a process that has gone: the process could
+#: live on another machine sharing the directory.
+STALE_AFTER_S = 3600.0
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # it exists (or we cannot tell): keep its files
+    return True
+
+
+def sweep_stale(directory, now: float | None = None) -> list[Path]:
+    """Remove the temporary files and directories that a killed writer (SIGKILL, power loss) left in
+    ``directory``: only names this module makes, of a process that no longer runs, older than
+    :data:`STALE_AFTER_S`.  Returns what was removed; never raises."""
+    now = time.time() if now is None else now
+    gone = []
+    try:
+        entries = list(os.scandir(directory))
+    except OSError:
+        return gone
+    for e in entries:
+        m = _TEMP_NAME.search(e.name)
+        if not m or int(m.group(1)) == os.getpid() or (e.name.endswith(".old") and not e.is_dir(follow_symlinks=False)):
+            continue
+        try:
+            age = now - e.stat(follow_symlinks=False).st_mtime
+        except OSError:
+            continue
+        if age > STALE_AFTER_S and not _alive(int(m.group(1))):
+            _remove(Path(e.path))
+            gone.append(Path(e.path))
+    return gone
+
+
 def _remove(p: Path) -> None:
     """Best-effort removal of a temporary file or directory: a failure to clean up must never hide
     the error that made the cleanup necessary."""
@@ -55,6 +100,7 @@ def atomic_path(path) -> Iterator[Path]:
     """Yield a temporary path to write; on success it replaces ``path``, on error it is removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    sweep_stale(path.parent)
     tmp = partial_path(path)
     try:
         yield tmp

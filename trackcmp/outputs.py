@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
-from .atomic import PARTIAL_MARK, _remove, replace_dir, unique_tag
+from .atomic import PARTIAL_MARK, _remove, replace_dir, sweep_stale, unique_tag
 from .errors import OutputRefused
 
 
@@ -223,6 +223,7 @@ def staged_files(out_dir) -> Iterator[Path]:
     remove the staging directory either way.  A failed block leaves ``out_dir`` as it was."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    sweep_stale(out_dir)  # a staging directory a killed run left behind
     stage = out_dir / f".{unique_tag()}{PARTIAL_MARK}"
     stage.mkdir()
     try:

@@ -43,7 +43,7 @@ from typing import Iterator
 import numpy as np
 
 from . import se2
-from .atomic import json_default, partial_dir, replace_dir
+from .atomic import json_default, partial_dir, replace_dir, sweep_stale
 from .errors import UserError
 from .geometry import GridGeometry
 
@@ -208,6 +208,7 @@ class SequenceWriter:
         check_grid_budget(geometry, channels=2 + int(has_truth))
         # A name of this writer's own (pid + random), so concurrent writers never share files.
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        sweep_stale(self.path.parent)  # what a killed writer left there (sequences are large)
         self.tmp = partial_dir(self.path)
         self.tmp.mkdir()
         H, W = geometry.shape
