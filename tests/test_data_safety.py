@@ -412,6 +412,21 @@ def test_a_truncated_ros1_bag_names_the_offset_of_its_incomplete_record(tmp_path
     assert r.exit_code == 2 and "t.bag: the ROS1 bag is truncated or corrupt at byte 33 of 42" in error_line(r)
 
 
+def test_a_bag_damaged_mid_file_names_the_last_message_read(tmp_path):
+    from test_readers import _write_ros1
+
+    bag = tmp_path / "s.bag"
+    _write_ros1(bag, [[1.0, 2.0, 3.0, 4.0, 5.0]] * 20)
+    data = bag.read_bytes()
+    ops = [i for i in range(len(data)) if data.startswith(b"op=\x02", i)]  # the message-data records
+    assert len(ops) == 20
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(data[: ops[10] + 3] + b"\x07" + data[ops[10] + 4 :])  # message 10's record type destroyed
+    r = run("grids", bad, "--out", tmp_path / "x.tcseq", "--no-progress")
+    assert r.exit_code == 2
+    assert "bad.bag: the bag is damaged: reading /scan failed after message 9 (recorded at 100.900 s)" in error_line(r)
+
+
 def test_an_unwritable_out_is_refused_before_the_work_starts(tmp_path):
     seq = tiny_sequence(tmp_path / "s.tcseq")
     blocker = tmp_path / "a_file"

@@ -37,6 +37,24 @@ def is_bag(path: Path) -> bool:
     return (path.is_file() and path.suffix in (".bag", ".db3", ".mcap")) or (path.is_dir() and (path / "metadata.yaml").is_file())
 
 
+def _messages(bag, connections, path, topic):
+    """``bag.messages`` with a damaged file (a truncated or corrupt chunk) reported as a SourceError that
+    says how far reading got, instead of the bag library's own exception."""
+    it = bag.messages(connections=connections)
+    i, last_ns = 0, None
+    while True:
+        try:
+            conn, ns, raw = next(it)
+        except StopIteration:
+            return
+        except Exception as e:
+            after = f"after message {i - 1} (recorded at {last_ns * 1e-9:.3f} s)" if last_ns is not None else "before its first message"
+            raise SourceError(f"{path}: the bag is damaged: reading {topic} failed {after} "
+                              f"({type(e).__name__}: {e})") from None
+        yield conn, ns, raw
+        i, last_ns = i + 1, ns
+
+
 def pointcloud2_to_array(msg, where: str) -> tuple[np.ndarray, np.ndarray | None]:
     """(points (P, 4) float64 with possible NaN, per-point times or None) from a PointCloud2 message."""
     names, formats, offsets = [], [], []
@@ -324,10 +342,10 @@ class RosbagReader(Reader):
 
         with AnyReader([self.path]) as bag:
             conns = [c for c in bag.connections if c.topic == self.topic]
-            for i, (conn, bag_ns, raw) in enumerate(bag.messages(connections=conns)):
+            for i, (conn, bag_ns, raw) in enumerate(_messages(bag, conns, self.path, self.topic)):
                 if i >= len(self):
                     return
-                where = f"{self.path} {self.topic} message {i}"
+                where = f"{self.path} {self.topic} message {i} (recorded at {bag_ns * 1e-9:.3f} s)"
                 try:
                     msg = bag.deserialize(raw, conn.msgtype)
                 except Exception as e:
