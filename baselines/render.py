@@ -29,19 +29,28 @@ def square_offsets(radius: int) -> tuple[np.ndarray, np.ndarray]:
     return _OFFSETS[radius]
 
 
+def _square_moments(radius: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(dc^2, dc dr, dr^2) of the square's offsets, in cells^2 (cached with :func:`square_offsets`)."""
+    key = -1 - radius  # beside the offsets in the same cache
+    if key not in _OFFSETS:
+        dr, dc = square_offsets(radius)
+        _OFFSETS[key] = (dc * dc, dc * dr, dr * dr)
+    return _OFFSETS[key]
+
+
 def displacement_kernels(covs: np.ndarray, resolution_m: float, radius: int) -> np.ndarray:
     """(N, (2r+1)^2) normalised displacement weights of N covariances (N, 2, 2) m^2 over a square of radius r cells."""
-    dr, dc = square_offsets(radius)
-    dx, dy = (dc * resolution_m)[None, :], (dr * resolution_m)[None, :]  # col offset = x, row offset = y
+    xx, xy, yy = _square_moments(radius)  # col offset = x, row offset = y, in cells
     # A floor on the covariance keeps the kernel a delta, not a NaN, when the spread is zero.
     floor = (0.05 * resolution_m) ** 2
     a = covs[:, 0, 0] + floor
     b = covs[:, 0, 1]
     c = covs[:, 1, 1] + floor
-    det = a * c - b * b
-    # Squared Mahalanobis length of each displacement: [dx dy] C^-1 [dx dy]^T.
-    m = (c[:, None] * dx * dx - 2 * b[:, None] * dx * dy + a[:, None] * dy * dy) / det[:, None]
-    w = np.exp(-0.5 * (m - m.min(axis=1, keepdims=True)))
+    k = resolution_m**2 / (a * c - b * b)  # C^-1 = [[c, -b], [-b, a]] / det, offsets in metres = cells * resolution
+    # Squared Mahalanobis length of each displacement, [dx dy] C^-1 [dx dy]^T: >= 0, and 0 at the
+    # centre, so the largest weight is exp(0) = 1 and no kernel underflows to all zeros.
+    m = (c * k)[:, None] * xx - (2 * b * k)[:, None] * xy + (a * k)[:, None] * yy
+    w = np.exp(-0.5 * m)
     return w / w.sum(axis=1, keepdims=True)
 
 
@@ -111,35 +120,35 @@ def render_tracks(
 
 def _kernel_entries(sigma: np.ndarray, radius: np.ndarray, resolution_m: float, min_weight: float):
     """The significant entries of every track's displacement kernel (track i's over a square of
-    ``radius[i]`` cells, as :func:`displacement_kernels`), as flat arrays (track, row offset, col
-    offset, weight) ordered by track.
+    ``radius[i]`` cells, :func:`displacement_kernels`), as flat arrays (track, row offset, col offset,
+    weight) in which each track's entries are contiguous.
 
-    Evaluated on each kernel's own square only, all tracks in one pass: a per-size pass costs more in
-    overhead than the few hundred entries it computes."""
-    side = 2 * radius + 1
-    track = np.repeat(np.arange(len(radius)), side * side)
-    # Entry j of track i's square, row-major: (j // side - r, j % side - r).
-    j = np.arange(len(track)) - np.repeat(np.cumsum(side * side) - side * side, side * side)
-    dr, dc = j // side[track] - radius[track], j % side[track] - radius[track]
-    floor = (0.05 * resolution_m) ** 2  # keeps the kernel a delta, not a NaN, when the spread is zero
-    a, b, c = sigma[:, 0, 0] + floor, sigma[:, 0, 1], sigma[:, 1, 1] + floor
-    det = a * c - b * b
-    dx, dy = dc * resolution_m, dr * resolution_m  # col offset = x, row offset = y
-    # Squared Mahalanobis length [dx dy] C^-1 [dx dy]^T: >= 0 and 0 at the centre, so no kernel underflows.
-    m = ((c / det)[track] * dx * dx - (2 * b / det)[track] * dx * dy + (a / det)[track] * dy * dy)
-    w = np.exp(-0.5 * m)
-    w /= np.bincount(track, w, minlength=len(radius))[track]
-    keep = w >= min_weight
-    return track[keep], dr[keep], dc[keep], w[keep]
+    The kernels of one size are evaluated together, and all sizes are then drawn in one pass: a
+    pass per size costs more in overhead than the few hundred entries it draws."""
+    tracks, drs, dcs, ws = [], [], [], []
+    for R in np.unique(radius):
+        members = np.flatnonzero(radius == R)
+        w = displacement_kernels(sigma[members], resolution_m, int(R))  # (members, (2R+1)^2)
+        t, k = np.nonzero(w >= min_weight)  # row-major: each member's entries together
+        dr, dc = square_offsets(int(R))
+        tracks.append(members[t])
+        drs.append(dr[k])
+        dcs.append(dc[k])
+        ws.append(w[t, k])
+    if len(tracks) == 1:
+        return tracks[0], drs[0], dcs[0], ws[0]
+    return np.concatenate(tracks), np.concatenate(drs), np.concatenate(dcs), np.concatenate(ws)
 
 
 def _splat(out: np.ndarray, g: GridGeometry, row, col, owner, n: int, track, dr, dc, w) -> None:
     """Add, for every footprint cell (row, col) of track ``owner``, that track's kernel entries
-    (``track``-ordered flat arrays) into ``out`` (flat, rows * cols)."""
+    (flat arrays, each track's entries contiguous) into ``out`` (flat, rows * cols)."""
     # Every (footprint cell, kernel entry) pair of the same track by ragged expansion: the work is
-    # proportional to what is actually drawn.
+    # proportional to what is actually drawn.  A track's entries are contiguous: its first is found by
+    # writing every entry's index at its track, last to first.
     per_track = np.bincount(track, minlength=n)
-    first = np.cumsum(per_track) - per_track
+    first = np.zeros(n, np.int64)
+    first[track[::-1]] = np.arange(len(track) - 1, -1, -1)
     reps = per_track[owner]
     cell_of_pair = np.repeat(np.arange(len(owner)), reps)
     within = np.arange(int(reps.sum())) - np.repeat(np.cumsum(reps) - reps, reps)
