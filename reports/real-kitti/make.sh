@@ -13,7 +13,9 @@ work="${TRACKCMP_CACHE:-$HOME/.cache/trackcmp}/real-kitti"
 mkdir -p "$work"
 seq="$work/kitti-raw-pcd-22.tcseq"
 [ -d "$seq" ] || trackcmp grids "$data" --egomotion kiss-icp --out "$seq" --no-progress
+shipped=deeptracking/checkpoints  # the shipped pair (varied drives); the one-drive pair beside it
 ck=reports/moving-driving/checkpoints
-trackcmp evaluate "$seq" -t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt" \
+trackcmp evaluate "$seq" -t "deeptracking=$shipped/drives_stm_gru3dilconv_48.pt" -t "deeptracking=$shipped/drives_baselinedt_gru3dilconv_48.pt" \
+  -t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt" \
   -t kalman -t kalman-imm -t persistence -t static --stride 1 -o "$here/kitti-raw-pcd-22.json" --no-progress --overwrite
 trackcmp report "$here/kitti-raw-pcd-22.json" --out "$here" --overwrite --title "real-kitti: 22 KITTI raw frames, KISS-ICP egomotion"
