@@ -268,3 +268,14 @@ def test_compare_default_out_replaces_its_own_report_and_nothing_else(tmp_path, 
     (tmp_path / "reports" / "user" / "report.md").write_text("my own notes\n")
     r = CliRunner().invoke(app, args)
     assert r.exit_code == 2 and (tmp_path / "reports" / "user" / "report.md").read_text() == "my own notes\n"
+
+
+def test_one_sequence_evaluated_twice_gets_two_sections_named_by_their_results(tmp_path):
+    seq = crossing_sequence(tmp_path / "s.tcseq", frames=40)
+    paths = []
+    for run in ("true-egomotion", "kiss-icp-egomotion"):
+        res, ex = evaluate(seq, {"last-frame": Last()}, EvaluationConfig(bootstrap=20, examples=1), progress=False)
+        paths.append(save_results(tmp_path / f"{run}.json", res, ex))
+    md = write_report(paths, tmp_path / "rep", gif=False)["markdown"].read_text()
+    heads = [line for line in md.splitlines() if line.startswith("## ")]
+    assert heads == ["## Overview", "## s (true-egomotion)", "## s (kiss-icp-egomotion)"], heads

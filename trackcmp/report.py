@@ -416,11 +416,12 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
 def _write_into(out: Path, paths: list[Path], docs: list[dict], title: str | None, gif: bool) -> None:
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    labels = [_sequence_label(d) for d in docs]
-    for i, (p, d) in enumerate(zip(paths, docs)):
-        if labels.count(labels[i]) > 1:  # the same sequence twice (e.g. two egomotions): name the results file too
+    names = [_sequence_label(d) for d in docs]
+    labels = list(names)
+    for i, p in enumerate(paths):
+        if names.count(names[i]) > 1:  # the same sequence twice (e.g. two egomotions): name the results file too
             run = p.parent.resolve().name if p.stem == "results" else p.stem
-            labels[i] = f"{labels[i]} ({run})"
+            labels[i] = f"{names[i]} ({run})"
     for i in range(len(labels)):
         if labels.count(labels[i]) > 1:
             labels[i] = f"{labels[i]}-{i}"

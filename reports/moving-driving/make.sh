@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # moving-driving: the paper's Figure 5 analogue on the simulator's driving scenario (moving 32-ring
 # lidar, 10 Hz).  The STM model and BaselineDT (the same gru3dilconv_48 without the spatial
-# transformer), both shipped in deeptracking/checkpoints and trained on seed 12, against the Kalman
+# transformer) shipped in deeptracking/checkpoints (varied drives), and the one-drive pair (seed 12)
+# they were fine-tuned from, against the Kalman
 # tracker and the references on an unseen drive (seed 7, 1,200 frames, 120 windows of 5 + 5), twice:
 # told the simulator's true egomotion, and told KISS-ICP's estimate from the raw clouds.  Masks and
 # scores are the same in both (the sequence's own).
@@ -17,8 +18,11 @@ seq="$work/driving-f1200-s7-raw.tcseq"
 # (both chosen on other seeds; benchmarks/RESULTS.md, simulator odometry)
 odo="$work/odometry-elev1-minz1.5"
 [ -f "$odo/egomotion.txt" ] || trackcmp odometry "$seq" --out "$odo" --max-elevation 1 --min-z -1.5 --no-progress
+# the shipped pair (varied drives, converged) first; the one-drive pair it started from beside it
+shipped=deeptracking/checkpoints
 ck=reports/moving-driving/checkpoints
-trackers=(-t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt"
+trackers=(-t "deeptracking=$shipped/drives_stm_gru3dilconv_48.pt" -t "deeptracking=$shipped/drives_baselinedt_gru3dilconv_48.pt"
+          -t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt"
           -t kalman -t kalman-imm -t persistence -t static)
 trackcmp evaluate "$seq" "${trackers[@]}" -o "$here/true-egomotion.json" --no-progress --overwrite
 trackcmp evaluate "$seq" "${trackers[@]}" --egomotion "$odo/egomotion.txt" -o "$here/kiss-icp-egomotion.json" --no-progress --overwrite
