@@ -410,3 +410,14 @@ def test_compare_train_names_results_by_the_recording_not_the_cache_entry(tmp_pa
     one = tmp_path / "cache" / "walk.bag-egomotion-none-0123456789.tcseq"
     assert display_names(folder / "positive_6.bag", [one]) == {one: "positive_6"}
     assert display_names(folder, cached[:1]) == {cached[0]: cached[0].name.removesuffix(".tcseq")}  # no guessing when they differ
+
+
+def test_compare_train_run_names_change_with_a_given_learning_rate_only(tmp_path):
+    from deeptracking.train import TrainConfig
+    from trackcmp.commands.selftrain import SplitPlan, run_name
+
+    plan = SplitPlan([tmp_path / "a.tcseq"], [tmp_path / "b.tcseq"], "by time")
+    base = run_name(plan, TrainConfig(), None)
+    assert run_name(plan, TrainConfig(), None) == base  # stable
+    assert run_name(plan, TrainConfig(lr=5e-4), None) != base  # a continuation at another rate is a run of its own
+    assert run_name(plan, TrainConfig(lr=5e-4), tmp_path / "m.pt") != run_name(plan, TrainConfig(lr=5e-4), None)

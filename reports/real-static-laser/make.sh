@@ -6,13 +6,21 @@
 # varied-world model on the training bags (each split by time into training and validation parts)
 # for the time budget, and compares it on the test bags against the same model before fine-tuning
 # (simulator only), the one-crossing bias-memory model, the Kalman trackers and the references;
-# windows of 10 shown + 10 blanked frames on grids of 101 x 101 cells of 0.2 m.
-# Run from the repository root:  bash reports/real-static-laser/make.sh [DATA_DIR] [TRAIN_BUDGET]
-# (the training run is kept in the trackcmp cache and continued, not repeated, by a second call)
+# windows of 10 shown + 10 blanked frames on grids of 101 x 101 cells of 0.2 m.  A second stage
+# continues the converged fine-tune at half the learning rate (--init its model, --train-lr 0.0005)
+# and writes the report again with that model.
+# Run from the repository root:  bash reports/real-static-laser/make.sh [DATA_DIR] [TRAIN_BUDGET] [SECOND_BUDGET]
+# (each stage's training run is kept in the trackcmp cache and continued, not repeated, by a second call)
 set -euo pipefail
 data="${1:-../shared/data/laser-static-people}"
 budget="${2:-30m}"
+budget2="${3:-30m}"
 ck=deeptracking/checkpoints
+others="deeptracking=$ck/worlds_gru3dilconv_48.pt,deeptracking=reports/static-intersection/checkpoints/intersection_gru3dilconvbias_48.pt,kalman-imm"
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
 trackcmp compare "$data" --train --egomotion none --init "$ck/worlds_gru3dilconv_48.pt" --train-budget "$budget" \
-  --test-fraction 0.3 --trackers "deeptracking=$ck/worlds_gru3dilconv_48.pt,deeptracking=reports/static-intersection/checkpoints/intersection_gru3dilconvbias_48.pt,kalman-imm" \
-  --out reports/real-static-laser --overwrite --no-progress
+  --test-fraction 0.3 --trackers "$others" --out reports/real-static-laser --overwrite --no-progress | tee "$log"
+model=$(sed -n 's/^model: //p' "$log")
+trackcmp compare "$data" --train --egomotion none --init "$model" --train-lr 0.0005 --train-budget "$budget2" \
+  --test-fraction 0.3 --trackers "$others" --out reports/real-static-laser --overwrite --no-progress

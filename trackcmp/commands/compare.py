@@ -200,6 +200,8 @@ def register(app: typer.Typer) -> None:
         seq_len: int = typer.Option(40, "--seq-len", help="With --train: frames per training window."),
         batch: int = typer.Option(4, "--batch", help="With --train: windows per mini-batch."),
         train_seed: int = typer.Option(0, "--train-seed", help="With --train: seed of the weights and of the window sampler."),
+        train_lr: float = typer.Option(None, "--train-lr", help="With --train: learning rate (default the trainer's, 1e-3 Adam); "
+                                       "e.g. half of it to continue a converged fine-tune (--init its model)."),
     ) -> None:
         """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
         if list_trackers:
@@ -221,7 +223,7 @@ def register(app: typer.Typer) -> None:
                           trackers=trackers, shown=shown, hidden=hidden, max_windows=max_windows, bootstrap=bootstrap,
                           gif=gif, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
                           arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
-                          split=split, frames=frames)
+                          lr=train_lr, split=split, frames=frames)
             return
         import time
 

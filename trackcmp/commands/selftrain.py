@@ -156,8 +156,11 @@ def plan_split(sequences: list[Path], test_fraction: float, min_train_frames: in
 
 def run_name(plan: SplitPlan, cfg, init) -> str:
     """A stable name for the training run of this split and configuration (so a re-run resumes it)."""
-    key = json.dumps({"train": [str(p.resolve()) for p in plan.train], "arch": cfg.arch, "seed": cfg.seed,
-                      "seq_len": cfg.seq_len, "batch": cfg.batch, "init": str(init) if init else None}, sort_keys=True)
+    key = {"train": [str(p.resolve()) for p in plan.train], "arch": cfg.arch, "seed": cfg.seed,
+           "seq_len": cfg.seq_len, "batch": cfg.batch, "init": str(init) if init else None}
+    if cfg.lr is not None:  # only when given, so that runs at the default rate keep their names
+        key["lr"] = float(cfg.lr)
+    key = json.dumps(key, sort_keys=True)
     return f"{plan.train[0].name.removesuffix('.tcseq')}-{cfg.arch}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 
 
