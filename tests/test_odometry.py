@@ -487,3 +487,18 @@ def test_simulated_reference_pose_is_the_tilted_lidar_frame_of_its_clouds(tmp_pa
         on_ground = np.abs(z_true + h) < 1e-3
         assert on_ground.mean() > 0.3, f"frame {i}: only {on_ground.mean():.0%} of the points on the ground plane"
         assert (np.abs(z_level + h) < 1e-3).mean() < 0.1 * on_ground.mean()
+
+
+def test_se2_round_trips_broadcasts_and_keeps_only_xy():
+    from trackcmp import se2
+
+    rng = np.random.default_rng(3)
+    T = np.column_stack([rng.normal(size=(5, 2)), rng.uniform(-np.pi, np.pi, 5)])
+    ident = se2.compose(T, se2.inverse(T))  # a stack composes with a stack
+    np.testing.assert_allclose(ident, np.zeros((5, 3)), atol=1e-12)
+    one = se2.compose(T[0], T)  # one with a stack
+    assert one.shape == (5, 3) and np.all(np.abs(one[:, 2]) <= np.pi)
+    pts = np.array([[1.0, 0.0, 7.0], [0.0, 2.0, 8.0]])  # rows may carry more than x, y
+    out = se2.apply([1.0, 2.0, np.pi / 2], pts)
+    np.testing.assert_allclose(out, [[1.0, 3.0], [-1.0, 2.0]], atol=1e-12)
+    np.testing.assert_allclose(se2.apply(se2.inverse([1.0, 2.0, np.pi / 2]), out), pts[:, :2], atol=1e-12)

@@ -56,7 +56,7 @@ def apply(T, points) -> np.ndarray:
     T = _as_xyyaw(T)
     p = np.asarray(points, dtype=float)
     c, s = np.cos(T[2]), np.sin(T[2])
-    out = np.empty(p.shape)
+    out = np.empty(p.shape[:-1] + (2,))  # (x, y) of each point, whatever else a row holds
     out[..., 0] = c * p[..., 0] - s * p[..., 1] + T[0]
     out[..., 1] = s * p[..., 0] + c * p[..., 1] + T[1]
     return out
