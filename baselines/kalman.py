@@ -60,6 +60,20 @@ def initial_state(z: np.ndarray, meas_std: float, speed_std: float) -> tuple[np.
     return x, P
 
 
+def mix_gaussians(weights: np.ndarray, means: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Moment-matched Gaussian mixtures, as batched matmuls: for every track n and output j,
+    ``x_j = sum_i w_ji m_i`` and ``P_j = sum_i w_ji (C_i + (m_i - x_j)(m_i - x_j)^T)``.
+
+    weights (N, J, M), means (N, M, d), covs (N, M, d, d) -> (N, J, d), (N, J, d, d).  An IMM's mixed
+    starts are J = M outputs with the mixing weights; its combined estimate is J = 1 with mu.
+    """
+    n, m, dim = means.shape
+    x = weights @ means
+    d = means[:, None] - x[:, :, None]  # (N, J, M, d)
+    spread = np.swapaxes(d * weights[..., None], -1, -2) @ d  # sum_i w_ji d d^T
+    return x, (weights @ covs.reshape(n, m, dim * dim)).reshape(n, -1, dim, dim) + spread
+
+
 def make_cv_filter(z, dt: float, accel_std: float, meas_std: float, speed_std: float) -> KalmanFilter:
     """A ``filterpy`` constant-velocity filter born at position z (2,)."""
     F, Q, Hm, R = cv_model(dt, accel_std, meas_std)
@@ -176,12 +190,8 @@ class IMMBank(_StillCVManoeuvre, _StackedEstimate):
         return self.M[None] * mu[:, :, None] / cbar[:, None, :]
 
     def _combine(self, rows=slice(None)) -> None:
-        mu, xm, Pm = self.mu[rows][:, None, :], self.xm[rows], self.Pm[rows]  # (n, 1, 3)
-        x = (mu @ xm)[:, 0]
-        d = xm - x[:, None]
-        n = len(x)
-        self.x[rows] = x
-        self.P[rows] = (mu @ Pm.reshape(n, 3, 16)).reshape(n, 4, 4) + np.swapaxes(d * mu[:, 0, :, None], -1, -2) @ d
+        x, P = mix_gaussians(self.mu[rows][:, None, :], self.xm[rows], self.Pm[rows])
+        self.x[rows], self.P[rows] = x[:, 0], P[:, 0]
 
     def add(self, z: np.ndarray) -> None:
         x, P = initial_state(z, self.meas_std, self.speed_std)
@@ -201,12 +211,8 @@ class IMMBank(_StillCVManoeuvre, _StackedEstimate):
     def predict(self) -> None:
         if len(self.x) == 0:
             return
-        n = len(self.x)
-        wt = np.swapaxes(self.omega, 1, 2)  # (N, j, i): weight of model i in model j's mixed start
-        x0 = wt @ self.xm  # (N, j, 4)
-        d = self.xm[:, None, :, :] - x0[:, :, None, :]  # (N, j, i, 4)
-        spread = np.swapaxes(d * wt[..., None], -1, -2) @ d  # sum_i w_ij d d^T, (N, j, 4, 4)
-        P0 = (wt @ self.Pm.reshape(n, 3, 16)).reshape(n, 3, 4, 4) + spread
+        # omega[n, i, j] is the weight of model i in model j's mixed start
+        x0, P0 = mix_gaussians(np.swapaxes(self.omega, 1, 2), self.xm, self.Pm)
         self.xm = (self.Fs[None] @ x0[..., None])[..., 0]
         self.Pm = self.Fs[None] @ P0 @ self._FT[None] + self.Qs[None]
         self._combine()

@@ -46,6 +46,7 @@ from trackcmp.atomic import write_text
 from trackcmp.readers.kitti_tracking import BOX_DTYPE, KittiCalib, boxes_to_lidar, lidar_to_camera, observation_angle
 
 from .association import associate, gate_threshold, mahalanobis_sq
+from .kalman import mix_gaussians
 
 
 class Box3DConfig(BaseModel):
@@ -287,11 +288,8 @@ class Box3DTracker:
     def _combine(self) -> None:
         """The tracks' combined estimate (x, P) from the models' (moment matching)."""
         self._unwrap_yaw()
-        n, nm = self.mu.shape
-        mu = self.mu[:, None, :]  # (N, 1, M): the weighted sums over the models as batched matmuls
-        self.x = (mu @ self.xm)[:, 0]
-        d = self.xm - self.x[:, None]  # (N, M, 10)
-        self.P = (mu @ self.Pm.reshape(n, nm, 100)).reshape(n, 10, 10) + np.swapaxes(d * self.mu[..., None], -1, -2) @ d
+        x, P = mix_gaussians(self.mu[:, None, :], self.xm, self.Pm)
+        self.x, self.P = x[:, 0], P[:, 0]
 
     def _predict(self) -> None:
         if len(self.mu0) > 1:
@@ -299,12 +297,7 @@ class Box3DTracker:
             # IMM mixing: c_j = sum_i M_ij mu_i, mu_i|j = M_ij mu_i / c_j.
             c = self.mu @ self.M
             mix = self.M[None] * self.mu[:, :, None] / np.maximum(c[:, None, :], 1e-300)  # (N, i, j)
-            x0 = np.einsum("nij,nik->njk", mix, self.xm)
-            # P0_j = sum_i mix_ij (Pm_i + d_ij d_ij^T) with d_ij = xm_i - x0_j, as batched matmuls
-            n, nm = self.mu.shape
-            wt = np.swapaxes(mix, 1, 2)  # (N, j, i)
-            d = self.xm[:, None] - x0[:, :, None]  # (N, j, i, 10)
-            P0 = (wt @ self.Pm.reshape(n, nm, 100)).reshape(n, nm, 10, 10) + np.swapaxes(d * wt[..., None], -1, -2) @ d
+            x0, P0 = mix_gaussians(np.swapaxes(mix, 1, 2), self.xm, self.Pm)
             self.xm, self.Pm, self.mu = x0, P0, c
         self.xm = np.einsum("mij,nmj->nmi", self.Fs, self.xm)
         self.Pm = self.Fs[None] @ self.Pm @ np.swapaxes(self.Fs, -1, -2)[None] + self.Qs[None]
