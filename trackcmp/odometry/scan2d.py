@@ -47,6 +47,10 @@ import numpy as np
 
 from ..readers.base import Frame, SourceError
 
+#: Steps longer than this (seconds) come from keyframe logs: the constant-velocity prediction is then
+#: only a guess (no prior factor), and a poor fit is retried from other guesses.
+KEYFRAME_STEP_S = 0.5
+
 
 def se2_matrix(x: float, y: float, yaw: float) -> np.ndarray:
     """4x4 SE(3) matrix of a planar pose (metres, radians)."""
@@ -262,13 +266,13 @@ class ScanRegistration2D:
                 src = src[:: int(np.ceil(len(src) / c.scan_max_points))]
             sigma = float(np.clip(2 * spacing, 0.03, 0.3))
             r_scale = float(max(np.median(np.hypot(src[:, 0], src[:, 1])), 1.0))
+            slow = dt is not None and dt > KEYFRAME_STEP_S  # keyframe logs: the constant-velocity guess means little
             info, wide = (self._prior_info(prior) if prior is not None else None), False
             if (prior is None and c.scan_motion_sigma is not None and prior_kind == "constant velocity" and self._vel is not None
-                    and dt is not None and dt <= 0.5):
+                    and dt is not None and not slow):
                 info, wide = self._motion_info(dt), True
             x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info, wide)
             fail = self._check(x, guess_pose, prior, dt, inliers)
-            slow = dt is not None and dt > 0.5  # keyframe logs: the constant-velocity guess means little
             if prior is None and (fail or (slow and inliers < c.retry_below_fraction)):
                 # No wheels: the constant-velocity guess may be far off (a turn starts or stops; keyframe
                 # logs turn 45 deg between scans).  Rank no motion, yaw offsets and forward offsets by how
