@@ -250,6 +250,7 @@ class ScanRegistration2D:
             # After a marked frame its increment is not trusted: extrapolating it compounds the error.
             delta_guess, prior_kind = np.eye(4), "no-motion"
         guess_pose = self.pose @ delta_guess
+        degenerate = False  # registered, with the prior holding the directions the scan leaves unobserved
         if not self._map:  # the first frame defines the world
             new_pose, valid, reason, inliers = self.pose, True, "", 1.0
             if len(src) == 0:
@@ -295,12 +296,12 @@ class ScanRegistration2D:
                 valid, reason = True, ""
                 if degen:
                     dirs = ", ".join(_direction_name(v) for v in degen)
-                    valid, reason = False, f"degenerate scan geometry (unobserved: {dirs}): the {prior_kind} prior is kept there"
+                    valid, degenerate, reason = False, True, f"degenerate scan geometry (unobserved: {dirs}): the {prior_kind} prior is kept there"
         delta = np.linalg.inv(self.pose) @ new_pose
         if len(full):
             self._add_to_map(full, normals, new_pose, frame.time_s)
         self.last_delta = delta
-        self._last_trusted = valid or reason.startswith("degenerate")
+        self._last_trusted = valid or degenerate
         if dt is not None and self._last_trusted:
             v = se2_of(delta) / dt
             a = c.scan_velocity_alpha
