@@ -106,14 +106,77 @@ def model_from_checkpoint(data: dict) -> tuple[torch.nn.Module, GridGeometry, bo
     return model, geometry, bool(data["stm"])
 
 
-def export_checkpoint(src, dst) -> Path:
+def export_checkpoint(src, dst, run: dict | None = None) -> Path:
     """Write an inference-only copy of checkpoint ``src`` to ``dst`` (for shipping in the package).
 
     Keeps the weights and every piece of metadata (architecture, STM, geometry, config, data
     provenance, code version, history) but drops the optimiser and RNG states, which only resuming
     needs (they triple the size of an Adam-trained model).
+
+    run: the verdict of the whole run the checkpoint came from (``RUN_DIR/convergence.json``: steps
+    run, converged, gain, reason, frames seen), since a best checkpoint's own ``convergence`` is the
+    verdict at its own step.  By default the ``convergence.json`` beside ``src`` is taken when it
+    covers at least ``src``'s step.
     """
+    import json
+
     data = load_checkpoint(src)
     keep = {k: v for k, v in data.items() if k not in ("format", "version", "optimizer", "rng", "recent_losses", "path")}
     keep["exported_from"] = {"path": str(data["path"]), "step": data.get("step")}
+    if run is None:
+        beside = Path(src).parent / "convergence.json"
+        try:
+            found = json.loads(beside.read_text())
+        except (OSError, ValueError):
+            found = None
+        if isinstance(found, dict) and int(found.get("steps") or 0) >= int(data.get("step") or 0):
+            run = found
+    if run is not None:
+        keep["run"] = {k: run.get(k) for k in ("steps", "converged", "gain", "reason", "frames_seen", "stopped") if k in run}
     return save_checkpoint(dst, keep)
+
+
+def training_summary(meta: dict) -> dict:
+    """How much a checkpoint was trained and whether its run converged, from its metadata (for reports).
+
+    Returns ``architecture``, ``stm``, ``step`` (the model's optimiser steps), ``frames_seen`` (training
+    frames behind those steps, this run only), ``init`` (the checkpoint it was fine-tuned from, with
+    ``init_frames_seen`` where that is recorded, else None), ``run_steps`` (steps the whole run took;
+    the model may be its best validation checkpoint from earlier), ``converged`` (the run's verdict,
+    else the verdict at the model's own step; None where neither is recorded), ``convergence`` (the
+    verdict's one line) and ``trained_on`` (a short description of the data).
+    """
+    step = meta.get("step")
+    cfg = meta.get("config") or {}
+    frames = meta.get("frames_seen")
+    if frames is None and step is not None and cfg.get("batch") and cfg.get("seq_len"):
+        frames = int(step) * int(cfg["batch"]) * int(cfg["seq_len"])
+    run = meta.get("run") or {}
+    own = meta.get("convergence") or {}
+    verdict = run if "converged" in run else own
+    init = meta.get("init") or None
+    data = meta.get("data") or {}
+    if data.get("sequence"):
+        trained_on = Path(str(data["sequence"])).name
+    else:
+        kinds = []
+        for s in data.get("sources") or []:
+            k = s.get("kind") or "?"
+            if k == "worlds":
+                k = f"varied {((s.get('config') or {}).get('kind') or 'static')} worlds"
+            elif s.get("path"):
+                k = Path(str(s["path"])).name
+            kinds.append(k)
+        trained_on = ", ".join(dict.fromkeys(kinds)) or None
+    return {
+        "architecture": meta.get("architecture"),
+        "stm": meta.get("stm"),
+        "step": step,
+        "frames_seen": frames,
+        "init": Path(str(init["path"])).name if isinstance(init, dict) and init.get("path") else None,
+        "init_frames_seen": init.get("frames_seen") if isinstance(init, dict) else None,
+        "run_steps": run.get("steps", step),
+        "converged": verdict.get("converged"),
+        "convergence": verdict.get("reason"),
+        "trained_on": trained_on,
+    }

@@ -23,7 +23,7 @@ from trackcmp.geometry import GridGeometry
 from trackcmp.tracker import check_frame
 
 from .accel import resolve_bf16
-from .checkpoint import load_checkpoint, model_from_checkpoint
+from .checkpoint import load_checkpoint, model_from_checkpoint, training_summary
 from .fast import FastGRUStep
 from .models import DeepTrackingGRU, init_state
 from .recurrence import Unrolled
@@ -69,6 +69,7 @@ class DeepTrackingFilter:
 
         f = cls(model, geometry, stm, device=device, bf16=bf16, name=Path(data["path"]).stem)
         f.checkpoint_info = {k: data.get(k) for k in ("architecture", "stm", "geometry", "step", "config", "data", "code", "schedule")}
+        f.training_summary = training_summary(data)
         return f
 
     def _check_geometry(self, geometry: GridGeometry) -> None:

@@ -232,7 +232,10 @@ def test_learned_checkpoint_through_the_cli(tmp_path):
     model = build_model("rnn16", G.shape)
     data = {"meta_sha256": hashlib.sha256((seq.path / "meta.json").read_bytes()).hexdigest(), "train_frames": [0, 32]}
     ckpt = save_checkpoint(tmp_path / "tiny.pt", {"architecture": "rnn16", "stm": False, "geometry": G.to_dict(),
-                                                  "model": model.state_dict(), "data": data})
+                                                  "model": model.state_dict(), "data": data, "step": 30,
+                                                  "config": {"batch": 2, "seq_len": 10},
+                                                  "init": {"path": "/elsewhere/base.pt", "frames_seen": 500},
+                                                  "run": {"steps": 40, "converged": False, "reason": "not converged: still rising"}})
     r = CliRunner().invoke(app, ["evaluate", str(seq.path), "-t", f"deeptracking={ckpt}", "--out", str(tmp_path / "r.json"),
                                  "--bootstrap", "0", "--no-progress"])
     assert r.exit_code == 0, r.output
@@ -241,6 +244,14 @@ def test_learned_checkpoint_through_the_cli(tmp_path):
     entry = doc["trackers"][name]
     assert entry["family"] == "learned" and entry["checkpoint"]["architecture"] == "rnn16"
     assert any("trained on this very sequence" in n for n in doc["notes"])
+    # The training effort and the run's verdict travel into the results and the report.
+    t = entry["training"]
+    assert (t["step"], t["frames_seen"], t["run_steps"], t["init_frames_seen"], t["converged"]) == (30, 600, 40, 500, False)
+    r = CliRunner().invoke(app, ["report", str(tmp_path / "r.json"), "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "Training of the learned trackers" in md
+    assert "| 600 (after 500 of `base.pt`) | 30 of 40 | no (not converged: still rising) |" in md
     # A checkpoint for another grid is refused with a message naming both grids.
     other = GridGeometry.centred(2.0, 0.2)
     bad = save_checkpoint(tmp_path / "other.pt", {"architecture": "rnn16", "stm": False, "geometry": other.to_dict(),

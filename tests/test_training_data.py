@@ -238,6 +238,16 @@ def test_init_fine_tunes_only_a_matching_architecture_and_grid(seqs, tmp_path):
     assert ck["init"]["path"].endswith("last.pt") and r.step == 1
     with pytest.raises(ValueError, match="rnn16"):
         train(seqs[1], tmp_path / "ft2", tiny(steps=1, arch="rnn16"), init=tmp_path / "base" / "last.pt")
+    # the export keeps the whole run's verdict (convergence.json beside it) and the init's frames, for reports
+    from deeptracking.checkpoint import export_checkpoint, training_summary
+
+    summary = training_summary(load_checkpoint(export_checkpoint(tmp_path / "ft" / "last.pt", tmp_path / "ft.pt")))
+    run = json.loads((tmp_path / "ft" / "convergence.json").read_text())
+    assert summary["frames_seen"] == 1 * 2 * 12 and summary["init_frames_seen"] == 2 * 2 * 12 and summary["run_steps"] == 1
+    assert summary["converged"] is False and summary["convergence"] == run["reason"] and summary["init"] == "last.pt"
+    # a convergence.json of a shorter run (not the one this checkpoint belongs to) is not taken
+    (tmp_path / "base" / "convergence.json").write_text(json.dumps({**run, "steps": 1, "reason": "other run"}))
+    assert "run" not in load_checkpoint(export_checkpoint(tmp_path / "base" / "last.pt", tmp_path / "b.pt"))
 
 
 # ------------------------------------------------------------------ the CLI on recordings

@@ -125,6 +125,7 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     )
     for note in res.get("notes", []):
         out.append(_Block("p", f"**Note:** {note}"))
+    out += _training_blocks(res, names)
 
     horizons = np.asarray(res["trackers"][names[0]]["metrics"]["visible"]["horizon"])
     blank = horizons >= 1
@@ -299,6 +300,37 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     out.append(_Block("p", f"evaluation wall time {tm['wall_seconds']:.1f} s (reading {tm['read_seconds']:.1f} s, preparing targets {tm['prepare_seconds']:.1f} s"
                       + (f", static structure and episodes {tm['background_seconds']:.1f} s" if "background_seconds" in tm else "") + ")."))
     return out
+
+
+def _frames(n) -> str:
+    return "?" if n is None else f"{int(n):,}"
+
+
+def _training_blocks(res: dict, names: list[str]) -> list[_Block]:
+    """A table of how much each learned tracker was trained, and whether its run converged."""
+    learned = [n for n in names if isinstance(res["trackers"][n].get("training"), dict)]
+    if not learned:
+        return []
+    rows = []
+    for n in learned:
+        t = res["trackers"][n]["training"]
+        frames = _frames(t.get("frames_seen"))
+        if t.get("init"):
+            frames += f" (after {_frames(t['init_frames_seen'])} of `{t['init']}`)" if t.get("init_frames_seen") else f" (fine-tuned from `{t['init']}`)"
+        step, run_steps = t.get("step"), t.get("run_steps")
+        steps = "?" if step is None else (f"{step} of {run_steps}" if run_steps not in (None, step) else f"{step}")
+        conv = {True: "yes", False: "no", None: "not recorded"}[t.get("converged")]
+        if t.get("convergence"):
+            conv += f" ({t['convergence']})"
+        rows.append([n, f"{t.get('architecture')}{' + STM' if t.get('stm') else ''}", t.get("trained_on") or "?", frames, steps, conv])
+    return [
+        _Block("h3", "Training of the learned trackers"),
+        _Block("table", header=["tracker", "architecture", "trained on", "training frames", "model's step (of the run's)", "run converged"], rows=rows),
+        _Block("p", "Training frames: windows x frames per window up to the model's step (the checkpoint kept is the run's best on its "
+                    "validation data). Converged: validation F1 at the last blanked frame gained under 0.005 over the last 20 % "
+                    "of the run's steps (`deeptracking.runcontrol.convergence`); checkpoints exported before this was recorded carry "
+                    "the verdict at their own step."),
+    ]
 
 
 def _overview(docs: list[dict], labels: list[str]) -> list[_Block]:

@@ -89,6 +89,9 @@ def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_inco
         ckpt = getattr(tr, "checkpoint_info", None)
         if isinstance(ckpt, dict):  # a learned tracker: keep what it was trained on, for provenance
             meta["checkpoint"] = _json_safe({k: ckpt.get(k) for k in ("architecture", "stm", "step", "data", "code")})
+            summary = getattr(tr, "training_summary", None)
+            if isinstance(summary, dict):  # how much it was trained and whether its run converged, for the report
+                meta["training"] = _json_safe(summary)
             if sequence is not None:
                 overlap = training_overlap(ckpt.get("data"), sequence)
                 if overlap:
