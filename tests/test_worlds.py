@@ -144,3 +144,22 @@ def test_unseen_drives_in_one_sequence_for_pooled_evaluation(tmp_path):
     assert np.all(np.abs(ego[1:5, 0]) > 0)  # the ego vehicle drives
     second = list(make_simulator(draw_driving(world_seed("test", 2), frames=5)).frames())
     assert np.array_equal(seq.window(5, 5).grids, np.stack([f.grid for f in second]))
+
+
+def test_simulate_worlds_command_writes_the_split_asked_for(tmp_path):
+    from typer.testing import CliRunner
+
+    from trackcmp.cli import app
+    from trackcmp.sequence import Sequence
+
+    r = CliRunner().invoke(app, ["simulate", "worlds", "--out", str(tmp_path / "v.tcseq"), "--split", "val", "--worlds", "2",
+                                 "--first", "5", "--frames", "10", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "2 val worlds [5, 6] x 10 frames" in r.output and "not a multiple of 20" in r.output
+    seq = Sequence(tmp_path / "v.tcseq")
+    assert [w["seed"] for w in seq.provenance["worlds"]] == [world_seed("val", 5), world_seed("val", 6)] and seq.frames == 20
+    # the same command again refuses to replace the sequence; a bad split is named
+    r = CliRunner().invoke(app, ["simulate", "worlds", "--out", str(tmp_path / "v.tcseq"), "--frames", "10"])
+    assert r.exit_code == 2 and "--overwrite" in r.output
+    r = CliRunner().invoke(app, ["simulate", "worlds", "--out", str(tmp_path / "x.tcseq"), "--split", "holdout"])
+    assert r.exit_code == 2 and "--split must be train, val or test" in r.output

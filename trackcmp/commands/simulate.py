@@ -112,6 +112,45 @@ def register(app: typer.Typer) -> None:
                       vehicles=vehicles, pedestrians=pedestrians)
         _run(DrivingConfig, fields, (noise_free, range_noise, dropout), out, raw, overwrite, progress)
 
+    @sim.command("worlds")
+    def worlds(
+        out: Path = typer.Option(..., "--out", help="Sequence to write (NAME.tcseq)."),
+        split: str = typer.Option("test", "--split", help="Seed range: test (default), val or train. No training run draws test worlds."),
+        kind: str = typer.Option("static", "--kind", help="static (a static 2D laser, 101 x 101 cells of 0.2 m, 8 Hz) or driving "
+                                 "(varied drives, 32-ring lidar, 91 x 91, 10 Hz)."),
+        count: Optional[int] = typer.Option(None, "--worlds", help="Consecutive worlds from --first (default: static, the first world "
+                                            "of each layout: crossing, T-junction, straight street, plaza; driving, 4 drives)."),
+        first: int = typer.Option(0, "--first", help="Index of the first world within the seed range."),
+        frames: int = typer.Option(200, "--frames", help="Frames per world; a multiple of the evaluation window (shown + blanked: "
+                                   "20 static, 10 driving by default) keeps every window inside one world."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    ) -> None:
+        """Varied worlds of one seed range, one after another: to score trackers on worlds no training run saw."""
+        from ..cli import fail
+        from ..outputs import SEQUENCE, check_output
+        from ..simulate import worlds as w
+
+        if split not in ("train", "val", "test"):
+            fail(f"--split must be train, val or test; got {split!r}")
+        if kind not in ("static", "driving"):
+            fail(f"--kind must be static or driving; got {kind!r}")
+        if frames < 1 or first < 0 or (count is not None and count < 1):
+            fail(f"need --frames >= 1, --first >= 0 and --worlds >= 1; got {frames}, {first}, {count}")
+        if count is None and kind == "static":
+            indices = w.first_of_each_layout(split)
+        else:
+            indices = list(range(first, first + (4 if count is None else count)))
+        check_output(out, SEQUENCE, overwrite=overwrite)
+        write = w.write_worlds_sequence if kind == "static" else w.write_driving_worlds_sequence
+        try:
+            path = write(out, split, indices, frames, overwrite=overwrite, progress=progress)
+        except (OSError, ValueError) as e:
+            fail(str(e))
+        window = 20 if kind == "static" else 10
+        note = "" if frames % window == 0 else f" (note: {frames} frames is not a multiple of {window}: default windows will span two worlds)"
+        typer.echo(f"{len(indices)} {split} {'worlds' if kind == 'static' else 'drives'} {indices} x {frames} frames -> {path}{note}")
+
     @sim.command("detections")
     def detections(
         sequence: Path = typer.Argument(..., help="A driving sequence made with --raw (its clouds and objects)."),
