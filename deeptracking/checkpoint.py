@@ -159,15 +159,17 @@ def training_summary(meta: dict) -> dict:
     if data.get("sequence"):
         trained_on = Path(str(data["sequence"])).name
     else:
-        kinds = []
+        names = []
         for s in data.get("sources") or []:
-            k = s.get("kind") or "?"
-            if k == "worlds":
-                k = f"varied {((s.get('config') or {}).get('kind') or 'static')} worlds"
-            elif s.get("path"):
-                k = Path(str(s["path"])).name
-            kinds.append(k)
-        trained_on = ", ".join(dict.fromkeys(kinds)) or None
+            if s.get("kind") == "worlds":
+                names.append(f"varied {((s.get('config') or {}).get('kind') or 'static')} worlds")
+                continue
+            prov = s.get("provenance") if isinstance(s.get("provenance"), dict) else {}
+            origin = (prov.get("source") or {}).get("path") if isinstance(prov.get("source"), dict) else None
+            where = origin or s.get("sequence") or s.get("path")  # the recording it was gridded from, else the sequence
+            names.append(Path(str(where)).name if where else (s.get("kind") or "?"))
+        names = list(dict.fromkeys(names))
+        trained_on = (", ".join(names) if len(names) <= 3 else f"{', '.join(names[:3])} and {len(names) - 3} more") or None
     return {
         "architecture": meta.get("architecture"),
         "stm": meta.get("stm"),

@@ -2,6 +2,7 @@
 
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -245,6 +246,7 @@ def test_init_fine_tunes_only_a_matching_architecture_and_grid(seqs, tmp_path):
     run = json.loads((tmp_path / "ft" / "convergence.json").read_text())
     assert summary["frames_seen"] == 1 * 2 * 12 and summary["init_frames_seen"] == 2 * 2 * 12 and summary["run_steps"] == 1
     assert summary["converged"] is False and summary["convergence"] == run["reason"] and summary["init"] == "last.pt"
+    assert summary["trained_on"] == Path(seqs[1]).name
     # a convergence.json of a shorter run (not the one this checkpoint belongs to) is not taken
     (tmp_path / "base" / "convergence.json").write_text(json.dumps({**run, "steps": 1, "reason": "other run"}))
     assert "run" not in load_checkpoint(export_checkpoint(tmp_path / "base" / "last.pt", tmp_path / "b.pt"))
