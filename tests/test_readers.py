@@ -216,6 +216,8 @@ def test_ros1_laserscan_bag(tmp_path):
     np.testing.assert_allclose(f0.angles_rad[[0, -1]], [-np.pi / 2, np.pi / 2], atol=1e-6)
     np.testing.assert_allclose(f0.returns()[1], [2.0 * np.cos(-np.pi / 4), 2.0 * np.sin(-np.pi / 4), 0.0], atol=1e-6)
     np.testing.assert_allclose(f0.returns()[0], [0.0, -1.0, 0.0], atol=1e-6)
+    # a bag of scans alone says why it has no odometry (it once read its scans as TF messages and said they "cannot be read")
+    assert not r.has_odometry and "no nav_msgs/Odometry topic" in r.odometry_note and r.sensor_frame
 
 
 def test_bag_without_the_requested_topic_lists_its_topics(tmp_path):

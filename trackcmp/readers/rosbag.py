@@ -290,7 +290,8 @@ class RosbagReader(Reader):
         try:
             with AnyReader([self.path]) as bag:
                 conns = [c for c in bag.connections if c.topic in tf_topics or c.topic == chosen]
-                for conn, bag_ns, raw in bag.messages(connections=conns):
+                # (rosbags reads every connection when given none: a bag without odometry or TF skips the loop)
+                for conn, bag_ns, raw in bag.messages(connections=conns) if conns else ():
                     msg = bag.deserialize(raw, conn.msgtype)
                     if conn.msgtype == ODOMETRY:
                         t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec or bag_ns * 1e-9
