@@ -182,3 +182,16 @@ def training_summary(meta: dict) -> dict:
         "convergence": verdict.get("reason"),
         "trained_on": trained_on,
     }
+
+
+def describe_checkpoint(path) -> str:
+    """One line on a checkpoint for tracker listings: architecture, grid, data, training frames, verdict."""
+    meta = load_checkpoint(path)
+    t = training_summary(meta)
+    g = GridGeometry.from_dict(meta["geometry"])
+    frames = ("?" if t["frames_seen"] is None else f"{t['frames_seen']:,}") + " frames"
+    if t["init"]:
+        frames += f" (after {t['init_frames_seen']:,} of {t['init']})" if t["init_frames_seen"] else f" (fine-tuned from {t['init']})"
+    verdict = {True: "converged", False: "not converged", None: "convergence not recorded"}[t["converged"]]
+    return (f"{t['architecture']}{' + STM' if t['stm'] else ''} for {g.rows} x {g.cols} cells of {g.resolution_m:g} m; "
+            f"trained on {t['trained_on'] or '?'}, {frames}, {verdict}")

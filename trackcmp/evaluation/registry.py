@@ -172,8 +172,16 @@ def learned_entries() -> tuple[list[TrackerEntry], str | None]:
     ckpts = shipped_checkpoints()
     if not ckpts:
         return [], "no learned trackers: no trained checkpoint is shipped in deeptracking/checkpoints/"
+    describe = getattr(importlib.import_module("deeptracking.checkpoint"), "describe_checkpoint", None)
+
+    def description(p: Path) -> str:
+        try:  # what it is and how it was trained, from its own metadata
+            return f"{p.name}: {describe(p)}" if describe else f"deeptracking checkpoint {p.name}"
+        except Exception as e:  # a damaged file is reported when it is built; the listing goes on
+            return f"deeptracking checkpoint {p.name} (unreadable: {type(e).__name__})"
+
     entries = [
-        TrackerEntry(p.stem, "learned", lambda g, arg=None, rate=None, p=p: loader(p), f"deeptracking checkpoint {p.name}", str(p))
+        TrackerEntry(p.stem, "learned", lambda g, arg=None, rate=None, p=p: loader(p), description(p), str(p))
         for p in ckpts
     ]
     return entries, None
