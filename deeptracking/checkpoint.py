@@ -195,3 +195,26 @@ def describe_checkpoint(path) -> str:
     verdict = {True: "converged", False: "not converged", None: "convergence not recorded"}[t["converged"]]
     return (f"{t['architecture']}{' + STM' if t['stm'] else ''} for {g.rows} x {g.cols} cells of {g.resolution_m:g} m; "
             f"trained on {t['trained_on'] or '?'}, {frames}, {verdict}")
+
+
+def checkpoint_summary(path) -> str:
+    """A few lines on a checkpoint for ``trackcmp info MODEL.pt``: what it is, its training and validation."""
+    meta = load_checkpoint(path)
+    t = training_summary(meta)
+    lines = [f"{Path(path).name}: {describe_checkpoint(path)}"]
+    vals = [h for h in meta.get("history") or [] if "val_f1" in h]
+    if vals:
+        best = max(vals, key=lambda h: h["val_f1"])
+        lines.append(f"validation F1 (blanked frames, pooled / at the last): best {best['val_f1']:.3f} / "
+                     f"{best.get('val_f1_last', float('nan')):.3f} at step {best['step']}, {len(vals)} validations")
+    lines.append(f"step {t['step']} of a run of {t['run_steps']} steps; "
+                 f"{t['convergence'] or 'no convergence verdict recorded'}")
+    cfg = meta.get("config") or {}
+    if cfg:
+        lines.append("training: " + ", ".join(f"{k} {cfg[k]}" for k in ("batch", "seq_len", "lr", "optimizer") if k in cfg)
+                     + (" (bf16)" if cfg.get("bf16") else ""))
+    code = meta.get("code") or {}
+    if code:
+        lines.append(f"code: trackcmp {code.get('trackcmp')}, torch {code.get('torch')}, commit {code.get('git_commit') or '?'}"
+                     + (" (uncommitted changes)" if code.get("git_dirty") else ""))
+    return "\n".join(lines)

@@ -256,6 +256,13 @@ def test_learned_checkpoint_through_the_cli(tmp_path):
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "Training of the learned trackers" in md
     assert "| 600 (after 500 of `base.pt`) | 30 of 40 | no (not converged: still rising) |" in md
+    r = CliRunner().invoke(app, ["info", str(ckpt)])
+    assert r.exit_code == 0, r.output
+    assert "rnn16 for 21 x 21 cells of 0.2 m" in r.output and "600 frames (after 500 of base.pt), not converged" in r.output
+    assert "step 30 of a run of 40 steps; not converged: still rising" in r.output
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
+    r = CliRunner().invoke(app, ["info", str(tmp_path / "junk.pt")])
+    assert r.exit_code == 2 and "not a readable checkpoint" in r.output
     # A checkpoint for another grid is refused with a message naming both grids.
     other = GridGeometry.centred(2.0, 0.2)
     bad = save_checkpoint(tmp_path / "other.pt", {"architecture": "rnn16", "stm": False, "geometry": other.to_dict(),

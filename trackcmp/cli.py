@@ -30,10 +30,20 @@ def fail(message: str) -> None:
 
 
 @app.command()
-def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq).")) -> None:
-    """Print a summary of a sequence: frames, rate, grid, ground truth, provenance."""
+def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq) or a learned tracker's checkpoint (MODEL.pt).")) -> None:
+    """Print a summary of a sequence (frames, rate, grid, ground truth, provenance) or of a checkpoint."""
     from .sequence import Sequence
 
+    if path.suffix == ".pt" and not path.is_dir():
+        try:
+            from deeptracking.checkpoint import checkpoint_summary
+        except ImportError as e:
+            fail(f"{path}: reading a checkpoint needs the deeptracking package and torch ({e})")
+        try:
+            typer.echo(checkpoint_summary(path))
+        except (OSError, ValueError, KeyError) as e:
+            fail(str(e))
+        return
     try:
         seq = Sequence(path)
     except (OSError, ValueError) as e:
