@@ -91,6 +91,11 @@ class TrainConfig:
     crop / crop_margin: train on random crop x crop windows (cells) of the grid, scoring only cells
         at least crop_margin inside an edge that is not the grid's (:mod:`deeptracking.crops`);
         None: the full grid.  Not for the bias-map architectures or the STM.
+    dynamic_weight: loss weight of the occupied cells off the window's own static structure (cells
+        occupied in at least STATIC_HIT_FRACTION of the window's frames that see them), relative to 1
+        for every other cell: the moving objects the evaluator's headline scores, which walls and free
+        space otherwise outnumber a hundredfold (:func:`dynamic_cells`; self-supervised, no labels).
+        1: off, the plain masked BCE.  Validation F1 is scored unweighted either way.
     """
 
     arch: str = "gru3dilconvbias_48"
@@ -121,6 +126,7 @@ class TrainConfig:
     crop_margin: int = DEFAULT_MARGIN
     time_budget_s: float | None = None  # stop cleanly (checkpointed) before this many seconds of this invocation
     prefetch: int = 2  # batches built ahead by the prefetch thread
+    dynamic_weight: float = 1.0
 
     def validate(self) -> "TrainConfig":
         get_spec(self.arch)
@@ -151,6 +157,8 @@ class TrainConfig:
             check_croppable(get_spec(self.arch), None, int(self.crop), int(self.crop_margin), self.stm)
         if self.fused and self.compile:
             raise ValueError("choose --fused or --compile, not both")
+        if not (self.dynamic_weight > 0 and math.isfinite(self.dynamic_weight)):
+            raise ValueError(f"dynamic_weight must be a positive number; got {self.dynamic_weight}")
         return self
 
     @property
@@ -227,6 +235,24 @@ class Batch:
     hidden_mask: np.ndarray  # (T,) bool
 
 
+STATIC_HIT_FRACTION = 0.8  # a cell occupied in this share of the frames that see it is static structure (walls)
+STATIC_MIN_SEEN = 3  # frames a cell must be seen in before it can be called static
+
+
+def dynamic_cells(visibility: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
+    """Occupied cells off the static structure of their own window: (B, T, H, W) bool.
+
+    visibility, occupancy: (B, T, H, W) of a window.  A cell is static when the window's frames see
+    it at least STATIC_MIN_SEEN times and find it occupied in at least STATIC_HIT_FRACTION of them
+    (the rule of the evaluator's static structure, within one window); what is occupied elsewhere is
+    something that moves, or stops for a while.
+    """
+    seen = visibility.sum(1)
+    hit = occupancy.sum(1)
+    static = (seen >= STATIC_MIN_SEEN) & (hit >= STATIC_HIT_FRACTION * seen)
+    return (occupancy > 0) & ~static.unsqueeze(1)
+
+
 def make_batch(seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int, device) -> Batch:
     """Read the windows at ``starts`` and build inputs, targets and loss masks."""
     L = cfg.seq_len
@@ -249,6 +275,8 @@ def make_batch(seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int,
             src = vis[:, s] if cfg.predictable_space == "visible" else None
             pm = predictable_mask(src, T_ts, seq.geometry, batch=len(windows), device=device)
             weight[:, t] = weight[:, t] * pm.float()
+    if cfg.dynamic_weight != 1.0:
+        weight = weight * (1.0 + (cfg.dynamic_weight - 1.0) * dynamic_cells(vis, target).float())
     return Batch(inputs, target, weight, ego, ~show)
 
 
@@ -308,7 +336,7 @@ def evaluate(net: Unrolled, seq: Sequence, starts, cfg: TrainConfig, shown: int,
     loss_sum, n = 0.0, 0
     counts = np.zeros((hidden, 4), np.int64)
     # F1 is scored on blanked frames only, on their visible (and predictable) cells.
-    eval_cfg = TrainConfig.from_dict({**cfg.to_dict(), "loss_on_shown": False})
+    eval_cfg = TrainConfig.from_dict({**cfg.to_dict(), "loss_on_shown": False, "dynamic_weight": 1.0})
     for i in range(0, len(starts), cfg.batch):
         b = make_batch(seq, starts[i : i + cfg.batch], eval_cfg, shown, hidden, device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):

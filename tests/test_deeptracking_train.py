@@ -85,6 +85,42 @@ def test_batch_blanks_inputs_and_masks_invisible_and_unpredictable(static_seq, m
     torch.testing.assert_close(m.weight[0, 5], vis_m[5] * shifted)
 
 
+def test_dynamic_cells_are_the_occupied_cells_off_the_windows_static_structure():
+    from deeptracking.train import dynamic_cells
+
+    vis = torch.ones(1, 5, 3, 4)
+    occ = torch.zeros(1, 5, 3, 4)
+    occ[0, :, 0, 0] = 1  # a wall: occupied whenever seen
+    occ[0, :4, 0, 1] = 1  # parked for 4 of 5 frames (80 %): static too
+    occ[0, [1, 2], 1, 1] = 1  # something passing through
+    vis[0, 3:, 2, 2] = 0  # seen twice only: too few frames to call it static, so its hits are dynamic
+    occ[0, :2, 2, 2] = 1
+    d = dynamic_cells(vis, occ)
+    assert d.shape == occ.shape and d.dtype == torch.bool
+    assert not d[0, :, 0, :2].any()
+    assert d[0, :, 1, 1].tolist() == [False, True, True, False, False]
+    assert d[0, :, 2, 2].tolist() == [True, True, False, False, False]
+    assert int(d.sum()) == 4  # nothing else: free cells are never dynamic
+
+
+def test_dynamic_weight_multiplies_the_loss_of_moving_cells_only(static_seq):
+    from deeptracking.train import dynamic_cells
+
+    seq = Sequence(static_seq)
+    plain = make_batch(seq, [0, 10], tiny(), 4, 2, "cpu")
+    heavy = make_batch(seq, [0, 10], tiny(dynamic_weight=5.0), 4, 2, "cpu")
+    dyn = dynamic_cells(plain.weight, plain.target)  # static sensor: the plain weight is the visibility
+    assert dyn.any() and torch.equal(heavy.weight, plain.weight * torch.where(dyn, 5.0, 1.0))
+    # validation is scored on the unweighted cells whatever the training weight
+    torch.manual_seed(0)
+    net = Unrolled(build_model("gru3dilconv_16", GEOM.shape), GEOM)
+    a = evaluate(net, seq, [0, 12, 24], tiny(), 4, 2, torch.device("cpu"))
+    b = evaluate(net, seq, [0, 12, 24], tiny(dynamic_weight=5.0), 4, 2, torch.device("cpu"))
+    assert a == b
+    with pytest.raises(ValueError, match="dynamic_weight must be a positive number"):
+        tiny(dynamic_weight=0.0).validate()
+
+
 def test_short_training_lowers_the_loss(static_seq, tmp_path):
     seq = Sequence(static_seq)
     cfg = tiny(steps=25, seq_len=12, shown=4, hidden=2, batch=2, lr=1e-2, checkpoint_every=25)
