@@ -51,7 +51,15 @@ def main() -> None:
     cache.mkdir(parents=True, exist_ok=True)
     indices = first_of_each_layout("test") if args.worlds is None else list(range(args.first, args.first + args.worlds))
     seq = cache / f"test-{'drives-' if driving else ''}{'-'.join(map(str, indices))}-f{args.frames}.tcseq"
-    if not (seq / "meta.json").is_file():
+    from trackcmp.sequence import Sequence
+
+    def usable(path) -> bool:  # cached before the static map was stored: rebuild (the dynamic cells need it)
+        try:
+            return Sequence(path).static_map is not None
+        except (OSError, ValueError):
+            return False
+
+    if not (seq / "meta.json").is_file() or not usable(seq):
         t = time.perf_counter()
         write = write_driving_worlds_sequence if driving else write_worlds_sequence
         write(seq, "test", indices, args.frames, overwrite=True)

@@ -114,6 +114,14 @@ def test_unseen_worlds_in_one_sequence_for_pooled_evaluation(tmp_path):
 
     seq = Sequence(write_worlds_sequence(tmp_path / "t.tcseq", "test", [3, 4], 10))
     assert seq.frames == 20 and seq.has_truth and not seq.sensor["moving"]
+    # each world's own static map travels with it: the evaluator must not estimate one background over
+    # all the worlds (where one world's walls are another's street)
+    from trackcmp.evaluation.background import estimate_static
+
+    assert estimate_static(seq, moving=False).source == "simulator"
+    one_static = [f.static for f in _frames(draw_world(world_seed("test", 4), frames=10))]
+    assert np.array_equal(np.asarray(seq.static_map[10:20]), np.stack(one_static))
+    assert np.asarray(seq.surface[:10]).any()
     assert np.all(seq.egomotion == 0)
     worlds = seq.provenance["worlds"]
     assert [w["seed"] for w in worlds] == [world_seed("test", 3), world_seed("test", 4)]

@@ -810,15 +810,18 @@ def write_worlds_sequence(out_path, split: str, indices, frames: int, *, overwri
         "trackcmp_version": __version__,
     }
     sensor = {"type": "planar laser scanner, simulated (varied worlds)", "moving": False, "rate_hz": FRAME_RATE_HZ}
+    # The static map and visible surfaces as simulate() stores them: without the map the evaluator would
+    # estimate static structure over all the worlds at once, where one world's walls are another's street.
     writer = SequenceWriter(out_path, GridGeometry.static_default(), frame_rate_hz=FRAME_RATE_HZ, has_truth=True,
-                            has_objects=True, sensor=sensor, provenance=provenance, overwrite=overwrite)
+                            has_objects=True, has_surface=True, has_static=True, sensor=sensor, provenance=provenance,
+                            overwrite=overwrite)
     dt = 1.0 / FRAME_RATE_HZ
     with writer, tqdm(total=count * frames, desc=f"simulate {count} {split} worlds", unit="frame", disable=not progress,
                       leave=False) as bar:
         for i, w in enumerate(worlds):
             for f in WorldSimulator(w).frames():
                 writer.append(f.grid, (i * frames + f.index) * dt, pose=f.pose, egomotion=np.zeros(3), truth=f.truth,
-                              objects=f.objects)
+                              objects=f.objects, surface=f.surface, static=f.static)
                 bar.update(1)
     return out_path
 
