@@ -156,20 +156,17 @@ def training_summary(meta: dict) -> dict:
     verdict = run if "converged" in run else own
     init = meta.get("init") or None
     data = meta.get("data") or {}
-    if data.get("sequence"):
-        trained_on = Path(str(data["sequence"])).name
-    else:
-        names = []
-        for s in data.get("sources") or []:
-            if s.get("kind") == "worlds":
-                names.append(f"varied {((s.get('config') or {}).get('kind') or 'static')} worlds")
-                continue
-            prov = s.get("provenance") if isinstance(s.get("provenance"), dict) else {}
-            origin = (prov.get("source") or {}).get("path") if isinstance(prov.get("source"), dict) else None
-            where = origin or s.get("sequence") or s.get("path")  # the recording it was gridded from, else the sequence
-            names.append(Path(str(where)).name if where else (s.get("kind") or "?"))
-        names = list(dict.fromkeys(names))
-        trained_on = (", ".join(names) if len(names) <= 3 else f"{', '.join(names[:3])} and {len(names) - 3} more") or None
+    names = []  # one sequence (a single-source run keeps it as the data dict itself) or several sources
+    for src in data.get("sources") or ([data] if data.get("sequence") else []):
+        if src.get("kind") == "worlds":
+            names.append(f"varied {((src.get('config') or {}).get('kind') or 'static')} worlds")
+            continue
+        prov = src.get("provenance") if isinstance(src.get("provenance"), dict) else {}
+        origin = prov["source"].get("path") if isinstance(prov.get("source"), dict) else None
+        where = origin or src.get("sequence") or src.get("path")  # the recording it was gridded from, else the sequence
+        names.append(Path(str(where)).name if where else (src.get("kind") or "?"))
+    names = list(dict.fromkeys(names))
+    trained_on = (", ".join(names) if len(names) <= 3 else f"{', '.join(names[:3])} and {len(names) - 3} more") or None
     return {
         "architecture": meta.get("architecture"),
         "stm": meta.get("stm"),

@@ -300,7 +300,7 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     rec = _carmen_recording(tmp_path / "people.log", 100)
     runner = CliRunner()
     args = ["compare", str(rec), "--train", "--egomotion", "none", "--arch", "gru3dilconv_16", "--train-steps", "3",
-            "--train-budget", "2m", "--seq-len", "12", "--batch", "2", "--shown", "4", "--hidden", "2",
+            "--train-budget", "2m", "--seq-len", "12", "--batch", "2", "--shown", "4", "--hidden", "2", "--train-dynamic-weight", "3",
             "--bootstrap", "20", "--no-gif", "--no-progress", "--out", str(tmp_path / "report")]
     r = runner.invoke(app, args)
     assert r.exit_code == 0, r.output
@@ -314,10 +314,12 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     # the test part is never trained on: the model's training data is the first 70 frames only
     ck = load_checkpoint(st["checkpoint"])
     assert ck["data"]["frames"] == 70 and ck["data"]["provenance"]["frames_of_source"] == [0, 70]
+    assert ck["config"]["dynamic_weight"] == 3.0
     # the report's headings are the results' names, not the cache entry's hash-keyed sequence name
     assert results["sequence_name"] == found.stem
     report = (tmp_path / "report" / "report.md").read_text()
     assert found.stem == "people-test-70-100" and "## people-test-70-100\n" in report and "## people.log-egomotion" not in report
+    assert "Training of the learned trackers" in report and "| selftrained-gru3dilconv_16 | gru3dilconv_16 | people.log |" in report
 
     short = _carmen_recording(tmp_path / "short.log", 30)
     r = runner.invoke(app, [*args[:1], str(short), *args[2:-1], str(tmp_path / "r2")])
@@ -433,3 +435,5 @@ def test_compare_train_run_names_change_with_a_given_learning_rate_only(tmp_path
     assert run_name(plan, TrainConfig(), None) == base  # stable
     assert run_name(plan, TrainConfig(lr=5e-4), None) != base  # a continuation at another rate is a run of its own
     assert run_name(plan, TrainConfig(lr=5e-4), tmp_path / "m.pt") != run_name(plan, TrainConfig(lr=5e-4), None)
+    assert run_name(plan, TrainConfig(dynamic_weight=5.0), None) not in (base, run_name(plan, TrainConfig(lr=5e-4), None))
+    assert run_name(plan, TrainConfig(dynamic_weight=1.0), None) == base  # the default keeps the names of earlier runs

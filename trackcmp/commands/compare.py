@@ -202,6 +202,8 @@ def register(app: typer.Typer) -> None:
         train_seed: int = typer.Option(0, "--train-seed", help="With --train: seed of the weights and of the window sampler."),
         train_lr: float = typer.Option(None, "--train-lr", help="With --train: learning rate (default the trainer's, 1e-3 Adam); "
                                        "e.g. half of it to continue a converged fine-tune (--init its model)."),
+        train_dynamic_weight: float = typer.Option(1.0, "--train-dynamic-weight", help="With --train: loss weight of occupied "
+                                                   "cells off the static structure, i.e. moving things (as train --dynamic-weight; 1: off)."),
     ) -> None:
         """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
         if list_trackers:
@@ -223,7 +225,7 @@ def register(app: typer.Typer) -> None:
                           trackers=trackers, shown=shown, hidden=hidden, max_windows=max_windows, bootstrap=bootstrap,
                           gif=gif, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
                           arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
-                          lr=train_lr, split=split, frames=frames)
+                          lr=train_lr, dynamic_weight=train_dynamic_weight, split=split, frames=frames)
             return
         import time
 

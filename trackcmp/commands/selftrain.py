@@ -160,6 +160,8 @@ def run_name(plan: SplitPlan, cfg, init) -> str:
            "seq_len": cfg.seq_len, "batch": cfg.batch, "init": str(init) if init else None}
     if cfg.lr is not None:  # only when given, so that runs at the default rate keep their names
         key["lr"] = float(cfg.lr)
+    if cfg.dynamic_weight != 1.0:  # likewise
+        key["dynamic_weight"] = float(cfg.dynamic_weight)
     key = json.dumps(key, sort_keys=True)
     return f"{plan.train[0].name.removesuffix('.tcseq')}-{cfg.arch}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 
