@@ -181,9 +181,10 @@ def training_summary(meta: dict) -> dict:
     }
 
 
-def describe_checkpoint(path) -> str:
-    """One line on a checkpoint for tracker listings: architecture, grid, data, training frames, verdict."""
-    meta = load_checkpoint(path)
+def describe_checkpoint(path_or_meta) -> str:
+    """One line on a checkpoint (a path, or its loaded dict) for tracker listings: architecture, grid,
+    data, training frames, verdict."""
+    meta = path_or_meta if isinstance(path_or_meta, dict) else load_checkpoint(path_or_meta)
     t = training_summary(meta)
     g = GridGeometry.from_dict(meta["geometry"])
     frames = ("?" if t["frames_seen"] is None else f"{t['frames_seen']:,}") + " frames"
@@ -198,7 +199,7 @@ def checkpoint_summary(path) -> str:
     """A few lines on a checkpoint for ``trackcmp info MODEL.pt``: what it is, its training and validation."""
     meta = load_checkpoint(path)
     t = training_summary(meta)
-    lines = [f"{Path(path).name}: {describe_checkpoint(path)}"]
+    lines = [f"{Path(path).name}: {describe_checkpoint(meta)}"]
     vals = [h for h in meta.get("history") or [] if "val_f1" in h]
     if vals:
         best = max(vals, key=lambda h: h["val_f1"])

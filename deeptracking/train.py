@@ -95,7 +95,8 @@ class TrainConfig:
         occupied in at least STATIC_HIT_FRACTION of the window's frames that see them), relative to 1
         for every other cell: the moving objects the evaluator's headline scores, which walls and free
         space otherwise outnumber a hundredfold (:func:`dynamic_cells`; self-supervised, no labels).
-        1: off, the plain masked BCE.  Validation F1 is scored unweighted either way.
+        1: off, the plain masked BCE.  Validation F1 is scored unweighted either way.  Static sensors
+        only (the structure is found in the grid's frame).
     """
 
     arch: str = "gru3dilconvbias_48"
@@ -425,6 +426,9 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     shown, hidden = resolve_schedule(cfg, data)
     if cfg.seq_len <= shown:
         raise ValueError(f"seq_len ({cfg.seq_len}) must exceed the shown frames ({shown}) so that some frames are predicted")
+    if cfg.dynamic_weight != 1.0 and (cfg.stm or getattr(data, "moving", False)):
+        raise ValueError("--dynamic-weight needs a static sensor: it finds the static structure in the grid's own frame, "
+                         "where a moving sensor's walls move too")
     data.prepare(cfg.seq_len, cfg.val_fraction)
     out_dir = Path(out_dir)
     last_path, best_path, csv_path = out_dir / "last.pt", out_dir / "best.pt", out_dir / "metrics.csv"

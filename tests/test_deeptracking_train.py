@@ -121,6 +121,12 @@ def test_dynamic_weight_multiplies_the_loss_of_moving_cells_only(static_seq):
         tiny(dynamic_weight=0.0).validate()
 
 
+def test_dynamic_weight_is_refused_for_a_moving_sensor(moving_seq, tmp_path):
+    with pytest.raises(ValueError, match="--dynamic-weight needs a static sensor"):
+        train(moving_seq, tmp_path / "run", tiny(dynamic_weight=5.0))
+    assert not (tmp_path / "run" / "last.pt").exists()
+
+
 def test_short_training_lowers_the_loss(static_seq, tmp_path):
     seq = Sequence(static_seq)
     cfg = tiny(steps=25, seq_len=12, shown=4, hidden=2, batch=2, lr=1e-2, checkpoint_every=25)
