@@ -325,9 +325,12 @@ def test_cli_train_errors_are_clean(static_seq, tmp_path):
     r = CliRunner().invoke(app, ["train", str(tmp_path / "none.tcseq"), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "no such sequence" in r.output
     r = CliRunner().invoke(app, ["train", str(static_seq), "--arch", "rnn16", "--out", str(tmp_path / "ok"), "--steps", "2",
-                                 "--batch", "2", "--seq-len", "12", "--shown", "4", "--hidden", "2", "--no-progress"])
+                                 "--batch", "2", "--seq-len", "12", "--shown", "4", "--hidden", "2", "--no-progress",
+                                 "--loss-on-blanked-only", "--dynamic-weight", "4"])
     assert r.exit_code == 0, r.output
     assert "trained rnn16 for 2 steps" in r.output and (tmp_path / "ok" / "curves.png").is_file()
+    cfg = load_checkpoint(tmp_path / "ok" / "last.pt")["config"]
+    assert cfg["loss_on_shown"] is False and cfg["dynamic_weight"] == 4.0
 
 
 def test_bf16_autocast_and_adagrad_training_run(static_seq, tmp_path, monkeypatch):

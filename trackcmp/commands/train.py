@@ -40,6 +40,8 @@ def register(app: typer.Typer) -> None:
         grad_clip: float = typer.Option(1.0, "--grad-clip", help="Maximum gradient norm (0: no clipping)."),
         predictable_mask: str = typer.Option("auto", "--predictable-mask", help="auto (with --stm), on or off."),
         predictable_space: str = typer.Option("visible", "--predictable-space", help="visible (cells seen in the last shown frame) or grid."),
+        loss_on_shown: bool = typer.Option(True, "--loss-on-shown/--loss-on-blanked-only", help="Score the shown frames too, "
+                                           "as the original does (filtering), or only the blanked ones (prediction)."),
         dynamic_weight: float = typer.Option(1.0, "--dynamic-weight", help="Loss weight of occupied cells off the window's static "
                                              "structure (moving things) against 1 for walls and free space (1: off)."),
         device: str = typer.Option("auto", help="auto, cpu or cuda."),
@@ -91,7 +93,7 @@ def register(app: typer.Typer) -> None:
                 compile=compile_step,
                 predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
                 time_budget_s=parse_duration(time_budget) if time_budget else None, prefetch=prefetch,
-                dynamic_weight=dynamic_weight,
+                dynamic_weight=dynamic_weight, loss_on_shown=loss_on_shown,
             ).validate()
             sequences = list(sequence or [])
             if not sequences and not worlds:
