@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# static-intersection: the paper's Figure 3 analogue, redone on varied worlds (issue 12).
+# The seven DeepTracking architectures, each trained by train.sh beside this script at equal effort
+# (the same stream of varied static-laser worlds, seed, batches and learning rate: STAGE steps of
+# 4 windows x 40 frames), against the Kalman trackers and the references, on unseen test worlds (the
+# first world of each layout of the test seed range, 400 frames each, 80 windows of 10 + 10 pooled).
+#
+#   bash reports/static-intersection/make_worlds.sh RUNS STAGE
+#
+# RUNS/<arch>/best-s<STAGE>.pt (the best validation checkpoint of the run's first STAGE steps) is
+# exported with the run's verdict at STAGE (from its metrics.csv) to RUNS/exports-s<STAGE>/worlds-<arch>-s<STAGE>.pt; those
+# under 2 MB are also copied into checkpoints/ here (the bias-memory models, 6 MB each, stay out of git).
+# Run from the repository root.  OUT (default: this folder) and FRAMES (per test world, default 400)
+# change where the report goes and how long the test worlds are (for a quick check of the script).
+set -euo pipefail
+runs=$1; stage=$2
+here=${OUT:-reports/static-intersection}
+frames=${FRAMES:-400}
+archs="rnn16 rnn48 gru3_16_a gru3dilconv_16 gru3dilconv_48 gru3dilconvbias_16 gru3dilconvbias_48"
+exports="$runs/exports-s$stage"
+mkdir -p "$exports"
+python - "$runs" "$stage" "$exports" $archs <<'EOF'
+import csv, sys
+from pathlib import Path
+from deeptracking.checkpoint import export_checkpoint
+from deeptracking.runcontrol import convergence
+
+runs, stage, exports, archs = Path(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3]), sys.argv[4:]
+for arch in archs:
+    src = runs / arch / f"best-s{stage}.pt"
+    if not src.is_file():
+        sys.exit(f"{src} is missing: run train.sh to stage {stage} first")
+    rows = [r for r in csv.DictReader(open(runs / arch / "metrics.csv")) if int(r["step"]) <= stage]
+    hist = [{"step": int(r["step"]), **({"val_f1_last": float(r["val_f1_last"])} if r["val_f1_last"] else {})} for r in rows]
+    run = {**convergence(hist), "steps": stage, "frames_seen": stage * 4 * 40, "stopped": f"stage {stage}"}
+    export_checkpoint(src, exports / f"worlds-{arch}-s{stage}.pt", run=run)
+    print(f"{arch}: {run['reason']}")
+EOF
+test=$(mktemp -d)/test-worlds.tcseq
+trackcmp simulate worlds --out "$test" --frames "$frames" --no-progress
+trackers=""
+for arch in $archs; do
+  ckpt="$exports/worlds-$arch-s$stage.pt"
+  trackers+="deeptracking=$ckpt,"
+  if [ "$(stat -c %s "$ckpt")" -lt 2000000 ]; then mkdir -p "$here/checkpoints" && cp "$ckpt" "$here/checkpoints/"; fi
+done
+trackcmp compare "$test" --out "$here" --overwrite --no-progress \
+  --trackers "${trackers}deeptracking=deeptracking/checkpoints/worlds_gru3dilconv_48.pt,kalman,kalman-imm,persistence,static"
+rm -rf "$(dirname "$test")"
