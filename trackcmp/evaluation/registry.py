@@ -136,28 +136,13 @@ def shipped_checkpoints() -> list[Path]:
 
 
 def _checkpoint_loader():
-    """The deeptracking function that turns a checkpoint into an online Tracker, or None."""
-    candidates = [
-        ("deeptracking", "load_tracker"),
-        ("deeptracking.online", "load_tracker"),
-        ("deeptracking.filter", "load_tracker"),
-        ("deeptracking.tracker", "load_tracker"),
-        ("deeptracking.online", "OnlineTracker.from_checkpoint"),
-        ("deeptracking.filter", "OnlineFilter.from_checkpoint"),
-        ("deeptracking.tracker", "DeepTracker.from_checkpoint"),
-    ]
-    for module, attr in candidates:
-        try:
-            obj = importlib.import_module(module)
-        except ImportError:
-            continue
-        for part in attr.split("."):
-            obj = getattr(obj, part, None)
-            if obj is None:
-                break
-        if callable(obj):
-            return obj
-    return None
+    """``deeptracking.filter.load_tracker`` (a checkpoint in, an online Tracker out), or None where the
+    learned family cannot be imported (no torch, say)."""
+    try:
+        from deeptracking.filter import load_tracker
+    except ImportError:
+        return None
+    return load_tracker
 
 
 def learned_entries() -> tuple[list[TrackerEntry], str | None]:
