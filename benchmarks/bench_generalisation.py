@@ -38,18 +38,16 @@ def main() -> None:
     driving = args.kind == "driving"
     args.shown = args.shown or (5 if driving else 10)
     args.hidden = args.hidden or (5 if driving else 10)
-    if driving and args.worlds is None:
-        args.worlds = 4
     if args.frames % (args.shown + args.hidden):
         ap.error(f"--frames ({args.frames}) must be a multiple of shown + hidden ({args.shown + args.hidden})")
 
     from trackcmp.evaluation import EvaluationConfig
     from trackcmp.evaluation.session import evaluate_to_file
-    from trackcmp.simulate.worlds import first_of_each_layout, write_driving_worlds_sequence, write_worlds_sequence
+    from trackcmp.simulate.worlds import pooled_world_indices, write_driving_worlds_sequence, write_worlds_sequence
 
     cache = Path(os.environ.get("TRACKCMP_CACHE", Path.home() / ".cache" / "trackcmp")) / "worlds"
     cache.mkdir(parents=True, exist_ok=True)
-    indices = first_of_each_layout("test") if args.worlds is None else list(range(args.first, args.first + args.worlds))
+    indices = pooled_world_indices("test", args.kind, args.worlds, args.first)
     seq = cache / f"test-{'drives-' if driving else ''}{'-'.join(map(str, indices))}-f{args.frames}.tcseq"
     from trackcmp.sequence import Sequence
 

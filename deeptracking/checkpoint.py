@@ -136,6 +136,16 @@ def export_checkpoint(src, dst, run: dict | None = None) -> Path:
     return save_checkpoint(dst, keep)
 
 
+def frames_seen(meta: dict) -> int | None:
+    """Training frames behind a checkpoint's steps: its recorded ``frames_seen``, else steps x windows x
+    frames per window from its config (checkpoints written before the count was kept); None if unknown."""
+    frames = meta.get("frames_seen")
+    cfg = meta.get("config") or {}
+    if frames is None and meta.get("step") is not None and cfg.get("batch") and cfg.get("seq_len"):
+        frames = int(meta["step"]) * int(cfg["batch"]) * int(cfg["seq_len"])
+    return frames
+
+
 def training_summary(meta: dict) -> dict:
     """How much a checkpoint was trained and whether its run converged, from its metadata (for reports).
 
@@ -147,10 +157,6 @@ def training_summary(meta: dict) -> dict:
     verdict's one line) and ``trained_on`` (a short description of the data).
     """
     step = meta.get("step")
-    cfg = meta.get("config") or {}
-    frames = meta.get("frames_seen")
-    if frames is None and step is not None and cfg.get("batch") and cfg.get("seq_len"):
-        frames = int(step) * int(cfg["batch"]) * int(cfg["seq_len"])
     run = meta.get("run") or {}
     own = meta.get("convergence") or {}
     verdict = run if "converged" in run else own
@@ -171,7 +177,7 @@ def training_summary(meta: dict) -> dict:
         "architecture": meta.get("architecture"),
         "stm": meta.get("stm"),
         "step": step,
-        "frames_seen": frames,
+        "frames_seen": frames_seen(meta),
         "init": Path(str(init["path"])).name if isinstance(init, dict) and init.get("path") else None,
         "init_frames_seen": init.get("frames_seen") if isinstance(init, dict) else None,
         "run_steps": run.get("steps", step),

@@ -78,7 +78,7 @@ def load_init(model, path, arch: str, geometry) -> dict:
     """
     from trackcmp.geometry import GridGeometry
 
-    from .checkpoint import CheckpointError, load_checkpoint
+    from .checkpoint import CheckpointError, frames_seen, load_checkpoint
 
     ck = load_checkpoint(path)
     if ck["architecture"] != arch:
@@ -94,9 +94,5 @@ def load_init(model, path, arch: str, geometry) -> dict:
     except (RuntimeError, KeyError) as e:
         raise CheckpointError(f"{ck['path']}: its weights do not fit {arch}: {e}") from None
     data = ck.get("data") or {}
-    frames = ck.get("frames_seen")
-    cfg = ck.get("config") or {}
-    if frames is None and ck.get("step") is not None and cfg.get("batch") and cfg.get("seq_len"):
-        frames = int(ck["step"]) * int(cfg["batch"]) * int(cfg["seq_len"])
-    return {"path": str(ck["path"]), "architecture": arch, "step": ck.get("step"), "frames_seen": frames,
+    return {"path": str(ck["path"]), "architecture": arch, "step": ck.get("step"), "frames_seen": frames_seen(ck),
             "trained_on": data.get("sequence") or [s.get("kind") for s in data.get("sources", [])]}

@@ -245,8 +245,9 @@ def dynamic_cells(visibility: torch.Tensor, occupancy: torch.Tensor) -> torch.Te
 
     visibility, occupancy: (B, T, H, W) of a window.  A cell is static when the window's frames see
     it at least STATIC_MIN_SEEN times and find it occupied in at least STATIC_HIT_FRACTION of them
-    (the rule of the evaluator's static structure, within one window); what is occupied elsewhere is
-    something that moves, or stops for a while.
+    (the evaluator's kind of rule, :mod:`trackcmp.evaluation.background`, but within one window and
+    stricter, since a window is short); what is occupied elsewhere is something that moves, or stops
+    for a while.
     """
     seen = visibility.sum(1)
     hit = occupancy.sum(1)

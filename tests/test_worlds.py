@@ -171,3 +171,8 @@ def test_simulate_worlds_command_writes_the_split_asked_for(tmp_path):
     assert r.exit_code == 2 and "--overwrite" in r.output
     r = CliRunner().invoke(app, ["simulate", "worlds", "--out", str(tmp_path / "x.tcseq"), "--split", "holdout"])
     assert r.exit_code == 2 and "--split must be train, val or test" in r.output
+    # the default sets, shared with benchmarks/bench_generalisation.py
+    from trackcmp.simulate.worlds import first_of_each_layout, pooled_world_indices
+
+    assert pooled_world_indices("val") == first_of_each_layout("val")
+    assert pooled_world_indices("val", "driving") == [0, 1, 2, 3] and pooled_world_indices("val", "driving", 2, 5) == [5, 6]

@@ -137,10 +137,7 @@ def register(app: typer.Typer) -> None:
             fail(f"--kind must be static or driving; got {kind!r}")
         if frames < 1 or first < 0 or (count is not None and count < 1):
             fail(f"need --frames >= 1, --first >= 0 and --worlds >= 1; got {frames}, {first}, {count}")
-        if count is None and kind == "static":
-            indices = w.first_of_each_layout(split)
-        else:
-            indices = list(range(first, first + (4 if count is None else count)))
+        indices = w.pooled_world_indices(split, kind, count, first)
         check_output(out, SEQUENCE, overwrite=overwrite)
         write = w.write_worlds_sequence if kind == "static" else w.write_driving_worlds_sequence
         try:

@@ -14,6 +14,7 @@ reported (``available_trackers`` says what is there and why something is not) in
 
 from __future__ import annotations
 
+import functools
 import importlib
 import inspect
 import pkgutil
@@ -157,19 +158,29 @@ def learned_entries() -> tuple[list[TrackerEntry], str | None]:
     ckpts = shipped_checkpoints()
     if not ckpts:
         return [], "no learned trackers: no trained checkpoint is shipped in deeptracking/checkpoints/"
-    describe = getattr(importlib.import_module("deeptracking.checkpoint"), "describe_checkpoint", None)
-
-    def description(p: Path) -> str:
-        try:  # what it is and how it was trained, from its own metadata
-            return f"{p.name}: {describe(p)}" if describe else f"deeptracking checkpoint {p.name}"
-        except Exception as e:  # a damaged file is reported when it is built; the listing goes on
-            return f"deeptracking checkpoint {p.name} (unreadable: {type(e).__name__})"
-
     entries = [
-        TrackerEntry(p.stem, "learned", lambda g, arg=None, rate=None, p=p: loader(p), description(p), str(p))
+        TrackerEntry(p.stem, "learned", lambda g, arg=None, rate=None, p=p: loader(p), _description(p), str(p))
         for p in ckpts
     ]
     return entries, None
+
+
+def _description(p: Path) -> str:
+    """What a shipped checkpoint is and how it was trained, from its own metadata (read once per file
+    version: every named tracker spec lists the available trackers again)."""
+    st = p.stat()
+    return _described(str(p), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _described(path: str, mtime_ns: int, size: int) -> str:
+    from deeptracking.checkpoint import describe_checkpoint
+
+    name = Path(path).name
+    try:
+        return f"{name}: {describe_checkpoint(path)}"
+    except Exception as e:  # a damaged file is reported when it is built; the listing goes on
+        return f"deeptracking checkpoint {name} (unreadable: {type(e).__name__})"
 
 
 def available_trackers() -> tuple[list[TrackerEntry], list[str]]:

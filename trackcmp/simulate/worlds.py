@@ -783,6 +783,17 @@ def first_of_each_layout(split: str, frames: int = 1, ranges: WorldRanges | None
     return [found[k] for k in LAYOUTS]
 
 
+POOLED_DRIVES = 4  # drives in a pooled evaluation set by default
+
+
+def pooled_world_indices(split: str, kind: str = "static", count: int | None = None, first: int = 0) -> list[int]:
+    """The worlds of a pooled evaluation set in ``split``: ``count`` consecutive ones from ``first``, or by
+    default the first world of each layout (static) or the first :data:`POOLED_DRIVES` drives (driving)."""
+    if count is None and kind == "static":
+        return first_of_each_layout(split)
+    return list(range(first, first + (POOLED_DRIVES if count is None else count)))
+
+
 def write_worlds_sequence(out_path, split: str, indices, frames: int, *, overwrite: bool = False,
                           ranges: WorldRanges | None = None, progress: bool = False):
     """Worlds ``indices`` of ``split``, ``frames`` frames each, one after another in one sequence (for
