@@ -16,6 +16,14 @@ compiled: one small graph (about 20 s to compile on 2 cores, cached by inductor 
 serves every frame and every window length.  Where compilation or the compiled call fails (no C++
 compiler, an operator inductor lacks, an unsupported CPU), a RuntimeWarning says why and the
 model's own eager step takes over, with the same numbers.
+
+Denormals.  A saturated sigmoid (a pre-activation below about -87) yields a subnormal float32
+(below 1.2e-38), and so do the gradients that flow back through it.  x86 cores compute on
+subnormals through a microcode assist, tens of times slower than on normal numbers, and a trained
+RNN's states and gradients hold many: with them, a float32 training step of rnn48 on the static
+worlds took 2.1x as long on this CPU (benchmarks/RESULTS.md).  :func:`flush_denormals` sets the
+CPU to flush them to zero (FTZ/DAZ), as TensorFlow does by default; values that small change
+nothing a tracker outputs (the losses of those runs were identical to the last printed digit).
 """
 
 from __future__ import annotations
@@ -58,6 +66,44 @@ def resolve_bf16(requested: bool, device: torch.device | str = "cpu", *, what: s
              else f"{device} does not support bf16")
     warnings.warn(f"--bf16 asked for, but {where}: bf16 would be emulated and slower than float32, so "
                   f"{what} runs in float32 (set {FORCE_BF16_ENV}=1 to keep bf16)", RuntimeWarning, stacklevel=2)
+    return False
+
+
+def flush_denormals(enabled: bool = True) -> bool:
+    """Flush subnormal floats to zero on the CPU (x86 FTZ/DAZ, ARM FZ), for speed (see the module
+    docstring), in this thread and in torch's intra-op worker threads; ``enabled=False`` computes on
+    them again.  Returns whether the CPU supports the flag.  It stays as set for the rest of the process.
+
+    The flag is per thread.  A thread inherits it from the thread that starts it, so workers started
+    later flush too; torch's OpenMP workers, though, start at its first parallel operation and may
+    already run.  Where torch uses GNU OpenMP (its Linux wheels bundle libgomp) the flag is therefore
+    also set inside one parallel region of torch's team, which reaches every worker; elsewhere only
+    threads started from here on get it (:func:`_flush_in_openmp_team` says which).
+    """
+    if not torch.set_flush_denormal(bool(enabled)):
+        return False
+    if torch.get_num_threads() > 1:
+        _flush_in_openmp_team(bool(enabled))
+    return True
+
+
+def _flush_in_openmp_team(enabled: bool) -> bool:
+    """Set the flush flag in every thread of torch's GNU OpenMP team (True if it could)."""
+    import ctypes
+    import glob
+
+    libs = sorted(glob.glob(os.path.join(os.path.dirname(torch.__file__), "lib", "libgomp*.so*")))
+    if libs and "OpenMP" in torch.__config__.parallel_info():
+        try:
+            gomp = ctypes.CDLL(libs[0])  # already loaded by torch: the same runtime, the same thread pool
+            region = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+            body = region(lambda _data: torch.set_flush_denormal(enabled) and None)  # runs once in each team thread
+            gomp.GOMP_parallel.argtypes = [region, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
+            gomp.GOMP_parallel.restype = None
+            gomp.GOMP_parallel(body, None, torch.get_num_threads(), 0)
+            return True
+        except (OSError, AttributeError):  # no such runtime or entry point: only new threads inherit the flag
+            pass
     return False
 
 

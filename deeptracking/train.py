@@ -52,7 +52,7 @@ from trackcmp.geometry import GridGeometry
 from trackcmp.metrics import batch_confusion, f1_from_counts
 from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
 
-from .accel import resolve_bf16
+from .accel import flush_denormals, resolve_bf16
 from .checkpoint import code_version, load_checkpoint, save_checkpoint
 from .crops import DEFAULT_MARGIN, check_croppable, crop_batch, draw_offsets, scored_fraction
 from .data import Prefetcher, open_training_data
@@ -405,8 +405,10 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         interruption would; the run can be resumed to ``cfg.steps`` later.
     init: a checkpoint to start from (fine-tuning; same architecture and grid), when not resuming.
     Raises :class:`TrainingDiverged` on a NaN/inf loss, keeping the last good checkpoint.
+    Turns on flushing of subnormal floats for the process (:func:`deeptracking.accel.flush_denormals`).
     """
     cfg.validate()
+    flush_denormals()  # before any thread pool starts, so that its workers inherit the flag
     world, rank, local_rank = _dist_env()
     distributed = world > 1
     device = resolve_device(cfg.device, local_rank)

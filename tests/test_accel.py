@@ -1,0 +1,55 @@
+"""deeptracking.accel.flush_denormals: subnormal floats read and written as zero, in every torch thread."""
+
+import pytest
+import torch
+
+from deeptracking.accel import flush_denormals
+
+SUBNORMAL = 1e-39  # below float32's smallest normal, 1.18e-38
+
+
+@pytest.fixture
+def computing_on_subnormals():
+    """Leave the process as the other tests expect it: flushing on (as training and the filter set it)."""
+    flush_denormals(False)
+    yield
+    flush_denormals(True)
+
+
+def _surviving_share(n: int = 2_000_000) -> float:
+    """Share of a subnormal tensor that survives x 1.0 (an elementwise op torch splits over its threads)."""
+    x = torch.full((n,), SUBNORMAL)
+    return float(((x * 1.0) != 0).float().mean())
+
+
+def test_subnormals_survive_without_flushing(computing_on_subnormals):
+    if not flush_denormals(False):
+        pytest.skip("this CPU has no flush-to-zero flag")
+    assert _surviving_share() == 1.0
+    assert torch.tensor([SUBNORMAL]).item() > 0  # a store is not arithmetic: the value itself is kept
+
+
+def test_flushing_reaches_the_workers_already_running(computing_on_subnormals):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert _surviving_share() == 1.0  # the worker team now runs, started without the flag
+        if not flush_denormals(True):
+            pytest.skip("this CPU has no flush-to-zero flag")
+        assert _surviving_share() == 0.0  # every thread's chunk flushed, not only the calling thread's
+        flush_denormals(False)
+        assert _surviving_share() == 1.0
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_the_filter_turns_flushing_on(computing_on_subnormals):
+    from deeptracking.filter import DeepTrackingFilter
+    from deeptracking.models import build_model
+    from trackcmp.geometry import GridGeometry
+
+    if not flush_denormals(False):
+        pytest.skip("this CPU has no flush-to-zero flag")
+    geometry = GridGeometry(9, 9, 1.0, 4, 4)
+    DeepTrackingFilter(build_model("gru3dilconv_16", geometry.shape), geometry)
+    assert _surviving_share(1000) == 0.0
