@@ -23,13 +23,13 @@ from scipy.optimize import minimize
 from trackcmp.readers.kitti_tracking import boxes_to_lidar
 
 from .boxes import bev_distance, image_box_overlap
-from .mot import _SIMILAR
+from .mot import NEIGHBOUR_CLASSES
 
 
 def label_detections(detections: np.ndarray, calib, labels: np.ndarray, object_type: str = "Car", max_distance_m: float = 2.0):
     """(scores, real (1) / false (0) / ignored (-1), squared BEV centre error of the real ones (NaN otherwise)) of one type's detections."""
     dets = detections[detections["type"] == object_type]
-    gt = labels[np.isin(labels["type"], [object_type, *_SIMILAR.get(object_type, ())])]
+    gt = labels[np.isin(labels["type"], [object_type, *NEIGHBOUR_CLASSES.get(object_type, ())])]
     dontcare = labels[labels["type"] == "DontCare"]
     db, gb = boxes_to_lidar(dets, calib), boxes_to_lidar(gt, calib)
     real = np.zeros(len(dets), np.int64)

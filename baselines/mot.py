@@ -117,7 +117,8 @@ def observed_objects(objects: np.ndarray, pose, geometry: GridGeometry, frame: n
 
 
 # ---------------------------------------------------------------------------------------------
-_SIMILAR = {"Car": ("Van",), "Pedestrian": ("Person_sitting",), "Cyclist": ()}
+# The classes the KITTI devkit neither counts nor penalises beside each class (a Van matched by a Car track).
+NEIGHBOUR_CLASSES = {"Car": ("Van",), "Pedestrian": ("Person_sitting",), "Cyclist": ()}
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,7 @@ def kitti_mot(results: np.ndarray, labels: np.ndarray, calib, object_type: str =
     from .boxes import bev_distance, image_box_overlap, iou_3d
 
     rules = rules or KittiRules()
-    neighbours = list(_SIMILAR.get(object_type, ())) if rules.neighbours else []
+    neighbours = list(NEIGHBOUR_CLASSES.get(object_type, ())) if rules.neighbours else []
     gt = labels[np.isin(labels["type"], [object_type] + neighbours)]
     dontcare = labels[labels["type"] == "DontCare"]
     hyp = results[results["type"] == object_type]
