@@ -77,8 +77,8 @@ def flush_denormals(enabled: bool = True) -> bool:
     The flag is per thread.  A thread inherits it from the thread that starts it, so workers started
     later flush too; torch's OpenMP workers, though, start at its first parallel operation and may
     already run.  Where torch uses GNU OpenMP (its Linux wheels bundle libgomp) the flag is therefore
-    also set inside one parallel region of torch's team, which reaches every worker; elsewhere only
-    threads started from here on get it (:func:`_flush_in_openmp_team` says which).
+    also set inside one parallel region of the GNU OpenMP runtime torch has loaded, whose team is
+    torch's; elsewhere only threads started from here on get it.
     """
     if not torch.set_flush_denormal(bool(enabled)):
         return False
@@ -90,21 +90,33 @@ def flush_denormals(enabled: bool = True) -> bool:
 def _flush_in_openmp_team(enabled: bool) -> bool:
     """Set the flush flag in every thread of torch's GNU OpenMP team (True if it could)."""
     import ctypes
-    import glob
 
-    libs = sorted(glob.glob(os.path.join(os.path.dirname(torch.__file__), "lib", "libgomp*.so*")))
-    if libs and "OpenMP" in torch.__config__.parallel_info():
-        try:
-            gomp = ctypes.CDLL(libs[0])  # already loaded by torch: the same runtime, the same thread pool
-            region = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
-            body = region(lambda _data: torch.set_flush_denormal(enabled) and None)  # runs once in each team thread
-            gomp.GOMP_parallel.argtypes = [region, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
-            gomp.GOMP_parallel.restype = None
-            gomp.GOMP_parallel(body, None, torch.get_num_threads(), 0)
-            return True
-        except (OSError, AttributeError):  # no such runtime or entry point: only new threads inherit the flag
-            pass
-    return False
+    gomp_path = _loaded_library("libgomp")
+    if gomp_path is None:
+        return False
+    try:
+        gomp = ctypes.CDLL(gomp_path)  # already loaded by torch: the same runtime, the same thread pool
+        region = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+        body = region(lambda _data: torch.set_flush_denormal(enabled) and None)  # runs once in each team thread
+        gomp.GOMP_parallel.argtypes = [region, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
+        gomp.GOMP_parallel.restype = None
+        gomp.GOMP_parallel(body, None, torch.get_num_threads(), 0)
+        return True
+    except (OSError, AttributeError):  # no such entry point: only threads started later get the flag
+        return False
+
+
+def _loaded_library(stem: str) -> str | None:
+    """Path of a shared library of that name already mapped into this process (Linux), else None."""
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                path = line.split(maxsplit=5)[-1].strip()
+                if os.path.basename(path).startswith(stem) and ".so" in path:
+                    return path
+    except OSError:
+        pass
+    return None
 
 
 class CompiledStep:
