@@ -53,3 +53,17 @@ def test_the_filter_turns_flushing_on(computing_on_subnormals):
     geometry = GridGeometry(9, 9, 1.0, 4, 4)
     DeepTrackingFilter(build_model("gru3dilconv_16", geometry.shape), geometry)
     assert _surviving_share(1000) == 0.0
+
+
+def test_training_turns_flushing_on(computing_on_subnormals, tmp_path):
+    from deeptracking.synthetic import write_discs_sequence
+    from deeptracking.train import TrainConfig, train
+    from trackcmp.geometry import GridGeometry
+
+    if not flush_denormals(False):
+        pytest.skip("this CPU has no flush-to-zero flag")
+    geometry = GridGeometry.centred(2.0, 0.4)
+    seq = write_discs_sequence(tmp_path / "discs.tcseq", geometry, frames=50, discs=1, radius_m=0.4, speed_mps=1.0, seed=1)
+    train(seq, tmp_path / "run", TrainConfig(arch="gru3dilconv_16", seq_len=8, shown=4, hidden=2, batch=1, steps=1,
+                                             val_every=1, checkpoint_every=1, val_windows=1, progress=False))
+    assert _surviving_share(1000) == 0.0
