@@ -30,6 +30,10 @@ def test_subnormals_survive_without_flushing(computing_on_subnormals):
 
 
 def test_flushing_reaches_the_workers_already_running(computing_on_subnormals):
+    from deeptracking.accel import _loaded_library
+
+    if _loaded_library("libgomp") is None:
+        pytest.skip("torch runs no GNU OpenMP here: only threads started after the call flush")
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
