@@ -97,7 +97,7 @@ def train_step(net: Unrolled, model, batch, cfg: TrainConfig) -> tuple[float, fl
 
 def filter_window(path: Path, frames: np.ndarray, shown: np.ndarray, egomotion: np.ndarray, flush: bool) -> float:
     """Seconds per filter step over one window (frames (T, 2, H, W); None, a blank, where not shown)."""
-    f = DeepTrackingFilter.from_checkpoint(path)  # turns flushing on
+    f = DeepTrackingFilter.from_checkpoint(path)
     flush_denormals(flush)
     f.reset()
     t = time.perf_counter()

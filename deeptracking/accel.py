@@ -17,13 +17,14 @@ serves every frame and every window length.  Where compilation or the compiled c
 compiler, an operator inductor lacks, an unsupported CPU), a RuntimeWarning says why and the
 model's own eager step takes over, with the same numbers.
 
-Denormals.  A saturated sigmoid (a pre-activation below about -87) yields a subnormal float32
-(below 1.2e-38), and so do the gradients that flow back through it.  x86 cores compute on
-subnormals through a microcode assist, tens of times slower than on normal numbers, and a trained
-RNN's states and gradients hold many: with them, a float32 training step of rnn48 on the static
-worlds took 2.1x as long on this CPU (benchmarks/RESULTS.md).  :func:`flush_denormals` sets the
-CPU to flush them to zero (FTZ/DAZ), as TensorFlow does by default; values that small change
-nothing a tracker outputs (the losses of those runs were identical to the last printed digit).
+Denormals.  Back-propagated through a window's 40 frames, a recurrent net's gradients shrink by
+the gates' derivatives at every frame, and a few per cent of them fall below float32's smallest
+normal (1.2e-38) into subnormals.  x86 cores compute on subnormals through a microcode assist, and
+one subnormal lane slows a whole vector instruction: a float32 training step on the static worlds
+took 1.7-4.7x as long with them on this CPU (benchmarks/RESULTS.md; the states, and so the filter,
+hold none).  :func:`flush_denormals` sets the CPU to flush them to zero (FTZ/DAZ), as TensorFlow
+does by default, and training turns it on; values that small change nothing a model learns (the
+losses and gradient norms of those runs were equal to every digit printed).
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ import torch
 from trackcmp.geometry import GridGeometry
 from trackcmp.tracker import check_frame
 
-from .accel import flush_denormals, resolve_bf16
+from .accel import resolve_bf16
 from .checkpoint import load_checkpoint, model_from_checkpoint, training_summary
 from .fast import FastGRUStep
 from .models import DeepTrackingGRU, init_state
@@ -35,7 +35,6 @@ class DeepTrackingFilter:
 
     model: a network of :mod:`deeptracking.models`; geometry: the grid it was trained on;
     stm: warp the state with the egomotion before each update; bf16: bfloat16 convolutions.
-    Turns on flushing of subnormal floats for the process (:func:`deeptracking.accel.flush_denormals`).
     """
 
     name = "deeptracking"
@@ -44,7 +43,6 @@ class DeepTrackingFilter:
                  bf16: bool = False, name: str | None = None):
         if tuple(model.grid_shape) != geometry.shape:
             raise ValueError(f"model is built for {model.grid_shape} grids; geometry is {geometry.shape}")
-        flush_denormals()  # a saturated state is subnormal-heavy, and subnormals are slow on x86
         self.device = torch.device(device)
         self.memory_format = torch.channels_last
         self.model = model.to(self.device).eval().to(memory_format=self.memory_format)

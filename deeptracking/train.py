@@ -408,7 +408,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     Turns on flushing of subnormal floats for the process (:func:`deeptracking.accel.flush_denormals`).
     """
     cfg.validate()
-    flush_denormals()  # before any thread pool starts, so that its workers inherit the flag
+    flush_denormals()  # subnormal gradients made a training step 1.7-4.7x slower on x86 (accel.py)
     world, rank, local_rank = _dist_env()
     distributed = world > 1
     device = resolve_device(cfg.device, local_rank)

@@ -10,7 +10,7 @@ SUBNORMAL = 1e-39  # below float32's smallest normal, 1.18e-38
 
 @pytest.fixture
 def computing_on_subnormals():
-    """Leave the process as the other tests expect it: flushing on (as training and the filter set it)."""
+    """Leave the process as the other tests expect it: flushing on (as any training run in it sets it)."""
     flush_denormals(False)
     yield
     flush_denormals(True)
@@ -45,18 +45,6 @@ def test_flushing_reaches_the_workers_already_running(computing_on_subnormals):
         assert _surviving_share() == 1.0
     finally:
         torch.set_num_threads(threads)
-
-
-def test_the_filter_turns_flushing_on(computing_on_subnormals):
-    from deeptracking.filter import DeepTrackingFilter
-    from deeptracking.models import build_model
-    from trackcmp.geometry import GridGeometry
-
-    if not flush_denormals(False):
-        pytest.skip("this CPU has no flush-to-zero flag")
-    geometry = GridGeometry(9, 9, 1.0, 4, 4)
-    DeepTrackingFilter(build_model("gru3dilconv_16", geometry.shape), geometry)
-    assert _surviving_share(1000) == 0.0
 
 
 def test_training_turns_flushing_on(computing_on_subnormals, tmp_path):
