@@ -95,9 +95,8 @@ def train_step(net: Unrolled, model, batch, cfg: TrainConfig) -> tuple[float, fl
     return seconds, float(loss.detach()), float(norm)
 
 
-def filter_window(path: Path, frames: np.ndarray, shown: np.ndarray, egomotion: np.ndarray, flush: bool) -> float:
+def filter_window(f: DeepTrackingFilter, frames: np.ndarray, shown: np.ndarray, egomotion: np.ndarray, flush: bool) -> float:
     """Seconds per filter step over one window (frames (T, 2, H, W); None, a blank, where not shown)."""
-    f = DeepTrackingFilter.from_checkpoint(path)
     flush_denormals(flush)
     f.reset()
     t = time.perf_counter()
@@ -145,10 +144,11 @@ def main() -> None:
                 results[flush] = (loss, norm)
         window = batch.inputs[0].numpy()  # (T, 2, H, W)
         shown, ego = ~batch.hidden_mask, batch.egomotion[0].numpy()
+        filt = DeepTrackingFilter.from_checkpoint(path)
         ftimes = {False: [], True: []}
         for _ in range(max(1, args.rounds // 2)):
             for flush in (False, True):
-                ftimes[flush].append(filter_window(path, window, shown, ego, flush))
+                ftimes[flush].append(filter_window(filt, window, shown, ego, flush))
         flush_denormals(True)
         tr = {k: statistics.median(v) for k, v in times.items()}
         fl = {k: statistics.median(v) for k, v in ftimes.items()}

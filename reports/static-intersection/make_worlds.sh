@@ -22,7 +22,7 @@ mkdir -p "$exports"
 python - "$runs" "$stage" "$exports" $archs <<'EOF'
 import csv, sys
 from pathlib import Path
-from deeptracking.checkpoint import export_checkpoint
+from deeptracking.checkpoint import export_checkpoint, frames_seen, load_checkpoint
 from deeptracking.runcontrol import convergence
 
 runs, stage, exports, archs = Path(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3]), sys.argv[4:]
@@ -32,7 +32,8 @@ for arch in archs:
         sys.exit(f"{src} is missing: run train.sh to stage {stage} first")
     rows = [r for r in csv.DictReader(open(runs / arch / "metrics.csv")) if int(r["step"]) <= stage]
     hist = [{"step": int(r["step"]), **({"val_f1_last": float(r["val_f1_last"])} if r["val_f1_last"] else {})} for r in rows]
-    run = {**convergence(hist), "steps": stage, "frames_seen": stage * 4 * 40, "stopped": f"stage {stage}"}
+    frames = frames_seen({"step": stage, "config": load_checkpoint(src)["config"]})  # the run's batch x window, not a copy of train.sh's
+    run = {**convergence(hist), "steps": stage, "frames_seen": frames, "stopped": f"stage {stage}"}
     export_checkpoint(src, exports / f"worlds-{arch}-s{stage}.pt", run=run)
     print(f"{arch}: {run['reason']}")
 EOF
