@@ -6,7 +6,7 @@ Modules, one per stage: :mod:`.config` (typed parameters), :mod:`.background` (s
 :mod:`.reference` (persistence, static), :mod:`.mot` (MOTA / MOTP / IDF1, KITTI devkit rules), :mod:`.run`
 (running a tracker over a sequence), :mod:`.tune` (parameter search on a training split), :mod:`.kitti3d`
 (AB3DMOT-style 3D box tracking of KITTI-format detections, in the lidar or the world frame),
-:mod:`.boxes` (3D box IoU and distances), :mod:`.discs` (a moving-disc scene on coarse cells).
+:mod:`.boxes` (3D box IoU and distances).
 """
 
 from __future__ import annotations

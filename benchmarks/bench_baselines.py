@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -147,7 +148,7 @@ def speed(counts=(0, 10, 50, 100, 200), trackers=("kalman", "kalman-imm", "persi
 
 
 def _row(label: str, f1: list[float]) -> str:
-    return f"  {label:<22}" + " ".join(f"{v:5.3f}" for v in f1) + f"   mean {np.mean(f1):5.3f}"
+    return f"  {label:<31}" + " ".join(f"{v:5.3f}" for v in f1) + f"   mean {np.mean(f1):5.3f}"
 
 
 def accuracy(sequence_path: Path, config_path: Path | None = None) -> dict:
@@ -448,20 +449,32 @@ def box_speed(counts=(10, 50, 100, 200), frames: int = 200) -> None:
         print(f"  {'world (IMM)' if world else 'lidar (CV)':<12}: " + ";  ".join(cells))
 
 
-def discs() -> None:
+def discs(frames: int = 400, seed: int = 7) -> None:
+    """The original DeepTracking setting on 1 m cells, scored by the shared evaluator (10 shown / 10 blanked windows)."""
     from baselines import make_tracker
     from baselines.config import TrackerConfig
-    from baselines.discs import blanked_f1, disc_scene
+    from trackcmp.evaluation import EvaluationConfig, evaluate
+    from trackcmp.geometry import GridGeometry
+    from trackcmp.sequence import Sequence
+    from trackcmp.simulate.discs import write_discs_sequence
 
-    print(f"\nmoving discs on 1 m cells (51 x 51 m, 6 discs of 1.5 m radius at 2-5 m/s, 10 Hz, 400 frames; load {os.getloadavg()[0]:.1f}); "
-          "F1 per blanked frame 1..10 against the observation, 10 shown / 10 blanked:")
-    grids, _, g = disc_scene(frames=400, n_discs=6, seed=7, cell_m=1.0)
+    print(f"\nmoving discs on 1 m cells (51 x 51 m, 6 discs of 1.5 m radius at 2-5 m/s, 320 beams, 10 Hz, {frames} frames, "
+          f"seed {seed}; load {os.getloadavg()[0]:.1f}); F1 per blanked frame 1..10 against the observation on visible "
+          "cells, the evaluator's windows of 10 shown / 10 blanked:")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_discs_"))
+    seq = Sequence(write_discs_sequence(tmp / "discs.tcseq", GridGeometry.centred(51.0, 1.0), frames, discs=6, radius_m=1.5,
+                                        speed_mps=(2.0, 5.0), frame_rate_hz=10.0, beams=320, seed=seed))
     cfg = TrackerConfig(frame_period_s=0.1)
     metres = TrackerConfig(frame_period_s=0.1, cluster_distance_m=0.45, measurement_noise_m=0.15, report_min_travel_m=1.0, moving_min_travel_m=1.0)
-    for label, tr in (("kalman (cells)", make_tracker("kalman", cfg)), ("kalman (metres of 0.2 m cells)", make_tracker("kalman", metres)),
-                      ("kalman-imm-ctrv (cells)", make_tracker("kalman", cfg, motion_model="imm-ctrv")),
-                      ("persistence", make_tracker("persistence", cfg))):
-        print(_row(label, list(blanked_f1(tr, grids, g))))
+    trackers = {"kalman (cells)": make_tracker("kalman", cfg), "kalman (metres of 0.2 m cells)": make_tracker("kalman", metres),
+                "kalman-imm-ctrv (cells)": make_tracker("kalman", cfg, motion_model="imm-ctrv"),
+                "persistence": make_tracker("persistence", cfg)}
+    res, _ = evaluate(seq, trackers, EvaluationConfig(shown=10, hidden=10, bootstrap=0, examples=0), progress=False)
+    for label, tr in res["trackers"].items():
+        visible = tr["metrics"]["visible"]
+        f1 = dict(zip(visible["horizon"], visible["pooled_f1"]))
+        print(_row(label, [f1[h] for h in range(1, 11)]))
+    shutil.rmtree(tmp)
 
 
 def motion_models(frames: int = 400) -> None:

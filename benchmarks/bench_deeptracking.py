@@ -94,7 +94,7 @@ def main() -> None:
 
     geom = GridGeometry.static_default()
     if args.only_train:
-        from deeptracking.synthetic import write_discs_sequence
+        from trackcmp.simulate.discs import write_discs_sequence
         from trackcmp.sequence import Sequence
 
         tmp = Path(tempfile.mkdtemp(prefix="bench_dt_"))
@@ -165,7 +165,7 @@ def main() -> None:
         return
 
     # bf16 vs float32 F1, streaming the filter over blanked frames
-    from deeptracking.synthetic import write_discs_sequence
+    from trackcmp.simulate.discs import write_discs_sequence
     from deeptracking.train import TrainConfig, train
     from trackcmp.metrics import batch_confusion, f1_from_counts
     from trackcmp.sequence import Sequence

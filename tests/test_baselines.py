@@ -480,23 +480,38 @@ def test_cell_scaled_defaults_resolve_to_the_tuned_metres_on_0_2_m_cells_and_sca
     assert TrackerConfig(cluster_distance_m=0.6).for_resolution(1.0).cluster_distance_m == 0.6
 
 
-def test_kalman_beats_persistence_on_moving_discs_on_1_m_cells():
-    """The original DeepTracking setting: discs on 51 x 51 cells of 1 m.  The defaults in cells must carry over."""
+def _discs_on_1_m_cells(path, frames: int, seed: int):
+    """The original DeepTracking setting: 6 discs of 1.5 m radius at 2-5 m/s on 51 x 51 cells of 1 m, 10 Hz."""
+    from trackcmp.geometry import GridGeometry
+    from trackcmp.sequence import Sequence
+    from trackcmp.simulate.discs import write_discs_sequence
+
+    g = GridGeometry.centred(51.0, 1.0)
+    return Sequence(write_discs_sequence(path, g, frames, discs=6, radius_m=1.5, speed_mps=(2.0, 5.0),
+                                         frame_rate_hz=10.0, beams=320, seed=seed))
+
+
+def test_kalman_beats_persistence_on_moving_discs_on_1_m_cells(tmp_path):
+    """Discs on 1 m cells, scored by the shared evaluator (10 shown / 10 blanked): the defaults in cells must carry over."""
     from baselines import make_tracker
     from baselines.config import TrackerConfig
-    from baselines.discs import blanked_f1, disc_scene
+    from trackcmp.evaluation import EvaluationConfig, evaluate
 
-    grids, _, g = disc_scene(frames=160, n_discs=6, seed=1, cell_m=1.0)
-    assert g.resolution_m == 1.0
+    seq = _discs_on_1_m_cells(tmp_path / "discs.tcseq", frames=200, seed=1)
+    assert seq.geometry.resolution_m == 1.0
     cfg = TrackerConfig(frame_period_s=0.1)
-    kalman = blanked_f1(make_tracker("kalman", cfg), grids, g)
-    persistence = blanked_f1(make_tracker("persistence", cfg), grids, g)
-    assert kalman[4] > persistence[4] + 0.2, (kalman, persistence)
     # With the metre values tuned for 0.2 m cells (clusters split below one 1 m cell, a 0.15 m centroid
     # std gating out every jittering centroid) the margin at +5 is far smaller.
     metres = TrackerConfig(frame_period_s=0.1, cluster_distance_m=0.45, measurement_noise_m=0.15, report_min_travel_m=1.0, moving_min_travel_m=1.0)
-    old = blanked_f1(make_tracker("kalman", metres), grids, g)
-    assert kalman[4] > old[4] + 0.1, (kalman, old)
+    trackers = {"kalman": make_tracker("kalman", cfg), "persistence": make_tracker("persistence", cfg),
+                "metres": make_tracker("kalman", metres)}
+    res, _ = evaluate(seq, trackers, EvaluationConfig(shown=10, hidden=10, bootstrap=0, examples=0), progress=False)
+    at5 = {}
+    for name, tr in res["trackers"].items():
+        visible = tr["metrics"]["visible"]
+        at5[name] = dict(zip(visible["horizon"], visible["pooled_f1"]))[5]
+    assert at5["kalman"] > at5["persistence"] + 0.2, at5
+    assert at5["kalman"] > at5["metres"] + 0.1, at5
 
 
 # --- manoeuvre models: CA, CTRV in a vectorised IMM ----------------------------------------------
@@ -570,15 +585,9 @@ def test_manoeuvre_imm_predicts_a_manoeuvre_better_than_cv(model, turning):
 def test_track_on_a_1_m_grid_offers_tune(tmp_path):
     from typer.testing import CliRunner
 
-    from baselines.discs import disc_scene
     from trackcmp.cli import app
-    from trackcmp.sequence import SequenceWriter
 
-    grids, truth, g = disc_scene(frames=30, n_discs=3, seed=0, cell_m=1.0)
-    path = tmp_path / "discs.tcseq"
-    with SequenceWriter(path, g, frame_rate_hz=10.0, has_truth=True) as w:
-        for t, (grid, tr) in enumerate(zip(grids, truth)):
-            w.append(grid, time_s=t / 10.0, pose=(0.0, 0.0, 0.0), truth=tr)
+    path = _discs_on_1_m_cells(tmp_path / "discs.tcseq", frames=30, seed=0).path
     r = CliRunner().invoke(app, ["track", str(path)])
     assert r.exit_code == 0, r.output
     assert "1 m cells" in r.output and "--tune" in r.output

@@ -6,7 +6,7 @@ import torch
 
 from deeptracking.crops import check_croppable, crop_batch, draw_offsets, margin_mask, scored_fraction
 from deeptracking.models import get_spec
-from deeptracking.synthetic import write_discs_sequence
+from trackcmp.simulate.discs import write_discs_sequence
 from deeptracking.train import Batch, TrainConfig, train
 from trackcmp.geometry import GridGeometry
 

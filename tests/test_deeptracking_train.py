@@ -13,7 +13,7 @@ from deeptracking.checkpoint import CheckpointError, load_checkpoint, save_check
 from deeptracking.filter import load_tracker
 from deeptracking.models import build_model
 from deeptracking.recurrence import Unrolled, schedule
-from deeptracking.synthetic import write_discs_sequence
+from trackcmp.simulate.discs import write_discs_sequence
 from deeptracking.train import TrainConfig, TrainingDiverged, evaluate, make_batch, masked_bce, train
 from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import Sequence

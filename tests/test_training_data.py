@@ -15,7 +15,7 @@ from deeptracking.data import (
 )
 from deeptracking.models import build_model
 from deeptracking.runcontrol import convergence, load_init, parse_duration
-from deeptracking.synthetic import disc_ranges, write_discs_sequence
+from trackcmp.simulate.discs import disc_ranges, write_discs_sequence
 from deeptracking.train import TrainConfig, train
 from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import Sequence

@@ -10,6 +10,10 @@ Two scenarios:
   The grid comes from the cloud's 0.6-1.5 m height band through
   :func:`trackcmp.raytrace.cloud_to_scan`, the same data path as real lidar data.
 
+Beside them, :mod:`.worlds` draws varied static and driving worlds for training and unseen test worlds,
+and :mod:`.discs` is the original DeepTracking's toy world (moving discs, any grid) for tests, smoke runs
+and coarse-cell checks.
+
 Every frame carries the sensor's true world pose, the ray-traced grid of the (noisy) scan, the
 unoccluded ground truth ``truth`` (every footprint and building rasterised in the sensor frame: a cell
 is occupied when its square meets a footprint, so in a noise-free run every observed occupied cell is
