@@ -52,6 +52,16 @@ def test_kitti_bin_round_trip_with_poses_and_times(tmp_path):
     np.testing.assert_allclose(frames[2].pose[:3, 3], [4.0, 0.0, 0.0])
 
 
+def test_folder_readers_index_like_a_list_within_max_frames(tmp_path):
+    r = KittiBinReader(_kitti_dir(tmp_path, n=4), max_frames=3)
+    assert len(r) == 3
+    assert r[-1].index == 2 and r[-3].index == 0  # negative from the end of what max_frames keeps
+    np.testing.assert_array_equal(r[-1].points, _cloud(42, seed=2))
+    for bad in (3, -4):
+        with pytest.raises(IndexError, match=r"frame -?\d+ outside 0\.\.2"):
+            r[bad]
+
+
 def test_kitti_poses_move_into_the_velodyne_frame_with_calibration(tmp_path):
     d = _kitti_dir(tmp_path)
     # Tr maps velodyne -> camera: camera x = -velodyne y, camera y = velodyne x.

@@ -145,6 +145,13 @@ class Reader:
     def _limit(self, n: int) -> int:
         return n if self.max_frames is None else min(n, self.max_frames)
 
+    def _frame_index(self, i: int) -> int:
+        """``i`` as a frame index in 0..len-1 (negative counts from the end, as for a list); IndexError outside."""
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"frame {i} outside 0..{n - 1}")
+        return i % n
+
     def describe(self) -> dict:
         """What the provenance records about this source."""
         return {"path": str(self.path), "reader": self.name, "kind": self.kind}

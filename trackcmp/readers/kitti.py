@@ -174,9 +174,7 @@ class KittiBinReader(Reader):
         return self._limit(len(self.files))
 
     def __getitem__(self, i: int) -> Frame:
-        if not -len(self) <= i < len(self):
-            raise IndexError(f"frame {i} outside 0..{len(self) - 1}")
-        i %= len(self)
+        i = self._frame_index(i)
         f = self.files[i]
         cloud, dropped, _ = finite_cloud(read_bin(f), str(f))
         t = float(self.times[i]) if self.times is not None else i / self.frame_rate_hz

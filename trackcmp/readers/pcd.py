@@ -171,9 +171,7 @@ class PCDFolderReader(Reader):
         return self._limit(len(self.files))
 
     def __getitem__(self, i: int) -> Frame:
-        if not -len(self) <= i < len(self):
-            raise IndexError(f"frame {i} outside 0..{len(self) - 1}")
-        i %= len(self)
+        i = self._frame_index(i)
         f = self.files[i]
         pts, times = read_pcd(f)
         cloud, dropped, keep = finite_cloud(pts, str(f))

@@ -63,9 +63,7 @@ class SequenceReader(Reader):
         return self._limit(len(self.seq))
 
     def __getitem__(self, i: int) -> Frame:
-        if not -len(self) <= i < len(self):
-            raise IndexError(f"frame {i} outside 0..{len(self) - 1}")
-        i %= len(self)
+        i = self._frame_index(i)
         where = f"{self.path} frame {i}"
         pose = pose_matrix_se2(*self.seq.poses[i])
         if self.tilt is not None:
