@@ -14,8 +14,11 @@ def register(app: typer.Typer) -> None:
         sequences: List[Path] = typer.Argument(..., help="Sequence directories (NAME.tcseq) to upgrade in place."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar while regenerating."),
     ) -> None:
-        """Upgrade sequences of an older format version: simulated ones are regenerated from their
-        stored config (gaining visible-surface truth and the static map), real ones get the new version."""
+        """Upgrade sequences of an older format version.
+
+        Simulated ones are regenerated from their stored config (gaining visible-surface truth and the
+        static map); real ones get the new version.
+        """
         from ..cli import fail
         from ..upgrade import upgrade_sequence
 
