@@ -1,14 +1,17 @@
 """Running baseline trackers over a sequence: tracks with MOT metrics, occupancy F1 per blanked frame.
 
 The splits: the first ``train_fraction`` of a sequence's frames are its *training* split, the rest
-its *test* split (frames never overlap).  Parameters are tuned on the training split only
-(:mod:`baselines.tune`) and reported on the test split.
+its *test* split (frames never overlap; the boundary is the shared evaluator's,
+:func:`trackcmp.evaluation.split_frames` with ``test_fraction = 1 - train_fraction``).  Parameters
+are tuned on the training split only (:mod:`baselines.tune`) and reported on the test split.
 
-The blanking protocol is the paper's: with 0-based frame index t counted from the start of the
-run, frames with ``t mod (shown + blanked) >= shown`` are blanked (the tracker gets ``None``);
-the run is continuous (no reset between cycles), as a deployed tracker would run.  Occupancy F1 of
-each blanked frame is computed against the unoccluded truth on all cells where the sequence has
-truth, and against the real observation of that frame on its visible cells.
+MOT metrics come from one continuous run with every frame shown (:func:`run_tracker`,
+:func:`mot_of_run`), as a deployed tracker would run.  Occupancy F1 is not computed here: it comes
+from the shared evaluator (:func:`occupancy_f1`, :mod:`trackcmp.evaluation`), so that a tuned
+baseline is scored, and tuned, by the protocol every tracker is compared on: windows of ``shown``
+frames, then ``blanked`` frames predicted, the tracker reset at the start of each window; F1 of each
+blanked frame against the real observation on its visible cells and, where the sequence has it,
+against the unoccluded truth on all cells.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from trackcmp import se2
-from trackcmp.metrics import batch_confusion, f1_from_counts
+from trackcmp.evaluation import EvaluationConfig, evaluate, split_frames
 from trackcmp.sequence import Sequence
 
 from .config import TrackerConfig
@@ -29,14 +32,9 @@ def split_range(frames: int, split: str, train_fraction: float = 0.5) -> tuple[i
     """(start, stop) frame range of ``split`` in ``train | test | all``."""
     if not (0 < train_fraction < 1):
         raise ValueError(f"train_fraction must lie in (0, 1); got {train_fraction}")
-    cut = int(round(frames * train_fraction))
-    if split == "all":
-        return 0, frames
-    if split == "train":
-        return 0, cut
-    if split == "test":
-        return cut, frames
-    raise ValueError(f"split must be 'train', 'test' or 'all'; got {split!r}")
+    if split not in ("train", "test", "all"):
+        raise ValueError(f"split must be 'train', 'test' or 'all'; got {split!r}")
+    return split_frames(frames, split, 1.0 - train_fraction)
 
 
 def config_for(seq: Sequence, config: TrackerConfig | None) -> TrackerConfig:
@@ -48,28 +46,18 @@ def config_for(seq: Sequence, config: TrackerConfig | None) -> TrackerConfig:
 
 @dataclass
 class Run:
-    """What one pass of a tracker over frames start..stop-1 produced."""
+    """What one continuous pass of a tracker over frames start..stop-1, every frame shown, produced."""
 
     start: int
     stop: int
-    blank_index: np.ndarray  # (L,) 0 = observed, k = k-th blanked frame of its cycle
-    counts_truth: np.ndarray | None  # (L, 4) tp fp fn tn against the unoccluded truth (all cells)
-    counts_observed: np.ndarray  # (L, 4) against the real observation on its visible cells
     tracks: list[np.ndarray] = field(default_factory=list)  # per frame, TRACK_DTYPE in the sequence world frame
 
 
-def run_tracker(seq: Sequence, tracker, start: int, stop: int, shown: int | None = None, blanked: int = 0, chunk: int = 200) -> Run:
-    """Feed frames start..stop-1 to ``tracker`` (reset first), blanking by the protocol when ``shown``."""
+def run_tracker(seq: Sequence, tracker, start: int, stop: int, chunk: int = 200) -> Run:
+    """Feed frames start..stop-1 to ``tracker`` (reset first), every frame shown, and keep its tracks."""
     if not (0 <= start < stop <= seq.frames):
         raise ValueError(f"frames {start}..{stop - 1} are not inside the sequence's 0..{seq.frames - 1}")
     tracker.reset(seq.geometry)
-    L = stop - start
-    blank_index = np.zeros(L, np.int64)
-    if shown:
-        phase = np.arange(L) % (shown + blanked)
-        blank_index = np.where(phase >= shown, phase - shown + 1, 0)
-    counts_truth = np.zeros((L, 4), np.int64) if seq.has_truth else None
-    counts_obs = np.zeros((L, 4), np.int64)
     tracks = []
     origin = np.asarray(seq.poses[start], float)
     has_tracks = hasattr(tracker, "tracks")
@@ -77,12 +65,7 @@ def run_tracker(seq: Sequence, tracker, start: int, stop: int, shown: int | None
         w = seq.window(c0, min(chunk, stop - c0))
         for i in range(len(w)):
             t = c0 + i - start
-            frame = None if blank_index[t] else w.grids[i]
-            ego = None if t == 0 else w.egomotion[i]
-            pred = tracker.step(frame, ego)
-            counts_obs[t] = batch_confusion(pred, w.grids[i, 1], w.grids[i, 0])
-            if counts_truth is not None:
-                counts_truth[t] = batch_confusion(pred, w.truth[i])
+            tracker.step(w.grids[i], None if t == 0 else w.egomotion[i])
             if has_tracks:
                 tr = tracker.tracks(moved_only=True)
                 if len(tr):
@@ -91,16 +74,30 @@ def run_tracker(seq: Sequence, tracker, start: int, stop: int, shown: int | None
                     tr = tr.copy()
                     tr["x"], tr["y"], tr["vx"], tr["vy"] = xy[:, 0], xy[:, 1], v[:, 0], v[:, 1]
                 tracks.append(tr)
-    return Run(start, stop, blank_index, counts_truth, counts_obs, tracks)
+    return Run(start, stop, tracks)
 
 
-def f1_per_blanked_frame(run: Run, against: str = "truth") -> list[float]:
-    """Pooled F1 (counts summed over cycles) for blanked frame 1, 2, ...; ``against`` truth or observed."""
-    counts = run.counts_truth if against == "truth" else run.counts_observed
-    if counts is None:
-        raise ValueError("this sequence has no unoccluded truth")
-    k = int(run.blank_index.max(initial=0))
-    return [float(f1_from_counts(counts[run.blank_index == j].sum(axis=0))) for j in range(1, k + 1)]
+def occupancy_f1(seq: Sequence, trackers: dict, split: str = "test", train_fraction: float = 0.5, shown: int = 10,
+                 blanked: int = 10) -> dict[str, dict[str, list[float]]]:
+    """F1 of blanked frames 1..``blanked`` of each tracker on the split's windows, by the shared evaluator.
+
+    Returns, per tracker name, ``f1_vs_observed`` (the observation's visible cells, and the predictable
+    space for a moving sensor) and, where the sequence has truth, ``f1_vs_truth`` (full-footprint truth,
+    every cell); each the F1 of the counts pooled over windows.  Raises ValueError for a split too
+    short for one window.
+    """
+    config = EvaluationConfig(shown=shown, hidden=blanked, split=split, test_fraction=1.0 - train_fraction,
+                              bootstrap=0, examples=0)
+    results, _ = evaluate(seq, trackers, config, progress=False)
+    out = {}
+    for name, entry in results["trackers"].items():
+        out[name] = {}
+        for target, key in (("visible", "f1_vs_observed"), ("truth", "f1_vs_truth")):
+            if target in entry["metrics"]:
+                m = entry["metrics"][target]
+                by_horizon = dict(zip(m["horizon"], m["pooled_f1"]))
+                out[name][key] = [float(by_horizon[h]) for h in range(1, blanked + 1)]
+    return out
 
 
 def mot_of_run(seq: Sequence, run: Run, max_distance_m: float = 2.0, occlusion_frames: int = 10) -> dict:
@@ -141,7 +138,7 @@ def evaluate_sequence(
     references: tuple[str, ...] = ("persistence", "static"),
     max_distance_m: float = 2.0,
 ) -> dict:
-    """MOT metrics (all frames shown) and occupancy F1 per blanked frame (protocol) on one split."""
+    """MOT metrics (one continuous run, all frames shown) and occupancy F1 per blanked frame (the shared evaluator) on one split."""
     from . import make_tracker
     from .tracker import KalmanOccupancyTracker
 
@@ -151,12 +148,7 @@ def evaluate_sequence(
     if seq.has_objects:
         run = run_tracker(seq, KalmanOccupancyTracker(cfg), start, stop)
         report["mot"] = mot_of_run(seq, run, max_distance_m)
-    occ = {}
-    for name in ("kalman",) + tuple(references):
-        run = run_tracker(seq, make_tracker(name, cfg), start, stop, shown=shown, blanked=blanked)
-        entry = {"f1_vs_observed": f1_per_blanked_frame(run, "observed")}
-        if run.counts_truth is not None:
-            entry["f1_vs_truth"] = f1_per_blanked_frame(run, "truth")
-        occ[name] = entry
+    occ = occupancy_f1(seq, {name: make_tracker(name, cfg) for name in ("kalman",) + tuple(references)}, split,
+                       train_fraction, shown, blanked)
     report["occupancy"] = occ
     return report

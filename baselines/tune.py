@@ -1,11 +1,11 @@
 """Tuning the Kalman baseline's parameters on the *training* split of a sequence, never its test split.
 
 A small random search (seeded, reproducible): trial 0 is the given config, trials 1.. draw the
-parameters below from their ranges; each trial runs the tracker over the training frames with the
-shown/blanked protocol and scores it by the mean occupancy F1 over the blanked frames, by default
-against the real observation of each blanked frame on its visible cells (the paper's
-self-supervised score; ``against="truth"`` scores against the unoccluded truth instead, which on
-the simulator also counts building interiors no sensor ever sees).
+parameters below from their ranges; each trial is scored by the shared evaluator on the training
+frames' windows (shown, then blanked frames; :func:`baselines.run.occupancy_f1`), by the mean
+occupancy F1 over the blanked frames, by default against the real observation of each blanked frame
+on its visible cells (the paper's self-supervised score; ``against="truth"`` scores against the
+unoccluded truth instead, which on the simulator also counts building interiors no sensor ever sees).
 Optionally MOTA is added to the objective where ground-truth objects exist.  The best config is
 returned (and can be written as JSON for ``trackcmp track --config``); the caller then reports it
 on the test split.
@@ -25,7 +25,7 @@ import numpy as np
 from trackcmp.sequence import Sequence
 
 from .config import TrackerConfig
-from .run import config_for, f1_per_blanked_frame, mot_of_run, run_tracker, split_range
+from .run import config_for, mot_of_run, occupancy_f1, run_tracker, split_range
 from .tracker import KalmanOccupancyTracker
 
 # name -> (kind, low, high) ; "log" draws log-uniformly, "int" uniformly among integers, "choice" from a list
@@ -71,14 +71,19 @@ def sample(rng: np.random.Generator, space: dict = SEARCH_SPACE) -> dict:
 
 
 def score(
-    seq: Sequence, config: TrackerConfig, start: int, stop: int, shown: int, blanked: int, mota_weight: float, against: str = "observed"
+    seq: Sequence, config: TrackerConfig, train_fraction: float, shown: int, blanked: int, mota_weight: float, against: str = "observed"
 ) -> tuple[float, dict]:
-    """Objective (higher is better) of one config on frames start..stop-1, and its parts."""
-    run = run_tracker(seq, KalmanOccupancyTracker(config), start, stop, shown=shown, blanked=blanked)
-    f1 = f1_per_blanked_frame(run, against)
+    """Objective (higher is better) of one config on the training split, and its parts."""
+    if against not in ("observed", "truth"):
+        raise ValueError(f"against must be 'observed' or 'truth'; got {against!r}")
+    occ = occupancy_f1(seq, {"kalman": KalmanOccupancyTracker(config)}, "train", train_fraction, shown, blanked)["kalman"]
+    if f"f1_vs_{against}" not in occ:
+        raise ValueError(f"{seq.path} has no unoccluded truth to tune against")
+    f1 = occ[f"f1_vs_{against}"]
     parts = {"mean_blanked_f1": float(np.nanmean(f1)) if len(f1) else float("nan"), "f1_against": against}
     value = parts["mean_blanked_f1"]
     if mota_weight > 0 and seq.has_objects:
+        start, stop = split_range(seq.frames, "train", train_fraction)
         shown_run = run_tracker(seq, KalmanOccupancyTracker(config), start, stop)
         m = mot_of_run(seq, shown_run)
         parts["mota"] = m["mota"]
@@ -115,7 +120,7 @@ def tune(
             cfg = TrackerConfig(**{**base.model_dump(), **params})
         except ValueError:  # e.g. a max_age above max_coast_frames: not a valid point, skip it
             continue
-        value, parts = score(seq, cfg, start, stop, shown, blanked, mota_weight, against)
+        value, parts = score(seq, cfg, train_fraction, shown, blanked, mota_weight, against)
         results.append({"trial": k, "objective": value, **parts, "params": params, "config": cfg})
         if progress:
             progress(k, value, parts)

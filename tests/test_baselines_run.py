@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from baselines.config import TrackerConfig
 from baselines.mot import mot_summary, observed_objects
-from baselines.run import evaluate_sequence, f1_per_blanked_frame, mot_of_run, run_tracker, split_range
+from baselines.run import evaluate_sequence, mot_of_run, occupancy_f1, run_tracker, split_range
 from baselines.tracker import KalmanOccupancyTracker
 from baselines.tune import tune
 from trackcmp.geometry import GridGeometry
@@ -77,14 +77,30 @@ def test_run_protocol_mot_and_f1_on_a_tiny_sequence(tmp_path):
     m = mot_of_run(seq, run)
     assert m["num_unique_objects"] == 1 and m["num_switches"] == 0
     assert m["mota"] > 0.8 and m["idf1"] > 0.8
-    run = run_tracker(seq, KalmanOccupancyTracker(cfg), 0, 60, shown=10, blanked=10)
-    assert run.blank_index[:20].tolist() == [0] * 10 + list(range(1, 11))
-    f1 = f1_per_blanked_frame(run, "truth")
-    assert len(f1) == 10 and f1[0] > 0.9 and all(0 <= v <= 1 for v in f1)
+    f1 = occupancy_f1(seq, {"kalman": KalmanOccupancyTracker(cfg)}, "all")["kalman"]
+    assert len(f1["f1_vs_truth"]) == len(f1["f1_vs_observed"]) == 10
+    assert f1["f1_vs_truth"][0] > 0.9 and all(0 <= v <= 1 for v in f1["f1_vs_truth"])
     report = evaluate_sequence(seq, split="test")
     assert set(report["occupancy"]) == {"kalman", "persistence", "static"}
     assert report["frames"] == [30, 60] and "mot" in report
+    # the static reference keeps only what stays put (the wall); the Kalman tracker also carries the walker on
+    occ = report["occupancy"]
+    assert occ["static"]["f1_vs_observed"][0] < occ["kalman"]["f1_vs_observed"][0]
     json.dumps(report)  # the report is plain JSON
+
+
+def test_occupancy_f1_is_the_shared_evaluators_score(tmp_path):
+    """The baseline's F1 per blanked frame is the evaluator's pooled F1 on the same split: one protocol for all trackers."""
+    from trackcmp.evaluation import EvaluationConfig, evaluate
+
+    seq = make_sequence(tmp_path / "s.tcseq", frames=80)
+    cfg = TrackerConfig(frame_period_s=0.125)
+    ours = occupancy_f1(seq, {"kalman": KalmanOccupancyTracker(cfg)}, "test", train_fraction=0.5)["kalman"]
+    res, _ = evaluate(seq, {"kalman": KalmanOccupancyTracker(cfg)},
+                      EvaluationConfig(shown=10, hidden=10, split="test", test_fraction=0.5, bootstrap=0, examples=0), progress=False)
+    visible = res["trackers"]["kalman"]["metrics"]["visible"]
+    assert res["protocol"]["split_frames"] == [40, 80]
+    assert ours["f1_vs_observed"] == [f for h, f in zip(visible["horizon"], visible["pooled_f1"]) if h >= 1]
 
 
 def test_moving_sensor_sequence_needs_and_uses_egomotion(tmp_path):
@@ -99,13 +115,13 @@ def test_tuning_uses_only_the_training_split(tmp_path, monkeypatch):
     seen = []
     import baselines.tune as tune_mod
 
-    real = tune_mod.run_tracker
+    real = tune_mod.occupancy_f1
 
-    def spy(seq_, tracker, start, stop, **kw):
-        seen.append((start, stop))
-        return real(seq_, tracker, start, stop, **kw)
+    def spy(seq_, trackers, split, train_fraction, *args):
+        seen.append(split_range(seq_.frames, split, train_fraction))
+        return real(seq_, trackers, split, train_fraction, *args)
 
-    monkeypatch.setattr(tune_mod, "run_tracker", spy)
+    monkeypatch.setattr(tune_mod, "occupancy_f1", spy)
     best, trials = tune(seq, trials=4, seed=1)
     assert seen and all(stop <= 40 for _, stop in seen)  # frames 0..39 only
     assert isinstance(best, TrackerConfig) and trials[0]["objective"] >= trials[-1]["objective"]
