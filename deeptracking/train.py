@@ -63,7 +63,6 @@ from .stm import chain_egomotion, predictable_mask
 
 STATIC_SCHEDULE = (10, 10)  # shown, hidden: static sensor at 8 Hz
 MOVING_SCHEDULE = (5, 5)  # moving sensor at 10 Hz
-MOVING_THRESHOLD_M = 0.01  # a sequence whose sensor travels less than this per frame on average is static
 
 
 @dataclass
@@ -188,11 +187,9 @@ class TrainingDiverged(RuntimeError):
 
 
 def is_moving(seq: Sequence) -> bool:
-    """True when the sensor moves: mean translation per frame >= MOVING_THRESHOLD_M metres."""
-    e = np.asarray(seq.egomotion[1:])
-    if len(e) == 0:
-        return False
-    return float(np.mean(np.hypot(e[:, 0], e[:, 1]))) >= MOVING_THRESHOLD_M or float(np.mean(np.abs(e[:, 2]))) > 1e-3
+    """Whether the sensor moves, by the evaluator's rule (:attr:`trackcmp.sequence.Sequence.sensor_moves`),
+    so that a sequence is trained on the schedule it will be scored on."""
+    return seq.sensor_moves
 
 
 def resolve_schedule(cfg: TrainConfig, seq) -> tuple[int, int]:

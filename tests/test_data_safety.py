@@ -319,10 +319,11 @@ def test_the_cache_key_of_a_recording_is_what_it_is_not_its_folder_name(tmp_path
 
     monkeypatch.setattr(compare, "_run_trackcmp", fake_grids)
     cache = tmp_path / "cache"
-    sa = compare.sequence_from_source(a, cache, [], progress=False)
-    sb = compare.sequence_from_source(b, cache, [], progress=False)
+    opts = ["--egomotion", "none"]  # the fakes stand still: with auto, compare would convert them again as static
+    sa = compare.sequence_from_source(a, cache, opts, progress=False)
+    sb = compare.sequence_from_source(b, cache, opts, progress=False)
     assert sa != sb and converted == [a, b] and len(Sequence(sb)) == 2  # b's own grids, not a's
-    assert compare.sequence_from_source(a, cache, [], progress=False) == sa and converted == [a, b]
+    assert compare.sequence_from_source(a, cache, opts, progress=False) == sa and converted == [a, b]
     assert "using cached grids" in capsys.readouterr().out
 
     from trackcmp.cache import recording_key

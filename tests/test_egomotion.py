@@ -365,6 +365,55 @@ def test_compare_runs_end_to_end_on_a_moving_bag_with_odom_and_tf(tmp_path):
     assert (tmp_path / "rep" / "report.html").is_file()
 
 
+def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(tmp_path):
+    """A static laser with no motion: registration only jitters, so compare's default (auto) says so and uses
+    the static grid and protocol, which --egomotion none gives, instead of the moving ones."""
+    import importlib.util
+    import json
+
+    from typer.testing import CliRunner
+
+    from trackcmp.cli import app
+    from trackcmp.sequence import Sequence
+
+    if importlib.util.find_spec("baselines") is None:
+        pytest.skip("baselines package absent")
+    rng = np.random.default_rng(0)
+    angles = np.linspace(-np.pi / 2, np.pi / 2, 181)
+    lines = []
+    for i in range(60):  # a 12 x 8 m room seen from (2, 4), and a walker crossing it
+        x0, y0 = 2.0, 4.0
+        with np.errstate(divide="ignore"):
+            dx = np.where(np.cos(angles) > 0, (12 - x0) / np.cos(angles), np.inf)
+            dy = np.where(np.sin(angles) > 0, (8 - y0) / np.sin(angles), np.where(np.sin(angles) < 0, -y0 / np.sin(angles), np.inf))
+        r = np.minimum(dx, dy)
+        wx, wy = 5.0, -2.0 + 0.1 * i  # the walker, relative to the laser
+        hit = np.abs(np.arctan2(wy, wx) - angles) < 0.3 / np.hypot(wx, wy)
+        r[hit] = np.minimum(r[hit], np.hypot(wx, wy))
+        r += rng.normal(0, 0.01, r.size)
+        t = 100.0 + 0.125 * i
+        lines.append("FLASER 181 " + " ".join(f"{v:.3f}" for v in r) + f" {x0} {y0} 0 {x0} {y0} 0 {t:.3f} host {t:.3f}")
+    log = tmp_path / "static.log"
+    log.write_text("\n".join(lines) + "\n")
+    r = CliRunner().invoke(app, ["compare", str(log), "--trackers", "persistence,kalman", "--out", str(tmp_path / "rep"),
+                                 "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "static.log: the sensor did not move" in r.output and "--egomotion kiss-icp" in r.output
+    results = json.loads((tmp_path / "rep" / "results.json").read_text())
+    seq = Sequence(results["sequence"]["path"])
+    assert seq.geometry.shape == (101, 101) and not seq.sensor_moves  # the static grid, and no jitter left in it
+    assert results["protocol"]["shown"] == 10 and not results["protocol"]["moving_sensor"]
+    r = CliRunner().invoke(app, ["grids", str(log), "--out", str(tmp_path / "auto.tcseq"), "--no-progress"])
+    assert r.exit_code == 0 and "the sensor did not move" in r.output and "--egomotion none" in r.output, r.output
+    # An explicit choice is kept as given: the moving grid, with the registered (jittering) poses.
+    r = CliRunner().invoke(app, ["compare", str(log), "--egomotion", "kiss-icp", "--trackers", "persistence", "--out",
+                                 str(tmp_path / "rep2"), "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "did not move" not in r.output
+    results = json.loads((tmp_path / "rep2" / "results.json").read_text())
+    assert Sequence(results["sequence"]["path"]).geometry.shape == (91, 91)
+
+
 def test_odometry_command_scores_relations_and_says_what_it_compares_against(tmp_path):
     from typer.testing import CliRunner
 

@@ -75,6 +75,31 @@ def test_egomotion_alone_integrates_poses(tmp_path):
     np.testing.assert_allclose(se2.egomotion_from_poses(seq.poses)[1], ego, atol=1e-12)
 
 
+def test_still_tolerance_is_half_a_cell_at_the_farthest_cell():
+    m, rad = GridGeometry.static_default().still_tolerance()  # 101 x 101 at 0.2 m: corners 10 m x 10 m off
+    assert m == pytest.approx(0.1)
+    assert rad == pytest.approx(0.1 / np.hypot(10.0, 10.0))  # 0.41 deg moves the corner cell by 0.1 m
+
+
+@pytest.mark.parametrize("poses, sensor, moves", [
+    ([(0.0, 0.0, 0.0), (0.02, -0.01, 0.002), (-0.01, 0.015, -0.003)], None, False),  # registration jitter, standing still
+    ([(0.0, 0.0, 0.0), (0.06, 0.0, 0.0), (0.12, 0.0, 0.0)], None, True),  # 0.12 m: more than half a 0.2 m cell
+    ([(0.0, 0.0, 0.0), (0.0, 0.0, 0.1), (0.0, 0.0, 0.2)], None, True),  # turning on the spot: corners move 0.28 m
+    ([(0.0, 0.0, 0.0), (0.0, 0.0, 2 * np.pi - 0.001), (0.0, 0.0, 0.0)], None, False),  # a wrapped yaw is no turn
+    ([(0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0)], {"moving": False}, False),  # the metadata's flag decides
+])
+def test_sensor_moves_by_half_a_cell_or_the_flag(tmp_path, poses, sensor, moves):
+    with SequenceWriter(tmp_path / "m.tcseq", G, frame_rate_hz=10.0, sensor=sensor) as w:
+        for i, p in enumerate(poses):
+            w.append(frame(i), 0.1 * i, pose=p)
+    seq = Sequence(tmp_path / "m.tcseq")
+    assert seq.sensor_moves is moves
+    from deeptracking.train import is_moving
+    from trackcmp.evaluation import sensor_moves
+
+    assert sensor_moves(seq) is moves and is_moving(seq) is moves  # one rule for the evaluator and the trainer
+
+
 def test_scans_and_clouds_round_trip(tmp_path):
     angles = np.linspace(-1, 1, 5)
     with SequenceWriter(tmp_path / "r.tcseq", G, frame_rate_hz=10.0, scan_angles=angles, store_clouds=True) as w:

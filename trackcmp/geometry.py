@@ -86,6 +86,16 @@ class GridGeometry:
     def y_max_m(self) -> float:
         return (self.rows - self.sensor_row - 0.5) * self.resolution_m
 
+    def still_tolerance(self) -> tuple[float, float]:
+        """(metres, radians) a sensor may wander from its first pose and still count as static: half a
+        cell, and the turn that moves the grid's farthest cell centre by half a cell.  Scan registration
+        of a sensor that stands still jitters by about a centimetre; this tells that from real motion."""
+        half = 0.5 * self.resolution_m
+        xs = (np.array([0, self.cols - 1]) - self.sensor_col) * self.resolution_m  # the outermost cell centres
+        ys = (np.array([0, self.rows - 1]) - self.sensor_row) * self.resolution_m
+        far = float(np.hypot(np.abs(xs).max(), np.abs(ys).max()))
+        return half, half / max(far, half)
+
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """(x, y) of every cell centre, each of shape (rows, cols), metres."""
         x = (np.arange(self.cols) - self.sensor_col) * self.resolution_m

@@ -76,6 +76,15 @@ def egomotion_from_poses(poses) -> np.ndarray:
     return ego
 
 
+def excursion(poses) -> tuple[float, float]:
+    """(metres, radians): the farthest any pose of ``poses`` (N, 3) lies from the first, and the most it has turned from it."""
+    P = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if len(P) == 0:
+        return 0.0, 0.0
+    d = np.hypot(P[:, 0] - P[0, 0], P[:, 1] - P[0, 1])
+    return float(d.max()), float(np.abs(wrap_angle(P[:, 2] - P[0, 2])).max())
+
+
 def to_matrix(T) -> np.ndarray:
     """(..., 3) -> homogeneous (..., 3, 3) matrices."""
     T = _as_xyyaw(T)

@@ -506,6 +506,20 @@ class Sequence:
         return self._arrays["egomotion"]
 
     @property
+    def sensor_moves(self) -> bool:
+        """Whether the sensor moves: the metadata's ``moving`` flag where it has one (the simulator's),
+        else whether any frame's pose leaves the first one by more than
+        :meth:`GridGeometry.still_tolerance` (half a cell, or a turn that moves the grid's farthest cell
+        by half a cell), so that the registration jitter of a sensor standing still does not count.
+        The one rule the evaluator (windows, predictable mask) and the trainer (schedule) both use."""
+        flag = self.sensor.get("moving") if isinstance(self.sensor, dict) else None
+        if flag is not None:
+            return bool(flag)
+        metres, radians = se2.excursion(self.poses)
+        tol_m, tol_rad = self.geometry.still_tolerance()
+        return bool(metres > tol_m or radians > tol_rad)
+
+    @property
     def truth(self) -> np.ndarray | None:
         return self._arrays.get("truth")
 

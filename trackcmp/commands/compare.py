@@ -111,6 +111,9 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
     The cache entry is keyed by the recording itself (resolved path, sizes and modification times
     of its files) and the gridding options, and built under a lock (:mod:`trackcmp.cache`).
     """
+    import numpy as np
+
+    from .. import se2
     from ..cache import entry_lock, prepare_entry, recording_key
     from ..sequence import Sequence, SequenceFormatError
 
@@ -125,14 +128,28 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
     opts = list(grids_options or [])
     out = cache / f"{_source_name(source, opts)}-{recording_key(source, opts)}.tcseq"
     with entry_lock(out, typer.echo):
-        if prepare_entry(out, refresh, "grids", typer.echo):
-            return out
-        cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts]
-        if out.exists():
-            cmd.append("--overwrite")
-        if not progress:
-            cmd.append("--no-progress")
-        return _run_trackcmp(cmd, out, "converting", f"`trackcmp grids` failed on {source}", "convert it yourself and pass the sequence")
+        if not prepare_entry(out, refresh, "grids", typer.echo):
+            cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts]
+            if out.exists():
+                cmd.append("--overwrite")
+            if not progress:
+                cmd.append("--no-progress")
+            _run_trackcmp(cmd, out, "converting", f"`trackcmp grids` failed on {source}", "convert it yourself and pass the sequence")
+    i = opts.index("--egomotion") if "--egomotion" in opts else -1
+    if i >= 0 and opts[i + 1] != "auto":
+        return out
+    # Egomotion "auto" on a sensor that stood still (a static laser with no odometry: registration
+    # only jitters) would give the moving grid, on which the static models cannot run, and the moving
+    # protocol.  Such a recording is converted again as static, and the user told so.
+    seq = Sequence(out)
+    if seq.sensor_moves:
+        return out
+    metres, radians = se2.excursion(seq.poses)
+    typer.echo(f"note: {source.name}: the sensor did not move (registered poses within {metres:.3f} m and "
+               f"{np.degrees(radians):.2f} deg of the first, under half a cell): converting it as a static sensor, "
+               "as --egomotion none does (the static grid and models); give --egomotion kiss-icp to keep the estimate")
+    static_opts = opts[:i] + opts[i + 2:] if i >= 0 else list(opts)
+    return sequence_from_source(source, cache, static_opts + ["--egomotion", "none"], progress=progress, refresh=refresh)
 
 
 def _name_options(opts: list[str]) -> list[str]:

@@ -68,6 +68,8 @@ def register(app: typer.Typer) -> None:
         if report.path is not None:
             typer.echo(f"{report.frames} frames at {report.rate_hz:.1f} Hz (read {report.read_s:.2f} s, egomotion "
                        f"{report.register_s:.2f} s, grids {report.grid_s:.2f} s) -> {report.path}")
+        if report.path is not None and egomotion == "auto" and extent is None and report.frames > 1:
+            _note_if_static(report.path, source, typer.echo)
         if report.invalid_frames:
             typer.echo(f"{len(report.invalid_frames)} frames with failed or degenerate egomotion are marked in the provenance "
                        f"(first: frame {report.invalid_frames[0][0]}: {report.invalid_frames[0][1]})")
@@ -84,3 +86,18 @@ def register(app: typer.Typer) -> None:
                 "nothing written; --keep-partial keeps the frames before the damage" if report.source_damaged and report.frames
                 else "nothing written")
             fail(f"stopped after {report.frames} frames ({kept}): {report.error}")
+
+
+def _note_if_static(path, source, echo) -> None:
+    """Say so where ``auto`` egomotion found a sensor that stood still: the moving grid was used, and the static one fits."""
+    import numpy as np
+
+    from .. import se2
+    from ..sequence import Sequence
+
+    seq = Sequence(path)
+    if not seq.sensor_moves:
+        metres, radians = se2.excursion(seq.poses)
+        echo(f"note: the sensor did not move (registered poses within {metres:.3f} m and {np.degrees(radians):.2f} deg of the "
+             f"first, under half a cell); for a static sensor `trackcmp grids {source} --egomotion none` gives the "
+             "static grid, the one the static models run on")

@@ -4,7 +4,8 @@ A test window is ``shown`` consecutive frames fed to the tracker followed by ``h
 input is blanked (``step(None, egomotion)``); the tracker's outputs on the blanked frames are its
 predictions 1..hidden frames ahead.  The paper's defaults are 10 shown / 10 hidden at 8 Hz for a
 static sensor (1.25 s) and 5 / 5 at 10 Hz for a moving one; trackcmp picks by whether the sensor
-moves (any non-identity egomotion, or ``"moving": true`` in the sequence's sensor metadata).
+moves (:attr:`trackcmp.sequence.Sequence.sensor_moves`: ``"moving"`` in the sequence's sensor metadata, else
+a pose more than half a cell from the first; the trainer uses the same rule).
 
 The window list is computed once per evaluation from the sequence and this configuration alone,
 so every tracker sees exactly the same windows.
@@ -25,9 +26,6 @@ from ..sequence import Sequence
 SPLITS = ("all", "train", "test")
 STATIC_DEFAULT = (10, 10)  # shown, hidden: the paper's static sensor at 8 Hz
 MOVING_DEFAULT = (5, 5)  # the paper's moving vehicle at 10 Hz
-#: Egomotion below these is treated as the identity (metres, radians).
-STILL_TRANSLATION_M = 1e-6
-STILL_ROTATION_RAD = 1e-9
 
 
 @dataclass
@@ -112,14 +110,9 @@ class EvaluationConfig:
 
 
 def sensor_moves(seq: Sequence) -> bool:
-    """True where the sequence's sensor metadata says it moves or any egomotion is not the identity."""
-    flag = seq.sensor.get("moving") if isinstance(seq.sensor, dict) else None
-    if flag is not None:
-        return bool(flag)
-    ego = np.asarray(seq.egomotion)
-    return bool(
-        np.any(np.abs(ego[:, :2]) > STILL_TRANSLATION_M) or np.any(np.abs(ego[:, 2]) > STILL_ROTATION_RAD)
-    )
+    """Whether the sensor moves (:attr:`Sequence.sensor_moves`: the metadata's flag, else its poses
+    leave the first one by more than half a cell): moving sensors get the moving defaults."""
+    return seq.sensor_moves
 
 
 def split_frames(frames: int, split: str, test_fraction: float) -> tuple[int, int]:
