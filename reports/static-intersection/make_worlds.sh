@@ -5,18 +5,31 @@
 # 4 windows x 40 frames), against the Kalman trackers and the references, on unseen test worlds (the
 # first world of each layout of the test seed range, 400 frames each, 80 windows of 10 + 10 pooled).
 #
-#   bash reports/static-intersection/make_worlds.sh RUNS STAGE
+#   bash reports/static-intersection/make_worlds.sh RUNS [STAGE]
 #
+# STAGE defaults to the last stage that every architecture has reached.
 # RUNS/<arch>/best-s<STAGE>.pt (the best validation checkpoint of the run's first STAGE steps) is
 # exported with the run's verdict at STAGE (from its metrics.csv) to RUNS/exports-s<STAGE>/worlds-<arch>-s<STAGE>.pt; those
 # under 2 MB are also copied into checkpoints/ here (the bias-memory models, 6 MB each, stay out of git).
 # Run from the repository root.  OUT (default: this folder) and FRAMES (per test world, default 400)
 # change where the report goes and how long the test worlds are (for a quick check of the script).
 set -euo pipefail
-runs=$1; stage=$2
+runs=$1
 here=${OUT:-reports/static-intersection}
 frames=${FRAMES:-400}
 archs="rnn16 rnn48 gru3_16_a gru3dilconv_16 gru3dilconv_48 gru3dilconvbias_16 gru3dilconvbias_48"
+if [ $# -ge 2 ]; then
+  stage=$2
+else
+  stage=""
+  for s in $(ls "$runs"/rnn16/best-s*.pt 2>/dev/null | sed 's/.*best-s\([0-9]*\)\.pt/\1/' | sort -n); do
+    all=1
+    for arch in $archs; do [ -f "$runs/$arch/best-s$s.pt" ] || all=0; done
+    [ "$all" = 1 ] && stage=$s
+  done
+  [ -n "$stage" ] || { echo "no stage that all seven architectures have reached in $runs" >&2; exit 2; }
+  echo "stage $stage: the last that all seven architectures have reached"
+fi
 exports="$runs/exports-s$stage"
 mkdir -p "$exports"
 python - "$runs" "$stage" "$exports" $archs <<'EOF'
