@@ -660,3 +660,30 @@ def test_example_predictions_are_stored_quantised_but_threshold_exactly(tmp_path
     back = load_examples(load_results(path))["pred_0"]
     assert back.dtype == np.float32 and np.abs(back - pred).max() <= 0.5 / 255 + 1e-7
     np.testing.assert_array_equal(back >= 0.5, pred >= 0.5)
+
+
+def test_verdict_names_the_leader_and_whether_its_lead_over_each_family_holds():
+    from trackcmp.commands.evaluate import verdict
+
+    def tracker(family, f1):
+        return {"family": family, "metrics": {"dynamic": {"horizon": [0, 1, 2], "f1_mean": f1}}}
+
+    results = {
+        "config": {"confidence": 0.95},
+        "trackers": {"net": tracker("learned", [1.0, 0.70, 0.60]), "kalman": tracker("classical", [1.0, 0.75, 0.50]),
+                     "persistence": tracker("reference", [1.0, 0.74, None])},
+        "paired_f1": {"dynamic": {
+            "net|kalman": {"mean": [0.0, -0.05, 0.10], "ci_low": [0.0, -0.08, 0.04], "ci_high": [0.0, -0.02, 0.16]},
+            "net|persistence": {"mean": [0.0, -0.04, None], "ci_low": [0.0, -0.09, None], "ci_high": [0.0, 0.01, None]},
+            "kalman|persistence": {"mean": [0.0, 0.01, None], "ci_low": [0.0, -0.02, None], "ci_high": [0.0, 0.03, None]},
+        }},
+    }
+    lines = verdict(results)
+    assert lines[0] == "verdict at +1, dynamic cells: kalman (classical) is first at 0.750"
+    # kalman is the first name of the pair "net|kalman": the difference and its interval are turned round
+    assert lines[1] == "  vs the best learned, net at 0.700: paired difference +0.050, 95% interval +0.020..+0.080: the lead holds"
+    assert lines[2].startswith("  vs the best reference, persistence at 0.740: paired difference +0.010") and lines[2].endswith("within the noise")
+    assert lines[3] == "verdict at +2, dynamic cells: net (learned) is first at 0.600"  # persistence has no score at +2
+    assert lines[4].endswith("+0.040..+0.160: the lead holds") and len(lines) == 5
+    one = {**results, "trackers": {"net": results["trackers"]["net"]}}
+    assert verdict(one) == []
