@@ -663,7 +663,7 @@ def test_example_predictions_are_stored_quantised_but_threshold_exactly(tmp_path
 
 
 def test_verdict_names_the_leader_and_whether_its_lead_over_each_family_holds():
-    from trackcmp.commands.evaluate import verdict
+    from trackcmp.evaluation.results import verdict
 
     def tracker(family, f1):
         return {"family": family, "metrics": {"dynamic": {"horizon": [0, 1, 2], "f1_mean": f1}}}

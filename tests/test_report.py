@@ -195,6 +195,9 @@ def test_compare_end_to_end_on_a_tiny_simulation(tmp_path):
     assert doc["sequence"]["has_truth"]
     page = (tmp_path / "rep" / "report.html").read_text()
     assert all(n in page for n in ("persistence", "static", "kalman")) and "image/gif" in page
+    assert "verdict at +1, dynamic cells: " in r.output and "is first at" in r.output  # on the terminal and in the report
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "**Verdict**" in md and "- at +10, dynamic cells: " in md and "vs the best reference, " in md
     # A second run reuses the cached simulation.
     r2 = CliRunner().invoke(app, ["compare", "--frames", "48", "--trackers", "persistence", "--out", str(tmp_path / "rep2"),
                                   "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])

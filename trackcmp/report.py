@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, atomic
-from .evaluation.results import check_results, load_examples, load_results
+from .evaluation.results import check_results, load_examples, load_results, verdict
 
 
 @dataclass
@@ -155,6 +155,15 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                       + (" Dynamic cells: visible cells off the static structure; all visible: every visible cell, walls included."
                          if headline == "dynamic" else "")))
 
+    groups: list[list[str]] = []
+    for line in verdict(res, headline):  # a leader line, then its indented "vs ..." lines
+        if line.startswith("  "):
+            groups[-1].append(line.strip())
+        else:
+            groups.append([line.removeprefix("verdict ")])
+    if groups:
+        out.append(_Block("p", "**Verdict**: the leader at the first and the last blanked frame, against the best of each other family."))
+        out.append(_Block("list", items=[g[0] + ("; " + "; ".join(g[1:]) if len(g) > 1 else "") for g in groups]))
     paired = (res.get("paired_f1") or {}).get(headline)
     if paired and len(names) > 1:
         last = len(horizons) - 1

@@ -168,3 +168,48 @@ def load_examples(results: dict) -> dict[str, np.ndarray] | None:
         for k in [k for k in ex if k.startswith("pred_")]:
             ex[k] = ex[k].astype(np.float32) / float(levels)
     return ex
+
+
+def verdict(results: dict, target: str = "dynamic") -> list[str]:
+    """For the first and the last blanked frame, one line: the tracker with the best mean F1 on ``target``,
+    and its paired difference from the best tracker of each other family (learned, classical,
+    reference), with the bootstrap interval that says whether the lead holds (it excludes 0).
+    Empty where fewer than two trackers have a score."""
+    trackers = results["trackers"]
+    names = list(trackers)
+    m0 = trackers[names[0]]["metrics"].get(target)
+    if m0 is None or len(names) < 2:
+        return []
+    horizons = m0["horizon"]
+    blanked = [i for i, h in enumerate(horizons) if h >= 1]
+    paired = results.get("paired_f1", {}).get(target, {})
+    level = 100 * results.get("config", {}).get("confidence", 0.95)
+    lines = []
+    for i in sorted({blanked[0], blanked[-1]}) if blanked else []:
+        f1 = {n: trackers[n]["metrics"][target]["f1_mean"][i] for n in names}
+        scored = [n for n in names if f1[n] is not None and f1[n] == f1[n]]
+        if len(scored) < 2:
+            continue
+        best = max(scored, key=lambda n: f1[n])
+        family = {n: trackers[n].get("family") or "other" for n in scored}
+        parts = []
+        for fam in dict.fromkeys(family[n] for n in scored):
+            rivals = [n for n in scored if family[n] == fam and n != best]
+            if not rivals:
+                continue
+            rival = max(rivals, key=lambda n: f1[n])
+            p, sign = (paired[f"{best}|{rival}"], 1.0) if f"{best}|{rival}" in paired else (paired.get(f"{rival}|{best}", {}), -1.0)
+            d, lo, hi = (p.get(k, [None] * len(horizons))[i] for k in ("mean", "ci_low", "ci_high"))
+            if d is None or lo is None or hi is None or lo != lo or hi != hi:
+                parts.append(f"  vs the best {fam}, {rival} at {f1[rival]:.3f}: no paired interval (--bootstrap 0)")
+                continue
+            lo, hi = sorted((sign * lo, sign * hi))
+            if max(abs(lo), abs(hi)) < 1e-12:
+                held = "equal F1 on every window"
+            else:
+                held = "the lead holds" if lo > 0 else "within the noise"
+            parts.append(f"  vs the best {fam}, {rival} at {f1[rival]:.3f}: paired difference {sign * d:+.3f}, "
+                         f"{level:.0f}% interval {lo:+.3f}..{hi:+.3f}: {held}")
+        lines.append(f"verdict at +{horizons[i]}, {target} cells: {best} ({family[best]}) is first at {f1[best]:.3f}")
+        lines.extend(parts)
+    return lines
