@@ -548,6 +548,37 @@ def test_odometry_section_only_for_estimated_egomotion(tmp_path):
     assert e["per_frame_translation_error_rmse_m"] == pytest.approx(0.01)
 
 
+def test_odometry_section_treats_the_worlds_of_a_pooled_sequence_as_cuts(tmp_path):
+    """Pooled unseen worlds: each world starts with the identity egomotion at a pose of its own.  That is no
+    odometry error (there was none: no section); an estimate is integrated per world from its first pose."""
+    from trackcmp import se2
+    from trackcmp.evaluation.odometry import odometry_section, scene_starts
+
+    frames = 20
+    grids = np.zeros((frames, 2, 5, 5), np.uint8)
+    poses = np.array([(0.5 * t, 0.0, 0.0) if t < 10 else (100.0 + 0.5 * (t - 10), 30.0, 1.0) for t in range(frames)])
+    true_ego = se2.egomotion_from_poses(poses)
+    true_ego[10] = 0.0  # the second world's first frame: a cut
+    worlds = {"worlds": [{"frames": [0, 10]}, {"frames": [10, 20]}]}
+
+    def write(name, ego):
+        with SequenceWriter(tmp_path / name, G5, frame_rate_hz=10.0, provenance={**worlds, "egomotion": "est"}) as w:
+            for t in range(frames):
+                w.append(grids[t], t / 10.0, pose=poses[t], egomotion=ego[t])
+        return Sequence(tmp_path / name)
+
+    seq = write("pooled.tcseq", true_ego)
+    assert scene_starts(seq).tolist() == [0, 10]
+    assert odometry_section(seq) is None  # before: a 100 m "jump" read as 30 % drift
+    est = true_ego.copy()
+    est[1:, 0] += 0.01  # 1 cm short a step: 9 steps a world
+    est[10] = 0.0
+    e = odometry_section(write("est.tcseq", est))["errors"]
+    assert e["final_position_error_m"] == pytest.approx(0.09, abs=1e-9)  # the second world, from its own first pose
+    assert e["distance_travelled_m"] == pytest.approx(9.0)  # 18 steps of 0.5 m; the cut is no travel
+    assert e["drift_percent_of_distance"] == pytest.approx(100 * (0.09 + 0.09) / 9.0)
+
+
 def test_evaluate_to_file_attaches_odometry(tmp_path):
     pytest.importorskip("baselines")
     from trackcmp import se2

@@ -70,23 +70,46 @@ def load_egomotion(path, frames: int) -> np.ndarray:
     return ego
 
 
+def scene_starts(seq: Sequence) -> np.ndarray:
+    """Frames where a new scene begins: 0, and the first frame of each world of a pooled sequence
+    (``trackcmp simulate worlds`` lists them in the provenance).  A scene's first frame carries the
+    identity egomotion by design, whatever its pose: that is a cut, not motion."""
+    starts = {0}
+    prov = seq.provenance if isinstance(seq.provenance, dict) else {}
+    for w in prov.get("worlds") or []:
+        frames = w.get("frames") if isinstance(w, dict) else None
+        if frames:
+            starts.add(int(frames[0]))
+    return np.array(sorted(s for s in starts if 0 <= s < seq.frames), dtype=np.int64)
+
+
 def odometry_section(seq: Sequence, egomotion: np.ndarray | None = None, source: str | None = None) -> dict | None:
     """Estimated against reference trajectory and its errors, or None when the egomotion is the poses'.
 
     egomotion: the motion the trackers were given, if not the sequence's own (then ``source`` names it).
+    Each scene (:func:`scene_starts`) is integrated from its own first reference pose.
     """
     if seq.frames < 2:
         return None
     ego = np.asarray(seq.egomotion if egomotion is None else egomotion, dtype=np.float64)
     ref = np.asarray(seq.poses, dtype=np.float64)
     derived = se2.egomotion_from_poses(ref)
-    diff = np.abs(ego[1:] - derived[1:])
-    diff[:, 2] = np.abs(se2.wrap_angle(ego[1:, 2] - derived[1:, 2]))
+    starts = scene_starts(seq)
+    linked = np.ones(seq.frames, bool)  # frames whose egomotion links them to the frame before
+    linked[starts] = False
+    if not linked.any():
+        return None
+    diff = np.abs(ego - derived)
+    diff[:, 2] = np.abs(se2.wrap_angle(ego[:, 2] - derived[:, 2]))
+    diff = diff[linked]
     if diff.max() <= AGREEMENT_TOLERANCE:
         return None
-    est = integrate_egomotion(ego, ref[0])
+    est = np.empty_like(ref)
+    ends = np.r_[starts[1:], seq.frames]
+    for a, b in zip(starts, ends):
+        est[a:b] = integrate_egomotion(ego[a:b], ref[a])
     err = np.hypot(est[:, 0] - ref[:, 0], est[:, 1] - ref[:, 1])
-    travelled = float(np.sum(np.hypot(np.diff(ref[:, 0]), np.diff(ref[:, 1]))))
+    travelled = float(np.sum(np.hypot(derived[linked, 0], derived[linked, 1])))
     yaw_err = np.abs(se2.wrap_angle(est[:, 2] - ref[:, 2]))
     step = max(1, int(np.ceil(len(ref) / MAX_POINTS)))
     keep = np.unique(np.r_[np.arange(0, len(ref), step), len(ref) - 1])
@@ -101,11 +124,12 @@ def odometry_section(seq: Sequence, egomotion: np.ndarray | None = None, source:
         "errors": {
             "distance_travelled_m": travelled,
             "final_position_error_m": float(err[-1]),
-            "drift_percent_of_distance": float(100.0 * err[-1] / travelled) if travelled > 0 else None,
+            # the scenes' end errors over the whole distance (one scene: the final error over the path)
+            "drift_percent_of_distance": float(100.0 * err[ends - 1].sum() / travelled) if travelled > 0 else None,
             "position_rmse_m": float(np.sqrt(np.mean(err**2))),
             "max_position_error_m": float(err.max()),
             "final_yaw_error_deg": float(np.degrees(yaw_err[-1])),
-            "per_frame_translation_error_rmse_m": float(np.sqrt(np.mean(np.sum((ego[1:, :2] - derived[1:, :2]) ** 2, axis=1)))),
+            "per_frame_translation_error_rmse_m": float(np.sqrt(np.mean(np.sum((ego[linked, :2] - derived[linked, :2]) ** 2, axis=1)))),
             "per_frame_rotation_error_rmse_deg": float(np.degrees(np.sqrt(np.mean(diff[:, 2] ** 2)))),
         },
     }
