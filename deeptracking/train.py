@@ -212,6 +212,31 @@ class Split:
         return {"train_frames": list(self.train), "val_frames": list(self.val)}
 
 
+def _better(score: tuple[float, float], best: tuple[float, float]) -> bool:
+    """Whether a validation (F1, loss) beats the best so far: a higher F1, or the same F1 at a lower loss.
+    The tie matters early in a run, while nothing is predicted above 0.5 yet (F1 0 at every validation):
+    the best checkpoint is then the one nearest to predicting, not the first validation."""
+    f1, loss = score
+    loss = math.inf if loss is None or math.isnan(loss) else loss
+    return f1 > best[0] or (f1 == best[0] and loss < best[1])
+
+
+def _best_of(history: list[dict], best_path: Path) -> tuple[float, float]:
+    """(F1, loss) of the run's best.pt on resume: its own validation row, found by its step (a run begun
+    under the old rule, F1 alone, keeps the checkpoint it chose); without one, the best row of the history."""
+    rows = [h for h in history if "val_f1" in h and not math.isnan(h["val_f1"])]
+    if best_path.is_file():
+        step = load_checkpoint(best_path, map_location="cpu").get("step")
+        for h in rows:
+            if h["step"] == step:
+                return h["val_f1"], h.get("val_loss", math.inf)
+    best = (-1.0, math.inf)
+    for h in rows:
+        if _better((h["val_f1"], h.get("val_loss", math.inf)), best):
+            best = (h["val_f1"], h.get("val_loss", math.inf))
+    return best
+
+
 def split_by_time(frames: int, seq_len: int, val_fraction: float) -> Split:
     """Contiguous, non-overlapping train (first) and validation (last) frame ranges."""
     n_val = int(round(frames * val_fraction))
@@ -439,7 +464,8 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     if cfg.crop is not None:
         check_croppable(get_spec(cfg.arch), geometry.shape, int(cfg.crop), int(cfg.crop_margin), cfg.stm)
     optimizer = _make_optimizer(cfg, model.parameters())
-    step, history, best_f1, recent = 0, [], -1.0, []
+    step, history, recent = 0, [], []
+    best = (-1.0, math.inf)  # (validation F1, validation loss) of best.pt: a higher F1 wins, a tie goes to the lower loss
     init_info = None
 
     if resume and last_path.is_file():
@@ -463,7 +489,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         init_info = ck.get("init")
         step, history = int(ck["step"]), list(ck["history"])
         recent = list(ck.get("recent_losses", []))
-        best_f1 = max([h["val_f1"] for h in history if "val_f1" in h and not math.isnan(h["val_f1"])], default=-1.0)
+        best = _best_of(history, best_path)
     elif resume:
         pass  # nothing to resume: start afresh
     elif last_path.exists():
@@ -553,8 +579,9 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
                 if rank == 0:
                     last_val = evaluate(net, data.val_view, val_starts, cfg, shown, hidden, device)
                     row.update(last_val)
-                    if not math.isnan(last_val["val_f1"]) and last_val["val_f1"] > best_f1:
-                        best_f1, is_best = last_val["val_f1"], True
+                    score = (last_val["val_f1"], last_val.get("val_loss", math.inf))
+                    if not math.isnan(score[0]) and _better(score, best):
+                        best, is_best = score, True
                 if distributed:
                     dist.barrier()
             elapsed = time.perf_counter() - t0

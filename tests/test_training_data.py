@@ -220,6 +220,27 @@ def test_time_budget_stops_at_a_checkpoint_and_resume_equals_uninterrupted(seqs,
         tiny(time_budget_s=0).validate()
 
 
+def test_best_checkpoint_breaks_a_tie_in_f1_by_the_lower_loss_and_keeps_it_on_resume(seqs, tmp_path, monkeypatch):
+    """Early in a run nothing is predicted above 0.5 (F1 0 at every validation): best.pt is then the
+    lowest-loss validation, not the first; a higher F1 still wins whatever its loss."""
+    import deeptracking.train as tr
+
+    scripted = iter([(0.0, 0.30), (0.0, 0.20), (0.0, 0.25), (0.4, 0.50), (0.4, 0.45), (0.3, 0.10)])
+
+    def fake_evaluate(*args, **kwargs):
+        f1, loss = next(scripted)
+        return {"val_loss": loss, "val_f1": f1, "val_f1_last": f1}
+
+    monkeypatch.setattr(tr, "evaluate", fake_evaluate)
+    out = tmp_path / "run"
+    train(seqs[0], out, tiny(steps=3, val_every=1, checkpoint_every=1))
+    assert load_checkpoint(out / "best.pt")["step"] == 2  # F1 0 three times: the loss 0.20 of step 2
+    train(seqs[0], out, tiny(steps=6, val_every=1, checkpoint_every=1), resume=True)
+    assert load_checkpoint(out / "best.pt")["step"] == 5  # F1 0.4 wins; then the tie at the lower loss
+    rows = [r for r in load_checkpoint(out / "last.pt")["history"] if "val_f1" in r]
+    assert [r["val_loss"] for r in rows] == [0.30, 0.20, 0.25, 0.50, 0.45, 0.10]
+
+
 def test_init_fine_tunes_only_a_matching_architecture_and_grid(seqs, tmp_path):
     train(seqs[0], tmp_path / "base", tiny(steps=2))
     base = load_checkpoint(tmp_path / "base" / "last.pt")
