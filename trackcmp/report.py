@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, atomic
-from .evaluation.results import check_results, load_examples, load_results, verdict
+from .evaluation.results import check_results, load_examples, load_results, paired_difference, verdict_groups
 
 
 @dataclass
@@ -155,15 +155,10 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                       + (" Dynamic cells: visible cells off the static structure; all visible: every visible cell, walls included."
                          if headline == "dynamic" else "")))
 
-    groups: list[list[str]] = []
-    for line in verdict(res, headline):  # a leader line, then its indented "vs ..." lines
-        if line.startswith("  "):
-            groups[-1].append(line.strip())
-        else:
-            groups.append([line.removeprefix("verdict ")])
+    groups = verdict_groups(res, headline)
     if groups:
         out.append(_Block("p", "**Verdict**: the leader at the first and the last blanked frame, against the best of each other family."))
-        out.append(_Block("list", items=[g[0] + ("; " + "; ".join(g[1:]) if len(g) > 1 else "") for g in groups]))
+        out.append(_Block("list", items=["; ".join([head, *parts]) for head, parts in groups]))
     paired = (res.get("paired_f1") or {}).get(headline)
     if paired and len(names) > 1:
         last = len(horizons) - 1
@@ -174,14 +169,11 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                 if a == b:
                     row.append("")
                     continue
-                key, sign = (f"{a}|{b}", 1.0) if f"{a}|{b}" in paired else (f"{b}|{a}", -1.0)
-                p = paired.get(key)
-                if p is None or p["mean"][last] is None:
+                diff = paired_difference(paired, a, b, last)
+                if diff is None:
                     row.append("–")
                     continue
-                m = sign * p["mean"][last]
-                lo, hi = sorted((sign * (p["ci_low"][last] if p["ci_low"][last] is not None else np.nan),
-                                 sign * (p["ci_high"][last] if p["ci_high"][last] is not None else np.nan)))
+                m, lo, hi = diff
                 sure = np.isfinite(lo) and (lo > 0 or hi < 0)
                 cell = f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}]" if np.isfinite(lo) else f"{m:+.3f}"
                 row.append(f"**{cell}**" if sure else cell)

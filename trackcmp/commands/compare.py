@@ -111,9 +111,6 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
     The cache entry is keyed by the recording itself (resolved path, sizes and modification times
     of its files) and the gridding options, and built under a lock (:mod:`trackcmp.cache`).
     """
-    import numpy as np
-
-    from .. import se2
     from ..cache import entry_lock, prepare_entry, recording_key
     from ..sequence import Sequence, SequenceFormatError
 
@@ -141,12 +138,12 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
     # Egomotion "auto" on a sensor that stood still (a static laser with no odometry: registration
     # only jitters) would give the moving grid, on which the static models cannot run, and the moving
     # protocol.  Such a recording is converted again as static, and the user told so.
-    seq = Sequence(out)
-    if seq.sensor_moves:
+    from .grids import still_sensor
+
+    still = still_sensor(out)
+    if still is None:
         return out
-    metres, radians = se2.excursion(seq.poses)
-    typer.echo(f"note: {source.name}: the sensor did not move (registered poses within {metres:.3f} m and "
-               f"{np.degrees(radians):.2f} deg of the first, under half a cell): converting it as a static sensor, "
+    typer.echo(f"note: {source.name}: the sensor did not move ({still}): converting it as a static sensor, "
                "as --egomotion none does (the static grid and models); give --egomotion kiss-icp to keep the estimate")
     static_opts = opts[:i] + opts[i + 2:] if i >= 0 else list(opts)
     return sequence_from_source(source, cache, static_opts + ["--egomotion", "none"], progress=progress, refresh=refresh)

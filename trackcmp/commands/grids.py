@@ -88,16 +88,24 @@ def register(app: typer.Typer) -> None:
             fail(f"stopped after {report.frames} frames ({kept}): {report.error}")
 
 
-def _note_if_static(path, source, echo) -> None:
-    """Say so where ``auto`` egomotion found a sensor that stood still: the moving grid was used, and the static one fits."""
+def still_sensor(path) -> str | None:
+    """Where the sequence at ``path`` does not move by :attr:`Sequence.sensor_moves`: how little its poses
+    moved, said for a note (``compare`` converts such a recording as static; ``grids`` suggests it)."""
     import numpy as np
 
     from .. import se2
     from ..sequence import Sequence
 
     seq = Sequence(path)
-    if not seq.sensor_moves:
-        metres, radians = se2.excursion(seq.poses)
-        echo(f"note: the sensor did not move (registered poses within {metres:.3f} m and {np.degrees(radians):.2f} deg of the "
-             f"first, under half a cell); for a static sensor `trackcmp grids {source} --egomotion none` gives the "
-             "static grid, the one the static models run on")
+    if seq.sensor_moves:
+        return None
+    metres, radians = se2.excursion(seq.poses)
+    return f"registered poses within {metres:.3f} m and {np.degrees(radians):.2f} deg of the first, under half a cell"
+
+
+def _note_if_static(path, source, echo) -> None:
+    """Say so where ``auto`` egomotion found a sensor that stood still: the moving grid was used, and the static one fits."""
+    still = still_sensor(path)
+    if still:
+        echo(f"note: the sensor did not move ({still}); for a static sensor `trackcmp grids {source} --egomotion none` "
+             "gives the static grid, the one the static models run on")

@@ -170,11 +170,23 @@ def load_examples(results: dict) -> dict[str, np.ndarray] | None:
     return ex
 
 
-def verdict(results: dict, target: str = "dynamic") -> list[str]:
-    """For the first and the last blanked frame, one line: the tracker with the best mean F1 on ``target``,
-    and its paired difference from the best tracker of each other family (learned, classical,
-    reference), with the bootstrap interval that says whether the lead holds (it excludes 0).
-    Empty where fewer than two trackers have a score."""
+def paired_difference(paired: dict, a: str, b: str, i: int) -> tuple[float, float, float] | None:
+    """F1_a - F1_b at step ``i`` from a results' paired differences (stored once per pair, in either
+    order), with its interval (low, high): NaN where no interval was drawn; None where the pair has no
+    difference at that step."""
+    p, sign = (paired.get(f"{a}|{b}"), 1.0) if f"{a}|{b}" in paired else (paired.get(f"{b}|{a}"), -1.0)
+    if p is None or p["mean"][i] is None:
+        return None
+    lo, hi = (float("nan") if p[k][i] is None else p[k][i] for k in ("ci_low", "ci_high"))
+    lo, hi = sorted((sign * lo, sign * hi)) if lo == lo and hi == hi else (float("nan"), float("nan"))
+    return sign * p["mean"][i], lo, hi
+
+
+def verdict_groups(results: dict, target: str = "dynamic") -> list[tuple[str, list[str]]]:
+    """For the first and the last blanked frame: the tracker with the best mean F1 on ``target``, and
+    its paired difference from the best tracker of each other family (learned, classical, reference),
+    with the bootstrap interval that says whether the lead holds (it excludes 0).  Each group is
+    (the leader, [one phrase per family]); empty where fewer than two trackers have a score."""
     trackers = results["trackers"]
     names = list(trackers)
     m0 = trackers[names[0]]["metrics"].get(target)
@@ -184,7 +196,7 @@ def verdict(results: dict, target: str = "dynamic") -> list[str]:
     blanked = [i for i, h in enumerate(horizons) if h >= 1]
     paired = results.get("paired_f1", {}).get(target, {})
     level = 100 * results.get("config", {}).get("confidence", 0.95)
-    lines = []
+    groups = []
     for i in sorted({blanked[0], blanked[-1]}) if blanked else []:
         f1 = {n: trackers[n]["metrics"][target]["f1_mean"][i] for n in names}
         scored = [n for n in names if f1[n] is not None and f1[n] == f1[n]]
@@ -198,18 +210,21 @@ def verdict(results: dict, target: str = "dynamic") -> list[str]:
             if not rivals:
                 continue
             rival = max(rivals, key=lambda n: f1[n])
-            p, sign = (paired[f"{best}|{rival}"], 1.0) if f"{best}|{rival}" in paired else (paired.get(f"{rival}|{best}", {}), -1.0)
-            d, lo, hi = (p.get(k, [None] * len(horizons))[i] for k in ("mean", "ci_low", "ci_high"))
-            if d is None or lo is None or hi is None or lo != lo or hi != hi:
-                parts.append(f"  vs the best {fam}, {rival} at {f1[rival]:.3f}: no paired interval (--bootstrap 0)")
+            diff = paired_difference(paired, best, rival, i)
+            if diff is None or diff[1] != diff[1]:
+                parts.append(f"vs the best {fam}, {rival} at {f1[rival]:.3f}: no paired interval (--bootstrap 0)")
                 continue
-            lo, hi = sorted((sign * lo, sign * hi))
+            d, lo, hi = diff
             if max(abs(lo), abs(hi)) < 1e-12:
                 held = "equal F1 on every window"
             else:
                 held = "the lead holds" if lo > 0 else "within the noise"
-            parts.append(f"  vs the best {fam}, {rival} at {f1[rival]:.3f}: paired difference {sign * d:+.3f}, "
+            parts.append(f"vs the best {fam}, {rival} at {f1[rival]:.3f}: paired difference {d:+.3f}, "
                          f"{level:.0f}% interval {lo:+.3f}..{hi:+.3f}: {held}")
-        lines.append(f"verdict at +{horizons[i]}, {target} cells: {best} ({family[best]}) is first at {f1[best]:.3f}")
-        lines.extend(parts)
-    return lines
+        groups.append((f"at +{horizons[i]}, {target} cells: {best} ({family[best]}) is first at {f1[best]:.3f}", parts))
+    return groups
+
+
+def verdict(results: dict, target: str = "dynamic") -> list[str]:
+    """:func:`verdict_groups` as terminal lines: ``verdict <leader>``, then each family's phrase indented."""
+    return [line for head, parts in verdict_groups(results, target) for line in [f"verdict {head}"] + [f"  {p}" for p in parts]]
