@@ -96,6 +96,14 @@ class TrainConfig:
         space otherwise outnumber a hundredfold (:func:`dynamic_cells`; self-supervised, no labels).
         1: off, the plain masked BCE.  Validation F1 is scored unweighted either way.  Static sensors
         only (the structure is found in the grid's frame).
+    prior_init: a fresh run (neither resumed nor ``--init``) starts its decoder's bias at the logit of
+        the occupied share of the scored cells in its first batch, so that the output starts at the
+        occupancy prior instead of 0.5 (:func:`init_output_prior`; self-supervised, from training
+        data only).  Without it the decoder bias, moving by about the learning rate a step, is the slow
+        way to the prior; the fast one is to saturate the last hidden layer into a constant, where the
+        gradients vanish: on varied worlds (3 % of visible cells occupied) five of the seven
+        architectures predicted that constant for 250+ steps (benchmarks/RESULTS.md).  The usual
+        prior initialisation for rare positives (Lin et al., "Focal loss", ICCV 2017, section 4.1).
     """
 
     arch: str = "gru3dilconvbias_48"
@@ -127,6 +135,7 @@ class TrainConfig:
     time_budget_s: float | None = None  # stop cleanly (checkpointed) before this many seconds of this invocation
     prefetch: int = 2  # batches built ahead by the prefetch thread
     dynamic_weight: float = 1.0
+    prior_init: bool = True
 
     def validate(self) -> "TrainConfig":
         get_spec(self.arch)
@@ -175,6 +184,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         known = {f.name for f in fields(cls)}
+        d = {"prior_init": False, **d}  # a run saved before prior_init existed started from the plain initialisation
         return cls(**{k: v for k, v in d.items() if k in known})
 
 
@@ -311,6 +321,28 @@ def training_loss(net, b: Batch, cfg: TrainConfig) -> torch.Tensor:
     with torch.autocast(b.inputs.device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
         logits = net(inputs, b.egomotion)
     return masked_bce(logits, b.target, b.weight).mean()
+
+
+PRIOR_RANGE = (1e-3, 0.5)  # the occupied share the decoder bias is started at is clipped to this
+
+
+def init_output_prior(model: torch.nn.Module, b: Batch, distributed: bool = False) -> dict | None:
+    """Set ``model``'s decoder bias to the logit of the occupied share of batch ``b``'s scored cells
+    (the cells of positive loss weight; over all ranks' shares when distributed) and return what was
+    set, or None (and change nothing) when the batch scores no cell.  See TrainConfig.prior_init."""
+    scored = b.weight > 0
+    sums = torch.stack([(b.target * scored).sum(), scored.sum()]).double()
+    if distributed:
+        dist.all_reduce(sums)
+    occupied, cells = (float(v) for v in sums)
+    if cells <= 0:
+        return None
+    share = occupied / cells
+    p = min(max(share, PRIOR_RANGE[0]), PRIOR_RANGE[1])
+    bias = math.log(p / (1.0 - p))
+    with torch.no_grad():
+        model.decoder.bias.fill_(bias)
+    return {"occupied_share": share, "decoder_bias": bias, "cells": int(cells)}
 
 
 def masked_bce(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -466,7 +498,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     optimizer = _make_optimizer(cfg, model.parameters())
     step, history, recent = 0, [], []
     best = (-1.0, math.inf)  # (validation F1, validation loss) of best.pt: a higher F1 wins, a tie goes to the lower loss
-    init_info = None
+    init_info = prior_info = None
 
     if resume and last_path.is_file():
         ck = load_checkpoint(last_path, map_location=device)
@@ -486,7 +518,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         model.load_state_dict(ck["model"])
         optimizer.load_state_dict(ck["optimizer"])
         torch.set_rng_state(ck["rng"]["torch"].cpu())
-        init_info = ck.get("init")
+        init_info, prior_info = ck.get("init"), ck.get("prior")
         step, history = int(ck["step"]), list(ck["history"])
         recent = list(ck.get("recent_losses", []))
         best = _best_of(history, best_path)
@@ -523,6 +555,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
             "frames_seen": step * cfg.batch * cfg.seq_len,
             "convergence": convergence(history),
             "init": init_info,
+            "prior": prior_info,
         }
 
     def checkpoint(is_best: bool = False) -> None:
@@ -553,12 +586,15 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         b = crop_batch(b, offsets, int(cfg.crop), int(cfg.crop_margin))
         return b, scored_fraction(int(cfg.crop), geometry.shape, int(cfg.crop_margin), offsets)
 
+    fresh = step == 0 and init is None  # neither resumed nor fine-tuned: the weights are the initial ones
     batches = Prefetcher(batch_for, step, target_steps, depth=cfg.prefetch)
     stop_request = StopRequest()
     try:
         while step < target_steps:
             t_step = time.perf_counter()
             b, cells = batches.get()
+            if fresh and step == 0 and cfg.prior_init:
+                prior_info = init_output_prior(model, b, distributed)
             loss = training_loss(train_model, b, cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

@@ -127,6 +127,46 @@ def test_dynamic_weight_is_refused_for_a_moving_sensor(moving_seq, tmp_path):
     assert not (tmp_path / "run" / "last.pt").exists()
 
 
+def test_prior_init_starts_the_output_at_the_occupied_share_of_the_scored_cells():
+    from deeptracking.train import Batch, init_output_prior
+
+    model = build_model("gru3dilconv_16", (2, 3))
+    target = torch.tensor([[[[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]]]])  # (B=1, T=1, 2, 3)
+    weight = torch.tensor([[[[1.0, 2.0, 1.0], [1.0, 0.0, 0.0]]]])  # 4 scored cells (a weight of 2 is scored once), 1 occupied
+    b = Batch(torch.zeros(1, 1, 2, 2, 3), target, weight, torch.zeros(1, 1, 3), np.array([False]))
+    info = init_output_prior(model, b)
+    assert info == {"occupied_share": 0.25, "decoder_bias": pytest.approx(np.log(1 / 3)), "cells": 4}
+    assert model.decoder.bias.item() == pytest.approx(np.log(1 / 3), rel=1e-6)
+    # nothing occupied: clipped to the smallest prior, not -inf
+    info = init_output_prior(model, Batch(b.inputs, torch.zeros_like(target), weight, b.egomotion, b.hidden_mask))
+    assert info["occupied_share"] == 0.0 and model.decoder.bias.item() == pytest.approx(np.log(1e-3 / (1 - 1e-3)), rel=1e-6)
+    # nothing scored: nothing set
+    assert init_output_prior(model, Batch(b.inputs, target, torch.zeros_like(weight), b.egomotion, b.hidden_mask)) is None
+    assert model.decoder.bias.item() == pytest.approx(np.log(1e-3 / (1 - 1e-3)), rel=1e-6)
+    rnn = build_model("rnn16", (2, 3))  # the original network's 7 x 7 decoder has its bias too
+    init_output_prior(rnn, b)
+    assert rnn.decoder.bias.item() == pytest.approx(np.log(1 / 3), rel=1e-6)
+
+
+def test_prior_init_applies_to_fresh_runs_only_and_is_recorded(static_seq, tmp_path):
+    cfg = tiny(steps=2, checkpoint_every=1)
+    fresh = load_checkpoint(train(static_seq, tmp_path / "fresh", cfg, stop_after=1).checkpoint)
+    prior = fresh["prior"]
+    assert 0 < prior["occupied_share"] < 0.5 and prior["decoder_bias"] == pytest.approx(np.log(prior["occupied_share"] / (1 - prior["occupied_share"])))
+    # one Adam step moves the bias by at most about the learning rate from where it was set
+    assert abs(fresh["model"]["decoder.bias"].item() - prior["decoder_bias"]) < 1.5 * cfg.lr
+    assert train(static_seq, tmp_path / "fresh", cfg, resume=True).step == 2  # a resumed run keeps its record
+    assert load_checkpoint(tmp_path / "fresh" / "last.pt")["prior"] == prior
+    plain = load_checkpoint(train(static_seq, tmp_path / "plain", tiny(steps=1, prior_init=False)).checkpoint)
+    assert plain["prior"] is None and abs(plain["model"]["decoder.bias"].item() - prior["decoder_bias"]) > 0.5
+    tuned = load_checkpoint(train(static_seq, tmp_path / "tuned", tiny(steps=1), init=tmp_path / "plain" / "last.pt").checkpoint)
+    assert tuned["prior"] is None  # fine-tuning keeps the weights it starts from
+    assert abs(tuned["model"]["decoder.bias"].item() - plain["model"]["decoder.bias"].item()) < 1.5 * cfg.lr
+    # a configuration saved before the option existed reads as the plain initialisation it had
+    old = {k: v for k, v in cfg.to_dict().items() if k != "prior_init"}
+    assert TrainConfig.from_dict(old).prior_init is False and TrainConfig.from_dict(cfg.to_dict()).prior_init is True
+
+
 def test_short_training_lowers_the_loss(static_seq, tmp_path):
     seq = Sequence(static_seq)
     cfg = tiny(steps=25, seq_len=12, shown=4, hidden=2, batch=2, lr=1e-2, checkpoint_every=25)
