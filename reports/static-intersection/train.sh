@@ -11,6 +11,8 @@
 # Same command, seed, world stream, batches and learning rate for every architecture: 4 windows of
 # 40 frames a step, so a stage of S steps is S x 160 frames seen.  Float32 reference autograd on one
 # thread (the same path for all seven: --compile and --fused do not cover the RNNs alike).
+# Every run starts at the occupancy prior (the trainer's default --prior-init, since commit 4829b9c;
+# the first run of this redo, before it, left five of the seven predicting a constant for 250+ steps).
 # Run it again (same arguments) to continue: finished stages are skipped, an interrupted one resumes.
 # DEADLINE (a `date +%s` time) stops the current run cleanly at a checkpoint by then; it resumes next call.
 set -euo pipefail
