@@ -101,7 +101,7 @@ class TrainConfig:
         occupancy prior instead of 0.5 (:func:`init_output_prior`; self-supervised, from training
         data only).  Without it the decoder bias, moving by about the learning rate a step, is the slow
         way to the prior; the fast one is to saturate the last hidden layer into a constant, where the
-        gradients vanish: on varied worlds (3 % of visible cells occupied) five of the seven
+        gradients vanish: on varied worlds (2-3 % of visible cells occupied) five of the seven
         architectures predicted that constant for 250+ steps (benchmarks/RESULTS.md).  The usual
         prior initialisation for rare positives (Lin et al., "Focal loss", ICCV 2017, section 4.1).
     """
