@@ -217,6 +217,10 @@ def checkpoint_summary(path) -> str:
     if cfg:
         lines.append("training: " + ", ".join(f"{k} {cfg[k]}" for k in ("batch", "seq_len", "lr", "optimizer") if k in cfg)
                      + (" (bf16)" if cfg.get("bf16") else ""))
+    prior = meta.get("prior")
+    if isinstance(prior, dict) and prior.get("occupied_share") is not None:
+        lines.append(f"started at the occupancy prior: {100 * prior['occupied_share']:.2f} % of the first batch's scored cells "
+                     f"occupied (decoder bias {prior['decoder_bias']:.2f})")
     code = meta.get("code") or {}
     if code:
         lines.append(f"code: trackcmp {code.get('trackcmp')}, torch {code.get('torch')}, commit {code.get('git_commit') or '?'}"

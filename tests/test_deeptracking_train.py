@@ -159,6 +159,10 @@ def test_prior_init_applies_to_fresh_runs_only_and_is_recorded(static_seq, tmp_p
     assert load_checkpoint(tmp_path / "fresh" / "last.pt")["prior"] == prior
     plain = load_checkpoint(train(static_seq, tmp_path / "plain", tiny(steps=1, prior_init=False)).checkpoint)
     assert plain["prior"] is None and abs(plain["model"]["decoder.bias"].item() - prior["decoder_bias"]) > 0.5
+    from deeptracking.checkpoint import checkpoint_summary
+
+    assert "started at the occupancy prior" in checkpoint_summary(tmp_path / "fresh" / "last.pt")  # trackcmp info says so
+    assert "occupancy prior" not in checkpoint_summary(tmp_path / "plain" / "last.pt")
     tuned = load_checkpoint(train(static_seq, tmp_path / "tuned", tiny(steps=1), init=tmp_path / "plain" / "last.pt").checkpoint)
     assert tuned["prior"] is None  # fine-tuning keeps the weights it starts from
     assert abs(tuned["model"]["decoder.bias"].item() - plain["model"]["decoder.bias"].item()) < 1.5 * cfg.lr
