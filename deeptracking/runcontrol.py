@@ -7,17 +7,28 @@
   :data:`MIN_VALIDATIONS` validations, and a run still at F1 ~0 has not converged).
 * :func:`load_init`: load the weights of a checkpoint into a fresh model of the same architecture
   and grid (fine-tuning); anything else is a clear error.
+* :func:`run_lock`: one training run at a time in a run directory (``train.lock``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import re
+from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no lock, as before
+    fcntl = None
 
 CONVERGED_GAIN = 0.005
 LAST_SHARE = 0.2
 MIN_VALIDATIONS = 5  # fewer points than this say nothing about a plateau
 NOTHING_LEARNED_F1 = 0.01  # a run flat at (almost) zero F1 has not started, it has not converged
+
+LOCK_NAME = "train.lock"
 
 _UNITS = {"d": 86400.0, "h": 3600.0, "m": 60.0, "s": 1.0}
 
@@ -96,3 +107,44 @@ def load_init(model, path, arch: str, geometry) -> dict:
     data = ck.get("data") or {}
     return {"path": str(ck["path"]), "architecture": arch, "step": ck.get("step"), "frames_seen": frames_seen(ck),
             "trained_on": data.get("sequence") or [s.get("kind") for s in data.get("sources", [])]}
+
+
+class RunInUse(OSError):
+    """Another training run holds the run directory."""
+
+
+@contextlib.contextmanager
+def run_lock(out_dir, enabled: bool = True):
+    """Hold ``out_dir/train.lock`` for the duration of a training run.
+
+    Two runs in one directory (a second terminal, a second training lane, two ``compare --train`` of
+    the same recording) would interleave their checkpoints and ``metrics.csv``, and the resumed run
+    would replay neither.  The second is refused with :class:`RunInUse`, naming the holder's pid.  The
+    lock is an advisory ``flock``: the operating system releases it when the holder exits, killed
+    or not, so a crash leaves no stale lock.  The small file stays beside the run's files; a run
+    that fails before writing anything removes the directory it created.  ``enabled=False`` (the
+    other ranks of a DDP run, which write nothing) does nothing.
+    """
+    if not enabled or fcntl is None:
+        yield
+        return
+    out_dir = Path(out_dir)
+    created = not out_dir.exists()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise RunInUse(f"{out_dir} is in use by another training run (pid {holder}); wait for it to end, stop it "
+                           f"(it continues with --resume), or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            if created and os.listdir(out_dir) == [LOCK_NAME]:  # nothing written (an early error): leave no trace
+                os.unlink(out_dir / LOCK_NAME)
+                out_dir.rmdir()
+        os.close(fd)

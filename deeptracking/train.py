@@ -58,7 +58,7 @@ from .crops import DEFAULT_MARGIN, check_croppable, crop_batch, draw_offsets, sc
 from .data import Prefetcher, open_training_data
 from .models import build_model, get_spec
 from .recurrence import Unrolled, last_shown, schedule
-from .runcontrol import convergence, load_init
+from .runcontrol import convergence, load_init, run_lock
 from .stm import chain_egomotion, predictable_mask
 
 STATIC_SCHEDULE = (10, 10)  # shown, hidden: static sensor at 8 Hz
@@ -460,7 +460,14 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
     init: a checkpoint to start from (fine-tuning; same architecture and grid), when not resuming.
     Raises :class:`TrainingDiverged` on a NaN/inf loss, keeping the last good checkpoint.
     Turns on flushing of subnormal floats for the process (:func:`deeptracking.accel.flush_denormals`).
+    Raises :class:`deeptracking.runcontrol.RunInUse` while another run trains into ``out_dir``.
     """
+    _, rank, _ = _dist_env()
+    with run_lock(out_dir, enabled=rank == 0):  # before last.pt is read: two runs must not interleave
+        return _train(sequence_path, out_dir, cfg, resume, stop_after, init)
+
+
+def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: int | None, init) -> TrainResult:
     cfg.validate()
     flush_denormals()  # subnormal gradients made a training step 1.7-4.7x slower on x86 (accel.py)
     world, rank, local_rank = _dist_env()

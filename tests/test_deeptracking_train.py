@@ -1,6 +1,7 @@
 """Self-supervised training, checkpoints, the online filter and DDP, on tiny synthetic sequences."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -13,6 +14,7 @@ from deeptracking.checkpoint import CheckpointError, load_checkpoint, save_check
 from deeptracking.filter import load_tracker
 from deeptracking.models import build_model
 from deeptracking.recurrence import Unrolled, schedule
+from deeptracking.runcontrol import LOCK_NAME, RunInUse, run_lock
 from trackcmp.simulate.discs import write_discs_sequence
 from deeptracking.train import TrainConfig, TrainingDiverged, evaluate, make_batch, masked_bce, train
 from trackcmp.geometry import GridGeometry
@@ -243,6 +245,58 @@ def test_bad_configs_are_clear_errors(static_seq, tmp_path):
         tiny(optimizer="sgd").validate()
     with pytest.raises(ValueError, match="too short"):
         train(static_seq, tmp_path / "x", tiny(seq_len=60))
+    assert not (tmp_path / "x").exists()  # a run that fails before writing leaves no directory (nor its lock file)
+
+
+HOLD = """import sys, time
+from deeptracking.runcontrol import run_lock
+with run_lock(sys.argv[1]):
+    print("held", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_second_run_into_a_busy_directory_is_refused_and_changes_nothing(static_seq, tmp_path):
+    from typer.testing import CliRunner
+
+    from trackcmp.cli import app
+
+    out = tmp_path / "r"
+    train(static_seq, out, tiny(steps=2))
+    assert (out / LOCK_NAME).is_file()
+    files = lambda: {p.name: p.read_bytes() for p in out.iterdir() if p.name != LOCK_NAME}  # noqa: E731
+    before = files()
+    # Another process trains into the same directory (a second terminal, a second lane of train.sh).
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        busy = rf"{re.escape(str(out))} is in use by another training run \(pid {holder.pid}\)"
+        with pytest.raises(RunInUse, match=busy):
+            train(static_seq, out, tiny(steps=4), resume=True)
+        r = CliRunner().invoke(app, ["train", str(static_seq), "--arch", "gru3dilconv_16", "--out", str(out), "--steps", "4",
+                                     "--batch", "2", "--seq-len", "12", "--shown", "4", "--hidden", "2", "--no-progress", "--resume"])
+        assert r.exit_code == 2 and re.search(busy, r.output) and "Traceback" not in r.output, r.output
+        assert files() == before
+    finally:
+        holder.kill()
+        holder.wait()
+    # Killed, not stopped: the operating system released its lock, so nothing stale blocks the resume.
+    assert train(static_seq, out, tiny(steps=4), resume=True).step == 4
+
+
+def test_the_run_lock_is_exclusive_within_a_process_too_and_released_on_exit(tmp_path):
+    with run_lock(tmp_path / "d"):
+        assert (tmp_path / "d" / LOCK_NAME).read_text() == f"{os.getpid()}\n"
+        with pytest.raises(RunInUse, match=f"pid {os.getpid()}"):
+            with run_lock(tmp_path / "d"):
+                pass
+        (tmp_path / "d" / "last.pt").write_bytes(b"x")  # the run wrote something: its directory stays
+    with run_lock(tmp_path / "d"):
+        pass
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == sorted([LOCK_NAME, "last.pt"])
+    with run_lock(tmp_path / "e", enabled=False):  # another DDP rank: no lock, no directory
+        pass
+    assert not (tmp_path / "e").exists()
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
         sequence: Optional[List[Path]] = typer.Argument(None, help="Training sequences or recordings (files or folders); the last --val-fraction of each is held out."),
         arch: str = typer.Option("gru3dilconvbias_48", help="Architecture: rnn16, rnn48, gru3_16_a, gru3dilconv_16/_48, gru3dilconvbias_16/_48."),
         stm: bool = typer.Option(False, "--stm/--no-stm", help="Warp the hidden state with the egomotion (Spatial Transformer)."),
-        out: Path = typer.Option(..., "--out", "-o", help="Run directory: last.pt, best.pt, metrics.csv, curves.png."),
+        out: Path = typer.Option(..., "--out", "-o", help="Run directory: last.pt, best.pt, metrics.csv, curves.png (and train.lock: one run at a time in it)."),
         steps: int = typer.Option(1000, help="Optimiser steps (mini-batches) in total."),
         batch: int = typer.Option(4, help="Windows per mini-batch (global, over all processes)."),
         lr: float = typer.Option(None, help="Learning rate (default 1e-3 Adam, 1e-2 Adagrad)."),
@@ -79,7 +79,7 @@ def register(app: typer.Typer) -> None:
         check_writable(out / "last.pt")  # before any training: a read-only --out fails now, not at the first checkpoint
         from deeptracking.checkpoint import CheckpointError
         from deeptracking.data import WorldStreamConfig
-        from deeptracking.runcontrol import parse_duration
+        from deeptracking.runcontrol import RunInUse, parse_duration
         from deeptracking.train import TrainConfig, TrainingDiverged, plot_curves
         from deeptracking.train import train as run_training
         from trackcmp.sequence import SequenceFormatError
@@ -114,7 +114,7 @@ def register(app: typer.Typer) -> None:
             result = run_training(data, out, cfg, resume=resume, init=init)
         except TrainingDiverged as e:
             fail(str(e))
-        except (ValueError, TypeError, FileNotFoundError, FileExistsError, CheckpointError, SequenceFormatError, RuntimeError) as e:
+        except (ValueError, TypeError, FileNotFoundError, FileExistsError, RunInUse, CheckpointError, SequenceFormatError, RuntimeError) as e:
             fail(str(e))
         import os
 
