@@ -7,7 +7,8 @@
   :data:`MIN_VALIDATIONS` validations, and a run still at F1 ~0 has not converged).
 * :func:`load_init`: load the weights of a checkpoint into a fresh model of the same architecture
   and grid (fine-tuning); anything else is a clear error.
-* :func:`run_lock`: one training run at a time in a run directory (``train.lock``).
+* :func:`run_lock`: one training run at a time in a run directory (``train.lock``);
+  :func:`run_holder`: who trains there now; :func:`run_summary`: ``trackcmp info RUN_DIR``.
 """
 
 from __future__ import annotations
@@ -148,3 +149,51 @@ def run_lock(out_dir, enabled: bool = True):
                 os.unlink(out_dir / LOCK_NAME)
                 out_dir.rmdir()
         os.close(fd)
+
+
+def run_holder(out_dir) -> str | None:
+    """The pid (as written in ``train.lock``) of the run training in ``out_dir`` now, else None.
+
+    It tests the lock by taking it shared for a moment; a run starting in that very moment would be
+    refused, as by any other holder, and can simply be started again.
+    """
+    path = Path(out_dir) / LOCK_NAME
+    if fcntl is None or not path.is_file():
+        return None
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def is_run_dir(path) -> bool:
+    """A training run's directory (``last.pt`` or ``train.lock``), not a sequence (``meta.json``)."""
+    p = Path(path)
+    return p.is_dir() and not (p / "meta.json").exists() and ((p / "last.pt").is_file() or (p / LOCK_NAME).is_file())
+
+
+def run_summary(out_dir) -> str:
+    """A few lines on a run directory for ``trackcmp info RUN_DIR``: whether it is training now, its
+    last checkpoint (step, validation, convergence) and which step ``best.pt`` holds."""
+    from .checkpoint import checkpoint_summary, load_checkpoint
+
+    out_dir = Path(out_dir)
+    holder = run_holder(out_dir)
+    last, best = out_dir / "last.pt", out_dir / "best.pt"
+    state = f"training now (pid {holder})" if holder else "not training now (continue it with the same trackcmp train command and --resume)"
+    lines = [f"{out_dir}: a training run, {state}"]
+    if not last.is_file():
+        return "\n".join(lines + ["no checkpoint yet (the first is saved after --checkpoint-every steps)"])
+    lines.append(checkpoint_summary(last))
+    if best.is_file():
+        meta = load_checkpoint(best)
+        vals = [h for h in meta.get("history") or [] if "val_f1" in h]
+        f1 = f" (validation F1 {vals[-1]['val_f1']:.3f}, at the last blanked frame {vals[-1].get('val_f1_last', float('nan')):.3f})" if vals else ""
+        lines.append(f"best.pt: the model of step {meta.get('step')}{f1}")
+    return "\n".join(lines)

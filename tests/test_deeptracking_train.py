@@ -277,11 +277,21 @@ def test_a_second_run_into_a_busy_directory_is_refused_and_changes_nothing(stati
                                      "--batch", "2", "--seq-len", "12", "--shown", "4", "--hidden", "2", "--no-progress", "--resume"])
         assert r.exit_code == 2 and re.search(busy, r.output) and "Traceback" not in r.output, r.output
         assert files() == before
+        r = CliRunner().invoke(app, ["info", str(out)])
+        assert r.exit_code == 0 and f"{out}: a training run, training now (pid {holder.pid})" in r.output, r.output
     finally:
         holder.kill()
         holder.wait()
     # Killed, not stopped: the operating system released its lock, so nothing stale blocks the resume.
     assert train(static_seq, out, tiny(steps=4), resume=True).step == 4
+    r = CliRunner().invoke(app, ["info", str(out)])
+    assert r.exit_code == 0 and "a training run, not training now" in r.output, r.output
+    best_step = load_checkpoint(out / "best.pt")["step"]
+    assert "step 4 of a run of 4 steps" in r.output and f"best.pt: the model of step {best_step} (" in r.output, r.output
+    fresh = tmp_path / "fresh"
+    with run_lock(fresh):  # started, no checkpoint yet
+        r = CliRunner().invoke(app, ["info", str(fresh)])
+    assert r.exit_code == 0 and f"training now (pid {os.getpid()})" in r.output and "no checkpoint yet" in r.output, r.output
 
 
 def test_the_run_lock_is_exclusive_within_a_process_too_and_released_on_exit(tmp_path):

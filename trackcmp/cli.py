@@ -30,10 +30,21 @@ def fail(message: str) -> None:
 
 
 @app.command()
-def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq) or a learned tracker's checkpoint (MODEL.pt).")) -> None:
-    """Print a summary of a sequence (frames, rate, grid, ground truth, provenance) or of a checkpoint."""
+def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq), a learned tracker's checkpoint (MODEL.pt) or a training run's directory.")) -> None:
+    """Print a summary of a sequence (frames, rate, grid, ground truth, provenance), of a checkpoint, or of a
+    training run (training now or not, its last checkpoint, the step best.pt holds)."""
     from .sequence import Sequence
 
+    if path.is_dir() and not (path / "meta.json").exists() and ((path / "last.pt").is_file() or (path / "train.lock").is_file()):
+        try:
+            from deeptracking.runcontrol import run_summary
+        except ImportError as e:
+            fail(f"{path}: reading a training run needs the deeptracking package and torch ({e})")
+        try:
+            typer.echo(run_summary(path))
+        except (OSError, ValueError, KeyError) as e:
+            fail(str(e))
+        return
     if path.suffix == ".pt" and not path.is_dir():
         try:
             from deeptracking.checkpoint import checkpoint_summary
