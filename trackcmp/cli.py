@@ -33,33 +33,34 @@ def fail(message: str) -> None:
 def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq), a learned tracker's checkpoint (MODEL.pt) or a training run's directory.")) -> None:
     """Print a summary of a sequence (frames, rate, grid, ground truth, provenance), of a checkpoint, or of a
     training run (training now or not, its last checkpoint, the step best.pt holds)."""
+    from deeptracking.runcontrol import is_run_dir
+
     from .sequence import Sequence
 
-    if path.is_dir() and not (path / "meta.json").exists() and ((path / "last.pt").is_file() or (path / "train.lock").is_file()):
-        try:
-            from deeptracking.runcontrol import run_summary
-        except ImportError as e:
-            fail(f"{path}: reading a training run needs the deeptracking package and torch ({e})")
-        try:
-            typer.echo(run_summary(path))
-        except (OSError, ValueError, KeyError) as e:
-            fail(str(e))
-        return
-    if path.suffix == ".pt" and not path.is_dir():
-        try:
-            from deeptracking.checkpoint import checkpoint_summary
-        except ImportError as e:
-            fail(f"{path}: reading a checkpoint needs the deeptracking package and torch ({e})")
-        try:
-            typer.echo(checkpoint_summary(path))
-        except (OSError, ValueError, KeyError) as e:
-            fail(str(e))
-        return
+    if is_run_dir(path) or (path.suffix == ".pt" and not path.is_dir()):
+        return _summarise_learned(path)
     try:
         seq = Sequence(path)
     except (OSError, ValueError) as e:
         fail(str(e))
     typer.echo(seq.summary())
+
+
+def _summarise_learned(path: Path) -> None:
+    """Print deeptracking's summary of a run directory or a checkpoint (torch is needed only here)."""
+    from deeptracking.runcontrol import is_run_dir
+
+    what = "a training run" if is_run_dir(path) else "a checkpoint"
+    try:
+        from deeptracking.checkpoint import checkpoint_summary
+        from deeptracking.runcontrol import run_summary
+
+        text = run_summary(path) if is_run_dir(path) else checkpoint_summary(path)
+    except ImportError as e:
+        fail(f"{path}: reading {what} needs the deeptracking package and torch ({e})")
+    except (OSError, ValueError, KeyError) as e:
+        fail(str(e))
+    typer.echo(text)
 
 
 # Sub-commands living in trackcmp/commands/, one module each (one line per command here).
