@@ -18,7 +18,6 @@ place, so an interruption never leaves a half-written checkpoint under the real 
 from __future__ import annotations
 
 import math
-
 import subprocess
 from pathlib import Path
 
