@@ -17,7 +17,6 @@ place, so an interruption never leaves a half-written checkpoint under the real 
 
 from __future__ import annotations
 
-import math
 import subprocess
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import torch
 from trackcmp.geometry import GridGeometry
 
 from .models import ARCHITECTURES, build_model
+from .runcontrol import best_validation
 from trackcmp.errors import UserError
 
 FORMAT_NAME = "trackcmp-deeptracking-checkpoint"
@@ -209,7 +209,7 @@ def checkpoint_summary(path) -> str:
     lines = [f"{Path(path).name}: {describe_checkpoint(meta)}"]
     vals = [h for h in meta.get("history") or [] if "val_f1" in h]
     if vals:
-        best = max(vals, key=lambda h: (h["val_f1"], -h.get("val_loss", math.inf)))  # training's rule: a tie goes to the lower loss
+        best = best_validation(vals) or vals[-1]  # training's rule for best.pt (all NaN: the last)
         lines.append(f"validation F1 (blanked frames, pooled / at the last): best {best['val_f1']:.3f} / "
                      f"{best.get('val_f1_last', float('nan')):.3f} at step {best['step']}, {len(vals)} validations")
     lines.append(f"step {t['step']} of a run of {t['run_steps']} steps; "

@@ -5,6 +5,8 @@
   (``val_f1_last``) gained less than :data:`CONVERGED_GAIN` over the last :data:`LAST_SHARE` of its
   steps: the best value in that last stretch minus the best value before it (at least
   :data:`MIN_VALIDATIONS` validations, and a run still at F1 ~0 has not converged).
+* :func:`better_validation` / :func:`best_validation`: which validation is the best (``best.pt``):
+  the higher F1, a tie going to the lower loss.
 * :func:`load_init`: load the weights of a checkpoint into a fresh model of the same architecture
   and grid (fine-tuning); anything else is a clear error.
 * :func:`run_lock`: one training run at a time in a run directory (``train.lock``);
@@ -82,6 +84,30 @@ def convergence(history: list[dict], key: str = "val_f1_last") -> dict:
                        else f"not converged: {key} still gained {gain:+.4f} since step {out['since_step']}")}
 
 
+def better_validation(score: tuple[float, float], best: tuple[float, float]) -> bool:
+    """Whether a validation (F1, loss) beats the best so far: a higher F1, or the same F1 at a lower loss.
+    The tie matters early in a run, while nothing is predicted above 0.5 yet (F1 0 at every validation):
+    the best checkpoint is then the one nearest to predicting, not the first validation."""
+    f1, loss = score
+    loss = math.inf if loss is None or math.isnan(loss) else loss
+    return f1 > best[0] or (f1 == best[0] and loss < best[1])
+
+
+def validation_score(row: dict) -> tuple[float, float]:
+    """(F1, loss) of a validation row of a run's history (a row without a loss: loss inf)."""
+    return row["val_f1"], row.get("val_loss", math.inf)
+
+
+def best_validation(history: list[dict]) -> dict | None:
+    """The best validation row of a run's history by :func:`better_validation` (the first of equals;
+    rows with a NaN F1 left out), or None when there is none."""
+    best_row, best = None, (-1.0, math.inf)
+    for h in history:
+        if "val_f1" in h and not math.isnan(h["val_f1"]) and better_validation(validation_score(h), best):
+            best_row, best = h, validation_score(h)
+    return best_row
+
+
 def load_init(model, path, arch: str, geometry) -> dict:
     """Load checkpoint ``path``'s weights into ``model`` (architecture ``arch`` on ``geometry``).
 
@@ -137,7 +163,7 @@ def run_lock(out_dir, enabled: bool = True):
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            holder = _pid_in(fd)
             raise RunInUse(f"{out_dir} is in use by another training run (pid {holder}); wait for it to end, stop it "
                            f"(it continues with --resume), or choose another --out") from None
         os.ftruncate(fd, 0)
@@ -149,6 +175,11 @@ def run_lock(out_dir, enabled: bool = True):
                 os.unlink(out_dir / LOCK_NAME)
                 out_dir.rmdir()
         os.close(fd)
+
+
+def _pid_in(fd: int) -> str:
+    """The pid a lock holder wrote into ``train.lock`` (open as ``fd``)."""
+    return os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
 
 
 def run_holder(out_dir) -> str | None:
@@ -165,7 +196,7 @@ def run_holder(out_dir) -> str | None:
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:
-            return os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            return _pid_in(fd)
         fcntl.flock(fd, fcntl.LOCK_UN)
         return None
     finally:

@@ -58,7 +58,7 @@ from .crops import DEFAULT_MARGIN, check_croppable, crop_batch, draw_offsets, sc
 from .data import Prefetcher, open_training_data
 from .models import build_model, get_spec
 from .recurrence import Unrolled, last_shown, schedule
-from .runcontrol import convergence, load_init, run_lock
+from .runcontrol import best_validation, better_validation, convergence, load_init, run_lock, validation_score
 from .stm import chain_egomotion, predictable_mask
 
 STATIC_SCHEDULE = (10, 10)  # shown, hidden: static sensor at 8 Hz
@@ -222,15 +222,6 @@ class Split:
         return {"train_frames": list(self.train), "val_frames": list(self.val)}
 
 
-def _better(score: tuple[float, float], best: tuple[float, float]) -> bool:
-    """Whether a validation (F1, loss) beats the best so far: a higher F1, or the same F1 at a lower loss.
-    The tie matters early in a run, while nothing is predicted above 0.5 yet (F1 0 at every validation):
-    the best checkpoint is then the one nearest to predicting, not the first validation."""
-    f1, loss = score
-    loss = math.inf if loss is None or math.isnan(loss) else loss
-    return f1 > best[0] or (f1 == best[0] and loss < best[1])
-
-
 def _best_of(history: list[dict], best_path: Path) -> tuple[float, float]:
     """(F1, loss) of the run's best.pt on resume: its own validation row, found by its step (a run begun
     under the old rule, F1 alone, keeps the checkpoint it chose); without one, the best row of the history."""
@@ -239,12 +230,9 @@ def _best_of(history: list[dict], best_path: Path) -> tuple[float, float]:
         step = load_checkpoint(best_path, map_location="cpu").get("step")
         for h in rows:
             if h["step"] == step:
-                return h["val_f1"], h.get("val_loss", math.inf)
-    best = (-1.0, math.inf)
-    for h in rows:
-        if _better((h["val_f1"], h.get("val_loss", math.inf)), best):
-            best = (h["val_f1"], h.get("val_loss", math.inf))
-    return best
+                return validation_score(h)
+    best = best_validation(rows)
+    return (-1.0, math.inf) if best is None else validation_score(best)
 
 
 def split_by_time(frames: int, seq_len: int, val_fraction: float) -> Split:
@@ -622,8 +610,8 @@ def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: i
                 if rank == 0:
                     last_val = evaluate(net, data.val_view, val_starts, cfg, shown, hidden, device)
                     row.update(last_val)
-                    score = (last_val["val_f1"], last_val.get("val_loss", math.inf))
-                    if not math.isnan(score[0]) and _better(score, best):
+                    score = validation_score(last_val)
+                    if not math.isnan(score[0]) and better_validation(score, best):
                         best, is_best = score, True
                 if distributed:
                     dist.barrier()

@@ -37,8 +37,9 @@ def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq
 
     from .sequence import Sequence
 
-    if is_run_dir(path) or (path.suffix == ".pt" and not path.is_dir()):
-        return _summarise_learned(path)
+    run = is_run_dir(path)
+    if run or (path.suffix == ".pt" and not path.is_dir()):
+        return _summarise_learned(path, run)
     try:
         seq = Sequence(path)
     except (OSError, ValueError) as e:
@@ -46,18 +47,15 @@ def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq
     typer.echo(seq.summary())
 
 
-def _summarise_learned(path: Path) -> None:
-    """Print deeptracking's summary of a run directory or a checkpoint (torch is needed only here)."""
-    from deeptracking.runcontrol import is_run_dir
-
-    what = "a training run" if is_run_dir(path) else "a checkpoint"
+def _summarise_learned(path: Path, run: bool) -> None:
+    """Print deeptracking's summary of a run directory (``run``) or a checkpoint (torch is needed only here)."""
     try:
         from deeptracking.checkpoint import checkpoint_summary
         from deeptracking.runcontrol import run_summary
 
-        text = run_summary(path) if is_run_dir(path) else checkpoint_summary(path)
+        text = run_summary(path) if run else checkpoint_summary(path)
     except ImportError as e:
-        fail(f"{path}: reading {what} needs the deeptracking package and torch ({e})")
+        fail(f"{path}: reading {'a training run' if run else 'a checkpoint'} needs the deeptracking package and torch ({e})")
     except (OSError, ValueError, KeyError) as e:
         fail(str(e))
     typer.echo(text)
