@@ -322,8 +322,8 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     runner = CliRunner()
     args = ["compare", str(rec), "--train", "--egomotion", "none", "--arch", "gru3dilconv_16", "--train-steps", "3",
             "--train-budget", "2m", "--seq-len", "12", "--batch", "2", "--shown", "4", "--hidden", "2", "--train-dynamic-weight", "3",
-            "--bootstrap", "20", "--no-gif", "--no-progress", "--out", str(tmp_path / "report")]
-    r = runner.invoke(app, args)
+            "--bootstrap", "20", "--no-gif", "--no-progress", "--trackers", "kalman", "--out", str(tmp_path / "report")]
+    r = runner.invoke(app, args)  # kalman is compared anyway: naming it too runs it once, not "two trackers named kalman"
     assert r.exit_code == 0, r.output
     assert "split by time: frames 0-69 train, 70-99 test (of 100)" in r.output
     (found,) = (tmp_path / "report").glob("people*-test-70-100.json")
@@ -341,6 +341,14 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     report = (tmp_path / "report" / "report.md").read_text()
     assert found.stem == "people-test-70-100" and "## people-test-70-100\n" in report and "## people.log-egomotion" not in report
     assert "Training of the learned trackers" in report and "| selftrained-gru3dilconv_16 | gru3dilconv_16 | people.log |" in report
+
+    # a bad --trackers spec is refused before training, not after the budget is spent
+    runs = sorted((tmp_path / "cache" / "selftrain").iterdir())
+    bad = [*args[:args.index("--train-steps") + 1], "4", *args[args.index("--train-steps") + 2:-3],
+           "--trackers", f"deeptracking={tmp_path / 'missing.pt'}", "--out", str(tmp_path / "r1")]
+    r = runner.invoke(app, bad)
+    assert r.exit_code == 2 and "missing.pt" in r.output and "training" not in r.output, r.output
+    assert sorted((tmp_path / "cache" / "selftrain").iterdir()) == runs and not (tmp_path / "r1").exists()
 
     short = _carmen_recording(tmp_path / "short.log", 30)
     r = runner.invoke(app, [*args[:1], str(short), *args[2:-1], str(tmp_path / "r2")])

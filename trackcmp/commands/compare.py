@@ -185,7 +185,7 @@ def register(app: typer.Typer) -> None:
         frames: int = typer.Option(None, help="Frames to simulate (default 1440 for intersection = 3 min at 8 Hz, 1200 for driving)."),
         seed: int = typer.Option(DEFAULT_SEED, help="Seed of the simulation."),
         out: Path = typer.Option(None, help="Report directory (default reports/<scenario or sequence name>, whose earlier generated report is replaced; an explicit --out needs --overwrite for that)."),
-        trackers: str = typer.Option(None, help="Comma-separated tracker specs (default: every available tracker)."),
+        trackers: str = typer.Option(None, help="Comma-separated tracker specs (default: every available tracker; with --train, compared besides the trained model, kalman, persistence and static)."),
         egomotion: str = typer.Option(None, help="For a recording SOURCE: egomotion for `trackcmp grids`: " + _EGOMOTION_HELP + " (default auto)."),
         odom_topic: str = typer.Option(None, help="For a recording SOURCE: the bag's nav_msgs/Odometry topic (default: found automatically)."),
         on_failure: str = typer.Option("mark", help="For a recording SOURCE: a failed registration is marked and the prior used (mark), or stops the conversion (stop)."),

@@ -166,6 +166,21 @@ def run_name(plan: SplitPlan, cfg, init) -> str:
     return f"{plan.train[0].name.removesuffix('.tcseq')}-{cfg.arch}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 
 
+BASE_TRACKERS = ["kalman", "persistence", "static"]  # what compare --train always compares the learned tracker with
+
+
+def check_trackers(specs: list[str], test: Path, learned: str) -> None:
+    """Build every tracker of ``specs`` on the test part's grid (raising what would stop the comparison)
+    and check that none takes the name ``learned``, the display name of the model still to be trained."""
+    from ..evaluation.session import build_trackers
+    from ..sequence import open_sequence
+
+    seq = open_sequence(test)
+    built, _, _ = build_trackers(specs, seq.geometry, skip_incompatible=False, frame_rate_hz=seq.frame_rate_hz)
+    if learned in built:
+        raise ValueError(f"tracker {learned!r} is the name of the model this command trains; rename the other checkpoint")
+
+
 def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options: list[str], cfg, init, test_fraction: float,
                       trackers: list[str] | None, shown: int | None, hidden: int | None, max_windows: int | None,
                       bootstrap: int, gif: bool, progress: bool, echo=print) -> dict:
@@ -181,6 +196,11 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
     eval_len = (shown or 10) + (hidden or 10)
     plan = plan_split(sequences, test_fraction, 2 * cfg.seq_len, eval_len, cache / "splits", names)
     echo(f"split {plan.how}")
+    # The comparison's trackers are built once before training, so that a bad --trackers spec (a missing
+    # checkpoint, another grid, a clashing name) is refused now, not after the training budget is spent.
+    specs = list(dict.fromkeys(BASE_TRACKERS + [t for t in (trackers or []) if t]))  # a spec given twice runs once
+    learned = f"selftrained-{cfg.arch}"
+    check_trackers(specs, plan.test[0], learned)
     run_dir = cache / "selftrain" / run_name(plan, cfg, init)
     resume = (run_dir / "last.pt").is_file()
     echo(("continuing" if resume else "training") + f" {cfg.arch} on the training part for at most "
@@ -191,9 +211,9 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
         raise RuntimeError(f"training on {plan.how} saved no checkpoint")
     from deeptracking.checkpoint import export_checkpoint
 
-    ckpt = export_checkpoint(ckpt, run_dir / f"selftrained-{cfg.arch}.pt")  # named for the report; inference only
+    ckpt = export_checkpoint(ckpt, run_dir / f"{learned}.pt")  # named for the report; inference only
     echo(f"trained {result.step} steps ({result.frames_seen:,} frames seen; stopped: {result.stopped}); {result.convergence.get('reason')}")
-    specs = [f"deeptracking={ckpt}", "kalman", "persistence", "static"] + [t for t in (trackers or []) if t]
+    specs = [f"deeptracking={ckpt}"] + specs
     note = (f"compare --train: the learned tracker {ckpt} was trained self-supervised on {plan.how}; "
             f"{result.step} steps, {result.frames_seen:,} frames seen, {result.convergence.get('reason')}")
     config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
