@@ -196,8 +196,9 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
     eval_len = (shown or 10) + (hidden or 10)
     plan = plan_split(sequences, test_fraction, 2 * cfg.seq_len, eval_len, cache / "splits", names)
     echo(f"split {plan.how}")
-    # The comparison's trackers are built once before training, so that a bad --trackers spec (a missing
-    # checkpoint, another grid, a clashing name) is refused now, not after the training budget is spent.
+    # The comparison's trackers are built and probed on the test grid before training (and built again
+    # for the evaluation: cheap), so that a bad --trackers spec (a missing checkpoint, another grid, a
+    # clashing name) is refused now, not after the training budget is spent.
     specs = list(dict.fromkeys(BASE_TRACKERS + [t for t in (trackers or []) if t]))  # a spec given twice runs once
     learned = f"selftrained-{cfg.arch}"
     check_trackers(specs, plan.test[0], learned)
