@@ -455,7 +455,7 @@ def test_compare_train_names_results_by_the_recording_not_the_cache_entry(tmp_pa
     assert display_names(folder, cached[:1]) == {cached[0]: cached[0].name.removesuffix(".tcseq")}  # no guessing when they differ
 
 
-def test_compare_train_run_names_change_with_a_given_learning_rate_only(tmp_path):
+def test_compare_train_run_names_follow_the_options_and_the_init_weights(tmp_path):
     from deeptracking.train import TrainConfig
     from trackcmp.commands.selftrain import SplitPlan, run_name
 
@@ -466,3 +466,9 @@ def test_compare_train_run_names_change_with_a_given_learning_rate_only(tmp_path
     assert run_name(plan, TrainConfig(lr=5e-4), tmp_path / "m.pt") != run_name(plan, TrainConfig(lr=5e-4), None)
     assert run_name(plan, TrainConfig(dynamic_weight=5.0), None) not in (base, run_name(plan, TrainConfig(lr=5e-4), None))
     assert run_name(plan, TrainConfig(dynamic_weight=1.0), None) == base  # the default keeps the names of earlier runs
+    # --init names a file: the same path with other weights (a shipped model replaced) is another run
+    (tmp_path / "m.pt").write_bytes(b"weights one")
+    first = run_name(plan, TrainConfig(), tmp_path / "m.pt")
+    assert run_name(plan, TrainConfig(), tmp_path / "m.pt") == first
+    (tmp_path / "m.pt").write_bytes(b"weights two")
+    assert run_name(plan, TrainConfig(), tmp_path / "m.pt") != first
