@@ -218,6 +218,8 @@ def register(app: typer.Typer) -> None:
                                        "e.g. half of it to continue a converged fine-tune (--init its model)."),
         train_dynamic_weight: float = typer.Option(1.0, "--train-dynamic-weight", help="With --train: loss weight of occupied "
                                                    "cells off the static structure, i.e. moving things (as train --dynamic-weight; 1: off)."),
+        train_val_every: int = typer.Option(50, "--train-val-every", help="With --train: validate every N steps (the convergence "
+                                            "verdict needs 5 validations: a short budget wants a smaller N)."),
     ) -> None:
         """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
         if list_trackers:
@@ -239,7 +241,8 @@ def register(app: typer.Typer) -> None:
                           trackers=trackers, shown=shown, hidden=hidden, max_windows=max_windows, bootstrap=bootstrap,
                           gif=gif, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
                           arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
-                          lr=train_lr, dynamic_weight=train_dynamic_weight, split=split, frames=frames)
+                          lr=train_lr, dynamic_weight=train_dynamic_weight, val_every=train_val_every, split=split,
+                          frames=frames)
             return
         import time
 

@@ -12,7 +12,7 @@ def compare_train(*, source: Path | None, out: Path | None, overwrite: bool, cac
                   trackers: str | None, shown: int | None, hidden: int | None, max_windows: int | None, bootstrap: int,
                   gif: bool, progress: bool, train_budget: str, train_steps: int, init: Path | None, arch: str,
                   test_fraction: float, seq_len: int, batch: int, seed: int, split: str, frames: int | None,
-                  lr: float | None = None, dynamic_weight: float = 1.0) -> None:
+                  lr: float | None = None, dynamic_weight: float = 1.0, val_every: int = 50) -> None:
     from deeptracking.checkpoint import CheckpointError
     from deeptracking.runcontrol import parse_duration
     from deeptracking.train import TrainConfig, TrainingDiverged
@@ -33,8 +33,8 @@ def compare_train(*, source: Path | None, out: Path | None, overwrite: bool, cac
         fail("--frames applies to simulation only")
     try:
         cfg = TrainConfig(arch=arch, seq_len=seq_len, batch=batch, steps=train_steps, shown=shown, hidden=hidden, seed=seed, lr=lr,
-                          dynamic_weight=dynamic_weight, time_budget_s=parse_duration(train_budget), progress=progress, val_every=50,
-                          checkpoint_every=50).validate()
+                          dynamic_weight=dynamic_weight, time_budget_s=parse_duration(train_budget), progress=progress,
+                          val_every=val_every, checkpoint_every=50).validate()
         opts = list(grids_options)
         name = Path(source).name.removesuffix(".tcseq")
         out_dir = out or Path("reports") / f"{name}-selftrained"
