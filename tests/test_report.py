@@ -159,7 +159,16 @@ def test_cli_evaluate_then_report(tmp_path):
     assert set(doc["trackers"]) == {"persistence", "static"}
     r = runner.invoke(app, ["report", str(tmp_path / "r.json"), "--out", str(tmp_path / "rep"), "--no-gif"])
     assert r.exit_code == 0, r.output
-    assert (tmp_path / "rep" / "report.html").is_file()
+    embedded = (tmp_path / "rep" / "report.html").read_text()
+    assert "src='data:image/png;base64," in embedded and "src='figures/" not in embedded
+    # --link-figures: the same figures, linked by their path in the report's folder, not embedded
+    r = runner.invoke(app, ["report", str(tmp_path / "r.json"), "--out", str(tmp_path / "lean"), "--no-gif", "--link-figures"])
+    assert r.exit_code == 0, r.output
+    lean = (tmp_path / "lean" / "report.html").read_text()
+    links = re.findall(r"<img alt='[^']*' src='([^']+)'>", lean)
+    assert links and len(links) == embedded.count("<img ") and "base64" not in lean
+    assert all(s.startswith("figures/") and (tmp_path / "lean" / s).is_file() for s in links)
+    assert len(lean) < len(embedded) / 5
     r = runner.invoke(app, ["evaluate", str(tmp_path / "s.tcseq"), "-t", "no-such-tracker", "--out", str(tmp_path / "x.json")])
     assert r.exit_code == 2 and "unknown tracker 'no-such-tracker'" in r.output
     r = runner.invoke(app, ["report", str(tmp_path / "nothing.json"), "--out", str(tmp_path / "rep2")])

@@ -5,7 +5,8 @@ horizon for every tracker with confidence bands, a table of the numbers behind e
 ground-truth scores and per-class occlusion recall where the sequence has truth, calibration,
 qualitative strips and an animated window, the odometry trajectory where the results carry one,
 and the timing.  Figures are PNG files under ``DIR/figures/``; the HTML embeds them as base64 so it
-can be mailed or attached alone.
+can be mailed or attached alone, or (``embed_figures=False``, for reports kept in git, where every
+re-made report would add its figures twice) links them.
 """
 
 from __future__ import annotations
@@ -385,7 +386,9 @@ def _inline_md(text: str) -> str:
     return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
 
 
-def _html(title: str, blocks: list[_Block]) -> str:
+def _html(title: str, blocks: list[_Block], link_root: Path | None = None) -> str:
+    """The page; figures embedded as base64, or, with ``link_root`` (the report's folder), linked by their
+    path relative to it."""
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         f"<title>{html.escape(title)}</title>",
@@ -407,9 +410,12 @@ def _html(title: str, blocks: list[_Block]) -> str:
             body = "".join("<tr>" + "".join(f"<td>{_inline_md(c)}</td>" for c in r) + "</tr>" for r in b.rows)
             parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
         elif b.kind == "image":
-            mime = "image/gif" if b.path.suffix == ".gif" else "image/png"
-            data = base64.b64encode(b.path.read_bytes()).decode()
-            parts.append(f"<img alt='{html.escape(b.text)}' src='data:{mime};base64,{data}'>")
+            if link_root is not None:
+                src = html.escape(b.path.relative_to(link_root).as_posix())
+            else:
+                mime = "image/gif" if b.path.suffix == ".gif" else "image/png"
+                src = f"data:{mime};base64,{base64.b64encode(b.path.read_bytes()).decode()}"
+            parts.append(f"<img alt='{html.escape(b.text)}' src='{src}'>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
@@ -424,8 +430,11 @@ def _sequence_label(doc: dict) -> str:
     return name[: -len(".tcseq")] if name.endswith(".tcseq") else name
 
 
-def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool = True) -> dict[str, Path]:
+def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool = True,
+                 embed_figures: bool = True) -> dict[str, Path]:
     """Render one report from one or more results files; returns the paths written.
+
+    ``embed_figures``: the HTML holds its figures (base64), or else links ``figures/`` beside it.
 
     Raises FileNotFoundError / ResultsFormatError naming a missing or unreadable results file
     before anything is written.
@@ -442,11 +451,11 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
     # Built in a staging directory inside ``out`` and moved into place only when complete: a failed
     # report leaves the old one (or nothing, not an empty figures/) behind.
     with staged_files(out) as stage:
-        _write_into(stage, paths, docs, title, gif)
+        _write_into(stage, paths, docs, title, gif, embed_figures)
     return {"markdown": out / "report.md", "html": out / "report.html", "figures": out / "figures"}
 
 
-def _write_into(out: Path, paths: list[Path], docs: list[dict], title: str | None, gif: bool) -> None:
+def _write_into(out: Path, paths: list[Path], docs: list[dict], title: str | None, gif: bool, embed_figures: bool = True) -> None:
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     names = [_sequence_label(d) for d in docs]
@@ -469,4 +478,4 @@ def _write_into(out: Path, paths: list[Path], docs: list[dict], title: str | Non
     md = out / "report.md"
     page = out / "report.html"
     atomic.write_text(md, _markdown(title, blocks, out))
-    atomic.write_text(page, _html(title, blocks))
+    atomic.write_text(page, _html(title, blocks, None if embed_figures else out))

@@ -200,6 +200,8 @@ def register(app: typer.Typer) -> None:
         max_windows: int = typer.Option(None, help="Evaluate at most this many windows."),
         bootstrap: int = typer.Option(1000, help="Bootstrap resamples."),
         gif: bool = typer.Option(True, help="Render the animated window GIF."),
+        embed_figures: bool = typer.Option(True, "--embed-figures/--link-figures", help="Embed the figures in report.html "
+                                           "(one file to send), or link figures/ (a lean page for reports kept in git)."),
         cache: Path = typer.Option(None, help="Cache for simulated/converted sequences (default $TRACKCMP_CACHE or ~/.cache/trackcmp)."),
         progress: bool = typer.Option(True, help="Show progress bars."),
         list_trackers: bool = typer.Option(False, "--list-trackers", help="List the trackers that can be built, and why others cannot, then exit."),
@@ -239,7 +241,7 @@ def register(app: typer.Typer) -> None:
 
             compare_train(source=source, out=out, overwrite=overwrite, cache=cache or cache_dir(), grids_options=opts,
                           trackers=trackers, shown=shown, hidden=hidden, max_windows=max_windows, bootstrap=bootstrap,
-                          gif=gif, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
+                          gif=gif, embed_figures=embed_figures, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
                           arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
                           lr=train_lr, dynamic_weight=train_dynamic_weight, val_every=train_val_every, split=split,
                           frames=frames)
@@ -282,7 +284,7 @@ def register(app: typer.Typer) -> None:
             )
             typer.echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")
             print_summary(results)
-            paths = write_report([path], out_dir, title=f"trackcmp compare: {name}", gif=gif)
+            paths = write_report([path], out_dir, title=f"trackcmp compare: {name}", gif=gif, embed_figures=embed_figures)
         except (OSError, ValueError, TypeError, RuntimeError, TrackerUnavailable) as e:
             fail(str(e))
         typer.echo(f"report: {paths['html']}\n        {paths['markdown']}\nresults: {path}")

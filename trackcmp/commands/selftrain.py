@@ -186,7 +186,7 @@ def check_trackers(specs: list[str], test: Path, learned: str) -> None:
 
 def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options: list[str], cfg, init, test_fraction: float,
                       trackers: list[str] | None, shown: int | None, hidden: int | None, max_windows: int | None,
-                      bootstrap: int, gif: bool, progress: bool, echo=print) -> dict:
+                      bootstrap: int, gif: bool, progress: bool, echo=print, embed_figures: bool = True) -> dict:
     """``compare --train`` (see the module docstring); returns the paths written and the training result."""
     from deeptracking.train import train as run_training
 
@@ -231,5 +231,5 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
         results_paths.append(path)
         echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {test}")
     title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
-    paths = write_report(results_paths, out_dir, title=title, gif=gif)
+    paths = write_report(results_paths, out_dir, title=title, gif=gif, embed_figures=embed_figures)
     return {"report": paths, "results": results_paths, "checkpoint": ckpt, "run_dir": run_dir, "training": result}

@@ -12,7 +12,8 @@ def compare_train(*, source: Path | None, out: Path | None, overwrite: bool, cac
                   trackers: str | None, shown: int | None, hidden: int | None, max_windows: int | None, bootstrap: int,
                   gif: bool, progress: bool, train_budget: str, train_steps: int, init: Path | None, arch: str,
                   test_fraction: float, seq_len: int, batch: int, seed: int, split: str, frames: int | None,
-                  lr: float | None = None, dynamic_weight: float = 1.0, val_every: int = 50) -> None:
+                  lr: float | None = None, dynamic_weight: float = 1.0, val_every: int = 50,
+                  embed_figures: bool = True) -> None:
     from deeptracking.checkpoint import CheckpointError
     from deeptracking.runcontrol import parse_duration
     from deeptracking.train import TrainConfig, TrainingDiverged
@@ -44,7 +45,8 @@ def compare_train(*, source: Path | None, out: Path | None, overwrite: bool, cac
         extra = [t.strip() for t in trackers.split(",")] if trackers else None
         done = train_and_compare(source, cache=cache, out_dir=out_dir, grids_options=opts, cfg=cfg, init=init,
                                  test_fraction=test_fraction, trackers=extra, shown=shown, hidden=hidden,
-                                 max_windows=max_windows, bootstrap=bootstrap, gif=gif, progress=progress, echo=typer.echo)
+                                 max_windows=max_windows, bootstrap=bootstrap, gif=gif, embed_figures=embed_figures,
+                                 progress=progress, echo=typer.echo)
     except TrainingDiverged as e:
         fail(str(e))
     except (OSError, ValueError, TypeError, RuntimeError, TrackerUnavailable, CheckpointError, SequenceFormatError) as e:
