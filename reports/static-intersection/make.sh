@@ -13,6 +13,8 @@
 # under 2 MB are also copied into checkpoints/ here (the bias-memory models, 6 MB each, stay out of git).
 # Run from the repository root.  OUT (default: this folder) and FRAMES (per test world, default 400)
 # change where the report goes and how long the test worlds are (for a quick check of the script).
+# report.html links figures/ (--link-figures) rather than embedding them: this report is re-made
+# often, and each re-made one then adds its figures to git once, not twice.
 set -euo pipefail
 runs=$1
 here=${OUT:-reports/static-intersection}
@@ -58,6 +60,6 @@ for arch in $archs; do
   trackers+="deeptracking=$ckpt,"
   if [ "$(stat -c %s "$ckpt")" -lt 2000000 ]; then mkdir -p "$here/checkpoints" && cp "$ckpt" "$here/checkpoints/"; fi
 done
-trackcmp compare "$test" --out "$here" --overwrite --no-progress \
+trackcmp compare "$test" --out "$here" --overwrite --no-progress --link-figures \
   --trackers "${trackers}deeptracking=deeptracking/checkpoints/worlds_gru3dilconv_48.pt,kalman,kalman-imm,persistence,static"
 rm -rf "$(dirname "$test")"
