@@ -9,6 +9,7 @@ import gzip
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -331,10 +332,22 @@ def test_the_cache_key_of_a_recording_is_what_it_is_not_its_folder_name(tmp_path
     assert recording_key(a) == recording_key(a)
     assert recording_key(a) != recording_key(b)  # same folder name, another recording
     assert recording_key(a) != recording_key(a, ["--extent", "10"])  # other gridding options
-    st = (a / "0000.pcd").stat()
-    os.utime(a / "0000.pcd", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    # keyed by content: a copy of the recording elsewhere, with other file times, is the same recording
+    # (its grids and the training runs keyed by them are found again); other bytes are another recording
     k = recording_key(a)
-    assert k != recording_key(b) and k == recording_key(a)
+    copy = tmp_path / "restored" / "pcd"
+    shutil.copytree(a, copy)
+    st = (copy / "0000.pcd").stat()
+    os.utime(copy / "0000.pcd", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert recording_key(copy) == k
+    assert compare.sequence_from_source(copy, cache, opts, progress=False) == sa and converted == [a, b]
+    memo = cache / "content-hashes.json"
+    assert str((copy / "0000.pcd").resolve()) in json.loads(memo.read_text())  # hashed once, remembered by size and time
+    data = bytearray((copy / "0000.pcd").read_bytes())
+    data[-1] ^= 1  # same size, a later time (as any write gives): hashed again, not taken from the memo
+    (copy / "0000.pcd").write_bytes(bytes(data))
+    os.utime(copy / "0000.pcd", ns=(st.st_atime_ns, st.st_mtime_ns + 2 * 10**9))
+    assert recording_key(copy, memo=memo) != k and recording_key(copy) != k
 
 
 # ---------------------------------------------------------------------------------------------

@@ -2,9 +2,10 @@
 
 * An entry is built under an exclusive lock (``fcntl.flock`` on ``ENTRY.lock`` beside it): a second
   ``compare`` wanting the same entry waits, then uses the first's completed entry.
-* A converted recording is keyed by what it is, not by its folder's name: the resolved path, the
-  size and modification time of the file (or of every file in the folder), and the gridding
-  options; a different recording in a folder of the same name gets its own entry.
+* A converted recording is keyed by what it is, not by its folder's name or its files' times: the
+  content of the file (or of every file in the folder, with their names) and the gridding options;
+  a different recording in a folder of the same name gets its own entry, and a copy of the same
+  recording (restored, mounted again) finds the entry of the original.
 * An entry that fails to open is rebuilt, with a message; ``refresh`` rebuilds it anyway.
 """
 
@@ -20,25 +21,68 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 
-def recording_key(source, options: list[str] | tuple = ()) -> str:
-    """A short hash of a recording's identity (resolved path, size and mtime of its files) and the gridding options."""
+def recording_key(source, options: list[str] | tuple = (), memo: Path | None = None) -> str:
+    """A short hash of a recording's content (the name and sha256 of each of its files) and the
+    gridding options.
+
+    By content, not by modification time: a recording copied or restored anew (a backup, a dataset
+    mounted again, ``cp`` without ``-p``) is the same recording, and its cached grids, and the
+    training runs keyed by them, are found again.  ``memo`` (a JSON file) remembers each file's hash
+    by its path, size and modification time, so that only new or changed files are read again.
+    """
     root = Path(source).resolve()
-    files = []
     if root.is_dir():
+        paths = []
         for dirpath, dirnames, names in os.walk(root):
             dirnames.sort()
-            for n in sorted(names):
-                p = Path(dirpath) / n
-                try:
-                    st = p.stat()
-                except OSError:
-                    continue
-                files.append([str(p.relative_to(root)), st.st_size, st.st_mtime_ns])
+            paths += [Path(dirpath) / n for n in sorted(names)]
     else:
-        st = root.stat()
-        files.append([root.name, st.st_size, st.st_mtime_ns])
-    doc = json.dumps({"path": str(root), "files": files, "options": list(options)}, sort_keys=True)
+        paths = [root]
+    known = _read_memo(memo)
+    files = []
+    for p in paths:
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        stamp = [st.st_size, st.st_mtime_ns]
+        entry = known.get(str(p))
+        if not (isinstance(entry, list) and len(entry) == 3 and entry[:2] == stamp):
+            entry = [*stamp, _file_sha256(p)]
+            known[str(p)] = entry
+        files.append([str(p.relative_to(root)) if root.is_dir() else root.name, entry[2]])
+    if memo is not None:
+        _write_memo(memo, known)
+    doc = json.dumps({"files": files, "options": list(options)}, sort_keys=True)
     return hashlib.sha256(doc.encode()).hexdigest()[:12]
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _read_memo(memo: Path | None) -> dict:
+    if memo is None:
+        return {}
+    try:
+        doc = json.loads(Path(memo).read_text())
+    except (OSError, ValueError):  # none yet, or damaged: hashes are read again, nothing is lost
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def _write_memo(memo: Path, known: dict) -> None:
+    from . import atomic
+
+    try:
+        Path(memo).parent.mkdir(parents=True, exist_ok=True)
+        atomic.write_text(Path(memo), json.dumps(known))
+    except OSError:  # a read-only cache still works, only slower next time
+        pass
 
 
 @contextmanager

@@ -108,8 +108,8 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
                          refresh: bool = False) -> Path:
     """A sequence path as is, or a recording converted by ``trackcmp grids`` into the cache.
 
-    The cache entry is keyed by the recording itself (resolved path, sizes and modification times
-    of its files) and the gridding options, and built under a lock (:mod:`trackcmp.cache`).
+    The cache entry is keyed by the recording itself (the content of its files) and the gridding
+    options, and built under a lock (:mod:`trackcmp.cache`).
     """
     from ..cache import entry_lock, prepare_entry, recording_key
     from ..sequence import Sequence, SequenceFormatError
@@ -123,7 +123,8 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
     if "grids" not in _registered_commands():
         raise RuntimeError(f"{source} is not a trackcmp sequence and `trackcmp grids` is not available to convert it")
     opts = list(grids_options or [])
-    out = cache / f"{_source_name(source, opts)}-{recording_key(source, opts)}.tcseq"
+    key = recording_key(source, opts, memo=cache / "content-hashes.json")
+    out = cache / f"{_source_name(source, opts)}-{key}.tcseq"
     with entry_lock(out, typer.echo):
         if not prepare_entry(out, refresh, "grids", typer.echo):
             cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts]
