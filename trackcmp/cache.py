@@ -39,7 +39,7 @@ def recording_key(source, options: list[str] | tuple = (), memo: Path | None = N
     else:
         paths = [root]
     known = _read_memo(memo)
-    files = []
+    files, hashed = [], False
     for p in paths:
         try:
             st = p.stat()
@@ -49,9 +49,9 @@ def recording_key(source, options: list[str] | tuple = (), memo: Path | None = N
         entry = known.get(str(p))
         if not (isinstance(entry, list) and len(entry) == 3 and entry[:2] == stamp):
             entry = [*stamp, _file_sha256(p)]
-            known[str(p)] = entry
-        files.append([str(p.relative_to(root)) if root.is_dir() else root.name, entry[2]])
-    if memo is not None:
+            known[str(p)], hashed = entry, True
+        files.append([str(p.relative_to(root)) if p != root else root.name, entry[2]])
+    if memo is not None and hashed:
         _write_memo(memo, known)
     doc = json.dumps({"files": files, "options": list(options)}, sort_keys=True)
     return hashlib.sha256(doc.encode()).hexdigest()[:12]
