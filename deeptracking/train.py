@@ -646,9 +646,11 @@ def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: i
     verdict = convergence(history)
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
+        # "steps": the steps the run took; the verdict itself reaches only to its last validation
+        # ("validated_to"), which a run stopped by its budget between validations has passed.
         write_text(out_dir / "convergence.json", json.dumps({
-            **verdict, "stopped": stopped, "frames_seen": step * cfg.batch * cfg.seq_len, "data": data.describe(),
-            "data_stats": stats}, indent=2) + "\n")
+            **verdict, "steps": step, "validated_to": verdict["steps"], "stopped": stopped,
+            "frames_seen": step * cfg.batch * cfg.seq_len, "data": data.describe(), "data_stats": stats}, indent=2) + "\n")
     if own_group:
         # Every rank waits for rank 0's last writes, then the group is torn down: a process that exits
         # with a live gloo group can abort ("terminate called without an active exception").

@@ -211,6 +211,8 @@ def test_time_budget_stops_at_a_checkpoint_and_resume_equals_uninterrupted(seqs,
     assert load_checkpoint(tmp_path / "part" / "last.pt")["step"] == 1  # saved although not a checkpoint step
     verdict = json.loads((tmp_path / "part" / "convergence.json").read_text())
     assert verdict["stopped"] == "time budget" and verdict["frames_seen"] == 1 * 2 * 12
+    # the run's steps, not the last validated one: stopped at step 1 before any validation
+    assert verdict["steps"] == 1 and verdict["validated_to"] == 0
     resumed = train(seqs[0], tmp_path / "part", cfg, resume=True)
     assert resumed.step == 6 and resumed.stopped == "steps"
     a, b = load_checkpoint(tmp_path / "full" / "last.pt"), load_checkpoint(tmp_path / "part" / "last.pt")
