@@ -16,8 +16,8 @@ It computes exactly what :meth:`DeepTrackingGRU.step` computes (the tests compar
   tanh, the update, the copies into the next layer, the decoder) runs as two fused C passes
   (:mod:`deeptracking.ckernels`) instead of eight torch passes over memory.
 
-Where the fused oneDNN operators are missing (another build, a GPU), it falls back
-to plain ``F.conv2d`` calls, which is still channels-last and in place.
+Where the fused oneDNN operators are missing or refuse the CPU in the chosen dtype (another
+build, a GPU, bf16 on a CPU without AVX-512), it falls back to plain ``F.conv2d`` calls, which is still channels-last and in place.
 """
 
 from __future__ import annotations
@@ -30,12 +30,29 @@ from . import ckernels
 from .models import DeepTrackingGRU
 
 
-def _has_onednn_fusion() -> bool:
-    try:
-        op = torch.ops.mkldnn._convolution_pointwise
-        return torch.backends.mkldnn.is_available() and hasattr(op, "binary")
-    except (AttributeError, RuntimeError):
-        return False
+_FUSION_WORKS: dict[torch.dtype, bool] = {}
+
+
+def _has_onednn_fusion(dtype: torch.dtype = torch.float32) -> bool:
+    """Whether oneDNN's fused ``conv + add`` runs here in ``dtype``.
+
+    Probed once per dtype by running it on a tiny input: the operator can exist and still refuse
+    the CPU (oneDNN's bf16 post-ops need AVX-512 BW/VL/DQ or AVX-NE-CONVERT, which an AVX2-only
+    CPU lacks), and then the plain convolutions are used instead.
+    """
+    if dtype not in _FUSION_WORKS:
+        try:
+            op = torch.ops.mkldnn._convolution_pointwise
+            ok = torch.backends.mkldnn.is_available() and hasattr(op, "binary")
+            if ok:
+                x = torch.zeros(1, 2, 3, 3, dtype=dtype).contiguous(memory_format=torch.channels_last)
+                w = torch.zeros(2, 2, 3, 3, dtype=dtype).contiguous(memory_format=torch.channels_last)
+                b = torch.zeros(2, dtype=dtype)
+                op.binary(x, x.clone(), w, b, [1, 1], [1, 1], [1, 1], 1, "add", None, None, [], None)
+        except (AttributeError, RuntimeError):
+            ok = False
+        _FUSION_WORKS[dtype] = ok
+    return _FUSION_WORKS[dtype]
 
 
 class _Conv:
@@ -102,7 +119,7 @@ class FastGRUStep:
         if dtype not in (torch.float32, torch.bfloat16):
             raise ValueError(f"FastGRUStep runs in float32 or bfloat16; got {dtype}")
         self.dtype = dtype
-        self.fused = _has_onednn_fusion() if fused is None else bool(fused)
+        self.fused = _has_onednn_fusion(dtype) if fused is None else bool(fused)
         self.decode_all = model.spec.decode == "all"
         self.layers = []
         for cell in model.cells:

@@ -164,3 +164,26 @@ def test_fast_inference_step_equals_model_step(name):
             c, s = bf(x, s)
     assert c.dtype == torch.float32 and all(v.dtype == torch.float32 for v in s)
     assert (torch.sigmoid(c) - torch.sigmoid(a)).abs().max() < 0.03
+
+
+def test_fast_step_falls_back_to_plain_convolutions_where_onednn_refuses_the_dtype(monkeypatch):
+    """oneDNN's fused conv + add exists in every CPU build but refuses bf16 on a CPU without AVX-512
+    (an AVX2-only EPYC raised 'bf16 path needs the cpu support ...' mid-step): the step must probe
+    it and use plain convolutions, with the same numbers."""
+    from deeptracking import fast as fast_mod
+
+    torch.manual_seed(2)
+    m = build_model("gru3dilconvbias_48", (9, 12)).eval()
+    x = (torch.rand(1, 2, 9, 12) > 0.5).float().contiguous(memory_format=torch.channels_last)
+    monkeypatch.setattr(fast_mod, "_FUSION_WORKS", {torch.float32: False, torch.bfloat16: False})
+    for dtype in (torch.float32, torch.bfloat16):
+        step = fast_mod.FastGRUStep(m, dtype=dtype)
+        assert step.fused is False
+        with torch.inference_mode():
+            s = init_state(m, 1, memory_format=torch.channels_last)
+            c, _ = step(x, s)
+            a, _ = m.step(x, init_state(m, 1, memory_format=torch.channels_last))
+        assert (torch.sigmoid(c) - torch.sigmoid(a)).abs().max() < (1e-5 if dtype == torch.float32 else 0.03)
+    # the probe itself answers from a real run of the operator, once per dtype
+    monkeypatch.setattr(fast_mod, "_FUSION_WORKS", {})
+    assert isinstance(fast_mod._has_onednn_fusion(torch.bfloat16), bool) and torch.bfloat16 in fast_mod._FUSION_WORKS

@@ -348,10 +348,12 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
 
     # a bad --trackers spec is refused before training, not after the budget is spent
     runs = sorted((tmp_path / "cache" / "selftrain").iterdir())
-    bad = [*args[:args.index("--train-steps") + 1], "4", *args[args.index("--train-steps") + 2:-3],
+    assert args[-4:-2] == ["--trackers", "kalman"]  # replaced below
+    bad = [*args[:args.index("--train-steps") + 1], "4", *args[args.index("--train-steps") + 2:-4],
            "--trackers", f"deeptracking={tmp_path / 'missing.pt'}", "--out", str(tmp_path / "r1")]
     r = runner.invoke(app, bad)
-    assert r.exit_code == 2 and "missing.pt" in r.output and "training" not in r.output, r.output
+    assert r.exit_code == 2 and "tracker 'deeptracking': no checkpoint at" in r.output and "missing.pt" in r.output, r.output
+    assert "training" not in r.output, r.output
     assert sorted((tmp_path / "cache" / "selftrain").iterdir()) == runs and not (tmp_path / "r1").exists()
 
     short = _carmen_recording(tmp_path / "short.log", 30)
