@@ -84,8 +84,11 @@ def main() -> None:
     ap.add_argument("--crop-margin", type=int, default=8)
     ap.add_argument("--only-train", action="store_true", help="training throughput only (toy sequence)")
     ap.add_argument("--only-step", action="store_true", help="step times only (no F1 check, no training throughput)")
+    ap.add_argument("--bf16", choices=["auto", "on", "off"], default="auto",
+                    help="time the bf16 variants: auto = where bf16 is native or emulated at >= 1/8 of the float32 rate")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    with_bf16 = measure_bf16(args.bf16)
 
     from deeptracking.fast import FastGRUStep
     from deeptracking.filter import DeepTrackingFilter
@@ -100,7 +103,7 @@ def main() -> None:
         tmp = Path(tempfile.mkdtemp(prefix="bench_dt_"))
         seq = Sequence(args.sequence or write_discs_sequence(tmp / "discs.tcseq", geom, frames=240, discs=8, radius_m=1.0, speed_mps=3.0, seed=3))
         train_throughput(seq, args.throughput_steps, max(matmul_gflops() for _ in range(3)),
-                         max(bf16_matmul_gflops() for _ in range(3)), args.crop, args.crop_margin)
+                         max(bf16_matmul_gflops() for _ in range(3)) if with_bf16 else None, args.crop, args.crop_margin)
         return
     torch.manual_seed(0)
     model = build_model("gru3dilconvbias_48", geom.shape).eval()
@@ -123,7 +126,7 @@ def main() -> None:
         from deeptracking import ckernels
 
         print(f"C kernels unavailable ({ckernels.unavailable_reason()}): 'fast float32' is the torch path")
-    fast16 = FastGRUStep(model_cl, dtype=torch.bfloat16)
+    fast16 = FastGRUStep(model_cl, dtype=torch.bfloat16) if with_bf16 else None
     filt = DeepTrackingFilter(model_cl, geom)
 
     def filter_step(x, st):
@@ -138,11 +141,14 @@ def main() -> None:
         "fast bfloat16": (fast16, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "filter.step float32": (filter_step, lambda: (filt.reset(geom), None)[1], None),
     }
+    if not with_bf16:
+        del variants["fast bfloat16"]
     per = {k: [] for k in variants}
     rates, rates16 = [], []
     for _ in range(args.rounds):
         rates.append(matmul_gflops())
-        rates16.append(bf16_matmul_gflops())
+        if with_bf16:
+            rates16.append(bf16_matmul_gflops())
         for name, t in time_steps_interleaved(variants, args.steps).items():
             per[name].append(t)
     flops = conv_flops(model, geom.shape)
@@ -153,8 +159,9 @@ def main() -> None:
 
     print(f"CPU {cpu_features()}: bf16 {'native' if native_bf16('cpu') else 'EMULATED (no AMX / AVX512-BF16; the filter runs float32 when asked for bf16)'}")
     print(f"float32 matmul 2048^3: best {rate:.0f} GFLOP/s (rounds: {', '.join(f'{r:.0f}' for r in rates)})")
-    floor16_ms = flops / (max(rates16) * 1e9) * 1e3
-    print(f"bf16 matmul 2048^3: best {max(rates16):.0f} GFLOP/s -> bf16 floor {floor16_ms:.2f} ms")
+    floor16_ms = flops / (max(rates16) * 1e9) * 1e3 if rates16 else float("nan")
+    if rates16:
+        print(f"bf16 matmul 2048^3: best {max(rates16):.0f} GFLOP/s -> bf16 floor {floor16_ms:.2f} ms")
     print(f"step FLOPs {flops / 1e9:.3f} GFLOP -> floor {floor_ms:.2f} ms")
     for name, ts in per.items():
         med = statistics.median(ts) * 1e3
@@ -197,7 +204,26 @@ def main() -> None:
     print(f"F1 on blanked frames: float32 {f1[False]:.4f}  bfloat16 {f1[True]:.4f}  difference {abs(f1[True] - f1[False]):.4f}")
 
     # training throughput
-    train_throughput(seq, args.throughput_steps, rate, bf16_matmul_gflops(), args.crop, args.crop_margin)
+    train_throughput(seq, args.throughput_steps, rate, bf16_matmul_gflops() if with_bf16 else None, args.crop, args.crop_margin)
+
+
+def measure_bf16(choice: str) -> bool:
+    """Whether to time the bf16 variants.  Where this CPU only emulates bf16, its speed ranges from
+    a quarter of float32 (AVX-512, 2026-12-16) to a fortieth (an AVX2-only EPYC, 2026-12-17, where
+    the 2048^3 bf16 matmul alone took over a minute a repetition): "auto" probes a 512^3 matmul in
+    both precisions and leaves bf16 out, saying why, when it is under 1/8 of float32."""
+    from deeptracking.accel import native_bf16
+
+    if choice != "auto":
+        return choice == "on"
+    if native_bf16("cpu"):
+        return True
+    f32, b16 = matmul_gflops(512, 3), bf16_matmul_gflops(512, 3)
+    if b16 >= f32 / 8:
+        return True
+    print(f"bf16 variants left out: bf16 is emulated here at {b16:.1f} GFLOP/s against float32 {f32:.0f} "
+          f"(512^3 matmul; --bf16 on times them anyway)")
+    return False
 
 
 def bf16_matmul_gflops(n: int = 2048, reps: int = 15) -> float:
@@ -210,12 +236,13 @@ def bf16_matmul_gflops(n: int = 2048, reps: int = 15) -> float:
     return 2 * n**3 / min(ts) / 1e9
 
 
-def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float, crop: int, margin: int) -> None:
+def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | None, crop: int, margin: int) -> None:
     """Frames/s of one optimiser step (Adam, full BPTT over 4 x 20-frame windows), each variant once per
     round in turn; with crops, frames = scored cells / grid cells.  Roof = 3 x forward FLOPs per frame at
     the float32 / bf16 matmul rate of this run.  Variants: the reference autograd path, the compiled step
     (:mod:`deeptracking.accel`, compiled before the rounds), the fused step (:mod:`deeptracking.fused`),
-    bf16 with bf16 inputs and state (forced where the CPU only emulates bf16, and marked so), crops."""
+    bf16 with bf16 inputs and state (forced where the CPU only emulates bf16, and marked so; left out
+    where ``bf16_gflops`` is None), crops."""
     import os
     import warnings
 
@@ -245,6 +272,8 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float, cr
         ("gru3dilconvbias_48", "float32", "reference", False),
         ("gru3dilconvbias_48", "float32", "compiled", False),
     ]
+    if bf16_gflops is None:
+        plans = [p for p in plans if p[1] != "bf16"]
     variants = {}
     for arch, precision, path, use_crop in plans:
         name = f"{arch} {precision} {path}" + (f" crop {crop}" if use_crop else "")
@@ -281,11 +310,12 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float, cr
             ts[name].append(time.perf_counter() - t)
             cpu[name].append(time.process_time() - tc)
     roof32 = f32_gflops * 1e9 / (3 * fwd_flops)
-    roof16 = bf16_gflops * 1e9 / (3 * fwd_flops)
+    roof16 = bf16_gflops * 1e9 / (3 * fwd_flops) if bf16_gflops else float("nan")
     native = native_bf16("cpu")
     print(f"training: CPU {cpu_features()}; bf16 {'native' if native else 'EMULATED (no AMX / AVX512-BF16): --bf16 trains in float32'}")
     print(f"training: 3 x {fwd_flops / 1e9:.3f} GFLOP a frame; roof {roof32:.0f} frames/s float32 ({f32_gflops:.0f} GFLOP/s), "
-          f"{roof16:.0f} frames/s bf16 ({bf16_gflops:.0f} GFLOP/s); crops {n_crops} x {crop}^2, margin {margin}, "
+          + (f"{roof16:.0f} frames/s bf16 ({bf16_gflops:.0f} GFLOP/s)" if bf16_gflops else "bf16 not measured")
+          + f"; crops {n_crops} x {crop}^2, margin {margin}, "
           f"{crop_frames / 20 / n_crops:.3f} of a grid scored per crop; first compiled step (compilation) "
           + ", ".join(f"{k} {v:.0f} s" for k, v in compile_s.items()))
     print(f"  (per CPU second: frames / process CPU time, all threads; with --threads 1 what one free core gives)")
