@@ -48,7 +48,7 @@ def recording_key(source, options: list[str] | tuple = (), memo: Path | None = N
         stamp = [st.st_size, st.st_mtime_ns]
         entry = known.get(str(p))
         if not (isinstance(entry, list) and len(entry) == 3 and entry[:2] == stamp):
-            entry = [*stamp, _file_sha256(p)]
+            entry = [*stamp, file_sha256(p)]
             known[str(p)], hashed = entry, True
         files.append([str(p.relative_to(root)) if p != root else root.name, entry[2]])
     if memo is not None and hashed:
@@ -57,7 +57,8 @@ def recording_key(source, options: list[str] | tuple = (), memo: Path | None = N
     return hashlib.sha256(doc.encode()).hexdigest()[:12]
 
 
-def _file_sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file's bytes (hex), read in 1 MiB blocks: recordings run to gigabytes."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):

@@ -157,10 +157,12 @@ def plan_split(sequences: list[Path], test_fraction: float, min_train_frames: in
 def run_name(plan: SplitPlan, cfg, init) -> str:
     """A stable name for the training run of this split, configuration and --init weights (so a re-run
     resumes it, and a run from other weights is not resumed as if it were the same)."""
+    from ..cache import file_sha256
+
     key = {"train": [str(p.resolve()) for p in plan.train], "arch": cfg.arch, "seed": cfg.seed,
            "seq_len": cfg.seq_len, "batch": cfg.batch, "init": str(init) if init else None}
     if init and Path(init).is_file():  # by content too: a shipped model replaced under its name is another start
-        key["init_sha256"] = hashlib.sha256(Path(init).read_bytes()).hexdigest()[:16]
+        key["init_sha256"] = file_sha256(Path(init))[:16]
     if cfg.lr is not None:  # only when given, so that runs at the default rate keep their names
         key["lr"] = float(cfg.lr)
     if cfg.dynamic_weight != 1.0:  # likewise
