@@ -218,6 +218,9 @@ def test_compare_lists_trackers():
     assert r.exit_code == 0 and "module:Class" in r.output
     if importlib.util.find_spec("baselines") is not None:
         assert "kalman" in r.output and "persistence" in r.output
+        # the two Kalman trackers share a class: the listing tells them apart by their motion model
+        lines = {ln.split()[0]: ln for ln in r.output.splitlines() if ln.startswith("kalman")}
+        assert "Motion model: cv." in lines["kalman"] and "Motion model: imm." in lines["kalman-imm"]
     if importlib.util.find_spec("torch") is not None and importlib.util.find_spec("deeptracking") is not None:
         # each shipped model says what it is, the grid it fits and how it was trained, from its own metadata
         line = next(ln for ln in r.output.splitlines() if ln.startswith("worlds_gru3dilconv_48"))

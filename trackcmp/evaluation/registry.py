@@ -106,6 +106,8 @@ def baseline_entries() -> tuple[list[TrackerEntry], str | None]:
             try:  # describe it by its class's docstring (building one is cheap: no state until reset)
                 tr = baselines.make_tracker(name)
                 doc = (inspect.getdoc(type(tr)) or "").split("\n")[0]
+                model = getattr(getattr(tr, "config", None), "motion_model", None)  # kalman and kalman-imm share a class
+                doc += f" Motion model: {model}." if isinstance(model, str) else ""
                 desc = f"{doc} ({type(tr).__module__}.{type(tr).__qualname__})"
             except Exception:
                 desc = f"baselines.make_tracker({name!r})"
