@@ -10,10 +10,11 @@
 # continues the converged fine-tune at half the learning rate (--init its model, --train-lr 0.0005)
 # and writes the report again with that model.
 # Run from the repository root:
-#   bash reports/real-static-laser/make.sh [DATA_DIR] [TRAIN_BUDGET] [SECOND_BUDGET] [VAL_EVERY] [SECOND_VAL_EVERY]
+#   bash reports/real-static-laser/make.sh [DATA_DIR] [TRAIN_BUDGET] [SECOND_BUDGET] [VAL_EVERY] [SECOND_VAL_EVERY] [STEPS] [SECOND_STEPS]
 # (each stage's training run is kept in the trackcmp cache and continued, not repeated, by a second call;
 # VAL_EVERY, default 25 and 10 steps: the convergence verdict needs 5 validations, so a stage of a few
-# minutes validates often)
+# minutes validates often; STEPS / SECOND_STEPS cap each stage's optimiser steps, so that a remake on
+# a slower or faster CPU trains as many steps as the run it repeats, whatever its budget allows)
 # report.html links figures/ (--link-figures) rather than embedding them: this report is re-made
 # often, and each re-made one then adds its figures to git once, not twice.
 set -euo pipefail
@@ -22,12 +23,14 @@ budget="${2:-30m}"
 budget2="${3:-30m}"
 val_every="${4:-25}"
 val_every2="${5:-10}"
+steps="${6:-100000}"
+steps2="${7:-100000}"
 ck=deeptracking/checkpoints
 others="deeptracking=$ck/worlds_gru3dilconv_48.pt,deeptracking=reports/static-intersection/checkpoints/intersection_gru3dilconvbias_48.pt,kalman-imm"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
-trackcmp compare "$data" --train --egomotion none --init "$ck/worlds_gru3dilconv_48.pt" --train-budget "$budget" --train-val-every "$val_every" \
+trackcmp compare "$data" --train --egomotion none --init "$ck/worlds_gru3dilconv_48.pt" --train-budget "$budget" --train-val-every "$val_every" --train-steps "$steps" \
   --test-fraction 0.3 --trackers "$others" --out reports/real-static-laser --overwrite --no-progress --link-figures | tee "$log"
 model=$(sed -n 's/^model: //p' "$log")
-trackcmp compare "$data" --train --egomotion none --init "$model" --train-lr 0.0005 --train-budget "$budget2" --train-val-every "$val_every2" \
+trackcmp compare "$data" --train --egomotion none --init "$model" --train-lr 0.0005 --train-budget "$budget2" --train-val-every "$val_every2" --train-steps "$steps2" \
   --test-fraction 0.3 --trackers "$others" --out reports/real-static-laser --overwrite --no-progress --link-figures
