@@ -17,7 +17,8 @@ It computes exactly what :meth:`DeepTrackingGRU.step` computes (the tests compar
   (:mod:`deeptracking.ckernels`) instead of eight torch passes over memory.
 
 Where the fused oneDNN operators are missing or refuse the CPU in the chosen dtype (another
-build, a GPU, bf16 on a CPU without AVX-512), it falls back to plain ``F.conv2d`` calls, which is still channels-last and in place.
+build, a GPU, bf16 on a CPU without AVX-512), it falls back to plain ``F.conv2d`` calls, which is
+still channels-last and in place.
 """
 
 from __future__ import annotations
