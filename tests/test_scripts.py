@@ -35,7 +35,10 @@ def _options(command) -> set[str]:
 def test_a_script_calls_only_commands_and_options_that_exist(script):
     assert subprocess.run(["bash", "-n", str(script)]).returncode == 0, f"{script}: bash syntax error"
     group = get_command(app)
-    calls = list(_invocations(script.read_text()))
+    text = script.read_text()
+    calls = list(_invocations(text))
+    code = "\n".join(ln for ln in text.splitlines() if not ln.lstrip().startswith("#"))
+    assert calls or not re.search(r"\b(trackcmp|tc)\s+[a-z]", code), f"{script.name}: its trackcmp calls were not found"
     for words, opts in calls:
         cmd = group.commands.get(words[0])
         if cmd is None:
