@@ -32,7 +32,7 @@ import torch
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--device", default="cuda", help="the accelerator to check (cpu: a dry run)")
-    ap.add_argument("--out", type=Path, default=None, help="where the short runs go (default: a temporary folder)")
+    ap.add_argument("--out", type=Path, default=None, help="where the short runs go, each in a new folder (default: a temporary folder)")
     args = ap.parse_args()
 
     from deeptracking.data import WorldStreamConfig
@@ -81,7 +81,7 @@ def main() -> int:
 
     # 2. the whole loop on the device, 3. resumed on the CPU
     stream = WorldStreamConfig(world_frames=60, pool=2, uses_per_world=2, val_worlds=2)
-    run = out / "run"
+    run = Path(tempfile.mkdtemp(prefix="run-", dir=out))  # a fresh run each call: a rerun must not meet the last one's last.pt
     loop = TrainConfig(arch="gru3dilconv_48", seq_len=20, shown=10, hidden=10, batch=2, steps=4, val_every=2,
                        checkpoint_every=2, device=str(dev), progress=False)
     t = time.perf_counter()
@@ -92,8 +92,7 @@ def main() -> int:
     print(f"{'ok' if loop_ok else 'FAIL'}: {r.step} steps on {dev} in {time.perf_counter() - t:.1f} s, "
           f"{len(vals)} validations (F1 {', '.join(f'{v:.3f}' for v in vals)}), {r.frames_seen} frames")
     try:
-        train(stream, run, replace(loop, steps=6, device="cpu"), resume=True)
-        step = torch.load(run / "last.pt", map_location="cpu", weights_only=False)["step"]
+        step = train(stream, run, replace(loop, steps=6, device="cpu"), resume=True).step
         resumed = step == 6
         print(f"{'ok' if resumed else 'FAIL'}: the device's last.pt resumed on the CPU to step {step} (of 6)")
     except Exception as e:  # noqa: BLE001 - the message is the result
