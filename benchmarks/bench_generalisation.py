@@ -23,6 +23,31 @@ import time
 from pathlib import Path
 
 
+def test_sequence(kind: str, worlds: int | None, first: int, frames: int) -> Path:
+    """The pooled test worlds (or drives) as one sequence in the cache, simulated on first use."""
+    from trackcmp.sequence import Sequence
+    from trackcmp.simulate.worlds import pooled_world_indices, write_driving_worlds_sequence, write_worlds_sequence
+
+    driving = kind == "driving"
+    cache = Path(os.environ.get("TRACKCMP_CACHE", Path.home() / ".cache" / "trackcmp")) / "worlds"
+    cache.mkdir(parents=True, exist_ok=True)
+    indices = pooled_world_indices("test", kind, worlds, first)
+    seq = cache / f"test-{'drives-' if driving else ''}{'-'.join(map(str, indices))}-f{frames}.tcseq"
+
+    def usable(path) -> bool:  # cached before the static map was stored: rebuild (the dynamic cells need it)
+        try:
+            return Sequence(path).static_map is not None
+        except (OSError, ValueError):
+            return False
+
+    if not (seq / "meta.json").is_file() or not usable(seq):
+        t = time.perf_counter()
+        write = write_driving_worlds_sequence if driving else write_worlds_sequence
+        write(seq, "test", indices, frames, overwrite=True)
+        print(f"simulated test worlds {indices} x {frames} frames in {time.perf_counter() - t:.1f} s -> {seq}")
+    return seq
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-t", "--tracker", action="append", required=True, help="tracker spec (as trackcmp evaluate -t)")
@@ -43,26 +68,9 @@ def main() -> None:
 
     from trackcmp.evaluation import EvaluationConfig
     from trackcmp.evaluation.session import evaluate_to_file
-    from trackcmp.simulate.worlds import pooled_world_indices, write_driving_worlds_sequence, write_worlds_sequence
 
-    cache = Path(os.environ.get("TRACKCMP_CACHE", Path.home() / ".cache" / "trackcmp")) / "worlds"
-    cache.mkdir(parents=True, exist_ok=True)
-    indices = pooled_world_indices("test", args.kind, args.worlds, args.first)
-    seq = cache / f"test-{'drives-' if driving else ''}{'-'.join(map(str, indices))}-f{args.frames}.tcseq"
-    from trackcmp.sequence import Sequence
-
-    def usable(path) -> bool:  # cached before the static map was stored: rebuild (the dynamic cells need it)
-        try:
-            return Sequence(path).static_map is not None
-        except (OSError, ValueError):
-            return False
-
-    if not (seq / "meta.json").is_file() or not usable(seq):
-        t = time.perf_counter()
-        write = write_driving_worlds_sequence if driving else write_worlds_sequence
-        write(seq, "test", indices, args.frames, overwrite=True)
-        print(f"simulated test worlds {indices} x {args.frames} frames in {time.perf_counter() - t:.1f} s -> {seq}")
-    out = args.out or cache / f"{seq.stem}-results.json"
+    seq = test_sequence(args.kind, args.worlds, args.first, args.frames)
+    out = args.out or seq.parent / f"{seq.stem}-results.json"
     t = time.perf_counter()
     config = EvaluationConfig(shown=args.shown, hidden=args.hidden, split="all", bootstrap=args.bootstrap)
     _, res = evaluate_to_file(seq, args.tracker, out, config, progress=False)

@@ -26,6 +26,21 @@ def test_same_seed_same_world_and_frames():
     assert World.model_validate_json(a.model_dump_json()) == a
 
 
+def test_the_sensor_noise_has_a_stream_of_its_own():
+    """A fresh noise stream re-observes the same world and traffic (benchmarks/bench_ceiling.py's bounds
+    stand on it): truth and objects unchanged, the scans not."""
+    world = draw_world(world_seed("test", 0), frames=16)
+    assert world.sim.noise.range_noise_m > 0
+    base = _frames(world)
+    sim = WorldSimulator(world)
+    sim.rng_noise = np.random.default_rng(12345)
+    redraw = list(sim.frames())
+    assert len(redraw) == len(base) == 16
+    for x, y in zip(base, redraw):
+        assert np.array_equal(x.truth, y.truth) and np.array_equal(x.objects, y.objects)
+    assert any(not np.array_equal(x.grid, y.grid) for x, y in zip(base, redraw))
+
+
 def test_worlds_differ_in_layout_sensor_and_traffic():
     worlds = [draw_world(world_seed("train", i), frames=1) for i in range(40)]
     assert {w.layout for w in worlds} == set(LAYOUTS)
