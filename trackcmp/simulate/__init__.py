@@ -12,7 +12,8 @@ Two scenarios:
 
 Beside them, :mod:`.worlds` draws varied static and driving worlds for training and unseen test worlds,
 and :mod:`.discs` is the original DeepTracking's toy world (moving discs, any grid) for tests, smoke runs
-and coarse-cell checks.
+and coarse-cell checks.  :mod:`.bounds` runs generated worlds again with fresh sensor noise to estimate
+what a tracker that knew the world (or its map, or its traffic's present) could score.
 
 Every frame carries the sensor's true world pose, the ray-traced grid of the (noisy) scan, the
 unoccluded ground truth ``truth`` (every footprint and building rasterised in the sensor frame: a cell
