@@ -52,6 +52,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="results.json (default: in the cache)")
     args = ap.parse_args()
     thresholds = [float(x) for x in args.thresholds.split(",") if x.strip() and float(x) != 0.5]
+    if args.frames % (SHOWN + HIDDEN):
+        ap.error(f"--frames ({args.frames}) must be a multiple of {SHOWN + HIDDEN}, so that no window spans two worlds")
 
     from trackcmp.evaluation import EvaluationConfig
     from trackcmp.evaluation.protocol import plan_windows
