@@ -24,6 +24,9 @@ the F1-optimal threshold of calibrated probabilities is F1/2 (Lipton et al. 2014
 
     python benchmarks/bench_ceiling.py -t deeptracking=deeptracking/checkpoints/worlds_gru3dilconv_48.pt \
         -t kalman -t persistence -t static [--draws 32] [--frames 200] [--out ceiling.json]
+
+``--kind driving`` does the same on the unseen varied drives (windows of 5 + 5, the moving trackers,
+every bound cast from the ego's true pose and body tilt).
 """
 
 from __future__ import annotations
@@ -36,15 +39,16 @@ import numpy as np
 
 import bench_generalisation
 
-SHOWN, HIDDEN = 10, 10  # the static-sensor windows of bench_generalisation.py
+WINDOWS = {"static": (10, 10), "driving": (5, 5)}  # shown, hidden: bench_generalisation.py's windows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-t", "--tracker", action="append", default=[], help="tracker spec (as trackcmp evaluate -t)")
-    ap.add_argument("--worlds", type=int, default=None, help="consecutive test worlds (default: one of each layout)")
+    ap.add_argument("--kind", choices=("static", "driving"), default="static", help="static-laser worlds or varied drives")
+    ap.add_argument("--worlds", type=int, default=None, help="consecutive test worlds (default: one of each layout; 4 drives)")
     ap.add_argument("--first", type=int, default=0)
-    ap.add_argument("--frames", type=int, default=200, help="frames per world (a multiple of 20)")
+    ap.add_argument("--frames", type=int, default=200, help="frames per world (a multiple of the window)")
     ap.add_argument("--draws", type=int, default=32, help="noise re-draws of every world")
     ap.add_argument("--seed", type=int, default=1, help="seed of the re-draws' noise streams")
     ap.add_argument("--thresholds", default="", help="other thresholds of the clairvoyant to compare, e.g. 0.45,0.55")
@@ -52,8 +56,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="results.json (default: in the cache)")
     args = ap.parse_args()
     thresholds = [float(x) for x in args.thresholds.split(",") if x.strip() and float(x) != 0.5]
-    if args.frames % (SHOWN + HIDDEN):
-        ap.error(f"--frames ({args.frames}) must be a multiple of {SHOWN + HIDDEN}, so that no window spans two worlds")
+    shown, hidden = WINDOWS[args.kind]
+    if args.frames % (shown + hidden):
+        ap.error(f"--frames ({args.frames}) must be a multiple of {shown + hidden}, so that no window spans two worlds")
 
     from trackcmp.evaluation import EvaluationConfig
     from trackcmp.evaluation.protocol import plan_windows
@@ -63,14 +68,14 @@ def main() -> None:
     from trackcmp.sequence import Sequence
     from trackcmp.simulate.bounds import FrameLookupTracker, bound_predictions
 
-    path = bench_generalisation.test_sequence("static", args.worlds, args.first, args.frames)
+    path = bench_generalisation.test_sequence(args.kind, args.worlds, args.first, args.frames)
     seq = Sequence(path)
-    config = EvaluationConfig(shown=SHOWN, hidden=HIDDEN, split="all", bootstrap=args.bootstrap)
+    config = EvaluationConfig(shown=shown, hidden=hidden, split="all", bootstrap=args.bootstrap)
     starts = plan_windows(seq, config).starts
-    if not np.array_equal(starts % (SHOWN + HIDDEN), np.zeros_like(starts)):
+    if not np.array_equal(starts % (shown + hidden), np.zeros_like(starts)):
         raise SystemExit("the evaluator's windows do not start at multiples of shown + hidden: the bounds assume they do")
     t = time.perf_counter()
-    predictions = bound_predictions(seq, args.draws, args.seed, SHOWN, HIDDEN, progress=True)
+    predictions = bound_predictions(seq, args.draws, args.seed, shown, hidden, progress=True)
     print(f"{args.draws} noise draws of {len(seq.provenance['worlds'])} worlds in {time.perf_counter() - t:.0f} s")
 
     trackers, info, notes = build_trackers(args.tracker, seq.geometry, skip_incompatible=False,
@@ -94,7 +99,7 @@ def main() -> None:
 
     names = list(res["trackers"])
     h = res["trackers"][names[0]]["metrics"]["visible"]["horizon"]
-    show = [i for i, x in enumerate(h) if x in (1, 2, 3, 5, 10)]
+    show = [i for i, x in enumerate(h) if x in (1, 2, 3, 5, 10) and x <= hidden]
     width = max(len(n) for n in names) + 2
     for target in ("visible", "dynamic"):
         if target not in res["trackers"][names[0]]["metrics"]:

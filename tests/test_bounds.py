@@ -94,3 +94,34 @@ def test_bounds_need_generated_worlds(tmp_path):
             w.append(_grids(1, i)[0], i / 8.0, egomotion=np.zeros(3))
     with pytest.raises(ValueError, match="generated worlds with truth"):
         bound_predictions(Sequence(tmp_path / "s.tcseq"), draws=1, seed=0, shown=2, hidden=2)
+
+
+def test_a_drive_scanned_again_from_its_state_gives_its_frames():
+    """DrivingSimulator.lidar_scan of other_agents() from the frame's own pose and tilt is the frame's
+    scan (noise-free, so exactly): the perfect-tracker bounds of a drive re-cast scenes this way."""
+    from trackcmp.simulate.driving import DrivingSimulator
+    from trackcmp.simulate.worlds import draw_driving
+
+    sim = DrivingSimulator(draw_driving(2_000_000_001, frames=6, noise_free=True))
+    rng = np.random.default_rng(0)
+    n = 0
+    for f in sim.frames():
+        shapes, objects = sim.other_agents()
+        assert len(shapes) == len(objects) and sim.ego_id not in set(objects["id"].tolist())
+        grid, ranges, _ = sim.lidar_scan(shapes, f.pose, float(f.tilt[0]), float(f.tilt[1]), rng)
+        assert np.array_equal(grid, f.grid) and np.array_equal(ranges, f.scan)
+        n += 1
+    assert n == 6
+
+
+def test_bounds_of_a_drive(tmp_path):
+    from trackcmp.simulate.worlds import write_driving_worlds_sequence
+
+    seq = Sequence(write_driving_worlds_sequence(tmp_path / "d.tcseq", "test", [0], 20))
+    p = bound_predictions(seq, draws=1, seed=0, shown=5, hidden=5)
+    shown = np.r_[0:5, 10:15]
+    for q in p.values():
+        assert q.shape == (20,) + seq.geometry.shape and q.min() >= 0 and q.max() <= 1
+    assert np.array_equal(p["perfect-cv"][shown], p["clairvoyant"][shown])
+    assert np.array_equal(p["perfect-frozen"][shown], p["clairvoyant"][shown])
+    assert not np.array_equal(p["perfect-cv"], p["perfect-frozen"])  # the traffic moves on

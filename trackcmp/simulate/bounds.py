@@ -71,13 +71,15 @@ class FrameLookupTracker:
 
 def bound_predictions(seq, draws: int, seed: int, shown: int, hidden: int, *, progress: bool = False) -> dict[str, np.ndarray]:
     """Per frame and cell, the probability that the observation finds the cell occupied given that it
-    sees it, over ``draws`` fresh-noise runs of the worlds in ``seq`` (written by ``write_worlds_sequence``),
-    for four predictors that know ever less:
+    sees it, over ``draws`` fresh-noise runs of the worlds in ``seq`` (static worlds written by
+    ``write_worlds_sequence`` or drives by ``write_driving_worlds_sequence``), for four predictors that
+    know ever less:
 
     * ``clairvoyant``: the world as it is at that frame (static world and traffic);
     * ``perfect-cv``: the traffic as it was at the window's last shown frame, every agent moved on at its
       true velocity (a constant-velocity tracker with perfect detection and association, which sees
-      no agent that arrives while the input is blanked);
+      no agent that arrives while the input is blanked); on a drive the sensor's own motion is known, as
+      the egomotion is to every tracker;
     * ``perfect-frozen``: the same agents left where they were at the last shown frame;
     * ``clairvoyant-map``: the static world alone, no traffic.
 
@@ -88,63 +90,106 @@ def bound_predictions(seq, draws: int, seed: int, shown: int, hidden: int, *, pr
     """
     from tqdm import tqdm
 
-    worlds = seq.provenance.get("worlds")
-    if not worlds or seq.truth is None:
-        raise ValueError("bounds need a sequence of generated worlds with truth (trackcmp simulate worlds)")
+    scenario, worlds = seq.provenance.get("scenario"), seq.provenance.get("worlds")
+    if scenario not in ("worlds", "driving-worlds") or not worlds or seq.truth is None:
+        raise ValueError("bounds need a sequence of generated worlds with truth (trackcmp simulate worlds, or "
+                         "trackcmp.simulate.worlds.write_driving_worlds_sequence)")
     shape = (seq.frames,) + seq.geometry.shape
-    names = ("clairvoyant", "perfect-cv", "perfect-frozen")
-    occupied = {n: np.zeros(shape, np.uint16) for n in names}
-    visible = {n: np.zeros(shape, np.uint16) for n in names}
-    static_p = np.zeros(shape, np.float32)
+    occupied = {n: np.zeros(shape, np.uint16) for n in BOUNDS}
+    visible = {n: np.zeros(shape, np.uint16) for n in BOUNDS}
     truth = seq.truth
     period, dt = shown + hidden, 1.0 / seq.frame_rate_hz
+    runs = _world_runs if scenario == "worlds" else _drive_runs
     bar = tqdm(total=len(worlds) * draws, desc="noise re-draws", unit="run", disable=not progress, leave=False)
     for entry in worlds:
-        world = World.model_validate(entry["world"])
         lo, hi = entry["frames"]
-        rng = np.random.default_rng(np.random.SeedSequence([seed, world.seed, 0x57A71C]))
-        sim = WorldSimulator(world)
-        noise, max_range = sim.config.noise, sim.config.max_range_m
-
-        def scan(agents_world):  # the scan of the static world and these agents, with fresh noise
-            hits = sim.scanner.cast_each(agents_world.in_frame(sim.pose))
-            ranges = sim.static_ranges.copy()
-            np.minimum.at(ranges, hits[1], hits[2])
-            return sim.tracer.trace(apply_scan_noise(ranges, noise.range_noise_m, noise.dropout, rng), max_range)
-
-        occ_s = np.zeros(seq.geometry.shape, np.int64)
-        vis_s = np.zeros_like(occ_s)
-        for _ in range(8 * draws):  # the static world's scans alone: noise on its true ranges, traced
-            g = sim.tracer.trace(apply_scan_noise(sim.static_ranges, noise.range_noise_m, noise.dropout, rng), max_range)
-            vis_s += g[0] > 0
-            occ_s += g[1] > 0
-        static_p[lo:hi] = np.where(vis_s > 0, occ_s / np.maximum(vis_s, 1), sim.static_truth > 0)
-        for d in range(draws):
-            sim = WorldSimulator(world)
-            # the noise stream alone is replaced: world, traffic and every true range stay as they were
-            sim.rng_noise = np.random.default_rng(np.random.SeedSequence([seed, world.seed, d]))
-            for f in sim.frames():  # at each yield, sim.agents is the state of frame f
-                k = lo + f.index
-                if not np.array_equal(f.truth, truth[k]):
-                    raise RuntimeError(f"world {world.seed}, frame {f.index}: a noise re-draw changed the truth")
-                grids = {"clairvoyant": f.grid}
-                at = f.index % period
-                if at == shown - 1:  # the window's last shown frame: what a perfect tracker knows
-                    last = sim.agents.shapes()
-                    motion = sim.agents.objects()
-                if at >= shown:
-                    ahead = (at - shown + 1) * dt
-                    grids["perfect-cv"] = scan(replace(last, x=last.x + motion["vx"] * ahead, y=last.y + motion["vy"] * ahead))
-                    grids["perfect-frozen"] = scan(last)
-                else:  # shown frames: the present is known to all three
-                    grids["perfect-cv"] = grids["perfect-frozen"] = f.grid
+        for d, frames in runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
+            index = -1
+            for index, f_truth, grids in frames:
+                if not np.array_equal(f_truth, truth[lo + index]):
+                    raise RuntimeError(f"world {entry['seed']}, frame {index}: a noise re-draw changed the truth")
                 for n, g in grids.items():
-                    visible[n][k] += g[0] > 0
-                    occupied[n][k] += g[1] > 0
-            if f.index != hi - lo - 1:
-                raise RuntimeError(f"world {world.seed}: {f.index + 1} frames simulated, the sequence holds {hi - lo}")
+                    visible[n][lo + index] += g[0] > 0
+                    occupied[n][lo + index] += g[1] > 0
+            if index != hi - lo - 1:
+                raise RuntimeError(f"world {entry['seed']}: {index + 1} frames simulated, the sequence holds {hi - lo}")
             bar.update(1)
     bar.close()
-    out = {n: np.where(visible[n] > 0, occupied[n] / np.maximum(visible[n], 1), truth > 0).astype(np.float32) for n in names}
-    out["clairvoyant-map"] = static_p
-    return out
+    return {n: np.where(visible[n] > 0, occupied[n] / np.maximum(visible[n], 1), truth > 0).astype(np.float32) for n in BOUNDS}
+
+
+BOUNDS = ("clairvoyant", "perfect-cv", "perfect-frozen", "clairvoyant-map")
+
+
+def _moved(shapes, motion, seconds: float):
+    return replace(shapes, x=shapes.x + motion["vx"] * seconds, y=shapes.y + motion["vy"] * seconds)
+
+
+def _world_runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
+    """Static worlds: yields (draw, frames), frames yielding (index, truth, {bound: grid})."""
+    world = World.model_validate(entry["world"])
+    hi = entry["frames"][1]
+    rng = np.random.default_rng(np.random.SeedSequence([seed, world.seed, 0x57A71C]))
+    sim = WorldSimulator(world)
+    noise, max_range = sim.config.noise, sim.config.max_range_m
+
+    def scan(agents_world):  # the scan of the static world and these agents, with fresh noise
+        hits = sim.scanner.cast_each(agents_world.in_frame(sim.pose))
+        ranges = sim.static_ranges.copy()
+        np.minimum.at(ranges, hits[1], hits[2])
+        return sim.tracer.trace(apply_scan_noise(ranges, noise.range_noise_m, noise.dropout, rng), max_range)
+
+    # The sensor does not move, so the map's view is the same in every frame: many draws of it, once.
+    for _ in range(8 * draws):
+        g = sim.tracer.trace(apply_scan_noise(sim.static_ranges, noise.range_noise_m, noise.dropout, rng), max_range)
+        visible["clairvoyant-map"][lo:hi] += g[0] > 0
+        occupied["clairvoyant-map"][lo:hi] += g[1] > 0
+
+    def frames(d):
+        run = WorldSimulator(world)
+        # the noise stream alone is replaced: world, traffic and every true range stay as they were
+        run.rng_noise = np.random.default_rng(np.random.SeedSequence([seed, world.seed, d]))
+        for f in run.frames():  # at each yield, run.agents is the state of frame f
+            grids = {"clairvoyant": f.grid}
+            at = f.index % period
+            if at == shown - 1:  # the window's last shown frame: what a perfect tracker knows
+                last, motion = run.agents.shapes(), run.agents.objects()
+            if at >= shown:
+                grids["perfect-cv"] = scan(_moved(last, motion, (at - shown + 1) * dt))
+                grids["perfect-frozen"] = scan(last)
+            else:  # shown frames: the present is known to both
+                grids["perfect-cv"] = grids["perfect-frozen"] = f.grid
+            yield f.index, f.truth, grids
+
+    for d in range(draws):
+        yield d, frames(d)
+
+
+def _drive_runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
+    """Drives: as :func:`_world_runs`; every bound is cast from the ego's true pose and body tilt."""
+    from .config import DrivingConfig
+    from .driving import DrivingSimulator
+    from .world import Shapes
+
+    config = DrivingConfig.model_validate(entry["config"])
+    rng = np.random.default_rng(np.random.SeedSequence([seed, config.seed, 0xD41BE]))
+
+    def frames(d):
+        run = DrivingSimulator(config)
+        run.rng_noise = np.random.default_rng(np.random.SeedSequence([seed, config.seed, d]))
+        for f in run.frames():
+            roll, pitch = f.tilt
+            grids = {"clairvoyant": f.grid}
+            at = f.index % period
+            if at == shown - 1:
+                last, motion = run.other_agents()
+            if at >= shown:
+                grids["perfect-cv"] = run.lidar_scan(_moved(last, motion, (at - shown + 1) * dt), f.pose, roll, pitch, rng)[0]
+                grids["perfect-frozen"] = run.lidar_scan(last, f.pose, roll, pitch, rng)[0]
+            else:
+                grids["perfect-cv"] = grids["perfect-frozen"] = f.grid
+            grids["clairvoyant-map"] = run.lidar_scan(Shapes.empty(), f.pose, roll, pitch, rng)[0]
+            yield f.index, f.truth, grids
+
+    for d in range(draws):
+        yield d, frames(d)

@@ -488,6 +488,28 @@ class DrivingSimulator:
             "cloud_frame": "sensor: x forward, y left, z up, origin at the sensor; columns x y z intensity",
         }
 
+    def other_agents(self) -> tuple[Shapes, np.ndarray]:
+        """Every agent but the ego, now: footprint prisms (world frame) and objects (OBJECT_DTYPE, with
+        their velocities), in the same order."""
+        others = self.agents.id != self.ego_id
+        return self.agents.shapes().select(others), self.agents.objects(others)
+
+    def lidar_scan(self, agent_shapes: Shapes, pose, roll: float, pitch: float, rng: np.random.Generator):
+        """The sweep from the ego ``pose`` (x, y, yaw; body tilted by ``roll`` / ``pitch`` rad) of the static
+        world and ``agent_shapes`` (world frame), with sensor noise from ``rng``: (grid, ranges, cloud)."""
+        cfg = self.config
+        static_near = self.world.all_static.near(pose[0], pose[1], cfg.max_range_m)
+        local = Shapes.concat([static_near, agent_shapes]).in_frame(pose)
+        sweep = self.lidar.cast(local, roll_rad=roll, pitch_rad=pitch)
+        cloud, level = self.lidar.points(sweep, cfg.noise.range_noise_m, cfg.noise.dropout, rng)
+        if len(cloud):
+            # The height band is cut from the levelled cloud, as an IMU-levelled pipeline would.
+            _, ranges = cloud_to_scan(level, cfg.sensor_height_m, band_m=cfg.band_m, n_bins=cfg.azimuths,
+                                      max_range_m=cfg.max_range_m)
+        else:
+            ranges = np.full(cfg.azimuths, np.inf)
+        return self.tracer.trace(ranges, cfg.max_range_m), ranges, cloud
+
     def frames(self) -> Iterator[SimFrame]:
         """The run's frames, one by one (a simulator runs once: make a new one to run again)."""
         cfg = self.config
@@ -503,18 +525,8 @@ class DrivingSimulator:
             others[k] = False
             static_near = static.near(ex, ey, cfg.max_range_m)
             agent_shapes = a.shapes().select(others)
-            world_shapes = Shapes.concat([static_near, agent_shapes])
-            local = world_shapes.in_frame(pose)
             roll, pitch = self._body_tilt(dt)
-            sweep = self.lidar.cast(local, roll_rad=roll, pitch_rad=pitch)
-            cloud, level = self.lidar.points(sweep, cfg.noise.range_noise_m, cfg.noise.dropout, self.rng_noise)
-            if len(cloud):
-                # The height band is cut from the levelled cloud, as an IMU-levelled pipeline would.
-                _, ranges = cloud_to_scan(level, cfg.sensor_height_m, band_m=cfg.band_m, n_bins=cfg.azimuths,
-                                          max_range_m=cfg.max_range_m)
-            else:
-                ranges = np.full(cfg.azimuths, np.inf)
-            grid = self.tracer.trace(ranges, cfg.max_range_m)
+            grid, ranges, cloud = self.lidar_scan(agent_shapes, pose, roll, pitch, self.rng_noise)
             g = self.geometry
             reach = float(np.hypot(g.x_max_m - g.x_min_m, g.y_max_m - g.y_min_m))
             band = dict(min_height_m=cfg.band_m[0], max_base_m=cfg.band_m[1])
