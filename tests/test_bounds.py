@@ -74,9 +74,11 @@ def test_without_sensor_noise_the_clairvoyant_scores_one(tmp_path):
     assert set(p) == {"clairvoyant", "perfect-cv", "perfect-frozen", "clairvoyant-map"}
     vis, occ = seq.grids[:, 0] > 0, seq.grids[:, 1] > 0
     assert np.array_equal(p["clairvoyant"][vis] >= 0.5, occ[vis])
-    # the shown frames' present is known to the perfect trackers too
+    # the shown frames' present is known to the perfect trackers too (where a cell is never seen, the
+    # clairvoyant falls back on the truth and the others on the map: compare where those agree)
     shown = np.r_[0:10, 20:30]
-    assert np.array_equal(p["perfect-cv"][shown], p["clairvoyant"][shown])
+    same = (seq.truth[shown] > 0) == (seq.static_map[shown] > 0)
+    assert np.array_equal(p["perfect-cv"][shown][same], p["clairvoyant"][shown][same])
     trackers = {n: FrameLookupTracker(q, seq.grids, n) for n, q in p.items()}
     res, _ = evaluate(seq, trackers, EvaluationConfig(shown=10, hidden=10, split="all", bootstrap=0), progress=False)
     f1 = {n: np.asarray(res["trackers"][n]["metrics"]["visible"]["f1_mean"]) for n in p}
@@ -122,6 +124,7 @@ def test_bounds_of_a_drive(tmp_path):
     shown = np.r_[0:5, 10:15]
     for q in p.values():
         assert q.shape == (20,) + seq.geometry.shape and q.min() >= 0 and q.max() <= 1
-    assert np.array_equal(p["perfect-cv"][shown], p["clairvoyant"][shown])
-    assert np.array_equal(p["perfect-frozen"][shown], p["clairvoyant"][shown])
+    same = (seq.truth[shown] > 0) == (seq.static_map[shown] > 0)  # the never-seen cells' fallbacks agree
+    assert np.array_equal(p["perfect-cv"][shown][same], p["clairvoyant"][shown][same])
+    assert np.array_equal(p["perfect-frozen"][shown][same], p["clairvoyant"][shown][same])
     assert not np.array_equal(p["perfect-cv"], p["perfect-frozen"])  # the traffic moves on

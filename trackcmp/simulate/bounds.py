@@ -115,7 +115,13 @@ def bound_predictions(seq, draws: int, seed: int, shown: int, hidden: int, *, pr
                 raise RuntimeError(f"world {entry['seed']}: {index + 1} frames simulated, the sequence holds {hi - lo}")
             bar.update(1)
     bar.close()
-    return {n: np.where(visible[n] > 0, occupied[n] / np.maximum(visible[n], 1), truth > 0).astype(np.float32) for n in BOUNDS}
+    # Where no run sees a cell (it is scored only against the truth, never as visible), the clairvoyant
+    # gives the truth; the others give the map's part of it (their agents are not rasterised).
+    static = seq.static_map if seq.static_map is not None else np.zeros_like(truth)
+    unseen = {n: static for n in BOUNDS}
+    unseen["clairvoyant"] = truth
+    return {n: np.where(visible[n] > 0, occupied[n] / np.maximum(visible[n], 1), unseen[n] > 0).astype(np.float32)
+            for n in BOUNDS}
 
 
 BOUNDS = ("clairvoyant", "perfect-cv", "perfect-frozen", "clairvoyant-map")
