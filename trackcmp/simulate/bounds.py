@@ -20,6 +20,7 @@ from dataclasses import replace
 import numpy as np
 
 from .sensor import apply_scan_noise
+from .world import Shapes
 from .worlds import World, WorldSimulator
 
 
@@ -99,11 +100,15 @@ def bound_predictions(seq, draws: int, seed: int, shown: int, hidden: int, *, pr
     visible = {n: np.zeros(shape, np.uint16) for n in BOUNDS}
     truth = seq.truth
     period, dt = shown + hidden, 1.0 / seq.frame_rate_hz
-    runs = _world_runs if scenario == "worlds" else _drive_runs
+    runner = _world_runs if scenario == "worlds" else _drive_runs
     bar = tqdm(total=len(worlds) * draws, desc="noise re-draws", unit="run", disable=not progress, leave=False)
     for entry in worlds:
         lo, hi = entry["frames"]
-        for d, frames in runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
+        runs, fixed_map = runner(entry, draws, seed, shown, period, dt)
+        if fixed_map is not None:  # a static sensor's map view, the same in every frame
+            visible["clairvoyant-map"][lo:hi] += fixed_map[0]
+            occupied["clairvoyant-map"][lo:hi] += fixed_map[1]
+        for frames in runs:
             index = -1
             for index, f_truth, grids in frames:
                 if not np.array_equal(f_truth, truth[lo + index]):
@@ -131,10 +136,10 @@ def _moved(shapes, motion, seconds: float):
     return replace(shapes, x=shapes.x + motion["vx"] * seconds, y=shapes.y + motion["vy"] * seconds)
 
 
-def _world_runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
-    """Static worlds: yields (draw, frames), frames yielding (index, truth, {bound: grid})."""
+def _world_runs(entry, draws, seed, shown, period, dt):
+    """Static worlds: (the ``draws`` runs, each yielding (index, truth, {bound: grid}) per frame, and the
+    map's (visible, occupied) counts, drawn once as the sensor does not move)."""
     world = World.model_validate(entry["world"])
-    hi = entry["frames"][1]
     rng = np.random.default_rng(np.random.SeedSequence([seed, world.seed, 0x57A71C]))
     sim = WorldSimulator(world)
     noise, max_range = sim.config.noise, sim.config.max_range_m
@@ -145,11 +150,14 @@ def _world_runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
         np.minimum.at(ranges, hits[1], hits[2])
         return sim.tracer.trace(apply_scan_noise(ranges, noise.range_noise_m, noise.dropout, rng), max_range)
 
-    # The sensor does not move, so the map's view is the same in every frame: many draws of it, once.
+    # The sensor does not move, so the map's view is the same in every frame: many draws of it, once
+    # (before the runs, which draw from the same stream).
+    map_visible = np.zeros(sim.geometry.shape, np.uint16)
+    map_occupied = np.zeros_like(map_visible)
     for _ in range(8 * draws):
-        g = sim.tracer.trace(apply_scan_noise(sim.static_ranges, noise.range_noise_m, noise.dropout, rng), max_range)
-        visible["clairvoyant-map"][lo:hi] += g[0] > 0
-        occupied["clairvoyant-map"][lo:hi] += g[1] > 0
+        g = scan(Shapes.empty())
+        map_visible += g[0] > 0
+        map_occupied += g[1] > 0
 
     def frames(d):
         run = WorldSimulator(world)
@@ -167,15 +175,14 @@ def _world_runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
                 grids["perfect-cv"] = grids["perfect-frozen"] = f.grid
             yield f.index, f.truth, grids
 
-    for d in range(draws):
-        yield d, frames(d)
+    return (frames(d) for d in range(draws)), (map_visible, map_occupied)
 
 
-def _drive_runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
-    """Drives: as :func:`_world_runs`; every bound is cast from the ego's true pose and body tilt."""
+def _drive_runs(entry, draws, seed, shown, period, dt):
+    """Drives: as :func:`_world_runs`, with the map cast in every frame from the ego's true pose and body
+    tilt, as every bound is (so no fixed map)."""
     from .config import DrivingConfig
     from .driving import DrivingSimulator
-    from .world import Shapes
 
     config = DrivingConfig.model_validate(entry["config"])
     rng = np.random.default_rng(np.random.SeedSequence([seed, config.seed, 0xD41BE]))
@@ -197,5 +204,4 @@ def _drive_runs(entry, draws, seed, shown, period, dt, visible, occupied, lo):
             grids["clairvoyant-map"] = run.lidar_scan(Shapes.empty(), f.pose, roll, pitch, rng)[0]
             yield f.index, f.truth, grids
 
-    for d in range(draws):
-        yield d, frames(d)
+    return (frames(d) for d in range(draws)), None
