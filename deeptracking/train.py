@@ -254,25 +254,31 @@ class Batch:
     weight: torch.Tensor  # (B, T, H, W) float: loss mask (visible, scored frames, predictable space)
     egomotion: torch.Tensor  # (B, T, 3) float64
     hidden_mask: np.ndarray  # (T,) bool
+    visibility: torch.Tensor | None = None  # (B, T, H, W) float: every frame's visible cells (the window's own view)
 
 
 STATIC_HIT_FRACTION = 0.8  # a cell occupied in this share of the frames that see it is static structure (walls)
 STATIC_MIN_SEEN = 3  # frames a cell must be seen in before it can be called static
 
 
-def dynamic_cells(visibility: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
-    """Occupied cells off the static structure of their own window: (B, T, H, W) bool.
+def static_structure(visibility: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
+    """The static structure of each window (walls, what stands still): (B, H, W) bool.
 
     visibility, occupancy: (B, T, H, W) of a window.  A cell is static when the window's frames see
     it at least STATIC_MIN_SEEN times and find it occupied in at least STATIC_HIT_FRACTION of them
     (the evaluator's kind of rule, :mod:`trackcmp.evaluation.background`, but within one window and
-    stricter, since a window is short); what is occupied elsewhere is something that moves, or stops
-    for a while.
+    stricter, since a window is short).  A static sensor's only: a moving sensor's walls move in the
+    grid.
     """
     seen = visibility.sum(1)
     hit = occupancy.sum(1)
-    static = (seen >= STATIC_MIN_SEEN) & (hit >= STATIC_HIT_FRACTION * seen)
-    return (occupancy > 0) & ~static.unsqueeze(1)
+    return (seen >= STATIC_MIN_SEEN) & (hit >= STATIC_HIT_FRACTION * seen)
+
+
+def dynamic_cells(visibility: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
+    """Occupied cells off the static structure of their own window (:func:`static_structure`):
+    (B, T, H, W) bool; something that moves, or stops for a while."""
+    return (occupancy > 0) & ~static_structure(visibility, occupancy).unsqueeze(1)
 
 
 def make_batch(seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int, device) -> Batch:
@@ -299,7 +305,7 @@ def make_batch(seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int,
             weight[:, t] = weight[:, t] * pm.float()
     if cfg.dynamic_weight != 1.0:
         weight = weight * (1.0 + (cfg.dynamic_weight - 1.0) * dynamic_cells(vis, target).float())
-    return Batch(inputs, target, weight, ego, ~show)
+    return Batch(inputs, target, weight, ego, ~show, vis)
 
 
 def training_loss(net, b: Batch, cfg: TrainConfig) -> torch.Tensor:
@@ -374,11 +380,19 @@ def validation_starts(split: Split, seq_len: int, n: int) -> list[int]:
 
 
 @torch.no_grad()
-def evaluate(net: Unrolled, seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int, device) -> dict:
-    """Validation loss and F1 (threshold 0.5) on the blanked frames, pooled and per horizon."""
+def evaluate(net: Unrolled, seq: Sequence, starts, cfg: TrainConfig, shown: int, hidden: int, device,
+             static_sensor: bool = False) -> dict:
+    """Validation loss and F1 (threshold 0.5) on the blanked frames, pooled and per horizon.
+
+    static_sensor: also score the *dynamic* cells, the evaluator's headline within a window: the
+    visible cells off the window's static structure (:func:`static_structure`), free ones included.
+    Walls and open space outnumber what moves a hundredfold, so the pooled F1 can stand still while
+    the model still learns to carry moving objects; this shows it (``val_f1_dynamic`` pooled over the
+    blanked frames, ``val_f1_dynamic_last`` at the last; left out where no cell is dynamic)."""
     net.eval()
     loss_sum, n = 0.0, 0
     counts = np.zeros((hidden, 4), np.int64)
+    counts_dyn = np.zeros((hidden, 4), np.int64)
     # F1 is scored on blanked frames only, on their visible (and predictable) cells.
     eval_cfg = TrainConfig.from_dict({**cfg.to_dict(), "loss_on_shown": False, "dynamic_weight": 1.0})
     for i in range(0, len(starts), cfg.batch):
@@ -390,24 +404,32 @@ def evaluate(net: Unrolled, seq: Sequence, starts, cfg: TrainConfig, shown: int,
         prob = torch.sigmoid(logits.float()).cpu().numpy()
         target = b.target.cpu().numpy()
         mask = b.weight.cpu().numpy()
+        off_static = (~static_structure(b.visibility, b.target)).cpu().numpy()[:, None] if static_sensor else None
         run = np.arange(len(b.hidden_mask)) - last_shown(~b.hidden_mask)  # 1, 2, ... within a blanked run
         for t in np.flatnonzero(b.hidden_mask):
             c = batch_confusion(prob[:, t], target[:, t], mask[:, t]).sum(0)
             counts[run[t] - 1] += c
+            if off_static is not None:
+                counts_dyn[run[t] - 1] += batch_confusion(prob[:, t], target[:, t], mask[:, t] * off_static[:, 0]).sum(0)
     net.train()
     f1_h = f1_from_counts(counts)
-    return {
+    out = {
         "val_loss": loss_sum / max(n, 1),
         "val_f1": float(f1_from_counts(counts.sum(0))),
         "val_f1_last": float(f1_h[-1]),
         "val_f1_horizon": [float(v) for v in f1_h],
     }
+    if static_sensor:
+        pooled, last = float(f1_from_counts(counts_dyn.sum(0))), float(f1_from_counts(counts_dyn[-1]))
+        out.update({k: v for k, v in (("val_f1_dynamic", pooled), ("val_f1_dynamic_last", last)) if not math.isnan(v)})
+    return out
 
 
 # ------------------------------------------------------------------------------------------------
 # The training loop
 
-CSV_FIELDS = ["step", "train_loss", "val_loss", "val_f1", "val_f1_last", "lr", "frames_per_s", "elapsed_s"]
+CSV_FIELDS = ["step", "train_loss", "val_loss", "val_f1", "val_f1_last", "val_f1_dynamic", "val_f1_dynamic_last", "lr",
+              "frames_per_s", "elapsed_s"]
 
 
 def _write_csv(path: Path, history: list[dict]) -> None:
@@ -478,7 +500,8 @@ def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: i
     shown, hidden = resolve_schedule(cfg, data)
     if cfg.seq_len <= shown:
         raise ValueError(f"seq_len ({cfg.seq_len}) must exceed the shown frames ({shown}) so that some frames are predicted")
-    if cfg.dynamic_weight != 1.0 and (cfg.stm or getattr(data, "moving", False)):
+    static_sensor = not (cfg.stm or getattr(data, "moving", False))  # its static structure stands still in the grid
+    if cfg.dynamic_weight != 1.0 and not static_sensor:
         raise ValueError("--dynamic-weight needs a static sensor: it finds the static structure in the grid's own frame, "
                          "where a moving sensor's walls move too")
     data.prepare(cfg.seq_len, cfg.val_fraction)
@@ -608,7 +631,7 @@ def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: i
             is_best = False
             if step % cfg.val_every == 0 or step == target_steps:
                 if rank == 0:
-                    last_val = evaluate(net, data.val_view, val_starts, cfg, shown, hidden, device)
+                    last_val = evaluate(net, data.val_view, val_starts, cfg, shown, hidden, device, static_sensor)
                     row.update(last_val)
                     score = validation_score(last_val)
                     if not math.isnan(score[0]) and better_validation(score, best):
@@ -648,8 +671,11 @@ def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: i
         out_dir.mkdir(parents=True, exist_ok=True)
         # "steps": the steps the run took; the verdict itself reaches only to its last validation
         # ("validated_to"), which a run stopped by its budget between validations has passed.
+        # The same rule on the dynamic cells, beside the verdict (which stays on all visible cells): a run
+        # can be "converged" there while it still learns what moves.
+        dynamic = convergence(history, "val_f1_dynamic_last") if any("val_f1_dynamic_last" in h for h in history) else None
         write_text(out_dir / "convergence.json", json.dumps({
-            **verdict, "steps": step, "validated_to": verdict["steps"], "stopped": stopped,
+            **verdict, **({"dynamic_cells": dynamic} if dynamic else {}), "steps": step, "validated_to": verdict["steps"], "stopped": stopped,
             "frames_seen": step * cfg.batch * cfg.seq_len, "data": data.describe(), "data_stats": stats}, indent=2) + "\n")
     if own_group:
         # Every rank waits for rank 0's last writes, then the group is torn down: a process that exits
@@ -728,11 +754,15 @@ def plot_curves(csv_path, out_png) -> Path:
     step = [int(r["step"]) for r in rows]
     loss = [float(r["train_loss"]) for r in rows]
     vr = [(int(r["step"]), float(r["val_loss"]), float(r["val_f1"])) for r in rows if r.get("val_f1")]
+    dyn = [(int(r["step"]), float(r["val_f1_dynamic"])) for r in rows if r.get("val_f1_dynamic")]
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
     ax[0].plot(step, loss, label="train")
     if vr:
         ax[0].plot([v[0] for v in vr], [v[1] for v in vr], label="validation")
-        ax[1].plot([v[0] for v in vr], [v[2] for v in vr], color="C2")
+        ax[1].plot([v[0] for v in vr], [v[2] for v in vr], color="C2", label="all visible cells")
+    if dyn:
+        ax[1].plot([v[0] for v in dyn], [v[1] for v in dyn], color="C3", label="dynamic cells")
+        ax[1].legend()
     ax[0].set(xlabel="step", ylabel="masked BCE", title="loss")
     ax[0].legend()
     ax[1].set(xlabel="step", ylabel="F1 (blanked frames)", title="validation F1", ylim=(0, 1))

@@ -105,6 +105,56 @@ def test_dynamic_cells_are_the_occupied_cells_off_the_windows_static_structure()
     assert int(d.sum()) == 4  # nothing else: free cells are never dynamic
 
 
+def _wall_and_walker(path):
+    """A static sensor's 11 x 11 grid: a wall (column 1, occupied whenever seen) and one cell stepping
+    along row 7 a cell a frame; every cell visible."""
+    from trackcmp.sequence import SequenceWriter
+
+    with SequenceWriter(path, GEOM, frame_rate_hz=8.0, overwrite=True) as w:
+        for f in range(36):
+            g = np.zeros((2, 11, 11), np.uint8)
+            g[0] = 1
+            g[1, :, 1] = 1
+            g[1, 7, 3 + f % 7] = 1
+            w.append(g, f / 8.0, pose=np.zeros(3))
+    return path
+
+
+def test_validation_scores_the_dynamic_cells_off_the_windows_static_structure(tmp_path):
+    """val_f1_dynamic is F1 over the blanked frames' visible cells that are not the window's static
+    structure, recomputed here by hand from the network's own output; a moving sensor gets none."""
+    seq = Sequence(_wall_and_walker(tmp_path / "ww.tcseq"))
+    cfg = tiny()
+    torch.manual_seed(3)
+    net = Unrolled(build_model(cfg.arch, GEOM.shape), GEOM)
+    with torch.no_grad():
+        net.model.decoder.bias.fill_(0.3)  # p > 0.5 on some cells, so that F1 is neither 0 nor undefined
+    starts = [0, 12]
+    out = evaluate(net, seq, starts, cfg, 4, 2, torch.device("cpu"), static_sensor=True)
+    b = make_batch(seq, starts, TrainConfig.from_dict({**cfg.to_dict(), "loss_on_shown": False}), 4, 2, "cpu")
+    with torch.no_grad():
+        pred = (torch.sigmoid(net(b.inputs, b.egomotion)) >= 0.5).numpy()
+    grids = np.stack([seq.grids[s:s + 12] for s in starts])  # (B, T, 2, H, W)
+    occ = grids[:, :, 1] > 0
+    static = occ.all(1)  # every cell is seen in every frame: static = occupied in >= 80 % of 12 frames
+    assert static[:, :, 1].all() and not static[:, 7, 3:].any()  # the wall is, the walker's path is not
+    hidden = b.hidden_mask
+    last = [t for t in np.flatnonzero(hidden) if t + 1 == len(hidden) or not hidden[t + 1]]  # frames 5 and 11
+
+    def f1(frames):
+        p, o, m = pred[:, frames], occ[:, frames], ~static[:, None]
+        tp, fp, fn = (p & o & m).sum(), (p & ~o & m).sum(), (~p & o & m).sum()
+        return 2 * tp / (2 * tp + fp + fn)
+
+    assert last == [5, 11]
+    assert out["val_f1_dynamic"] == pytest.approx(f1(np.flatnonzero(hidden)))
+    assert out["val_f1_dynamic_last"] == pytest.approx(f1(last))
+    assert out["val_f1_dynamic"] != pytest.approx(out["val_f1"])  # the wall counts in one and not the other
+    # the all-cell scores do not depend on the extra one
+    plain = evaluate(net, seq, starts, cfg, 4, 2, torch.device("cpu"))
+    assert "val_f1_dynamic" not in plain and {k: plain[k] for k in plain} == {k: out[k] for k in plain}
+
+
 def test_dynamic_weight_multiplies_the_loss_of_moving_cells_only(static_seq):
     from deeptracking.train import dynamic_cells
 
@@ -184,6 +234,13 @@ def test_short_training_lowers_the_loss(static_seq, tmp_path):
     after = result.history[-1]
     assert after["val_loss"] < 0.7 * before["val_loss"]
     assert (tmp_path / "run" / "metrics.csv").read_text().startswith("step,train_loss")
+    # a static sensor's validation scores the dynamic cells too (the CSV, and their own verdict beside the run's)
+    assert "val_f1_dynamic" in after and 0 <= after["val_f1_dynamic"] <= 1
+    import csv, json
+    row = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))[-1]
+    assert float(row["val_f1_dynamic"]) == pytest.approx(after["val_f1_dynamic"])
+    verdict = json.loads((tmp_path / "run" / "convergence.json").read_text())
+    assert verdict["dynamic_cells"]["validations"] == 1 and "too few" in verdict["dynamic_cells"]["reason"]
     ck = load_checkpoint(tmp_path / "run" / "last.pt")
     assert ck["step"] == 25 and ck["architecture"] == "gru3dilconv_16" and ck["geometry"] == GEOM.to_dict()
     assert ck["data"]["train_frames"] == [0, 72] and ck["data"]["val_frames"] == [72, 90]
@@ -315,6 +372,13 @@ def trained(static_seq, moving_seq, tmp_path_factory):
     train(static_seq, d / "plain", tiny(steps=2))
     train(moving_seq, d / "stm", tiny(steps=2, stm=True))
     return d / "plain" / "last.pt", d / "stm" / "last.pt"
+
+
+def test_only_a_static_sensor_run_scores_dynamic_cells_in_validation(trained):
+    # a moving sensor's walls move in the grid, so the window's own static structure means nothing there
+    plain, stm = (load_checkpoint(p)["history"][-1] for p in trained)
+    assert "val_f1" in plain and "val_f1_dynamic" in plain
+    assert "val_f1" in stm and "val_f1_dynamic" not in stm
 
 
 def test_filter_batched_equals_streaming_and_meets_protocol(trained, moving_seq):

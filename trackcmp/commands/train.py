@@ -128,6 +128,8 @@ def register(app: typer.Typer) -> None:
             msg = f"trained {arch}{' + STM' if stm else ''} for {result.step} steps; checkpoint {result.checkpoint}"
             if last:
                 msg += f"; validation F1 {last['val_f1']:.3f} (last blanked frame {last['val_f1_last']:.3f})"
+                if "val_f1_dynamic" in last:
+                    msg += f", on the dynamic cells {last['val_f1_dynamic']:.3f}"
             typer.echo(msg)
             why = {"time budget": "stopped by --time-budget (continue with --resume)", "steps": "all steps done",
                    "signal": "stopped cleanly on a signal (continue with --resume)"}.get(result.stopped, result.stopped)
