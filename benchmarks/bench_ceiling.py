@@ -26,7 +26,11 @@ the F1-optimal threshold of calibrated probabilities is F1/2 (Lipton et al. 2014
         -t kalman -t persistence -t static [--draws 32] [--frames 200] [--out ceiling.json]
 
 ``--kind driving`` does the same on the unseen varied drives (windows of 5 + 5, the moving trackers,
-every bound cast from the ego's true pose and body tilt).
+every bound cast from the ego's true pose and body tilt).  ``--warped`` adds, for a drive, what the STM's
+resampling costs a perfect map: ``clairvoyant-map`` as it stood at the window's last shown frame, carried
+through the blanked frames with the sequence's egomotion as the STM carries its hidden state (one
+bilinear resample a frame, ``map-warped``; nearest-cell, ``map-warped-nearest``; or the egomotion
+chained into one resample, ``map-warped-once``), scored beside the map cast at each frame.
 """
 
 from __future__ import annotations
@@ -42,6 +46,30 @@ import bench_generalisation
 WINDOWS = {"static": (10, 10), "driving": (5, 5)}  # shown, hidden: bench_generalisation.py's windows
 
 
+def warped_from_last_shown(p: np.ndarray, egomotion: np.ndarray, geometry, shown: int, hidden: int, mode: str,
+                           once: bool) -> np.ndarray:
+    """(frames, rows, cols) predictions: each window's last shown frame of ``p`` carried into its blanked
+    frames with the egomotion (T_{t,t-1} per frame), frame by frame as the STM warps its state, or in
+    one resample of the chained motion (``once``); shown frames keep ``p``.  Windows start at every
+    multiple of shown + hidden, as the caller checks."""
+    import torch
+
+    from deeptracking.stm import chain_egomotion, warp_maps
+
+    out = p.copy()
+    for start in range(0, len(p) - shown, shown + hidden):
+        last = start + shown - 1
+        source = torch.from_numpy(p[last])[None, None]
+        current = source
+        for t in range(last + 1, min(start + shown + hidden, len(p))):
+            if once:
+                out[t] = warp_maps(source, chain_egomotion(egomotion, last, t)[None], geometry, mode=mode)[0, 0].numpy()
+            else:
+                current = warp_maps(current, egomotion[t][None], geometry, mode=mode)
+                out[t] = current[0, 0].numpy()
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-t", "--tracker", action="append", default=[], help="tracker spec (as trackcmp evaluate -t)")
@@ -54,6 +82,7 @@ def main() -> None:
     ap.add_argument("--thresholds", default="", help="other thresholds of the clairvoyant to compare, e.g. 0.45,0.55")
     ap.add_argument("--bootstrap", type=int, default=1000)
     ap.add_argument("--out", type=Path, default=None, help="results.json (default: in the cache)")
+    ap.add_argument("--warped", action="store_true", help="also the map carried through the blanked frames by the STM's warp")
     args = ap.parse_args()
     thresholds = [float(x) for x in args.thresholds.split(",") if x.strip() and float(x) != 0.5]
     shown, hidden = WINDOWS[args.kind]
@@ -85,6 +114,13 @@ def main() -> None:
         oracles[name] = FrameLookupTracker(p, seq.grids, name)
         info[name] = {"family": "reference", "description": f"{name}: a bound ({args.draws} noise draws; "
                       "see benchmarks/bench_ceiling.py)"}
+    if args.warped:
+        for name, mode, once in (("map-warped", "bilinear", False), ("map-warped-nearest", "nearest", False),
+                                 ("map-warped-once", "bilinear", True)):
+            p = warped_from_last_shown(predictions["clairvoyant-map"], seq.egomotion, seq.geometry, shown, hidden, mode, once)
+            oracles[name] = FrameLookupTracker(p, seq.grids, name)
+            info[name] = {"family": "reference", "description": f"clairvoyant-map of the last shown frame, warped ({mode}"
+                          f"{', once' if once else ', frame by frame'})"}
     for th in thresholds:  # the evaluator thresholds at 0.5: shift p so that th maps onto 0.5
         p = predictions["clairvoyant"]
         name = f"clairvoyant@{th:g}"
