@@ -122,7 +122,10 @@ class WorldStreamConfig:
     validation seed range); each gives ``val_windows_per_world`` windows.  seed: the stream's seed
     (the run's seed when None).  cache_worlds: generated worlds kept in memory (the live pool, the next
     one being generated, the validation worlds).  workers: processes generating worlds ahead (0: the
-    prefetch thread generates them).  ranges: the distributions worlds are drawn from.
+    prefetch thread generates them).  ranges: the distributions training worlds are drawn from
+    (:class:`trackcmp.simulate.worlds.WorldRanges`; None: its defaults), for example worlds shaped like
+    the user's own sensor and street, or busier traffic.  val_ranges: those of the validation worlds
+    (None: the same as ``ranges``), so that a run can train on one distribution and be chosen on another.
     """
 
     world_frames: int = 120
@@ -135,6 +138,7 @@ class WorldStreamConfig:
     workers: int = 0
     weight: float = 1.0
     ranges: object = None  # trackcmp.simulate.worlds.WorldRanges (None: its defaults)
+    val_ranges: object = None  # the validation worlds' (None: as ranges)
     kind: str = "static"  # "static": varied static-laser worlds (101 x 101); "driving": varied drives (91 x 91)
 
     def validate(self, seq_len: int) -> "WorldStreamConfig":
@@ -147,6 +151,8 @@ class WorldStreamConfig:
             raise ValueError(f"worlds: kind must be static or driving; got {self.kind!r}")
         if self.workers < 0:
             raise ValueError(f"worlds: workers must be >= 0; got {self.workers}")
+        if self.kind == "driving" and (self.ranges is not None or self.val_ranges is not None):
+            raise ValueError("worlds: world ranges shape the static-laser worlds only; the driving worlds take none")
         return self
 
 
@@ -201,6 +207,11 @@ class WorldStream:
         i = sub // 2
         return world_seed("val", i) if sub % 2 else training_world_seed(self.seed, i)
 
+    def ranges_of(self, sub: int):
+        """The WorldRanges item ``sub`` is drawn from (None: the defaults)."""
+        c = self.config
+        return (c.ranges if c.val_ranges is None else c.val_ranges) if sub % 2 else c.ranges
+
     def train_window(self, rng: np.random.Generator, window_number: int, seq_len: int) -> tuple[int, int]:
         c = self.config
         block = window_number // (c.pool * c.uses_per_world)
@@ -215,7 +226,7 @@ class WorldStream:
             if sub in self._cache or sub in self._futures:
                 return
             self._futures[sub] = self._pool.submit(world_arrays, self.world_seed_of(sub), self.config.world_frames,
-                                                 self.config.ranges, self.config.kind)
+                                                 self.ranges_of(sub), self.config.kind)
 
     def _arrays(self, sub: int) -> tuple[np.ndarray, np.ndarray]:
         import time
@@ -227,7 +238,7 @@ class WorldStream:
             fut = self._futures.pop(sub, None)
         t = time.perf_counter()
         arrays = fut.result() if fut is not None else world_arrays(self.world_seed_of(sub), self.config.world_frames,
-                                                                   self.config.ranges, self.config.kind)
+                                                                   self.ranges_of(sub), self.config.kind)
         with self._lock:
             self.generated += 1
             self.generation_s += time.perf_counter() - t
@@ -259,13 +270,16 @@ class WorldStream:
     def provenance(self) -> dict:
         from trackcmp.simulate.worlds import SEED_RANGES, WorldRanges
 
-        skip = ("workers", "cache_worlds", "ranges")
-        return {
+        skip = ("workers", "cache_worlds", "ranges", "val_ranges")
+        out = {
             "kind": self.kind, "weight": self.weight, "stream_seed": self.seed,
             "config": {k: v for k, v in self.config.__dict__.items() if k not in skip},
             "ranges": (self.config.ranges or WorldRanges()).model_dump(mode="json"), "seed_ranges": SEED_RANGES,
             "frame_rate_hz": self.frame_rate_hz, "moving": self.moving,
         }
+        if self.config.val_ranges is not None:  # only then: the runs before val_ranges existed keep their fingerprint
+            out["val_ranges"] = self.config.val_ranges.model_dump(mode="json")
+        return out
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.provenance(), sort_keys=True).encode()).hexdigest()

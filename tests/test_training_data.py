@@ -478,3 +478,42 @@ def test_compare_train_run_names_follow_the_options_and_the_init_weights(tmp_pat
     assert run_name(plan, TrainConfig(), tmp_path / "m.pt") == first
     (tmp_path / "m.pt").write_bytes(b"weights two")
     assert run_name(plan, TrainConfig(), tmp_path / "m.pt") != first
+
+
+def test_world_ranges_reach_training_worlds_and_validation_worlds_their_own(monkeypatch):
+    """--world-ranges shape the training worlds and, unless --val-world-ranges says otherwise, the
+    validation worlds; a run is resumable only on the ranges it was made with (the fingerprint)."""
+    import deeptracking.data as data_mod
+
+    asked = []
+
+    def fake_world_arrays(seed, frames, ranges=None, kind="static"):
+        asked.append((split_of_seed(seed), ranges))
+        return np.zeros((frames, 2, 101, 101), np.uint8), np.zeros((frames, 3))
+
+    monkeypatch.setattr(data_mod, "world_arrays", fake_world_arrays)
+    busy, quiet = WorldRanges(car_rate_hz=(0.5, 0.6)), WorldRanges(car_rate_hz=(0.0, 0.01))
+    base = dict(world_frames=30, pool=2, uses_per_world=1, val_worlds=2)
+    for val_ranges, val_expected in ((None, busy), (quiet, quiet)):
+        asked.clear()
+        ws = WorldStream(WorldStreamConfig(**base, ranges=busy, val_ranges=val_ranges), run_seed=1)
+        ws.window(0, 0, 12), ws.window(2, 0, 12), ws.window(1, 0, 12)
+        assert asked == [("train", busy), ("train", busy), ("val", val_expected)]
+    plain = WorldStream(WorldStreamConfig(**base), run_seed=1)
+    prints = {plain.fingerprint(), ws.fingerprint(), WorldStream(WorldStreamConfig(**base, ranges=busy), run_seed=1).fingerprint()}
+    assert len(prints) == 3
+    # no val_ranges given: the provenance has no key for it, so the runs made before it existed resume
+    assert "val_ranges" not in plain.provenance() and "val_ranges" in ws.provenance()
+    with pytest.raises(ValueError, match="driving worlds take none"):
+        WorldStreamConfig(**base, kind="driving", ranges=busy).validate(12)
+
+
+def test_cli_world_ranges_need_worlds_and_a_valid_spec(tmp_path):
+    from trackcmp.cli import app
+
+    runner = CliRunner()
+    r = runner.invoke(app, ["train", "--out", str(tmp_path / "run"), "--worlds", "--world-ranges", '{"car_rate_hz": [1, 0]}'])
+    assert r.exit_code != 0 and "car_rate_hz must be a range" in r.output
+    r = runner.invoke(app, ["train", str(tmp_path / "x.tcseq"), "--out", str(tmp_path / "run"), "--val-world-ranges", "{}"])
+    assert r.exit_code != 0 and "give --worlds too" in r.output
+    assert not (tmp_path / "run" / "last.pt").exists()

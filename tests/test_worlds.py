@@ -191,3 +191,38 @@ def test_simulate_worlds_command_writes_the_split_asked_for(tmp_path):
 
     assert pooled_world_indices("val") == first_of_each_layout("val")
     assert pooled_world_indices("val", "driving") == [0, 1, 2, 3] and pooled_world_indices("val", "driving", 2, 5) == [5, 6]
+
+
+def test_world_ranges_from_a_spec_shape_the_worlds_drawn(tmp_path):
+    from trackcmp.simulate.worlds import WorldRanges, world_ranges_from_spec
+
+    busy = world_ranges_from_spec('{"car_rate_hz": [0.5, 0.6], "fov_deg": [360.0]}')
+    assert busy.car_rate_hz == (0.5, 0.6) and busy.cyclist_rate_hz == WorldRanges().cyclist_rate_hz
+    spec = tmp_path / "ranges.json"
+    spec.write_text('{"max_range_m": [12.0, 12.0], "pedestrian_world_share": 0.0}')
+    narrow = world_ranges_from_spec(str(spec))
+    assert world_ranges_from_spec("{}") == WorldRanges()
+    for i in range(12):
+        seed = world_seed("train", i)
+        w = draw_world(seed, frames=1, ranges=busy)
+        assert w.sim.fov_deg == 360.0
+        assert w.layout == "plaza" or 0.5 * 0.15 <= w.sim.car_rate_hz <= 0.6  # a crowd world keeps 15 % of it
+        assert draw_world(seed, frames=1, ranges=narrow).sim.max_range_m == 12.0
+        # the layout is drawn first and from the same stream: the same seed gives the same street
+        assert draw_world(seed, frames=1).layout == w.layout
+
+
+@pytest.mark.parametrize("spec, message", [
+    ('{"car_rate_hz": [0.5, 0.1]}', "car_rate_hz must be a range"),
+    ('{"cars": [0.1, 0.2]}', "cars: Extra inputs"),
+    ('{"car_rate_hz": [0.1, 5.0]}', "car_rate_hz: Input should be less than or equal to 2"),
+    ('{"step_deg": [0.7]}', "must divide 360"),
+    ('{"pedestrian_world_share": 1.5}', "pedestrian_world_share must lie in"),
+    ('{"lane_m": ', "not valid JSON"),
+    ("no/such/ranges.json", "neither a JSON object nor a file"),
+])
+def test_bad_world_ranges_get_an_error_naming_the_field(spec, message):
+    from trackcmp.simulate.worlds import world_ranges_from_spec
+
+    with pytest.raises(ValueError, match=message):
+        world_ranges_from_spec(spec)

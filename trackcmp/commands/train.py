@@ -65,6 +65,11 @@ def register(app: typer.Typer) -> None:
         world_pool: int = typer.Option(4, "--world-pool", help="Worlds live at once (a batch mixes them)."),
         world_uses: int = typer.Option(4, "--world-uses", help="Windows drawn from each world before it is replaced (1: a new world every window)."),
         val_worlds: int = typer.Option(16, "--val-worlds", help="Validation worlds (seed range never trained on)."),
+        world_ranges: str = typer.Option(None, "--world-ranges", help="The distributions the training worlds are drawn from: "
+                                         "a JSON object of the WorldRanges fields to change, or a file holding one "
+                                         "(e.g. '{\"car_rate_hz\": [0.06, 0.45]}'; see trackcmp.simulate.worlds)."),
+        val_world_ranges: str = typer.Option(None, "--val-world-ranges", help="The same for the validation worlds "
+                                             "(default: as --world-ranges; '{}' for the defaults)."),
         data_workers: int = typer.Option(0, "--data-workers", help="Processes generating worlds ahead (0: the prefetch thread)."),
         prefetch: int = typer.Option(2, "--prefetch", help="Batches built ahead in a background thread."),
         egomotion: str = typer.Option(None, "--egomotion", help="For recordings: egomotion for `trackcmp grids` (none for a static sensor)."),
@@ -100,6 +105,12 @@ def register(app: typer.Typer) -> None:
             sequences = list(sequence or [])
             if not sequences and not worlds:
                 fail("give training SEQUENCEs or recordings, or --worlds")
+            if (world_ranges or val_world_ranges) and not worlds:
+                fail("--world-ranges and --val-world-ranges shape the --worlds stream; give --worlds too")
+            from trackcmp.simulate.worlds import world_ranges_from_spec
+
+            ranges = world_ranges_from_spec(world_ranges) if world_ranges else None  # before any conversion: a bad spec fails now
+            val_ranges = world_ranges_from_spec(val_world_ranges) if val_world_ranges else None
             if weight and len(weight) != len(sequences):
                 fail(f"--weight was given {len(weight)} times for {len(sequences)} SEQUENCEs; give one per SEQUENCE or none")
             grids_opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
@@ -110,7 +121,7 @@ def register(app: typer.Typer) -> None:
             if worlds:
                 data.append(WorldStreamConfig(world_frames=world_frames, pool=world_pool, uses_per_world=world_uses,
                                               val_worlds=val_worlds, workers=data_workers, weight=worlds_weight,
-                                              kind=world_kind).validate(cfg.seq_len))
+                                              kind=world_kind, ranges=ranges, val_ranges=val_ranges).validate(cfg.seq_len))
             result = run_training(data, out, cfg, resume=resume, init=init)
         except TrainingDiverged as e:
             fail(str(e))

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .agents import CLASS_SPECS, fillet
 from .config import IntersectionConfig, NoiseConfig
@@ -206,6 +206,61 @@ class WorldRanges(_Strict):
     green_s: tuple[float, float] = (8.0, 25.0)
     walk_s: tuple[float, float] = (8.0, 20.0)
     warmup_s: tuple[float, float] = (20.0, 40.0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        for name, value in self:
+            if name.endswith(("_m", "_hz", "_s")) or name in ("bus_share",):
+                if len(value) != 2 or value[0] > value[1] or value[0] < 0:
+                    raise ValueError(f"{name} must be a range [low, high] with 0 <= low <= high; got {list(value)}")
+        for name in ("bike_share", "parking_share", "pedestrian_world_share"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1]; got {getattr(self, name)}")
+        w = np.asarray(self.layout_weights, float)
+        if (w < 0).any() or w.sum() <= 0:
+            raise ValueError(f"layout_weights must be non-negative and not all 0; got {list(self.layout_weights)}")
+        # Every corner of the ranges must make a simulator config (its own bounds: rates, range, beam step).
+        for pick in (0, 1):
+            for fov in self.fov_deg:
+                for step in self.step_deg:
+                    IntersectionConfig(
+                        fov_deg=fov, step_deg=step, max_range_m=self.max_range_m[pick], warmup_s=self.warmup_s[pick],
+                        noise=NoiseConfig(range_noise_m=self.range_noise_m[pick], dropout=self.dropout[pick]),
+                        car_rate_hz=self.car_rate_hz[pick], bus_share=self.bus_share[pick],
+                        cyclist_rate_hz=self.cyclist_rate_hz[pick],
+                        pedestrian_rate_hz=max(self.pedestrian_rate_hz[pick], self.crowd_rate_hz[pick]),
+                        green_s=self.green_s[pick], walk_s=self.walk_s[pick])
+        return self
+
+
+def world_ranges_from_spec(spec: str) -> WorldRanges:
+    """The :class:`WorldRanges` of ``spec``: a JSON object of the fields to change from the defaults
+    (``'{"car_rate_hz": [0.06, 0.45]}'``), or the path of a file holding one.  ValueError, naming the
+    field, for anything else (an unknown field, a reversed range, a value the simulator refuses)."""
+    from pathlib import Path
+    import json
+
+    text = str(spec).strip()
+    if not text.startswith("{"):
+        path = Path(text).expanduser()
+        if not path.is_file():
+            raise ValueError(f"world ranges: {spec!r} is neither a JSON object nor a file")
+        text = path.read_text()
+    try:
+        fields = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"world ranges: not valid JSON ({e})") from None
+    if not isinstance(fields, dict):
+        raise ValueError(f"world ranges must be a JSON object of WorldRanges fields; got {type(fields).__name__}")
+    try:
+        return WorldRanges(**fields)
+    except ValidationError as e:
+        def say(err) -> str:
+            where = ".".join(str(x) for x in err["loc"])
+            msg = err["msg"].removeprefix("Value error, ")
+            return f"{where}: {msg}" if where else msg
+
+        raise ValueError("world ranges: " + "; ".join(say(err) for err in e.errors())) from None
 
 
 def draw_world(seed: int, frames: int = 200, ranges: WorldRanges | None = None, *, noise_free: bool = False) -> World:
