@@ -37,6 +37,7 @@ API::
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -263,9 +264,14 @@ def world_ranges_from_spec(spec: str) -> WorldRanges:
         raise ValueError("world ranges: " + "; ".join(say(err) for err in e.errors())) from None
 
 
+@functools.cache
+def _default_ranges() -> WorldRanges:
+    return WorldRanges()  # made once: its check builds a simulator config for every corner (0.6 ms)
+
+
 def draw_world(seed: int, frames: int = 200, ranges: WorldRanges | None = None, *, noise_free: bool = False) -> World:
     """The world of ``seed``: layout, sensor and traffic drawn from ``ranges`` (deterministic)."""
-    r = ranges or WorldRanges()
+    r = ranges or _default_ranges()
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x3011D]))
     u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
     w = np.asarray(r.layout_weights, float)
