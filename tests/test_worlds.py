@@ -226,3 +226,26 @@ def test_bad_world_ranges_get_an_error_naming_the_field(spec, message):
 
     with pytest.raises(ValueError, match=message):
         world_ranges_from_spec(spec)
+
+
+def test_simulate_worlds_with_ranges_draws_from_them_and_covers_only_their_layouts(tmp_path):
+    from typer.testing import CliRunner
+
+    from trackcmp.cli import app
+    from trackcmp.sequence import Sequence
+    from trackcmp.simulate.worlds import first_of_each_layout, world_ranges_from_spec
+
+    spec = '{"layout_weights": [0, 1, 0, 1], "max_range_m": [11.0, 11.0]}'
+    picked = first_of_each_layout("test", ranges=world_ranges_from_spec(spec))
+    assert [draw_world(world_seed("test", i), frames=1, ranges=world_ranges_from_spec(spec)).layout for i in picked] == ["tee", "plaza"]
+    r = CliRunner().invoke(app, ["simulate", "worlds", "--out", str(tmp_path / "t.tcseq"), "--frames", "4", "--ranges", spec,
+                                 "--no-progress"])
+    assert r.exit_code == 0, r.output
+    seq = Sequence(tmp_path / "t.tcseq")
+    assert [w["seed"] for w in seq.provenance["worlds"]] == [world_seed("test", i) for i in picked]
+    assert all(w["world"]["sim"]["max_range_m"] == 11.0 for w in seq.provenance["worlds"])
+    assert seq.provenance["ranges"]["max_range_m"] == [11.0, 11.0]
+    r = CliRunner().invoke(app, ["simulate", "worlds", "--out", str(tmp_path / "d.tcseq"), "--kind", "driving", "--ranges", "{}"])
+    assert r.exit_code == 2 and "static worlds only" in r.output
+    r = CliRunner().invoke(app, ["simulate", "worlds", "--out", str(tmp_path / "b.tcseq"), "--ranges", '{"lane_m": [4, 3]}'])
+    assert r.exit_code == 2 and "lane_m must be a range" in r.output and not (tmp_path / "b.tcseq").exists()

@@ -123,6 +123,8 @@ def register(app: typer.Typer) -> None:
         first: int = typer.Option(0, "--first", help="Index of the first world within the seed range."),
         frames: int = typer.Option(200, "--frames", help="Frames per world; a multiple of the evaluation window (shown + blanked: "
                                    "20 static, 10 driving by default) keeps every window inside one world."),
+        ranges_spec: str = typer.Option(None, "--ranges", help="Static worlds drawn from other distributions: a JSON object of the "
+                                        "WorldRanges fields to change, or a file holding one (as `trackcmp train --world-ranges`)."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
@@ -137,11 +139,18 @@ def register(app: typer.Typer) -> None:
             fail(f"--kind must be static or driving; got {kind!r}")
         if frames < 1 or first < 0 or (count is not None and count < 1):
             fail(f"need --frames >= 1, --first >= 0 and --worlds >= 1; got {frames}, {first}, {count}")
-        indices = w.pooled_world_indices(split, kind, count, first)
+        if ranges_spec is not None and kind != "static":
+            fail("--ranges shape the static worlds only; the drives take none")
+        try:
+            ranges = w.world_ranges_from_spec(ranges_spec) if ranges_spec is not None else None
+            indices = w.pooled_world_indices(split, kind, count, first, ranges=ranges)
+        except ValueError as e:
+            fail(str(e))
         check_output(out, SEQUENCE, overwrite=overwrite)
+        extra = {"ranges": ranges} if ranges is not None else {}
         write = w.write_worlds_sequence if kind == "static" else w.write_driving_worlds_sequence
         try:
-            path = write(out, split, indices, frames, overwrite=overwrite, progress=progress)
+            path = write(out, split, indices, frames, overwrite=overwrite, progress=progress, **extra)
         except (OSError, ValueError) as e:
             fail(str(e))
         window = 20 if kind == "static" else 10

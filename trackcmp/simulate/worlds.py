@@ -834,24 +834,30 @@ def simulate_world(world: World, out_path, **kwargs):
 
 def first_of_each_layout(split: str, frames: int = 1, ranges: WorldRanges | None = None) -> list[int]:
     """Indices of the first world of each layout (in :data:`LAYOUTS` order) in ``split``: a test set that
-    covers every layout, chosen by layout alone."""
+    covers every layout, chosen by layout alone (every layout ``ranges`` can draw: those of weight > 0)."""
+    r = ranges or _default_ranges()
+    wanted = [k for k, weight in zip(LAYOUTS, r.layout_weights) if weight > 0]
     found: dict[str, int] = {}
     i = 0
-    while len(found) < len(LAYOUTS):
-        lay = draw_world(world_seed(split, i), frames=frames, ranges=ranges).layout
+    while len(found) < len(wanted):
+        if i >= 10_000:
+            raise ValueError(f"no world of layout {sorted(set(wanted) - set(found))} among the first 10,000 of {split}")
+        lay = draw_world(world_seed(split, i), frames=frames, ranges=r).layout
         found.setdefault(lay, i)
         i += 1
-    return [found[k] for k in LAYOUTS]
+    return [found[k] for k in wanted]
 
 
 POOLED_DRIVES = 4  # drives in a pooled evaluation set by default
 
 
-def pooled_world_indices(split: str, kind: str = "static", count: int | None = None, first: int = 0) -> list[int]:
+def pooled_world_indices(split: str, kind: str = "static", count: int | None = None, first: int = 0,
+                         ranges: WorldRanges | None = None) -> list[int]:
     """The worlds of a pooled evaluation set in ``split``: ``count`` consecutive ones from ``first``, or by
-    default the first world of each layout (static) or the first :data:`POOLED_DRIVES` drives (driving)."""
+    default the first world of each layout (static, drawn from ``ranges``) or the first
+    :data:`POOLED_DRIVES` drives (driving)."""
     if count is None and kind == "static":
-        return first_of_each_layout(split)
+        return first_of_each_layout(split, ranges=ranges)
     return list(range(first, first + (POOLED_DRIVES if count is None else count)))
 
 
@@ -881,6 +887,8 @@ def write_worlds_sequence(out_path, split: str, indices, frames: int, *, overwri
                     "world": w.model_dump(mode="json")} for i, w in enumerate(worlds)],
         "trackcmp_version": __version__,
     }
+    if ranges is not None:  # the distributions they were drawn from, where not the defaults
+        provenance["ranges"] = ranges.model_dump(mode="json")
     sensor = {"type": "planar laser scanner, simulated (varied worlds)", "moving": False, "rate_hz": FRAME_RATE_HZ}
     # The static map and visible surfaces as simulate() stores them: without the map the evaluator would
     # estimate static structure over all the worlds at once, where one world's walls are another's street.
