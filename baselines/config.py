@@ -144,8 +144,9 @@ class TrackerConfig(BaseModel):
         try:
             return cls(**data)
         except ValidationError as e:
-            problems = "; ".join(f"{'.'.join(map(str, err['loc'])) or 'config'}: {err['msg']}" for err in e.errors())
-            raise ValueError(f"{path}: bad tracker config: {problems}") from None
+            from trackcmp.errors import validation_problems
+
+            raise ValueError(f"{path}: bad tracker config: {validation_problems(e)}") from None
 
     def to_json(self, path) -> None:
         """Write atomically (temp file, then rename)."""

@@ -26,6 +26,16 @@ class DamagedFile(UserError):
     """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
 
 
+def validation_problems(error, root: str = "config") -> str:
+    """A pydantic ``ValidationError`` as one line, ``field: problem; ...`` (``root`` names a problem of
+    the whole object), without pydantic's "Value error, " prefix on our own validators' messages."""
+    def say(err) -> str:
+        where = ".".join(str(x) for x in err["loc"]) or root
+        return f"{where}: {err['msg'].removeprefix('Value error, ')}"
+
+    return "; ".join(say(err) for err in error.errors())
+
+
 def report_failures():
     """The click group class of the ``trackcmp`` app: its ``invoke`` is the one top-level error handler.
 

@@ -256,12 +256,9 @@ def world_ranges_from_spec(spec: str) -> WorldRanges:
     try:
         return WorldRanges(**fields)
     except ValidationError as e:
-        def say(err) -> str:
-            where = ".".join(str(x) for x in err["loc"])
-            msg = err["msg"].removeprefix("Value error, ")
-            return f"{where}: {msg}" if where else msg
+        from ..errors import validation_problems
 
-        raise ValueError("world ranges: " + "; ".join(say(err) for err in e.errors())) from None
+        raise ValueError("world ranges: " + validation_problems(e, root="ranges")) from None
 
 
 @functools.cache
