@@ -112,7 +112,8 @@ def load_init(model, path, arch: str, geometry) -> dict:
     """Load checkpoint ``path``'s weights into ``model`` (architecture ``arch`` on ``geometry``).
 
     Raises ValueError naming both sides when the architecture or the grid differ.  Returns a short
-    provenance dict (path, architecture, step, its data).
+    provenance dict (path, architecture, step, its data, and ``frames_seen``: the training frames behind
+    these weights, those of the fine-tunes they grew from included).
     """
     from trackcmp.geometry import GridGeometry
 
@@ -132,7 +133,11 @@ def load_init(model, path, arch: str, geometry) -> dict:
     except (RuntimeError, KeyError) as e:
         raise CheckpointError(f"{ck['path']}: its weights do not fit {arch}: {e}") from None
     data = ck.get("data") or {}
-    return {"path": str(ck["path"]), "architecture": arch, "step": ck.get("step"), "frames_seen": frames_seen(ck),
+    # frames behind the weights: the checkpoint's own run and, where it was itself fine-tuned, its start's
+    # (recorded the same way, so a chain of fine-tunes adds up); a start without a record counts none
+    frames, before = frames_seen(ck), (ck.get("init") or {}).get("frames_seen") if isinstance(ck.get("init"), dict) else None
+    return {"path": str(ck["path"]), "architecture": arch, "step": ck.get("step"),
+            "frames_seen": None if frames is None else frames + int(before or 0),
             "trained_on": data.get("sequence") or [s.get("kind") for s in data.get("sources", [])]}
 
 

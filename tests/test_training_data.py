@@ -270,6 +270,9 @@ def test_init_fine_tunes_only_a_matching_architecture_and_grid(seqs, tmp_path):
     assert summary["frames_seen"] == 1 * 2 * 12 and summary["init_frames_seen"] == 2 * 2 * 12 and summary["run_steps"] == 1
     assert summary["converged"] is False and summary["convergence"] == run["reason"] and summary["init"] == "last.pt"
     assert summary["trained_on"] == Path(seqs[1]).name
+    # a fine-tune of the fine-tune counts every frame behind its start: ft's own and base's
+    train(seqs[0], tmp_path / "ft3", tiny(steps=1), init=tmp_path / "ft" / "last.pt")
+    assert training_summary(load_checkpoint(tmp_path / "ft3" / "last.pt"))["init_frames_seen"] == (1 + 2) * 2 * 12
     # a convergence.json of a shorter run (not the one this checkpoint belongs to) is not taken
     (tmp_path / "base" / "convergence.json").write_text(json.dumps({**run, "steps": 1, "reason": "other run"}))
     assert "run" not in load_checkpoint(export_checkpoint(tmp_path / "base" / "last.pt", tmp_path / "b.pt"))
