@@ -96,6 +96,13 @@ class TrainConfig:
         space otherwise outnumber a hundredfold (:func:`dynamic_cells`; self-supervised, no labels).
         1: off, the plain masked BCE.  Validation F1 is scored unweighted either way.  Static sensors
         only (the structure is found in the grid's frame).
+    f1_weight: weight of a soft-F1 term added to the BCE, ``f1_weight x (1 - soft F1)`` of each
+        window's blanked frames on their scored cells (soft F1 = 2 sum(p y) / (sum(p) + sum(y)), the
+        Dice loss of Milletari et al., V-Net, 2016): the BCE asks for calibrated probabilities, so a
+        moving object whose place grows uncertain through the blanks is spread out under the
+        evaluator's 0.5 threshold and lost, where the F1 term rewards committing to it.  0: off.
+        The BCE's per-cell gradient is 1 / (frames x cells), the F1 term's about 1 / (occupied scored
+        cells): 0.01-0.05 makes them comparable on 101 x 101 static worlds.
     prior_init: a fresh run (neither resumed nor ``--init``) starts its decoder's bias at the logit of
         the occupied share of the scored cells in its first batch, so that the output starts at the
         occupancy prior instead of 0.5 (:func:`init_output_prior`; self-supervised, from training
@@ -135,6 +142,7 @@ class TrainConfig:
     time_budget_s: float | None = None  # stop cleanly (checkpointed) before this many seconds of this invocation
     prefetch: int = 2  # batches built ahead by the prefetch thread
     dynamic_weight: float = 1.0
+    f1_weight: float = 0.0
     prior_init: bool = True
 
     def validate(self) -> "TrainConfig":
@@ -168,6 +176,8 @@ class TrainConfig:
             raise ValueError("choose --fused or --compile, not both")
         if not (self.dynamic_weight > 0 and math.isfinite(self.dynamic_weight)):
             raise ValueError(f"dynamic_weight must be a positive number; got {self.dynamic_weight}")
+        if not (self.f1_weight >= 0 and math.isfinite(self.f1_weight)):
+            raise ValueError(f"f1_weight must be a number >= 0; got {self.f1_weight}")
         return self
 
     @property
@@ -314,7 +324,10 @@ def training_loss(net, b: Batch, cfg: TrainConfig) -> torch.Tensor:
     inputs = b.inputs.to(torch.bfloat16) if cfg.bf16 else b.inputs
     with torch.autocast(b.inputs.device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
         logits = net(inputs, b.egomotion)
-    return masked_bce(logits, b.target, b.weight).mean()
+    loss = masked_bce(logits, b.target, b.weight).mean()
+    if cfg.f1_weight > 0:
+        loss = loss + cfg.f1_weight * (1.0 - soft_f1(logits, b.target, b.weight, b.hidden_mask)).mean()
+    return loss
 
 
 PRIOR_RANGE = (1e-3, 0.5)  # the occupied share the decoder bias is started at is clipped to this
@@ -343,6 +356,20 @@ def masked_bce(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor)
     """Per-sequence loss (B,): sum of weight x BCE over frames and cells / (frames x cells)."""
     bce = F.binary_cross_entropy_with_logits(logits.float(), target, reduction="none")
     return (bce * weight).flatten(1).sum(1) / float(logits[0].numel())
+
+
+def soft_f1(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, hidden_mask) -> torch.Tensor:
+    """Per-sequence soft F1 (B,) of the blanked frames (``hidden_mask``, (T,) bool) on the cells of
+    positive ``weight``: 2 sum(p y) / (sum(p) + sum(y)), with p the predicted probabilities; 1 where a
+    window has nothing occupied and predicts nothing (the F1 the evaluator gives an empty frame)."""
+    blanked = torch.as_tensor(np.asarray(hidden_mask), device=logits.device).view(1, -1, 1, 1)
+    m = ((weight > 0) & blanked).float()
+    p = torch.sigmoid(logits.float()) * m
+    y = target * m
+    tp = (p * y).flatten(1).sum(1)
+    total = p.flatten(1).sum(1) + y.flatten(1).sum(1)
+    eps = 1e-6  # an empty window scores (0 + eps) / (0 + eps) = 1
+    return (2.0 * tp + eps) / (total + eps)
 
 
 # ------------------------------------------------------------------------------------------------

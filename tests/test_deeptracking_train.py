@@ -173,6 +173,34 @@ def test_dynamic_weight_multiplies_the_loss_of_moving_cells_only(static_seq):
         tiny(dynamic_weight=0.0).validate()
 
 
+def test_soft_f1_term_is_the_hand_computed_f1_of_the_blanked_frames(static_seq):
+    from deeptracking.train import soft_f1, training_loss
+
+    # two frames, the second blanked; 2 x 2 cells, one of them unseen (weight 0)
+    logits = torch.logit(torch.tensor([[[[0.9, 0.2], [0.5, 0.7]], [[0.8, 0.1], [0.6, 0.4]]]]))
+    target = torch.tensor([[[[1.0, 0.0], [1.0, 0.0]], [[1.0, 1.0], [0.0, 1.0]]]])
+    weight = torch.tensor([[[[1.0, 1.0], [1.0, 1.0]], [[1.0, 1.0], [1.0, 0.0]]]])
+    hidden = np.array([False, True])
+    # blanked frame, seen cells: p = 0.8, 0.1, 0.6 against y = 1, 1, 0: tp 0.9, sum p 1.5, sum y 2
+    assert float(soft_f1(logits, target, weight, hidden)[0]) == pytest.approx(2 * 0.9 / 3.5, abs=1e-5)
+    assert float(soft_f1(torch.full_like(logits, -30.0), torch.zeros_like(target), weight, hidden)[0]) == pytest.approx(1.0)
+    # in the training loss: the BCE plus f1_weight x (1 - soft F1), and it moves the weights
+    seq = Sequence(static_seq)
+    b = make_batch(seq, [0, 10], tiny(), 4, 2, "cpu")
+    torch.manual_seed(0)
+    net = Unrolled(build_model("gru3dilconv_16", GEOM.shape), GEOM)
+    plain = training_loss(net, b, tiny())
+    with_f1 = training_loss(net, b, tiny(f1_weight=0.05))
+    with torch.no_grad():
+        logits = net(b.inputs, b.egomotion)
+    expected = masked_bce(logits, b.target, b.weight).mean() + 0.05 * (1 - soft_f1(logits, b.target, b.weight, b.hidden_mask)).mean()
+    assert float(with_f1) == pytest.approx(float(expected), rel=1e-5) and float(with_f1) > float(plain)
+    with_f1.backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters() if p.requires_grad)
+    with pytest.raises(ValueError, match="f1_weight must be a number >= 0"):
+        tiny(f1_weight=-1.0).validate()
+
+
 def test_dynamic_weight_is_refused_for_a_moving_sensor(moving_seq, tmp_path):
     with pytest.raises(ValueError, match="--dynamic-weight needs a static sensor"):
         train(moving_seq, tmp_path / "run", tiny(dynamic_weight=5.0))

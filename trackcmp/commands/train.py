@@ -44,6 +44,8 @@ def register(app: typer.Typer) -> None:
                                            "as the original does (filtering), or only the blanked ones (prediction)."),
         dynamic_weight: float = typer.Option(1.0, "--dynamic-weight", help="Loss weight of occupied cells off the window's static "
                                              "structure (moving things) against 1 for walls and free space (1: off)."),
+        f1_weight: float = typer.Option(0.0, "--f1-weight", help="Add this times (1 - soft F1) of the blanked frames to the "
+                                        "BCE: commit to moving objects at the evaluator's 0.5 threshold (0: off; see deeptracking/README.md)."),
         prior_init: bool = typer.Option(True, "--prior-init/--no-prior-init", help="Start a fresh model's output at the "
                                         "occupied share of the first batch's visible cells (not 0.5); see deeptracking/README.md."),
         device: str = typer.Option("auto", help="auto, cpu or cuda."),
@@ -100,7 +102,7 @@ def register(app: typer.Typer) -> None:
                 compile=compile_step,
                 predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
                 time_budget_s=parse_duration(time_budget) if time_budget else None, prefetch=prefetch,
-                dynamic_weight=dynamic_weight, loss_on_shown=loss_on_shown, prior_init=prior_init,
+                dynamic_weight=dynamic_weight, f1_weight=f1_weight, loss_on_shown=loss_on_shown, prior_init=prior_init,
             ).validate()
             sequences = list(sequence or [])
             if not sequences and not worlds:
