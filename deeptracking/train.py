@@ -103,6 +103,9 @@ class TrainConfig:
         evaluator's 0.5 threshold and lost, where the F1 term rewards committing to it.  0: off.
         The BCE's per-cell gradient is 1 / (frames x cells), the F1 term's about 1 / (occupied scored
         cells): 0.01-0.05 makes them comparable on 101 x 101 static worlds.
+    f1_cells: the cells the F1 term scores: ``visible`` (every scored cell, the evaluator's all-visible
+        score) or ``dynamic`` (those off the window's own static structure, :func:`static_structure`:
+        what moves, the evaluator's headline; a static sensor's only).
     prior_init: a fresh run (neither resumed nor ``--init``) starts its decoder's bias at the logit of
         the occupied share of the scored cells in its first batch, so that the output starts at the
         occupancy prior instead of 0.5 (:func:`init_output_prior`; self-supervised, from training
@@ -143,6 +146,7 @@ class TrainConfig:
     prefetch: int = 2  # batches built ahead by the prefetch thread
     dynamic_weight: float = 1.0
     f1_weight: float = 0.0
+    f1_cells: str = "visible"
     prior_init: bool = True
 
     def validate(self) -> "TrainConfig":
@@ -178,6 +182,8 @@ class TrainConfig:
             raise ValueError(f"dynamic_weight must be a positive number; got {self.dynamic_weight}")
         if not (self.f1_weight >= 0 and math.isfinite(self.f1_weight)):
             raise ValueError(f"f1_weight must be a number >= 0; got {self.f1_weight}")
+        if self.f1_cells not in ("visible", "dynamic"):
+            raise ValueError(f"f1_cells must be visible or dynamic; got {self.f1_cells!r}")
         return self
 
     @property
@@ -326,7 +332,10 @@ def training_loss(net, b: Batch, cfg: TrainConfig) -> torch.Tensor:
         logits = net(inputs, b.egomotion)
     loss = masked_bce(logits, b.target, b.weight).mean()
     if cfg.f1_weight > 0:
-        loss = loss + cfg.f1_weight * (1.0 - soft_f1(logits, b.target, b.weight, b.hidden_mask)).mean()
+        weight = b.weight
+        if cfg.f1_cells == "dynamic":  # what moves: off the window's own static structure
+            weight = weight * ~static_structure(b.visibility, b.target).unsqueeze(1)
+        loss = loss + cfg.f1_weight * (1.0 - soft_f1(logits, b.target, weight, b.hidden_mask)).mean()
     return loss
 
 
@@ -530,6 +539,9 @@ def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: i
     static_sensor = not (cfg.stm or getattr(data, "moving", False))  # its static structure stands still in the grid
     if cfg.dynamic_weight != 1.0 and not static_sensor:
         raise ValueError("--dynamic-weight needs a static sensor: it finds the static structure in the grid's own frame, "
+                         "where a moving sensor's walls move too")
+    if cfg.f1_weight > 0 and cfg.f1_cells == "dynamic" and not static_sensor:
+        raise ValueError("--f1-cells dynamic needs a static sensor: it finds the static structure in the grid's own frame, "
                          "where a moving sensor's walls move too")
     data.prepare(cfg.seq_len, cfg.val_fraction)
     out_dir = Path(out_dir)

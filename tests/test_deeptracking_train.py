@@ -197,13 +197,25 @@ def test_soft_f1_term_is_the_hand_computed_f1_of_the_blanked_frames(static_seq):
     assert float(with_f1) == pytest.approx(float(expected), rel=1e-5) and float(with_f1) > float(plain)
     with_f1.backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters() if p.requires_grad)
+    # on the dynamic cells: the window's static structure (the wall) is left out of the term
+    from deeptracking.train import static_structure
+
+    dyn = training_loss(net, b, tiny(f1_weight=0.05, f1_cells="dynamic"))
+    moving = b.weight * ~static_structure(b.visibility, b.target).unsqueeze(1)
+    assert static_structure(b.visibility, b.target).any()
+    expected = masked_bce(logits, b.target, b.weight).mean() + 0.05 * (1 - soft_f1(logits, b.target, moving, b.hidden_mask)).mean()
+    assert float(dyn) == pytest.approx(float(expected), rel=1e-5) and float(dyn) != pytest.approx(float(with_f1), rel=1e-4)
     with pytest.raises(ValueError, match="f1_weight must be a number >= 0"):
         tiny(f1_weight=-1.0).validate()
+    with pytest.raises(ValueError, match="f1_cells must be visible or dynamic"):
+        tiny(f1_cells="walls").validate()
 
 
 def test_dynamic_weight_is_refused_for_a_moving_sensor(moving_seq, tmp_path):
     with pytest.raises(ValueError, match="--dynamic-weight needs a static sensor"):
         train(moving_seq, tmp_path / "run", tiny(dynamic_weight=5.0))
+    with pytest.raises(ValueError, match="--f1-cells dynamic needs a static sensor"):
+        train(moving_seq, tmp_path / "run", tiny(f1_weight=0.01, f1_cells="dynamic"))
     assert not (tmp_path / "run" / "last.pt").exists()
 
 

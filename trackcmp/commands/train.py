@@ -46,6 +46,8 @@ def register(app: typer.Typer) -> None:
                                              "structure (moving things) against 1 for walls and free space (1: off)."),
         f1_weight: float = typer.Option(0.0, "--f1-weight", help="Add this times (1 - soft F1) of the blanked frames to the "
                                         "BCE: commit to moving objects at the evaluator's 0.5 threshold (0: off; see deeptracking/README.md)."),
+        f1_cells: str = typer.Option("visible", "--f1-cells", help="The cells the --f1-weight term scores: visible (all) or "
+                                     "dynamic (off the window's own static structure: what moves; static sensor)."),
         prior_init: bool = typer.Option(True, "--prior-init/--no-prior-init", help="Start a fresh model's output at the "
                                         "occupied share of the first batch's visible cells (not 0.5); see deeptracking/README.md."),
         device: str = typer.Option("auto", help="auto, cpu or cuda."),
@@ -102,7 +104,7 @@ def register(app: typer.Typer) -> None:
                 compile=compile_step,
                 predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
                 time_budget_s=parse_duration(time_budget) if time_budget else None, prefetch=prefetch,
-                dynamic_weight=dynamic_weight, f1_weight=f1_weight, loss_on_shown=loss_on_shown, prior_init=prior_init,
+                dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, loss_on_shown=loss_on_shown, prior_init=prior_init,
             ).validate()
             sequences = list(sequence or [])
             if not sequences and not worlds:
