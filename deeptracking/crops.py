@@ -81,7 +81,7 @@ def crop_batch(batch, offsets: np.ndarray, size: int, margin: int):
     grid_shape = tuple(batch.target.shape[-2:])
     if len(offsets) != batch.target.shape[0]:
         raise ValueError(f"{len(offsets)} crop offsets for a batch of {batch.target.shape[0]} windows")
-    ins, tgt, wts = [], [], []
+    ins, tgt, wts, vis = [], [], [], []
     for i, (r0, c0) in enumerate(offsets):
         r0, c0 = int(r0), int(c0)
         rs, cs = slice(r0, r0 + size), slice(c0, c0 + size)
@@ -89,7 +89,10 @@ def crop_batch(batch, offsets: np.ndarray, size: int, margin: int):
         ins.append(batch.inputs[i, :, :, rs, cs])
         tgt.append(batch.target[i, :, rs, cs])
         wts.append(batch.weight[i, :, rs, cs] * keep)
-    return replace(batch, inputs=torch.stack(ins), target=torch.stack(tgt), weight=torch.stack(wts))
+        if getattr(batch, "visibility", None) is not None:  # every frame's view (the loss's static structure)
+            vis.append(batch.visibility[i, :, rs, cs])
+    extra = {"visibility": torch.stack(vis)} if vis else {}
+    return replace(batch, inputs=torch.stack(ins), target=torch.stack(tgt), weight=torch.stack(wts), **extra)
 
 
 def scored_fraction(size: int, grid_shape: tuple[int, int], margin: int, offsets: np.ndarray) -> float:

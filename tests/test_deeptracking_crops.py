@@ -41,6 +41,10 @@ def test_crop_batch_slices_every_tensor_at_its_window_offset():
     assert c.weight[0, 0].sum() == 16 and c.weight[0, 0, 4].sum() == 0 and c.weight[0, 0, :, 4].sum() == 0
     # window 1 (rows 3-7 of 9, cols 4-8 of 10) is inside on all four sides
     assert c.weight[1, 0].sum() == 9
+    assert c.visibility is None  # none given, none made
+    # every frame's visibility (what the --f1-cells dynamic term finds the static structure in) is cut alike
+    v = crop_batch(Batch(b.inputs, b.target, b.weight, b.egomotion, b.hidden_mask, vals * 2), offsets, 5, 1)
+    assert v.visibility.shape == (B, T, 5, 5) and torch.equal(v.visibility[1], 2 * vals[1, :, 3:8, 4:9])
     with pytest.raises(ValueError, match="3 crop offsets"):
         crop_batch(b, np.zeros((3, 2), int), 5, 1)
 
