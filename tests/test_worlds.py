@@ -218,6 +218,8 @@ def test_world_ranges_from_a_spec_shape_the_worlds_drawn(tmp_path):
     ('{"car_rate_hz": [0.1, 5.0]}', "car_rate_hz: Input should be less than or equal to 2"),
     ('{"step_deg": [0.7]}', "must divide 360"),
     ('{"pedestrian_world_share": 1.5}', "pedestrian_world_share must lie in"),
+    ('{"furniture_per_100m": [20, 5]}', "furniture_per_100m must be a range"),
+    ('{"fov_deg": []}', "at least one value"),
     ('{"lane_m": ', "not valid JSON"),
     ("no/such/ranges.json", "neither a JSON object nor a file"),
 ])

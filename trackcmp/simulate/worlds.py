@@ -211,12 +211,14 @@ class WorldRanges(_Strict):
     @model_validator(mode="after")
     def _check(self):
         for name, value in self:
-            if name.endswith(("_m", "_hz", "_s")) or name in ("bus_share",):
+            if name.endswith(("_m", "_hz", "_s")) or name in ("bus_share", "furniture_per_100m"):
                 if len(value) != 2 or value[0] > value[1] or value[0] < 0:
                     raise ValueError(f"{name} must be a range [low, high] with 0 <= low <= high; got {list(value)}")
         for name in ("bike_share", "parking_share", "pedestrian_world_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1]; got {getattr(self, name)}")
+        if not self.fov_deg or not self.step_deg:
+            raise ValueError("fov_deg and step_deg must each list at least one value to draw from")
         w = np.asarray(self.layout_weights, float)
         if (w < 0).any() or w.sum() <= 0:
             raise ValueError(f"layout_weights must be non-negative and not all 0; got {list(self.layout_weights)}")
