@@ -12,11 +12,10 @@ used.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class TrackerConfig(BaseModel):
@@ -132,21 +131,14 @@ class TrackerConfig(BaseModel):
     @classmethod
     def from_json(cls, path) -> "TrackerConfig":
         """Read a config from a JSON object file; unknown keys and bad values raise ValueError naming them."""
+        from trackcmp.errors import model_from_json
+
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
+            text = path.read_bytes()
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: no such config file") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise ValueError(f"{path} is not valid JSON ({e})") from None
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: a tracker config is a JSON object, got {type(data).__name__}")
-        try:
-            return cls(**data)
-        except ValidationError as e:
-            from trackcmp.errors import validation_problems
-
-            raise ValueError(f"{path}: bad tracker config: {validation_problems(e)}") from None
+        return model_from_json(cls, text, str(path), "tracker config")
 
     def to_json(self, path) -> None:
         """Write atomically (temp file, then rename)."""

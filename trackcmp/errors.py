@@ -26,12 +26,35 @@ class DamagedFile(UserError):
     """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
 
 
-def validation_problems(error, root: str = "config") -> str:
+def model_from_json(model, text, source: str, what: str, root: str | None = "config"):
+    """``model(**fields)`` of the JSON object in ``text`` (str, or bytes read from a file), for a config
+    a user wrote.  ValueError beginning with ``source`` (a path, or what the text is) for text that is
+    not JSON (or not UTF-8), JSON that is not an object (a ``what`` is one), and a field the model
+    refuses (each named, :func:`validation_problems` with ``root``)."""
+    import json
+
+    from pydantic import ValidationError
+
+    try:
+        fields = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{source} is not valid JSON ({e})") from None
+    if not isinstance(fields, dict):
+        raise ValueError(f"{source}: a {what} is a JSON object, got {type(fields).__name__}")
+    try:
+        return model(**fields)
+    except ValidationError as e:
+        raise ValueError(f"{source}: bad {what}: {validation_problems(e, root)}") from None
+
+
+def validation_problems(error, root: str | None = "config") -> str:
     """A pydantic ``ValidationError`` as one line, ``field: problem; ...`` (``root`` names a problem of
-    the whole object), without pydantic's "Value error, " prefix on our own validators' messages."""
+    the whole object; None: no name, where the message names its fields itself), without pydantic's
+    "Value error, " prefix on our own validators' messages."""
     def say(err) -> str:
         where = ".".join(str(x) for x in err["loc"]) or root
-        return f"{where}: {err['msg'].removeprefix('Value error, ')}"
+        msg = err["msg"].removeprefix("Value error, ")
+        return f"{where}: {msg}" if where else msg
 
     return "; ".join(say(err) for err in error.errors())
 

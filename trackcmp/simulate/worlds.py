@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from .agents import CLASS_SPECS, fillet
 from .config import IntersectionConfig, NoiseConfig
@@ -241,26 +241,16 @@ def world_ranges_from_spec(spec: str) -> WorldRanges:
     (``'{"car_rate_hz": [0.06, 0.45]}'``), or the path of a file holding one.  ValueError, naming the
     field, for anything else (an unknown field, a reversed range, a value the simulator refuses)."""
     from pathlib import Path
-    import json
+
+    from ..errors import model_from_json
 
     text = str(spec).strip()
-    if not text.startswith("{"):
-        path = Path(text).expanduser()
-        if not path.is_file():
-            raise ValueError(f"world ranges: {spec!r} is neither a JSON object nor a file")
-        text = path.read_text()
-    try:
-        fields = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"world ranges: not valid JSON ({e})") from None
-    if not isinstance(fields, dict):
-        raise ValueError(f"world ranges must be a JSON object of WorldRanges fields; got {type(fields).__name__}")
-    try:
-        return WorldRanges(**fields)
-    except ValidationError as e:
-        from ..errors import validation_problems
-
-        raise ValueError("world ranges: " + validation_problems(e, root="ranges")) from None
+    if text.startswith("{"):
+        return model_from_json(WorldRanges, text, "world ranges", "spec", root=None)
+    path = Path(text).expanduser()
+    if not path.is_file():
+        raise ValueError(f"world ranges: {spec!r} is neither a JSON object nor a file")
+    return model_from_json(WorldRanges, path.read_bytes(), f"world ranges {path}", "spec", root=None)
 
 
 @functools.cache
