@@ -221,6 +221,10 @@ def register(app: typer.Typer) -> None:
                                        "e.g. half of it to continue a converged fine-tune (--init its model)."),
         train_dynamic_weight: float = typer.Option(1.0, "--train-dynamic-weight", help="With --train: loss weight of occupied "
                                                    "cells off the static structure, i.e. moving things (as train --dynamic-weight; 1: off)."),
+        train_f1_weight: float = typer.Option(0.0, "--train-f1-weight", help="With --train: add this times (1 - soft F1) of the "
+                                              "blanked frames to the loss (as train --f1-weight; 0: off)."),
+        train_f1_cells: str = typer.Option("visible", "--train-f1-cells", help="With --train: the cells --train-f1-weight scores, "
+                                           "visible or dynamic (off the static structure: what moves; static sensor only)."),
         train_val_every: int = typer.Option(50, "--train-val-every", help="With --train: validate every N steps (the convergence "
                                             "verdict needs 5 validations: a short budget wants a smaller N)."),
     ) -> None:
@@ -244,7 +248,8 @@ def register(app: typer.Typer) -> None:
                           trackers=trackers, shown=shown, hidden=hidden, max_windows=max_windows, bootstrap=bootstrap,
                           gif=gif, embed_figures=embed_figures, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
                           arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
-                          lr=train_lr, dynamic_weight=train_dynamic_weight, val_every=train_val_every, split=split,
+                          lr=train_lr, dynamic_weight=train_dynamic_weight, f1_weight=train_f1_weight, f1_cells=train_f1_cells,
+                          val_every=train_val_every, split=split,
                           frames=frames)
             return
         import time

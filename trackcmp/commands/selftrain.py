@@ -167,6 +167,8 @@ def run_name(plan: SplitPlan, cfg, init) -> str:
         key["lr"] = float(cfg.lr)
     if cfg.dynamic_weight != 1.0:  # likewise
         key["dynamic_weight"] = float(cfg.dynamic_weight)
+    if cfg.f1_weight > 0:  # likewise; the cells matter only with a weight
+        key["f1"] = [float(cfg.f1_weight), cfg.f1_cells]
     key = json.dumps(key, sort_keys=True)
     return f"{plan.train[0].name.removesuffix('.tcseq')}-{cfg.arch}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 
