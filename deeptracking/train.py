@@ -106,6 +106,11 @@ class TrainConfig:
     f1_cells: the cells the F1 term scores: ``visible`` (every scored cell, the evaluator's all-visible
         score) or ``dynamic`` (those off the window's own static structure, :func:`static_structure`:
         what moves, the evaluator's headline; a static sensor's only).
+    f1_pool: how the F1 term pools the blanked frames: ``window`` (one soft F1 over all of a window's
+        blanked frames) or ``frame`` (the mean of each blanked frame's own soft F1, as the evaluator
+        scores each horizon).  Per frame, a late frame's false positive costs in proportion to that
+        frame's low F1, so the term presses harder to commit far ahead, where a window's pooled F1 is
+        set by its confident early frames.
     prior_init: a fresh run (neither resumed nor ``--init``) starts its decoder's bias at the logit of
         the occupied share of the scored cells in its first batch, so that the output starts at the
         occupancy prior instead of 0.5 (:func:`init_output_prior`; self-supervised, from training
@@ -147,6 +152,7 @@ class TrainConfig:
     dynamic_weight: float = 1.0
     f1_weight: float = 0.0
     f1_cells: str = "visible"
+    f1_pool: str = "window"
     prior_init: bool = True
 
     def validate(self) -> "TrainConfig":
@@ -184,6 +190,8 @@ class TrainConfig:
             raise ValueError(f"f1_weight must be a number >= 0; got {self.f1_weight}")
         if self.f1_cells not in ("visible", "dynamic"):
             raise ValueError(f"f1_cells must be visible or dynamic; got {self.f1_cells!r}")
+        if self.f1_pool not in ("window", "frame"):
+            raise ValueError(f"f1_pool must be window or frame; got {self.f1_pool!r}")
         return self
 
     @property
@@ -335,7 +343,8 @@ def training_loss(net, b: Batch, cfg: TrainConfig) -> torch.Tensor:
         weight = b.weight
         if cfg.f1_cells == "dynamic":  # what moves: off the window's own static structure
             weight = weight * ~static_structure(b.visibility, b.target).unsqueeze(1)
-        loss = loss + cfg.f1_weight * (1.0 - soft_f1(logits, b.target, weight, b.hidden_mask)).mean()
+        f1 = soft_f1(logits, b.target, weight, b.hidden_mask, per_frame=cfg.f1_pool == "frame")
+        loss = loss + cfg.f1_weight * (1.0 - f1).mean()
     return loss
 
 
@@ -367,17 +376,23 @@ def masked_bce(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor)
     return (bce * weight).flatten(1).sum(1) / float(logits[0].numel())
 
 
-def soft_f1(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, hidden_mask) -> torch.Tensor:
+def soft_f1(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, hidden_mask,
+            per_frame: bool = False) -> torch.Tensor:
     """Per-sequence soft F1 (B,) of the blanked frames (``hidden_mask``, (T,) bool) on the cells of
     positive ``weight``: 2 sum(p y) / (sum(p) + sum(y)), with p the predicted probabilities; 1 where a
-    window has nothing occupied and predicts nothing (the F1 the evaluator gives an empty frame)."""
-    blanked = torch.as_tensor(np.asarray(hidden_mask), device=logits.device).view(1, -1, 1, 1)
-    m = ((weight > 0) & blanked).float()
+    window has nothing occupied and predicts nothing (the F1 the evaluator gives an empty frame).
+    ``per_frame``: the mean over the blanked frames of each frame's own soft F1 instead."""
+    hidden = torch.as_tensor(np.asarray(hidden_mask), device=logits.device)
+    m = ((weight > 0) & hidden.view(1, -1, 1, 1)).float()
     p = torch.sigmoid(logits.float()) * m
     y = target * m
+    eps = 1e-6  # an empty window (or frame) scores (0 + eps) / (0 + eps) = 1
+    if per_frame:
+        tp = (p * y).flatten(2).sum(2)  # (B, T)
+        total = p.flatten(2).sum(2) + y.flatten(2).sum(2)
+        return ((2.0 * tp + eps) / (total + eps))[:, hidden].mean(1)
     tp = (p * y).flatten(1).sum(1)
     total = p.flatten(1).sum(1) + y.flatten(1).sum(1)
-    eps = 1e-6  # an empty window scores (0 + eps) / (0 + eps) = 1
     return (2.0 * tp + eps) / (total + eps)
 
 

@@ -184,6 +184,12 @@ def test_soft_f1_term_is_the_hand_computed_f1_of_the_blanked_frames(static_seq):
     # blanked frame, seen cells: p = 0.8, 0.1, 0.6 against y = 1, 1, 0: tp 0.9, sum p 1.5, sum y 2
     assert float(soft_f1(logits, target, weight, hidden)[0]) == pytest.approx(2 * 0.9 / 3.5, abs=1e-5)
     assert float(soft_f1(torch.full_like(logits, -30.0), torch.zeros_like(target), weight, hidden)[0]) == pytest.approx(1.0)
+    # per frame: each blanked frame's own F1, then their mean; with two blanked frames it differs from the pooled F1
+    # frame 0 seen cells: p = 0.9, 0.2, 0.5, 0.7 against y = 1, 0, 1, 0: tp 1.4, sum p 2.3, sum y 2
+    both = np.array([True, True])
+    assert float(soft_f1(logits, target, weight, hidden, per_frame=True)[0]) == pytest.approx(2 * 0.9 / 3.5, abs=1e-5)
+    assert float(soft_f1(logits, target, weight, both, per_frame=True)[0]) == pytest.approx((2 * 1.4 / 4.3 + 2 * 0.9 / 3.5) / 2, abs=1e-5)
+    assert float(soft_f1(logits, target, weight, both)[0]) == pytest.approx(2 * 2.3 / 7.8, abs=1e-5)
     # in the training loss: the BCE plus f1_weight x (1 - soft F1), and it moves the weights
     seq = Sequence(static_seq)
     b = make_batch(seq, [0, 10], tiny(), 4, 2, "cpu")
@@ -209,6 +215,12 @@ def test_soft_f1_term_is_the_hand_computed_f1_of_the_blanked_frames(static_seq):
         tiny(f1_weight=-1.0).validate()
     with pytest.raises(ValueError, match="f1_cells must be visible or dynamic"):
         tiny(f1_cells="walls").validate()
+    # pooled per frame in the loss: the BCE plus f1_weight x (1 - the mean of the frames' soft F1)
+    framed = training_loss(net, b, tiny(f1_weight=0.05, f1_pool="frame"))
+    expected = masked_bce(logits, b.target, b.weight).mean() + 0.05 * (1 - soft_f1(logits, b.target, b.weight, b.hidden_mask, per_frame=True)).mean()
+    assert float(framed) == pytest.approx(float(expected), rel=1e-5) and float(framed) != pytest.approx(float(with_f1), rel=1e-6)
+    with pytest.raises(ValueError, match="f1_pool must be window or frame"):
+        tiny(f1_pool="horizon").validate()
 
 
 def test_dynamic_weight_is_refused_for_a_moving_sensor(moving_seq, tmp_path):

@@ -48,6 +48,8 @@ def register(app: typer.Typer) -> None:
                                         "BCE: commit to moving objects at the evaluator's 0.5 threshold (0: off; see deeptracking/README.md)."),
         f1_cells: str = typer.Option("visible", "--f1-cells", help="The cells the --f1-weight term scores: visible (all) or "
                                      "dynamic (off the window's own static structure: what moves; static sensor)."),
+        f1_pool: str = typer.Option("window", "--f1-pool", help="How the --f1-weight term pools the blanked frames: window "
+                                    "(one soft F1 over them all) or frame (the mean of each frame's, as the evaluator scores each horizon)."),
         prior_init: bool = typer.Option(True, "--prior-init/--no-prior-init", help="Start a fresh model's output at the "
                                         "occupied share of the first batch's visible cells (not 0.5); see deeptracking/README.md."),
         device: str = typer.Option("auto", help="auto, cpu or cuda."),
@@ -104,7 +106,7 @@ def register(app: typer.Typer) -> None:
                 compile=compile_step,
                 predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
                 time_budget_s=parse_duration(time_budget) if time_budget else None, prefetch=prefetch,
-                dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, loss_on_shown=loss_on_shown, prior_init=prior_init,
+                dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, f1_pool=f1_pool, loss_on_shown=loss_on_shown, prior_init=prior_init,
             ).validate()
             sequences = list(sequence or [])
             if not sequences and not worlds:
