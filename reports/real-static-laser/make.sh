@@ -16,7 +16,8 @@
 # minutes validates often; STEPS / SECOND_STEPS cap each stage's optimiser steps, so that a remake on
 # a slower or faster CPU trains as many steps as the run it repeats, whatever its budget allows)
 # TRAIN_OPTS (environment, default none): more `compare --train` options for both stages' training, such
-# as "--train-f1-weight 0.03 --train-f1-cells dynamic"; they name a training run of their own.
+# as "--train-f1-weight 0.03 --train-f1-cells dynamic"; they name a training run of their own.  OUT
+# (environment, default reports/real-static-laser): the folder the report is written to.
 # report.html links figures/ (--link-figures) rather than embedding them: this report is re-made
 # often, and each re-made one then adds its figures to git once, not twice.
 set -euo pipefail
@@ -28,12 +29,13 @@ val_every2="${5:-10}"
 steps="${6:-100000}"
 steps2="${7:-100000}"
 read -r -a train_opts <<< "${TRAIN_OPTS:-}"
+out="${OUT:-reports/real-static-laser}"
 ck=deeptracking/checkpoints
 others="deeptracking=$ck/worlds_gru3dilconv_48.pt,deeptracking=reports/static-intersection/checkpoints/intersection_gru3dilconvbias_48.pt,kalman-imm"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 trackcmp compare "$data" --train --egomotion none --init "$ck/worlds_gru3dilconv_48.pt" --train-budget "$budget" --train-val-every "$val_every" --train-steps "$steps" "${train_opts[@]}" \
-  --test-fraction 0.3 --trackers "$others" --out reports/real-static-laser --overwrite --no-progress --link-figures | tee "$log"
+  --test-fraction 0.3 --trackers "$others" --out "$out" --overwrite --no-progress --link-figures | tee "$log"
 model=$(sed -n 's/^model: //p' "$log")
 trackcmp compare "$data" --train --egomotion none --init "$model" --train-lr 0.0005 --train-budget "$budget2" --train-val-every "$val_every2" --train-steps "$steps2" "${train_opts[@]}" \
-  --test-fraction 0.3 --trackers "$others" --out reports/real-static-laser --overwrite --no-progress --link-figures
+  --test-fraction 0.3 --trackers "$others" --out "$out" --overwrite --no-progress --link-figures
