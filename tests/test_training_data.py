@@ -327,7 +327,7 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     runner = CliRunner()
     args = ["compare", str(rec), "--train", "--egomotion", "none", "--arch", "gru3dilconv_16", "--train-steps", "3",
             "--train-budget", "2m", "--seq-len", "12", "--batch", "2", "--shown", "4", "--hidden", "2", "--train-dynamic-weight", "3",
-            "--train-f1-weight", "0.05", "--train-f1-cells", "dynamic", "--train-val-every", "2", "--bootstrap", "20", "--no-gif", "--no-progress", "--trackers", "kalman", "--out", str(tmp_path / "report")]
+            "--train-f1-weight", "0.05", "--train-f1-cells", "dynamic", "--train-f1-pool", "frame", "--train-val-every", "2", "--bootstrap", "20", "--no-gif", "--no-progress", "--trackers", "kalman", "--out", str(tmp_path / "report")]
     r = runner.invoke(app, args)  # kalman is compared anyway: naming it too runs it once, not "two trackers named kalman"
     assert r.exit_code == 0, r.output
     assert "split by time: frames 0-69 train, 70-99 test (of 100)" in r.output
@@ -341,7 +341,7 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     ck = load_checkpoint(st["checkpoint"])
     assert ck["data"]["frames"] == 70 and ck["data"]["provenance"]["frames_of_source"] == [0, 70]
     assert ck["config"]["dynamic_weight"] == 3.0
-    assert ck["config"]["f1_weight"] == 0.05 and ck["config"]["f1_cells"] == "dynamic"
+    assert ck["config"]["f1_weight"] == 0.05 and ck["config"]["f1_cells"] == "dynamic" and ck["config"]["f1_pool"] == "frame"
     # --train-val-every reaches the trainer: validations at step 2 and at the last step, none at step 1
     assert [row["step"] for row in ck["history"] if "val_f1" in row] == [2, 3]
     # the report's headings are the results' names, not the cache entry's hash-keyed sequence name
@@ -479,6 +479,8 @@ def test_compare_train_run_names_follow_the_options_and_the_init_weights(tmp_pat
     f1 = {run_name(plan, TrainConfig(f1_weight=w, f1_cells=c), None) for w, c in [(0.03, "visible"), (0.03, "dynamic"), (0.1, "dynamic")]}
     assert len(f1) == 3 and base not in f1  # each F1 term is a run of its own
     assert run_name(plan, TrainConfig(f1_weight=0.0, f1_cells="dynamic"), None) == base  # no weight, no term: the same run
+    pooled = run_name(plan, TrainConfig(f1_weight=0.03, f1_cells="dynamic", f1_pool="window"), None)
+    assert pooled in f1 and run_name(plan, TrainConfig(f1_weight=0.03, f1_cells="dynamic", f1_pool="frame"), None) not in f1
     # --init names a file: the same path with other weights (a shipped model replaced) is another run
     (tmp_path / "m.pt").write_bytes(b"weights one")
     first = run_name(plan, TrainConfig(), tmp_path / "m.pt")

@@ -225,6 +225,8 @@ def register(app: typer.Typer) -> None:
                                               "blanked frames to the loss (as train --f1-weight; 0: off)."),
         train_f1_cells: str = typer.Option("visible", "--train-f1-cells", help="With --train: the cells --train-f1-weight scores, "
                                            "visible or dynamic (off the static structure: what moves; static sensor only)."),
+        train_f1_pool: str = typer.Option("window", "--train-f1-pool", help="With --train: how --train-f1-weight pools the "
+                                          "blanked frames, window or frame (as train --f1-pool)."),
         train_val_every: int = typer.Option(50, "--train-val-every", help="With --train: validate every N steps (the convergence "
                                             "verdict needs 5 validations: a short budget wants a smaller N)."),
     ) -> None:
@@ -249,8 +251,7 @@ def register(app: typer.Typer) -> None:
                           gif=gif, embed_figures=embed_figures, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
                           arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
                           lr=train_lr, dynamic_weight=train_dynamic_weight, f1_weight=train_f1_weight, f1_cells=train_f1_cells,
-                          val_every=train_val_every, split=split,
-                          frames=frames)
+                          f1_pool=train_f1_pool, val_every=train_val_every, split=split, frames=frames)
             return
         import time
 

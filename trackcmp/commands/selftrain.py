@@ -169,6 +169,8 @@ def run_name(plan: SplitPlan, cfg, init) -> str:
         key["dynamic_weight"] = float(cfg.dynamic_weight)
     if cfg.f1_weight > 0:  # likewise; the cells matter only with a weight
         key["f1"] = [float(cfg.f1_weight), cfg.f1_cells]
+        if cfg.f1_pool != "window":  # likewise: the runs before per-frame pooling keep their names
+            key["f1"].append(cfg.f1_pool)
     key = json.dumps(key, sort_keys=True)
     return f"{plan.train[0].name.removesuffix('.tcseq')}-{cfg.arch}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 

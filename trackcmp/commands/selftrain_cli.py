@@ -13,7 +13,7 @@ def compare_train(*, source: Path | None, out: Path | None, overwrite: bool, cac
                   gif: bool, progress: bool, train_budget: str, train_steps: int, init: Path | None, arch: str,
                   test_fraction: float, seq_len: int, batch: int, seed: int, split: str, frames: int | None,
                   lr: float | None = None, dynamic_weight: float = 1.0, f1_weight: float = 0.0, f1_cells: str = "visible",
-                  val_every: int = 50,
+                  f1_pool: str = "window",                  val_every: int = 50,
                   embed_figures: bool = True) -> None:
     from deeptracking.checkpoint import CheckpointError
     from deeptracking.runcontrol import parse_duration
@@ -35,7 +35,7 @@ def compare_train(*, source: Path | None, out: Path | None, overwrite: bool, cac
         fail("--frames applies to simulation only")
     try:
         cfg = TrainConfig(arch=arch, seq_len=seq_len, batch=batch, steps=train_steps, shown=shown, hidden=hidden, seed=seed, lr=lr,
-                          dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, time_budget_s=parse_duration(train_budget), progress=progress,
+                          dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, f1_pool=f1_pool, time_budget_s=parse_duration(train_budget), progress=progress,
                           val_every=val_every, checkpoint_every=50).validate()
         opts = list(grids_options)
         name = Path(source).name.removesuffix(".tcseq")
