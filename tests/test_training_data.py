@@ -327,7 +327,8 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     runner = CliRunner()
     args = ["compare", str(rec), "--train", "--egomotion", "none", "--arch", "gru3dilconv_16", "--train-steps", "3",
             "--train-budget", "2m", "--seq-len", "12", "--batch", "2", "--shown", "4", "--hidden", "2", "--train-dynamic-weight", "3",
-            "--train-f1-weight", "0.05", "--train-f1-cells", "dynamic", "--train-f1-pool", "frame", "--train-val-every", "2", "--bootstrap", "20", "--no-gif", "--no-progress", "--trackers", "kalman", "--out", str(tmp_path / "report")]
+            "--train-f1-weight", "0.05", "--train-f1-cells", "dynamic", "--train-f1-pool", "frame", "--train-val-every", "2",
+            "--train-lr", "0.0007", "--train-seed", "3", "--bootstrap", "20", "--no-gif", "--no-progress", "--trackers", "kalman", "--out", str(tmp_path / "report")]
     r = runner.invoke(app, args)  # kalman is compared anyway: naming it too runs it once, not "two trackers named kalman"
     assert r.exit_code == 0, r.output
     assert "split by time: frames 0-69 train, 70-99 test (of 100)" in r.output
@@ -341,6 +342,9 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     ck = load_checkpoint(st["checkpoint"])
     assert ck["data"]["frames"] == 70 and ck["data"]["provenance"]["frames_of_source"] == [0, 70]
     assert ck["config"]["dynamic_weight"] == 3.0
+    # every --train-* option reaches its TrainConfig field; the schedule is the evaluation's
+    assert {k: ck["config"][k] for k in ("arch", "steps", "seq_len", "batch", "lr", "seed", "shown", "hidden")} == {
+        "arch": "gru3dilconv_16", "steps": 3, "seq_len": 12, "batch": 2, "lr": 0.0007, "seed": 3, "shown": 4, "hidden": 2}
     assert ck["config"]["f1_weight"] == 0.05 and ck["config"]["f1_cells"] == "dynamic" and ck["config"]["f1_pool"] == "frame"
     # --train-val-every reaches the trainer: validations at step 2 and at the last step, none at step 1
     assert [row["step"] for row in ck["history"] if "val_f1" in row] == [2, 3]

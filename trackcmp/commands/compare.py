@@ -246,12 +246,14 @@ def register(app: typer.Typer) -> None:
         if train:
             from .selftrain_cli import compare_train
 
+            # compare's --train-* options, by the TrainConfig field each sets
+            training = dict(arch=arch, steps=train_steps, seq_len=seq_len, batch=batch, seed=train_seed, lr=train_lr,
+                            dynamic_weight=train_dynamic_weight, f1_weight=train_f1_weight, f1_cells=train_f1_cells,
+                            f1_pool=train_f1_pool, val_every=train_val_every)
             compare_train(source=source, out=out, overwrite=overwrite, cache=cache or cache_dir(), grids_options=opts,
                           trackers=trackers, shown=shown, hidden=hidden, max_windows=max_windows, bootstrap=bootstrap,
-                          gif=gif, embed_figures=embed_figures, progress=progress, train_budget=train_budget, train_steps=train_steps, init=init,
-                          arch=arch, test_fraction=test_fraction, seq_len=seq_len, batch=batch, seed=train_seed,
-                          lr=train_lr, dynamic_weight=train_dynamic_weight, f1_weight=train_f1_weight, f1_cells=train_f1_cells,
-                          f1_pool=train_f1_pool, val_every=train_val_every, split=split, frames=frames)
+                          gif=gif, embed_figures=embed_figures, progress=progress, train_budget=train_budget, init=init,
+                          test_fraction=test_fraction, split=split, frames=frames, training=training)
             return
         import time
 

@@ -10,11 +10,11 @@ import typer
 
 def compare_train(*, source: Path | None, out: Path | None, overwrite: bool, cache: Path, grids_options: list[str],
                   trackers: str | None, shown: int | None, hidden: int | None, max_windows: int | None, bootstrap: int,
-                  gif: bool, progress: bool, train_budget: str, train_steps: int, init: Path | None, arch: str,
-                  test_fraction: float, seq_len: int, batch: int, seed: int, split: str, frames: int | None,
-                  lr: float | None = None, dynamic_weight: float = 1.0, f1_weight: float = 0.0, f1_cells: str = "visible",
-                  f1_pool: str = "window",                  val_every: int = 50,
-                  embed_figures: bool = True) -> None:
+                  gif: bool, progress: bool, train_budget: str, init: Path | None, test_fraction: float, split: str,
+                  frames: int | None, training: dict[str, object], embed_figures: bool = True) -> None:
+    """``compare --train``.  ``training`` holds the :class:`~deeptracking.train.TrainConfig` fields the
+    user's ``--train-*`` options set (arch, steps, seed, lr, ...), by field name, so that an option
+    added to train reaches this command by one entry in compare's mapping, not a new keyword here."""
     from deeptracking.checkpoint import CheckpointError
     from deeptracking.runcontrol import parse_duration
     from deeptracking.train import TrainConfig, TrainingDiverged
@@ -34,9 +34,9 @@ def compare_train(*, source: Path | None, out: Path | None, overwrite: bool, cac
     if frames is not None:
         fail("--frames applies to simulation only")
     try:
-        cfg = TrainConfig(arch=arch, seq_len=seq_len, batch=batch, steps=train_steps, shown=shown, hidden=hidden, seed=seed, lr=lr,
-                          dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, f1_pool=f1_pool, time_budget_s=parse_duration(train_budget), progress=progress,
-                          val_every=val_every, checkpoint_every=50).validate()
+        # The schedule is the evaluation's too (--shown / --hidden); the rest is the user's --train-* options.
+        cfg = TrainConfig(**training, shown=shown, hidden=hidden, time_budget_s=parse_duration(train_budget),
+                          progress=progress, checkpoint_every=50).validate()
         opts = list(grids_options)
         name = Path(source).name.removesuffix(".tcseq")
         out_dir = out or Path("reports") / f"{name}-selftrained"
