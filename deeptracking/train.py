@@ -387,13 +387,11 @@ def soft_f1(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, hi
     p = torch.sigmoid(logits.float()) * m
     y = target * m
     eps = 1e-6  # an empty window (or frame) scores (0 + eps) / (0 + eps) = 1
+    tp = (p * y).flatten(2).sum(2)  # (B, T), zero on the shown frames (m)
+    total = p.flatten(2).sum(2) + y.flatten(2).sum(2)
     if per_frame:
-        tp = (p * y).flatten(2).sum(2)  # (B, T)
-        total = p.flatten(2).sum(2) + y.flatten(2).sum(2)
         return ((2.0 * tp + eps) / (total + eps))[:, hidden].mean(1)
-    tp = (p * y).flatten(1).sum(1)
-    total = p.flatten(1).sum(1) + y.flatten(1).sum(1)
-    return (2.0 * tp + eps) / (total + eps)
+    return (2.0 * tp.sum(1) + eps) / (total.sum(1) + eps)
 
 
 # ------------------------------------------------------------------------------------------------
