@@ -224,7 +224,7 @@ def test_compare_lists_trackers():
     if importlib.util.find_spec("torch") is not None and importlib.util.find_spec("deeptracking") is not None:
         # each shipped model says what it is, the grid it fits and how it was trained, from its own metadata
         line = next(ln for ln in r.output.splitlines() if ln.startswith("worlds_gru3dilconv_48"))
-        assert "gru3dilconv_48 for 101 x 101 cells of 0.2 m; trained on varied static worlds, 44,000 frames (after 160,000 of worlds_gru3dilconv_48.pt@5bbcfc4), converged" in line
+        assert "gru3dilconv_48 for 101 x 101 cells of 0.2 m; trained on varied static worlds, 212,000 frames (after 160,000 of worlds_gru3dilconv_48.pt@5bbcfc4), converged" in line
 
 
 def test_compare_without_simulator_or_trackers_fails_clearly(tmp_path, monkeypatch):
