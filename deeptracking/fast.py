@@ -117,6 +117,8 @@ class FastGRUStep:
                  kernels: bool | None = None):
         if not isinstance(model, DeepTrackingGRU):
             raise TypeError(f"FastGRUStep runs ConvGRU models; got {type(model).__name__}")
+        if model.spec.feedback:  # its buffers hold each layer's input beside its state; feedback would need a third
+            raise TypeError(f"FastGRUStep runs ConvGRU stacks without feedback; {model.spec.name} steps through model.step")
         if dtype not in (torch.float32, torch.bfloat16):
             raise ValueError(f"FastGRUStep runs in float32 or bfloat16; got {dtype}")
         self.dtype = dtype

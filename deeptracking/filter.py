@@ -57,7 +57,7 @@ class DeepTrackingFilter:
         self._blank = torch.zeros(1, 2, *geometry.shape)  # a blanked frame's input, for the C-kernel path
         # On a CPU the ConvGRU models step through the fused oneDNN path (same numbers, faster).
         self._fast = None
-        if self.device.type == "cpu" and isinstance(self.model, DeepTrackingGRU):
+        if self.device.type == "cpu" and isinstance(self.model, DeepTrackingGRU) and not self.model.spec.feedback:
             self._fast = FastGRUStep(self.model, dtype=torch.bfloat16 if self.bf16 else torch.float32)
         self._state_dtype = torch.float32  # the state stays float32 on every path
 

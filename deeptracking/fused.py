@@ -26,6 +26,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from .convgru import ConvGRUCell
+from .models import first_layer_input
 
 
 def supports(model: nn.Module) -> bool:
@@ -104,7 +105,7 @@ def cell_forward(cell: ConvGRUCell, x: torch.Tensor, h: torch.Tensor) -> torch.T
 
 def gru_step(model: nn.Module, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """The fused counterpart of ``DeepTrackingGRU.step``: (logits (B, 1, rows, cols), new state)."""
-    new, inp = [], x
+    new, inp = [], first_layer_input(model, x, state)
     for cell, h in zip(model.cells, state):
         inp = cell_forward(cell, inp, h)
         new.append(inp)

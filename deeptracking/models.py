@@ -25,6 +25,8 @@ gru3dilconv_48         the same, 1x1 decoder of all 48 maps                     
 gru3dilconvbias_16     gru3dilconv_16 + a learned per-pixel bias map on the       1,514,730   1,479,145
                        output of every convolution (static memory)
 gru3dilconvbias_48     gru3dilconv_48 + the same static memory                    1,514,762   1,479,145
+gru3dilconvfb_48       gru3dilconv_48 whose first layer also reads the top          42,529           0
+                       layer's previous state (feedback; not in the paper)
 =====================  =======================================================  ==========  ==========
 
 Differences from the paper (1,506,865 parameters for the full model, 489,648 = 101 x 101 x 48 of
@@ -48,6 +50,19 @@ them static):
   hidden stack's, as the paper states), with a bias map in the ``bias`` variants.
 * ``rnn*`` with 32 hidden maps is exactly the public DeepTracking v1.1 network (78,449
   parameters), which the tests check.
+
+Feedback (``gru3dilconvfb_48``, our addition).  With a blank input a stacked ConvGRU can carry
+what it has seen only in each layer's own recurrence, and a 3x3 kernel dilated by d moves a state
+only along the lattice of d cells: by 0 or d cells a frame, or 2d through the reset gate (the gate
+convolution, then the candidate's on ``r h``).  The three layers thus carry 0-2 cells a frame (layer
+1), 0, 2 or 4 (layer 2) and 0, 4 or 8 (layer 3), at 0.2 m and 8 Hz up to 3.2, 6.4 and 12.8 m/s; a
+cyclist at 3 cells a frame (4.8 m/s) or a car at 6-7 (10-11 m/s) lies between lattice points and
+can be moved only by blurring (tests/test_deeptracking_models.py measures these reaches).  Feeding
+the top layer's previous state h3_{t-1} into the first layer beside x_t closes the loop through the
+whole stack: each frame the state passes the 1-, 2- and 4-dilated kernels in turn, and reaches every
+cell within 14 of where it was.  The feedback's weights are new input channels of layer 1;
+:func:`grow_state_dict` starts them at zero from a trained ``gru3dilconv_48``, so that a fine-tune
+begins from that model's function exactly.
 
 Gate order in the fused gate convolution: output channels ``[:C]`` are the update gate z,
 ``[C:]`` the reset gate r (see :mod:`deeptracking.convgru`).
@@ -75,6 +90,7 @@ class ArchitectureSpec:
     decode: "last" (decode the last layer's maps) or "all" (all layers' maps).
     static_bias: learn a per-pixel bias map on every convolution's output.
     encoder: encoder maps (rnn only).
+    feedback: the first layer also reads the last layer's previous state (gru only; see above).
     """
 
     name: str
@@ -86,6 +102,7 @@ class ArchitectureSpec:
     static_bias: bool = False
     encoder: int = 0
     summary: str = ""
+    feedback: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -106,6 +123,8 @@ ARCHITECTURES: dict[str, ArchitectureSpec] = {
         _gru3("gru3dilconv_48", *_DIL, "all", False, "3 ConvGRU x 16, 3x3 dilated 1/2/4, decode all 48"),
         _gru3("gru3dilconvbias_16", *_DIL, "last", True, "gru3dilconv_16 + per-pixel static biases"),
         _gru3("gru3dilconvbias_48", *_DIL, "all", True, "gru3dilconv_48 + per-pixel static biases"),
+        ArchitectureSpec("gru3dilconvfb_48", "gru", (16, 16, 16), *_DIL, "all", False, 0,
+                         "gru3dilconv_48 + feedback of the top layer's state into the first", feedback=True),
     ]
 }
 BASELINE_DT = "gru3dilconv_48"  # the paper's BaselineDT (with --stm: its STM model)
@@ -143,7 +162,8 @@ class DeepTrackingGRU(nn.Module):
         self.spec = spec
         self.grid_shape = tuple(grid_shape)
         bias_shape = self.grid_shape if spec.static_bias else None
-        cells, c_in = [], INPUT_CHANNELS
+        # with feedback the first layer reads [x_t, h_last_{t-1}]
+        cells, c_in = [], INPUT_CHANNELS + (spec.hidden[-1] if spec.feedback else 0)
         for c, k, d in zip(spec.hidden, spec.kernels, spec.dilations):
             cells.append(ConvGRUCell(c_in, c, k, d, bias_shape))
             c_in = c
@@ -160,7 +180,7 @@ class DeepTrackingGRU(nn.Module):
 
     def step(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         new = []
-        inp = x
+        inp = first_layer_input(self, x, state)
         for cell, h in zip(self.cells, state):
             inp = cell(inp, h)
             new.append(inp)
@@ -169,6 +189,41 @@ class DeepTrackingGRU(nn.Module):
         if self.decoder_map is not None:
             y = y + self.decoder_map
         return y, new
+
+
+def first_layer_input(model: nn.Module, x: torch.Tensor, state: list[torch.Tensor]) -> torch.Tensor:
+    """What the first ConvGRU layer reads: ``x``, and with feedback the last layer's previous state beside it."""
+    if not model.spec.feedback:
+        return x
+    return torch.cat([x, state[-1].to(x.dtype)], dim=1)
+
+
+def grown_from(spec: ArchitectureSpec) -> ArchitectureSpec | None:
+    """The architecture whose trained weights :func:`grow_state_dict` turns into ``spec``'s, or None."""
+    if not spec.feedback:
+        return None
+    return next((s for s in ARCHITECTURES.values()
+                 if not s.feedback and (s.kind, s.hidden, s.kernels, s.dilations, s.decode, s.static_bias)
+                 == (spec.kind, spec.hidden, spec.kernels, spec.dilations, spec.decode, spec.static_bias)), None)
+
+
+def grow_state_dict(weights: dict, into: str) -> dict:
+    """The weights of a trained :func:`grown_from` model as weights of architecture ``into``, computing
+    the same function: the feedback's new input channels of the first layer start at zero (and get
+    gradients at once, since the state they read is not zero), every other weight is copied."""
+    spec = get_spec(into)
+    if grown_from(spec) is None:
+        raise ValueError(f"{into} has no smaller architecture to grow from")
+    C = spec.hidden[-1]
+    out = dict(weights)
+    for conv in ("gates", "candidate"):
+        w = weights[f"cells.0.{conv}.weight"]  # (out, INPUT_CHANNELS + hidden[0], k, k): [x, h]
+        if w.shape[1] != INPUT_CHANNELS + spec.hidden[0]:
+            raise ValueError(f"cells.0.{conv}.weight has {w.shape[1]} input channels; a {grown_from(spec).name} has "
+                             f"{INPUT_CHANNELS + spec.hidden[0]}")
+        zeros = w.new_zeros(w.shape[0], C, *w.shape[2:])
+        out[f"cells.0.{conv}.weight"] = torch.cat([w[:, :INPUT_CHANNELS], zeros, w[:, INPUT_CHANNELS:]], dim=1)
+    return out
 
 
 def get_spec(name: str) -> ArchitectureSpec:

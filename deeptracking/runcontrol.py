@@ -111,7 +111,9 @@ def best_validation(history: list[dict]) -> dict | None:
 def load_init(model, path, arch: str, geometry) -> dict:
     """Load checkpoint ``path``'s weights into ``model`` (architecture ``arch`` on ``geometry``).
 
-    Raises ValueError naming both sides when the architecture or the grid differ.  Returns a short
+    Raises ValueError naming both sides when the architecture or the grid differ, except where ``arch``
+    grows from the checkpoint's architecture (:func:`deeptracking.models.grown_from`: a feedback model
+    from its feedback-free counterpart), whose weights then start it (``grown_into`` in the dict).  Returns a short
     provenance dict (path, architecture, step, its data, and ``frames_seen``: the training frames behind
     these weights, those of the fine-tunes they grew from included).
     """
@@ -119,24 +121,31 @@ def load_init(model, path, arch: str, geometry) -> dict:
 
     from .checkpoint import CheckpointError, frames_seen, load_checkpoint
 
+    from .models import get_spec, grow_state_dict, grown_from
+
     ck = load_checkpoint(path)
+    weights, grown = ck["model"], False
     if ck["architecture"] != arch:
-        raise ValueError(f"cannot fine-tune from {ck['path']}: it is a {ck['architecture']} model and this run trains {arch}; "
-                         f"pass --arch {ck['architecture']} or another --init")
+        smaller = grown_from(get_spec(arch))
+        if smaller is None or smaller.name != ck["architecture"]:
+            raise ValueError(f"cannot fine-tune from {ck['path']}: it is a {ck['architecture']} model and this run trains {arch}; "
+                             f"pass --arch {ck['architecture']} or another --init")
+        # a feedback model starts from its feedback-free counterpart's function (models.grow_state_dict)
+        weights, grown = grow_state_dict(ck["model"], arch), True
     g = GridGeometry.from_dict(ck["geometry"])
     if g != geometry:
         raise ValueError(f"cannot fine-tune from {ck['path']}: its grid is {g.rows} x {g.cols} at {g.resolution_m} m "
                          f"(sensor cell {g.sensor_row}, {g.sensor_col}), the training data's is {geometry.rows} x "
                          f"{geometry.cols} at {geometry.resolution_m} m (sensor cell {geometry.sensor_row}, {geometry.sensor_col})")
     try:
-        model.load_state_dict(ck["model"])
-    except (RuntimeError, KeyError) as e:
+        model.load_state_dict(weights)
+    except (RuntimeError, KeyError, ValueError) as e:
         raise CheckpointError(f"{ck['path']}: its weights do not fit {arch}: {e}") from None
     data = ck.get("data") or {}
     # frames behind the weights: the checkpoint's own run and, where it was itself fine-tuned, its start's
     # (recorded the same way, so a chain of fine-tunes adds up); a start without a record counts none
     frames, before = frames_seen(ck), (ck.get("init") or {}).get("frames_seen") if isinstance(ck.get("init"), dict) else None
-    return {"path": str(ck["path"]), "architecture": arch, "step": ck.get("step"),
+    return {"path": str(ck["path"]), "architecture": ck["architecture"], **({"grown_into": arch} if grown else {}), "step": ck.get("step"),
             "frames_seen": None if frames is None else frames + int(before or 0),
             "trained_on": data.get("sequence") or [s.get("kind") for s in data.get("sources", [])]}
 

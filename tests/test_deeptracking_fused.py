@@ -49,7 +49,7 @@ def _rel(a, b):
     return float((a.float() - b.float()).norm() / b.float().norm().clamp_min(1e-12))
 
 
-@pytest.mark.parametrize("arch", ["gru3dilconv_48", "gru3dilconvbias_16"])
+@pytest.mark.parametrize("arch", ["gru3dilconv_48", "gru3dilconvbias_16", "gru3dilconvfb_48"])
 @pytest.mark.parametrize("stm", [False, True])
 def test_fused_matches_reference_float32(arch, stm):
     loss_ref, g_ref = _loss_and_grads(arch, stm, False, "float32")

@@ -98,6 +98,7 @@ DOCUMENTED = {
     "gru3dilconv_48": (35_617, 0),
     "gru3dilconvbias_16": (1_514_730, 1_479_145),
     "gru3dilconvbias_48": (1_514_762, 1_479_145),
+    "gru3dilconvfb_48": (42_529, 0),
 }
 
 
@@ -127,6 +128,88 @@ def test_receptive_fields_dilated_and_dense_agree():
     assert build_model("gru3dilconv_16", (21, 21)).receptive_field == 15
     assert build_model("gru3_16_a", (21, 21)).receptive_field == 15
     assert [c.receptive_field for c in build_model("gru3dilconv_48", (21, 21)).cells] == [3, 5, 9]
+
+
+def _state_response(name, rows=31):
+    """|change| of each layer's new state after one blank step, when a unit impulse is added at the
+    centre of the top layer's previous state (float64, random weights)."""
+    torch.manual_seed(3)
+    m = build_model(name, (rows, rows)).double()
+    with torch.no_grad():
+        for p in m.parameters():
+            p.normal_(0, 0.5)
+    x = torch.zeros(1, 2, rows, rows, dtype=torch.float64)
+    base = [torch.rand(1, c, rows, rows, dtype=torch.float64) - 0.5 for c in m.state_channels]
+    kicked = [s.clone() for s in base]
+    kicked[-1][0, 0, rows // 2, rows // 2] += 1.0
+    with torch.no_grad():
+        _, a = m.step(x, base)
+        _, b = m.step(x, kicked)
+    return [(u - v).abs().amax(dim=(0, 1)) for u, v in zip(a, b)]
+
+
+def _reach(diff):
+    """Chebyshev radius (cells) around the centre of the cells a change reached."""
+    rows = diff.shape[0]
+    i, j = torch.nonzero(diff > 1e-12, as_tuple=True)
+    return int(torch.maximum((i - rows // 2).abs(), (j - rows // 2).abs()).max())
+
+
+def test_feedback_lets_the_top_state_reach_every_cell_within_fourteen_in_a_frame():
+    """Without input the top layer of the dilated stack moves its state only through its own 3x3
+    kernel at dilation 4, twice through the reset gate: to the 4-cell lattice within 8 cells (25
+    places).  With feedback the state passes the dilation-1, 2 and 4 layers in turn each frame, each
+    twice (gates, then candidate): every cell within 2 (2 + 4 + 8) = 14."""
+    rows, c = 41, 20
+    plain = _state_response("gru3dilconv_48", rows)
+    assert [_reach(d) if (d > 1e-12).any() else None for d in plain] == [None, None, 8]
+    moved = torch.nonzero(plain[-1] > 1e-12)
+    assert len(moved) == 25 and bool(((moved - c) % 4 == 0).all())
+    fb = _state_response("gru3dilconvfb_48", rows)
+    assert [_reach(d) for d in fb] == [2, 6, 14]
+    assert bool((fb[-1][c - 14 : c + 15, c - 14 : c + 15] > 1e-12).all())
+
+
+def test_grown_feedback_model_computes_its_source_function_and_learns_the_feedback():
+    from deeptracking.models import grow_state_dict
+
+    torch.manual_seed(4)
+    src = build_model("gru3dilconv_48", (13, 11))
+    fb = build_model("gru3dilconvfb_48", (13, 11))
+    fb.load_state_dict(grow_state_dict(src.state_dict(), "gru3dilconvfb_48"))
+    sa, sb = init_state(src, 2), init_state(fb, 2)
+    frames = [(torch.rand(2, 2, 13, 11) > 0.6).float() for _ in range(3)] + [torch.zeros(2, 2, 13, 11)] * 3
+    for x in frames:
+        a, sa = src.step(x, sa)
+        b, sb = fb.step(x, sb)
+        torch.testing.assert_close(b, a, rtol=0, atol=1e-6)
+    b.sum().backward()
+    fb_w = fb.cells[0].gates.weight.grad[:, 2:18]  # the feedback's input channels, started at zero
+    assert float(fb_w.abs().max()) > 0
+    with pytest.raises(ValueError, match="no smaller architecture"):
+        grow_state_dict(src.state_dict(), "gru3dilconv_48")
+    with pytest.raises(ValueError, match="input channels"):
+        grow_state_dict(build_model("rnn16", (13, 11)).state_dict() | {
+            "cells.0.gates.weight": torch.zeros(32, 5, 3, 3), "cells.0.candidate.weight": torch.zeros(16, 5, 3, 3)}, "gru3dilconvfb_48")
+
+
+def test_fast_step_refuses_feedback_and_the_filter_steps_it_exactly():
+    from deeptracking.fast import FastGRUStep
+    from deeptracking.filter import DeepTrackingFilter
+    from trackcmp.geometry import GridGeometry
+
+    geom = GridGeometry.centred(4.0, 0.4)  # 11 x 11 cells
+    torch.manual_seed(5)
+    m = build_model("gru3dilconvfb_48", geom.shape).eval()
+    with pytest.raises(TypeError, match="without feedback"):
+        FastGRUStep(m)
+    f = DeepTrackingFilter(m, geom)
+    grids = (np.random.default_rng(0).random((2, 6, 2, *geom.shape)) > 0.5).astype(np.float32)
+    batched = f.predict_windows(grids, 3)
+    for w in range(2):
+        f.reset()
+        streamed = [f.step(grids[w, t] if t < 3 else None) for t in range(6)]
+        np.testing.assert_allclose(np.stack(streamed), batched[w], atol=1e-5)
 
 
 def test_unknown_architecture_is_a_clear_error():

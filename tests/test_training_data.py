@@ -253,6 +253,14 @@ def test_init_fine_tunes_only_a_matching_architecture_and_grid(seqs, tmp_path):
         assert torch.equal(v, base["model"][k])
     with pytest.raises(ValueError, match="it is a gru3dilconv_16 model and this run trains rnn16"):
         load_init(build_model("rnn16", GEOM.shape), tmp_path / "base" / "last.pt", "rnn16", GEOM)
+    # a feedback model grows from its feedback-free counterpart (models.grow_state_dict), not from another
+    with pytest.raises(ValueError, match="it is a gru3dilconv_16 model and this run trains gru3dilconvfb_48"):
+        load_init(build_model("gru3dilconvfb_48", GEOM.shape), tmp_path / "base" / "last.pt", "gru3dilconvfb_48", GEOM)
+    train(seqs[0], tmp_path / "base48", tiny(steps=1, arch="gru3dilconv_48"))
+    grown = build_model("gru3dilconvfb_48", GEOM.shape)
+    info = load_init(grown, tmp_path / "base48" / "last.pt", "gru3dilconvfb_48", GEOM)
+    assert info["architecture"] == "gru3dilconv_48" and info["grown_into"] == "gru3dilconvfb_48"
+    assert torch.equal(grown.cells[0].gates.weight[:, 2:18], torch.zeros_like(grown.cells[0].gates.weight[:, 2:18]))
     big = GridGeometry.centred(6.0, 0.4)
     with pytest.raises(ValueError, match=r"its grid is 11 x 11 at 0.4 m .* the training data's is 17 x 17"):
         load_init(build_model("gru3dilconv_16", big.shape), tmp_path / "base" / "last.pt", "gru3dilconv_16", big)
