@@ -24,7 +24,7 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def train(
         sequence: Optional[List[Path]] = typer.Argument(None, help="Training sequences or recordings (files or folders); the last --val-fraction of each is held out."),
-        arch: str = typer.Option("gru3dilconvbias_48", help="Architecture: rnn16, rnn48, gru3_16_a, gru3dilconv_16/_48, gru3dilconvbias_16/_48."),
+        arch: str = typer.Option("gru3dilconvbias_48", help="Architecture: rnn16, rnn48, gru3_16_a, gru3dilconv_16/_48, gru3dilconvbias_16/_48, gru3dilconvfb_48."),
         stm: bool = typer.Option(False, "--stm/--no-stm", help="Warp the hidden state with the egomotion (Spatial Transformer)."),
         out: Path = typer.Option(..., "--out", "-o", help="Run directory: last.pt, best.pt, metrics.csv, curves.png (and train.lock: one run at a time in it)."),
         steps: int = typer.Option(1000, help="Optimiser steps (mini-batches) in total."),
