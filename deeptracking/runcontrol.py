@@ -120,25 +120,23 @@ def load_init(model, path, arch: str, geometry) -> dict:
     from trackcmp.geometry import GridGeometry
 
     from .checkpoint import CheckpointError, frames_seen, load_checkpoint
-
     from .models import get_spec, grow_state_dict, grown_from
 
     ck = load_checkpoint(path)
-    weights, grown = ck["model"], False
+    grown = False
     if ck["architecture"] != arch:
         smaller = grown_from(get_spec(arch))
         if smaller is None or smaller.name != ck["architecture"]:
             raise ValueError(f"cannot fine-tune from {ck['path']}: it is a {ck['architecture']} model and this run trains {arch}; "
                              f"pass --arch {ck['architecture']} or another --init")
-        # a feedback model starts from its feedback-free counterpart's function (models.grow_state_dict)
-        weights, grown = grow_state_dict(ck["model"], arch), True
+        grown = True  # a feedback model starts from its feedback-free counterpart's function
     g = GridGeometry.from_dict(ck["geometry"])
     if g != geometry:
         raise ValueError(f"cannot fine-tune from {ck['path']}: its grid is {g.rows} x {g.cols} at {g.resolution_m} m "
                          f"(sensor cell {g.sensor_row}, {g.sensor_col}), the training data's is {geometry.rows} x "
                          f"{geometry.cols} at {geometry.resolution_m} m (sensor cell {geometry.sensor_row}, {geometry.sensor_col})")
     try:
-        model.load_state_dict(weights)
+        model.load_state_dict(grow_state_dict(ck["model"], arch) if grown else ck["model"])
     except (RuntimeError, KeyError, ValueError) as e:
         raise CheckpointError(f"{ck['path']}: its weights do not fit {arch}: {e}") from None
     data = ck.get("data") or {}

@@ -189,8 +189,8 @@ def test_grown_feedback_model_computes_its_source_function_and_learns_the_feedba
     with pytest.raises(ValueError, match="no smaller architecture"):
         grow_state_dict(src.state_dict(), "gru3dilconv_48")
     with pytest.raises(ValueError, match="input channels"):
-        grow_state_dict(build_model("rnn16", (13, 11)).state_dict() | {
-            "cells.0.gates.weight": torch.zeros(32, 5, 3, 3), "cells.0.candidate.weight": torch.zeros(16, 5, 3, 3)}, "gru3dilconvfb_48")
+        grow_state_dict({"cells.0.gates.weight": torch.zeros(32, 5, 3, 3), "cells.0.candidate.weight": torch.zeros(16, 5, 3, 3)},
+                        "gru3dilconvfb_48")
 
 
 def test_fast_step_refuses_feedback_and_the_filter_steps_it_exactly():
