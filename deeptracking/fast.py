@@ -113,11 +113,17 @@ class FastGRUStep:
     only; ``True``: raise if they cannot be built).  Both give the same numbers to ~1e-7.
     """
 
+    @staticmethod
+    def supports(model) -> bool:
+        """True for the models this step runs: ConvGRU stacks without feedback (its buffers hold each
+        layer's input beside its state; the feedback would need a third)."""
+        return isinstance(model, DeepTrackingGRU) and not model.spec.feedback
+
     def __init__(self, model: DeepTrackingGRU, fused: bool | None = None, dtype: torch.dtype = torch.float32,
                  kernels: bool | None = None):
         if not isinstance(model, DeepTrackingGRU):
             raise TypeError(f"FastGRUStep runs ConvGRU models; got {type(model).__name__}")
-        if model.spec.feedback:  # its buffers hold each layer's input beside its state; feedback would need a third
+        if not self.supports(model):
             raise TypeError(f"FastGRUStep runs ConvGRU stacks without feedback; {model.spec.name} steps through model.step")
         if dtype not in (torch.float32, torch.bfloat16):
             raise ValueError(f"FastGRUStep runs in float32 or bfloat16; got {dtype}")

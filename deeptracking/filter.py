@@ -25,7 +25,7 @@ from trackcmp.tracker import check_frame
 from .accel import resolve_bf16
 from .checkpoint import load_checkpoint, model_from_checkpoint, training_summary
 from .fast import FastGRUStep
-from .models import DeepTrackingGRU, init_state
+from .models import init_state
 from .recurrence import Unrolled
 from .stm import check_egomotion, warp_state
 
@@ -55,9 +55,9 @@ class DeepTrackingFilter:
         self._state: list[torch.Tensor] | None = None
         self._x = torch.zeros(1, 2, *geometry.shape, device=self.device).contiguous(memory_format=self.memory_format)
         self._blank = torch.zeros(1, 2, *geometry.shape)  # a blanked frame's input, for the C-kernel path
-        # On a CPU the ConvGRU models step through the fused oneDNN path (same numbers, faster).
+        # On a CPU the ConvGRU models step through the fused oneDNN path (same numbers, faster), where it runs them.
         self._fast = None
-        if self.device.type == "cpu" and isinstance(self.model, DeepTrackingGRU) and not self.model.spec.feedback:
+        if self.device.type == "cpu" and FastGRUStep.supports(self.model):
             self._fast = FastGRUStep(self.model, dtype=torch.bfloat16 if self.bf16 else torch.float32)
         self._state_dtype = torch.float32  # the state stays float32 on every path
 
