@@ -214,6 +214,54 @@ def test_perfect_tracker_through_occlusion_scores_one_on_surface_truth(tmp_path)
     assert m["hidden_object_recall_by_class"]["car"]["recall_blanked"] == pytest.approx(1.0)
 
 
+def test_visible_recall_by_speed_bins_objects_by_ground_speed(tmp_path):
+    """A standing car (2 visible cells), a walker at 1.5 m/s (1 cell) and a cyclist at 5 m/s (1 cell, behind the
+    sensor's view from frame 0, so never scored); a tracker that keeps the car's near cell and the walker scores
+    1/2 on standing objects and 1 on walking ones, and the speed bins are those of hypot(vx, vy)."""
+    from trackcmp.evaluation.runner import SPEED_BINS_MPS, speed_bin_names, speed_bins
+
+    n = 4
+    grids = np.zeros((n, 2) + G.shape, np.uint8)
+    grids[:, 0, :, :6] = 1  # the sensor sees columns 0-5
+    surface = np.zeros((n,) + G.shape, np.uint16)
+    surface[:, 1, 2:4] = SURFACE_OBJECT + 0  # the car
+    surface[:, 6, 5] = SURFACE_OBJECT + 1  # the walker
+    surface[:, 7, 7] = SURFACE_OBJECT + 2  # the cyclist, out of view
+    grids[:, 1] = (surface > 0) & (grids[:, 0] > 0)
+    objs = np.zeros(3, OBJECT_DTYPE)
+    objs["id"], objs["cls"] = [1, 2, 3], [0, 3, 2]
+    objs["vx"], objs["vy"] = [0.0, 0.9, 3.0], [0.0, 1.2, 4.0]
+    path = tmp_path / "v.tcseq"
+    with SequenceWriter(path, G, frame_rate_hz=8.0, has_truth=True, has_objects=True, has_surface=True, has_static=True) as w:
+        for t in range(n):
+            w.append(grids[t], t / 8.0, pose=(0, 0, 0), truth=(surface[t] > 0).astype(np.uint8), objects=objs,
+                     surface=surface[t], static=np.zeros(G.shape, np.uint8))
+    keep = np.zeros(G.shape, np.float32)
+    keep[1, 2] = keep[6, 5] = 0.9
+
+    class Keeper:
+        name = "keeper"
+
+        def reset(self, geometry):
+            pass
+
+        def step(self, frame, egomotion=None):
+            return keep
+
+    names = speed_bin_names()
+    assert names[0] == "0-0.2 m/s" and names[-1] == f">= {SPEED_BINS_MPS[-1]:g} m/s" and len(names) == len(SPEED_BINS_MPS)
+    assert speed_bins(objs).tolist() == [0, 2, 4]  # 0, 1.5 and 5 m/s
+    unknown = objs.copy()
+    unknown["vx"][1] = np.nan
+    assert speed_bins(unknown).tolist() == [0, -1, 4]  # an unknown velocity is binned nowhere
+    res, _ = evaluate(Sequence(path), {"keeper": Keeper()}, EvaluationConfig(shown=2, hidden=2, bootstrap=0), progress=False)
+    rec = res["trackers"]["keeper"]["visible_recall_by_speed"]
+    assert list(rec) == list(names)
+    assert rec["0-0.2 m/s"]["visible_cells_blanked"] == 4 and rec["0-0.2 m/s"]["recall_blanked"] == pytest.approx(0.5)
+    assert rec["1-2 m/s"]["visible_cells"] == [1, 1, 1, 1] and rec["1-2 m/s"]["recall"] == [1.0] * 4
+    assert rec["4-8 m/s"]["visible_cells_blanked"] == 0 and rec["4-8 m/s"]["recall_blanked"] is None
+
+
 def _downgrade(path, drop=("surface", "static")):
     import json
 

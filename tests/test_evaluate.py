@@ -311,6 +311,38 @@ def test_occlusion_recall_by_class(tmp_path):
     assert hid["cyclist"]["occluded_cells_blanked"] == 0  # partly seen: not a hidden object
 
 
+def test_visible_recall_by_speed_on_footprint_truth(tmp_path):
+    """Without visible-surface labels the seen footprint cells are scored by their object's speed: a walker crossing
+    one 0.2 m cell a frame at 8 Hz (1.6 m/s) is kept by a last-frame copy while shown and lost once blanked."""
+    frames = 4
+    objs, truth = [], np.zeros((frames, 5, 5), np.uint8)
+    for t in range(frames):
+        o = np.zeros(1, OBJECT_DTYPE)
+        o["x"], o["y"], o["vx"], o["length"], o["width"], o["cls"] = -0.4 + 0.2 * t, -0.4, 1.6, 0.1, 0.1, 3
+        objs.append(o)
+        truth[t, 0, t] = 1
+    vis = np.ones((frames, 5, 5), np.uint8)
+    seq = write_seq(tmp_path / "w.tcseq", np.stack([vis, truth], axis=1), truth=truth, objects=objs)
+
+    class LastFrame:
+        name = "last"
+
+        def reset(self, geometry):
+            self.last = None
+
+        def step(self, frame, egomotion=None):
+            if frame is not None:
+                self.last = frame[1].astype(np.float32)
+            return self.last
+
+    r, _ = evaluate(seq, {"last": LastFrame()}, EvaluationConfig(shown=2, hidden=2, bootstrap=0), progress=False)
+    rec = r["trackers"]["last"]["visible_recall_by_speed"]
+    assert rec["1-2 m/s"]["visible_cells"] == [1, 1, 1, 1]
+    assert rec["1-2 m/s"]["recall"] == [1.0, 1.0, 0.0, 0.0]
+    assert rec["1-2 m/s"]["visible_cells_blanked"] == 2 and rec["1-2 m/s"]["recall_blanked"] == 0.0
+    assert all(rec[b]["visible_cells_blanked"] == 0 for b in rec if b != "1-2 m/s")
+
+
 def test_hidden_object_mask():
     from trackcmp.evaluation.masks import hidden_object_mask
 

@@ -62,19 +62,22 @@ def test_report_contains_every_tracker_figure_and_table(tmp_path):
     for name in ("last-frame", "half"):
         assert name in page and name in md
     # Figures promised: F1 dynamic (the headline, first), F1 all visible, AP, F1 truth, F1 occluded, class
-    # recall, hidden-object recall, reliability, odometry, 2 strips and the GIF = 12, each embedded as base64.
+    # recall, hidden-object recall, recall by speed, reliability, odometry, 2 strips and the GIF = 13, each embedded
+    # as base64.
     imgs = re.findall(r"<img alt='([^']*)' src='data:image/(png|gif);base64,([A-Za-z0-9+/=]+)'>", page)
-    assert len(imgs) == 12, [i[0] for i in imgs]
+    assert len(imgs) == 13, [i[0] for i in imgs]
     assert imgs[0][0] == "F1 against horizon: dynamic cells (the headline)"
     assert sum(1 for i in imgs if i[1] == "gif") == 1
     alts = {i[0] for i in imgs}
     assert {"F1 against horizon: all visible cells", "F1 truth", "F1 occluded", "reliability", "odometry",
-            "Tracking through occlusion, per object class", "Objects hidden entirely, per object class"} <= alts
+            "Tracking through occlusion, per object class", "Objects hidden entirely, per object class",
+            "recall by speed"} <= alts
+    assert "What moves, by speed" in md and "| 0-0.2 m/s (n=" in md
     assert page.count("<table>") >= 6
     assert "ate_rmse_m" in page
     # Markdown references existing figure files, the HTML does not need them.
     refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert len(refs) == 12 and all((tmp_path / "rep" / r).is_file() for r in refs)
+    assert len(refs) == 13 and all((tmp_path / "rep" / r).is_file() for r in refs)
     assert "## s\n" in md  # the section is named after the sequence (s.tcseq), not the output folder
     # The F1 table row of last-frame holds the numbers of the results.
     f1 = res["trackers"]["last-frame"]["metrics"]["visible"]["f1_mean"]

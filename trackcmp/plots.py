@@ -130,17 +130,20 @@ def reliability(results: dict, target: str):
     return fig
 
 
-def class_recall(results: dict, key: str = "occlusion_recall_by_class", title: str = "tracking through occlusion, per class (blanked frames)"):
-    """Recall of occluded object cells per class over the blanked frames, one bar group per class.
+def class_recall(results: dict, key: str = "occlusion_recall_by_class", title: str = "tracking through occlusion, per class (blanked frames)",
+                 ylabel: str = "recall of occluded object cells"):
+    """Recall of object cells per label over the blanked frames, one bar group per label.
 
-    key: ``occlusion_recall_by_class`` (every unseen object cell) or ``hidden_object_recall_by_class``
-    (cells of objects entirely unseen in that frame).
+    key: ``occlusion_recall_by_class`` (every unseen object cell), ``hidden_object_recall_by_class``
+    (cells of objects entirely unseen in that frame) or ``visible_recall_by_speed`` (object cells in
+    the visible space, by the object's speed).
     """
     names = [n for n in results["trackers"] if key in results["trackers"][n]]
     if not names:
         return None
-    classes = [c for c in results["trackers"][names[0]][key]
-               if results["trackers"][names[0]][key][c]["occluded_cells_blanked"] > 0]
+    first = results["trackers"][names[0]][key]
+    cells = next((k for k in next(iter(first.values()), {}) if k.endswith("_cells_blanked")), None)
+    classes = [c for c in first if cells and first[c][cells] > 0]
     if not classes:
         return None
     colours = _tracker_colours(list(results["trackers"]))
@@ -152,7 +155,7 @@ def class_recall(results: dict, key: str = "occlusion_recall_by_class", title: s
         ax.bar(np.arange(len(classes)) + i * width - 0.4 + width / 2, vals, width, color=colours[n], label=n)
     ax.set_xticks(np.arange(len(classes)), classes)
     ax.set_ylim(0, 1)
-    ax.set_ylabel("recall of occluded object cells")
+    ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7, ncol=2 if len(names) > 5 else 1)
     ax.grid(alpha=0.3, axis="y")

@@ -261,6 +261,30 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                               f"mean over episodes of the recall of its visible-surface cells, and in brackets the share of its frames with "
                               f"a cell predicted occupied within {e0['near_m']:g} m of them; by duration k and by class."))
 
+    speed = {n: res["trackers"][n].get("visible_recall_by_speed") for n in names}
+    s0 = speed[names[0]]
+    if s0 and all(speed.values()):
+        bins = [b for b in s0 if s0[b]["visible_cells_blanked"] > 0]
+        last = int(np.flatnonzero(blank)[-1]) if blank.any() else None
+        if bins and last is not None:
+            h_last = int(horizons[last])
+            out.append(_Block("h3", "What moves, by speed"))
+            fig = plots.class_recall(res, "visible_recall_by_speed", "recall of objects' visible cells, by ground speed (blanked frames)",
+                                     ylabel="recall of visible object cells")
+            if fig is not None:
+                out.append(_Block("image", text="recall by speed", path=_save(fig, fig_dir / f"{slug}-speed-recall.png")))
+
+            def rec(n, b):
+                d = speed[n][b]
+                r = d["recall"][last] if d["visible_cells"][last] else None
+                return f"{_fmt(d['recall_blanked'])} ({_fmt(r)})"
+
+            hdr = ["tracker"] + [f"{b} (n={s0[b]['visible_cells_blanked']}; {s0[b]['visible_cells'][last]} at +{h_last})" for b in bins]
+            out.append(_Block("table", header=hdr, rows=[[n] + [rec(n, b) for b in bins] for n in names]))
+            out.append(_Block("p", "Recall of the cells of objects that lie in the scored visible space off the static structure, by "
+                              f"the object's ground speed: over all blanked frames, and in brackets at +{h_last}; n = such cells. "
+                              "Standing objects need only be kept; the faster an object, the further a tracker must carry it."))
+
     out.append(_Block("h3", "Calibration"))
     cal_target = "occluded" if "occluded" in metrics0 and truth_kind == "visible-surface" else ("truth" if "truth" in metrics0 else headline)
     out.append(_Block("image", text="reliability", path=_save(plots.reliability(res, cal_target), fig_dir / f"{slug}-reliability.png")))

@@ -23,7 +23,10 @@ and, with object annotations, per object class: the recall of the occluded visib
 objects (``occlusion_recall_by_class``) and of objects hidden entirely in that frame
 (``hidden_object_recall_by_class``: none of their visible-surface cells visible; only a tracker that
 carried the object through the occlusion predicts these), and the hidden-object episodes
-(``hidden_episodes``, :mod:`.episodes`).  Cells of the sequence's ``ignore`` array (KITTI DontCare
+(``hidden_episodes``, :mod:`.episodes`); and per ground speed of the object
+(``visible_recall_by_speed``, bins :data:`SPEED_BINS_MPS`): the recall of the cells of objects
+that lie in the scored visible space off the static structure, per horizon -- how far each tracker
+carries what moves, and how fast it may move.  Cells of the sequence's ``ignore`` array (KITTI DontCare
 regions) are left out of every score.
 
 Data are read once per chunk of windows and shared by all trackers; the frames handed to trackers
@@ -65,6 +68,24 @@ TARGETS_DOC = {
 TARGET_ORDER = ("dynamic", "visible", "occluded", "truth")
 
 
+#: Edges of the ground-speed bins (m/s) of ``visible_recall_by_speed``: standing (under 0.2 m/s, the
+#: parked and the waiting), walking (to 2 m/s), cycling and slow traffic (to 8), faster traffic.
+SPEED_BINS_MPS = (0.0, 0.2, 1.0, 2.0, 4.0, 8.0)
+
+
+def speed_bin_names(edges=SPEED_BINS_MPS) -> tuple[str, ...]:
+    """Names of the speed bins: ``0-0.2 m/s``, ..., ``>= 8 m/s``."""
+    return tuple(f"{a:g}-{b:g} m/s" for a, b in zip(edges[:-1], edges[1:])) + (f">= {edges[-1]:g} m/s",)
+
+
+def speed_bins(objects: np.ndarray, edges=SPEED_BINS_MPS) -> np.ndarray:
+    """Bin index of each object's ground speed (``hypot(vx, vy)``, world frame, m/s); -1 (not scored by
+    speed) where the velocity is not finite."""
+    speed = np.hypot(objects["vx"], objects["vy"])
+    b = np.searchsorted(np.asarray(edges), speed, side="right") - 1
+    return np.where(np.isfinite(speed), b, -1).astype(np.int16)
+
+
 #: Windows per call of a tracker's batched ``predict_windows`` (bounds memory: 32 x 20 x 101 x 101 floats).
 BATCH_WINDOWS = 32
 
@@ -95,25 +116,29 @@ class _WindowData:
     labels: np.ndarray | None  # (L, rows, cols) int16 class index or -1
     hidden: np.ndarray | None  # (L, rows, cols) bool: cells of objects entirely unseen in that frame
     positive: np.ndarray | None  # (L, rows, cols) bool: occluded object cells (per-class recall)
+    speed: np.ndarray | None  # (L, rows, cols) int16 speed bin of the object in the cell, or -1
+    seen_object: np.ndarray | None  # (L, rows, cols) bool: object cells in the scored visible space (per-speed recall)
     surface: np.ndarray | None  # (L, rows, cols) uint16 visible-surface labels
     episodes: list  # hidden-object episodes scored in this window (episodes.window_pairs)
 
 
 def _surface_classes(surface: np.ndarray, objects: list[np.ndarray], visible: np.ndarray):
-    """Class index per cell (-1 none) and the cells of objects wholly unseen, from visible-surface labels
-    (sparse: only the labelled cells are touched)."""
+    """Class index and speed bin per cell (-1 none) and the cells of objects wholly unseen, from
+    visible-surface labels (sparse: only the labelled cells are touched)."""
     counts = np.array([len(o) for o in objects], np.int64)
     offs = np.concatenate([[0], np.cumsum(counts)])
     labels = np.full(surface.shape, -1, np.int16)
+    speed = np.full(surface.shape, -1, np.int16)
     hidden = np.zeros(surface.shape, bool)
     if offs[-1] == 0:
-        return labels, hidden
-    cls = np.concatenate([o["cls"] for o in objects]).astype(np.int16)
+        return labels, speed, hidden
+    rows = np.concatenate(objects)
     row, flat = object_rows(surface, offs)
-    labels.reshape(-1)[flat] = cls[row]
+    labels.reshape(-1)[flat] = rows["cls"].astype(np.int16)[row]
+    speed.reshape(-1)[flat] = speed_bins(rows)[row]
     seen = np.bincount(row[visible.reshape(-1)[flat]], minlength=int(offs[-1]))
     hidden.reshape(-1)[flat] = seen[row] == 0
-    return labels, hidden
+    return labels, speed, hidden
 
 
 def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_index: int,
@@ -139,7 +164,7 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
         ego = np.array(chunk.egomotion[a : a + L] if tracker_egomotion is None else tracker_egomotion[int(s) : int(s) + L])
         ego[0] = se2.IDENTITY
         ego.flags.writeable = False
-        truth = occl = occ_target = labels = hidden = positive = surface = None
+        truth = occl = occ_target = labels = hidden = positive = surface = speed = seen_object = None
         pairs = []
         if chunk.truth is not None or chunk.surface is not None:
             occl = ~vis if keep is None else ~vis & keep
@@ -152,8 +177,9 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
             occ_target = surface >= SURFACE_OBJECT
             occl = occl & dyn
             if chunk.objects is not None:
-                labels, hidden = _surface_classes(surface, chunk.objects[a : a + L], vis)
+                labels, speed, hidden = _surface_classes(surface, chunk.objects[a : a + L], vis)
                 positive = (labels >= 0) & occl
+                seen_object = (speed >= 0) & mask & dyn
             if episodes is not None:
                 pairs = window_pairs(episodes, int(s), k, L)
         elif truth is not None and chunk.objects is not None:
@@ -161,8 +187,11 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
             labels = np.stack([r[0] for r in rasters])
             hidden = np.stack([hidden_object_mask(r[1], vis[j]) for j, r in enumerate(rasters)])
             positive = (truth > 0) & occl
+            speed = np.stack([np.where(r[1] >= 0, speed_bins(chunk.objects[a + j])[np.maximum(r[1], 0)], -1).astype(np.int16)
+                              if len(chunk.objects[a + j]) else np.full(g.shape, -1, np.int16) for j, r in enumerate(rasters)])
+            seen_object = (speed >= 0) & (truth > 0) & mask & dyn
         out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, dyn, w_grids[:, OCCUPANCY], truth, occl,
-                               occ_target, all_mask, labels, hidden, positive, surface, pairs))
+                               occ_target, all_mask, labels, hidden, positive, speed, seen_object, surface, pairs))
     return out
 
 
@@ -304,6 +333,8 @@ def evaluate(
     acc = {n: {t: TargetAccumulator(L, config.threshold) for t in targets} for n in names}
     cls_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
     hid_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
+    speed_acc = {n: ClassRecallAccumulator(L, speed_bin_names(), config.threshold, cells_name="visible_cells")
+                 for n in names} if has_labels else {}
     ep_acc = {n: EpisodeAccumulator(seq.object_classes, g.resolution_m, config.episode_near_m, config.threshold)
               for n in names} if episodes is not None else {}
     tracker_s = dict.fromkeys(names, 0.0)
@@ -327,6 +358,8 @@ def evaluate(
         if w.labels is not None:
             cls_acc[name].add(pred, w.labels, w.positive)
             hid_acc[name].add(pred, w.labels, w.positive & w.hidden)
+        if w.speed is not None:
+            speed_acc[name].add(pred, w.speed, w.seen_object)
         if w.episodes:
             ep_acc[name].add(pred, w.surface, w.episodes)
         e = example_slot.get(w.index)
@@ -435,6 +468,7 @@ def evaluate(
         if name in cls_acc:
             entry["occlusion_recall_by_class"] = cls_acc[name].summary(plan.blanked)
             entry["hidden_object_recall_by_class"] = hid_acc[name].summary(plan.blanked)
+            entry["visible_recall_by_speed"] = speed_acc[name].summary(plan.blanked)
         if name in ep_acc:
             entry["hidden_episodes"] = ep_acc[name].summary()
         tracker_results[name] = entry

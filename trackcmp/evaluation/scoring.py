@@ -235,17 +235,22 @@ def reliability_curve(pos: np.ndarray, neg: np.ndarray, prob_sum: np.ndarray, bi
 
 
 class ClassRecallAccumulator:
-    """Recall of occluded truth cells per object class: cells of a class's footprints that are truly
-    occupied but not visible in the observation, and how many of them the tracker predicts occupied."""
+    """Recall of truth cells per label (an object class, or a speed bin): of the cells a window marks
+    positive (e.g. a class's footprint cells that are truly occupied but not visible in the
+    observation), how many the tracker predicts occupied.
 
-    def __init__(self, steps: int, classes: tuple[str, ...], threshold: float = 0.5):
+    ``cells_name`` names the positive cells in the summary (``occluded_cells``, ``visible_cells``).
+    """
+
+    def __init__(self, steps: int, classes: tuple[str, ...], threshold: float = 0.5, cells_name: str = "occluded_cells"):
         self.steps, self.classes, self.threshold = steps, tuple(classes), threshold
+        self.cells_name = cells_name
         self.hit = np.zeros((steps, len(classes)), np.int64)
         self.total = np.zeros((steps, len(classes)), np.int64)
         self._offsets: np.ndarray | None = None
 
     def add(self, prediction: np.ndarray, labels: np.ndarray, positive: np.ndarray) -> None:
-        """prediction (L, rows, cols); labels (L, rows, cols) class index or -1; positive: occluded truth cells."""
+        """prediction (L, rows, cols); labels (L, rows, cols) label index or -1; positive: the cells scored."""
         C = len(self.classes)
         sel = positive & (labels >= 0) & (labels < C)
         if self._offsets is None or self._offsets.shape != labels.shape:
@@ -266,9 +271,9 @@ class ClassRecallAccumulator:
             tb, hb = int(tot[blanked].sum()), int(hit[blanked].sum())
             out[name] = {
                 "recall": _nan_list(per_step),
-                "occluded_cells": tot.tolist(),
+                self.cells_name: tot.tolist(),
                 "recall_blanked": (hb / tb) if tb else None,
-                "occluded_cells_blanked": tb,
+                f"{self.cells_name}_blanked": tb,
             }
         return out
 
