@@ -214,7 +214,7 @@ def test_perfect_tracker_through_occlusion_scores_one_on_surface_truth(tmp_path)
     assert m["hidden_object_recall_by_class"]["car"]["recall_blanked"] == pytest.approx(1.0)
 
 
-def test_visible_recall_by_speed_bins_objects_by_ground_speed(tmp_path):
+def test_visible_recall_by_speed_bins_objects_by_ground_speed(tmp_path, capsys):
     """A standing car (2 visible cells), a walker at 1.5 m/s (1 cell) and a cyclist at 5 m/s (1 cell, behind the
     sensor's view from frame 0, so never scored); a tracker that keeps the car's near cell and the walker scores
     1/2 on standing objects and 1 on walking ones, and the speed bins are those of hypot(vx, vy)."""
@@ -260,6 +260,14 @@ def test_visible_recall_by_speed_bins_objects_by_ground_speed(tmp_path):
     assert rec["0-0.2 m/s"]["visible_cells_blanked"] == 4 and rec["0-0.2 m/s"]["recall_blanked"] == pytest.approx(0.5)
     assert rec["1-2 m/s"]["visible_cells"] == [1, 1, 1, 1] and rec["1-2 m/s"]["recall"] == [1.0] * 4
     assert rec["4-8 m/s"]["visible_cells_blanked"] == 0 and rec["4-8 m/s"]["recall_blanked"] is None
+    # `trackcmp evaluate` prints the last blanked frame's recall, for the bins with cells there.
+    from trackcmp.commands.evaluate import print_summary
+
+    print_summary(res)
+    out = capsys.readouterr().out.splitlines()
+    at = out.index("what moves at +2: recall of the visible cells of objects, by ground speed:")
+    assert out[at + 1].split() == ["0-0.2", "m/s", "1-2", "m/s"]
+    assert out[at + 2].split() == ["keeper", "0.500", "1.000"]
 
 
 def _downgrade(path, drop=("surface", "static")):

@@ -20,7 +20,8 @@ def _row(values, idx) -> str:
 def print_summary(results: dict) -> None:
     """A short table on stdout: the headline F1 (dynamic cells: visible cells that are not static
     structure) at the last shown frame and each blanked frame, with "all visible" beside it, and
-    the hidden-object episode recall where the sequence has visible-surface truth."""
+    the hidden-object episode recall where the sequence has visible-surface truth, and the recall of
+    what moves at the last blanked frame by ground speed where it has objects."""
     names = list(results["trackers"])
     metrics0 = results["trackers"][names[0]]["metrics"]
     h = metrics0["visible"]["horizon"]
@@ -60,6 +61,16 @@ def print_summary(results: dict) -> None:
                 d = e["by_duration"][b] if e else None
                 cells.append(f"{'-':>14}" if not d or d["recall"] is None else f"{d['recall']:>6.3f} ({d['near']:.2f})")
             typer.echo(f"{n:<{width}}" + " ".join(f"{c:>14}" for c in cells))
+    speed = {n: results["trackers"][n].get("visible_recall_by_speed") for n in names}
+    if all(speed.values()):
+        last = max(idx, key=lambda i: h[i])
+        first = next(iter(speed.values()))
+        bins = [b for b in first if first[b]["visible_cells"][last]]
+        if bins and h[last] > 0:
+            typer.echo(f"what moves at +{h[last]}: recall of the visible cells of objects, by ground speed:")
+            typer.echo(" " * width + " ".join(f"{b:>11}" for b in bins))
+            for n in names:
+                typer.echo(f"{n:<{width}}" + " ".join(f"{speed[n][b]['recall'][last]:>11.3f}" for b in bins))
     for note in results.get("notes", []):
         typer.echo(f"note: {note}")
 
