@@ -132,10 +132,10 @@ def _surface_classes(surface: np.ndarray, objects: list[np.ndarray], visible: np
     hidden = np.zeros(surface.shape, bool)
     if offs[-1] == 0:
         return labels, speed, hidden
-    rows = np.concatenate(objects)
+    listed = np.concatenate(objects)  # every frame's objects, in the rows object_rows numbers
     row, flat = object_rows(surface, offs)
-    labels.reshape(-1)[flat] = rows["cls"].astype(np.int16)[row]
-    speed.reshape(-1)[flat] = speed_bins(rows)[row]
+    labels.reshape(-1)[flat] = listed["cls"].astype(np.int16)[row]
+    speed.reshape(-1)[flat] = speed_bins(listed)[row]
     seen = np.bincount(row[visible.reshape(-1)[flat]], minlength=int(offs[-1]))
     hidden.reshape(-1)[flat] = seen[row] == 0
     return labels, speed, hidden
