@@ -4,8 +4,8 @@ Simulates the first test world of each layout (crossing, T-junction, straight st
 ``--worlds N`` consecutive ones from ``--first``, of the test seed range (:mod:`trackcmp.simulate.worlds`), ``--frames``
 frames each (a multiple of the window, so that no window spans two worlds), into one sequence in the
 cache, evaluates every tracker on the same windows with the shared evaluator (window bootstrap
-intervals, pooled over all worlds) and prints F1 at each blanked horizon and the paired difference of
-each learned tracker against kalman at the last one.
+intervals, pooled over all worlds) and prints F1 at each blanked horizon, the paired difference of
+each learned tracker against kalman at the last one, and the recall of what moves there by ground speed.
 
     python benchmarks/bench_generalisation.py -t deeptracking=deeptracking/checkpoints/X.pt \
         -t kalman -t persistence -t static [--worlds 5 --first 0] [--frames 200] [--out results.json]
@@ -100,6 +100,10 @@ def main() -> None:
                 continue
             lo, hi = sorted((sign * d["ci_low"][last], sign * d["ci_high"][last]))
             print(f"  {n} - {ref} at +{h[last]}: {sign * d['mean'][last]:+.3f} [{lo:+.3f}, {hi:+.3f}]")
+    from trackcmp.evaluation.results import speed_recall_lines
+
+    for line in speed_recall_lines(res, width + 2):
+        print("  " + line)
 
 
 if __name__ == "__main__":

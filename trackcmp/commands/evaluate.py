@@ -40,7 +40,7 @@ def print_summary(results: dict) -> None:
         typer.echo(head)
         for n in names:
             typer.echo(f"{n:<{width}}" + _row(results["trackers"][n]["metrics"][target]["f1_mean"], idx))
-    from ..evaluation.results import verdict
+    from ..evaluation.results import speed_recall_lines, verdict
 
     for line in verdict(results):
         typer.echo(line)
@@ -61,16 +61,8 @@ def print_summary(results: dict) -> None:
                 d = e["by_duration"][b] if e else None
                 cells.append(f"{'-':>14}" if not d or d["recall"] is None else f"{d['recall']:>6.3f} ({d['near']:.2f})")
             typer.echo(f"{n:<{width}}" + " ".join(f"{c:>14}" for c in cells))
-    speed = {n: results["trackers"][n].get("visible_recall_by_speed") for n in names}
-    if all(speed.values()):
-        last = max(idx, key=lambda i: h[i])
-        first = next(iter(speed.values()))
-        bins = [b for b in first if first[b]["visible_cells"][last]]
-        if bins and h[last] > 0:
-            typer.echo(f"what moves at +{h[last]}: recall of the visible cells of objects, by ground speed:")
-            typer.echo(" " * width + " ".join(f"{b:>11}" for b in bins))
-            for n in names:
-                typer.echo(f"{n:<{width}}" + " ".join(f"{speed[n][b]['recall'][last]:>11.3f}" for b in bins))
+    for line in speed_recall_lines(results, width):
+        typer.echo(line)
     for note in results.get("notes", []):
         typer.echo(f"note: {note}")
 

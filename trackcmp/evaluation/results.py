@@ -228,3 +228,25 @@ def verdict_groups(results: dict, target: str = "dynamic") -> list[tuple[str, li
 def verdict(results: dict, target: str = "dynamic") -> list[str]:
     """:func:`verdict_groups` as terminal lines: ``verdict <leader>``, then each family's phrase indented."""
     return [line for head, parts in verdict_groups(results, target) for line in [f"verdict {head}"] + [f"  {p}" for p in parts]]
+
+
+def speed_recall_lines(results: dict, width: int | None = None) -> list[str]:
+    """The recall of what moves at the last blanked frame, by the object's ground speed
+    (``visible_recall_by_speed``), as terminal lines: a heading, the bins with cells there, one row
+    per tracker.  Empty where a tracker has no such score (no objects) or nothing is blanked."""
+    trackers = results["trackers"]
+    names = list(trackers)
+    speed = {n: trackers[n].get("visible_recall_by_speed") for n in names}
+    if not names or not all(speed.values()):
+        return []
+    h = trackers[names[0]]["metrics"]["visible"]["horizon"]
+    last = max(range(len(h)), key=lambda i: h[i])
+    first = speed[names[0]]
+    bins = [b for b in first if first[b]["visible_cells"][last]]
+    if not bins or h[last] < 1:
+        return []
+    width = width or max(len(n) for n in names) + 2
+    lines = [f"what moves at +{h[last]}: recall of the visible cells of objects, by ground speed:",
+             " " * width + " ".join(f"{b:>11}" for b in bins)]
+    lines += [f"{n:<{width}}" + " ".join(f"{speed[n][b]['recall'][last]:>11.3f}" for b in bins) for n in names]
+    return lines
