@@ -122,6 +122,14 @@ class _WindowData:
     episodes: list  # hidden-object episodes scored in this window (episodes.window_pairs)
 
 
+def _cell_speed_bins(index: np.ndarray, objects: np.ndarray) -> np.ndarray:
+    """Speed bin per cell (-1 none) from a footprint raster's object index (:func:`.masks.footprint_raster`)."""
+    out = np.full(index.shape, -1, np.int16)
+    inside = index >= 0
+    out[inside] = speed_bins(objects)[index[inside]]
+    return out
+
+
 def _surface_classes(surface: np.ndarray, objects: list[np.ndarray], visible: np.ndarray):
     """Class index and speed bin per cell (-1 none) and the cells of objects wholly unseen, from
     visible-surface labels (sparse: only the labelled cells are touched)."""
@@ -187,8 +195,7 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
             labels = np.stack([r[0] for r in rasters])
             hidden = np.stack([hidden_object_mask(r[1], vis[j]) for j, r in enumerate(rasters)])
             positive = (truth > 0) & occl
-            speed = np.stack([np.where(r[1] >= 0, speed_bins(chunk.objects[a + j])[np.maximum(r[1], 0)], -1).astype(np.int16)
-                              if len(chunk.objects[a + j]) else np.full(g.shape, -1, np.int16) for j, r in enumerate(rasters)])
+            speed = np.stack([_cell_speed_bins(r[1], chunk.objects[a + j]) for j, r in enumerate(rasters)])
             seen_object = (speed >= 0) & (truth > 0) & mask & dyn
         out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, dyn, w_grids[:, OCCUPANCY], truth, occl,
                                occ_target, all_mask, labels, hidden, positive, speed, seen_object, surface, pairs))
