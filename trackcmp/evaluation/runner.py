@@ -56,7 +56,10 @@ from .results import SCHEMA_NAME, SCHEMA_VERSION
 from .scoring import ClassRecallAccumulator, PredictionCodes, TargetAccumulator, bootstrap_indices, paired_differences
 
 TARGETS_DOC = {
-    "dynamic": "observed occupancy x_{t+h} on its visible cells that are not static structure (headline)",
+    "moving": "visible-surface cells of the objects moving at least the moving speed in x_{t+h} (positives) against the "
+              "observed-free visible cells off the static structure and off the standing objects (headline where the "
+              "truth knows velocities)",
+    "dynamic": "observed occupancy x_{t+h} on its visible cells that are not static structure (headline without velocities)",
     "visible": "observed occupancy x_{t+h} on all its visible cells (and the predictable space for a moving sensor)",
     "truth": "full-footprint occupancy y_{t+h} on every cell of the grid (interiors included: capped below 1)",
     "occluded": "visible-surface truth of the objects (each ray-traced alone) on the cells not visible in the observation "
@@ -65,7 +68,12 @@ TARGETS_DOC = {
                           "(no visible-surface truth in this sequence)",
 }
 #: The order in which targets are reported; the first one present is the headline.
-TARGET_ORDER = ("dynamic", "visible", "occluded", "truth")
+TARGET_ORDER = ("moving", "dynamic", "visible", "occluded", "truth")
+#: results.json key of the moving-object F1 (``trackers[NAME]["metrics"]["moving"]``): present where the
+#: sequence's truth knows the objects' velocities, and then the headline.
+MOVING_TARGET = "moving"
+#: An object at least this fast (m/s, ground speed in the world frame) is moving (``--moving-speed``).
+DEFAULT_MOVING_SPEED_MPS = 0.5
 
 
 #: Edges of the ground-speed bins (m/s) of ``visible_recall_by_speed``: standing (under 0.2 m/s, the
