@@ -61,12 +61,13 @@ def test_report_contains_every_tracker_figure_and_table(tmp_path):
     md = out["markdown"].read_text()
     for name in ("last-frame", "half"):
         assert name in page and name in md
-    # Figures promised: F1 dynamic (the headline, first), F1 all visible, AP, F1 truth, F1 occluded, class
-    # recall, hidden-object recall, recall by speed, reliability, odometry, 2 strips and the GIF = 13, each embedded
-    # as base64.
+    # Figures promised: F1 moving objects (the headline, first: the sequence has objects with velocities), F1
+    # dynamic, F1 all visible, AP, F1 truth, F1 occluded, class recall, hidden-object recall, recall by speed,
+    # reliability, odometry, 2 strips and the GIF = 14, each embedded as base64.
     imgs = re.findall(r"<img alt='([^']*)' src='data:image/(png|gif);base64,([A-Za-z0-9+/=]+)'>", page)
-    assert len(imgs) == 13, [i[0] for i in imgs]
-    assert imgs[0][0] == "F1 against horizon: dynamic cells (the headline)"
+    assert len(imgs) == 14, [i[0] for i in imgs]
+    assert imgs[0][0] == "F1 against horizon: moving objects (the headline)"
+    assert imgs[1][0] == "F1 against horizon: dynamic cells"
     assert sum(1 for i in imgs if i[1] == "gif") == 1
     alts = {i[0] for i in imgs}
     assert {"F1 against horizon: all visible cells", "F1 truth", "F1 occluded", "reliability", "odometry",
@@ -77,7 +78,7 @@ def test_report_contains_every_tracker_figure_and_table(tmp_path):
     assert "ate_rmse_m" in page
     # Markdown references existing figure files, the HTML does not need them.
     refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert len(refs) == 13 and all((tmp_path / "rep" / r).is_file() for r in refs)
+    assert len(refs) == 14 and all((tmp_path / "rep" / r).is_file() for r in refs)
     assert "## s\n" in md  # the section is named after the sequence (s.tcseq), not the output folder
     # The F1 table row of last-frame holds the numbers of the results.
     f1 = res["trackers"]["last-frame"]["metrics"]["visible"]["f1_mean"]
@@ -207,9 +208,12 @@ def test_compare_end_to_end_on_a_tiny_simulation(tmp_path):
     assert doc["sequence"]["has_truth"]
     page = (tmp_path / "rep" / "report.html").read_text()
     assert all(n in page for n in ("persistence", "static", "kalman")) and "image/gif" in page
-    assert "verdict at +1, dynamic cells: " in r.output and "is first at" in r.output  # on the terminal and in the report
+    # The simulator knows velocities: the moving-object F1 is the headline, printed first and the verdict's.
+    assert doc["headline"] == "moving" and list(doc["trackers"]["kalman"]["metrics"])[0] == "moving"
+    assert "verdict at +1, moving objects: " in r.output and "is first at" in r.output  # on the terminal and in the report
+    assert r.output.index("F1, moving objects") < r.output.index("F1, dynamic cells")
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "**Verdict**" in md and "- at +10, dynamic cells: " in md and "vs the best reference, " in md
+    assert "**Verdict** on the moving objects" in md and "- at +10, moving objects: " in md and "vs the best reference, " in md
     # A second run reuses the cached simulation.
     r2 = CliRunner().invoke(app, ["compare", "--frames", "48", "--trackers", "persistence", "--out", str(tmp_path / "rep2"),
                                   "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])

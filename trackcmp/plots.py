@@ -32,6 +32,7 @@ COLOURS = {
     "observed_occupied": (0.0, 0.0, 0.0),
 }
 TARGET_TITLES = {
+    "moving": "F1 on the moving objects (their cells against observed-free cells off static structure and standing objects)",
     "dynamic": "F1 on dynamic cells (visible, not static structure) of the observed future frame",
     "visible": "F1 on all visible cells of the observed future frame",
     "truth": "F1 against the full-footprint truth (whole grid)",

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, atomic
-from .evaluation.results import check_results, load_examples, load_results, paired_difference, verdict_groups
+from .evaluation.results import (TARGET_TITLES, check_results, headline_target, load_examples, load_results,
+                                 paired_difference, predicts_nothing, verdict_groups)
 
 
 @dataclass
@@ -83,6 +84,46 @@ def _save(fig, path: Path) -> Path:
     return atomic.save_figure(fig, path, format="png")
 
 
+def _headline_text(res: dict, headline: str, static: dict) -> str:
+    """The overview's line saying what the headline score is."""
+    if headline == "moving":
+        return (f"headline score: F1 on the **moving objects**: the cells of objects moving at least "
+                f"{res['config'].get('moving_speed_mps', 0.5):g} m/s (seen or hidden) against the observed-free cells off the "
+                "static structure and off the standing objects, so that neither walls nor parked cars decide it; "
+                "the dynamic cells and 'all visible' beside it")
+    if headline == "dynamic":
+        return ("headline score: F1 on the **dynamic cells**, the visible cells that are not static structure "
+                f"({static.get('rule', 'not recorded')}), so that predicting walls does not win; 'all visible' beside it")
+    return "headline score: F1 on all visible cells (results written before dynamic-cell scores)"
+
+
+#: The F1 tables' headings, by target.
+_F1_HEADINGS = {"moving": "F1 against horizon: moving objects", "dynamic": "F1 against horizon: dynamic cells",
+                "visible": "F1 against horizon: all visible cells"}
+
+
+def _f1_table(res: dict, target: str, headline: str, figure, fig_path: Path) -> list[_Block]:
+    """One target's F1 figure and table: shown mean, last shown, each blanked frame, the interval at the
+    last, AP and Brier."""
+    names = list(res["trackers"])
+    horizons = np.asarray(res["trackers"][names[0]]["metrics"]["visible"]["horizon"])
+    blank, shown = horizons >= 1, horizons <= 0
+    heading = _F1_HEADINGS[target] + (" (the headline)" if target == headline else "")
+    if target == "visible" and headline == "visible":
+        heading = "F1 against horizon (self-supervised, visible cells)"
+    hdr = ["tracker", "shown (mean)", "0"] + [f"+{int(h)}" for h in horizons[blank]] + [f"CI at +{int(horizons[-1])}", "AP (blanked mean)", "Brier (blanked)"]
+    rows = []
+    for n in names:
+        m = res["trackers"][n]["metrics"][target]
+        f1 = m["f1_mean"]
+        rows.append(
+            [n, _fmt(_mean(f1, shown)), _fmt(f1[int(np.flatnonzero(horizons == 0)[0])])]
+            + [_fmt(f1[i]) for i in np.flatnonzero(blank)]
+            + [f"{_fmt(m['f1_ci_low'][-1])}–{_fmt(m['f1_ci_high'][-1])}", _fmt(_mean(m["average_precision"], blank)), _fmt(_mean(m["brier"], blank), 4)]
+        )
+    return [_Block("h3", heading), _Block("image", text=heading, path=_save(figure, fig_path)), _Block("table", header=hdr, rows=rows)]
+
+
 def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     from . import plots
 
@@ -94,7 +135,7 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     out.append(_Block("h2", f"{label}"))
     prov = seq.get("provenance") or {}
     metrics0 = res["trackers"][names[0]]["metrics"]
-    headline = "dynamic" if "dynamic" in metrics0 else "visible"
+    headline = headline_target(res)
     static = res.get("static_structure") or {}
     truth_kind = res.get("truth_kind") or ("footprint" if seq["has_truth"] else None)
     out.append(
@@ -112,9 +153,7 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                 + (" and on the predictable space (cells visible in the last shown frame)" if proto["predictable_mask"] else "")
                 + f"; mean over windows with a {int(100 * res['config']['confidence'])}% bootstrap interval "
                 f"({res['config']['bootstrap']} resamples, seed {res['config']['seed']})",
-                "headline score: F1 on the **dynamic cells**, the visible cells that are not static structure "
-                f"({static.get('rule', 'not recorded')}), so that predicting walls does not win; 'all visible' beside it"
-                if headline == "dynamic" else "headline score: F1 on all visible cells (results written before dynamic-cell scores)",
+                _headline_text(res, headline, static),
                 "ground truth: " + ({"visible-surface": "visible-surface truth (each object ray-traced alone: what a perfect tracker "
                                     "through occlusion could reach)" + (", full footprints (secondary)" if seq["has_truth"] else ""),
                                     "footprint": "full-footprint occupancy (interiors included: no tracker reaches 1)"}.get(truth_kind, "none (self-supervised scores only)"))
@@ -133,32 +172,23 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     shown = horizons <= 0
     slug = "".join(c if c.isalnum() else "-" for c in label).strip("-").lower()
 
-    for target, heading in ((headline, "F1 against horizon: dynamic cells (the headline)" if headline == "dynamic"
-                             else "F1 against horizon (self-supervised, visible cells)"),
-                            ("visible", "F1 against horizon: all visible cells")):
-        if target == "visible" and headline == "visible":
-            continue
-        out.append(_Block("h3", heading))
-        out.append(_Block("image", text=heading, path=_save(plots.f1_vs_horizon(res, target), fig_dir / f"{slug}-f1-{target}.png")))
-        hdr = ["tracker", "shown (mean)", "0"] + [f"+{int(h)}" for h in horizons[blank]] + [f"CI at +{int(horizons[-1])}", "AP (blanked mean)", "Brier (blanked)"]
-        rows = []
-        for n in names:
-            m = res["trackers"][n]["metrics"][target]
-            f1 = m["f1_mean"]
-            rows.append(
-                [n, _fmt(_mean(f1, shown)), _fmt(f1[int(np.flatnonzero(horizons == 0)[0])])]
-                + [_fmt(f1[i]) for i in np.flatnonzero(blank)]
-                + [f"{_fmt(m['f1_ci_low'][-1])}–{_fmt(m['f1_ci_high'][-1])}", _fmt(_mean(m["average_precision"], blank)), _fmt(_mean(m["brier"], blank), 4)]
-            )
-        out.append(_Block("table", header=hdr, rows=rows))
+    for target in [t for t in ("moving", "dynamic", "visible") if t in metrics0]:
+        out += _f1_table(res, target, headline, plots.f1_vs_horizon(res, target), fig_dir / f"{slug}-f1-{target}.png")
     out.append(_Block("p", "F1 per frame averaged over windows (frames with no occupied cell in prediction and target left out); "
                       "'shown' averages the filtering frames, 0 is the last shown frame, +h the h-th blanked frame."
+                      + (" Moving objects: the cells of objects that move, against the observed-free cells off the static "
+                         "structure and off standing objects." if "moving" in metrics0 else "")
                       + (" Dynamic cells: visible cells off the static structure; all visible: every visible cell, walls included."
-                         if headline == "dynamic" else "")))
+                         if "dynamic" in metrics0 else "")))
 
+    empty = predicts_nothing(res)
+    if empty:
+        out.append(_Block("p", f"**Predicts nothing:** {', '.join(empty)} predicted no occupied cell at any blanked frame; "
+                          "it is shown in the tables but never ranked in the verdict."))
     groups = verdict_groups(res, headline)
     if groups:
-        out.append(_Block("p", "**Verdict**: the leader at the first and the last blanked frame, against the best of each other family."))
+        out.append(_Block("p", f"**Verdict** on the {TARGET_TITLES.get(headline, headline)}: the leader at the first and the "
+                          "last blanked frame, against the best of each other family."))
         out.append(_Block("list", items=["; ".join([head, *parts]) for head, parts in groups]))
     paired = (res.get("paired_f1") or {}).get(headline)
     if paired and len(names) > 1:
@@ -185,7 +215,7 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
 
     out.append(_Block("h3", "Precision, recall and average precision"))
     out.append(_Block("image", text="average precision", path=_save(plots.metric_vs_horizon(res, "average_precision", "average precision", headline), fig_dir / f"{slug}-ap.png")))
-    out.append(_Block("p", f"On the {headline} cells."))
+    out.append(_Block("p", f"On the {TARGET_TITLES.get(headline, headline)}."))
     hdr = ["tracker"] + [f"P/R +{int(h)}" for h in horizons[blank]]
     rows = []
     for n in names:
@@ -360,22 +390,27 @@ def _training_blocks(res: dict, names: list[str]) -> list[_Block]:
 
 
 def _overview(docs: list[dict], labels: list[str]) -> list[_Block]:
-    """One table over every results file: the headline F1 (dynamic cells) at the first and last blanked frame,
-    with all-visible and occluded F1 beside it."""
+    """One table over every results file: the moving-object F1 (where the truth knows velocities) and the
+    dynamic-cell F1 at the first and last blanked frame, with all-visible and occluded F1 beside them."""
     rows = []
+    with_moving = any("moving" in t["metrics"] for d in docs for t in d["trackers"].values())
     for lab, d in zip(labels, docs):
         for n, t in d["trackers"].items():
             m = t["metrics"]["visible"]
             dyn = t["metrics"].get("dynamic")
+            mov = t["metrics"].get("moving")
             h = np.asarray(m["horizon"])
             first, last = int(np.flatnonzero(h == 1)[0]), len(h) - 1
             occl = t["metrics"].get("occluded")
-            rows.append([lab, n, t.get("family", "custom"), _fmt(dyn["f1_mean"][first]) if dyn else "–",
+            lead = [_fmt(mov["f1_mean"][first]) if mov else "–", _fmt(mov["f1_mean"][last]) if mov else "–"] if with_moving else []
+            rows.append([lab, n + (" (predicts nothing)" if t.get("predicts_nothing") else ""), t.get("family", "custom"), *lead,
+                         _fmt(dyn["f1_mean"][first]) if dyn else "–",
                          _fmt(dyn["f1_mean"][last]) if dyn else "–", _fmt(m["f1_mean"][first]), _fmt(m["f1_mean"][last]),
                          f"+{int(h[last])}", _fmt(occl["f1_mean"][last]) if occl else "–"])
     return [
         _Block("h2", "Overview"),
-        _Block("table", header=["results", "tracker", "family", "dynamic F1 +1", "dynamic F1 last", "all visible F1 +1",
+        _Block("table", header=["results", "tracker", "family", *(["moving F1 +1", "moving F1 last"] if with_moving else []),
+                                "dynamic F1 +1", "dynamic F1 last", "all visible F1 +1",
                                 "all visible F1 last", "last horizon", "occluded F1 last"], rows=rows),
     ]
 

@@ -18,8 +18,9 @@ def _row(values, idx) -> str:
 
 
 def print_summary(results: dict) -> None:
-    """A short table on stdout: the headline F1 (dynamic cells: visible cells that are not static
-    structure) at the last shown frame and each blanked frame, with "all visible" beside it, and
+    """A short table on stdout: the headline F1 (moving objects where the truth knows velocities, else
+    dynamic cells: visible cells that are not static structure) at the last shown frame and each
+    blanked frame, then the dynamic cells and "all visible" beside it, and
     the hidden-object episode recall where the sequence has visible-surface truth, and the recall of
     what moves at the last blanked frame by ground speed where it has objects."""
     names = list(results["trackers"])
@@ -28,19 +29,26 @@ def print_summary(results: dict) -> None:
     idx = [i for i, x in enumerate(h) if x >= 0]
     width = max(max(len(n) for n in names) + 2, 14)
     head = " " * width + " ".join(f"{('+' if h[i] > 0 else '') + str(h[i]):>6}" for i in idx)
-    target_titles = [("dynamic", "F1, dynamic cells (visible, not static structure) by frames ahead -- the headline:"),
-                     ("visible", "F1, all visible cells:")]
+    from ..evaluation.results import headline_target, predicts_nothing, speed_recall_lines, verdict
+
+    headline = headline_target(results)
+    speed = results.get("config", {}).get("moving_speed_mps")
+    target_titles = [("moving", f"F1, moving objects (cells of objects at >= {speed:g} m/s; standing ones not scored) by frames ahead"
+                                if speed else "F1, moving objects by frames ahead"),
+                     ("dynamic", "F1, dynamic cells (visible, not static structure) by frames ahead"),
+                     ("visible", "F1, all visible cells")]
     if "occluded" in metrics0:
         kind = results.get("truth_kind") or "footprint"
-        target_titles.append(("occluded", f"F1, occluded cells against the {kind} truth:"))
+        target_titles.append(("occluded", f"F1, occluded cells against the {kind} truth"))
+    empty = set(predicts_nothing(results))
     for target, title in target_titles:
         if target not in metrics0:
             continue
-        typer.echo(title)
+        typer.echo(title + (" -- the headline:" if target == headline else ":"))
         typer.echo(head)
         for n in names:
-            typer.echo(f"{n:<{width}}" + _row(results["trackers"][n]["metrics"][target]["f1_mean"], idx))
-    from ..evaluation.results import speed_recall_lines, verdict
+            typer.echo(f"{n:<{width}}" + _row(results["trackers"][n]["metrics"][target]["f1_mean"], idx)
+                       + ("   (predicts nothing)" if n in empty else ""))
 
     for line in verdict(results):
         typer.echo(line)
@@ -87,6 +95,8 @@ def register(app: typer.Typer) -> None:
         examples: int = typer.Option(3, help="Windows whose predictions are kept for figures."),
         max_windows: int = typer.Option(None, help="Evaluate at most this many windows, spread evenly."),
         batched: str = typer.Option("auto", help="Use a tracker's batched predict_windows: auto, on, off."),
+        moving_speed: float = typer.Option(0.5, "--moving-speed", help="Objects at least this fast (m/s) are moving: the positives "
+                                           "of the moving-object F1, the headline where the truth knows velocities."),
         static_share: float = typer.Option(0.5, help="Real data: a cell occupied in more than this share of the frames in which "
                                            "it is visible is static structure, left out of the headline dynamic score."),
         egomotion: Path = typer.Option(None, help="Tell the trackers this egomotion instead of the sequence's: `trackcmp odometry`'s "
@@ -105,7 +115,7 @@ def register(app: typer.Typer) -> None:
             config = config_from_options(
                 shown=shown, hidden=hidden, stride=stride, split=split, test_fraction=test_fraction, threshold=threshold,
                 predictable_mask=predictable, bootstrap=bootstrap, seed=seed, examples=examples, max_windows=max_windows,
-                batched=batched, static_share=static_share,
+                batched=batched, static_share=static_share, moving_speed_mps=moving_speed,
             )
             path, results = evaluate_to_file(sequence, list(tracker), out, config, progress=progress, egomotion_file=egomotion)
         except (OSError, ValueError, TypeError, RuntimeError, TrackerUnavailable) as e:

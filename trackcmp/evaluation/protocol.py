@@ -26,6 +26,8 @@ from ..sequence import Sequence
 SPLITS = ("all", "train", "test")
 STATIC_DEFAULT = (10, 10)  # shown, hidden: the paper's static sensor at 8 Hz
 MOVING_DEFAULT = (5, 5)  # the paper's moving vehicle at 10 Hz
+#: An object at least this fast (m/s, ground speed in the world frame) is moving (``--moving-speed``).
+DEFAULT_MOVING_SPEED_MPS = 0.5
 
 
 @dataclass
@@ -55,6 +57,8 @@ class EvaluationConfig:
         structure is grown by this many cells first (range noise around walls).
     episode_near_m: a hidden object counts as still predicted ("near") in a frame when a cell predicted
         occupied lies within this many metres of one of its visible-surface cells (:mod:`.episodes`).
+    moving_speed_mps: an object at least this fast (ground speed, m/s) is *moving*: its cells are the
+        positives of the ``moving`` score, and the footprints of slower objects are left out of it.
     """
 
     shown: int | None = None
@@ -74,6 +78,7 @@ class EvaluationConfig:
     static_share: float = 0.5
     static_margin_cells: int = 1
     episode_near_m: float = 1.0
+    moving_speed_mps: float = DEFAULT_MOVING_SPEED_MPS
 
     def __post_init__(self):
         for name in ("shown", "hidden", "stride", "max_windows"):
@@ -102,6 +107,8 @@ class EvaluationConfig:
             raise ValueError(f"static_margin_cells must be >= 0; got {self.static_margin_cells}")
         if not (self.episode_near_m >= 0):
             raise ValueError(f"episode_near_m must be >= 0 metres; got {self.episode_near_m}")
+        if not (np.isfinite(self.moving_speed_mps) and self.moving_speed_mps > 0):
+            raise ValueError(f"moving_speed_mps must be a positive speed in m/s; got {self.moving_speed_mps}")
         if self.chunk_frames < 1:
             raise ValueError(f"chunk_frames must be >= 1; got {self.chunk_frames}")
 

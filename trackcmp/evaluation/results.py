@@ -182,13 +182,44 @@ def paired_difference(paired: dict, a: str, b: str, i: int) -> tuple[float, floa
     return sign * p["mean"][i], lo, hi
 
 
-def verdict_groups(results: dict, target: str = "dynamic") -> list[tuple[str, list[str]]]:
-    """For the first and the last blanked frame: the tracker with the best mean F1 on ``target``, and
-    its paired difference from the best tracker of each other family (learned, classical, reference),
-    with the bootstrap interval that says whether the lead holds (it excludes 0).  Each group is
-    (the leader, [one phrase per family]); empty where fewer than two trackers have a score."""
+#: Short names of the targets, as the terminal and the report head their tables.
+TARGET_TITLES = {
+    "moving": "moving objects",
+    "dynamic": "dynamic cells",
+    "visible": "all visible cells",
+    "occluded": "occluded cells",
+    "truth": "full-footprint truth",
+}
+
+
+def headline_target(results: dict) -> str:
+    """The target a results file leads with: its ``headline`` (``moving`` where the truth knows the
+    objects' velocities, else ``dynamic``), or, for files written before a target existed, the first
+    of dynamic and visible that every tracker has."""
+    metrics0 = next(iter(results["trackers"].values()))["metrics"]
+    for t in (results.get("headline"), "dynamic", "visible"):
+        if t and t in metrics0:
+            return t
+    return "visible"
+
+
+def predicts_nothing(results: dict) -> list[str]:
+    """Trackers that predicted no occupied cell at any blanked frame (``predicts_nothing``)."""
+    return [n for n, t in results["trackers"].items() if t.get("predicts_nothing")]
+
+
+def verdict_groups(results: dict, target: str | None = None) -> list[tuple[str, list[str]]]:
+    """For the first and the last blanked frame: the tracker with the best mean F1 on ``target``
+    (default: the headline), and its paired difference from the best tracker of each other family
+    (learned, classical, reference), with the bootstrap interval that says whether the lead holds
+    (it excludes 0).  A tracker that predicts nothing is never the leader or the best of its family.
+    Each group is (the leader, [one phrase per family]); empty where fewer than two trackers have a score."""
+    target = target or headline_target(results)
     trackers = results["trackers"]
-    names = list(trackers)
+    empty = set(predicts_nothing(results))
+    names = [n for n in trackers if n not in empty]
+    if not names:
+        return []
     m0 = trackers[names[0]]["metrics"].get(target)
     if m0 is None or len(names) < 2:
         return []
@@ -221,13 +252,19 @@ def verdict_groups(results: dict, target: str = "dynamic") -> list[tuple[str, li
                 held = "the lead holds" if lo > 0 else "within the noise"
             parts.append(f"vs the best {fam}, {rival} at {f1[rival]:.3f}: paired difference {d:+.3f}, "
                          f"{level:.0f}% interval {lo:+.3f}..{hi:+.3f}: {held}")
-        groups.append((f"at +{horizons[i]}, {target} cells: {best} ({family[best]}) is first at {f1[best]:.3f}", parts))
+        what = TARGET_TITLES.get(target, f"{target} cells")
+        groups.append((f"at +{horizons[i]}, {what}: {best} ({family[best]}) is first at {f1[best]:.3f}", parts))
     return groups
 
 
-def verdict(results: dict, target: str = "dynamic") -> list[str]:
-    """:func:`verdict_groups` as terminal lines: ``verdict <leader>``, then each family's phrase indented."""
-    return [line for head, parts in verdict_groups(results, target) for line in [f"verdict {head}"] + [f"  {p}" for p in parts]]
+def verdict(results: dict, target: str | None = None) -> list[str]:
+    """:func:`verdict_groups` as terminal lines: ``verdict <leader>``, then each family's phrase indented,
+    then a line naming the trackers left out because they predict nothing."""
+    lines = [line for head, parts in verdict_groups(results, target) for line in [f"verdict {head}"] + [f"  {p}" for p in parts]]
+    empty = predicts_nothing(results)
+    if empty:
+        lines.append(f"predicts nothing (no occupied cell at any blanked frame; not ranked): {', '.join(empty)}")
+    return lines
 
 
 def speed_recall_lines(results: dict, width: int | None = None) -> list[str]:

@@ -19,6 +19,14 @@ blanked frames.  Its L outputs are scored against
 * ``truth``:    the simulator's full-footprint occupancy y_t on the whole grid (secondary: it holds
   building and car interiors that no sensor sees);
 
+* ``moving``: **the headline where the truth knows the objects' velocities**: the visible-surface
+  cells (or, without them, the footprint truth) of the objects moving at least
+  ``moving_speed_mps`` in the scored frame, off the static structure, are the positives (seen or
+  hidden: a tracker that carries a walker behind a car scores there); the negatives are the
+  observed-free visible cells that are neither static structure nor within one cell of a standing
+  object's footprint (slower than that speed, or of unknown velocity).  Standing objects count
+  neither way, so a tracker that predicts only the static background scores 0 by construction;
+
 and, with object annotations, per object class: the recall of the occluded visible-surface cells of
 objects (``occlusion_recall_by_class``) and of objects hidden entirely in that frame
 (``hidden_object_recall_by_class``: none of their visible-surface cells visible; only a tracker that
@@ -48,10 +56,10 @@ from ..metrics import f1_from_counts
 from ..sequence import OCCUPANCY, VISIBILITY, Sequence
 from ..tracker import Tracker
 from ..sequence import SURFACE_OBJECT
-from .background import StaticStructure, estimate_static
+from .background import StaticStructure, estimate_static, grow
 from .episodes import EpisodeAccumulator, Episodes, find_episodes, object_rows, window_pairs
 from .masks import footprint_raster, hidden_object_mask, predictable_masks
-from .protocol import EvaluationConfig, WindowPlan, plan_windows
+from .protocol import DEFAULT_MOVING_SPEED_MPS, EvaluationConfig, WindowPlan, plan_windows
 from .results import SCHEMA_NAME, SCHEMA_VERSION
 from .scoring import ClassRecallAccumulator, PredictionCodes, TargetAccumulator, bootstrap_indices, paired_differences
 
@@ -72,8 +80,6 @@ TARGET_ORDER = ("moving", "dynamic", "visible", "occluded", "truth")
 #: results.json key of the moving-object F1 (``trackers[NAME]["metrics"]["moving"]``): present where the
 #: sequence's truth knows the objects' velocities, and then the headline.
 MOVING_TARGET = "moving"
-#: An object at least this fast (m/s, ground speed in the world frame) is moving (``--moving-speed``).
-DEFAULT_MOVING_SPEED_MPS = 0.5
 
 
 #: Edges of the ground-speed bins (m/s) of ``visible_recall_by_speed``: standing (under 0.2 m/s, the
@@ -126,6 +132,8 @@ class _WindowData:
     positive: np.ndarray | None  # (L, rows, cols) bool: occluded object cells (per-class recall)
     speed: np.ndarray | None  # (L, rows, cols) int16 speed bin of the object in the cell, or -1
     seen_object: np.ndarray | None  # (L, rows, cols) bool: object cells in the scored visible space (per-speed recall)
+    moving_target: np.ndarray | None  # (L, rows, cols) bool: cells of moving objects (the moving score's positives)
+    moving_mask: np.ndarray | None  # (L, rows, cols) bool: the moving score's positives and negatives
     surface: np.ndarray | None  # (L, rows, cols) uint16 visible-surface labels
     episodes: list  # hidden-object episodes scored in this window (episodes.window_pairs)
 
@@ -138,28 +146,68 @@ def _cell_speed_bins(index: np.ndarray, objects: np.ndarray) -> np.ndarray:
     return out
 
 
-def _surface_classes(surface: np.ndarray, objects: list[np.ndarray], visible: np.ndarray):
-    """Class index and speed bin per cell (-1 none) and the cells of objects wholly unseen, from
-    visible-surface labels (sparse: only the labelled cells are touched)."""
+def is_moving(objects: np.ndarray, speed_mps: float) -> np.ndarray:
+    """Whether each object's ground speed (``hypot(vx, vy)``, m/s) is at least ``speed_mps``; an
+    unknown (non-finite) velocity is not moving."""
+    with np.errstate(invalid="ignore"):
+        return np.hypot(objects["vx"], objects["vy"]) >= speed_mps
+
+
+def standing_zone(objects: np.ndarray, pose: np.ndarray, geometry, speed_mps: float) -> np.ndarray:
+    """(rows, cols) bool: the footprints of one frame's objects that are not moving (slower than
+    ``speed_mps`` or of unknown velocity), grown by one cell: left out of the moving score, since a
+    tracker that keeps a parked car or a waiting walker is neither right nor wrong about what moves."""
+    standing = objects[~is_moving(objects, speed_mps)]
+    if len(standing) == 0:
+        return np.zeros(geometry.shape, bool)
+    return grow(footprint_raster(standing, pose, geometry)[1] >= 0, 1)
+
+
+def _cell_moving(index: np.ndarray, objects: np.ndarray, speed_mps: float) -> np.ndarray:
+    """Cells of moving objects from a footprint raster's object index (:func:`.masks.footprint_raster`)."""
+    out = np.zeros(index.shape, bool)
+    inside = index >= 0
+    out[inside] = is_moving(objects, speed_mps)[index[inside]]
+    return out
+
+
+def _surface_classes(surface: np.ndarray, objects: list[np.ndarray], visible: np.ndarray, moving_speed_mps: float):
+    """Class index and speed bin per cell (-1 none), the cells of objects wholly unseen and the
+    cells of moving objects, from visible-surface labels (sparse: only the labelled cells are touched)."""
     counts = np.array([len(o) for o in objects], np.int64)
     offs = np.concatenate([[0], np.cumsum(counts)])
     labels = np.full(surface.shape, -1, np.int16)
     speed = np.full(surface.shape, -1, np.int16)
     hidden = np.zeros(surface.shape, bool)
+    moving = np.zeros(surface.shape, bool)
     if offs[-1] == 0:
-        return labels, speed, hidden
+        return labels, speed, hidden, moving
     listed = np.concatenate(objects)  # every frame's objects, in the rows object_rows numbers
     row, flat = object_rows(surface, offs)
     labels.reshape(-1)[flat] = listed["cls"].astype(np.int16)[row]
     speed.reshape(-1)[flat] = speed_bins(listed)[row]
     seen = np.bincount(row[visible.reshape(-1)[flat]], minlength=int(offs[-1]))
     hidden.reshape(-1)[flat] = seen[row] == 0
-    return labels, speed, hidden
+    moving.reshape(-1)[flat] = is_moving(listed, moving_speed_mps)[row]
+    return labels, speed, hidden, moving
+
+
+def _moving_score_cells(moving: np.ndarray, standing: np.ndarray, scored: np.ndarray, occupancy: np.ndarray,
+                        dynamic: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The moving score's positives and its mask (positives and negatives), all (L, rows, cols) bool.
+
+    moving: cells of moving objects; standing: the grown footprints of the others; scored: the
+    visible (and predictable) cells of the observation; dynamic: off the static structure; keep:
+    not ignored.  Negatives are observed free, off the static structure and off standing objects.
+    """
+    positive = moving & dynamic & keep
+    negative = scored & (occupancy == 0) & dynamic & ~standing & ~positive
+    return positive, positive | negative
 
 
 def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_index: int,
              tracker_egomotion: np.ndarray | None = None, static: StaticStructure | None = None,
-             episodes: Episodes | None = None) -> list[_WindowData]:
+             episodes: Episodes | None = None, moving_speed_mps: float = DEFAULT_MOVING_SPEED_MPS) -> list[_WindowData]:
     L, k = plan.length, plan.shown
     g = seq.geometry
     grids = chunk.grids
@@ -181,6 +229,7 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
         ego[0] = se2.IDENTITY
         ego.flags.writeable = False
         truth = occl = occ_target = labels = hidden = positive = surface = speed = seen_object = None
+        moving_target = moving_mask = None
         pairs = []
         if chunk.truth is not None or chunk.surface is not None:
             occl = ~vis if keep is None else ~vis & keep
@@ -193,9 +242,11 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
             occ_target = surface >= SURFACE_OBJECT
             occl = occl & dyn
             if chunk.objects is not None:
-                labels, speed, hidden = _surface_classes(surface, chunk.objects[a : a + L], vis)
+                labels, speed, hidden, moving = _surface_classes(surface, chunk.objects[a : a + L], vis, moving_speed_mps)
                 positive = (labels >= 0) & occl
                 seen_object = (speed >= 0) & mask & dyn
+                standing = np.stack([standing_zone(chunk.objects[a + j], chunk.poses[a + j], g, moving_speed_mps) for j in range(L)])
+                moving_target, moving_mask = _moving_score_cells(moving, standing, mask, w_grids[:, OCCUPANCY], dyn, all_mask)
             if episodes is not None:
                 pairs = window_pairs(episodes, int(s), k, L)
         elif truth is not None and chunk.objects is not None:
@@ -205,8 +256,12 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
             positive = (truth > 0) & occl
             speed = np.stack([_cell_speed_bins(r[1], chunk.objects[a + j]) for j, r in enumerate(rasters)])
             seen_object = (speed >= 0) & (truth > 0) & mask & dyn
+            moving = np.stack([_cell_moving(r[1], chunk.objects[a + j], moving_speed_mps) for j, r in enumerate(rasters)]) & (truth > 0)
+            standing = np.stack([standing_zone(chunk.objects[a + j], chunk.poses[a + j], g, moving_speed_mps) for j in range(L)])
+            moving_target, moving_mask = _moving_score_cells(moving, standing, mask, w_grids[:, OCCUPANCY], dyn, all_mask)
         out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, dyn, w_grids[:, OCCUPANCY], truth, occl,
-                               occ_target, all_mask, labels, hidden, positive, speed, seen_object, surface, pairs))
+                               occ_target, all_mask, labels, hidden, positive, speed, seen_object, moving_target, moving_mask,
+                               surface, pairs))
     return out
 
 
@@ -340,7 +395,8 @@ def evaluate(
                              chunk_frames=config.chunk_frames)
     episodes = find_episodes(seq, config.chunk_frames) if (has_surface and seq.has_objects) else None
     background_s = time.perf_counter() - t0
-    targets = ["dynamic", "visible"]
+    # The moving score needs the objects' velocities, and cells to find them in (surface or footprint truth).
+    targets = ([MOVING_TARGET] if has_labels else []) + ["dynamic", "visible"]
     if has_truth or has_surface:
         targets.append("occluded")
     if has_truth:
@@ -362,10 +418,16 @@ def evaluate(
     ex_labels = np.full((len(example_idx), L) + g.shape, -1, np.int16) if has_labels else None
     ex_mask = np.zeros((len(example_idx), L) + g.shape, bool)
 
+    predicts = dict.fromkeys(names, False)  # whether a tracker predicted any occupied cell at a blanked frame
+
     def score(name: str, w: _WindowData, pred: np.ndarray) -> None:
         a = acc[name]
         codes = PredictionCodes(pred, config.threshold)  # binned once, shared by every target
+        if not predicts[name]:
+            predicts[name] = bool((pred[plan.shown :] >= config.threshold).any())
         a["visible"].add_with_subset(codes, w.occupancy, w.visible_mask, w.dynamic_mask, a["dynamic"])
+        if w.moving_target is not None:
+            a[MOVING_TARGET].add(codes, w.moving_target, w.moving_mask)
         if w.occluded_target is not None:
             a["occluded"].add(codes, w.occluded_target, w.occluded_mask)
         if w.truth is not None:
@@ -392,7 +454,7 @@ def evaluate(
         t0 = time.perf_counter()
         chunk = seq.window(int(starts[0]), int(starts[-1]) + L - int(starts[0]))
         t1 = time.perf_counter()
-        windows = _prepare(seq, plan, chunk, starts, first, tracker_egomotion, static, episodes)
+        windows = _prepare(seq, plan, chunk, starts, first, tracker_egomotion, static, episodes, config.moving_speed_mps)
         prep_s += time.perf_counter() - t1
         read_s += t1 - t0
         for w in windows:
@@ -472,6 +534,8 @@ def evaluate(
         entry = {
             "name": name,
             **{k: v for k, v in info.get(name, {}).items() if k != "name"},
+            # No occupied cell at any blanked frame: never a verdict's leader or the best of its family.
+            "predicts_nothing": not predicts[name],
             "metrics": metrics,
             "timing": {
                 "tracker_seconds": tracker_s[name],
@@ -519,7 +583,7 @@ def evaluate(
         "config": config.to_dict(),
         "protocol": plan.to_dict(),
         "targets": {t: TARGETS_DOC["occluded_footprint" if (t == "occluded" and not has_surface) else t] for t in targets},
-        "headline": "dynamic",
+        "headline": next(t for t in TARGET_ORDER if t in targets),
         "static_structure": static.to_dict(),
         "truth_kind": "visible-surface" if has_surface else ("footprint" if has_truth else None),
         "episodes_found": None if episodes is None else len(episodes),
