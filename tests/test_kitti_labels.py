@@ -136,3 +136,21 @@ def test_real_kitti_labels_0001_classes_placement_and_fit(tmp_path):
         attach_kitti_labels(empty, labels_file, calib_file)
     res, _ = evaluate(Sequence(good), {"none": _Zero()}, EvaluationConfig(max_windows=5, bootstrap=0), progress=False)
     assert "occluded" in res["trackers"]["none"]["metrics"] and res["truth_kind"] == "visible-surface"
+
+
+def test_velocities_from_a_tracks_consecutive_boxes_hand_computed(tmp_path):
+    """A car labelled at x = 6, 7, 9 m (lidar frame, static sensor, 10 Hz) on frames 0, 1, 2 and a pedestrian
+    seen once: the car's velocity is its displacement to the next labelled frame (10 then 20 m/s), its last
+    frame keeps the previous one (20 m/s); a track of one box has no neighbour (0)."""
+    calib_file = tmp_path / "calib.txt"
+    calib_file.write_text(CALIB_TEXT)
+    calib = read_calib(calib_file)
+    labels = tmp_path / "labels.txt"
+    labels.write_text("".join(_label_line(f, 3, "Car", calib, (x, 2.0, -0.9), 4.0, 2.0, 1.6, 0.0) for f, x in ((0, 6.0), (1, 7.0), (2, 9.0)))
+                      + _label_line(1, 4, "Pedestrian", calib, (9.0, 3.0, -0.9), 0.6, 0.6, 1.7, 0.0))
+    objs = objects_per_frame(read_labels(labels), calib, np.zeros((3, 3)), 10.0)
+    car = [o[o["id"] == 3][0] for o in objs]
+    np.testing.assert_allclose([c["vx"] for c in car], [10.0, 20.0, 20.0], atol=1e-4)  # the label text rounds the boxes
+    np.testing.assert_allclose([c["vy"] for c in car], [0.0, 0.0, 0.0], atol=1e-4)
+    walker = objs[1][objs[1]["id"] == 4][0]
+    assert walker["vx"] == 0.0 and walker["vy"] == 0.0

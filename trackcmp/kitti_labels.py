@@ -220,19 +220,30 @@ def attach_kitti_labels(sequence_path, label_file, calib_file, *, check_fit: boo
     proj = dontcare_projection(calib, g, heights)
     dc = labels[labels["type"] == "DontCare"]
     dc_frames = dc["frame"].astype(np.int64)
+    labels_info = {"label_file": str(label_file), "calib_file": str(calib_file), "classes": list(KITTI_CLASSES), **fit}
+    rewrite_with_objects(seq, objects, KITTI_CLASSES, labels_info,
+                         ignore=lambda f: dontcare_mask(dc["bbox"][dc_frames == f], proj, g).astype(np.uint8))
+    return {"frames": seq.frames, "objects": int(sum(len(o) for o in objects)), "dontcare": int(len(dc)), **fit}
+
+
+def rewrite_with_objects(seq: Sequence, objects: list[np.ndarray], classes, labels_info: dict, ignore=None) -> None:
+    """Rewrite ``seq`` in place (atomically) with per-frame ``objects`` (OBJECT_DTYPE, world frame) and their
+    visible-surface truth (each footprint ray-traced alone), the provenance's ``labels`` set to ``labels_info``.
+
+    ignore: ``ignore(frame) -> (rows, cols) uint8`` cells left out of every score, or None for none.
+    """
+    g = seq.geometry
     scanner = surface_scanner(g)
     has_clouds = "clouds" in seq.meta["arrays"]
-    provenance = dict(seq.provenance, labels={"label_file": str(label_file), "calib_file": str(calib_file),
-                                              "classes": list(KITTI_CLASSES), **fit})
-    with SequenceWriter(path, g, frame_rate_hz=seq.frame_rate_hz, has_truth=False, has_objects=True, has_surface=True,
-                        has_ignore=True, scan_angles=seq.scan_angles, store_clouds=has_clouds, sensor=seq.sensor,
-                        provenance=provenance, object_classes=KITTI_CLASSES, overwrite=True) as w:
+    provenance = dict(seq.provenance, labels=labels_info)
+    with SequenceWriter(seq.path, g, frame_rate_hz=seq.frame_rate_hz, has_truth=False, has_objects=True, has_surface=True,
+                        has_ignore=ignore is not None, scan_angles=seq.scan_angles, store_clouds=has_clouds, sensor=seq.sensor,
+                        provenance=provenance, object_classes=tuple(classes), overwrite=True) as w:
         for a in range(0, seq.frames, 256):
             win = seq.window(a, min(256, seq.frames - a))
             for j in range(len(win)):
                 f = a + j
+                extra = {} if ignore is None else {"ignore": ignore(f)}
                 w.append(win.grids[j], float(win.times[j]), pose=win.poses[j], egomotion=win.egomotion[j],
                          objects=objects[f], surface=surface_labels(objects[f], win.poses[j], g, scanner),
-                         ignore=dontcare_mask(dc["bbox"][dc_frames == f], proj, g).astype(np.uint8),
-                         scan=None if win.scans is None else win.scans[j], cloud=seq.cloud(f) if has_clouds else None)
-    return {"frames": seq.frames, "objects": int(sum(len(o) for o in objects)), "dontcare": int(len(dc)), **fit}
+                         scan=None if win.scans is None else win.scans[j], cloud=seq.cloud(f) if has_clouds else None, **extra)

@@ -36,6 +36,9 @@ def register(app: typer.Typer) -> None:
         labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI tracking label file (label_02/NNNN.txt) of this "
                                               "recording: attach its boxes as objects with visible-surface truth; DontCare is ignored in scores."),
         calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (calib/NNNN.txt), with --labels."),
+        people_topic: Optional[str] = typer.Option(None, "--people-topic", help="Bag topic of annotated people (leg_tracker/msg/Person): "
+                                                   "attach them as moving truth (default: the bag's only such topic, if any)."),
+        people_radius: float = typer.Option(0.25, "--people-radius", help="Annotated people's footprint: a square of side twice this, metres."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
         keep_partial: bool = typer.Option(False, "--keep-partial", help="On a truncated or corrupt recording, keep the frames before the damage."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
@@ -81,11 +84,37 @@ def register(app: typer.Typer) -> None:
             except (OSError, ValueError) as e:
                 fail(f"{e} (the grids are kept, without labels, in {report.path})")
             typer.echo(f"labels: {done['objects']} boxes on {done['frames']} frames, {done['dontcare']} DontCare regions ignored")
+        if report.path and not report.error:
+            _attach_people(source, report.path, people_topic, people_radius, fail)
         if report.error:
             kept = f"kept in {report.path}" if report.path else (
                 "nothing written; --keep-partial keeps the frames before the damage" if report.source_damaged and report.frames
                 else "nothing written")
             fail(f"stopped after {report.frames} frames ({kept}): {report.error}")
+
+
+def _attach_people(source: Path, path: Path, topic: str | None, radius_m: float, fail) -> None:
+    """Annotated people of a bag (``--people-topic``, or its only people topic) as the sequence's moving truth."""
+    from ..readers.rosbag import is_bag
+
+    if not is_bag(source):
+        if topic is not None:
+            fail(f"--people-topic reads a ROS bag; {source} is not one (the grids are kept, without people, in {path})")
+        return
+    from ..people_labels import PeopleError, attach_people, people_topics
+
+    try:
+        if topic is None:
+            found = people_topics(source)
+            if len(found) != 1:
+                if found:
+                    typer.echo(f"note: {len(found)} people topics ({', '.join(found)}); choose one with --people-topic")
+                return
+        done = attach_people(path, source, topic, radius_m)
+    except (OSError, ValueError, PeopleError) as e:
+        fail(f"{e} (the grids are kept, without people, in {path})")
+    typer.echo(f"people: {done['placed']} annotations of {done['people_topic']} on {done['frames_with_people']} frames "
+               f"({done['moving']} moving at 0.5 m/s or more), footprint {2 * radius_m:g} m")
 
 
 def still_sensor(path) -> str | None:
