@@ -308,3 +308,30 @@ def test_upgrade_regenerates_a_simulated_v1_sequence_and_bumps_a_real_one(tmp_pa
     (real / "meta.json").write_text(json.dumps(m))
     with pytest.raises(SequenceFormatError, match="newer trackcmp"):
         Sequence(real)
+
+
+def test_smear_tolerant_background_keeps_walls_static_under_jittered_egomotion(tmp_path):
+    """A still sensor in a 6 m square room, its poses jittered as a registration's are (0.1 m and 1 degree, every
+    frame): counted cell by cell the walls smear and many of their cells fall under half their frames; with the
+    registration tolerance every wall cell of every frame is static structure, and the room's middle is not."""
+    g = GridGeometry(rows=41, cols=41, resolution_m=0.2, sensor_row=20, sensor_col=20)
+    n = 40
+    grid = np.zeros((2,) + g.shape, np.uint8)
+    grid[0, 5:36, 5:36] = 1
+    for edge in (np.s_[5, 5:36], np.s_[35, 5:36], np.s_[5:36, 5], np.s_[5:36, 35]):
+        grid[1][edge] = 1
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.normal(0, 0.1, (n, 2)), rng.normal(0, np.radians(1.0), n)])
+    path = tmp_path / "j.tcseq"
+    with SequenceWriter(path, g, frame_rate_hz=10.0, overwrite=True) as w:
+        for t in range(n):
+            w.append(grid, t / 10.0, pose=poses[t])
+    seq = Sequence(path)
+    walls = np.broadcast_to(grid[1] > 0, (n,) + g.shape)
+    tolerant = estimate_static(seq, moving=True, share=0.5, margin_cells=0)
+    masks = tolerant.masks(None, poses)
+    assert tolerant.tolerance_cells == 2 and "within 2 of it" in tolerant.describe()
+    assert not (walls & ~masks).any()  # no wall cell in the dynamic set
+    assert not masks[:, 12:29, 12:29].any()  # the free middle stays dynamic (where a walker would be)
+    strict = estimate_static(seq, moving=True, share=0.5, margin_cells=0, tolerance_m=0.0).masks(None, poses)
+    assert (walls & ~strict).sum() > 0.1 * walls.sum()  # cell by cell, a sixth of the wall cell-frames count as dynamic
