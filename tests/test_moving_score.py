@@ -76,10 +76,10 @@ def _run(seq, trackers, **kw):
 
 
 def test_standing_zone_is_the_grown_footprint_of_what_does_not_move():
-    zone = standing_zone(_objects(), np.zeros(3), G, 0.5)
-    expect = np.zeros(G.shape, bool)
-    expect[0:3, 1:5] = True  # the car's (1, 2)-(1, 3), grown by one cell; the walker and the cyclist move
-    assert np.array_equal(zone, expect)
+    zone = standing_zone([_objects(), _objects()[1:]], np.zeros((2, 3)), G, 0.5)
+    expect = np.zeros((2,) + G.shape, bool)
+    expect[0, 0:3, 1:5] = True  # the car's (1, 2)-(1, 3), grown by one cell; the walker and the cyclist move
+    assert np.array_equal(zone, expect)  # in the second frame the car is gone
     assert is_moving(_objects(), 0.5).tolist() == [False, True, True]
     unknown = _objects()
     unknown["vx"][1] = np.nan
@@ -137,3 +137,22 @@ def test_a_tracker_that_predicts_nothing_is_flagged_and_never_ranked(tmp_path):
     assert lines[-1] == "predicts nothing (no occupied cell at any blanked frame; not ranked): zero"
     # Alone with it, the others are still ranked; with nothing else scored there is no verdict.
     assert verdict({**res, "trackers": {"zero": res["trackers"]["zero"]}})[:-1] == []
+
+
+def test_footprint_cells_match_the_per_object_raster():
+    """The vectorised footprints are footprint_raster's, object by object, for random boxes on and off the grid."""
+    from trackcmp.evaluation.masks import footprint_cells, footprint_raster
+
+    g = GridGeometry(rows=31, cols=27, resolution_m=0.2, sensor_row=15, sensor_col=13)
+    rng = np.random.default_rng(1)
+    o = np.zeros(60, OBJECT_DTYPE)
+    o["x"], o["y"] = rng.uniform(-5, 5, 60), rng.uniform(-5, 5, 60)
+    o["yaw"] = rng.uniform(-np.pi, np.pi, 60)
+    o["length"], o["width"] = rng.uniform(0.1, 5.0, 60), rng.uniform(0.1, 2.0, 60)
+    pose = np.array([0.3, -0.4, 0.7])
+    k, r, c = footprint_cells(o, pose, g)
+    for i in range(len(o)):
+        want = np.argwhere(footprint_raster(o[i : i + 1], pose, g)[1] >= 0)
+        got = np.column_stack([r[k == i], c[k == i]])
+        assert sorted(map(tuple, got)) == sorted(map(tuple, want)), i
+    assert len(k) > 100  # most boxes land on the grid

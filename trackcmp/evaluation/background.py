@@ -46,11 +46,23 @@ DEFAULT_REGISTRATION_TOLERANCE_M = 0.4
 
 
 def grow(mask: np.ndarray, margin_cells: int) -> np.ndarray:
-    """``mask`` (..., rows, cols) bool grown by ``margin_cells`` in the last two axes (square neighbourhood)."""
+    """``mask`` (..., rows, cols) bool grown by ``margin_cells`` in the last two axes (square neighbourhood,
+    nothing beyond the edges): a separable dilation by shifted ORs, rows then columns (a few times
+    faster than a maximum filter on the small margins used here, and it runs once per scored window)."""
+    m = np.asarray(mask).astype(bool, copy=False)
     if margin_cells <= 0:
-        return mask.astype(bool, copy=False)
-    size = (1,) * (mask.ndim - 2) + (2 * margin_cells + 1,) * 2
-    return ndimage.maximum_filter(mask.astype(np.uint8, copy=False), size=size, mode="constant") > 0
+        return m
+    out = m.copy()
+    for axis in (-2, -1):
+        src = out.copy() if axis == -1 else m
+        n = out.shape[axis]
+        for d in range(1, min(margin_cells, n - 1) + 1):
+            lo = [slice(None)] * out.ndim
+            hi = [slice(None)] * out.ndim
+            lo[axis], hi[axis] = slice(0, n - d), slice(d, n)
+            out[tuple(hi)] |= src[tuple(lo)]
+            out[tuple(lo)] |= src[tuple(hi)]
+    return out
 
 
 def static_from_counts(occupied: np.ndarray, visible: np.ndarray, share: float) -> np.ndarray:

@@ -103,6 +103,41 @@ def footprint_raster(objects: np.ndarray, pose: np.ndarray, geometry: GridGeomet
     return labels, index
 
 
+def footprint_cells(objects: np.ndarray, poses: np.ndarray, geometry: GridGeometry):
+    """Every grid cell whose centre lies inside an object's footprint, for many objects at once.
+
+    objects: (K,) OBJECT_DTYPE (world frame); poses: (K, 3) the sensor's world pose of the frame each
+    object is seen in (one pose for all is broadcast).  Returns three (N,) int64 arrays: the object's
+    position in ``objects``, and the row and column of the cell.  The same rule as :func:`footprint_raster`, vectorised: each
+    object's bounding box of cells is enumerated and tested against its rectangle.
+    """
+    k = len(objects)
+    empty = np.zeros(0, np.int64)
+    if k == 0:
+        return empty, empty, empty
+    centres = np.stack([objects["x"], objects["y"], objects["yaw"]], axis=-1)
+    local = se2.compose(se2.inverse(np.broadcast_to(np.asarray(poses, np.float64), (k, 3))), centres)
+    res = geometry.resolution_m
+    half_l, half_w = 0.5 * objects["length"].astype(np.float64), 0.5 * objects["width"].astype(np.float64)
+    reach = np.hypot(half_l, half_w)
+    # bounding box in cells (cell_of's rule: row from y, column from x), clipped to the grid
+    c0 = np.maximum(np.floor((local[:, 0] - reach) / res + geometry.sensor_col + 0.5), 0).astype(np.int64)
+    c1 = np.minimum(np.floor((local[:, 0] + reach) / res + geometry.sensor_col + 0.5), geometry.cols - 1).astype(np.int64)
+    r0 = np.maximum(np.floor((local[:, 1] - reach) / res + geometry.sensor_row + 0.5), 0).astype(np.int64)
+    r1 = np.minimum(np.floor((local[:, 1] + reach) / res + geometry.sensor_row + 0.5), geometry.rows - 1).astype(np.int64)
+    h, w = np.maximum(r1 - r0 + 1, 0), np.maximum(c1 - c0 + 1, 0)
+    area = h * w
+    obj = np.repeat(np.arange(k), area)
+    j = np.arange(obj.size) - np.repeat(np.cumsum(area) - area, area)
+    rows = r0[obj] + j // np.maximum(w[obj], 1)
+    cols = c0[obj] + j % np.maximum(w[obj], 1)
+    x = (cols - geometry.sensor_col) * res - local[obj, 0]
+    y = (rows - geometry.sensor_row) * res - local[obj, 1]
+    c, s = np.cos(local[obj, 2]), np.sin(local[obj, 2])
+    inside = (np.abs(c * x + s * y) <= half_l[obj]) & (np.abs(-s * x + c * y) <= half_w[obj])
+    return obj[inside], rows[inside], cols[inside]
+
+
 def footprint_labels(objects: np.ndarray, pose: np.ndarray, geometry: GridGeometry) -> np.ndarray:
     """Class index of the object footprint covering each cell of one frame, -1 where none."""
     return footprint_raster(objects, pose, geometry)[0]

@@ -58,7 +58,7 @@ from ..tracker import Tracker
 from ..sequence import SURFACE_OBJECT
 from .background import StaticStructure, estimate_static, grow
 from .episodes import EpisodeAccumulator, Episodes, find_episodes, object_rows, window_pairs
-from .masks import footprint_raster, hidden_object_mask, predictable_masks
+from .masks import footprint_cells, footprint_raster, hidden_object_mask, predictable_masks
 from .protocol import DEFAULT_MOVING_SPEED_MPS, EvaluationConfig, WindowPlan, plan_windows
 from .results import SCHEMA_NAME, SCHEMA_VERSION
 from .scoring import ClassRecallAccumulator, PredictionCodes, TargetAccumulator, bootstrap_indices, paired_differences
@@ -153,14 +153,21 @@ def is_moving(objects: np.ndarray, speed_mps: float) -> np.ndarray:
         return np.hypot(objects["vx"], objects["vy"]) >= speed_mps
 
 
-def standing_zone(objects: np.ndarray, pose: np.ndarray, geometry, speed_mps: float) -> np.ndarray:
-    """(rows, cols) bool: the footprints of one frame's objects that are not moving (slower than
+def standing_zone(objects: list[np.ndarray], poses: np.ndarray, geometry, speed_mps: float) -> np.ndarray:
+    """(L, rows, cols) bool: the footprints of L frames' objects that are not moving (slower than
     ``speed_mps`` or of unknown velocity), grown by one cell: left out of the moving score, since a
-    tracker that keeps a parked car or a waiting walker is neither right nor wrong about what moves."""
-    standing = objects[~is_moving(objects, speed_mps)]
-    if len(standing) == 0:
-        return np.zeros(geometry.shape, bool)
-    return grow(footprint_raster(standing, pose, geometry)[1] >= 0, 1)
+    tracker that keeps a parked car or a waiting walker is neither right nor wrong about what moves.
+
+    objects: L per-frame OBJECT_DTYPE arrays; poses: (L, 3) the sensor's world pose of each frame.
+    Every footprint of the L frames is rasterised in one vectorised pass (:func:`.masks.footprint_cells`)."""
+    standing = [o[~is_moving(o, speed_mps)] for o in objects]
+    frame = np.repeat(np.arange(len(standing)), [len(o) for o in standing])
+    zone = np.zeros((len(standing),) + geometry.shape, bool)
+    if len(frame) == 0:
+        return zone
+    f, r, c = footprint_cells(np.concatenate(standing), np.asarray(poses, np.float64)[frame], geometry)
+    zone[frame[f], r, c] = True
+    return grow(zone, 1)
 
 
 def _cell_moving(index: np.ndarray, objects: np.ndarray, speed_mps: float) -> np.ndarray:
@@ -245,7 +252,7 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
                 labels, speed, hidden, moving = _surface_classes(surface, chunk.objects[a : a + L], vis, moving_speed_mps)
                 positive = (labels >= 0) & occl
                 seen_object = (speed >= 0) & mask & dyn
-                standing = np.stack([standing_zone(chunk.objects[a + j], chunk.poses[a + j], g, moving_speed_mps) for j in range(L)])
+                standing = standing_zone(chunk.objects[a : a + L], chunk.poses[a : a + L], g, moving_speed_mps)
                 moving_target, moving_mask = _moving_score_cells(moving, standing, mask, w_grids[:, OCCUPANCY], dyn, all_mask)
             if episodes is not None:
                 pairs = window_pairs(episodes, int(s), k, L)
@@ -257,7 +264,7 @@ def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_i
             speed = np.stack([_cell_speed_bins(r[1], chunk.objects[a + j]) for j, r in enumerate(rasters)])
             seen_object = (speed >= 0) & (truth > 0) & mask & dyn
             moving = np.stack([_cell_moving(r[1], chunk.objects[a + j], moving_speed_mps) for j, r in enumerate(rasters)]) & (truth > 0)
-            standing = np.stack([standing_zone(chunk.objects[a + j], chunk.poses[a + j], g, moving_speed_mps) for j in range(L)])
+            standing = standing_zone(chunk.objects[a : a + L], chunk.poses[a : a + L], g, moving_speed_mps)
             moving_target, moving_mask = _moving_score_cells(moving, standing, mask, w_grids[:, OCCUPANCY], dyn, all_mask)
         out.append(_WindowData(first_index + i, int(s), w_grids, ego, mask, dyn, w_grids[:, OCCUPANCY], truth, occl,
                                occ_target, all_mask, labels, hidden, positive, speed, seen_object, moving_target, moving_mask,
