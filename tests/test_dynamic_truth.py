@@ -335,3 +335,16 @@ def test_smear_tolerant_background_keeps_walls_static_under_jittered_egomotion(t
     assert not masks[:, 12:29, 12:29].any()  # the free middle stays dynamic (where a walker would be)
     strict = estimate_static(seq, moving=True, share=0.5, margin_cells=0, tolerance_m=0.0).masks(None, poses)
     assert (walls & ~strict).sum() > 0.1 * walls.sum()  # cell by cell, a sixth of the wall cell-frames count as dynamic
+
+
+def test_grow_is_a_square_maximum_filter():
+    """grow's shifted ORs give the cells of a square maximum filter with nothing beyond the edges."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(0)
+    for shape in [(20, 31, 29), (5, 9, 9), (3, 4), (2, 1, 7)]:
+        for margin in (1, 2, 3):
+            m = rng.random(shape) < 0.03
+            size = (1,) * (m.ndim - 2) + (2 * margin + 1,) * 2
+            want = ndimage.maximum_filter(m.astype(np.uint8), size=size, mode="constant") > 0
+            assert np.array_equal(grow(m, margin), want), (shape, margin)
