@@ -361,6 +361,172 @@ def _fingerprint(seq: Sequence) -> str:
     return h.hexdigest()
 
 
+class _Scorer:
+    """Every score of one tracker, accumulated window by window (targets, recalls, episodes, examples)."""
+
+    def __init__(self, seq: Sequence, plan: WindowPlan, config: EvaluationConfig, targets: list[str],
+                 has_labels: bool, with_episodes: bool, example_slot: dict[int, int]):
+        L, t = plan.length, config.threshold
+        self.plan, self.threshold, self.example_slot = plan, t, example_slot
+        self.acc = {name: TargetAccumulator(L, t) for name in targets}
+        self.cls = ClassRecallAccumulator(L, seq.object_classes, t) if has_labels else None
+        self.hid = ClassRecallAccumulator(L, seq.object_classes, t) if has_labels else None
+        self.speed = ClassRecallAccumulator(L, speed_bin_names(), t, cells_name="visible_cells") if has_labels else None
+        self.episodes = (EpisodeAccumulator(seq.object_classes, seq.geometry.resolution_m, config.episode_near_m, t)
+                         if with_episodes else None)
+        self.examples = np.zeros((len(example_slot), L) + seq.geometry.shape, np.float32)
+        self.predicts = False  # whether the tracker predicted any occupied cell at a blanked frame
+        self.tracker_s = self.scoring_s = 0.0
+
+    def add(self, w: _WindowData, pred: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        a = self.acc
+        codes = PredictionCodes(pred, self.threshold)  # binned once, shared by every target
+        if not self.predicts:
+            self.predicts = bool((pred[self.plan.shown :] >= self.threshold).any())
+        a["visible"].add_with_subset(codes, w.occupancy, w.visible_mask, w.dynamic_mask, a["dynamic"])
+        if w.moving_target is not None:
+            a[MOVING_TARGET].add(codes, w.moving_target, w.moving_mask)
+        if w.occluded_target is not None:
+            a["occluded"].add(codes, w.occluded_target, w.occluded_mask)
+        if w.truth is not None:
+            a["truth"].add(codes, w.truth, w.all_mask)
+        if w.labels is not None:
+            self.cls.add(pred, w.labels, w.positive)
+            self.hid.add(pred, w.labels, w.positive & w.hidden)
+        if w.speed is not None:
+            self.speed.add(pred, w.speed, w.seen_object)
+        if w.episodes:
+            self.episodes.add(pred, w.surface, w.episodes)
+        e = self.example_slot.get(w.index)
+        if e is not None:
+            self.examples[e] = pred
+        self.scoring_s += time.perf_counter() - t0
+
+    def entry(self, name: str, info: dict, horizons: np.ndarray, boot: np.ndarray, confidence: float,
+              steps_run: int) -> dict:
+        """The tracker's part of the results document."""
+        blanked = self.plan.blanked
+        entry = {
+            "name": name,
+            **{k: v for k, v in info.items() if k != "name"},
+            # No occupied cell at any blanked frame: never a verdict's leader or the best of its family.
+            "predicts_nothing": not self.predicts,
+            "metrics": {t: a.summary(horizons, boot, confidence, blanked) for t, a in self.acc.items()},
+            "timing": {
+                "tracker_seconds": self.tracker_s,
+                "scoring_seconds": self.scoring_s,
+                "ms_per_step": 1000.0 * self.tracker_s / steps_run if steps_run else None,
+                "steps": steps_run,
+            },
+        }
+        if self.cls is not None:
+            entry["occlusion_recall_by_class"] = self.cls.summary(blanked)
+            entry["hidden_object_recall_by_class"] = self.hid.summary(blanked)
+            entry["visible_recall_by_speed"] = self.speed.summary(blanked)
+        if self.episodes is not None:
+            entry["hidden_episodes"] = self.episodes.summary()
+        return entry
+
+
+def _run_batched(name: str, tracker, windows: list[_WindowData], plan: WindowPlan, geometry, scorer: _Scorer, bar) -> None:
+    """The tracker's batched mode: many windows in one ``predict_windows`` call (same numbers as stepping)."""
+    L = plan.length
+    for b in range(0, len(windows), BATCH_WINDOWS):
+        ws = windows[b : b + BATCH_WINDOWS]
+        ta = time.perf_counter()
+        try:
+            out = tracker.predict_windows(np.stack([w.grids for w in ws]), plan.shown, np.stack([w.egomotion for w in ws]))
+        except Exception as e:
+            raise TrackerFailure(f"tracker {name!r} failed in predict_windows on the windows starting at frames "
+                                 f"{ws[0].start}..{ws[-1].start}: {type(e).__name__}: {e}") from e
+        tb = time.perf_counter()
+        preds = _check_batch(name, out, (len(ws), L) + geometry.shape, ws[0].start)
+        scorer.tracker_s += tb - ta
+        for w, pred in zip(ws, preds):
+            scorer.add(w, pred)
+            if bar is not None:
+                bar.update(1)
+
+
+def _run_stepped(name: str, tracker, windows: list[_WindowData], plan: WindowPlan, geometry, scorer: _Scorer, bar) -> None:
+    """``reset`` then ``step`` through each window: the shown frames, then ``None`` for the blanked ones."""
+    L = plan.length
+    for w in windows:
+        pred = np.empty((L,) + geometry.shape, np.float32)
+        ta = time.perf_counter()
+        i = -1
+        try:
+            tracker.reset(geometry)
+            for i in range(L):
+                out = tracker.step(w.grids[i] if i < plan.shown else None, w.egomotion[i])
+                pred[i] = _check_output(name, out, geometry.shape, w.start, i, plan)
+        except TrackerOutputError:
+            raise
+        except Exception as e:
+            what = "reset()" if i < 0 else f"step {i} ({'shown frame' if i < plan.shown else f'blanked +{i - plan.shown + 1}'})"
+            raise TrackerFailure(f"tracker {name!r} failed in the window starting at frame {w.start}, {what}: "
+                                 f"{type(e).__name__}: {e}") from e
+        scorer.tracker_s += time.perf_counter() - ta
+        scorer.add(w, pred)
+        if bar is not None:
+            bar.update(1)
+
+
+def _check_inputs(seq: Sequence, trackers: Mapping[str, Tracker], tracker_egomotion) -> np.ndarray | None:
+    if not trackers:
+        raise ValueError("no trackers to evaluate")
+    for name, tr in trackers.items():
+        if not isinstance(tr, Tracker):
+            raise TypeError(f"{name!r} is a {type(tr).__name__}, not a Tracker (needs name, reset(geometry), step(frame, egomotion))")
+    if tracker_egomotion is None:
+        return None
+    tracker_egomotion = np.asarray(tracker_egomotion, dtype=np.float64)
+    if tracker_egomotion.shape != (seq.frames, 3) or not np.all(np.isfinite(tracker_egomotion)):
+        raise ValueError(f"tracker egomotion must be finite with shape ({seq.frames}, 3); got {tracker_egomotion.shape}")
+    return tracker_egomotion
+
+
+class _Examples:
+    """The windows kept for figures: their inputs, truth and score mask (every tracker's predictions are
+    kept by its :class:`_Scorer`)."""
+
+    def __init__(self, seq: Sequence, plan: WindowPlan, count: int, with_truth: bool, has_labels: bool):
+        L, shape = plan.length, seq.geometry.shape
+        self.index = _select_examples(seq, plan, count)
+        self.slot = {int(w): e for e, w in enumerate(self.index)}
+        n = len(self.index)
+        self.grids = np.zeros((n, L, 2) + shape, np.uint8)
+        self.truth = np.zeros((n, L) + shape, np.uint8) if with_truth else None
+        self.labels = np.full((n, L) + shape, -1, np.int16) if has_labels else None
+        self.mask = np.zeros((n, L) + shape, bool)
+
+    def keep(self, w: _WindowData) -> None:
+        e = self.slot.get(w.index)
+        if e is None:
+            return
+        self.grids[e] = w.grids
+        self.mask[e] = w.visible_mask
+        if self.truth is not None:  # the occluded target: visible-surface truth where the sequence has it
+            self.truth[e] = w.occluded_target
+        if self.labels is not None:
+            self.labels[e] = w.labels
+
+    def arrays(self, plan: WindowPlan) -> dict[str, np.ndarray]:
+        out = {
+            "window_index": self.index,
+            "window_start": plan.starts[self.index] if len(self.index) else np.zeros(0, np.int64),
+            "grids": self.grids,
+            "score_mask": self.mask,
+            "horizon": plan.horizons,
+        }
+        if self.truth is not None:
+            out["truth"] = self.truth
+        if self.labels is not None:
+            out["labels"] = self.labels
+        return out
+
+
 def evaluate(
     seq: Sequence,
     trackers: Mapping[str, Tracker],
@@ -381,22 +547,16 @@ def evaluate(
     tracker, window and step) for an output that is not a grid of probabilities.
     """
     config = config or EvaluationConfig()
-    if not trackers:
-        raise ValueError("no trackers to evaluate")
-    for name, tr in trackers.items():
-        if not isinstance(tr, Tracker):
-            raise TypeError(f"{name!r} is a {type(tr).__name__}, not a Tracker (needs name, reset(geometry), step(frame, egomotion))")
+    tracker_egomotion = _check_inputs(seq, trackers, tracker_egomotion)
     plan = plan_windows(seq, config)
     g = seq.geometry
-    if tracker_egomotion is not None:
-        tracker_egomotion = np.asarray(tracker_egomotion, dtype=np.float64)
-        if tracker_egomotion.shape != (seq.frames, 3) or not np.all(np.isfinite(tracker_egomotion)):
-            raise ValueError(f"tracker egomotion must be finite with shape ({seq.frames}, 3); got {tracker_egomotion.shape}")
     L = plan.length
     has_truth = seq.has_truth
     has_surface = seq.surface is not None
     has_labels = (has_truth or has_surface) and seq.has_objects
     names = list(trackers)
+
+    # 1. What every tracker is scored against: the static structure and the hidden-object episodes.
     t0 = time.perf_counter()
     static = estimate_static(seq, moving=plan.moving, share=config.static_share, margin_cells=config.static_margin_cells,
                              chunk_frames=config.chunk_frames)
@@ -408,48 +568,10 @@ def evaluate(
         targets.append("occluded")
     if has_truth:
         targets.append("truth")
-    acc = {n: {t: TargetAccumulator(L, config.threshold) for t in targets} for n in names}
-    cls_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
-    hid_acc = {n: ClassRecallAccumulator(L, seq.object_classes, config.threshold) for n in names} if has_labels else {}
-    speed_acc = {n: ClassRecallAccumulator(L, speed_bin_names(), config.threshold, cells_name="visible_cells")
-                 for n in names} if has_labels else {}
-    ep_acc = {n: EpisodeAccumulator(seq.object_classes, g.resolution_m, config.episode_near_m, config.threshold)
-              for n in names} if episodes is not None else {}
-    tracker_s = dict.fromkeys(names, 0.0)
-    scoring_s = dict.fromkeys(names, 0.0)
-    example_idx = _select_examples(seq, plan, config.examples)
-    example_pred = {n: np.zeros((len(example_idx), L) + g.shape, np.float32) for n in names}
-    example_slot = {int(w): e for e, w in enumerate(example_idx)}
-    ex_grids = np.zeros((len(example_idx), L, 2) + g.shape, np.uint8)
-    ex_truth = np.zeros((len(example_idx), L) + g.shape, np.uint8) if (has_truth or has_surface) else None
-    ex_labels = np.full((len(example_idx), L) + g.shape, -1, np.int16) if has_labels else None
-    ex_mask = np.zeros((len(example_idx), L) + g.shape, bool)
+    examples = _Examples(seq, plan, config.examples, has_truth or has_surface, has_labels)
+    scorers = {n: _Scorer(seq, plan, config, targets, has_labels, episodes is not None, examples.slot) for n in names}
 
-    predicts = dict.fromkeys(names, False)  # whether a tracker predicted any occupied cell at a blanked frame
-
-    def score(name: str, w: _WindowData, pred: np.ndarray) -> None:
-        a = acc[name]
-        codes = PredictionCodes(pred, config.threshold)  # binned once, shared by every target
-        if not predicts[name]:
-            predicts[name] = bool((pred[plan.shown :] >= config.threshold).any())
-        a["visible"].add_with_subset(codes, w.occupancy, w.visible_mask, w.dynamic_mask, a["dynamic"])
-        if w.moving_target is not None:
-            a[MOVING_TARGET].add(codes, w.moving_target, w.moving_mask)
-        if w.occluded_target is not None:
-            a["occluded"].add(codes, w.occluded_target, w.occluded_mask)
-        if w.truth is not None:
-            a["truth"].add(codes, w.truth, w.all_mask)
-        if w.labels is not None:
-            cls_acc[name].add(pred, w.labels, w.positive)
-            hid_acc[name].add(pred, w.labels, w.positive & w.hidden)
-        if w.speed is not None:
-            speed_acc[name].add(pred, w.speed, w.seen_object)
-        if w.episodes:
-            ep_acc[name].add(pred, w.surface, w.episodes)
-        e = example_slot.get(w.index)
-        if e is not None:
-            example_pred[name][e] = pred
-
+    # 2. Every tracker on the same windows, read and prepared once per chunk.
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -465,145 +587,72 @@ def evaluate(
         prep_s += time.perf_counter() - t1
         read_s += t1 - t0
         for w in windows:
-            e = example_slot.get(w.index)
-            if e is not None:
-                ex_grids[e] = w.grids
-                ex_mask[e] = w.visible_mask
-                if ex_truth is not None:  # the occluded target: visible-surface truth where the sequence has it
-                    ex_truth[e] = w.occluded_target
-                if ex_labels is not None:
-                    ex_labels[e] = w.labels
+            examples.keep(w)
         for name in names:
-            tr = trackers[name]
-            if _use_batches(tr, config.batched):
-                # The tracker's batched mode: many windows in one call (same numbers as stepping).
-                for b in range(0, len(windows), BATCH_WINDOWS):
-                    ws = windows[b : b + BATCH_WINDOWS]
-                    ta = time.perf_counter()
-                    try:
-                        out = tr.predict_windows(np.stack([w.grids for w in ws]), plan.shown, np.stack([w.egomotion for w in ws]))
-                    except Exception as e:
-                        raise TrackerFailure(f"tracker {name!r} failed in predict_windows on the windows starting at frames "
-                                             f"{ws[0].start}..{ws[-1].start}: {type(e).__name__}: {e}") from e
-                    tb = time.perf_counter()
-                    preds = _check_batch(name, out, (len(ws), L) + g.shape, ws[0].start)
-                    tracker_s[name] += tb - ta
-                    for w, pred in zip(ws, preds):
-                        tc = time.perf_counter()
-                        score(name, w, pred)
-                        scoring_s[name] += time.perf_counter() - tc
-                        if bar is not None:
-                            bar.update(1)
-                continue
-            for w in windows:
-                pred = np.empty((L,) + g.shape, np.float32)
-                ta = time.perf_counter()
-                i = -1
-                try:
-                    tr.reset(g)
-                    for i in range(L):
-                        out = tr.step(w.grids[i] if i < plan.shown else None, w.egomotion[i])
-                        pred[i] = _check_output(name, out, g.shape, w.start, i, plan)
-                except TrackerOutputError:
-                    raise
-                except Exception as e:
-                    what = "reset()" if i < 0 else f"step {i} ({'shown frame' if i < plan.shown else f'blanked +{i - plan.shown + 1}'})"
-                    raise TrackerFailure(f"tracker {name!r} failed in the window starting at frame {w.start}, {what}: "
-                                         f"{type(e).__name__}: {e}") from e
-                tb = time.perf_counter()
-                score(name, w, pred)
-                tracker_s[name] += tb - ta
-                scoring_s[name] += time.perf_counter() - tb
-                if bar is not None:
-                    bar.update(1)
+            run = _run_batched if _use_batches(trackers[name], config.batched) else _run_stepped
+            run(name, trackers[name], windows, plan, g, scorers[name], bar)
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - wall0
 
+    # 3. The summaries, intervals and paired differences, and the document.
     W = len(plan.starts)
     boot = bootstrap_indices(W, config.bootstrap, config.seed)
     info = dict(tracker_info or {})
-    steps_run = W * L
-    tracker_results = {}
-    examples: dict[str, np.ndarray] = {
-        "window_index": example_idx,
-        "window_start": plan.starts[example_idx] if len(example_idx) else np.zeros(0, np.int64),
-        "grids": ex_grids,
-        "score_mask": ex_mask,
-        "horizon": plan.horizons,
-    }
-    if ex_truth is not None:
-        examples["truth"] = ex_truth
-    if ex_labels is not None:
-        examples["labels"] = ex_labels
+    tracker_results = {n: scorers[n].entry(n, info.get(n, {}), plan.horizons, boot, config.confidence, W * L) for n in names}
+    example_arrays = examples.arrays(plan)
     for k_, name in enumerate(names):
-        metrics = {t: a.summary(plan.horizons, boot, config.confidence, plan.blanked) for t, a in acc[name].items()}
-        entry = {
-            "name": name,
-            **{k: v for k, v in info.get(name, {}).items() if k != "name"},
-            # No occupied cell at any blanked frame: never a verdict's leader or the best of its family.
-            "predicts_nothing": not predicts[name],
-            "metrics": metrics,
-            "timing": {
-                "tracker_seconds": tracker_s[name],
-                "scoring_seconds": scoring_s[name],
-                "ms_per_step": 1000.0 * tracker_s[name] / steps_run if steps_run else None,
-                "steps": steps_run,
-            },
-        }
-        if name in cls_acc:
-            entry["occlusion_recall_by_class"] = cls_acc[name].summary(plan.blanked)
-            entry["hidden_object_recall_by_class"] = hid_acc[name].summary(plan.blanked)
-            entry["visible_recall_by_speed"] = speed_acc[name].summary(plan.blanked)
-        if name in ep_acc:
-            entry["hidden_episodes"] = ep_acc[name].summary()
-        tracker_results[name] = entry
-        examples[f"pred_{k_}"] = example_pred[name]
-        for t, a in acc[name].items():
-            examples[f"counts_{k_}_{t}"] = a.counts()
-    examples["tracker_names"] = np.array(names)
-
+        example_arrays[f"pred_{k_}"] = scorers[name].examples
+        for t, a in scorers[name].acc.items():
+            example_arrays[f"counts_{k_}_{t}"] = a.counts()
+    example_arrays["tracker_names"] = np.array(names)
     paired = {}
     if len(names) > 1:
-        for t in acc[names[0]]:
-            paired[t] = paired_differences({n: f1_from_counts(acc[n][t].counts()) for n in names}, boot, config.confidence)
+        for t in targets:
+            paired[t] = paired_differences({n: f1_from_counts(scorers[n].acc[t].counts()) for n in names}, boot, config.confidence)
+    timing = {"wall_seconds": wall, "read_seconds": read_s, "prepare_seconds": prep_s, "background_seconds": background_s,
+              "windows": W, "frames_per_window": L}
+    results = _document(seq, config, plan, targets, static, episodes, tracker_results, paired, timing, notes)
+    return results, example_arrays
 
-    results = {
+
+def _document(seq: Sequence, config: EvaluationConfig, plan: WindowPlan, targets: list[str], static: StaticStructure,
+              episodes, tracker_results: dict, paired: dict, timing: dict, notes) -> dict:
+    """The results document (:mod:`trackcmp.evaluation.results`)."""
+    has_surface = seq.surface is not None
+    return {
         "schema": SCHEMA_NAME,
         "schema_version": SCHEMA_VERSION,
         "trackcmp_version": __version__,
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "sequence": {
-            "path": str(seq.path),
-            "meta_sha1": _fingerprint(seq),
-            "frames": seq.frames,
-            "frame_rate_hz": seq.frame_rate_hz,
-            "geometry": g.to_dict(),
-            "has_truth": has_truth,
-            "has_objects": seq.has_objects,
-            "has_surface": has_surface,
-            "format_version": seq.version,
-            "object_classes": list(seq.object_classes),
-            "sensor": seq.sensor,
-            "provenance": seq.provenance,
-        },
+        "sequence": _sequence_section(seq),
         "config": config.to_dict(),
         "protocol": plan.to_dict(),
         "targets": {t: TARGETS_DOC["occluded_footprint" if (t == "occluded" and not has_surface) else t] for t in targets},
         "headline": next(t for t in TARGET_ORDER if t in targets),
         "static_structure": static.to_dict(),
-        "truth_kind": "visible-surface" if has_surface else ("footprint" if has_truth else None),
+        "truth_kind": "visible-surface" if has_surface else ("footprint" if seq.has_truth else None),
         "episodes_found": None if episodes is None else len(episodes),
         "trackers": tracker_results,
         "paired_f1": paired,
-        "timing": {
-            "wall_seconds": wall,
-            "read_seconds": read_s,
-            "prepare_seconds": prep_s,
-            "background_seconds": background_s,
-            "windows": W,
-            "frames_per_window": L,
-        },
+        "timing": timing,
         "notes": list(notes or []),
     }
-    return results, examples
+
+
+def _sequence_section(seq: Sequence) -> dict:
+    """What the results say of the sequence scored."""
+    return {
+        "path": str(seq.path),
+        "meta_sha1": _fingerprint(seq),
+        "frames": seq.frames,
+        "frame_rate_hz": seq.frame_rate_hz,
+        "geometry": seq.geometry.to_dict(),
+        "has_truth": seq.has_truth,
+        "has_objects": seq.has_objects,
+        "has_surface": seq.surface is not None,
+        "format_version": seq.version,
+        "object_classes": list(seq.object_classes),
+        "sensor": seq.sensor,
+        "provenance": seq.provenance,
+    }
