@@ -156,3 +156,15 @@ def test_footprint_cells_match_the_per_object_raster():
         got = np.column_stack([r[k == i], c[k == i]])
         assert sorted(map(tuple, got)) == sorted(map(tuple, want)), i
     assert len(k) > 100  # most boxes land on the grid
+
+
+def test_frames_without_a_moving_object_are_not_scored(tmp_path):
+    """Where nothing moves (here: faster than 3 m/s) no frame is scored, for any tracker: a false alarm there
+    would be F1 0 for one tracker and undefined for another that predicts nothing, ranking them on other frames."""
+    seq, _, surface = _scene(tmp_path)
+    free = np.zeros(G.shape, bool)
+    free[3, 0] = True  # a false alarm in observed-free space
+    res = _run(seq, [_Fixed("alarm", free), _Fixed("zero", np.zeros(G.shape))], moving_speed_mps=3.0)
+    for n in ("alarm", "zero"):
+        m = res["trackers"][n]["metrics"]["moving"]
+        assert m["cells_scored"] == [0] * 6 and m["f1_mean"] == [None] * 6

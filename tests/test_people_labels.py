@@ -47,21 +47,24 @@ def _write_bag(path, frames=12):
 
 
 def test_velocity_of_annotations_hand_computed():
-    t = np.array([0.0, 0.1, 0.2, 0.3, 5.0])
-    world = np.array([[0.0, 0.0], [0.1, 0.0], [0.3, 0.0], [0.6, 0.0], [9.0, 9.0]])
-    v = annotation_velocities(world, t, np.array([1, 1, 1, 1, 1]))
-    # central inside the track: (0.3 - 0.0) / 0.2 = 1.5, (0.6 - 0.1) / 0.2 = 2.5; one-sided at its ends; the
-    # last annotation is 4.7 s after its neighbour: no velocity across the gap
-    np.testing.assert_allclose(v[:4, 0], [1.0, 1.5, 2.5, 3.0])
+    t = np.array([0.0, 0.1, 0.2, 0.3, 5.0, 0.0, 0.4])
+    world = np.array([[0.0, 0.0], [0.1, 0.0], [0.3, 0.0], [0.6, 0.0], [9.0, 9.0], [0.0, 0.0], [0.0, 1.0]])
+    v = annotation_velocities(world, t, np.array([1, 1, 1, 1, 1, 2, 2]))
+    # the first and last annotation within 0.25 s either side: (0.3 - 0) / 0.2, (0.6 - 0) / 0.3 twice,
+    # (0.6 - 0.1) / 0.2; the last of id 1 is 4.7 s after the others: no velocity across the gap; id 2's two
+    # annotations are 0.4 s apart, out of each other's reach
+    np.testing.assert_allclose(v[:4, 0], [1.5, 2.0, 2.0, 2.5])
     np.testing.assert_allclose(v[:4, 1], 0.0)
-    assert np.isnan(v[4]).all()
+    assert np.isnan(v[4:]).all()
+    v = annotation_velocities(world, t, np.array([1, 1, 1, 1, 1, 2, 2]), baseline_s=1.0)
+    np.testing.assert_allclose(v[5:], [[0.0, 2.5], [0.0, 2.5]])  # a longer baseline reaches them
 
 
 def test_people_objects_placed_with_the_frame_pose_and_velocity():
     ann = np.zeros(2, dtype=[("t", float), ("id", int), ("x", float), ("y", float)])
     ann["t"], ann["id"], ann["x"], ann["y"] = [0.0, 0.1], [3, 3], [1.0, 1.1], [0.0, 0.0]
     poses = np.array([[10.0, 0.0, np.pi / 2], [10.0, 0.0, np.pi / 2], [10.0, 0.0, np.pi / 2]])
-    objs = people_objects(ann, np.array([0.0, 0.1, 0.2]), poses, 10.0, radius_m=0.3)
+    objs = people_objects(ann, np.array([0.0, 0.1, 0.2]), poses, 10.0, radius_m=0.3)  # 0.1 s apart: within reach
     assert [len(o) for o in objs] == [1, 1, 0]
     o = objs[0][0]
     # the sensor at (10, 0) facing +y: laser x = 1 m is world (10, 1); walking along laser x is world +y at 1 m/s

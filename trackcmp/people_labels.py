@@ -14,8 +14,9 @@ the recording as usual and rewrites the sequence with, for every frame,
 * **objects** (OBJECT_DTYPE, class ``pedestrian``): each annotation received within half a frame
   period of the scan, brought into the world with the frame's pose; a footprint of a square of side
   2 x ``radius_m`` (default :data:`DEFAULT_PERSON_RADIUS_M` = 0.25 m, a person's shoulders); a
-  ground velocity from the same id's neighbouring annotations (central difference in the world
-  frame, one-sided at a track's ends, unknown (NaN) for an id seen once);
+  ground velocity from the same id's annotations within a quarter second either side (the
+  displacement in the world frame over the time between the first and last of them, so that
+  annotation jitter is not read as walking; unknown (NaN) for an id seen once);
 * **visible-surface truth**: each footprint ray-traced alone, as for KITTI boxes
   (:func:`trackcmp.kitti_labels.surface_labels`),
 
@@ -39,6 +40,8 @@ PEOPLE_TYPES = (PERSON, PERSON_ARRAY)
 DEFAULT_PERSON_RADIUS_M = 0.25
 #: An id whose annotations are further apart in time than this has no velocity across the gap, seconds.
 MAX_VELOCITY_GAP_S = 1.0
+#: A velocity is the displacement over the annotations within this time around each one, seconds.
+VELOCITY_BASELINE_S = 0.5
 
 ANNOTATION_DTYPE = np.dtype([("t", np.float64), ("id", np.int64), ("x", np.float64), ("y", np.float64)])
 
@@ -101,18 +104,24 @@ def read_annotations(bag_path, topic: str, receive_offset_s: float = 0.0) -> np.
     return out[~bad][np.argsort(out["t"][~bad], kind="stable")]
 
 
-def annotation_velocities(world: np.ndarray, t: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """(N, 2) ground velocity (m/s) of each annotation from the same id's neighbours (world positions
-    (N, 2), times (N,) s): central difference inside a track, one-sided at its ends, NaN where the id
-    has no neighbour within :data:`MAX_VELOCITY_GAP_S`."""
-    vel = np.full((len(t), 2), np.nan)
+def annotation_velocities(world: np.ndarray, t: np.ndarray, ids: np.ndarray, baseline_s: float = VELOCITY_BASELINE_S) -> np.ndarray:
+    """(N, 2) ground velocity (m/s) of each annotation from the same id's annotations within
+    ``baseline_s / 2`` before and after it (world positions (N, 2), times (N,) s): the displacement
+    between the first and the last of them over their time apart, so that a hand annotation's jitter
+    of a few centimetres is not read as walking; NaN where the id has no other annotation within
+    that reach, and never across a gap of more than :data:`MAX_VELOCITY_GAP_S`."""
+    n = len(t)
+    vel = np.full((n, 2), np.nan)
+    if n == 0:
+        return vel
     order = np.lexsort((t, ids))
-    so, ts, ws = ids[order], t[order], world[order]
-    n = len(order)
-    prev = np.r_[False, (so[1:] == so[:-1]) & (np.diff(ts) > 0) & (np.diff(ts) <= MAX_VELOCITY_GAP_S)]
-    nxt = np.r_[prev[1:], False]
-    lo = np.where(prev, np.arange(n) - 1, np.arange(n))
-    hi = np.where(nxt, np.arange(n) + 1, np.arange(n))
+    so, ts, ws = ids[order], np.asarray(t, np.float64)[order], np.asarray(world, np.float64)[order]
+    segment = np.cumsum(np.r_[True, (so[1:] != so[:-1]) | (np.diff(ts) > MAX_VELOCITY_GAP_S)])
+    # one increasing key over every segment, segments further apart than any reach
+    span = float(ts.max() - ts.min()) + 2.0 * baseline_s + 1.0
+    key = segment * span + (ts - ts.min())
+    lo = np.searchsorted(key, key - 0.5 * baseline_s, side="left")
+    hi = np.searchsorted(key, key + 0.5 * baseline_s, side="right") - 1
     dt = ts[hi] - ts[lo]
     ok = dt > 0
     v = np.full((n, 2), np.nan)

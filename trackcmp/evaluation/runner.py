@@ -25,7 +25,8 @@ blanked frames.  Its L outputs are scored against
   hidden: a tracker that carries a walker behind a car scores there); the negatives are the
   observed-free visible cells that are neither static structure nor within one cell of a standing
   object's footprint (slower than that speed, or of unknown velocity).  Standing objects count
-  neither way, so a tracker that predicts only the static background scores 0 by construction;
+  neither way, so a tracker that predicts only the static background scores 0 by construction.
+  Only frames that hold a moving object are scored, the same frames for every tracker;
 
 and, with object annotations, per object class: the recall of the occluded visible-surface cells of
 objects (``occlusion_recall_by_class``) and of objects hidden entirely in that frame
@@ -65,8 +66,8 @@ from .scoring import ClassRecallAccumulator, PredictionCodes, TargetAccumulator,
 
 TARGETS_DOC = {
     "moving": "visible-surface cells of the objects moving at least the moving speed in x_{t+h} (positives) against the "
-              "observed-free visible cells off the static structure and off the standing objects (headline where the "
-              "truth knows velocities)",
+              "observed-free visible cells off the static structure and off the standing objects, on the frames that hold "
+              "a moving object (headline where the truth knows velocities)",
     "dynamic": "observed occupancy x_{t+h} on its visible cells that are not static structure (headline without velocities)",
     "visible": "observed occupancy x_{t+h} on all its visible cells (and the predictable space for a moving sensor)",
     "truth": "full-footprint occupancy y_{t+h} on every cell of the grid (interiors included: capped below 1)",
@@ -206,10 +207,15 @@ def _moving_score_cells(moving: np.ndarray, standing: np.ndarray, scored: np.nda
     moving: cells of moving objects; standing: the grown footprints of the others; scored: the
     visible (and predictable) cells of the observation; dynamic: off the static structure; keep:
     not ignored.  Negatives are observed free, off the static structure and off standing objects.
+    Only the frames that hold a positive are scored: in a frame with nothing moving, F1 is 0 for a
+    tracker with one cell predicted there and undefined (left out of its mean) for one with none, so
+    scoring those frames would rank trackers on different frames and reward predicting nothing.
     """
     positive = moving & dynamic & keep
     negative = scored & (occupancy == 0) & dynamic & ~standing & ~positive
-    return positive, positive | negative
+    mask = positive | negative
+    mask &= positive.any(axis=(1, 2))[:, None, None]
+    return positive, mask
 
 
 def _prepare(seq: Sequence, plan: WindowPlan, chunk, starts: np.ndarray, first_index: int,
