@@ -124,9 +124,23 @@ def _f1_table(res: dict, target: str, headline: str, figure, fig_path: Path) -> 
     return [_Block("h3", heading), _Block("image", text=heading, path=_save(figure, fig_path)), _Block("table", header=hdr, rows=rows)]
 
 
-def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
-    from . import plots
+@dataclass
+class _Context:
+    """What every part of one results file's section needs: its trackers, horizons, figure names and headline."""
 
+    names: list[str]
+    horizons: np.ndarray
+    blank: np.ndarray
+    slug: str
+    fig_dir: Path
+    headline: str
+    metrics0: dict
+    truth_kind: str | None
+    gif: bool
+
+
+def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
+    """One results file's part of the report: its overview, then each part in the order a reader asks."""
     out: list[_Block] = []
     seq = res["sequence"]
     proto = res["protocol"]
@@ -168,10 +182,21 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     out += _training_blocks(res, names)
 
     horizons = np.asarray(res["trackers"][names[0]]["metrics"]["visible"]["horizon"])
-    blank = horizons >= 1
-    shown = horizons <= 0
-    slug = "".join(c if c.isalnum() else "-" for c in label).strip("-").lower()
+    slug = "".join(ch if ch.isalnum() else "-" for ch in label).strip("-").lower()
 
+    c = _Context(names, horizons, horizons >= 1, slug, fig_dir, headline, metrics0, truth_kind, gif)
+    for step in (_f1_blocks, _verdict_blocks, _precision_blocks, _truth_blocks, _speed_blocks, _calibration_blocks,
+                 _odometry_blocks, _examples_blocks, _timing_blocks):
+        out += step(res, c)
+    return out
+
+
+def _f1_blocks(res: dict, c: _Context) -> list[_Block]:
+    """The F1 figure and table of each of the moving, dynamic and visible targets, and what they are."""
+    from . import plots
+
+    slug, fig_dir, headline, metrics0 = c.slug, c.fig_dir, c.headline, c.metrics0
+    out: list[_Block] = []
     for target in [t for t in ("moving", "dynamic", "visible") if t in metrics0]:
         out += _f1_table(res, target, headline, plots.f1_vs_horizon(res, target), fig_dir / f"{slug}-f1-{target}.png")
     out.append(_Block("p", "F1 per frame averaged over windows (frames with no occupied cell in prediction and target left out); "
@@ -180,7 +205,13 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                          "structure and off standing objects." if "moving" in metrics0 else "")
                       + (" Dynamic cells: visible cells off the static structure; all visible: every visible cell, walls included."
                          if "dynamic" in metrics0 else "")))
+    return out
 
+
+def _verdict_blocks(res: dict, c: _Context) -> list[_Block]:
+    """Who predicts nothing, the verdict on the headline, and the paired differences at the last blanked frame."""
+    names, horizons, headline = c.names, c.horizons, c.headline
+    out: list[_Block] = []
     empty = predicts_nothing(res)
     if empty:
         out.append(_Block("p", f"**Predicts nothing:** {', '.join(empty)} predicted no occupied cell at any blanked frame; "
@@ -212,7 +243,15 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
         out.append(_Block("p", f"Paired difference of {headline} F1 at +{int(horizons[last])} (row minus column) over the same windows, "
                           "with its bootstrap interval; **bold** where the interval excludes 0."))
         out.append(_Block("table", header=["F1 row - column"] + names, rows=rows))
+    return out
 
+
+def _precision_blocks(res: dict, c: _Context) -> list[_Block]:
+    """Precision, recall and average precision on the headline cells."""
+    from . import plots
+
+    names, horizons, blank, slug, fig_dir, headline = c.names, c.horizons, c.blank, c.slug, c.fig_dir, c.headline
+    out: list[_Block] = []
     out.append(_Block("h3", "Precision, recall and average precision"))
     out.append(_Block("image", text="average precision", path=_save(plots.metric_vs_horizon(res, "average_precision", "average precision", headline), fig_dir / f"{slug}-ap.png")))
     out.append(_Block("p", f"On the {TARGET_TITLES.get(headline, headline)}."))
@@ -225,7 +264,16 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     hdr = ["tracker"] + [f"AP +{int(h)}" for h in horizons[blank]]
     rows = [[n] + [_fmt(res["trackers"][n]["metrics"][headline]["average_precision"][i]) for i in np.flatnonzero(blank)] for n in names]
     out.append(_Block("table", header=hdr, rows=rows))
+    return out
 
+
+def _truth_blocks(res: dict, c: _Context) -> list[_Block]:
+    """Against the ground truth: occluded and footprint F1, per-class and hidden-object recall, the episodes."""
+    from . import plots
+
+    names, horizons, blank, slug, fig_dir = c.names, c.horizons, c.blank, c.slug, c.fig_dir
+    metrics0, truth_kind = c.metrics0, c.truth_kind
+    out: list[_Block] = []
     truth_targets = [t for t in ("occluded", "truth") if t in metrics0]
     if truth_targets:
         out.append(_Block("h3", "Against the ground truth"))
@@ -290,7 +338,15 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                               "whose shown frames include the frame before it and its first hidden frame, over its frames in the window: "
                               f"mean over episodes of the recall of its visible-surface cells, and in brackets the share of its frames with "
                               f"a cell predicted occupied within {e0['near_m']:g} m of them; by duration k and by class."))
+    return out
 
+
+def _speed_blocks(res: dict, c: _Context) -> list[_Block]:
+    """What moves, by speed: the recall of objects' visible cells by ground speed."""
+    from . import plots
+
+    names, horizons, blank, slug, fig_dir = c.names, c.horizons, c.blank, c.slug, c.fig_dir
+    out: list[_Block] = []
     speed = {n: res["trackers"][n].get("visible_recall_by_speed") for n in names}
     s0 = speed[names[0]]
     if s0 and all(speed.values()):
@@ -314,13 +370,30 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
             out.append(_Block("p", "Recall of the cells of objects that lie in the scored visible space off the static structure, by "
                               f"the object's ground speed: over all blanked frames, and in brackets at +{h_last}; n = such cells. "
                               "Standing objects need only be kept; the faster an object, the further a tracker must carry it."))
+    return out
 
+
+def _calibration_blocks(res: dict, c: _Context) -> list[_Block]:
+    """The reliability diagram and the Brier score of the truth target (or the headline)."""
+    from . import plots
+
+    names, blank, slug, fig_dir = c.names, c.blank, c.slug, c.fig_dir
+    headline, metrics0, truth_kind = c.headline, c.metrics0, c.truth_kind
+    out: list[_Block] = []
     out.append(_Block("h3", "Calibration"))
     cal_target = "occluded" if "occluded" in metrics0 and truth_kind == "visible-surface" else ("truth" if "truth" in metrics0 else headline)
     out.append(_Block("image", text="reliability", path=_save(plots.reliability(res, cal_target), fig_dir / f"{slug}-reliability.png")))
     rows = [[n, _fmt(_mean(res["trackers"][n]["metrics"][cal_target]["brier"], blank), 4), _fmt(res["trackers"][n]["metrics"][cal_target]["reliability"]["expected_calibration_error"], 4)] for n in names]
     out.append(_Block("table", header=["tracker", f"Brier ({cal_target}, blanked)", "expected calibration error"], rows=rows))
+    return out
 
+
+def _odometry_blocks(res: dict, c: _Context) -> list[_Block]:
+    """The odometry figure and its errors, where the results hold them."""
+    from . import plots
+
+    slug, fig_dir = c.slug, c.fig_dir
+    out: list[_Block] = []
     if res.get("odometry"):
         fig = plots.odometry(res["odometry"])
         if fig is not None:
@@ -329,7 +402,15 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
             errs = res["odometry"].get("errors") or {}
             if errs:
                 out.append(_Block("table", header=["metric", "value"], rows=[[k, _fmt(v, 4) if isinstance(v, (int, float)) else str(v)] for k, v in errs.items()]))
+    return out
 
+
+def _examples_blocks(res: dict, c: _Context) -> list[_Block]:
+    """The qualitative strips and the animated window."""
+    from . import plots
+
+    slug, fig_dir, gif = c.slug, c.fig_dir, c.gif
+    out: list[_Block] = []
     ex = load_examples(res)
     if ex is not None and len(ex.get("window_start", [])):
         out.append(_Block("h3", "Qualitative examples"))
@@ -345,7 +426,13 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                 out.append(_Block("image", text="animated example window", path=p))
     else:
         out.append(_Block("p", "No example windows were saved with these results (no qualitative figures)."))
+    return out
 
+
+def _timing_blocks(res: dict, c: _Context) -> list[_Block]:
+    """Per-tracker timing and the evaluation's wall time."""
+    names = c.names
+    out: list[_Block] = []
     out.append(_Block("h3", "Timing"))
     rows = []
     for n in names:
@@ -356,6 +443,8 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     out.append(_Block("p", f"evaluation wall time {tm['wall_seconds']:.1f} s (reading {tm['read_seconds']:.1f} s, preparing targets {tm['prepare_seconds']:.1f} s"
                       + (f", static structure and episodes {tm['background_seconds']:.1f} s" if "background_seconds" in tm else "") + ")."))
     return out
+
+
 
 
 def _frames(n) -> str:
