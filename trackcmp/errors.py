@@ -22,6 +22,10 @@ class LimitExceeded(UserError):
     """An input or option beyond a documented bound (grid cells, memory, frame numbers)."""
 
 
+class SequenceFormatError(UserError):
+    """A file or directory that is not a readable trackcmp sequence (foreign, truncated, newer)."""
+
+
 class DamagedFile(UserError):
     """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
 

@@ -44,8 +44,9 @@ import numpy as np
 
 from . import se2
 from .atomic import json_default, partial_dir, replace_dir, sweep_stale
-from .errors import UserError
+from .errors import SequenceFormatError
 from .geometry import GridGeometry
+from .validate import check_grid_budget, check_sequence_arrays
 
 FORMAT_NAME = "trackcmp-sequence"
 #: Version 2 added the optional ``surface``, ``static`` and ``ignore`` arrays.  Version 1 sequences
@@ -72,10 +73,6 @@ OBJECT_DTYPE = np.dtype(
         ("width", np.float32),
     ]
 )
-
-
-class SequenceFormatError(UserError):
-    """A file or directory that is not a readable trackcmp sequence (foreign, truncated, newer)."""
 
 
 @dataclass
@@ -193,7 +190,6 @@ class SequenceWriter:
         overwrite: bool = False,
     ):
         from .outputs import SEQUENCE, check_output
-        from .validate import check_grid_budget
 
         self.path = Path(path)
         check_output(self.path, SEQUENCE, overwrite=overwrite)  # only a sequence is replaced, and only with overwrite
@@ -460,7 +456,6 @@ class Sequence:
         if "clouds" in self._arrays:
             self.cloud_offsets = self._load_small("cloud_offsets.npy", self.frames + 1)
         self.scan_angles = np.load(self.path / "scan_angles.npy") if "scans" in self._arrays else None
-        from .validate import check_sequence_arrays
 
         check_sequence_arrays(self)  # grid shape against meta.json; finite poses, egomotion and times
 

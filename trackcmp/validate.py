@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from .errors import LimitExceeded, UserError
+from .errors import LimitExceeded, SequenceFormatError, UserError
 
 #: Cells in one grid frame (16.8 M = 4096 x 4096; the paper's grids are 101 x 101).
 DEFAULT_MAX_GRID_CELLS = 4096 * 4096
@@ -105,8 +105,6 @@ def check_grid_values(grids, where: str, chunk: int = 256) -> None:
 
 def check_sequence_arrays(seq) -> None:
     """A sequence's arrays against its meta.json: grid shape, truth shape, finite poses and times."""
-    from .sequence import SequenceFormatError
-
     rows, cols = seq.geometry.shape
     g = seq.grids
     if tuple(g.shape[1:]) != (2, rows, cols):
