@@ -22,11 +22,11 @@ from pathlib import Path
 
 import torch
 
+from trackcmp.errors import UserError
 from trackcmp.geometry import GridGeometry
 
+from .history import best_validation
 from .models import ARCHITECTURES, build_model
-from .runcontrol import best_validation
-from trackcmp.errors import UserError
 
 FORMAT_NAME = "trackcmp-deeptracking-checkpoint"
 FORMAT_VERSION = 1

@@ -5,12 +5,14 @@
   (``val_f1_last``) gained less than :data:`CONVERGED_GAIN` over the last :data:`LAST_SHARE` of its
   steps: the best value in that last stretch minus the best value before it (at least
   :data:`MIN_VALIDATIONS` validations, and a run still at F1 ~0 has not converged).
-* :func:`better_validation` / :func:`best_validation`: which validation is the best (``best.pt``):
-  the higher F1, a tie going to the lower loss.
 * :func:`load_init`: load the weights of a checkpoint into a fresh model of the same architecture
   and grid (fine-tuning); anything else is a clear error.
 * :func:`run_lock`: one training run at a time in a run directory (``train.lock``);
   :func:`run_holder`: who trains there now; :func:`run_summary`: ``trackcmp info RUN_DIR``.
+
+Which validation is the best (``best.pt``) is :mod:`deeptracking.history`'s.  The checkpoint module
+(and with it torch) is imported only inside the functions that read a checkpoint, so that asking
+:func:`is_run_dir` needs no torch.
 """
 
 from __future__ import annotations
@@ -82,30 +84,6 @@ def convergence(history: list[dict], key: str = "val_f1_last") -> dict:
     return {**out, "converged": bool(ok), "gain": float(gain),
             "reason": (f"converged: {key} gained {gain:+.4f} since step {out['since_step']}" if ok
                        else f"not converged: {key} still gained {gain:+.4f} since step {out['since_step']}")}
-
-
-def better_validation(score: tuple[float, float], best: tuple[float, float]) -> bool:
-    """Whether a validation (F1, loss) beats the best so far: a higher F1, or the same F1 at a lower loss.
-    The tie matters early in a run, while nothing is predicted above 0.5 yet (F1 0 at every validation):
-    the best checkpoint is then the one nearest to predicting, not the first validation."""
-    f1, loss = score
-    loss = math.inf if loss is None or math.isnan(loss) else loss
-    return f1 > best[0] or (f1 == best[0] and loss < best[1])
-
-
-def validation_score(row: dict) -> tuple[float, float]:
-    """(F1, loss) of a validation row of a run's history (a row without a loss: loss inf)."""
-    return row["val_f1"], row.get("val_loss", math.inf)
-
-
-def best_validation(history: list[dict]) -> dict | None:
-    """The best validation row of a run's history by :func:`better_validation` (the first of equals;
-    rows with a NaN F1 left out), or None when there is none."""
-    best_row, best = None, (-1.0, math.inf)
-    for h in history:
-        if "val_f1" in h and not math.isnan(h["val_f1"]) and better_validation(validation_score(h), best):
-            best_row, best = h, validation_score(h)
-    return best_row
 
 
 def load_init(model, path, arch: str, geometry) -> dict:

@@ -58,7 +58,8 @@ from .crops import DEFAULT_MARGIN, check_croppable, crop_batch, draw_offsets, sc
 from .data import Prefetcher, open_training_data
 from .models import build_model, get_spec
 from .recurrence import Unrolled, last_shown, schedule
-from .runcontrol import best_validation, better_validation, convergence, load_init, run_lock, validation_score
+from .history import best_validation, better_validation, validation_score
+from .runcontrol import convergence, load_init, run_lock
 from .stm import chain_egomotion, predictable_mask
 
 STATIC_SCHEDULE = (10, 10)  # shown, hidden: static sensor at 8 Hz
