@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from trackcmp.odometry.egomotion import Egomotion, PoseTrack
-from trackcmp.odometry.kiss import OdometryConfig, run_odometry
+from trackcmp.odometry import OdometryConfig, run_odometry
 from trackcmp.odometry.relations import relation_errors, relations_from_poses
 from trackcmp.odometry.scan2d import ScanRegistration2D, se2_matrix, se2_of
 from trackcmp.readers.base import Frame

@@ -129,7 +129,7 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
     odometry failure (``on_failure="stop"``) keeps the frames before it, as documented there.
     """
     from .odometry.egomotion import Egomotion
-    from .odometry.kiss import OdometryConfig
+    from .odometry.base import OdometryConfig
     from .sequence import SequenceWriter
 
     config = config or GridConfig()

@@ -2,7 +2,8 @@
 odometry, pose files, noise, and evaluation against reference poses and relations."""
 
 from .egomotion import METHODS as EGOMOTION_METHODS, Egomotion, PoseTrack, make_registration  # noqa: F401
-from .kiss import FrameOdometry, KissOdometry, OdometryConfig, OdometryFailure, OdometryResult, run_odometry  # noqa: F401
+from .base import FrameOdometry, OdometryConfig, OdometryFailure  # noqa: F401
+from .kiss import KissOdometry  # noqa: F401
 from .poses import (  # noqa: F401
     egomotion_from_se3,
     integrate_egomotion,
@@ -13,4 +14,5 @@ from .poses import (  # noqa: F401
     write_tum,
 )
 from .relations import read_relations, relation_errors, relations_from_poses, write_relations  # noqa: F401
+from .run import OdometryResult, run_odometry  # noqa: F401
 from .scan2d import ScanRegistration2D  # noqa: F401

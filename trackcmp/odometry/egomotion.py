@@ -26,6 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from ..readers.base import Frame, SourceError
+from .base import FrameOdometry, OdometryConfig
+from .kiss import KissOdometry
+from .poses import read_pose_file
+from .scan2d import ScanRegistration2D
 
 METHODS = ("auto", "kiss-icp", "kiss-icp+odometry", "odometry", "recording", "none")
 #: Help text of the ``--egomotion`` option, shared by the commands.
@@ -115,27 +119,21 @@ class PoseTrack:
 def make_registration(config, kind: str, scan_max_range_m: float | None = None):
     """The scan registration for a frame kind: KISS-ICP for clouds; for 2D scans the point-to-line
     matcher (default) or KISS-ICP (``config.scan_matcher == "kiss-icp"``).  Both have ``register(frame, prior=None)``."""
-    from .kiss import KissOdometry, OdometryConfig
-
     config = config or OdometryConfig()
     if kind == "scan" and config.scan_matcher == "point-to-line":
-        from .scan2d import ScanRegistration2D
-
         return ScanRegistration2D(config, scan_max_range_m)
     return KissOdometry(config, kind, scan_max_range_m)
 
 
 class Egomotion:
-    """Per-frame sensor poses by one method.  ``step(frame)`` -> :class:`~trackcmp.odometry.kiss.FrameOdometry`.
+    """Per-frame sensor poses by one method.  ``step(frame)`` -> :class:`~trackcmp.odometry.base.FrameOdometry`.
 
     method: one of :data:`METHODS` or a pose file; reader: the source (for ``auto`` and availability checks).
-    config: the :class:`~trackcmp.odometry.kiss.OdometryConfig` of the registration methods.
+    config: the :class:`~trackcmp.odometry.base.OdometryConfig` of the registration methods.
     max_gap_s: TUM pose files: see :class:`PoseTrack`.
     """
 
     def __init__(self, method: str, reader=None, config=None, *, max_gap_s: float | None = None):
-        from .kiss import OdometryConfig
-
         self.requested = method
         self.method = resolve(method, reader)
         self.config = config or OdometryConfig()
@@ -150,8 +148,6 @@ class Egomotion:
         self._matched = 0
         self._first_t: float | None = None
         if self.file:
-            from .poses import read_pose_file
-
             P, times = read_pose_file(self.file)
             if times is None:
                 self._index_poses = P
@@ -174,14 +170,10 @@ class Egomotion:
 
     def _hold(self, frame: Frame, reason: str):
         """No pose for this frame: constant velocity from the last one, marked."""
-        from .kiss import FrameOdometry
-
         pose = self._last_pose @ self._last_delta
         return FrameOdometry(frame.index, frame.time_s, pose, False, reason)
 
     def step(self, frame: Frame):
-        from .kiss import FrameOdometry
-
         m = self.method
         if self._first_t is None:
             self._first_t = frame.time_s

@@ -46,6 +46,7 @@ import time
 import numpy as np
 
 from ..readers.base import Frame, SourceError
+from .base import FrameOdometry, OdometryConfig, OdometryFailure
 
 #: Steps longer than this (seconds) come from keyframe logs: the constant-velocity prediction is then
 #: only a guess (no prior factor), and a poor fit is retried from other guesses.
@@ -117,13 +118,11 @@ class ScanRegistration2D:
     """Point-to-line ICP of 2D scans against a local map, one :meth:`register` call per frame.
 
     Same interface as :class:`trackcmp.odometry.kiss.KissOdometry`: ``register(frame, prior=None)``
-    returns a :class:`~trackcmp.odometry.kiss.FrameOdometry` with the sensor pose in the world (the
+    returns a :class:`~trackcmp.odometry.base.FrameOdometry` with the sensor pose in the world (the
     first frame's sensor frame).  prior: the wheels' increment T_{prev,cur} (4x4, sensor frame) or None.
     """
 
     def __init__(self, config=None, scan_max_range_m: float | None = None):
-        from .kiss import OdometryConfig
-
         self.config = c = config or OdometryConfig()
         self.max_range_m = float(c.max_range_m or scan_max_range_m or 50.0)
         self.min_range_m = float(c.min_range_m)
@@ -222,8 +221,6 @@ class ScanRegistration2D:
 
     # -- per frame ---------------------------------------------------------------------------
     def register(self, frame: Frame, prior: np.ndarray | None = None):
-        from .kiss import FrameOdometry, OdometryFailure
-
         t0 = time.perf_counter()
         c = self.config
         i = frame.index
