@@ -4,7 +4,7 @@ A training run reads its data through one :class:`TrainingData`:
 
 * :class:`SequenceSource`: one sequence (``trackcmp simulate`` or ``trackcmp grids`` output, so a
   real recording too), split by time into a training part and a validation part that never overlap
-  (:func:`deeptracking.train.split_by_time`).
+  (:func:`split_by_time`).
 * :class:`WorldStream`: varied worlds (:mod:`trackcmp.simulate.worlds`), generated while training.
   Windows come from a pool of ``pool`` live worlds, each used for ``uses_per_world`` windows and then
   replaced by a fresh one, so that a batch holds windows of ``pool`` different worlds and a new world
@@ -58,6 +58,48 @@ def split_key(key: int) -> tuple[int, int]:
 
 
 # ------------------------------------------------------------------------------------------------
+# Splitting a sequence by time
+
+
+def is_moving(seq: Sequence) -> bool:
+    """Whether the sensor moves, by the evaluator's rule (:attr:`trackcmp.sequence.Sequence.sensor_moves`),
+    so that a sequence is trained on the schedule it will be scored on."""
+    return seq.sensor_moves
+
+
+@dataclass
+class Split:
+    """Frame ranges [start, stop) of the training and validation parts."""
+
+    train: tuple[int, int]
+    val: tuple[int, int]
+
+    def to_dict(self) -> dict:
+        return {"train_frames": list(self.train), "val_frames": list(self.val)}
+
+
+def split_by_time(frames: int, seq_len: int, val_fraction: float) -> Split:
+    """Contiguous, non-overlapping train (first) and validation (last) frame ranges."""
+    n_val = int(round(frames * val_fraction))
+    n_train = frames - n_val
+    if n_train < seq_len or n_val < seq_len:
+        raise ValueError(
+            f"a sequence of {frames} frames is too short: the training ({n_train}) and validation ({n_val}) parts "
+            f"each need at least seq_len = {seq_len} frames; use a longer sequence, a shorter --seq-len or another --val-fraction"
+        )
+    return Split((0, n_train), (n_train, frames))
+
+
+def validation_starts(split: Split, seq_len: int, n: int) -> list[int]:
+    """Up to n evenly spaced, non-overlapping window starts in the validation part."""
+    lo, hi = split.val
+    fit = (hi - lo) // seq_len
+    k = min(n, fit)
+    slots = np.linspace(0, fit - 1, k).round().astype(int) if k > 1 else np.array([0])
+    return [lo + int(s) * seq_len for s in np.unique(slots)]
+
+
+# ------------------------------------------------------------------------------------------------
 # Sources
 
 
@@ -75,8 +117,6 @@ class SequenceSource:
         self.split = None  # set by prepare()
 
     def prepare(self, seq_len: int, val_fraction: float) -> None:
-        from .train import split_by_time
-
         try:
             self.split = split_by_time(self.seq.frames, seq_len, val_fraction)
         except ValueError as e:
@@ -84,8 +124,6 @@ class SequenceSource:
 
     @property
     def moving(self) -> bool:
-        from .train import is_moving
-
         return is_moving(self.seq)
 
     def train_window(self, rng: np.random.Generator, window_number: int, seq_len: int) -> tuple[int, int]:
@@ -96,8 +134,6 @@ class SequenceSource:
         return self.seq.window(frame, length)
 
     def val_windows(self, seq_len: int, n: int) -> list[tuple[int, int]]:
-        from .train import validation_starts
-
         return [(0, s) for s in validation_starts(self.split, seq_len, n)]
 
     def provenance(self) -> dict:

@@ -55,7 +55,7 @@ from trackcmp.sequence import OCCUPANCY, VISIBILITY, Sequence
 from .accel import flush_denormals, resolve_bf16
 from .checkpoint import code_version, load_checkpoint, save_checkpoint
 from .crops import DEFAULT_MARGIN, check_croppable, crop_batch, draw_offsets, scored_fraction
-from .data import Prefetcher, open_training_data
+from .data import Prefetcher, is_moving, open_training_data
 from .models import build_model, get_spec
 from .recurrence import Unrolled, last_shown, schedule
 from .history import best_validation, better_validation, validation_score
@@ -221,12 +221,6 @@ class TrainingDiverged(RuntimeError):
 # Data
 
 
-def is_moving(seq: Sequence) -> bool:
-    """Whether the sensor moves, by the evaluator's rule (:attr:`trackcmp.sequence.Sequence.sensor_moves`),
-    so that a sequence is trained on the schedule it will be scored on."""
-    return seq.sensor_moves
-
-
 def resolve_schedule(cfg: TrainConfig, seq) -> tuple[int, int]:
     """(shown, hidden) of the config, or the default for the sensor's motion of ``seq`` (a Sequence, or
     anything with a ``moving`` flag such as :class:`deeptracking.data.TrainingData`)."""
@@ -234,17 +228,6 @@ def resolve_schedule(cfg: TrainConfig, seq) -> tuple[int, int]:
         return int(cfg.shown), int(cfg.hidden)
     moving = seq.moving if hasattr(seq, "moving") else is_moving(seq)
     return MOVING_SCHEDULE if moving else STATIC_SCHEDULE
-
-
-@dataclass
-class Split:
-    """Frame ranges [start, stop) of the training and validation parts."""
-
-    train: tuple[int, int]
-    val: tuple[int, int]
-
-    def to_dict(self) -> dict:
-        return {"train_frames": list(self.train), "val_frames": list(self.val)}
 
 
 def _best_of(history: list[dict], best_path: Path) -> tuple[float, float]:
@@ -258,18 +241,6 @@ def _best_of(history: list[dict], best_path: Path) -> tuple[float, float]:
                 return validation_score(h)
     best = best_validation(rows)
     return (-1.0, math.inf) if best is None else validation_score(best)
-
-
-def split_by_time(frames: int, seq_len: int, val_fraction: float) -> Split:
-    """Contiguous, non-overlapping train (first) and validation (last) frame ranges."""
-    n_val = int(round(frames * val_fraction))
-    n_train = frames - n_val
-    if n_train < seq_len or n_val < seq_len:
-        raise ValueError(
-            f"a sequence of {frames} frames is too short: the training ({n_train}) and validation ({n_val}) parts "
-            f"each need at least seq_len = {seq_len} frames; use a longer sequence, a shorter --seq-len or another --val-fraction"
-        )
-    return Split((0, n_train), (n_train, frames))
 
 
 @dataclass
@@ -418,15 +389,6 @@ def _dist_env() -> tuple[int, int, int]:
 
 # ------------------------------------------------------------------------------------------------
 # Validation
-
-
-def validation_starts(split: Split, seq_len: int, n: int) -> list[int]:
-    """Up to n evenly spaced, non-overlapping window starts in the validation part."""
-    lo, hi = split.val
-    fit = (hi - lo) // seq_len
-    k = min(n, fit)
-    slots = np.linspace(0, fit - 1, k).round().astype(int) if k > 1 else np.array([0])
-    return [lo + int(s) * seq_len for s in np.unique(slots)]
 
 
 @torch.no_grad()

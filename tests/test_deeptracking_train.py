@@ -11,6 +11,7 @@ import torch
 
 import deeptracking.train as dtrain
 from deeptracking.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from deeptracking.data import split_by_time, validation_starts
 from deeptracking.filter import load_tracker
 from deeptracking.models import build_model
 from deeptracking.recurrence import Unrolled, schedule
@@ -278,8 +279,8 @@ def test_prior_init_applies_to_fresh_runs_only_and_is_recorded(static_seq, tmp_p
 def test_short_training_lowers_the_loss(static_seq, tmp_path):
     seq = Sequence(static_seq)
     cfg = tiny(steps=25, seq_len=12, shown=4, hidden=2, batch=2, lr=1e-2, checkpoint_every=25)
-    split = dtrain.split_by_time(seq.frames, cfg.seq_len, cfg.val_fraction)
-    starts = dtrain.validation_starts(split, cfg.seq_len, 4)
+    split = split_by_time(seq.frames, cfg.seq_len, cfg.val_fraction)
+    starts = validation_starts(split, cfg.seq_len, 4)
     torch.manual_seed(cfg.seed)
     before = evaluate(Unrolled(build_model(cfg.arch, GEOM.shape), GEOM), seq, starts, cfg, 4, 2, torch.device("cpu"))
     result = train(static_seq, tmp_path / "run", cfg)

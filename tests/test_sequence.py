@@ -94,7 +94,7 @@ def test_sensor_moves_by_half_a_cell_or_the_flag(tmp_path, poses, sensor, moves)
             w.append(frame(i), 0.1 * i, pose=p)
     seq = Sequence(tmp_path / "m.tcseq")
     assert seq.sensor_moves is moves
-    from deeptracking.train import is_moving
+    from deeptracking.data import is_moving
     from trackcmp.evaluation import sensor_moves
 
     assert sensor_moves(seq) is moves and is_moving(seq) is moves  # one rule for the evaluator and the trainer
