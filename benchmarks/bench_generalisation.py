@@ -11,7 +11,7 @@ each learned tracker against kalman at the last one, and the recall of what move
         -t kalman -t persistence -t static [--worlds 5 --first 0] [--frames 200] [--out results.json]
 
 ``--kind driving`` does the same for the moving trackers on unseen varied drives
-(:func:`trackcmp.simulate.worlds.write_driving_worlds_sequence`; default 4 drives, windows of 5 + 5,
+(:func:`trackcmp.simulate.world_sequences.write_driving_worlds_sequence`; default 4 drives, windows of 5 + 5,
 the predictable-space mask and the true egomotion, as ``trackcmp compare --scenario driving``).
 """
 
@@ -26,7 +26,7 @@ from pathlib import Path
 def test_sequence(kind: str, worlds: int | None, first: int, frames: int) -> Path:
     """The pooled test worlds (or drives) as one sequence in the cache, simulated on first use."""
     from trackcmp.sequence import Sequence
-    from trackcmp.simulate.worlds import pooled_world_indices, write_driving_worlds_sequence, write_worlds_sequence
+    from trackcmp.simulate.world_sequences import pooled_world_indices, write_driving_worlds_sequence, write_worlds_sequence
 
     driving = kind == "driving"
     cache = Path(os.environ.get("TRACKCMP_CACHE", Path.home() / ".cache" / "trackcmp")) / "worlds"

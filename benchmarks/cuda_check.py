@@ -41,7 +41,7 @@ def main() -> int:
     from deeptracking.train import TrainConfig, make_batch, train, training_loss
     from trackcmp.geometry import GridGeometry
     from trackcmp.sequence import Sequence
-    from trackcmp.simulate.worlds import write_worlds_sequence
+    from trackcmp.simulate.world_sequences import write_worlds_sequence
 
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         print(f"FAIL: --device {args.device} but torch {torch.__version__} sees no CUDA device")

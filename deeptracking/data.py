@@ -159,7 +159,7 @@ class WorldStreamConfig:
     (the run's seed when None).  cache_worlds: generated worlds kept in memory (the live pool, the next
     one being generated, the validation worlds).  workers: processes generating worlds ahead (0: the
     prefetch thread generates them).  ranges: the distributions training worlds are drawn from
-    (:class:`trackcmp.simulate.worlds.WorldRanges`; None: its defaults), for example worlds shaped like
+    (:class:`trackcmp.simulate.world_spec.WorldRanges`; None: its defaults), for example worlds shaped like
     the user's own sensor and street, or busier traffic.  val_ranges: those of the validation worlds
     (None: the same as ``ranges``), so that a run can train on one distribution and be chosen on another.
     """
@@ -173,7 +173,7 @@ class WorldStreamConfig:
     cache_worlds: int = 12
     workers: int = 0
     weight: float = 1.0
-    ranges: object = None  # trackcmp.simulate.worlds.WorldRanges (None: its defaults)
+    ranges: object = None  # trackcmp.simulate.world_spec.WorldRanges (None: its defaults)
     val_ranges: object = None  # the validation worlds' (None: as ranges)
     kind: str = "static"  # "static": varied static-laser worlds (101 x 101); "driving": varied drives (91 x 91)
 
@@ -217,7 +217,7 @@ class WorldStream:
 
     def __init__(self, config: WorldStreamConfig, run_seed: int):
         from trackcmp.simulate import DrivingConfig
-        from trackcmp.simulate.worlds import FRAME_RATE_HZ
+        from trackcmp.simulate.world_spec import FRAME_RATE_HZ
 
         self.config = config
         self.seed = int(run_seed if config.seed is None else config.seed)
@@ -304,7 +304,8 @@ class WorldStream:
         return out
 
     def provenance(self) -> dict:
-        from trackcmp.simulate.worlds import SEED_RANGES, WorldRanges
+        from trackcmp.simulate.world_spec import WorldRanges
+        from trackcmp.simulate.worlds import SEED_RANGES
 
         skip = ("workers", "cache_worlds", "ranges", "val_ranges")
         out = {

@@ -9,7 +9,8 @@ from trackcmp.evaluation.runner import evaluate
 from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import Sequence, SequenceWriter
 from trackcmp.simulate.bounds import FrameLookupTracker, bound_predictions
-from trackcmp.simulate.worlds import WorldRanges, write_worlds_sequence
+from trackcmp.simulate.world_sequences import write_worlds_sequence
+from trackcmp.simulate.world_spec import WorldRanges
 
 
 def _grids(n, seed=0):
@@ -117,7 +118,7 @@ def test_a_drive_scanned_again_from_its_state_gives_its_frames():
 
 
 def test_bounds_of_a_drive(tmp_path):
-    from trackcmp.simulate.worlds import write_driving_worlds_sequence
+    from trackcmp.simulate.world_sequences import write_driving_worlds_sequence
 
     seq = Sequence(write_driving_worlds_sequence(tmp_path / "d.tcseq", "test", [0], 20))
     p = bound_predictions(seq, draws=1, seed=0, shown=5, hidden=5)

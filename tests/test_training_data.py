@@ -19,7 +19,8 @@ from trackcmp.simulate.discs import disc_ranges, write_discs_sequence
 from deeptracking.train import TrainConfig, train
 from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import Sequence
-from trackcmp.simulate.worlds import SEED_RANGES, WorldRanges, split_of_seed
+from trackcmp.simulate.world_spec import WorldRanges
+from trackcmp.simulate.worlds import SEED_RANGES, split_of_seed
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

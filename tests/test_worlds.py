@@ -5,10 +5,10 @@ import pytest
 
 from trackcmp.geometry import GridGeometry
 from trackcmp.simulate import iter_frames
-from trackcmp.simulate.worlds import (
-    LAYOUTS, SEED_RANGES, World, WorldSimulator, build_static, draw_world, split_of_seed, training_world_seed,
-    world_seed,
-)
+from trackcmp.simulate.world_layouts import build_static
+from trackcmp.simulate.world_simulator import WorldSimulator
+from trackcmp.simulate.world_spec import LAYOUTS, World
+from trackcmp.simulate.worlds import SEED_RANGES, draw_world, split_of_seed, training_world_seed, world_seed
 
 
 def _frames(world):
@@ -125,7 +125,7 @@ def test_a_world_runs_through_the_simulate_api(tmp_path):
 
 def test_unseen_worlds_in_one_sequence_for_pooled_evaluation(tmp_path):
     from trackcmp.sequence import Sequence
-    from trackcmp.simulate.worlds import first_of_each_layout, write_worlds_sequence
+    from trackcmp.simulate.world_sequences import first_of_each_layout, write_worlds_sequence
 
     seq = Sequence(write_worlds_sequence(tmp_path / "t.tcseq", "test", [3, 4], 10))
     assert seq.frames == 20 and seq.has_truth and not seq.sensor["moving"]
@@ -155,7 +155,8 @@ def test_unseen_drives_in_one_sequence_for_pooled_evaluation(tmp_path):
     from trackcmp import se2
     from trackcmp.sequence import Sequence
     from trackcmp.simulate import make_simulator
-    from trackcmp.simulate.worlds import draw_driving, write_driving_worlds_sequence
+    from trackcmp.simulate.world_sequences import write_driving_worlds_sequence
+    from trackcmp.simulate.worlds import draw_driving
 
     seq = Sequence(write_driving_worlds_sequence(tmp_path / "d.tcseq", "test", [0, 2], 5))
     assert seq.frames == 10 and seq.has_truth and seq.geometry.shape == (91, 91)
@@ -187,14 +188,14 @@ def test_simulate_worlds_command_writes_the_split_asked_for(tmp_path):
     r = CliRunner().invoke(app, ["simulate", "worlds", "--out", str(tmp_path / "x.tcseq"), "--split", "holdout"])
     assert r.exit_code == 2 and "--split must be train, val or test" in r.output
     # the default sets, shared with benchmarks/bench_generalisation.py
-    from trackcmp.simulate.worlds import first_of_each_layout, pooled_world_indices
+    from trackcmp.simulate.world_sequences import first_of_each_layout, pooled_world_indices
 
     assert pooled_world_indices("val") == first_of_each_layout("val")
     assert pooled_world_indices("val", "driving") == [0, 1, 2, 3] and pooled_world_indices("val", "driving", 2, 5) == [5, 6]
 
 
 def test_world_ranges_from_a_spec_shape_the_worlds_drawn(tmp_path):
-    from trackcmp.simulate.worlds import WorldRanges, world_ranges_from_spec
+    from trackcmp.simulate.world_spec import WorldRanges, world_ranges_from_spec
 
     busy = world_ranges_from_spec('{"car_rate_hz": [0.5, 0.6], "fov_deg": [360.0]}')
     assert busy.car_rate_hz == (0.5, 0.6) and busy.cyclist_rate_hz == WorldRanges().cyclist_rate_hz
@@ -224,7 +225,7 @@ def test_world_ranges_from_a_spec_shape_the_worlds_drawn(tmp_path):
     ("no/such/ranges.json", "neither a JSON object nor a file"),
 ])
 def test_bad_world_ranges_get_an_error_naming_the_field(spec, message):
-    from trackcmp.simulate.worlds import world_ranges_from_spec
+    from trackcmp.simulate.world_spec import world_ranges_from_spec
 
     with pytest.raises(ValueError, match=message):
         world_ranges_from_spec(spec)
@@ -235,7 +236,8 @@ def test_simulate_worlds_with_ranges_draws_from_them_and_covers_only_their_layou
 
     from trackcmp.cli import app
     from trackcmp.sequence import Sequence
-    from trackcmp.simulate.worlds import first_of_each_layout, world_ranges_from_spec
+    from trackcmp.simulate.world_sequences import first_of_each_layout
+    from trackcmp.simulate.world_spec import world_ranges_from_spec
 
     spec = '{"layout_weights": [0, 1, 0, 1], "max_range_m": [11.0, 11.0]}'
     picked = first_of_each_layout("test", ranges=world_ranges_from_spec(spec))

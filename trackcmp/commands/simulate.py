@@ -131,7 +131,8 @@ def register(app: typer.Typer) -> None:
         """Varied worlds of one seed range, one after another: to score trackers on worlds no training run saw."""
         from ..cli import fail
         from ..outputs import SEQUENCE, check_output
-        from ..simulate import worlds as w
+        from ..simulate.world_sequences import pooled_world_indices, write_driving_worlds_sequence, write_worlds_sequence
+        from ..simulate.world_spec import world_ranges_from_spec
 
         if split not in ("train", "val", "test"):
             fail(f"--split must be train, val or test; got {split!r}")
@@ -142,13 +143,13 @@ def register(app: typer.Typer) -> None:
         if ranges_spec is not None and kind != "static":
             fail("--ranges shape the static worlds only; the drives take none")
         try:
-            ranges = w.world_ranges_from_spec(ranges_spec) if ranges_spec is not None else None
-            indices = w.pooled_world_indices(split, kind, count, first, ranges=ranges)
+            ranges = world_ranges_from_spec(ranges_spec) if ranges_spec is not None else None
+            indices = pooled_world_indices(split, kind, count, first, ranges=ranges)
         except ValueError as e:
             fail(str(e))
         check_output(out, SEQUENCE, overwrite=overwrite)
         extra = {"ranges": ranges} if ranges is not None else {}
-        write = w.write_worlds_sequence if kind == "static" else w.write_driving_worlds_sequence
+        write = write_worlds_sequence if kind == "static" else write_driving_worlds_sequence
         try:
             path = write(out, split, indices, frames, overwrite=overwrite, progress=progress, **extra)
         except (OSError, ValueError) as e:

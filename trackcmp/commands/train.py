@@ -113,7 +113,7 @@ def register(app: typer.Typer) -> None:
                 fail("give training SEQUENCEs or recordings, or --worlds")
             if (world_ranges or val_world_ranges) and not worlds:
                 fail("--world-ranges and --val-world-ranges shape the --worlds stream; give --worlds too")
-            from trackcmp.simulate.worlds import world_ranges_from_spec
+            from trackcmp.simulate.world_spec import world_ranges_from_spec
 
             ranges = world_ranges_from_spec(world_ranges) if world_ranges else None  # before any conversion: a bad spec fails now
             val_ranges = world_ranges_from_spec(val_world_ranges) if val_world_ranges else None

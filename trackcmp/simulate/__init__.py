@@ -10,7 +10,8 @@ Two scenarios:
   The grid comes from the cloud's 0.6-1.5 m height band through
   :func:`trackcmp.raytrace.cloud_to_scan`, the same data path as real lidar data.
 
-Beside them, :mod:`.worlds` draws varied static and driving worlds for training and unseen test worlds,
+Beside them, :mod:`.worlds` draws varied static and driving worlds for training and unseen test worlds
+(:mod:`.world_simulator` runs them, :mod:`.world_sequences` writes evaluation sets of them),
 and :mod:`.discs` is the original DeepTracking's toy world (moving discs, any grid) for tests, smoke runs
 and coarse-cell checks.  :mod:`.bounds` runs generated worlds again with fresh sensor noise to estimate
 what a tracker that knew the world (or its map, or its traffic's present) could score.
@@ -37,6 +38,9 @@ about 1%; 64 rings remove most of that, and so does leaving the 8 up-looking rin
 registration (``OdometryConfig(max_elevation_deg=1.0)``; benchmarks/RESULTS.md).  Raw 2D scans are ranges in
 metres at ``scan_angles`` (inf = no return).
 
+A scenario's config becomes a simulator, frames or a sequence in :mod:`.scenarios`; this package
+hands its names on.
+
 Determinism: all randomness comes from ``numpy.random.SeedSequence(seed)``, split into independent
 streams for the world, the traffic, the ego and the sensor noise, so one seed gives a byte-identical
 sequence, and a noise-free run shows the same traffic as a noisy one with the same seed.
@@ -51,96 +55,13 @@ API::
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Iterator
-
-import numpy as np
-
 from .config import DrivingConfig, IntersectionConfig, NoiseConfig, ScenarioConfig
 from .driving import DrivingSimulator
 from .intersection import IntersectionSimulator
+from .scenarios import LIDAR_TILT_FILE, iter_frames, make_simulator, simulate, simulate_driving, simulate_intersection
 from .scene import SimFrame
 
 __all__ = [
     "DrivingConfig", "IntersectionConfig", "NoiseConfig", "SimFrame", "DrivingSimulator", "IntersectionSimulator",
     "make_simulator", "iter_frames", "simulate", "simulate_intersection", "simulate_driving",
 ]
-
-
-LIDAR_TILT_FILE = "lidar_tilt.npy"  # (frames, 2) roll, pitch in radians of the lidar, driving --raw sequences
-
-
-def make_simulator(config: ScenarioConfig):
-    """The simulator object for a scenario config (has ``geometry``, ``frame_rate_hz``, ``scan_angles``,
-    ``sensor_info()`` and ``frames()``)."""
-    if isinstance(config, IntersectionConfig):
-        return IntersectionSimulator(config)
-    if isinstance(config, DrivingConfig):
-        return DrivingSimulator(config)
-    from .worlds import World, WorldSimulator  # varied worlds (trackcmp.simulate.worlds)
-
-    if isinstance(config, World):
-        return WorldSimulator(config)
-    raise TypeError(f"config must be an IntersectionConfig or a DrivingConfig; got {type(config).__name__}")
-
-
-def iter_frames(config: ScenarioConfig) -> Iterator[SimFrame]:
-    """Simulate in memory: yields :class:`SimFrame` objects one by one, writing nothing."""
-    return make_simulator(config).frames()
-
-
-def simulate(config: ScenarioConfig, out_path, *, raw: bool = False, overwrite: bool = False,
-             progress: bool = True) -> Path:
-    """Simulate ``config.frames`` frames into a sequence at ``out_path`` (written atomically); returns the path.
-
-    raw: also store the 2D scans (``scan_angles`` + ``scans``) and, for ``driving``, the 3D clouds.
-    progress: show a tqdm progress bar on stderr.
-    """
-    from tqdm import tqdm
-
-    from .. import __version__
-    from ..sequence import SequenceWriter
-
-    sim = make_simulator(config)
-    provenance = {
-        "source": "trackcmp.simulate",
-        "scenario": config.scenario,
-        "seed": config.seed,
-        "config": config.model_dump(mode="json"),
-        "trackcmp_version": __version__,
-    }
-    is_3d = isinstance(config, DrivingConfig)
-    writer = SequenceWriter(
-        out_path, sim.geometry, frame_rate_hz=sim.frame_rate_hz, has_truth=True, has_objects=True,
-        has_surface=True, has_static=True,
-        scan_angles=sim.scan_angles if raw else None, store_clouds=raw and is_3d,
-        sensor=sim.sensor_info(), provenance=provenance, overwrite=overwrite,
-    )
-    tilts = []
-    with writer, tqdm(total=config.frames, desc=f"simulate {config.scenario}", unit="frame",
-                      disable=not progress, leave=False) as bar:
-        for f in sim.frames():
-            writer.append(
-                f.grid, f.time_s, pose=f.pose, truth=f.truth, objects=f.objects,
-                scan=f.scan if raw else None, cloud=f.cloud if (raw and is_3d) else None,
-                surface=f.surface, static=f.static,
-            )
-            if raw and is_3d:
-                tilts.append(f.tilt)
-            bar.update(1)
-        if tilts:
-            # The clouds are in the tilted lidar frame; the lidar's true 6-DoF pose is the planar pose
-            # composed with this (roll, pitch), so odometry is scored against the frame its clouds are in.
-            # Saved into the writer's partial directory so that it moves into place with the rest.
-            np.save(writer.tmp / LIDAR_TILT_FILE, np.asarray(tilts, dtype=np.float64).reshape(-1, 2))
-    return Path(out_path)
-
-
-def simulate_intersection(config: IntersectionConfig | None = None, out_path="intersection.tcseq", **kwargs) -> Path:
-    """:func:`simulate` the ``intersection`` scenario (default config: 2400 frames, 5 min at 8 Hz)."""
-    return simulate(config or IntersectionConfig(), out_path, **kwargs)
-
-
-def simulate_driving(config: DrivingConfig | None = None, out_path="driving.tcseq", **kwargs) -> Path:
-    """:func:`simulate` the ``driving`` scenario (default config: 3000 frames, 5 min at 10 Hz)."""
-    return simulate(config or DrivingConfig(), out_path, **kwargs)

@@ -21,7 +21,8 @@ import numpy as np
 
 from .sensor import apply_scan_noise
 from .world import Shapes
-from .worlds import World, WorldSimulator
+from .world_simulator import WorldSimulator
+from .world_spec import World
 
 
 class FrameLookupTracker:
@@ -94,7 +95,7 @@ def bound_predictions(seq, draws: int, seed: int, shown: int, hidden: int, *, pr
     scenario, worlds = seq.provenance.get("scenario"), seq.provenance.get("worlds")
     if scenario not in ("worlds", "driving-worlds") or not worlds or seq.truth is None:
         raise ValueError("bounds need a sequence of generated worlds with truth (trackcmp simulate worlds, or "
-                         "trackcmp.simulate.worlds.write_driving_worlds_sequence)")
+                         "trackcmp.simulate.world_sequences.write_driving_worlds_sequence)")
     shape = (seq.frames,) + seq.geometry.shape
     occupied = {n: np.zeros(shape, np.uint16) for n in BOUNDS}
     visible = {n: np.zeros(shape, np.uint16) for n in BOUNDS}

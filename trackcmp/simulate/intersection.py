@@ -154,11 +154,11 @@ class IntersectionSimulator:
 
     # ---------------------------------------------------------------- scene (hooks for other layouts)
     def _sensor_pose(self) -> np.ndarray:
-        """The sensor's fixed world pose (x m, y m, yaw rad); :mod:`.worlds` overrides it."""
+        """The sensor's fixed world pose (x m, y m, yaw rad); :mod:`.world_simulator` overrides it."""
         return SENSOR_POSE.copy()
 
     def _static_world(self) -> Shapes:
-        """Everything that never moves, world frame; :mod:`.worlds` overrides it with a generated layout."""
+        """Everything that never moves, world frame; :mod:`.world_simulator` overrides it with a generated layout."""
         return Shapes.concat([_buildings(self.rng_world), _poles(self.rng_world)])
 
     # ---------------------------------------------------------------- paths
