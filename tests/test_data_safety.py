@@ -287,7 +287,7 @@ def test_compare_runs_share_one_cache(tmp_path):
 
 
 def test_a_broken_cache_entry_is_rebuilt_with_a_message_and_refresh_rebuilds(tmp_path, capfd):
-    from trackcmp.commands.compare import simulate_cached
+    from trackcmp.workflows.sources import simulate_cached
 
     cache = tmp_path / "sim"
     entry = cache / "intersection-f16-s7.tcseq"
@@ -308,7 +308,7 @@ def test_a_broken_cache_entry_is_rebuilt_with_a_message_and_refresh_rebuilds(tmp
 
 
 def test_the_cache_key_of_a_recording_is_what_it_is_not_its_folder_name(tmp_path, monkeypatch, capsys):
-    from trackcmp.commands import compare
+    from trackcmp.workflows import sources
 
     a = pcd_folder(tmp_path / "one" / "pcd")
     b = pcd_folder(tmp_path / "two" / "pcd", frames=2)
@@ -318,13 +318,13 @@ def test_the_cache_key_of_a_recording_is_what_it_is_not_its_folder_name(tmp_path
         converted.append(Path(cmd[cmd.index("grids") + 1]))
         return tiny_sequence(out, frames=len(list(converted[-1].glob("*.pcd"))))
 
-    monkeypatch.setattr(compare, "_run_trackcmp", fake_grids)
+    monkeypatch.setattr(sources, "_run_trackcmp", fake_grids)
     cache = tmp_path / "cache"
     opts = ["--egomotion", "none"]  # the fakes stand still: with auto, compare would convert them again as static
-    sa = compare.sequence_from_source(a, cache, opts, progress=False)
-    sb = compare.sequence_from_source(b, cache, opts, progress=False)
+    sa = sources.sequence_from_source(a, cache, opts, progress=False)
+    sb = sources.sequence_from_source(b, cache, opts, progress=False)
     assert sa != sb and converted == [a, b] and len(Sequence(sb)) == 2  # b's own grids, not a's
-    assert compare.sequence_from_source(a, cache, opts, progress=False) == sa and converted == [a, b]
+    assert sources.sequence_from_source(a, cache, opts, progress=False) == sa and converted == [a, b]
     assert "using cached grids" in capsys.readouterr().out
 
     from trackcmp.cache import recording_key
@@ -340,7 +340,7 @@ def test_the_cache_key_of_a_recording_is_what_it_is_not_its_folder_name(tmp_path
     st = (copy / "0000.pcd").stat()
     os.utime(copy / "0000.pcd", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     assert recording_key(copy) == k
-    assert compare.sequence_from_source(copy, cache, opts, progress=False) == sa and converted == [a, b]
+    assert sources.sequence_from_source(copy, cache, opts, progress=False) == sa and converted == [a, b]
     memo = cache / "content-hashes.json"
     assert str((copy / "0000.pcd").resolve()) in json.loads(memo.read_text())  # hashed once, remembered by size and time
     data = bytearray((copy / "0000.pcd").read_bytes())

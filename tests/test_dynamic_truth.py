@@ -261,7 +261,7 @@ def test_visible_recall_by_speed_bins_objects_by_ground_speed(tmp_path, capsys):
     assert rec["1-2 m/s"]["visible_cells"] == [1, 1, 1, 1] and rec["1-2 m/s"]["recall"] == [1.0] * 4
     assert rec["4-8 m/s"]["visible_cells_blanked"] == 0 and rec["4-8 m/s"]["recall_blanked"] is None
     # `trackcmp evaluate` prints the last blanked frame's recall, for the bins with cells there.
-    from trackcmp.commands.evaluate import print_summary
+    from trackcmp.workflows.summary import print_summary
 
     print_summary(res)
     out = capsys.readouterr().out.splitlines()

@@ -191,9 +191,9 @@ def test_compare_on_a_sequence_path(tmp_path):
 
 
 def _has_simulator() -> bool:
-    from trackcmp.commands.compare import _registered_commands
+    from trackcmp.workflows.sources import has_command
 
-    return "simulate" in _registered_commands()
+    return has_command("simulate")
 
 
 def test_compare_end_to_end_on_a_tiny_simulation(tmp_path):
@@ -231,9 +231,9 @@ def test_compare_lists_trackers():
 
 
 def test_compare_without_simulator_or_trackers_fails_clearly(tmp_path, monkeypatch):
-    import trackcmp.commands.compare as cmp
+    import trackcmp.workflows.sources as sources
 
-    monkeypatch.setattr(cmp, "_registered_commands", lambda: {"info"})
+    monkeypatch.setattr(sources, "has_command", lambda name: name == "info")
     r = CliRunner().invoke(app, ["compare", "--frames", "40", "--cache", str(tmp_path / "c"), "--out", str(tmp_path / "rep")])
     assert r.exit_code == 2 and "simulator" in r.output and "not available" in r.output
 

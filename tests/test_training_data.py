@@ -426,7 +426,8 @@ def test_sigterm_stops_cleanly_at_a_checkpoint(seqs, tmp_path, monkeypatch):
 def test_a_folder_of_real_recordings_splits_by_file(tmp_path):
     from pathlib import Path
 
-    from trackcmp.commands.selftrain import plan_split, training_sequences
+    from trackcmp.workflows.selftrain import plan_split
+    from trackcmp.workflows.sources import training_sequences
 
     data = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "laser-static-people"
     if not data.is_dir():
@@ -464,7 +465,7 @@ def test_worlds_generated_in_worker_processes_equal_the_threads_own():
 
 
 def test_compare_train_names_results_by_the_recording_not_the_cache_entry(tmp_path):
-    from trackcmp.commands.selftrain import display_names
+    from trackcmp.workflows.sources import display_names
 
     folder = tmp_path / "bags"
     folder.mkdir()
@@ -480,7 +481,7 @@ def test_compare_train_names_results_by_the_recording_not_the_cache_entry(tmp_pa
 
 def test_compare_train_run_names_follow_the_options_and_the_init_weights(tmp_path):
     from deeptracking.train import TrainConfig
-    from trackcmp.commands.selftrain import SplitPlan, run_name
+    from trackcmp.workflows.selftrain import SplitPlan, run_name
 
     plan = SplitPlan([tmp_path / "a.tcseq"], [tmp_path / "b.tcseq"], "by time")
     base = run_name(plan, TrainConfig(), None)

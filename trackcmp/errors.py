@@ -1,13 +1,16 @@
 """Expected failures: bad input, a refused output, a damaged file.
 
 Raise :class:`UserError` (or a subclass) for anything the user can fix; the command line's
-top-level handler (:mod:`trackcmp.cli`) prints it as one line ``trackcmp: error: ...`` and exits
+top-level handler (:func:`report_failures`, installed by :mod:`trackcmp.cli`) prints it as one line ``trackcmp: error: ...`` and exits
 with status 2.  It subclasses ``ValueError`` so the commands' existing ``except ValueError`` paths
 keep reporting it the same way.  Any other exception is a bug: the handler prints the traceback,
-the trackcmp version and the command line, and exits with status 1.
+the trackcmp version and the command line, and exits with status 1.  A command stops on bad input
+with :func:`fail` (the same one line, exit status 2).
 """
 
 from __future__ import annotations
+
+from typing import NoReturn
 
 
 class UserError(ValueError):
@@ -28,6 +31,15 @@ class SequenceFormatError(UserError):
 
 class DamagedFile(UserError):
     """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
+
+
+def fail(message: str) -> NoReturn:
+    """The command line's way out of a command: print a clear error and exit with status 2 (bad
+    input), without a traceback.  Library code raises :class:`UserError` instead."""
+    import typer
+
+    typer.echo(f"trackcmp: error: {message}", err=True)
+    raise typer.Exit(code=2)
 
 
 def model_from_json(model, text, source: str, what: str, root: str | None = "config"):

@@ -1,1 +1,2 @@
-"""One module per ``trackcmp`` sub-command; each defines ``register(app)`` and imports heavy modules lazily."""
+"""One module per ``trackcmp`` sub-command (:mod:`.options`: the options several share); each defines
+its command as one typer-decorated function, which :mod:`trackcmp.cli` registers."""

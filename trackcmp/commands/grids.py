@@ -7,100 +7,84 @@ from typing import List, Optional
 
 import typer
 
-from .odometry import DESKEW, EGOMOTION, MAX_ELEVATION, MIN_Z, ODOM_TOPIC, VOXEL_SIZE, on_failure as on_failure_option
+from ..errors import fail
+from ..workflows.sources import still_sensor
+from .options import DESKEW, EGOMOTION, MAX_ELEVATION, MIN_Z, ODOM_TOPIC, PROGRESS, VOXEL_SIZE, on_failure as on_failure_option
 
 
-def register(app: typer.Typer) -> None:
-    @app.command()
-    def grids(
-        source: Path = typer.Argument(..., help="KITTI .bin folder, PCD folder, ROS1/ROS2 bag, CARMEN log or sequence with raw data."),
-        out: Path = typer.Option(..., "--out", help="Sequence to write (NAME.tcseq)."),
-        egomotion: str = EGOMOTION,
-        extent: float = typer.Option(None, "--extent", help="Grid side, metres (default 20.2 = 101 cells for a static sensor, --egomotion none; else 18.2 = 91 cells)."),
-        resolution: float = typer.Option(0.2, "--resolution", help="Cell size, metres."),
-        sensor_height: float = typer.Option(1.73, "--sensor-height", help="Lidar height above the ground, metres (3D clouds)."),
-        band: List[float] = typer.Option([0.6, 1.5], "--band", help="Obstacle heights above the ground: LOW HIGH metres (3D clouds)."),
-        topic: Optional[str] = typer.Option(None, "--topic", help="Bag topic (default: the only LaserScan/PointCloud2 topic)."),
-        odom_topic: Optional[str] = ODOM_TOPIC,
-        max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Read at most this many frames."),
-        max_range: Optional[float] = typer.Option(None, "--max-range", help="Scans: no return beyond this; clouds: bins beyond are empty (default 50 m)."),
-        noise_xy: float = typer.Option(0.0, "--noise-xy", help="Std of Gaussian noise on each frame's egomotion dx, dy, metres."),
-        noise_yaw: float = typer.Option(0.0, "--noise-yaw", help="Std of Gaussian noise on each frame's egomotion dyaw, radians."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the egomotion noise."),
-        deskew: bool = DESKEW,
-        min_z: Optional[float] = MIN_Z,
-        max_elevation: Optional[float] = MAX_ELEVATION,
-        voxel_size: Optional[float] = VOXEL_SIZE,
-        on_failure: str = on_failure_option("stop"),
-        raw: bool = typer.Option(False, "--raw", help="Store the raw scans or clouds in the sequence."),
-        labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI tracking label file (label_02/NNNN.txt) of this "
-                                              "recording: attach its boxes as objects with visible-surface truth; DontCare is ignored in scores."),
-        calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (calib/NNNN.txt), with --labels."),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
-        keep_partial: bool = typer.Option(False, "--keep-partial", help="On a truncated or corrupt recording, keep the frames before the damage."),
-        progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
-    ) -> None:
-        """Ray-trace every frame of a recording into a visibility/occupancy grid sequence, with egomotion."""
-        from ..cli import fail
-        from ..gridding import GridConfig, grid_source
-        from ..odometry import OdometryConfig
-        from ..outputs import SEQUENCE, check_output
-        from ..readers import open_source
+def grids(
+    source: Path = typer.Argument(..., help="KITTI .bin folder, PCD folder, ROS1/ROS2 bag, CARMEN log or sequence with raw data."),
+    out: Path = typer.Option(..., "--out", help="Sequence to write (NAME.tcseq)."),
+    egomotion: str = EGOMOTION,
+    extent: float = typer.Option(None, "--extent", help="Grid side, metres (default 20.2 = 101 cells for a static sensor, --egomotion none; else 18.2 = 91 cells)."),
+    resolution: float = typer.Option(0.2, "--resolution", help="Cell size, metres."),
+    sensor_height: float = typer.Option(1.73, "--sensor-height", help="Lidar height above the ground, metres (3D clouds)."),
+    band: List[float] = typer.Option([0.6, 1.5], "--band", help="Obstacle heights above the ground: LOW HIGH metres (3D clouds)."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="Bag topic (default: the only LaserScan/PointCloud2 topic)."),
+    odom_topic: Optional[str] = ODOM_TOPIC,
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Read at most this many frames."),
+    max_range: Optional[float] = typer.Option(None, "--max-range", help="Scans: no return beyond this; clouds: bins beyond are empty (default 50 m)."),
+    noise_xy: float = typer.Option(0.0, "--noise-xy", help="Std of Gaussian noise on each frame's egomotion dx, dy, metres."),
+    noise_yaw: float = typer.Option(0.0, "--noise-yaw", help="Std of Gaussian noise on each frame's egomotion dyaw, radians."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the egomotion noise."),
+    deskew: bool = DESKEW,
+    min_z: Optional[float] = MIN_Z,
+    max_elevation: Optional[float] = MAX_ELEVATION,
+    voxel_size: Optional[float] = VOXEL_SIZE,
+    on_failure: str = on_failure_option("stop"),
+    raw: bool = typer.Option(False, "--raw", help="Store the raw scans or clouds in the sequence."),
+    labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI tracking label file (label_02/NNNN.txt) of this "
+                                          "recording: attach its boxes as objects with visible-surface truth; DontCare is ignored in scores."),
+    calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (calib/NNNN.txt), with --labels."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
+    keep_partial: bool = typer.Option(False, "--keep-partial", help="On a truncated or corrupt recording, keep the frames before the damage."),
+    progress: bool = PROGRESS,
+) -> None:
+    """Ray-trace every frame of a recording into a visibility/occupancy grid sequence, with egomotion."""
+    from ..gridding import GridConfig, grid_source
+    from ..odometry import OdometryConfig
+    from ..outputs import SEQUENCE, check_output
+    from ..readers import open_source
 
-        if len(band) != 2:
-            fail(f"--band takes two heights (LOW HIGH); got {band}")
-        if (labels is None) != (calib is None):
-            fail("--labels and --calib go together: the calibration places the labelled boxes in the lidar frame")
-        for f in (labels, calib):
-            if f is not None and not f.is_file():
-                fail(f"{f}: no such file")
-        check_output(out, SEQUENCE, inputs=[source, labels, calib, egomotion if Path(egomotion).exists() else None], overwrite=overwrite)
+    if len(band) != 2:
+        fail(f"--band takes two heights (LOW HIGH); got {band}")
+    if (labels is None) != (calib is None):
+        fail("--labels and --calib go together: the calibration places the labelled boxes in the lidar frame")
+    for f in (labels, calib):
+        if f is not None and not f.is_file():
+            fail(f"{f}: no such file")
+    check_output(out, SEQUENCE, inputs=[source, labels, calib, egomotion if Path(egomotion).exists() else None], overwrite=overwrite)
+    try:
+        reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic)
+        config = GridConfig(extent_m=extent, resolution_m=resolution, sensor_height_m=sensor_height, band_m=(band[0], band[1]),
+                            cloud_max_range_m=max_range or 50.0, egomotion=egomotion, noise_xy_m=noise_xy,
+                            noise_yaw_rad=noise_yaw, noise_seed=seed, store_raw=raw)
+        odo = OdometryConfig(deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation, voxel_size_m=voxel_size, on_failure=on_failure)
+        report = grid_source(reader, out, config, odometry_config=odo, progress=progress, overwrite=overwrite,
+                             keep_partial=keep_partial, extra_provenance={"command": "trackcmp grids"})
+    except (OSError, ValueError) as e:
+        fail(str(e))
+    if report.path is not None:
+        typer.echo(f"{report.frames} frames at {report.rate_hz:.1f} Hz (read {report.read_s:.2f} s, egomotion "
+                   f"{report.register_s:.2f} s, grids {report.grid_s:.2f} s) -> {report.path}")
+    if report.path is not None and egomotion == "auto" and extent is None and report.frames > 1:
+        _note_if_static(report.path, source, typer.echo)
+    if report.invalid_frames:
+        typer.echo(f"{len(report.invalid_frames)} frames with failed or degenerate egomotion are marked in the provenance "
+                   f"(first: frame {report.invalid_frames[0][0]}: {report.invalid_frames[0][1]})")
+    if labels is not None and report.path and not report.error:
+        from ..kitti_labels import attach_kitti_labels
+
         try:
-            reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic)
-            config = GridConfig(extent_m=extent, resolution_m=resolution, sensor_height_m=sensor_height, band_m=(band[0], band[1]),
-                                cloud_max_range_m=max_range or 50.0, egomotion=egomotion, noise_xy_m=noise_xy,
-                                noise_yaw_rad=noise_yaw, noise_seed=seed, store_raw=raw)
-            odo = OdometryConfig(deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation, voxel_size_m=voxel_size, on_failure=on_failure)
-            report = grid_source(reader, out, config, odometry_config=odo, progress=progress, overwrite=overwrite,
-                                 keep_partial=keep_partial, extra_provenance={"command": "trackcmp grids"})
+            done = attach_kitti_labels(report.path, labels, calib)
         except (OSError, ValueError) as e:
-            fail(str(e))
-        if report.path is not None:
-            typer.echo(f"{report.frames} frames at {report.rate_hz:.1f} Hz (read {report.read_s:.2f} s, egomotion "
-                       f"{report.register_s:.2f} s, grids {report.grid_s:.2f} s) -> {report.path}")
-        if report.path is not None and egomotion == "auto" and extent is None and report.frames > 1:
-            _note_if_static(report.path, source, typer.echo)
-        if report.invalid_frames:
-            typer.echo(f"{len(report.invalid_frames)} frames with failed or degenerate egomotion are marked in the provenance "
-                       f"(first: frame {report.invalid_frames[0][0]}: {report.invalid_frames[0][1]})")
-        if labels is not None and report.path and not report.error:
-            from ..kitti_labels import attach_kitti_labels
-
-            try:
-                done = attach_kitti_labels(report.path, labels, calib)
-            except (OSError, ValueError) as e:
-                fail(f"{e} (the grids are kept, without labels, in {report.path})")
-            typer.echo(f"labels: {done['objects']} boxes on {done['frames']} frames, {done['dontcare']} DontCare regions ignored")
-        if report.error:
-            kept = f"kept in {report.path}" if report.path else (
-                "nothing written; --keep-partial keeps the frames before the damage" if report.source_damaged and report.frames
-                else "nothing written")
-            fail(f"stopped after {report.frames} frames ({kept}): {report.error}")
-
-
-def still_sensor(path) -> str | None:
-    """Where the sequence at ``path`` does not move by :attr:`Sequence.sensor_moves`: how little its poses
-    moved, said for a note (``compare`` converts such a recording as static; ``grids`` suggests it)."""
-    import numpy as np
-
-    from .. import se2
-    from ..sequence import Sequence
-
-    seq = Sequence(path)
-    if seq.sensor_moves:
-        return None
-    metres, radians = se2.excursion(seq.poses)
-    return f"registered poses within {metres:.3f} m and {np.degrees(radians):.2f} deg of the first, under half a cell"
+            fail(f"{e} (the grids are kept, without labels, in {report.path})")
+        typer.echo(f"labels: {done['objects']} boxes on {done['frames']} frames, {done['dontcare']} DontCare regions ignored")
+    if report.error:
+        kept = f"kept in {report.path}" if report.path else (
+            "nothing written; --keep-partial keeps the frames before the damage" if report.source_damaged and report.frames
+            else "nothing written")
+        fail(f"stopped after {report.frames} frames ({kept}): {report.error}")
 
 
 def _note_if_static(path, source, echo) -> None:

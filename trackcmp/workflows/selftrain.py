@@ -1,4 +1,4 @@
-"""Self-supervised training on the user's own data: recordings as training sources, and ``compare --train``.
+"""Self-supervised training on the user's own data, then the comparison: ``compare --train``.
 
 ``trackcmp compare RECORDING --train`` splits the data with no overlap (by time for one recording:
 the first ``1 - test_fraction`` of its frames train, the rest test; by file for a folder of
@@ -20,47 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-RECORDING_SUFFIXES = (".bag", ".db3", ".mcap", ".log", ".gz", ".clf")
-
-
-def _is_sequence(p: Path) -> bool:
-    return (p / "meta.json").is_file()
-
-
-def recording_files(folder: Path) -> list[Path]:
-    """The sequences or recording files in a folder, in name order (empty when the folder is itself one
-    recording, such as a KITTI or PCD folder)."""
-    seqs = sorted(q for q in folder.iterdir() if _is_sequence(q))
-    if seqs:
-        return seqs
-    return sorted(q for q in folder.iterdir() if q.is_file() and q.name.lower().endswith(RECORDING_SUFFIXES))
-
-
-def training_sequences(src: Path, cache: Path, grids_options: list[str] | None = None, *, progress: bool = True) -> list[Path]:
-    """Sequences for a training source: a sequence as is; a folder of sequences or recordings, each; a
-    recording (file or KITTI/PCD folder) converted by ``trackcmp grids`` into ``cache``."""
-    from .compare import sequence_from_source
-
-    src = Path(src)
-    if not src.exists():
-        raise FileNotFoundError(f"{src}: no such sequence, recording or folder")
-    if _is_sequence(src):
-        return [src]
-    if src.is_dir():
-        files = recording_files(src)
-        if files:
-            return [f if _is_sequence(f) else sequence_from_source(f, cache, grids_options, progress=progress) for f in files]
-    return [sequence_from_source(src, cache, grids_options, progress=progress)]
-
-
-def display_names(src: Path, sequences: list[Path]) -> dict[Path, str]:
-    """A short name for each of :func:`training_sequences`' results: the recording's own stem
-    (``positive_6`` for ``positive_6.bag``), not the cache entry's keyed name."""
-    src = Path(src)
-    files = recording_files(src) if src.is_dir() and not _is_sequence(src) else [src]
-    if len(files) != len(sequences):
-        return {p: p.name.removesuffix(".tcseq") for p in sequences}
-    return {p: (f.name.removesuffix(".tcseq") if _is_sequence(f) else f.stem) for p, f in zip(sequences, files)}
+from .sources import Echo, cache_dir, display_names, say, training_sequences
 
 
 def part_name(test: Path, sequences: list[Path], names: dict[Path, str]) -> str:
@@ -190,17 +150,47 @@ def check_trackers(specs: list[str], test: Path, learned: str) -> None:
         raise ValueError(f"tracker {learned!r} is the name of the model this command trains; rename the other checkpoint")
 
 
-def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options: list[str], cfg, init, test_fraction: float,
-                      trackers: list[str] | None, shown: int | None, hidden: int | None, max_windows: int | None,
-                      bootstrap: int, gif: bool, progress: bool, echo=print, embed_figures: bool = True) -> dict:
-    """``compare --train`` (see the module docstring); returns the paths written and the training result."""
-    from deeptracking.train import train as run_training
+@dataclass
+class SelfTraining:
+    """What :func:`self_train` did: the report's files, the results file of each test part, the
+    exported learned tracker, the training run's directory and its result."""
 
-    from ..evaluation import EvaluationConfig
-    from ..evaluation.session import evaluate_to_file
-    from ..report import write_report
+    report: dict
+    results: list[Path]
+    checkpoint: Path
+    run_dir: Path
+    training: object  # deeptracking.train.TrainResult
 
-    sequences = training_sequences(source, cache / "grids", grids_options, progress=progress)
+
+def training_config(training: dict, *, shown: int | None, hidden: int | None, budget: str, progress: bool = True):
+    """``compare --train``'s :class:`~deeptracking.train.TrainConfig`: the user's ``--train-*`` options
+    (``training``, by field name: arch, steps, seed, lr, ...) on the evaluation's schedule (``shown``,
+    ``hidden``), within the time ``budget`` (``"10m"``), checkpointing every 50 steps."""
+    from deeptracking.runcontrol import parse_duration
+    from deeptracking.train import TrainConfig
+
+    return TrainConfig(**training, shown=shown, hidden=hidden, time_budget_s=parse_duration(budget),
+                       progress=progress, checkpoint_every=50).validate()
+
+
+def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = False, cache: Path | None = None,
+               grids_options=(), init: Path | None = None, test_fraction: float = 0.3, trackers=None,
+               shown: int | None = None, hidden: int | None = None, max_windows: int | None = None, bootstrap: int = 1000,
+               gif: bool = True, embed_figures: bool = True, progress: bool = True, echo: Echo = say) -> SelfTraining:
+    """``compare --train`` (see the module docstring): split ``source``, train ``cfg`` (a TrainConfig,
+    e.g. :func:`training_config`) on the training part, compare it with :data:`BASE_TRACKERS` and
+    ``trackers`` (comma-separated specs) on the test part, and write the report into ``out``
+    (default reports/<source name>-selftrained, whose earlier generated report is replaced)."""
+    from ..outputs import REPORT, check_files_output
+
+    cache = Path(cache) if cache else cache_dir()
+    name = Path(source).name.removesuffix(".tcseq")
+    out_dir = Path(out) if out else Path("reports") / f"{name}-selftrained"
+    # The output policy, before any conversion or training: as plain compare, the default folder's
+    # own earlier report is replaced; an explicit --out needs --overwrite for that.
+    check_files_output(out_dir, REPORT, inputs=[source, init], overwrite=overwrite or out is None)
+    extra = [t.strip() for t in trackers.split(",")] if isinstance(trackers, str) else list(trackers or [])
+    sequences = training_sequences(source, cache / "grids", list(grids_options), progress=progress, echo=echo)
     names = display_names(source, sequences)
     eval_len = (shown or 10) + (hidden or 10)
     plan = plan_split(sequences, test_fraction, 2 * cfg.seq_len, eval_len, cache / "splits", names)
@@ -208,9 +198,28 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
     # The comparison's trackers are built and probed on the test grid before training (and built again
     # for the evaluation: cheap), so that a bad --trackers spec (a missing checkpoint, another grid, a
     # clashing name) is refused now, not after the training budget is spent.
-    specs = list(dict.fromkeys(BASE_TRACKERS + [t for t in (trackers or []) if t]))  # a spec given twice runs once
+    specs = list(dict.fromkeys(BASE_TRACKERS + [t for t in extra if t]))  # a spec given twice runs once
     learned = f"selftrained-{cfg.arch}"
     check_trackers(specs, plan.test[0], learned)
+    run_dir, result, ckpt = _train_part(plan, cfg, init, cache, learned, echo)
+    from ..evaluation import EvaluationConfig
+
+    config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
+    results_paths = _evaluate_parts(plan, [f"deeptracking={ckpt}"] + specs, config, out_dir, sequences, names, result, ckpt,
+                                    progress, echo)
+    from ..report import write_report
+
+    title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
+    paths = write_report(results_paths, out_dir, title=title, gif=gif, embed_figures=embed_figures)
+    return SelfTraining(report=paths, results=results_paths, checkpoint=ckpt, run_dir=run_dir, training=result)
+
+
+def _train_part(plan: SplitPlan, cfg, init, cache: Path, learned: str, echo: Echo):
+    """Train (or continue training) on the plan's training part; (run directory, TrainResult, the
+    best checkpoint exported for inference as ``learned``.pt)."""
+    from deeptracking.checkpoint import export_checkpoint
+    from deeptracking.train import train as run_training
+
     run_dir = cache / "selftrain" / run_name(plan, cfg, init)
     resume = (run_dir / "last.pt").is_file()
     echo(("continuing" if resume else "training") + f" {cfg.arch} on the training part for at most "
@@ -219,14 +228,18 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
     ckpt = result.best_checkpoint or result.checkpoint
     if ckpt is None:
         raise RuntimeError(f"training on {plan.how} saved no checkpoint")
-    from deeptracking.checkpoint import export_checkpoint
-
     ckpt = export_checkpoint(ckpt, run_dir / f"{learned}.pt")  # named for the report; inference only
     echo(f"trained {result.step} steps ({result.frames_seen:,} frames seen; stopped: {result.stopped}); {result.convergence.get('reason')}")
-    specs = [f"deeptracking={ckpt}"] + specs
+    return run_dir, result, ckpt
+
+
+def _evaluate_parts(plan: SplitPlan, specs: list[str], config, out_dir: Path, sequences, names, result, ckpt,
+                    progress: bool, echo: Echo) -> list[Path]:
+    """Evaluate ``specs`` on each test part into ``out_dir/<part name>.json``, noting how the learned one was trained."""
+    from ..evaluation.session import evaluate_to_file
+
     note = (f"compare --train: the learned tracker {ckpt} was trained self-supervised on {plan.how}; "
             f"{result.step} steps, {result.frames_seen:,} frames seen, {result.convergence.get('reason')}")
-    config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
     results_paths = []
     for test in plan.test:
         name = part_name(test, sequences, names)
@@ -236,6 +249,4 @@ def train_and_compare(source: Path, *, cache: Path, out_dir: Path, grids_options
                                                                   "convergence": result.convergence}})
         results_paths.append(path)
         echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {test}")
-    title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
-    paths = write_report(results_paths, out_dir, title=title, gif=gif, embed_figures=embed_figures)
-    return {"report": paths, "results": results_paths, "checkpoint": ckpt, "run_dir": run_dir, "training": result}
+    return results_paths

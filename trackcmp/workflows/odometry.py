@@ -1,0 +1,99 @@
+"""``trackcmp odometry``'s files: a run's poses (KITTI, TUM), its SE(2) egomotion, its metrics (the
+evaluation against the reference or the wheels, and the relations' scores) and its trajectory plot."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path, write_text
+from ..odometry import write_kitti, write_tum
+from ..odometry.relations import relation_errors
+
+
+def relation_scores(result, relations, tolerance_s: float) -> dict:
+    """The run's errors on the relations (Kuemmerle et al. 2009), and the wheels' where the recording has
+    them and the run did not use them alone; ValueError where the relations do not fit the run."""
+    scores = {result.method: relation_errors(result.times_s, result.poses, relations, tolerance_s=tolerance_s)}
+    if result.odometry is not None and result.method != "odometry" and not np.isnan(result.odometry).any():
+        scores["wheel odometry"] = relation_errors(result.times_s, result.odometry, relations, tolerance_s=tolerance_s)
+    return scores
+
+
+def write_outputs(out: Path, source: Path, format: str, reader, config, result, relation_scores: dict | None = None) -> list[str]:
+    """Write the poses, egomotion, metrics and trajectory plot into ``out``; returns the names written."""
+    from ..odometry.evaluation import evaluate, plot_trajectories
+
+    written = []
+    if format in ("kitti", "both"):
+        write_kitti(out / "poses_kitti.txt", result.poses)
+        written.append("poses_kitti.txt")
+    if format in ("tum", "both"):
+        write_tum(out / "poses_tum.txt", result.poses, result.times_s)
+        written.append("poses_tum.txt")
+    ego = result.egomotion()
+    header = "time_s dx_m dy_m dyaw_rad valid  # SE(2) egomotion T_{t,t-1}: frame t-1 -> frame t"
+    with atomic_path(out / "egomotion.txt") as tmp:
+        np.savetxt(tmp, np.column_stack([result.times_s, ego, result.valid.astype(int)]), fmt="%.9f %.6f %.6f %.8f %d", header=header)
+    written += ["egomotion.txt", "trajectory.png", "metrics.json"]
+    metrics = {
+        "made_by": "trackcmp odometry",
+        "files": written,
+        "source": reader.describe(),
+        "egomotion": result.method,
+        "frames": len(result),
+        "rate_hz": result.rate_hz,
+        "register_rate_hz": result.register_rate_hz,
+        "invalid_frames": [[i, why] for i, why in result.failures],
+        "stopped_early": result.error,
+        "config": config.to_dict(),
+    }
+    # Only a reference is "the truth"; the wheels are another estimate, compared as such.
+    against = None
+    if result.reference is not None and len(result) > 1 and not np.isnan(result.reference).any():
+        against = ("reference", result.reference)
+    elif result.odometry is not None and result.method != "odometry" and len(result) > 1 and not np.isnan(result.odometry).any():
+        against = ("wheel odometry", result.odometry)
+    if against is not None:
+        metrics["evaluation"] = {"against": against[0], **evaluate(against[1], result.poses, result.valid)}
+        plot_trajectories(out / "trajectory.png", result.poses, against[1], title=str(source.name), labels=(result.method, against[0]))
+    else:
+        plot_trajectories(out / "trajectory.png", result.poses, title=str(source.name), labels=(result.method, ""))
+    if relation_scores is not None:
+        metrics["relations"] = relation_scores
+    write_text(out / "metrics.json", json.dumps(metrics, indent=2, default=float))
+    return written
+
+
+def write_run(out: Path, source: Path, format: str, reader, config, result, relation_scores: dict | None = None) -> dict:
+    """Write a run's files into ``out`` (built aside and moved in only when complete, the files of an
+    earlier run that this one does not write removed); its metrics as written."""
+    from ..outputs import ODOMETRY, remove_stale, staged_files
+
+    # The files an earlier run wrote: its own record (older runs kept none: then all of odometry's names).
+    previous = json.loads((out / "metrics.json").read_text()).get("files", ODOMETRY.files) if ODOMETRY.recognise(out) else []
+    with staged_files(out) as stage:  # built aside, moved into --out only when complete
+        written = write_outputs(stage, source, format, reader, config, result, relation_scores)
+    remove_stale(out, previous, written, ODOMETRY)  # e.g. poses_tum.txt of an earlier --format both
+    return json.loads((out / "metrics.json").read_text())
+
+
+def run_lines(metrics: dict, result, out: Path) -> list[str]:
+    """What ``trackcmp odometry`` says of a run: frames, method and rate, the marked frames, the
+    evaluation against the reference (or the wheels) and the relations' scores."""
+    from ..odometry.relations import format_relation_errors
+
+    lines = [f"{len(result)} frames by {result.method} at {result.rate_hz:.1f} Hz (registration alone {result.register_rate_hz:.1f} Hz) -> {out}"]
+    if result.failures:
+        lines.append(f"{len(result.failures)} frames are marked (first: frame {result.failures[0][0]}: {result.failures[0][1]})")
+    if "evaluation" in metrics:
+        ev = metrics["evaluation"]
+        lines.append(f"vs {ev['against']}: relative translation {ev['relative_translation_pct']:.2f} %, rotation "
+                     f"{ev['relative_rotation_deg_per_m']:.4f} deg/m, ATE {ev['ate_m']:.3f} m, drift {ev['drift_pct']:.2f} % "
+                     f"(planar {ev['planar_drift_pct']:.2f} %) of {ev['reference_path_m']:.1f} m")
+    for label, r in metrics.get("relations", {}).items():
+        lines.append(f"relations ({r['relations']} used, {r['unmatched']} unmatched):")
+        lines.append(format_relation_errors(r, label))
+    return lines

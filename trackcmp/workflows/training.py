@@ -1,0 +1,46 @@
+"""``trackcmp train``'s data and ending: the training sources (sequences and recordings, each
+converted into the cache, by weight; a stream of varied worlds) as :func:`deeptracking.train.train`
+takes them, and the curves and lines that say how a run went."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .sources import Echo, say, training_sequences
+
+
+def training_data(sources, weights, cfg, *, cache: Path, grids_options=(), world_stream: dict | None = None,
+                  progress: bool = True, echo: Echo = say) -> list:
+    """(sequence, weight) for every sequence of each training source (:func:`training_sequences`,
+    recordings converted into ``cache / "grids"``), and the world stream (``world_stream``: the fields
+    of a :class:`deeptracking.data.WorldStreamConfig`, checked against ``cfg.seq_len``) where given."""
+    data: list = []
+    for k, src in enumerate(sources):
+        w = weights[k] if weights else 1.0
+        data += [(p, w) for p in training_sequences(src, cache / "grids", list(grids_options), progress=progress, echo=echo)]
+    if world_stream is not None:
+        from deeptracking.data import WorldStreamConfig
+
+        data.append(WorldStreamConfig(**world_stream).validate(cfg.seq_len))
+    return data
+
+
+def finish_run(result, out: Path, arch: str, stm: bool) -> list[str]:
+    """Plot a run's learning curves (``curves.png`` beside ``metrics.csv``) and say how it went: its
+    steps and checkpoint, its last validation, why it stopped and its convergence verdict."""
+    from deeptracking.train import plot_curves
+
+    if (out / "metrics.csv").is_file():
+        try:
+            plot_curves(out / "metrics.csv", out / "curves.png")
+        except ValueError:
+            pass
+    last = next((h for h in reversed(result.history) if "val_f1" in h), None)
+    msg = f"trained {arch}{' + STM' if stm else ''} for {result.step} steps; checkpoint {result.checkpoint}"
+    if last:
+        msg += f"; validation F1 {last['val_f1']:.3f} (last blanked frame {last['val_f1_last']:.3f})"
+        if "val_f1_dynamic" in last:
+            msg += f", on the dynamic cells {last['val_f1_dynamic']:.3f}"
+    why = {"time budget": "stopped by --time-budget (continue with --resume)", "steps": "all steps done",
+           "signal": "stopped cleanly on a signal (continue with --resume)"}.get(result.stopped, result.stopped)
+    return [msg, f"{why}; {result.frames_seen:,} training frames seen; {result.convergence.get('reason', '')}"]
