@@ -205,3 +205,23 @@ def _gridded_topic(seq: Sequence) -> str | None:
     prov = seq.provenance if isinstance(seq.provenance, dict) else {}
     source = prov.get("source") if isinstance(prov.get("source"), dict) else {}
     return source.get("topic") or prov.get("topic")
+
+
+def attach_people_if_present(source, sequence_path, topic: str | None = None, radius_m: float = DEFAULT_PERSON_RADIUS_M) -> dict | None:
+    """``trackcmp grids``' step: attach the annotated people of a bag ``source`` to the sequence it was
+    gridded into, from ``topic`` or the bag's only people topic; None where there is nothing to attach
+    (not a bag, or no people topic).  A ``topic`` given for a source that is no bag, or a bag with
+    several people topics and none chosen, is a PeopleError."""
+    from .readers.rosbag import is_bag
+
+    if not is_bag(Path(source)):
+        if topic is not None:
+            raise PeopleError(f"--people-topic reads a ROS bag; {source} is not one")
+        return None
+    if topic is None:
+        found = people_topics(source)
+        if len(found) > 1:
+            raise PeopleError(f"{source}: {len(found)} people topics ({', '.join(found)}); choose one with --people-topic")
+        if not found:
+            return None
+    return attach_people(sequence_path, source, topic, radius_m)
