@@ -173,7 +173,8 @@ def main() -> None:
 
     # bf16 vs float32 F1, streaming the filter over blanked frames
     from trackcmp.simulate.discs import write_discs_sequence
-    from deeptracking.train import TrainConfig, train
+    from deeptracking.config import TrainConfig
+    from deeptracking.train import train
     from trackcmp.metrics import batch_confusion, f1_from_counts
     from trackcmp.sequence import Sequence
 
@@ -250,7 +251,9 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | N
     from deeptracking.crops import crop_batch, draw_offsets, scored_fraction
     from deeptracking.models import build_model
     from deeptracking.recurrence import Unrolled
-    from deeptracking.train import TrainConfig, make_batch, training_loss
+    from deeptracking.batches import make_batch
+    from deeptracking.config import TrainConfig
+    from deeptracking.loss import training_loss
 
     os.environ[FORCE_BF16_ENV] = "1"  # measure bf16 also where it is emulated (marked below)
     geom = seq.geometry

@@ -37,7 +37,9 @@ from deeptracking.checkpoint import load_checkpoint, model_from_checkpoint
 from deeptracking.data import WorldStreamConfig, open_training_data
 from deeptracking.filter import DeepTrackingFilter
 from deeptracking.recurrence import Unrolled
-from deeptracking.train import TrainConfig, make_batch, resolve_schedule, training_loss
+from deeptracking.batches import make_batch
+from deeptracking.config import TrainConfig, resolve_schedule
+from deeptracking.loss import training_loss
 
 SMALLEST_NORMAL = torch.finfo(torch.float32).tiny  # 1.18e-38
 SHIPPED = Path(__file__).resolve().parents[1] / "deeptracking" / "checkpoints"

@@ -35,7 +35,8 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     from deeptracking.crops import scored_fraction
-    from deeptracking.train import TrainConfig, train
+    from deeptracking.config import TrainConfig
+    from deeptracking.train import train
     from trackcmp.sequence import Sequence
 
     geom = Sequence(args.sequence).geometry

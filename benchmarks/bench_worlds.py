@@ -28,7 +28,7 @@ def main() -> None:
     from deeptracking.data import world_arrays
     from deeptracking.models import build_model
     from deeptracking.recurrence import Unrolled
-    from deeptracking.train import masked_bce
+    from deeptracking.loss import masked_bce
     from trackcmp.geometry import GridGeometry
     from trackcmp.simulate.worlds import training_world_seed
 

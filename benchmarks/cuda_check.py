@@ -5,7 +5,7 @@
 Three checks, each printed with its numbers, exit status 1 if one fails:
 
 1. **One training step, device against CPU.**  The same weights, the same batch (windows of a
-   generated static world), one forward and backward of :func:`deeptracking.train.training_loss`:
+   generated static world), one forward and backward of :func:`deeptracking.loss.training_loss`:
    the loss and the gradient norm must agree to 1e-4 relative, with TF32 off (cuDNN's TF32
    convolutions differ from float32 by ~1e-3; training leaves TF32 on).
 2. **The whole loop on the device.**  ``deeptracking.train.train`` for 4 steps on the world stream,
@@ -38,7 +38,10 @@ def main() -> int:
     from deeptracking.data import WorldStreamConfig
     from deeptracking.models import build_model
     from deeptracking.recurrence import Unrolled
-    from deeptracking.train import TrainConfig, make_batch, train, training_loss
+    from deeptracking.batches import make_batch
+    from deeptracking.config import TrainConfig
+    from deeptracking.loss import training_loss
+    from deeptracking.train import train
     from trackcmp.geometry import GridGeometry
     from trackcmp.sequence import Sequence
     from trackcmp.simulate.world_sequences import write_worlds_sequence

@@ -19,7 +19,7 @@ sampler state, and a prefetch thread can build batches ahead of the optimiser.
 
 Windows are addressed by integer keys ``item << KEY_BITS | frame``: a source's frame, or a world's
 frame, behind one :class:`WindowView` that looks like a :class:`~trackcmp.sequence.Sequence` to
-:func:`deeptracking.train.make_batch` (``.geometry`` and ``.window(key, length)``).
+:func:`deeptracking.batches.make_batch` (``.geometry`` and ``.window(key, length)``).
 
 :class:`Prefetcher` builds the batches of the coming steps in a background thread (numpy, the
 simulator and torch's tensor copies release the interpreter often enough for this to overlap the

@@ -49,7 +49,8 @@ def test_flushing_reaches_the_workers_already_running(computing_on_subnormals):
 
 def test_training_turns_flushing_on(computing_on_subnormals, tmp_path):
     from trackcmp.simulate.discs import write_discs_sequence
-    from deeptracking.train import TrainConfig, train
+    from deeptracking.config import TrainConfig
+    from deeptracking.train import train
     from trackcmp.geometry import GridGeometry
 
     if not flush_denormals(False):

@@ -7,7 +7,9 @@ import torch
 from deeptracking.crops import check_croppable, crop_batch, draw_offsets, margin_mask, scored_fraction
 from deeptracking.models import get_spec
 from trackcmp.simulate.discs import write_discs_sequence
-from deeptracking.train import Batch, TrainConfig, train
+from deeptracking.batches import Batch
+from deeptracking.config import TrainConfig
+from deeptracking.train import train
 from trackcmp.geometry import GridGeometry
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -10,7 +10,7 @@ import torch
 from deeptracking import accel, fused
 from deeptracking.models import build_model
 from deeptracking.recurrence import Unrolled
-from deeptracking.train import masked_bce
+from deeptracking.loss import masked_bce
 from trackcmp.geometry import GridGeometry
 
 GEOM = GridGeometry(rows=20, cols=22, resolution_m=0.5, sensor_row=10, sensor_col=11)
@@ -159,7 +159,7 @@ def test_failed_compile_falls_back_to_the_eager_step_with_a_message(monkeypatch)
 
 
 def test_compiled_and_fused_are_alternatives():
-    from deeptracking.train import TrainConfig
+    from deeptracking.config import TrainConfig
 
     with pytest.raises(ValueError, match="not both"):
         Unrolled(build_model("gru3dilconv_16", GEOM.shape), GEOM, fused=True, compiled=True)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-import deeptracking.train as dtrain
+import deeptracking.loss as dloss
 from deeptracking.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from deeptracking.data import split_by_time, validation_starts
 from deeptracking.filter import load_tracker
@@ -17,7 +17,11 @@ from deeptracking.models import build_model
 from deeptracking.recurrence import Unrolled, schedule
 from deeptracking.runcontrol import LOCK_NAME, RunInUse, run_lock
 from trackcmp.simulate.discs import write_discs_sequence
-from deeptracking.train import TrainConfig, TrainingDiverged, evaluate, make_batch, masked_bce, train
+from deeptracking.batches import make_batch
+from deeptracking.config import TrainConfig
+from deeptracking.loss import masked_bce
+from deeptracking.train import TrainingDiverged, train
+from deeptracking.validation import evaluate
 from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import Sequence
 
@@ -89,7 +93,7 @@ def test_batch_blanks_inputs_and_masks_invisible_and_unpredictable(static_seq, m
 
 
 def test_dynamic_cells_are_the_occupied_cells_off_the_windows_static_structure():
-    from deeptracking.train import dynamic_cells
+    from deeptracking.batches import dynamic_cells
 
     vis = torch.ones(1, 5, 3, 4)
     occ = torch.zeros(1, 5, 3, 4)
@@ -157,7 +161,7 @@ def test_validation_scores_the_dynamic_cells_off_the_windows_static_structure(tm
 
 
 def test_dynamic_weight_multiplies_the_loss_of_moving_cells_only(static_seq):
-    from deeptracking.train import dynamic_cells
+    from deeptracking.batches import dynamic_cells
 
     seq = Sequence(static_seq)
     plain = make_batch(seq, [0, 10], tiny(), 4, 2, "cpu")
@@ -175,7 +179,7 @@ def test_dynamic_weight_multiplies_the_loss_of_moving_cells_only(static_seq):
 
 
 def test_soft_f1_term_is_the_hand_computed_f1_of_the_blanked_frames(static_seq):
-    from deeptracking.train import soft_f1, training_loss
+    from deeptracking.loss import soft_f1, training_loss
 
     # two frames, the second blanked; 2 x 2 cells, one of them unseen (weight 0)
     logits = torch.logit(torch.tensor([[[[0.9, 0.2], [0.5, 0.7]], [[0.8, 0.1], [0.6, 0.4]]]]))
@@ -205,7 +209,7 @@ def test_soft_f1_term_is_the_hand_computed_f1_of_the_blanked_frames(static_seq):
     with_f1.backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters() if p.requires_grad)
     # on the dynamic cells: the window's static structure (the wall) is left out of the term
-    from deeptracking.train import static_structure
+    from deeptracking.batches import static_structure
 
     dyn = training_loss(net, b, tiny(f1_weight=0.05, f1_cells="dynamic"))
     moving = b.weight * ~static_structure(b.visibility, b.target).unsqueeze(1)
@@ -233,7 +237,8 @@ def test_dynamic_weight_is_refused_for_a_moving_sensor(moving_seq, tmp_path):
 
 
 def test_prior_init_starts_the_output_at_the_occupied_share_of_the_scored_cells():
-    from deeptracking.train import Batch, init_output_prior
+    from deeptracking.batches import Batch
+    from deeptracking.loss import init_output_prior
 
     model = build_model("gru3dilconv_16", (2, 3))
     target = torch.tensor([[[[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]]]])  # (B=1, T=1, 2, 3)
@@ -333,14 +338,14 @@ def test_existing_run_needs_resume_and_same_config(static_seq, tmp_path):
 
 def test_nan_loss_stops_cleanly_keeping_last_good_checkpoint(static_seq, tmp_path, monkeypatch):
     calls = {"n": 0}
-    real = dtrain.masked_bce
+    real = dloss.masked_bce
 
     def flaky(logits, target, weight):
         calls["n"] += 1
         out = real(logits, target, weight)
         return out * float("nan") if calls["n"] >= 4 else out
 
-    monkeypatch.setattr(dtrain, "masked_bce", flaky)
+    monkeypatch.setattr(dloss, "masked_bce", flaky)
     with pytest.raises(TrainingDiverged, match=r"step 4: the loss .* NaN.*step 3\) is kept"):
         train(static_seq, tmp_path / "nan", tiny(steps=6, checkpoint_every=3))
     ck = load_checkpoint(tmp_path / "nan" / "last.pt")

@@ -16,7 +16,8 @@ from deeptracking.data import (
 from deeptracking.models import build_model
 from deeptracking.runcontrol import convergence, load_init, parse_duration
 from trackcmp.simulate.discs import disc_ranges, write_discs_sequence
-from deeptracking.train import TrainConfig, train
+from deeptracking.config import TrainConfig
+from deeptracking.train import train
 from trackcmp.geometry import GridGeometry
 from trackcmp.sequence import Sequence
 from trackcmp.simulate.world_spec import WorldRanges
@@ -404,10 +405,10 @@ def test_sigterm_stops_cleanly_at_a_checkpoint(seqs, tmp_path, monkeypatch):
     import os
     import signal
 
-    import deeptracking.train as dtrain
+    import deeptracking.loss as dloss
 
     calls = {"n": 0}
-    real = dtrain.masked_bce
+    real = dloss.masked_bce
 
     def signalling(logits, target, weight):
         calls["n"] += 1
@@ -415,7 +416,7 @@ def test_sigterm_stops_cleanly_at_a_checkpoint(seqs, tmp_path, monkeypatch):
             os.kill(os.getpid(), signal.SIGTERM)  # as `kill PID` would, in the middle of step 2
         return real(logits, target, weight)
 
-    monkeypatch.setattr(dtrain, "masked_bce", signalling)
+    monkeypatch.setattr(dloss, "masked_bce", signalling)
     before = signal.getsignal(signal.SIGTERM)
     r = train(seqs[0], tmp_path / "sig", tiny(steps=6, checkpoint_every=100))
     assert r.stopped == "signal" and r.step == 2
@@ -480,7 +481,7 @@ def test_compare_train_names_results_by_the_recording_not_the_cache_entry(tmp_pa
 
 
 def test_compare_train_run_names_follow_the_options_and_the_init_weights(tmp_path):
-    from deeptracking.train import TrainConfig
+    from deeptracking.config import TrainConfig
     from trackcmp.workflows.selftrain import SplitPlan, run_name
 
     plan = SplitPlan([tmp_path / "a.tcseq"], [tmp_path / "b.tcseq"], "by time")

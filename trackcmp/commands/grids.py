@@ -7,8 +7,8 @@ from typing import List, Optional
 
 import typer
 
-from ..errors import fail
-from ..workflows.sources import still_sensor
+from ..errors import UserError, fail
+from ..workflows.grids import finish_grids
 from .options import DESKEW, EGOMOTION, MAX_ELEVATION, MIN_Z, ODOM_TOPIC, PROGRESS, VOXEL_SIZE, on_failure as on_failure_option
 
 
@@ -64,32 +64,7 @@ def grids(
                              keep_partial=keep_partial, extra_provenance={"command": "trackcmp grids"})
     except (OSError, ValueError) as e:
         fail(str(e))
-    if report.path is not None:
-        typer.echo(f"{report.frames} frames at {report.rate_hz:.1f} Hz (read {report.read_s:.2f} s, egomotion "
-                   f"{report.register_s:.2f} s, grids {report.grid_s:.2f} s) -> {report.path}")
-    if report.path is not None and egomotion == "auto" and extent is None and report.frames > 1:
-        _note_if_static(report.path, source, typer.echo)
-    if report.invalid_frames:
-        typer.echo(f"{len(report.invalid_frames)} frames with failed or degenerate egomotion are marked in the provenance "
-                   f"(first: frame {report.invalid_frames[0][0]}: {report.invalid_frames[0][1]})")
-    if labels is not None and report.path and not report.error:
-        from ..kitti_labels import attach_kitti_labels
-
-        try:
-            done = attach_kitti_labels(report.path, labels, calib)
-        except (OSError, ValueError) as e:
-            fail(f"{e} (the grids are kept, without labels, in {report.path})")
-        typer.echo(f"labels: {done['objects']} boxes on {done['frames']} frames, {done['dontcare']} DontCare regions ignored")
-    if report.error:
-        kept = f"kept in {report.path}" if report.path else (
-            "nothing written; --keep-partial keeps the frames before the damage" if report.source_damaged and report.frames
-            else "nothing written")
-        fail(f"stopped after {report.frames} frames ({kept}): {report.error}")
-
-
-def _note_if_static(path, source, echo) -> None:
-    """Say so where ``auto`` egomotion found a sensor that stood still: the moving grid was used, and the static one fits."""
-    still = still_sensor(path)
-    if still:
-        echo(f"note: the sensor did not move ({still}); for a static sensor `trackcmp grids {source} --egomotion none` "
-             "gives the static grid, the one the static models run on")
+    try:
+        finish_grids(report, source, auto_grid=egomotion == "auto" and extent is None, labels=labels, calib=calib, echo=typer.echo)
+    except UserError as e:
+        fail(str(e))

@@ -3,7 +3,6 @@ written, evaluated against a reference and against relations where possible."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -39,9 +38,9 @@ def odometry(
     """Estimate the sensor's egomotion; write SE(3) poses (KITTI/TUM) and SE(2) egomotion; score it where possible."""
     from ..odometry import OdometryConfig, run_odometry
     from ..odometry.relations import read_relations
-    from ..outputs import ODOMETRY, check_files_output, remove_stale, staged_files
+    from ..outputs import ODOMETRY, check_files_output
     from ..readers import open_source
-    from ..workflows.odometry import relation_scores, write_outputs
+    from ..workflows.odometry import relation_scores, run_lines, write_run
 
     if format not in ("kitti", "tum", "both"):
         fail(f"--format must be kitti, tum or both; got {format!r}")
@@ -62,27 +61,8 @@ def odometry(
         scores = relation_scores(result, rel, relation_tolerance) if rel is not None else None
     except ValueError as e:
         fail(f"{relations}: {e}")
-    # The files an earlier run wrote: its own record (older runs kept none: then all of odometry's names).
-    previous = json.loads((out / "metrics.json").read_text()).get("files", ODOMETRY.files) if ODOMETRY.recognise(out) else []
-    with staged_files(out) as stage:  # built aside, moved into --out only when complete
-        written = write_outputs(stage, source, format, reader, config, result, scores)
-    remove_stale(out, previous, written, ODOMETRY)  # e.g. poses_tum.txt of an earlier --format both
-    _say_metrics(json.loads((out / "metrics.json").read_text()), result, out)
+    metrics = write_run(out, source, format, reader, config, result, scores)
+    for line in run_lines(metrics, result, out):
+        typer.echo(line)
     if result.error:
         fail(f"stopped after {len(result)} frames (kept): {result.error}")
-
-
-def _say_metrics(metrics: dict, result, out: Path) -> None:
-    from ..odometry.relations import format_relation_errors
-
-    typer.echo(f"{len(result)} frames by {result.method} at {result.rate_hz:.1f} Hz (registration alone {result.register_rate_hz:.1f} Hz) -> {out}")
-    if result.failures:
-        typer.echo(f"{len(result.failures)} frames are marked (first: frame {result.failures[0][0]}: {result.failures[0][1]})")
-    if "evaluation" in metrics:
-        ev = metrics["evaluation"]
-        typer.echo(f"vs {ev['against']}: relative translation {ev['relative_translation_pct']:.2f} %, rotation "
-                   f"{ev['relative_rotation_deg_per_m']:.4f} deg/m, ATE {ev['ate_m']:.3f} m, drift {ev['drift_pct']:.2f} % "
-                   f"(planar {ev['planar_drift_pct']:.2f} %) of {ev['reference_path_m']:.1f} m")
-    for label, r in metrics.get("relations", {}).items():
-        typer.echo(f"relations ({r['relations']} used, {r['unmatched']} unmatched):")
-        typer.echo(format_relation_errors(r, label))

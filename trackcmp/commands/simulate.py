@@ -7,56 +7,21 @@ from typing import Optional
 
 import typer
 
-from ..errors import fail
+from ..errors import UserError, fail
+from ..workflows.simulate import scenario_config, world_set, write_world_set
 from .options import PROGRESS
 
 _HELP_FRAMES = "Frames to simulate (default: 2400 = 5 min at 8 Hz for intersection, 3000 = 5 min at 10 Hz for driving)."
 
 
-def _noise(noise_free: bool, range_noise: Optional[float], dropout: Optional[float], default):
-    from ..simulate import NoiseConfig
-
-    if noise_free:
-        if (range_noise or 0) > 0 or (dropout or 0) > 0:
-            fail("--noise-free cannot be combined with a positive --range-noise or --dropout")
-        return NoiseConfig.noise_free()
-    return NoiseConfig(
-        range_noise_m=default.range_noise_m if range_noise is None else range_noise,
-        dropout=default.dropout if dropout is None else dropout,
-    )
-
-
-_OPTION_OF_FIELD = {
-    "frames": "--frames", "seed": "--seed", "range_noise_m": "--range-noise", "dropout": "--dropout",
-    "rings": "--rings", "azimuths": "--azimuths", "mean_speed_mps": "--speed", "vehicles": "--vehicles",
-    "pedestrians": "--pedestrians", "pedestrian_rate_hz": "--pedestrian-rate", "car_rate_hz": "--car-rate",
-}
-
-
-def _explain(e: Exception) -> str:
-    """A one-line reason from a pydantic ValidationError (naming the option) or any ValueError."""
-    errors = getattr(e, "errors", None)
-    if callable(errors):
-        parts = []
-        for err in errors():
-            loc = [str(p) for p in err.get("loc", ())]
-            name = _OPTION_OF_FIELD.get(loc[-1], loc[-1]) if loc else ""
-            parts.append(f"{name}: {err.get('msg')}" if name else str(err.get("msg")))
-        return "; ".join(parts)
-    return str(e)
-
-
 def _run(config_cls, fields: dict, noise_args, out: Path, raw: bool, overwrite: bool, progress: bool) -> None:
+    from ..outputs import SEQUENCE, check_output
     from ..simulate import simulate
 
     try:
-        default = config_cls.model_fields["noise"].default
-        noise = _noise(*noise_args, default)
-        config = config_cls(**{k: v for k, v in fields.items() if v is not None}, noise=noise)
-    except ValueError as e:
-        fail(f"bad option: {_explain(e)}")
-    from ..outputs import SEQUENCE, check_output
-
+        config = scenario_config(config_cls, fields, *noise_args)
+    except UserError as e:
+        fail(str(e))
     check_output(out, SEQUENCE, overwrite=overwrite)  # before simulating: only a sequence is replaced
     try:
         path = simulate(config, out, raw=raw, overwrite=overwrite, progress=progress)
@@ -132,32 +97,17 @@ def worlds(
 ) -> None:
     """Varied worlds of one seed range, one after another: to score trackers on worlds no training run saw."""
     from ..outputs import SEQUENCE, check_output
-    from ..simulate.world_sequences import pooled_world_indices, write_driving_worlds_sequence, write_worlds_sequence
-    from ..simulate.world_spec import world_ranges_from_spec
 
-    if split not in ("train", "val", "test"):
-        fail(f"--split must be train, val or test; got {split!r}")
-    if kind not in ("static", "driving"):
-        fail(f"--kind must be static or driving; got {kind!r}")
-    if frames < 1 or first < 0 or (count is not None and count < 1):
-        fail(f"need --frames >= 1, --first >= 0 and --worlds >= 1; got {frames}, {first}, {count}")
-    if ranges_spec is not None and kind != "static":
-        fail("--ranges shape the static worlds only; the drives take none")
     try:
-        ranges = world_ranges_from_spec(ranges_spec) if ranges_spec is not None else None
-        indices = pooled_world_indices(split, kind, count, first, ranges=ranges)
-    except ValueError as e:
+        ranges, indices = world_set(split, kind, count, first, frames, ranges_spec)
+    except UserError as e:
         fail(str(e))
     check_output(out, SEQUENCE, overwrite=overwrite)
-    extra = {"ranges": ranges} if ranges is not None else {}
-    write = write_worlds_sequence if kind == "static" else write_driving_worlds_sequence
     try:
-        path = write(out, split, indices, frames, overwrite=overwrite, progress=progress, **extra)
+        said = write_world_set(out, split, kind, indices, frames, ranges, overwrite=overwrite, progress=progress)
     except (OSError, ValueError) as e:
         fail(str(e))
-    window = 20 if kind == "static" else 10
-    note = "" if frames % window == 0 else f" (note: {frames} frames is not a multiple of {window}: default windows will span two worlds)"
-    typer.echo(f"{len(indices)} {split} {'worlds' if kind == 'static' else 'drives'} {indices} x {frames} frames -> {path}{note}")
+    typer.echo(said)
 
 
 @app.command("detections")

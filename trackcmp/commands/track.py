@@ -1,25 +1,15 @@
-"""``trackcmp track``: run the classical baseline.
-
-Two modes:
-
-* on a sequence: the Kalman occupancy tracker over a split of its frames; prints MOTA / MOTP /
-  IDF1 where the sequence has ground-truth objects, and writes the tracks as JSON with ``--out``;
-  ``--tune`` first searches parameters on the training split and reports on the test split;
-* on KITTI-format detections (``--detections --calib``): AB3DMOT-style 3D box tracking, written in
-  the KITTI tracking result format (each frame's camera frame); in the world frame with ``--poses``
-  (a KITTI or TUM pose file) or ``--odometry RECORDING`` (KISS-ICP on the recording's clouds);
-  scored against ``label_02`` with ``--labels`` by the KITTI devkit's rules.
-"""
+"""``trackcmp track``: the classical baseline on a sequence, or 3D box tracking of KITTI detections (:mod:`trackcmp.workflows.track`)."""
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from ..errors import fail
-from ..workflows import track as work
+from ..errors import UserError, fail
+from ..workflows.track import run_on_detections, run_on_sequence
 
 
 def _err(message: str) -> None:
@@ -79,71 +69,18 @@ def track(
     if detections is not None or calib is not None:
         if sequence is not None:
             fail("give either a SEQUENCE or --detections/--calib, not both")
-        return _track_kitti(detections, calib, out, labels, min_score, config, max_distance, match, min_iou, no_kitti_rules,
-                            poses, pose_frame, odometry, min_z, max_elevation, birth_min_score)
-    if poses is not None or odometry is not None:
-        fail("--poses and --odometry go with --detections (a sequence carries its own egomotion)")
-    if sequence is None:
-        fail("give a SEQUENCE to track, or --detections DIR --calib FILE for KITTI 3D box tracking")
-    _track_sequence(sequence, config, out, split, train_fraction, model, max_distance, tune, trials, seed, save_config)
-
-
-def _track_sequence(sequence, config, out, split, train_fraction, model, max_distance, tune, trials, seed, save_config):
-    from baselines.run import mot_of_run
-    from trackcmp.sequence import Sequence
-
+        job = partial(run_on_detections, detections, calib, out, labels=labels, config=config, min_score=min_score,
+                      birth_min_score=birth_min_score, match=match, max_distance=max_distance, min_iou=min_iou,
+                      kitti_rules=not no_kitti_rules, poses=poses, pose_frame=pose_frame, odometry=odometry, min_z=min_z,
+                      max_elevation=max_elevation)
+    else:
+        if poses is not None or odometry is not None:
+            fail("--poses and --odometry go with --detections (a sequence carries its own egomotion)")
+        if sequence is None:
+            fail("give a SEQUENCE to track, or --detections DIR --calib FILE for KITTI 3D box tracking")
+        job = partial(run_on_sequence, sequence, config=config, model=model, split=split, train_fraction=train_fraction,
+                      tune=tune, trials=trials, seed=seed, save_config=save_config, max_distance=max_distance, out=out)
     try:
-        cfg = work.tracker_config(config, model)
-    except (OSError, ValueError) as e:
+        job(echo=typer.echo, warn=_err)
+    except UserError as e:
         fail(str(e))
-    try:
-        seq = Sequence(sequence)
-        if tune:
-            cfg = work.tune_on_training_split(seq, cfg, trials=trials, seed=seed, train_fraction=train_fraction,
-                                              save_config=save_config, echo=typer.echo, progress=_err)
-            split = "test"
-        done = work.track_sequence(seq, cfg, split, train_fraction)
-    except (OSError, ValueError) as e:
-        fail(str(e))
-    cfg = done.cfg
-    typer.echo(f"tracked frames {done.start}..{done.stop - 1} ({split} split) of {sequence} with the {cfg.motion_model} Kalman baseline")
-    res = seq.geometry.resolution_m
-    if not tune and config is None and abs(res - cfg.TUNED_RESOLUTION_M) > 1e-9:
-        _err(f"note: this grid has {res:g} m cells; the defaults were tuned on {cfg.TUNED_RESOLUTION_M:g} m cells (distances in cells "
-             f"scale with the cell, dynamics do not): `trackcmp track {sequence} --tune` searches them on this sequence's training split")
-    typer.echo(work.format_mot(mot_of_run(seq, done.run, max_distance)) if seq.has_objects
-               else "no ground-truth objects in this sequence: no MOT metrics")
-    if out:
-        work.write_json(out, done.document(sequence))
-        typer.echo(f"wrote {out}")
-
-
-def _track_kitti(detections, calib, out, labels, min_score, config, max_distance, match, min_iou, no_kitti_rules,
-                 poses, pose_frame, odometry, min_z, max_elevation, birth_min_score=None):
-    from baselines.kitti3d import write_results
-    from baselines.mot import KittiRules
-
-    if detections is None or calib is None:
-        fail("KITTI 3D tracking needs both --detections and --calib")
-    if out is None:
-        fail("KITTI 3D tracking needs --out RESULT.txt")
-    try:
-        rules = (KittiRules.none if no_kitti_rules else KittiRules)(match=match, max_distance_m=max_distance, min_iou=min_iou)
-        cfg = work.box_config(config, min_score, birth_min_score)
-        done = work.track_boxes(detections, calib, cfg, poses=poses, pose_frame=pose_frame, odometry=odometry, min_z=min_z,
-                                max_elevation=max_elevation, warn=_err)
-        write_results(out, done.results)
-    except (OSError, ValueError) as e:
-        fail(str(e))
-    n_tracks, files = len(set(done.results["track_id"].tolist())), done.files
-    where = files[0] if len(files) == 1 else f"{detections} ({', '.join(f.parent.name for f in files)})"
-    typer.echo(f"{where}: {len(done.detections)} detections -> {len(done.results)} boxes in {n_tracks} tracks, tracked in the {done.frame_note}; wrote {out}")
-    typer.echo(f"{done.n_frames} frames in {done.seconds:.2f} s: {1e3 * done.seconds / max(done.n_frames, 1):.2f} ms per frame")
-    if labels is not None:
-        try:
-            lab = work.box_labels(labels, calib)
-            typer.echo(f"scoring: {rules.describe()}")
-            for obj_type, m in work.score_boxes(done, lab, rules):
-                typer.echo(f"{obj_type}: " + work.format_mot(m))
-        except (OSError, ValueError) as e:
-            fail(str(e))

@@ -95,12 +95,10 @@ def train(
 
     check_inputs(out, list(sequence or []) + [init], allow_inputs_inside=True)  # a run directory is never, nor lies inside, its training sequence
     check_writable(out / "last.pt")  # before any training: a read-only --out fails now, not at the first checkpoint
+    from deeptracking.config import TrainConfig
     from deeptracking.runcontrol import parse_duration
-    from deeptracking.train import TrainConfig, train as run_training
 
-    from ..simulate.world_spec import world_ranges_from_spec
-    from ..workflows.sources import cache_dir
-    from ..workflows.training import finish_run, training_data
+    from ..workflows.training import finish_run, train_run
 
     try:
         cfg = TrainConfig(
@@ -112,21 +110,11 @@ def train(
             time_budget_s=parse_duration(time_budget) if time_budget else None, prefetch=prefetch,
             dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, f1_pool=f1_pool, loss_on_shown=loss_on_shown, prior_init=prior_init,
         ).validate()
-        sequences = list(sequence or [])
-        if not sequences and not worlds:
-            raise ValueError("give training SEQUENCEs or recordings, or --worlds")
-        if (world_ranges or val_world_ranges) and not worlds:
-            raise ValueError("--world-ranges and --val-world-ranges shape the --worlds stream; give --worlds too")
-        ranges = world_ranges_from_spec(world_ranges) if world_ranges else None  # before any conversion: a bad spec fails now
-        val_ranges = world_ranges_from_spec(val_world_ranges) if val_world_ranges else None
-        if weight and len(weight) != len(sequences):
-            raise ValueError(f"--weight was given {len(weight)} times for {len(sequences)} SEQUENCEs; give one per SEQUENCE or none")
         stream = dict(world_frames=world_frames, pool=world_pool, uses_per_world=world_uses, val_worlds=val_worlds, workers=data_workers,
-                      weight=worlds_weight, kind=world_kind, ranges=ranges, val_ranges=val_ranges) if worlds else None
-        grids_opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
-        data = training_data(sequences, weight, cfg, cache=cache or cache_dir(), grids_options=grids_opts, world_stream=stream,
-                             progress=progress, echo=typer.echo)
-        result = run_training(data, out, cfg, resume=resume, init=init)
+                      weight=worlds_weight, kind=world_kind) if worlds else None
+        result = train_run(sequence, out, cfg, weights=weight, world_stream=stream, world_ranges=world_ranges,
+                           val_world_ranges=val_world_ranges, egomotion=egomotion, extent=extent, cache=cache, resume=resume,
+                           init=init, progress=progress, echo=typer.echo)
     except _failures() as e:
         fail(str(e))
     if int(os.environ.get("RANK", "0")) == 0:

@@ -163,11 +163,11 @@ class SelfTraining:
 
 
 def training_config(training: dict, *, shown: int | None, hidden: int | None, budget: str, progress: bool = True):
-    """``compare --train``'s :class:`~deeptracking.train.TrainConfig`: the user's ``--train-*`` options
+    """``compare --train``'s :class:`~deeptracking.config.TrainConfig`: the user's ``--train-*`` options
     (``training``, by field name: arch, steps, seed, lr, ...) on the evaluation's schedule (``shown``,
     ``hidden``), within the time ``budget`` (``"10m"``), checkpointing every 50 steps."""
     from deeptracking.runcontrol import parse_duration
-    from deeptracking.train import TrainConfig
+    from deeptracking.config import TrainConfig
 
     return TrainConfig(**training, shown=shown, hidden=hidden, time_budget_s=parse_duration(budget),
                        progress=progress, checkpoint_every=50).validate()

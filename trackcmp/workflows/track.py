@@ -1,7 +1,16 @@
-"""``trackcmp track``'s two jobs, as functions: the classical Kalman baseline over a split of a
-sequence's frames (optionally tuned on its training split first), and AB3DMOT-style 3D box tracking
-of KITTI-format detections (in the lidar frame, or the world frame from a pose file or KISS-ICP),
-scored by the KITTI devkit's rules."""
+"""``trackcmp track``'s two jobs, as functions:
+
+* on a sequence (:func:`run_on_sequence`): the Kalman occupancy tracker over a split of its frames;
+  MOTA / MOTP / IDF1 where the sequence has ground-truth objects, and the tracks as JSON with ``out``;
+  ``tune`` first searches parameters on the training split and reports on the test split;
+* on KITTI-format detections (:func:`run_on_detections`): AB3DMOT-style 3D box tracking, written in
+  the KITTI tracking result format (each frame's camera frame); in the world frame with ``poses``
+  (a KITTI or TUM pose file) or ``odometry`` (KISS-ICP on the recording's clouds); scored against
+  ``label_02`` with ``labels`` by the KITTI devkit's rules.
+
+Each says how it went through ``echo`` (and ``warn``) and raises :class:`~trackcmp.errors.UserError`
+for what the user can fix.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+from ..errors import UserError
 from .sources import Echo, say
 
 
@@ -219,3 +229,77 @@ def score_boxes(done: BoxTracking, labels, rules) -> Iterator[tuple[str, dict]]:
         m = kitti_mot(done.results, labels, done.calib, obj_type, rules)
         m["match"] = rules.match
         yield obj_type, m
+
+
+# ------------------------------------------------------------------------------------------------
+# The two jobs
+
+
+def run_on_sequence(sequence: Path, *, config: Path | None = None, model: str | None = None, split: str = "all",
+                    train_fraction: float = 0.5, tune: bool = False, trials: int = 20, seed: int = 0,
+                    save_config: Path | None = None, max_distance: float = 2.0, out: Path | None = None,
+                    echo: Echo = say, warn: Echo = say) -> SequenceTracking:
+    """The Kalman baseline over the ``split`` of a sequence (tuned first with ``tune``), scored where it has objects."""
+    from baselines.run import mot_of_run
+    from trackcmp.sequence import Sequence
+
+    try:
+        cfg = tracker_config(config, model)
+    except (OSError, ValueError) as e:
+        raise UserError(str(e)) from None
+    try:
+        seq = Sequence(sequence)
+        if tune:
+            cfg = tune_on_training_split(seq, cfg, trials=trials, seed=seed, train_fraction=train_fraction,
+                                         save_config=save_config, echo=echo, progress=warn)
+            split = "test"
+        done = track_sequence(seq, cfg, split, train_fraction)
+    except (OSError, ValueError) as e:
+        raise UserError(str(e)) from None
+    cfg = done.cfg
+    echo(f"tracked frames {done.start}..{done.stop - 1} ({split} split) of {sequence} with the {cfg.motion_model} Kalman baseline")
+    res = seq.geometry.resolution_m
+    if not tune and config is None and abs(res - cfg.TUNED_RESOLUTION_M) > 1e-9:
+        warn(f"note: this grid has {res:g} m cells; the defaults were tuned on {cfg.TUNED_RESOLUTION_M:g} m cells (distances in cells "
+             f"scale with the cell, dynamics do not): `trackcmp track {sequence} --tune` searches them on this sequence's training split")
+    echo(format_mot(mot_of_run(seq, done.run, max_distance)) if seq.has_objects else "no ground-truth objects in this sequence: no MOT metrics")
+    if out:
+        write_json(out, done.document(sequence))
+        echo(f"wrote {out}")
+    return done
+
+
+def run_on_detections(detections: Path | None, calib: Path | None, out: Path | None, *, labels: Path | None = None,
+                      config: Path | None = None, min_score: float | None = None, birth_min_score: float | None = None,
+                      match: str = "dist", max_distance: float = 2.0, min_iou: float = 0.25, kitti_rules: bool = True,
+                      poses: Path | None = None, pose_frame: str = "lidar", odometry: Path | None = None, min_z=None,
+                      max_elevation=None, echo: Echo = say, warn: Echo = say) -> BoxTracking:
+    """3D box tracking of KITTI detections into the result file ``out``, scored against ``labels`` where given."""
+    from baselines.kitti3d import write_results
+    from baselines.mot import KittiRules
+
+    if detections is None or calib is None:
+        raise UserError("KITTI 3D tracking needs both --detections and --calib")
+    if out is None:
+        raise UserError("KITTI 3D tracking needs --out RESULT.txt")
+    try:
+        rules = (KittiRules if kitti_rules else KittiRules.none)(match=match, max_distance_m=max_distance, min_iou=min_iou)
+        cfg = box_config(config, min_score, birth_min_score)
+        done = track_boxes(detections, calib, cfg, poses=poses, pose_frame=pose_frame, odometry=odometry, min_z=min_z,
+                           max_elevation=max_elevation, warn=warn)
+        write_results(out, done.results)
+    except (OSError, ValueError) as e:
+        raise UserError(str(e)) from None
+    n_tracks, files = len(set(done.results["track_id"].tolist())), done.files
+    where = files[0] if len(files) == 1 else f"{detections} ({', '.join(f.parent.name for f in files)})"
+    echo(f"{where}: {len(done.detections)} detections -> {len(done.results)} boxes in {n_tracks} tracks, tracked in the {done.frame_note}; wrote {out}")
+    echo(f"{done.n_frames} frames in {done.seconds:.2f} s: {1e3 * done.seconds / max(done.n_frames, 1):.2f} ms per frame")
+    if labels is not None:
+        try:
+            lab = box_labels(labels, calib)
+            echo(f"scoring: {rules.describe()}")
+            for obj_type, m in score_boxes(done, lab, rules):
+                echo(f"{obj_type}: " + format_mot(m))
+        except (OSError, ValueError) as e:
+            raise UserError(str(e)) from None
+    return done

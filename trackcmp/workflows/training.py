@@ -25,10 +25,40 @@ def training_data(sources, weights, cfg, *, cache: Path, grids_options=(), world
     return data
 
 
+def train_run(sources, out: Path, cfg, *, weights=None, world_stream: dict | None = None, world_ranges: str | None = None,
+              val_world_ranges: str | None = None, egomotion: str | None = None, extent: float | None = None,
+              cache: Path | None = None, resume: bool = False, init: Path | None = None, progress: bool = True,
+              echo: Echo = say):
+    """``trackcmp train``: train ``cfg`` (a :class:`~deeptracking.config.TrainConfig`) into the run
+    directory ``out`` on ``sources`` (sequences, recordings, folders of them; by ``weights``) and/or the
+    stream of varied worlds ``world_stream`` (:func:`training_data`; its worlds drawn from the
+    ``world_ranges`` spec, its validation worlds from ``val_world_ranges``); a TrainResult.  Recordings
+    are converted with ``egomotion`` and ``extent``.  ValueError for a bad choice, before any conversion."""
+    from deeptracking.train import train as run_training
+
+    from ..simulate.world_spec import world_ranges_from_spec
+    from .sources import cache_dir
+
+    sources = list(sources or [])
+    if not sources and world_stream is None:
+        raise ValueError("give training SEQUENCEs or recordings, or --worlds")
+    if (world_ranges or val_world_ranges) and world_stream is None:
+        raise ValueError("--world-ranges and --val-world-ranges shape the --worlds stream; give --worlds too")
+    ranges = world_ranges_from_spec(world_ranges) if world_ranges else None  # before any conversion: a bad spec fails now
+    val_ranges = world_ranges_from_spec(val_world_ranges) if val_world_ranges else None
+    if weights and len(weights) != len(sources):
+        raise ValueError(f"--weight was given {len(weights)} times for {len(sources)} SEQUENCEs; give one per SEQUENCE or none")
+    grids_opts = (["--egomotion", egomotion] if egomotion else []) + (["--extent", str(extent)] if extent else [])
+    stream = None if world_stream is None else {**world_stream, "ranges": ranges, "val_ranges": val_ranges}
+    data = training_data(sources, weights, cfg, cache=Path(cache) if cache else cache_dir(), grids_options=grids_opts,
+                         world_stream=stream, progress=progress, echo=echo)
+    return run_training(data, out, cfg, resume=resume, init=init)
+
+
 def finish_run(result, out: Path, arch: str, stm: bool) -> list[str]:
     """Plot a run's learning curves (``curves.png`` beside ``metrics.csv``) and say how it went: its
     steps and checkpoint, its last validation, why it stopped and its convergence verdict."""
-    from deeptracking.train import plot_curves
+    from deeptracking.curves import plot_curves
 
     if (out / "metrics.csv").is_file():
         try:
