@@ -10,7 +10,7 @@ import typer
 
 from ..errors import fail
 from ..odometry.egomotion import HELP as EGOMOTION_HELP
-from ..workflows import compare as run_compare, print_summary, self_train, training_config
+from ..workflows import compare as run_compare, print_summary, self_train, tracker_listing, training_config
 from ..workflows.sources import DEFAULT_SEED, cache_dir, grids_args
 from .options import DESKEW, EMBED_FIGURES, MAX_ELEVATION, MIN_Z, VOXEL_SIZE
 
@@ -60,22 +60,16 @@ def compare(
     seq_len: int = typer.Option(40, "--seq-len", help=TRAIN + "frames per training window."),
     batch: int = typer.Option(4, "--batch", help=TRAIN + "windows per mini-batch."),
     train_seed: int = typer.Option(0, "--train-seed", help=TRAIN + "seed of the weights and of the window sampler."),
-    train_lr: float = typer.Option(None, "--train-lr", help=TRAIN + "learning rate (default the trainer's, 1e-3 Adam); "
-                                   "e.g. half of it to continue a converged fine-tune (--init its model)."),
-    train_dynamic_weight: float = typer.Option(1.0, "--train-dynamic-weight", help=TRAIN + "loss weight of occupied "
-                                               "cells off the static structure, i.e. moving things (as train --dynamic-weight; 1: off)."),
-    train_f1_weight: float = typer.Option(0.0, "--train-f1-weight", help=TRAIN + "add this times (1 - soft F1) of the "
-                                          "blanked frames to the loss (as train --f1-weight; 0: off)."),
-    train_f1_cells: str = typer.Option("visible", "--train-f1-cells", help=TRAIN + "the cells --train-f1-weight scores, "
-                                       "visible or dynamic (off the static structure: what moves; static sensor only)."),
-    train_f1_pool: str = typer.Option("window", "--train-f1-pool", help=TRAIN + "how --train-f1-weight pools the "
-                                      "blanked frames, window or frame (as train --f1-pool)."),
-    train_val_every: int = typer.Option(50, "--train-val-every", help=TRAIN + "validate every N steps (the convergence "
-                                        "verdict needs 5 validations: a short budget wants a smaller N)."),
+    train_lr: float = typer.Option(None, "--train-lr", help=TRAIN + "learning rate (default the trainer's, 1e-3 Adam); e.g. half of it to continue a converged fine-tune (--init its model)."),
+    train_dynamic_weight: float = typer.Option(1.0, "--train-dynamic-weight", help=TRAIN + "loss weight of occupied cells off the static structure, i.e. moving things (as train --dynamic-weight; 1: off)."),
+    train_f1_weight: float = typer.Option(0.0, "--train-f1-weight", help=TRAIN + "add this times (1 - soft F1) of the blanked frames to the loss (as train --f1-weight; 0: off)."),
+    train_f1_cells: str = typer.Option("visible", "--train-f1-cells", help=TRAIN + "the cells --train-f1-weight scores, visible or dynamic (off the static structure: what moves; static sensor only)."),
+    train_f1_pool: str = typer.Option("window", "--train-f1-pool", help=TRAIN + "how --train-f1-weight pools the blanked frames, window or frame (as train --f1-pool)."),
+    train_val_every: int = typer.Option(50, "--train-val-every", help=TRAIN + "validate every N steps (the convergence verdict needs 5 validations: a short budget wants a smaller N)."),
 ) -> None:
     """Simulate (or take) a sequence, evaluate every available tracker on it and write a report."""
     if list_trackers:
-        return _list_trackers()
+        return typer.echo("\n".join(tracker_listing()))
     t0 = time.perf_counter()
     opts = grids_args(egomotion=egomotion, odom_topic=odom_topic, on_failure=on_failure, deskew=deskew, min_z=min_z,
                       max_elevation=max_elevation, voxel_size=voxel_size) + (["--extent", str(extent)] if extent else [])
@@ -95,17 +89,6 @@ def compare(
     print_summary(done.results)
     typer.echo(f"report: {done.report['html']}\n        {done.report['markdown']}\nresults: {done.results_path}")
     typer.echo(f"compare finished in {time.perf_counter() - t0:.1f} s")
-
-
-def _list_trackers() -> None:
-    from ..evaluation.registry import available_trackers
-
-    entries, notes = available_trackers()
-    for e in entries:
-        typer.echo(f"{e.name:<24} {e.family:<10} {e.description}")
-    for n in notes:
-        typer.echo(f"note: {n}")
-    typer.echo("also: deeptracking=CHECKPOINT.pt, or module:Class[=ARG] for any Tracker class")
 
 
 def _compare_train(source, split, frames, training: dict, budget: str, init, test_fraction, common: dict, t0) -> None:

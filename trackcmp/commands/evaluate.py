@@ -26,10 +26,8 @@ def evaluate(
     examples: int = typer.Option(3, help="Windows whose predictions are kept for figures."),
     max_windows: int = typer.Option(None, help="Evaluate at most this many windows, spread evenly."),
     batched: str = typer.Option("auto", help="Use a tracker's batched predict_windows: auto, on, off."),
-    static_share: float = typer.Option(0.5, help="Real data: a cell occupied in more than this share of the frames in which "
-                                       "it is visible is static structure, left out of the headline dynamic score."),
-    egomotion: Path = typer.Option(None, help="Tell the trackers this egomotion instead of the sequence's: `trackcmp odometry`'s "
-                                   "egomotion.txt or a KITTI/TUM pose file, one line per frame (scores still use the sequence's)."),
+    static_share: float = typer.Option(0.5, help="Real data: a cell occupied in more than this share of the frames in which it is visible is static structure, left out of the headline dynamic score."),
+    egomotion: Path = typer.Option(None, help="Tell the trackers this egomotion instead of the sequence's: `trackcmp odometry`'s egomotion.txt or a KITTI/TUM pose file, one line per frame (scores still use the sequence's)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing results file."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:

@@ -33,8 +33,7 @@ def grids(
     voxel_size: Optional[float] = VOXEL_SIZE,
     on_failure: str = on_failure_option("stop"),
     raw: bool = typer.Option(False, "--raw", help="Store the raw scans or clouds in the sequence."),
-    labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI tracking label file (label_02/NNNN.txt) of this "
-                                          "recording: attach its boxes as objects with visible-surface truth; DontCare is ignored in scores."),
+    labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI tracking label file (label_02/NNNN.txt) of this recording: attach its boxes as objects with visible-surface truth; DontCare is ignored in scores."),
     calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (calib/NNNN.txt), with --labels."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
     keep_partial: bool = typer.Option(False, "--keep-partial", help="On a truncated or corrupt recording, keep the frames before the damage."),

@@ -14,12 +14,10 @@ DESKEW = typer.Option(False, "--deskew", help="Registration: motion-compensate 3
 MIN_Z = typer.Option(None, "--min-z", help="Registration: drop cloud points below this height in the sensor frame, metres (ground removal, e.g. -1.5).")
 MAX_ELEVATION = typer.Option(None, "--max-elevation", help="Registration: drop cloud points seen above this elevation, degrees (e.g. 1 for a 32-ring lidar among facades).")
 VOXEL_SIZE = typer.Option(None, "--voxel-size", help="KISS-ICP voxel, metres (default: max range / 100 for clouds); 2D scans use the point-to-line matcher, which needs none.")
-EMBED_FIGURES = typer.Option(True, "--embed-figures/--link-figures", help="Embed the figures in report.html "
-                             "(one file to send), or link figures/ (a lean page for reports kept in git).")
+EMBED_FIGURES = typer.Option(True, "--embed-figures/--link-figures", help="Embed the figures in report.html (one file to send), or link figures/ (a lean page for reports kept in git).")
 PROGRESS = typer.Option(True, "--progress/--no-progress", help="Show a progress bar.")
 
 
 def on_failure(default: str = "stop"):
     """The ``--on-failure`` option with a command's own default."""
-    return typer.Option(default, "--on-failure", help="A failed registration: stop (keep the frames so far) or mark (flag the "
-                        "frame, use the prior, go on).  2D scans with a wheel prior, and degenerate scans, always fall back and mark.")
+    return typer.Option(default, "--on-failure", help="A failed registration: stop (keep the frames so far) or mark (flag the frame, use the prior, go on).  2D scans with a wheel prior, and degenerate scans, always fall back and mark.")

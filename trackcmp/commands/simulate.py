@@ -8,26 +8,18 @@ from typing import Optional
 import typer
 
 from ..errors import UserError, fail
-from ..workflows.simulate import scenario_config, world_set, write_world_set
+from ..workflows.simulate import scenario_config, simulate_scenario, world_set, write_world_set
 from .options import PROGRESS
 
 _HELP_FRAMES = "Frames to simulate (default: 2400 = 5 min at 8 Hz for intersection, 3000 = 5 min at 10 Hz for driving)."
 
 
 def _run(config_cls, fields: dict, noise_args, out: Path, raw: bool, overwrite: bool, progress: bool) -> None:
-    from ..outputs import SEQUENCE, check_output
-    from ..simulate import simulate
-
     try:
-        config = scenario_config(config_cls, fields, *noise_args)
+        said = simulate_scenario(scenario_config(config_cls, fields, *noise_args), out, raw=raw, overwrite=overwrite, progress=progress)
     except UserError as e:
         fail(str(e))
-    check_output(out, SEQUENCE, overwrite=overwrite)  # before simulating: only a sequence is replaced
-    try:
-        path = simulate(config, out, raw=raw, overwrite=overwrite, progress=progress)
-    except (OSError, ValueError) as e:
-        fail(str(e))
-    typer.echo(f"{config.frames} frames of {config.scenario} (seed {config.seed}) -> {path}")
+    typer.echo(said)
 
 
 app = typer.Typer(help="Simulate an urban scene with ground truth into a sequence.", no_args_is_help=True)
@@ -83,29 +75,19 @@ def driving(
 def worlds(
     out: Path = typer.Option(..., "--out", help="Sequence to write (NAME.tcseq)."),
     split: str = typer.Option("test", "--split", help="Seed range: test (default), val or train. No training run draws test worlds."),
-    kind: str = typer.Option("static", "--kind", help="static (a static 2D laser, 101 x 101 cells of 0.2 m, 8 Hz) or driving "
-                             "(varied drives, 32-ring lidar, 91 x 91, 10 Hz)."),
-    count: Optional[int] = typer.Option(None, "--worlds", help="Consecutive worlds from --first (default: static, the first world "
-                                        "of each layout: crossing, T-junction, straight street, plaza; driving, 4 drives)."),
+    kind: str = typer.Option("static", "--kind", help="static (a static 2D laser, 101 x 101 cells of 0.2 m, 8 Hz) or driving (varied drives, 32-ring lidar, 91 x 91, 10 Hz)."),
+    count: Optional[int] = typer.Option(None, "--worlds", help="Consecutive worlds from --first (default: static, the first world of each layout: crossing, T-junction, straight street, plaza; driving, 4 drives)."),
     first: int = typer.Option(0, "--first", help="Index of the first world within the seed range."),
-    frames: int = typer.Option(200, "--frames", help="Frames per world; a multiple of the evaluation window (shown + blanked: "
-                               "20 static, 10 driving by default) keeps every window inside one world."),
-    ranges_spec: str = typer.Option(None, "--ranges", help="Static worlds drawn from other distributions: a JSON object of the "
-                                    "WorldRanges fields to change, or a file holding one (as `trackcmp train --world-ranges`)."),
+    frames: int = typer.Option(200, "--frames", help="Frames per world; a multiple of the evaluation window (shown + blanked: 20 static, 10 driving by default) keeps every window inside one world."),
+    ranges_spec: str = typer.Option(None, "--ranges", help="Static worlds drawn from other distributions: a JSON object of the WorldRanges fields to change, or a file holding one (as `trackcmp train --world-ranges`)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
     progress: bool = PROGRESS,
 ) -> None:
     """Varied worlds of one seed range, one after another: to score trackers on worlds no training run saw."""
-    from ..outputs import SEQUENCE, check_output
-
     try:
         ranges, indices = world_set(split, kind, count, first, frames, ranges_spec)
-    except UserError as e:
-        fail(str(e))
-    check_output(out, SEQUENCE, overwrite=overwrite)
-    try:
         said = write_world_set(out, split, kind, indices, frames, ranges, overwrite=overwrite, progress=progress)
-    except (OSError, ValueError) as e:
+    except UserError as e:
         fail(str(e))
     typer.echo(said)
 

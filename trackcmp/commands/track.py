@@ -28,32 +28,17 @@ def track(
     trials: int = typer.Option(20, "--trials", help="Random-search trials for --tune."),
     seed: int = typer.Option(0, "--seed", help="Seed of the --tune search."),
     save_config: Optional[Path] = typer.Option(None, "--save-config", help="Write the tuned config JSON here."),
-    detections: Optional[Path] = typer.Option(
-        None, "--detections", help="KITTI-format 3D detections: a file, a directory of NNNN.txt, or DIR/<Class>/NNNN.txt (all classes)."
-    ),
+    detections: Optional[Path] = typer.Option(None, "--detections", help="KITTI-format 3D detections: a file, a directory of NNNN.txt, or DIR/<Class>/NNNN.txt (all classes)."),
     calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (with --detections)."),
-    labels: Optional[Path] = typer.Option(
-        None,
-        "--labels",
-        help="KITTI label_02 file or directory, to score the 3D tracks per class with the KITTI devkit's rules: Van boxes "
-        "ignored for Car and Person_sitting for Pedestrian (a hypothesis on one is neither TP nor FP, missing one is no miss), "
-        "as are boxes truncated > 0 or occluded > 2; unmatched hypotheses > 50 % inside a DontCare region or <= 25 px tall "
-        "are ignored; matching by --match.",
-    ),
+    labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI label_02 file or directory, to score the 3D tracks per class with the KITTI devkit's rules: Van boxes ignored for Car and Person_sitting for Pedestrian (a hypothesis on one is neither TP nor FP, missing one is no miss), as are boxes truncated > 0 or occluded > 2; unmatched hypotheses > 50 % inside a DontCare region or <= 25 px tall are ignored; matching by --match.",),
     match: str = typer.Option("dist", "--match", help="Scoring match: dist (BEV centre distance <= --max-distance) or iou (3D IoU >= --min-iou)."),
     min_iou: float = typer.Option(0.25, "--min-iou", help="3D IoU threshold of --match iou."),
     no_kitti_rules: bool = typer.Option(False, "--no-kitti-rules", help="Score without the devkit's ignore rules (plain matching)."),
     min_score: Optional[float] = typer.Option(None, "--min-score", help="Drop detections scoring below this."),
-    birth_min_score: Optional[float] = typer.Option(
-        None, "--birth-min-score", help="Detections scoring below this only continue tracks, never start one (two-stage association)."
-    ),
-    poses: Optional[Path] = typer.Option(
-        None, "--poses", help="Track in the world frame with these poses, one per frame: a KITTI (3x4 per line) or TUM file."
-    ),
+    birth_min_score: Optional[float] = typer.Option(None, "--birth-min-score", help="Detections scoring below this only continue tracks, never start one (two-stage association)."),
+    poses: Optional[Path] = typer.Option(None, "--poses", help="Track in the world frame with these poses, one per frame: a KITTI (3x4 per line) or TUM file."),
     pose_frame: str = typer.Option("lidar", "--pose-frame", help="Whose poses --poses holds: lidar (as trackcmp odometry writes) or camera (rectified camera, as KITTI odometry)."),
-    odometry: Optional[Path] = typer.Option(
-        None, "--odometry", help="Track in the world frame with KISS-ICP poses of this recording's clouds (frame k = detection frame k)."
-    ),
+    odometry: Optional[Path] = typer.Option(None, "--odometry", help="Track in the world frame with KISS-ICP poses of this recording's clouds (frame k = detection frame k)."),
     min_z: Optional[float] = typer.Option(None, "--min-z", help="--odometry: drop points below this height (sensor frame, m)."),
     max_elevation: Optional[float] = typer.Option(None, "--max-elevation", help="--odometry: drop points above this elevation (deg)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out / --save-config of the same kind."),

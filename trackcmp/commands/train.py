@@ -1,8 +1,4 @@
-"""``trackcmp train``: self-supervised training of a DeepTracking model.
-
-Training data: one or several sequences or recordings (files, or folders of them; recordings are
-converted by ``trackcmp grids`` into the cache first), mixed by ``--weight``, and/or ``--worlds``, a
-stream of freshly generated varied worlds (:mod:`trackcmp.simulate.worlds`, :mod:`deeptracking.data`).
+"""``trackcmp train``: self-supervised training of a DeepTracking model (:func:`trackcmp.workflows.training.train_run`).
 
 Works alone (CPU, or CUDA with ``--device auto``) and under ``torchrun`` (one process per GPU or
 CPU worker; DistributedDataParallel, the global batch split over the processes)::
@@ -47,18 +43,12 @@ def train(
     grad_clip: float = typer.Option(1.0, "--grad-clip", help="Maximum gradient norm (0: no clipping)."),
     predictable_mask: str = typer.Option("auto", "--predictable-mask", help="auto (with --stm), on or off."),
     predictable_space: str = typer.Option("visible", "--predictable-space", help="visible (cells seen in the last shown frame) or grid."),
-    loss_on_shown: bool = typer.Option(True, "--loss-on-shown/--loss-on-blanked-only", help="Score the shown frames too, "
-                                       "as the original does (filtering), or only the blanked ones (prediction)."),
-    dynamic_weight: float = typer.Option(1.0, "--dynamic-weight", help="Loss weight of occupied cells off the window's static "
-                                         "structure (moving things) against 1 for walls and free space (1: off)."),
-    f1_weight: float = typer.Option(0.0, "--f1-weight", help="Add this times (1 - soft F1) of the blanked frames to the "
-                                    "BCE: commit to moving objects at the evaluator's 0.5 threshold (0: off; see deeptracking/README.md)."),
-    f1_cells: str = typer.Option("visible", "--f1-cells", help="The cells the --f1-weight term scores: visible (all) or "
-                                 "dynamic (off the window's own static structure: what moves; static sensor)."),
-    f1_pool: str = typer.Option("window", "--f1-pool", help="How the --f1-weight term pools the blanked frames: window "
-                                "(one soft F1 over them all) or frame (the mean of each frame's, as the evaluator scores each horizon)."),
-    prior_init: bool = typer.Option(True, "--prior-init/--no-prior-init", help="Start a fresh model's output at the "
-                                    "occupied share of the first batch's visible cells (not 0.5); see deeptracking/README.md."),
+    loss_on_shown: bool = typer.Option(True, "--loss-on-shown/--loss-on-blanked-only", help="Score the shown frames too, as the original does (filtering), or only the blanked ones (prediction)."),
+    dynamic_weight: float = typer.Option(1.0, "--dynamic-weight", help="Loss weight of occupied cells off the window's static structure (moving things) against 1 for walls and free space (1: off)."),
+    f1_weight: float = typer.Option(0.0, "--f1-weight", help="Add this times (1 - soft F1) of the blanked frames to the BCE: commit to moving objects at the evaluator's 0.5 threshold (0: off; see deeptracking/README.md)."),
+    f1_cells: str = typer.Option("visible", "--f1-cells", help="The cells the --f1-weight term scores: visible (all) or dynamic (off the window's own static structure: what moves; static sensor)."),
+    f1_pool: str = typer.Option("window", "--f1-pool", help="How the --f1-weight term pools the blanked frames: window (one soft F1 over them all) or frame (the mean of each frame's, as the evaluator scores each horizon)."),
+    prior_init: bool = typer.Option(True, "--prior-init/--no-prior-init", help="Start a fresh model's output at the occupied share of the first batch's visible cells (not 0.5); see deeptracking/README.md."),
     device: str = typer.Option("auto", help="auto, cpu or cuda."),
     seed: int = typer.Option(0, help="Seed of the initial weights and of the window sampler."),
     threads: int = typer.Option(None, help="torch CPU threads."),
@@ -78,11 +68,8 @@ def train(
     world_pool: int = typer.Option(4, "--world-pool", help="Worlds live at once (a batch mixes them)."),
     world_uses: int = typer.Option(4, "--world-uses", help="Windows drawn from each world before it is replaced (1: a new world every window)."),
     val_worlds: int = typer.Option(16, "--val-worlds", help="Validation worlds (seed range never trained on)."),
-    world_ranges: str = typer.Option(None, "--world-ranges", help="The distributions the training worlds are drawn from: "
-                                     "a JSON object of the WorldRanges fields to change, or a file holding one "
-                                     "(e.g. '{\"car_rate_hz\": [0.06, 0.45]}'; see trackcmp.simulate.worlds)."),
-    val_world_ranges: str = typer.Option(None, "--val-world-ranges", help="The same for the validation worlds "
-                                         "(default: as --world-ranges; '{}' for the defaults)."),
+    world_ranges: str = typer.Option(None, "--world-ranges", help="The distributions the training worlds are drawn from: a JSON object of the WorldRanges fields to change, or a file holding one (e.g. '{\"car_rate_hz\": [0.06, 0.45]}'; see trackcmp.simulate.worlds)."),
+    val_world_ranges: str = typer.Option(None, "--val-world-ranges", help="The same for the validation worlds (default: as --world-ranges; '{}' for the defaults)."),
     data_workers: int = typer.Option(0, "--data-workers", help="Processes generating worlds ahead (0: the prefetch thread)."),
     prefetch: int = typer.Option(2, "--prefetch", help="Batches built ahead in a background thread."),
     egomotion: str = typer.Option(None, "--egomotion", help="For recordings: egomotion for `trackcmp grids` (none for a static sensor)."),

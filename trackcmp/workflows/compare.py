@@ -32,6 +32,15 @@ class Comparison:
     report: dict
 
 
+def tracker_listing() -> list[str]:
+    """``compare --list-trackers``: a line per tracker that can be built, a note per family that cannot."""
+    from ..evaluation.registry import available_trackers
+
+    entries, notes = available_trackers()
+    return ([f"{e.name:<24} {e.family:<10} {e.description}" for e in entries] + [f"note: {n}" for n in notes]
+            + ["also: deeptracking=CHECKPOINT.pt, or module:Class[=ARG] for any Tracker class"])
+
+
 def default_out(source, scenario, opts) -> Path:
     """compare's report folder when no --out is given: reports/<scenario or recording name>."""
     return Path("reports") / (scenario if source is None else source_name(source, name_options(opts)))

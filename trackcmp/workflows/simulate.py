@@ -63,13 +63,33 @@ def world_set(split: str, kind: str, count: int | None, first: int, frames: int,
         raise UserError(str(e)) from None
 
 
+def simulate_scenario(config, out, *, raw: bool, overwrite: bool, progress: bool) -> str:
+    """Simulate ``config`` into the sequence ``out`` (only a sequence is replaced, and only with
+    ``overwrite``: checked before simulating); the line that says so.  UserError where it cannot."""
+    from ..outputs import SEQUENCE, check_output
+    from ..simulate import simulate
+
+    check_output(out, SEQUENCE, overwrite=overwrite)  # before simulating: only a sequence is replaced
+    try:
+        path = simulate(config, out, raw=raw, overwrite=overwrite, progress=progress)
+    except (OSError, ValueError) as e:
+        raise UserError(str(e)) from None
+    return f"{config.frames} frames of {config.scenario} (seed {config.seed}) -> {path}"
+
+
 def write_world_set(out, split: str, kind: str, indices, frames: int, ranges, *, overwrite: bool, progress: bool) -> str:
-    """Write the worlds (or drives) one after another into the sequence ``out``; the line that says so."""
+    """Write the worlds (or drives) one after another into the sequence ``out``; the line that says so.
+    UserError where it cannot."""
+    from ..outputs import SEQUENCE, check_output
     from ..simulate.world_sequences import write_driving_worlds_sequence, write_worlds_sequence
 
+    check_output(out, SEQUENCE, overwrite=overwrite)
     extra = {"ranges": ranges} if ranges is not None else {}
     write = write_worlds_sequence if kind == "static" else write_driving_worlds_sequence
-    path = write(out, split, indices, frames, overwrite=overwrite, progress=progress, **extra)
+    try:
+        path = write(out, split, indices, frames, overwrite=overwrite, progress=progress, **extra)
+    except (OSError, ValueError) as e:
+        raise UserError(str(e)) from None
     window = 20 if kind == "static" else 10
     note = "" if frames % window == 0 else f" (note: {frames} frames is not a multiple of {window}: default windows will span two worlds)"
     return f"{len(indices)} {split} {'worlds' if kind == 'static' else 'drives'} {indices} x {frames} frames -> {path}{note}"

@@ -1,6 +1,10 @@
-"""``trackcmp train``'s data and ending: the training sources (sequences and recordings, each
-converted into the cache, by weight; a stream of varied worlds) as :func:`deeptracking.train.train`
-takes them, and the curves and lines that say how a run went."""
+"""``trackcmp train`` as a function (:func:`train_run`), its data and its ending.
+
+Training data: one or several sequences or recordings (files, or folders of them; recordings are
+converted by ``trackcmp grids`` into the cache first), mixed by weight, and/or a stream of freshly
+generated varied worlds (:mod:`trackcmp.simulate.worlds`, :mod:`deeptracking.data`), as
+:func:`deeptracking.train.train` takes them; then the curves and lines that say how a run went.
+"""
 
 from __future__ import annotations
 
