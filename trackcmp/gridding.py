@@ -120,6 +120,31 @@ def _frame_rate(reader: Reader) -> float:
     return float(rate) if rate and rate > 0 else 10.0
 
 
+def _provenance(reader: Reader, config: GridConfig, odometry_config, method: str, noisy: bool, extra: dict | None) -> dict:
+    """What a gridded sequence records of how it was made: the source, the egomotion (method, noise,
+    registration settings) and the gridding options."""
+    return {
+        "made_by": "trackcmp grids",
+        "source": reader.describe(),
+        "egomotion": {"method": method, "file": config.egomotion if method == "file" else None,
+                      "noise": {"xy_m": config.noise_xy_m, "yaw_rad": config.noise_yaw_rad, "seed": config.noise_seed} if noisy else None,
+                      "requested": config.egomotion,
+                      "kiss_icp": odometry_config.to_dict() if method.startswith("kiss-icp") else None},
+        "options": config.to_dict(),
+        **(extra or {}),
+    }
+
+
+def _progress_bar(reader: Reader):
+    from tqdm import tqdm
+
+    try:
+        total = len(reader)
+    except (TypeError, SourceError):
+        total = None
+    return tqdm(total=total, unit="frame", desc="grids", dynamic_ncols=True)
+
+
 def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odometry_config=None, progress: bool = False,
                 overwrite: bool = False, extra_provenance: dict | None = None, keep_partial: bool = False) -> GridReport:
     """Stream ``reader`` into a sequence at ``out``; returns a :class:`GridReport` (never raises for a bad frame).
@@ -139,29 +164,12 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
     method = egomotion.method
     rng = np.random.default_rng(config.noise_seed)
     noisy = config.noise_xy_m > 0 or config.noise_yaw_rad > 0
-    provenance = {
-        "made_by": "trackcmp grids",
-        "source": reader.describe(),
-        "egomotion": {"method": method, "file": config.egomotion if method == "file" else None,
-                      "noise": {"xy_m": config.noise_xy_m, "yaw_rad": config.noise_yaw_rad, "seed": config.noise_seed} if noisy else None,
-                      "requested": config.egomotion,
-                      "kiss_icp": odometry_config.to_dict() if method.startswith("kiss-icp") else None},
-        "options": config.to_dict(),
-        **(extra_provenance or {}),
-    }
+    provenance = _provenance(reader, config, odometry_config, method, noisy, extra_provenance)
     sensor = {"kind": reader.kind, "sensor_height_m": config.sensor_height_m if reader.kind == "cloud" else None,
               "band_m": list(config.band_m) if reader.kind == "cloud" else None}
     writer = None
     report = GridReport(path=None, frames=0)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        try:
-            total = len(reader)
-        except (TypeError, SourceError):
-            total = None
-        bar = tqdm(total=total, unit="frame", desc="grids", dynamic_ncols=True)
+    bar = _progress_bar(reader) if progress else None
     t_start = time.perf_counter()
     it = iter(reader)
     try:

@@ -264,62 +264,10 @@ class SequenceWriter:
             raise ValueError(f"frame {i}: time_s is not finite ({time_s})")
         if t <= self._last_time:
             raise ValueError(f"frame {i}: time {t} s is not after the previous frame's {self._last_time} s")
-        if pose is None and egomotion is None:
-            raise ValueError(f"frame {i}: missing pose: give the sensor's pose or its egomotion (use (0, 0, 0) for a static sensor)")
-        if pose is not None:
-            pose = np.asarray(pose, dtype=np.float64).reshape(-1)
-            if pose.shape != (3,) or not np.all(np.isfinite(pose)):
-                raise ValueError(f"frame {i}: pose must be three finite numbers (x m, y m, yaw rad); got {pose}")
-        if egomotion is not None:
-            egomotion = np.asarray(egomotion, dtype=np.float64).reshape(-1)
-            if egomotion.shape != (3,) or not np.all(np.isfinite(egomotion)):
-                raise ValueError(f"frame {i}: egomotion must be three finite numbers (dx m, dy m, dyaw rad); got {egomotion}")
-        if i == 0:
-            ego = se2.IDENTITY.copy() if egomotion is None else egomotion
-            pose = se2.IDENTITY.copy() if pose is None else pose
-        else:
-            ego = egomotion if egomotion is not None else se2.compose(se2.inverse(pose), self._last_pose)
-            pose = pose if pose is not None else se2.compose(self._last_pose, se2.inverse(ego))
+        pose, ego = self._frame_pose(i, pose, egomotion)
+        truth, objects, extra = self._checked_truth(i, truth, objects, surface=surface, static=static, ignore=ignore)
+        scan, cloud = self._checked_raw(i, scan, cloud)
         f = self._files
-        if ("truth" in f) != (truth is not None):
-            raise ValueError(f"frame {i}: this sequence {'expects' if 'truth' in f else 'was opened without'} ground truth")
-        if truth is not None:
-            truth = np.asarray(truth)
-            if truth.shape != self.geometry.shape:
-                raise ValueError(f"frame {i}: truth of shape {self.geometry.shape} expected; got {truth.shape}")
-        if ("objects" in f) != (objects is not None):
-            raise ValueError(f"frame {i}: this sequence {'expects' if 'objects' in f else 'was opened without'} objects")
-        if objects is not None:
-            objects = np.asarray(objects)
-            if objects.dtype != OBJECT_DTYPE:
-                raise TypeError(f"frame {i}: objects must be an array of OBJECT_DTYPE")
-        extra = {}
-        for name, a in (("surface", surface), ("static", static), ("ignore", ignore)):
-            if (name in f) != (a is not None):
-                raise ValueError(f"frame {i}: this sequence {'expects' if name in f else 'was opened without'} a {name} array")
-            if a is not None:
-                a = np.asarray(a)
-                if a.shape != self.geometry.shape:
-                    raise ValueError(f"frame {i}: {name} of shape {self.geometry.shape} expected; got {a.shape}")
-                if a.dtype.kind not in "biu" or (a.size and int(a.min()) < 0):
-                    raise ValueError(f"frame {i}: {name} must hold non-negative whole numbers; got dtype {a.dtype}")
-                extra[name] = a
-        if scan is not None and "scans" not in f:
-            raise ValueError(f"frame {i}: a scan was given but the writer has no scan_angles")
-        if scan is not None:
-            scan = np.asarray(scan, dtype=np.float32).reshape(1, -1)
-            if scan.shape[1] != self.scan_angles.size:
-                raise ValueError(f"frame {i}: scan of {self.scan_angles.size} beams expected; got {scan.shape[1]}")
-        elif "scans" in f:
-            raise ValueError(f"frame {i}: this sequence stores scans; give one per frame")
-        if ("clouds" in f) != (cloud is not None):
-            raise ValueError(f"frame {i}: this sequence {'stores' if 'clouds' in f else 'does not store'} clouds")
-        if cloud is not None:
-            cloud = np.asarray(cloud, dtype=np.float32)
-            if cloud.ndim != 2 or cloud.shape[1] not in (3, 4):
-                raise ValueError(f"frame {i}: cloud must be (P, 3) or (P, 4); got {cloud.shape}")
-            if cloud.shape[1] == 3:
-                cloud = np.concatenate([cloud, np.zeros((len(cloud), 1), np.float32)], axis=1)
 
         # Everything is checked: now write.
         f["grids"].append(g[None])
@@ -341,6 +289,75 @@ class SequenceWriter:
         self.frames += 1
         self._last_time = t
         self._last_pose = pose
+
+    def _frame_pose(self, i: int, pose, egomotion) -> tuple[np.ndarray, np.ndarray]:
+        """(pose, egomotion) of frame ``i``: each given one checked, the other derived (see :meth:`append`)."""
+        if pose is None and egomotion is None:
+            raise ValueError(f"frame {i}: missing pose: give the sensor's pose or its egomotion (use (0, 0, 0) for a static sensor)")
+        if pose is not None:
+            pose = np.asarray(pose, dtype=np.float64).reshape(-1)
+            if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+                raise ValueError(f"frame {i}: pose must be three finite numbers (x m, y m, yaw rad); got {pose}")
+        if egomotion is not None:
+            egomotion = np.asarray(egomotion, dtype=np.float64).reshape(-1)
+            if egomotion.shape != (3,) or not np.all(np.isfinite(egomotion)):
+                raise ValueError(f"frame {i}: egomotion must be three finite numbers (dx m, dy m, dyaw rad); got {egomotion}")
+        if i == 0:
+            ego = se2.IDENTITY.copy() if egomotion is None else egomotion
+            pose = se2.IDENTITY.copy() if pose is None else pose
+        else:
+            ego = egomotion if egomotion is not None else se2.compose(se2.inverse(pose), self._last_pose)
+            pose = pose if pose is not None else se2.compose(self._last_pose, se2.inverse(ego))
+        return pose, ego
+
+    def _checked_truth(self, i: int, truth, objects, **layers) -> tuple:
+        """(truth, objects, {layer: array}) of frame ``i``, each present exactly where the sequence stores it."""
+        f = self._files
+        if ("truth" in f) != (truth is not None):
+            raise ValueError(f"frame {i}: this sequence {'expects' if 'truth' in f else 'was opened without'} ground truth")
+        if truth is not None:
+            truth = np.asarray(truth)
+            if truth.shape != self.geometry.shape:
+                raise ValueError(f"frame {i}: truth of shape {self.geometry.shape} expected; got {truth.shape}")
+        if ("objects" in f) != (objects is not None):
+            raise ValueError(f"frame {i}: this sequence {'expects' if 'objects' in f else 'was opened without'} objects")
+        if objects is not None:
+            objects = np.asarray(objects)
+            if objects.dtype != OBJECT_DTYPE:
+                raise TypeError(f"frame {i}: objects must be an array of OBJECT_DTYPE")
+        extra = {}
+        for name, a in layers.items():
+            if (name in f) != (a is not None):
+                raise ValueError(f"frame {i}: this sequence {'expects' if name in f else 'was opened without'} a {name} array")
+            if a is not None:
+                a = np.asarray(a)
+                if a.shape != self.geometry.shape:
+                    raise ValueError(f"frame {i}: {name} of shape {self.geometry.shape} expected; got {a.shape}")
+                if a.dtype.kind not in "biu" or (a.size and int(a.min()) < 0):
+                    raise ValueError(f"frame {i}: {name} must hold non-negative whole numbers; got dtype {a.dtype}")
+                extra[name] = a
+        return truth, objects, extra
+
+    def _checked_raw(self, i: int, scan, cloud) -> tuple:
+        """(scan, cloud) of frame ``i`` as stored: float32, a cloud with its intensity column."""
+        f = self._files
+        if scan is not None and "scans" not in f:
+            raise ValueError(f"frame {i}: a scan was given but the writer has no scan_angles")
+        if scan is not None:
+            scan = np.asarray(scan, dtype=np.float32).reshape(1, -1)
+            if scan.shape[1] != self.scan_angles.size:
+                raise ValueError(f"frame {i}: scan of {self.scan_angles.size} beams expected; got {scan.shape[1]}")
+        elif "scans" in f:
+            raise ValueError(f"frame {i}: this sequence stores scans; give one per frame")
+        if ("clouds" in f) != (cloud is not None):
+            raise ValueError(f"frame {i}: this sequence {'stores' if 'clouds' in f else 'does not store'} clouds")
+        if cloud is not None:
+            cloud = np.asarray(cloud, dtype=np.float32)
+            if cloud.ndim != 2 or cloud.shape[1] not in (3, 4):
+                raise ValueError(f"frame {i}: cloud must be (P, 3) or (P, 4); got {cloud.shape}")
+            if cloud.shape[1] == 3:
+                cloud = np.concatenate([cloud, np.zeros((len(cloud), 1), np.float32)], axis=1)
+        return scan, cloud
 
     def close(self) -> Path:
         """Finish the files, write ``meta.json`` and move the sequence into place."""
