@@ -7,8 +7,8 @@ from typing import List, Optional
 
 import typer
 
-from ..errors import fail
-from ..workflows.sources import still_sensor
+from ..errors import UserError, fail
+from ..workflows.grids import finish_grids
 from .options import DESKEW, EGOMOTION, MAX_ELEVATION, MIN_Z, ODOM_TOPIC, PROGRESS, VOXEL_SIZE, on_failure as on_failure_option
 
 
@@ -33,11 +33,9 @@ def grids(
     voxel_size: Optional[float] = VOXEL_SIZE,
     on_failure: str = on_failure_option("stop"),
     raw: bool = typer.Option(False, "--raw", help="Store the raw scans or clouds in the sequence."),
-    labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI tracking label file (label_02/NNNN.txt) of this "
-                                          "recording: attach its boxes as objects with visible-surface truth; DontCare is ignored in scores."),
+    labels: Optional[Path] = typer.Option(None, "--labels", help="KITTI tracking label file (label_02/NNNN.txt) of this recording: attach its boxes as objects with visible-surface truth; DontCare is ignored in scores."),
     calib: Optional[Path] = typer.Option(None, "--calib", help="KITTI tracking calibration file (calib/NNNN.txt), with --labels."),
-    people_topic: Optional[str] = typer.Option(None, "--people-topic", help="Bag topic of annotated people (leg_tracker/msg/Person): "
-                                               "attach them as moving truth (default: the bag's only such topic, if any)."),
+    people_topic: Optional[str] = typer.Option(None, "--people-topic", help="Bag topic of annotated people (leg_tracker/msg/Person): attach them as moving truth (default: the bag's only such topic, if any)."),
     people_radius: float = typer.Option(0.25, "--people-radius", help="Annotated people's footprint: a square of side twice this, metres."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
     keep_partial: bool = typer.Option(False, "--keep-partial", help="On a truncated or corrupt recording, keep the frames before the damage."),
@@ -67,42 +65,8 @@ def grids(
                              keep_partial=keep_partial, extra_provenance={"command": "trackcmp grids"})
     except (OSError, ValueError) as e:
         fail(str(e))
-    if report.path is not None:
-        typer.echo(f"{report.frames} frames at {report.rate_hz:.1f} Hz (read {report.read_s:.2f} s, egomotion "
-                   f"{report.register_s:.2f} s, grids {report.grid_s:.2f} s) -> {report.path}")
-    if report.path is not None and egomotion == "auto" and extent is None and report.frames > 1:
-        _note_if_static(report.path, source, typer.echo)
-    if report.invalid_frames:
-        typer.echo(f"{len(report.invalid_frames)} frames with failed or degenerate egomotion are marked in the provenance "
-                   f"(first: frame {report.invalid_frames[0][0]}: {report.invalid_frames[0][1]})")
-    if labels is not None and report.path and not report.error:
-        from ..kitti_labels import attach_kitti_labels
-
-        try:
-            done = attach_kitti_labels(report.path, labels, calib)
-        except (OSError, ValueError) as e:
-            fail(f"{e} (the grids are kept, without labels, in {report.path})")
-        typer.echo(f"labels: {done['objects']} boxes on {done['frames']} frames, {done['dontcare']} DontCare regions ignored")
-    if report.path and not report.error:
-        from ..people_labels import attach_people_if_present
-
-        try:
-            done = attach_people_if_present(source, report.path, people_topic, people_radius)
-        except (OSError, ValueError) as e:
-            fail(f"{e} (the grids are kept, without people, in {report.path})")
-        if done:
-            typer.echo(f"people: {done['placed']} annotations of {done['people_topic']} on {done['frames_with_people']} frames "
-                       f"({done['moving']} moving at 0.5 m/s or more), footprint {2 * people_radius:g} m")
-    if report.error:
-        kept = f"kept in {report.path}" if report.path else (
-            "nothing written; --keep-partial keeps the frames before the damage" if report.source_damaged and report.frames
-            else "nothing written")
-        fail(f"stopped after {report.frames} frames ({kept}): {report.error}")
-
-
-def _note_if_static(path, source, echo) -> None:
-    """Say so where ``auto`` egomotion found a sensor that stood still: the moving grid was used, and the static one fits."""
-    still = still_sensor(path)
-    if still:
-        echo(f"note: the sensor did not move ({still}); for a static sensor `trackcmp grids {source} --egomotion none` "
-             "gives the static grid, the one the static models run on")
+    try:
+        finish_grids(report, source, auto_grid=egomotion == "auto" and extent is None, labels=labels, calib=calib,
+                     people_topic=people_topic, people_radius_m=people_radius, echo=typer.echo)
+    except UserError as e:
+        fail(str(e))

@@ -125,7 +125,7 @@ def sensor_moves(seq: Sequence) -> bool:
 def split_frames(frames: int, split: str, test_fraction: float) -> tuple[int, int]:
     """Frames ``[first, stop)`` of a split: test = the last ``round(frames * test_fraction)`` frames.
 
-    This is the boundary :func:`deeptracking.train.split_by_time` draws between its training part
+    This is the boundary :func:`deeptracking.data.split_by_time` draws between its training part
     and its held-out part (``val_fraction``), so ``--split test`` with the same fraction scores a
     learned tracker only on frames it was not trained on.  Frames are evenly timed, so the split
     is by time.

@@ -8,10 +8,12 @@ from ..errors import UserError
 from .sources import Echo, say, still_sensor
 
 
-def finish_grids(report, source, *, auto_grid: bool, labels=None, calib=None, echo: Echo = say) -> None:
+def finish_grids(report, source, *, auto_grid: bool, labels=None, calib=None, people_topic: str | None = None,
+                 people_radius_m: float = 0.25, echo: Echo = say) -> None:
     """Say how the gridding went (``report``: :func:`trackcmp.gridding.grid_source`'s), attach KITTI
-    ``labels`` (with their ``calib``) to the sequence written, and raise :class:`UserError` where the run
-    stopped early or the labels do not fit.  ``auto_grid``: the egomotion and the grid were chosen
+    ``labels`` (with their ``calib``) and a bag's annotated people (``people_topic``, or its only people
+    topic: :func:`trackcmp.people_labels.attach_people_if_present`) to the sequence written, and raise
+    :class:`UserError` where the run stopped early or the labels do not fit.  ``auto_grid``: the egomotion and the grid were chosen
     automatically, so a sensor that stood still is told of the static grid that fits it."""
     if report.path is not None:
         echo(f"{report.frames} frames at {report.rate_hz:.1f} Hz (read {report.read_s:.2f} s, egomotion "
@@ -32,6 +34,16 @@ def finish_grids(report, source, *, auto_grid: bool, labels=None, calib=None, ec
         except (OSError, ValueError) as e:
             raise UserError(f"{e} (the grids are kept, without labels, in {report.path})") from None
         echo(f"labels: {done['objects']} boxes on {done['frames']} frames, {done['dontcare']} DontCare regions ignored")
+    if report.path and not report.error:
+        from ..people_labels import attach_people_if_present
+
+        try:
+            done = attach_people_if_present(source, report.path, people_topic, people_radius_m)
+        except (OSError, ValueError) as e:
+            raise UserError(f"{e} (the grids are kept, without people, in {report.path})") from None
+        if done:
+            echo(f"people: {done['placed']} annotations of {done['people_topic']} on {done['frames_with_people']} frames "
+                 f"({done['moving']} moving at 0.5 m/s or more), footprint {2 * people_radius_m:g} m")
     if report.error:
         kept = f"kept in {report.path}" if report.path else (
             "nothing written; --keep-partial keeps the frames before the damage" if report.source_damaged and report.frames
