@@ -49,6 +49,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy import ndimage
 
+from trackcmp import se2
 from trackcmp.geometry import GridGeometry
 
 from . import gridmap
@@ -75,6 +76,13 @@ class DogmaConfig(BaseModel):
     # --- measurement grid -----------------------------------------------------------------------
     occupied_mass: float = Field(0.9, gt=0, lt=1, description="occupied mass of a visible occupied cell")
     free_mass: float = Field(0.8, gt=0, lt=1, description="free mass of a visible free cell")
+    combination: Literal["dempster", "hit", "measurement"] = Field(
+        "dempster",
+        description="how the measurement grid meets the prediction where they conflict: dempster (Dempster's rule, the conflict "
+        "normalised away: a hit in cells believed free gets only part of the occupied mass) or measurement (the conflicting "
+        "mass goes to what the sensor says: a hit in free space is newborn occupied mass, a free cell sheds its occupied mass) "
+        "or hit (a hit as in measurement, a free cell as in dempster: walls survive a missed return)",
+    )
     # --- motion ---------------------------------------------------------------------------------
     process_noise_accel: float = Field(2.0, ge=0, description="white-noise acceleration std of a particle, m/s^2 per axis")
     survival_half_life_s: float = Field(10.0, gt=0, description="half-life of a particle's weight without confirming evidence, s")
@@ -169,7 +177,9 @@ class DogmaTracker:
         self._transfer = 1.0 - math.exp(-dt / c.static_transfer_s)
         self._coast: np.ndarray | None = None  # coast points (cell-mean coasting), from the latest observed frame
         self._blanked = False
-        self._moments: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._warper = gridmap.GridWarp(g)
+        self._snapshot = (self.static.copy(), self.free.copy())  # the grid's masses at the latest update
+        self._chain, self._since = se2.IDENTITY.copy(), 0  # egomotion T_(now, latest update) and frames since
         self.steps = 0
 
     # ------------------------------------------------------------------------------------------
@@ -180,10 +190,12 @@ class DogmaTracker:
         ego = gridmap.check_egomotion(egomotion, t, self.config.require_egomotion)
         obs = None if frame is None else gridmap.check_frame(frame, self.geometry, t)
         if t > 0:
-            self._predict(ego)
+            self._predict(ego, observed=obs is not None)
         self._blanked = obs is None
         if obs is not None:
             self._update(obs)
+            self._snapshot = (self.static.copy(), self.free.copy())
+            self._chain, self._since = se2.IDENTITY.copy(), 0
             self._coast = self._coast_points() if self.config.coast == "cell-mean" else None
         elif self._coast is not None:
             self._coast_step(ego)
@@ -198,20 +210,23 @@ class DogmaTracker:
         out = np.empty((5, len(c)))
         out[X] = (c % g.cols - g.sensor_col) * g.resolution_m
         out[Y] = (c // g.cols - g.sensor_row) * g.resolution_m
-        if len(c) and self._moments is not None:
-            m, vx, vy = self._moments
-            vx, vy = vx.copy(), vy.copy()
+        if len(c) and self.particles.shape[1]:
+            m, vx, vy = self._cell_velocity(self.particles, 1.0)  # of the particles that have seen an update
             # A cell's particles are biased by where they came from (the fast ones run ahead to an
-            # object's front): each connected patch of dynamic mass moves on as one, at its mean velocity.
+            # object's front): each connected patch of dynamic mass moves on as one, at its mean
+            # velocity -- or stands, where that velocity is below static_speed_mps.
             labels, k = ndimage.label((self.dynamic > cfg.coast_object_mass).reshape(g.shape), structure=np.ones((3, 3)))
             if k:
                 lab = labels.ravel()
                 inside = lab > 0
-                mass = np.bincount(lab[inside], m[inside], minlength=k + 1)
+                li, mi = lab[inside], m[inside]
+                mass = np.bincount(li, mi, minlength=k + 1)
                 safe = np.where(mass > 0, mass, 1.0)
-                mvx = np.bincount(lab[inside], (m * vx)[inside], minlength=k + 1) / safe
-                mvy = np.bincount(lab[inside], (m * vy)[inside], minlength=k + 1) / safe
-                vx[inside], vy[inside] = mvx[lab[inside]], mvy[lab[inside]]
+                mvx = np.bincount(li, mi * vx[inside], minlength=k + 1) / safe
+                mvy = np.bincount(li, mi * vy[inside], minlength=k + 1) / safe
+                stands = mvx * mvx + mvy * mvy < cfg.static_speed_mps**2
+                mvx[stands], mvy[stands] = 0.0, 0.0
+                vx[inside], vy[inside] = mvx[li], mvy[li]
             out[VX], out[VY] = vx[c], vy[c]
         else:
             out[VX:VY + 1] = 0.0
@@ -273,7 +288,7 @@ class DogmaTracker:
             out += grids[:, flat] * np.where(ok, wgt, 0.0)
         self.static, self.free = out[0], out[1]
 
-    def _predict(self, ego: np.ndarray) -> None:
+    def _predict(self, ego: np.ndarray, observed: bool) -> None:
         cfg, P = self.config, self.particles
         dt = np.float32(cfg.frame_period_s)
         moved = bool(np.any(ego != 0))
@@ -297,22 +312,37 @@ class DogmaTracker:
                 P[Y] += P[VY] * dt
             P[W] *= np.float32(self._survive)
             self._locate()
-            m_d = self._cell_sums(P[W])
-            over = m_d > 1.0
-            if over.any():  # a cell holds at most all of its mass
-                scale = np.ones(len(m_d) + 1)
-                scale[:-1][over] = 1.0 / m_d[over]
-                P[W] *= scale[self.cells].astype(np.float32)
-                m_d[over] = 1.0
-            self.dynamic = m_d
-        if moved:
-            self._warp_grids(ego)
-        self.static *= self._static_keep
-        np.minimum(self.static, 1.0 - self.dynamic, out=self.static)  # what moves in displaces what stood there
-        self.free *= self._free_keep
-        np.minimum(self.free, 1.0 - self.static - self.dynamic, out=self.free)
-        np.maximum(self.static, 0.0, out=self.static)
-        np.maximum(self.free, 0.0, out=self.free)
+            self.dynamic = self._cell_sums(P[W])
+        # The grid's masses: one frame after an update, resampled bilinearly (the update sharpens them
+        # again); through blanked frames, the masses of the latest update carried by the egomotion
+        # chained since, nearest-cell in one resample (no blur, no drift, however long the run).
+        self._chain = se2.compose(ego, self._chain)
+        self._since += 1
+        if observed and self._since == 1:
+            if moved:
+                self._warp_grids(ego)
+            self.static *= self._static_keep
+            self.free *= self._free_keep
+        else:
+            static, free = self._snapshot
+            if np.any(self._chain != 0):
+                static, free = self._warper.warp(np.stack([static, free]).reshape((2,) + self.geometry.shape), self._chain).reshape(2, -1)
+            self.static = static * self._static_keep**self._since
+            self.free = free * self._free_keep**self._since
+        self._fit_masses()
+
+    def _fit_masses(self) -> None:
+        """Make every cell's masses add up to at most 1: a cell's particles hold at most all of it (scaled
+        down), what moves in displaces static mass, and occupied mass displaces free mass."""
+        m_d = self.dynamic
+        over = m_d > 1.0
+        if over.any():
+            scale = np.ones(len(m_d) + 1)
+            scale[:-1][over] = 1.0 / m_d[over]
+            self.particles[W] *= scale[self.cells].astype(np.float32)
+            m_d[over] = 1.0
+        np.clip(self.static, 0.0, 1.0 - m_d, out=self.static)
+        np.clip(self.free, 0.0, np.maximum(1.0 - self.static - m_d, 0.0), out=self.free)
 
     def _update(self, obs: np.ndarray) -> None:
         cfg = self.config
@@ -324,11 +354,21 @@ class DogmaTracker:
         m_s, m_d, m_f = self.static, self.dynamic, self.free
         m_o = m_s + m_d
         m_u = np.maximum(1.0 - m_o - m_f, 0.0)
-        norm = 1.0 / (1.0 - (m_o * z_f + m_f * z_o))  # Dempster: the conflict normalised away
-        keep = (z_o + z_u) * norm  # factor of every occupied mass (static and each particle)
+        if cfg.combination == "dempster":  # the conflict (occupied seen free, free seen occupied) normalised away
+            norm = 1.0 / (1.0 - (m_o * z_f + m_f * z_o))
+            keep = (z_o + z_u) * norm  # factor of every occupied mass (static and each particle)
+            self.free = (m_f * (z_f + z_u) + m_u * z_f) * norm
+            born = m_u * z_o * norm
+        elif cfg.combination == "hit":  # a hit in cells believed free is newborn mass; occupied seen free: Dempster's
+            norm = 1.0 / (1.0 - m_o * z_f)
+            keep = (z_o + z_u) * norm
+            self.free = (m_f * (z_f + z_u) + m_u * z_f) * norm
+            born = (m_u + m_f) * z_o * norm
+        else:  # "measurement": the conflict goes to what the sensor says (a hit in free space is newborn mass)
+            keep = z_o + z_u
+            self.free = m_f * (z_f + z_u) + (m_u + m_o) * z_f
+            born = (m_u + m_f) * z_o
         self.static = m_s * keep
-        self.free = (m_f * (z_f + z_u) + m_u * z_f) * norm
-        born = m_u * z_o * norm
         P = self.particles
         if P.shape[1]:
             P[W] *= np.append(keep, 0.0)[self.cells].astype(np.float32)
@@ -336,17 +376,22 @@ class DogmaTracker:
             # What stands still is static: the particles of a cell whose mean velocity is within
             # static_mahalanobis of zero (by their own spread) or below static_speed_mps hand their
             # weight over to the cell's static mass (a wall's particles slide along it both ways).
-            m, vx, vy, var = self._cell_velocity(P, moments=True)
+            # Judged on the particles that have seen two updates, once they hold most of the cell's mass:
+            # a newborn cloud's spread would call anything still.
+            m_all = self._cell_sums(P[W])
+            m, vx, vy, var = self._cell_velocity(P, min_age=2.0, moments=True)
             d2 = (vx * vx + vy * vy) / np.maximum(0.5 * var, 1e-6)
             slow = vx * vx + vy * vy < cfg.static_speed_mps**2
-            handed = np.where((m > 0) & (slow | (d2 < cfg.static_mahalanobis)), self._transfer, 0.0)
+            still = (m > 0.5 * m_all) & (m_all > 0) & (slow | (d2 < cfg.static_mahalanobis))
+            handed = np.where(still, self._transfer, 0.0)
             P[W] *= (1.0 - np.append(handed, 0.0))[self.cells].astype(np.float32)
-            self.static += handed * m
-            self._moments = (m * (1.0 - handed), vx, vy)  # of the particles that have seen an update: for coasting
+            self.static += handed * m_all
+            # Newborn mass in a standing cell is static too (the particles that left it were the wrong guesses).
+            to_static = np.where(still, 1.0, cfg.birth_static_fraction)
         else:
-            self._moments = None
-        self.static += cfg.birth_static_fraction * born
-        self._resample(born * (1.0 - cfg.birth_static_fraction))
+            to_static = np.full(len(born), cfg.birth_static_fraction)
+        self.static += to_static * born
+        self._resample(born * (1.0 - to_static))
 
     def _resample(self, born: np.ndarray) -> None:
         """Systematic resampling of the persistent particles and birth of new ones, ``particles`` in all."""
@@ -385,6 +430,7 @@ class DogmaTracker:
             cells[n_p:] = cell
         self.particles, self.cells = out, cells
         self.dynamic = self._cell_sums(out[W])
+        self._fit_masses()  # resampling moves mass between cells at random: keep each cell's masses within 1
 
     # ------------------------------------------------------------------------------------------
     def masses(self) -> dict[str, np.ndarray]:

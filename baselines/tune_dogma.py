@@ -1,0 +1,138 @@
+"""Tuning the dynamic occupancy grid (:mod:`baselines.dogma`) on a sequence's training split or on validation worlds.
+
+A small seeded random search, as :mod:`baselines.tune` does for the Kalman baseline: trial 0 is the
+given config, trials 1.. draw the parameters of :data:`SEARCH_SPACE`; each trial is scored by the
+shared evaluator (:func:`trackcmp.evaluation.evaluate`) on the windows of one split (shown, then
+blanked frames), by the mean over the blanked horizons of the window-mean F1 on the **dynamic cells**
+(the headline: visible cells off the static structure; ``target="visible"`` scores all visible
+cells).  Never pass the test split here: ``trackcmp track SEQ --tune --tracker dogma`` tunes on the
+training split and reports on the test split; validation worlds (``trackcmp simulate worlds --split
+val``) can be tuned on whole (``split="all"``)::
+
+    python -m baselines.tune_dogma VAL.tcseq --split all --trials 20 --save-config dogma.json
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from trackcmp.evaluation import EvaluationConfig, evaluate
+from trackcmp.sequence import Sequence
+
+from .dogma import DogmaConfig, DogmaTracker
+from .tune import sample
+
+# name -> (kind, low, high) as baselines.tune.sample draws them
+SEARCH_SPACE: dict[str, tuple] = {
+    "occupied_mass": ("uniform", 0.6, 0.95),
+    "free_mass": ("uniform", 0.2, 0.9),
+    "process_noise_accel": ("log", 0.3, 6.0),
+    "birth_speed_std_mps": ("log", 0.8, 5.0),
+    "static_transfer_s": ("log", 0.1, 2.0),
+    "static_mahalanobis": ("log", 0.2, 4.0),
+    "static_speed_mps": ("uniform", 0.1, 0.6),
+    "free_half_life_s": ("log", 0.2, 5.0),
+    "survival_half_life_s": ("log", 1.0, 30.0),
+    "coast_object_mass": ("uniform", 0.1, 0.6),
+    "unknown_occupancy": ("uniform", 0.0, 0.45),
+    "birth_static_fraction": ("uniform", 0.0, 0.6),
+    "combination": ("choice", ["dempster", "hit"]),
+}
+
+TARGETS = ("dynamic", "visible")
+
+
+def config_for(seq: Sequence, config: DogmaConfig | None) -> DogmaConfig:
+    """The config with the sequence's frame period, and egomotion required if the sensor moves."""
+    base = config or DogmaConfig()
+    moving = bool(np.any(np.abs(np.asarray(seq.egomotion[1:])) > 1e-9)) if seq.frames > 1 else False
+    return base.model_copy(update={"frame_period_s": 1.0 / seq.frame_rate_hz, "require_egomotion": moving or base.require_egomotion})
+
+
+def score(seq: Sequence, config: DogmaConfig, split: str = "train", train_fraction: float = 0.5, shown: int = 10,
+          blanked: int = 10, target: str = "dynamic", max_windows: int | None = None) -> tuple[float, dict]:
+    """Objective (higher is better) of one config on one split, and its parts (F1 at +1 and +blanked)."""
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {', '.join(TARGETS)}; got {target!r}")
+    ev = EvaluationConfig(shown=shown, hidden=blanked, split=split, test_fraction=1.0 - train_fraction, bootstrap=0,
+                          examples=0, max_windows=max_windows)
+    results, _ = evaluate(seq, {"dogma": DogmaTracker(config)}, ev, progress=False)
+    metrics = results["trackers"]["dogma"]["metrics"]
+    if target not in metrics:
+        raise ValueError(f"{seq.path} gives no {target!r} score (no static structure to tell dynamic cells by?)")
+    m = metrics[target]
+    by_h = dict(zip(m["horizon"], m["f1_mean"]))
+    f1 = np.array([by_h[h] for h in range(1, blanked + 1)], float)
+    value = float(np.nanmean(f1)) if np.isfinite(f1).any() else float("nan")
+    parts = {"target": target, "mean_blanked_f1": value, "f1_+1": float(f1[0]), f"f1_+{blanked}": float(f1[-1])}
+    return (value if np.isfinite(value) else -np.inf), parts
+
+
+def tune(
+    seq: Sequence,
+    base: DogmaConfig | None = None,
+    trials: int = 20,
+    seed: int = 0,
+    split: str = "train",
+    train_fraction: float = 0.5,
+    shown: int = 10,
+    blanked: int = 10,
+    target: str = "dynamic",
+    max_windows: int | None = None,
+    space: dict = SEARCH_SPACE,
+    progress=None,
+) -> tuple[DogmaConfig, list[dict]]:
+    """Random search on ``split`` (``train`` or, for validation data, ``all``); returns (best config, all trials best-first)."""
+    if trials < 1:
+        raise ValueError(f"trials must be at least 1; got {trials}")
+    if split == "test":
+        raise ValueError("tuning on the test split would report a tuned score as unseen: tune on train (or on validation worlds, all)")
+    base = config_for(seq, base)
+    rng = np.random.default_rng(seed)
+    results = []
+    for k in range(trials):
+        params = {} if k == 0 else sample(rng, space)
+        cfg = DogmaConfig(**{**base.model_dump(), **params})
+        value, parts = score(seq, cfg, split, train_fraction, shown, blanked, target, max_windows)
+        results.append({"trial": k, "objective": value, **parts, "params": params, "config": cfg})
+        if progress:
+            progress(k, value, parts)
+    results.sort(key=lambda r: -r["objective"])
+    return results[0]["config"], results
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description="Random search of the dogma tracker's parameters on validation data or a training split.")
+    ap.add_argument("sequence")
+    ap.add_argument("--split", default="train", choices=("train", "all"), help="all: the whole sequence (validation worlds only)")
+    ap.add_argument("--train-fraction", type=float, default=0.5)
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--target", default="dynamic", choices=TARGETS)
+    ap.add_argument("--max-windows", type=int, default=None)
+    ap.add_argument("--particles", type=int, default=None, help="particle count of every trial (default: the config's)")
+    ap.add_argument("--config", default=None, help="base config JSON (trial 0)")
+    ap.add_argument("--save-config", default=None)
+    args = ap.parse_args(argv)
+    seq = Sequence(args.sequence)
+    base = DogmaConfig.from_json(args.config) if args.config else DogmaConfig()
+    if args.particles:
+        base = base.model_copy(update={"particles": args.particles})
+
+    def progress(k, value, parts):
+        print(f"trial {k:3d}: objective {value:.4f}  {parts}", flush=True)
+
+    best, results = tune(seq, base, args.trials, args.seed, args.split, args.train_fraction, target=args.target,
+                         max_windows=args.max_windows, progress=progress)
+    print(f"best trial {results[0]['trial']}: objective {results[0]['objective']:.4f} params {results[0]['params']}")
+    for r in results[:5]:
+        print(f"  trial {r['trial']:3d} {r['objective']:.4f} {r['params']}")
+    if args.save_config:
+        best.to_json(args.save_config)
+        print(f"wrote {args.save_config}")
+
+
+if __name__ == "__main__":
+    main()
