@@ -98,7 +98,7 @@ def tune(
         value, parts = score(seq, cfg, split, train_fraction, shown, blanked, target, max_windows)
         results.append({"trial": k, "objective": value, **parts, "params": params, "config": cfg})
         if progress:
-            progress(k, value, parts)
+            progress(k, value, {**parts, "params": params})
     results.sort(key=lambda r: -r["objective"])
     return results[0]["config"], results
 

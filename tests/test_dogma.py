@@ -76,10 +76,11 @@ def test_dogma_is_registered_and_meets_the_protocol():
 
 
 def test_dogma_from_the_evaluator_registry_is_classical_with_the_data_frame_period():
-    from trackcmp.evaluation.registry import build_tracker
+    from trackcmp.evaluation.registry import baseline_entries
 
-    name, tr, info = build_tracker("dogma", G, frame_rate_hz=10.0)
-    assert name == "dogma" and info["family"] == "classical" and tr.config.frame_period_s == pytest.approx(0.1)
+    entry = {e.name: e for e in baseline_entries()[0]}["dogma"]
+    tr = entry.factory(G, rate=10.0)
+    assert entry.family == "classical" and isinstance(tr, DogmaTracker) and tr.config.frame_period_s == pytest.approx(0.1)
 
 
 def test_bad_frames_and_egomotion_give_clear_errors():
@@ -234,3 +235,28 @@ def test_masses_stay_in_0_1_and_add_up(seed, frames, ego, combination):
         total = m["static"] + m["dynamic"] + m["free"] + m["unknown"]
         assert np.allclose(total, 1.0, atol=1e-5)
         assert np.all(t.particles[4] >= 0)  # weights
+
+
+def test_track_cli_runs_and_tunes_dogma_on_the_training_split(tmp_path):
+    from typer.testing import CliRunner
+
+    from test_baselines_run import make_sequence
+    from trackcmp.cli import app
+
+    seq = make_sequence(tmp_path / "s.tcseq")
+    cfg = tmp_path / "c.json"
+    DogmaConfig(particles=5_000).to_json(cfg)
+    r = CliRunner().invoke(app, ["track", str(seq.path), "--tracker", "dogma", "--config", str(cfg), "--split", "test"])
+    assert r.exit_code == 0, r.output
+    assert "dynamic-cell F1" in r.output and "test split" in r.output
+    best = tmp_path / "best.json"
+    r = CliRunner().invoke(app, ["track", str(seq.path), "--tracker", "dogma", "--config", str(cfg), "--tune", "--trials", "2",
+                                 "--save-config", str(best)])
+    assert r.exit_code == 0, r.output
+    assert "training split" in r.output and "test split" in r.output
+    tuned = DogmaConfig.from_json(best)
+    assert tuned.particles == 5_000 and tuned.frame_period_s == pytest.approx(0.125)
+    r = CliRunner().invoke(app, ["track", str(seq.path), "--tracker", "magic"])
+    assert r.exit_code == 2 and "kalman or dogma" in r.output
+    r = CliRunner().invoke(app, ["track", str(seq.path), "--tracker", "dogma", "--model", "imm"])
+    assert r.exit_code == 2 and "kalman tracker" in r.output

@@ -1,6 +1,7 @@
 """``trackcmp track``: run the classical baseline.
 
-Two modes:
+Two modes (and ``--tracker dogma``: the dynamic occupancy grid on a sequence's split, scored by the
+shared evaluator on the dynamic cells; ``--tune`` searches its parameters on the training split first):
 
 * on a sequence: the Kalman occupancy tracker over a split of its frames; prints MOTA / MOTP /
   IDF1 where the sequence has ground-truth objects, and writes the tracks as JSON with ``--out``;
@@ -106,6 +107,10 @@ def register(app: typer.Typer) -> None:
         min_z: Optional[float] = typer.Option(None, "--min-z", help="--odometry: drop points below this height (sensor frame, m)."),
         max_elevation: Optional[float] = typer.Option(None, "--max-elevation", help="--odometry: drop points above this elevation (deg)."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out / --save-config of the same kind."),
+        tracker: str = typer.Option(
+            "kalman", "--tracker", help="Sequence tracker: kalman (tracks, MOT metrics) or dogma (the dynamic occupancy grid: "
+            "occupancy F1 on the dynamic cells; --config/--save-config hold baselines.dogma.DogmaConfig)."
+        ),
     ) -> None:
         """Run the classical Kalman baseline on a sequence, or 3D box tracking on KITTI detections."""
         from ..outputs import KITTI_RESULT, TRACKER_CONFIG, TRACKS, check_output
@@ -125,7 +130,45 @@ def register(app: typer.Typer) -> None:
             fail("--poses and --odometry go with --detections (a sequence carries its own egomotion)")
         if sequence is None:
             fail("give a SEQUENCE to track, or --detections DIR --calib FILE for KITTI 3D box tracking")
+        if tracker == "dogma":
+            if out is not None or model is not None:
+                fail("--out and --model go with the kalman tracker (dogma keeps no tracks)")
+            _track_dogma(sequence, config, split, train_fraction, tune, trials, seed, save_config)
+            return
+        if tracker != "kalman":
+            fail(f"--tracker must be kalman or dogma; got {tracker!r}")
         _track_sequence(sequence, config, out, split, train_fraction, model, max_distance, tune, trials, seed, save_config)
+
+    def _track_dogma(sequence: Path, config: Optional[Path], split: str, train_fraction: float, tune: bool, trials: int,
+                     seed: int, save_config: Optional[Path]) -> None:
+        """The dogma tracker on a split, scored by the shared evaluator; ``--tune`` searches on the training split first."""
+        from baselines.dogma import DogmaConfig
+        from baselines.run import split_range
+        from baselines.tune_dogma import config_for, score
+        from baselines.tune_dogma import tune as run_tune
+        from trackcmp.sequence import Sequence
+
+        try:
+            cfg = DogmaConfig.from_json(config) if config else DogmaConfig()
+            seq = Sequence(sequence)
+            if tune:
+                def progress(k, value, parts):
+                    typer.echo(f"trial {k:3d}: objective {value:.4f}  {parts}", err=True)
+
+                cfg, results = run_tune(seq, cfg, trials=trials, seed=seed, split="train", train_fraction=train_fraction, progress=progress)
+                typer.echo(f"tuned on frames {split_range(seq.frames, 'train', train_fraction)} (training split): best trial "
+                           f"{results[0]['trial']}, objective {results[0]['objective']:.4f} (mean dynamic-cell F1 over the blanked frames)")
+                if save_config:
+                    cfg.to_json(save_config)
+                    typer.echo(f"wrote {save_config}")
+                split = "test"
+            cfg = config_for(seq, cfg)
+            value, parts = score(seq, cfg, split, train_fraction)
+        except (OSError, ValueError) as e:
+            fail(str(e))
+        start, stop = split_range(seq.frames, split, train_fraction)
+        typer.echo(f"dogma on frames {start}..{stop - 1} ({split} split) of {sequence}: dynamic-cell F1 {parts['f1_+1']:.3f} at +1, "
+                   f"{parts['f1_+10']:.3f} at +10, {value:.3f} mean over the blanked frames")
 
     def _load_config(config: Optional[Path], model: Optional[str]):
         from baselines.config import TrackerConfig
