@@ -57,6 +57,7 @@ from . import gridmap
 # Rows of the particle state array (6, N), float32: position (m), velocity (m/s), weight, and age (updates survived).
 X, Y, VX, VY, W, AGE = range(6)
 ROWS = 6
+_OFF = 4096  # cells: see DogmaTracker._locate
 
 
 class DogmaConfig(BaseModel):
@@ -177,6 +178,7 @@ class DogmaTracker:
         self._transfer = 1.0 - math.exp(-dt / c.static_transfer_s)
         self._coast: np.ndarray | None = None  # coast points (cell-mean coasting), from the latest observed frame
         self._blanked = False
+        self._updated = False  # has any frame been observed since reset?
         self._warper = gridmap.GridWarp(g)
         self._snapshot = (self.static.copy(), self.free.copy())  # the grid's masses at the latest update
         self._chain, self._since = se2.IDENTITY.copy(), 0  # egomotion T_(now, latest update) and frames since
@@ -189,14 +191,18 @@ class DogmaTracker:
         t = self.steps
         ego = gridmap.check_egomotion(egomotion, t, self.config.require_egomotion)
         obs = None if frame is None else gridmap.check_frame(frame, self.geometry, t)
+        self._blanked = obs is None
+        if obs is None and self._since == 0 and self._updated:
+            # the first blanked frame after an update: the dynamic mass of the update becomes the coast
+            # points (before the particles move on; built here, not at every update, to save observed frames the cost)
+            self._coast = self._coast_points() if self.config.coast == "cell-mean" else None
         if t > 0:
             self._predict(ego, observed=obs is not None)
-        self._blanked = obs is None
         if obs is not None:
             self._update(obs)
             self._snapshot = (self.static.copy(), self.free.copy())
             self._chain, self._since = se2.IDENTITY.copy(), 0
-            self._coast = self._coast_points() if self.config.coast == "cell-mean" else None
+            self._coast, self._updated = None, True
         elif self._coast is not None:
             self._coast_step(ego)
         self.steps += 1
@@ -256,8 +262,9 @@ class DogmaTracker:
         """Flat cell of every particle (``rows * cols`` for one off the grid, whose weight is zeroed)."""
         g, P = self.geometry, self.particles
         inv = np.float32(1.0 / g.resolution_m)
-        col = np.floor(P[X] * inv + np.float32(g.sensor_col + 0.5)).astype(np.int64)
-        row = np.floor(P[Y] * inv + np.float32(g.sensor_row + 0.5)).astype(np.int64)
+        # floor by truncation of positive numbers: shifted by _OFF cells (particles that far off are dropped anyway)
+        col = (P[X] * inv + np.float32(g.sensor_col + 0.5 + _OFF)).astype(np.int64) - _OFF
+        row = (P[Y] * inv + np.float32(g.sensor_row + 0.5 + _OFF)).astype(np.int64) - _OFF
         inside = (row >= 0) & (row < g.rows) & (col >= 0) & (col < g.cols)
         n = g.rows * g.cols
         self.cells = np.where(inside, row * g.cols + col, n)
@@ -300,16 +307,17 @@ class DogmaTracker:
                 P[Y] = s * x + c * y + np.float32(ego[1])
                 P[VX] = c * vx - s * vy
                 P[VY] = s * vx + c * vy
-            if cfg.process_noise_accel > 0:
-                a = self.rng.standard_normal((2, P.shape[1]), dtype=np.float32)
-                a *= np.float32(cfg.process_noise_accel)
-                P[X] += (P[VX] + np.float32(0.5) * a[0] * dt) * dt
-                P[Y] += (P[VY] + np.float32(0.5) * a[1] * dt) * dt
-                P[VX] += a[0] * dt
-                P[VY] += a[1] * dt
+            pos, vel = P[X:Y + 1], P[VX:VY + 1]
+            if cfg.process_noise_accel > 0:  # white-noise acceleration a: dv = a dt, dp = (v + dv / 2) dt
+                dv = self.rng.standard_normal((2, P.shape[1]), dtype=np.float32)
+                dv *= np.float32(cfg.process_noise_accel * cfg.frame_period_s)
+                step = dv * np.float32(0.5)
+                step += vel
+                step *= dt
+                pos += step
+                vel += dv
             else:
-                P[X] += P[VX] * dt
-                P[Y] += P[VY] * dt
+                pos += vel * dt
             P[W] *= np.float32(self._survive)
             self._locate()
             self.dynamic = self._cell_sums(P[W])
@@ -378,7 +386,7 @@ class DogmaTracker:
             # weight over to the cell's static mass (a wall's particles slide along it both ways).
             # Judged on the particles that have seen two updates, once they hold most of the cell's mass:
             # a newborn cloud's spread would call anything still.
-            m_all = self._cell_sums(P[W])
+            m_all = self.dynamic * keep  # the cell sums of the weights just scaled
             m, vx, vy, var = self._cell_velocity(P, min_age=2.0, moments=True)
             d2 = (vx * vx + vy * vy) / np.maximum(0.5 * var, 1e-6)
             slow = vx * vx + vy * vy < cfg.static_speed_mps**2
