@@ -64,9 +64,16 @@ class DogmaConfig(BaseModel):
     """Parameters of :class:`DogmaTracker` (metres, seconds, and counts).
 
     The defaults were chosen on *validation* worlds only (``trackcmp simulate worlds --split val
-    --worlds 4``, 200 frames each, 10 shown + 10 blanked frames per window), by the mean over the
-    horizons +1..+10 of the F1 on the dynamic cells (``baselines.tune_dogma``); no test world was
-    used.  ``particles`` is the speed target's 2 x 10^5.
+    --worlds 4``: val worlds 0-3, 200 frames each, windows of 10 shown + 10 blanked frames), by the
+    mean over the horizons +1..+10 of the window-mean F1 on the dynamic cells (the evaluator's
+    headline; ``baselines.tune_dogma.score``): a 30-trial random search (``python -m
+    baselines.tune_dogma VAL.tcseq --split all``) found nothing better than the hand-set start, and
+    a coordinate search from it (one parameter at a time, 20 windows, then the best combination on
+    all 40 windows with two seeds) moved ``process_noise_accel`` 2 -> 0.6 m/s^2,
+    ``birth_speed_std_mps`` 2.5 -> 1.2 m/s, ``static_transfer_s`` 0.5 -> 1 s, ``free_half_life_s``
+    1 -> 3 s and ``static_mahalanobis`` 1 -> 2 (mean dynamic F1 0.503 -> 0.513 on the 40 windows,
+    kalman 0.477); the other parameters did not matter by more than the seed-to-seed spread
+    (about 0.004).  No test world was used.  ``particles`` is the speed target's 2 x 10^5.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -85,25 +92,29 @@ class DogmaConfig(BaseModel):
         "or hit (a hit as in measurement, a free cell as in dempster: walls survive a missed return)",
     )
     # --- motion ---------------------------------------------------------------------------------
-    process_noise_accel: float = Field(2.0, ge=0, description="white-noise acceleration std of a particle, m/s^2 per axis")
+    process_noise_accel: float = Field(0.6, ge=0, description="white-noise acceleration std of a particle, m/s^2 per axis")
     survival_half_life_s: float = Field(10.0, gt=0, description="half-life of a particle's weight without confirming evidence, s")
     # --- birth ------------------------------------------------------------------------------------
-    birth_speed_std_mps: float = Field(2.5, gt=0, description="std of a newborn particle's velocity, m/s per axis")
+    birth_speed_std_mps: float = Field(1.2, gt=0, description="std of a newborn particle's velocity, m/s per axis")
     birth_static_fraction: float = Field(0.0, ge=0, le=1, description="share of newborn occupied mass put straight into the static mass")
     max_birth_fraction: float = Field(0.3, gt=0, le=1, description="most particles a step may give to newborn mass, a share of all")
     # --- static / free grid --------------------------------------------------------------------------
     static_speed_mps: float = Field(0.3, ge=0, description="a cell whose particles' mean velocity is slower than this is standing still")
     static_mahalanobis: float = Field(
-        1.0, ge=0, description="... or whose mean velocity lies within this squared Mahalanobis distance of zero (by the particles' spread)"
+        2.0, ge=0, description="... or whose mean velocity lies within this squared Mahalanobis distance of zero (by the particles' spread)"
     )
-    static_transfer_s: float = Field(0.5, gt=0, description="time constant at which a standing cell's particles hand their weight to the static mass, s")
+    static_transfer_s: float = Field(1.0, gt=0, description="time constant at which a standing cell's particles hand their weight to the static mass, s")
     static_half_life_s: float = Field(30.0, gt=0, description="half-life of static mass without evidence, s")
-    free_half_life_s: float = Field(1.0, gt=0, description="half-life of free mass without evidence, s")
+    free_half_life_s: float = Field(3.0, gt=0, description="half-life of free mass without evidence, s")
     # --- output ----------------------------------------------------------------------------------
     coast: Literal["cell-mean", "particles"] = Field(
         "cell-mean",
         description="blanked frames' dynamic occupancy: each cell's dynamic mass at the latest observed frame moved on at its "
         "particles' mean velocity (cell-mean: shapes stay sharp), or the particles' own spread-out mass (particles)",
+    )
+    velocity_min_age: int = Field(
+        3, ge=1, description="a cell's velocity (and its coasting) is that of its particles that have survived this many updates: "
+        "younger ones are biased towards their zero-mean birth velocity"
     )
     coast_min_mass: float = Field(0.05, ge=0, lt=1, description="cells with less dynamic mass are not coasted (cell-mean)")
     coast_object_mass: float = Field(
@@ -217,7 +228,7 @@ class DogmaTracker:
         out[X] = (c % g.cols - g.sensor_col) * g.resolution_m
         out[Y] = (c // g.cols - g.sensor_row) * g.resolution_m
         if len(c) and self.particles.shape[1]:
-            m, vx, vy = self._cell_velocity(self.particles, 1.0)  # of the particles that have seen an update
+            m, vx, vy = self._cell_velocity(self.particles, float(cfg.velocity_min_age))
             # A cell's particles are biased by where they came from (the fast ones run ahead to an
             # object's front): each connected patch of dynamic mass moves on as one, at its mean
             # velocity -- or stands, where that velocity is below static_speed_mps.
@@ -464,11 +475,11 @@ class DogmaTracker:
 
     def velocity(self) -> tuple[np.ndarray, np.ndarray]:
         """(vx, vy), each (rows, cols), m/s in the current sensor frame: the weighted mean velocity of each
-        cell's particles that have survived at least one update (0 where there are none)."""
+        cell's particles that have survived ``velocity_min_age`` updates (0 where there are none)."""
         g = self._need_geometry()
         if not self.particles.shape[1]:
             return np.zeros(g.shape), np.zeros(g.shape)
-        _, vx, vy = self._cell_velocity(self.particles, 1.0)
+        _, vx, vy = self._cell_velocity(self.particles, float(self.config.velocity_min_age))
         return vx.reshape(g.shape), vy.reshape(g.shape)
 
     def occupancy(self) -> np.ndarray:
