@@ -72,7 +72,7 @@ class DogmaConfig(BaseModel):
     all 40 windows with two seeds) moved ``process_noise_accel`` 2 -> 0.6 m/s^2,
     ``birth_speed_std_mps`` 2.5 -> 1.2 m/s, ``static_transfer_s`` 0.5 -> 1 s, ``free_half_life_s``
     1 -> 3 s and ``static_mahalanobis`` 1 -> 2 (mean dynamic F1 0.503 -> 0.513 on the 40 windows,
-    kalman 0.477); the other parameters did not matter by more than the seed-to-seed spread
+    kalman 0.477), then ``velocity_min_age`` 1 -> 3 (0.513 -> 0.518; 2 and 5 did no better); the other parameters did not matter by more than the seed-to-seed spread
     (about 0.004).  No test world was used.  ``particles`` is the speed target's 2 x 10^5.
     """
 
