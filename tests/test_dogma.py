@@ -215,7 +215,7 @@ SMALL = GridGeometry.centred(3.0, 0.2)  # 15 x 15
 @given(
     seed=st.integers(0, 2**31 - 1),
     frames=st.lists(st.one_of(st.none(), st.integers(0, 2**31 - 1)), min_size=1, max_size=6),
-    ego=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.2, 0.2)),
+    ego=st.tuples(*(st.floats(-b, b, allow_subnormal=False) for b in (0.3, 0.3, 0.2))),  # subnormals: other tests flush them
     combination=st.sampled_from(["dempster", "hit", "measurement"]),
 )
 def test_masses_stay_in_0_1_and_add_up(seed, frames, ego, combination):
