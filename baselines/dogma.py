@@ -13,27 +13,37 @@ Each step (see :class:`trackcmp.tracker.Tracker`):
    ``T_{t,t-1}`` (positions and velocity vectors), then moved at constant velocity with white-noise
    acceleration (``process_noise_accel``), and survive with ``survival_half_life_s``; a cell's
    dynamic mass is capped at 1 (its particles scaled down).  The grid's static and free masses are
-   resampled (bilinear) into the new sensor frame and decay towards unknown with their half-lives;
-   a particle predicted into a cell overrides the cell's free mass (and static mass, if both do
-   not fit).
+   carried into the new sensor frame (one frame after an update: bilinear resampling, which the
+   update sharpens again; through blanked frames: the masses of the latest update, carried by the
+   egomotion chained since, in one nearest-cell resample, so they neither blur nor drift) and decay
+   towards unknown with their half-lives; a particle predicted into a cell displaces the cell's
+   free mass (and static mass, if both do not fit).
 2. **update** (observed frames only): the measurement grid puts ``occupied_mass`` on the visible
    occupied cells, ``free_mass`` on the visible free ones, nothing elsewhere (unknown).  It is
-   combined with the prediction by Dempster's rule: conflict (occupied predicted where free is seen
-   and vice versa) is normalised away; occupied mass seen where the prediction held only unknown
-   is *newborn*.  Every particle of a cell is weighted by the cell's occupied-mass factor, so
+   combined with the prediction by Dempster's rule (``combination``; two variants give the
+   conflict to the measurement instead): conflict (occupied predicted where free is seen and vice
+   versa) is normalised away; occupied mass seen where the prediction held only unknown is
+   *newborn*.  Every particle of a cell is weighted by the cell's occupied-mass factor, so
    particles whose velocity carried them into free cells lose their weight: that is how velocities
-   are learnt.  Particles slower than ``static_speed_mps`` hand their weight over to the cell's
-   static mass with time constant ``static_transfer_s``, so that what stands still becomes static
-   grid mass and leaves the particles to what moves.
+   are learnt.  A cell whose particles (those that have seen two updates, once they hold most of
+   its mass) stand still -- mean velocity below ``static_speed_mps`` or within
+   ``static_mahalanobis`` of zero by their own spread, as on a wall, where they slide both ways --
+   hands their weight over to its static mass with time constant ``static_transfer_s``, and its
+   newborn mass is static too; so what stands still becomes static grid mass and leaves the
+   particles to what moves.
 3. **resampling and birth**: the persistent particles are resampled (systematic) in proportion to
-   their weights; newborn particles are drawn in the cells with newborn dynamic mass (a share
-   ``birth_static_fraction`` of it goes to the static mass instead), uniformly within the cell,
-   with velocities from a zero-mean Gaussian of ``birth_speed_std_mps`` per axis.  The particle
-   count stays ``particles``; newborn particles get at most ``max_birth_fraction`` of them.
+   their weights; newborn particles are drawn in the cells with newborn dynamic mass (elsewhere a
+   share ``birth_static_fraction`` of it goes to the static mass), uniformly within the cell, with
+   velocities from a zero-mean Gaussian of ``birth_speed_std_mps`` per axis.  The particle count
+   stays ``particles``; newborn particles get at most ``max_birth_fraction`` of them.
 4. **output**: occupancy ``m_static + m_dynamic + unknown_occupancy * m_unknown``; with
    ``unknown_occupancy`` below the evaluator's 0.5 threshold unknown space is never predicted
-   occupied, and on blanked frames the particles coast at their velocities while free mass fades
-   to unknown.
+   occupied.  On blanked frames (``coast = "cell-mean"``) the dynamic mass drawn is that of the
+   latest update, each 8-connected patch of cells with more than ``coast_object_mass`` moved on
+   rigidly at its mass-weighted mean velocity (of particles ``velocity_min_age`` updates old; a
+   patch slower than ``static_speed_mps`` stands), nearest cell, so that shapes stay sharp instead
+   of spreading with the particle cloud; the particles themselves coast on underneath, and free
+   mass fades to unknown.
 
 Everything is in metres and seconds; the per-step factors follow from ``frame_period_s``.  The
 random stream is seeded (``seed``) and re-seeded by ``reset``, so two runs give the same output.
