@@ -1,4 +1,4 @@
-"""``trackcmp track``: the classical baseline on a sequence, or 3D box tracking of KITTI detections (:mod:`trackcmp.workflows.track`)."""
+"""``trackcmp track``: the classical baselines on a sequence (kalman, or ``--tracker dogma``), or 3D box tracking of KITTI detections (:mod:`trackcmp.workflows.track`)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from ..errors import UserError, fail
-from ..workflows.track import run_on_detections, run_on_sequence
+from ..workflows.track import run_dogma_on_sequence, run_on_detections, run_on_sequence
 
 
 def _err(message: str) -> None:
@@ -42,6 +42,7 @@ def track(
     min_z: Optional[float] = typer.Option(None, "--min-z", help="--odometry: drop points below this height (sensor frame, m)."),
     max_elevation: Optional[float] = typer.Option(None, "--max-elevation", help="--odometry: drop points above this elevation (deg)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out / --save-config of the same kind."),
+    tracker: str = typer.Option("kalman", "--tracker", help="Sequence tracker: kalman (tracks, MOT metrics) or dogma (the dynamic occupancy grid: occupancy F1 on the dynamic cells; --config/--save-config hold baselines.dogma.DogmaConfig)."),
 ) -> None:
     """Run the classical Kalman baseline on a sequence, or 3D box tracking on KITTI detections."""
     from ..outputs import KITTI_RESULT, TRACKER_CONFIG, TRACKS, check_output
@@ -63,8 +64,13 @@ def track(
             fail("--poses and --odometry go with --detections (a sequence carries its own egomotion)")
         if sequence is None:
             fail("give a SEQUENCE to track, or --detections DIR --calib FILE for KITTI 3D box tracking")
-        job = partial(run_on_sequence, sequence, config=config, model=model, split=split, train_fraction=train_fraction,
-                      tune=tune, trials=trials, seed=seed, save_config=save_config, max_distance=max_distance, out=out)
+        if tracker not in ("kalman", "dogma"):
+            fail(f"--tracker must be kalman or dogma; got {tracker!r}")
+        if tracker == "dogma" and (out is not None or model is not None):
+            fail("--out and --model go with the kalman tracker (dogma keeps no tracks)")
+        common = dict(config=config, split=split, train_fraction=train_fraction, tune=tune, trials=trials, seed=seed, save_config=save_config)
+        job = (partial(run_dogma_on_sequence, sequence, **common) if tracker == "dogma" else
+               partial(run_on_sequence, sequence, model=model, max_distance=max_distance, out=out, **common))
     try:
         job(echo=typer.echo, warn=_err)
     except UserError as e:

@@ -269,6 +269,41 @@ def run_on_sequence(sequence: Path, *, config: Path | None = None, model: str | 
     return done
 
 
+def run_dogma_on_sequence(sequence: Path, *, config: Path | None = None, split: str = "all", train_fraction: float = 0.5,
+                          tune: bool = False, trials: int = 20, seed: int = 0, save_config: Path | None = None,
+                          echo: Echo = say, warn: Echo = say) -> dict:
+    """The dynamic occupancy grid (:mod:`baselines.dogma`) on the ``split`` of a sequence, scored by the shared
+    evaluator on the dynamic cells; with ``tune`` its parameters are searched on the training split first
+    (:mod:`baselines.tune_dogma`) and the test split is reported.  Returns the score's parts."""
+    from baselines.dogma import DogmaConfig
+    from baselines.run import split_range
+    from baselines.tune_dogma import config_for, score
+    from baselines.tune_dogma import tune as run_tune
+    from trackcmp.sequence import Sequence
+
+    try:
+        cfg = DogmaConfig.from_json(config) if config else DogmaConfig()
+        seq = Sequence(sequence)
+        if tune:
+            def progress(k, value, parts):
+                warn(f"trial {k:3d}: objective {value:.4f}  {parts}")
+
+            cfg, results = run_tune(seq, cfg, trials=trials, seed=seed, split="train", train_fraction=train_fraction, progress=progress)
+            echo(f"tuned on frames {split_range(seq.frames, 'train', train_fraction)} (training split): best trial "
+                 f"{results[0]['trial']}, objective {results[0]['objective']:.4f} (mean dynamic-cell F1 over the blanked frames)")
+            if save_config:
+                cfg.to_json(save_config)
+                echo(f"wrote {save_config}")
+            split = "test"
+        value, parts = score(seq, config_for(seq, cfg), split, train_fraction)
+    except (OSError, ValueError) as e:
+        raise UserError(str(e)) from None
+    start, stop = split_range(seq.frames, split, train_fraction)
+    echo(f"dogma on frames {start}..{stop - 1} ({split} split) of {sequence}: dynamic-cell F1 {parts['f1_+1']:.3f} at +1, "
+         f"{parts['f1_+10']:.3f} at +10, {value:.3f} mean over the blanked frames")
+    return parts
+
+
 def run_on_detections(detections: Path | None, calib: Path | None, out: Path | None, *, labels: Path | None = None,
                       config: Path | None = None, min_score: float | None = None, birth_min_score: float | None = None,
                       match: str = "dist", max_distance: float = 2.0, min_iou: float = 0.25, kitti_rules: bool = True,
