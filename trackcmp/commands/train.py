@@ -78,10 +78,11 @@ def train(
     progress: bool = PROGRESS,
 ) -> None:
     """Train a learned tracker: shown frames in, blanked frames predicted, BCE on visible cells."""
-    from ..outputs import check_inputs, check_writable
+    from ..outputs import check_run_output
 
-    check_inputs(out, list(sequence or []) + [init], allow_inputs_inside=True)  # a run directory is never, nor lies inside, its training sequence
-    check_writable(out / "last.pt")  # before any training: a read-only --out fails now, not at the first checkpoint
+    # Before any training: a run directory is never, nor lies inside, its training sequence; a user's
+    # metrics.csv or curves.png there is refused; a read-only --out fails now, not at the first checkpoint.
+    check_run_output(out, inputs=list(sequence or []) + [init], resume=resume)
     from deeptracking.config import TrainConfig
     from deeptracking.runcontrol import parse_duration
 
