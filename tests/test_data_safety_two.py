@@ -1,0 +1,100 @@
+"""Never lose a user's data, part two (issue 44): every writer under the one output policy
+(:mod:`trackcmp.outputs`), reports swapped in whole, no leftovers on a full disk, one clear line for
+every bad input.
+
+Each case of the issue is a test here; each failed on the main branch before its fix.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from test_data_safety import error_line, run, tiny_sequence, tree_digest
+
+
+def _mine(d: Path, **files: str) -> dict:
+    """A folder of a user's own files (name -> text); returns its digest."""
+    d.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (d / name).parent.mkdir(parents=True, exist_ok=True)
+        (d / name).write_text(text)
+    return tree_digest(d)
+
+
+# ---------------------------------------------------------------------------------------------
+# D1: train --out DIR overwrote a user's metrics.csv, curves.png and convergence.json
+
+
+@pytest.mark.parametrize("name", ["metrics.csv", "curves.png", "convergence.json"])
+@pytest.mark.parametrize("resume", [False, True])
+def test_train_refuses_a_folder_holding_a_users_run_files(tmp_path, name, resume):
+    seq = tiny_sequence(tmp_path / "s.tcseq")
+    before = _mine(tmp_path / "fo5", **{name: "my"})
+    r = run("train", seq, "--arch", "rnn16", "--steps", 1, "--seq-len", 8, "--shown", 2, "--hidden", 2, "--out", tmp_path / "fo5",
+            "--no-progress", *(["--resume"] if resume else []))
+    assert r.exit_code == 2, r.output
+    assert name in error_line(r) and "choose another --out" in r.output
+    assert tree_digest(tmp_path / "fo5") == before
+
+
+# ---------------------------------------------------------------------------------------------
+# D4: evaluate --out mine.json replaced a user's mine.examples.npz
+
+
+def _evaluate(seq, out, *extra):
+    return run("evaluate", seq, "-t", "persistence", "--out", out, "--shown", 2, "--hidden", 2, "--bootstrap", 10,
+               "--no-progress", *extra)
+
+
+def test_evaluate_never_replaces_an_examples_file_it_did_not_write(tmp_path):
+    seq = tiny_sequence(tmp_path / "s.tcseq")
+    mine = tmp_path / "mine.examples.npz"
+    mine.write_bytes(b"my arrays")
+    for extra in ((), ("--overwrite",)):
+        r = _evaluate(seq, tmp_path / "mine.json", *extra)
+        assert r.exit_code == 2 and "mine.examples.npz" in error_line(r), r.output
+        assert mine.read_bytes() == b"my arrays" and not (tmp_path / "mine.json").exists()
+    # A folder of that name (it gave Errno 21 after the evaluation) is refused up front, too.
+    (tmp_path / "d.examples.npz").mkdir()
+    r = _evaluate(seq, tmp_path / "d.json", "--overwrite")
+    assert r.exit_code == 2 and "d.examples.npz" in error_line(r) and "Errno" not in r.output
+    # Its own examples file, beside its own results, is replaced with --overwrite (and only with it).
+    assert _evaluate(seq, tmp_path / "r.json").exit_code == 0
+    assert (tmp_path / "r.examples.npz").is_file()
+    (tmp_path / "r.json").unlink()  # results gone, examples left: the examples file is no longer known to be ours
+    r = _evaluate(seq, tmp_path / "r.json", "--overwrite")
+    assert r.exit_code == 2 and "is not the examples file" in error_line(r)
+    assert _evaluate(seq, tmp_path / "r2.json").exit_code == 0
+    assert _evaluate(seq, tmp_path / "r2.json", "--overwrite").exit_code == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# D6: track --detections ... --out label_02/0001.txt --overwrite replaced a KITTI ground-truth file
+
+
+GT_LINES = ("0 1 Car 0 0 -1.57 100.0 150.0 200.0 250.0 1.5 1.6 3.9 1.0 1.5 10.0 -1.57\n"
+            "0 -1 DontCare -1 -1 -10 300.0 150.0 350.0 200.0 -1 -1 -1 -1000 -1000 -1000 -10\n")
+
+
+def test_track_never_replaces_kitti_ground_truth(tmp_path):
+    from fakes import TINY_CALIB
+
+    calib = tmp_path / "calib.txt"
+    calib.write_text(TINY_CALIB)
+    det = tmp_path / "det.txt"
+    det.write_text("0,2,100,100,200,200,0.9,1.5,1.6,3.9,1.0,1.5,10.0,0.0,0.0\n")
+    gt = tmp_path / "label_02" / "0001.txt"
+    gt.parent.mkdir()
+    gt.write_text(GT_LINES)
+    r = run("track", "--detections", det, "--calib", calib, "--out", gt, "--overwrite")
+    assert r.exit_code == 2 and "ground-truth" in error_line(r)
+    assert gt.read_text() == GT_LINES
+    # A result of its own (18 fields, with a score) is still replaced.
+    res = tmp_path / "res.txt"
+    assert run("track", "--detections", det, "--calib", calib, "--out", res).exit_code == 0
+    assert run("track", "--detections", det, "--calib", calib, "--out", res, "--overwrite").exit_code == 0
