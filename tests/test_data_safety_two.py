@@ -98,3 +98,45 @@ def test_track_never_replaces_kitti_ground_truth(tmp_path):
     res = tmp_path / "res.txt"
     assert run("track", "--detections", det, "--calib", calib, "--out", res).exit_code == 0
     assert run("track", "--detections", det, "--calib", calib, "--out", res, "--overwrite").exit_code == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# D3: simulate detections followed no output policy
+
+
+@pytest.fixture(scope="module")
+def raw_drive(tmp_path_factory):
+    from trackcmp.simulate import DrivingConfig, simulate
+
+    return simulate(DrivingConfig(frames=12, seed=2), tmp_path_factory.mktemp("drive") / "d.tcseq", raw=True, progress=False)
+
+
+def test_simulate_detections_follows_the_output_policy(raw_drive, tmp_path):
+    seq_before = tree_digest(raw_drive)
+    export = ["simulate", "detections", raw_drive]
+    # Into its own input sequence: refused, the sequence untouched.
+    r = run(*export, "--out", raw_drive, "--overwrite")
+    assert r.exit_code == 2 and "is the input" in error_line(r)
+    assert tree_digest(raw_drive) == seq_before
+    # A KITTI folder of the user's: their 0000 labels are refused, with or without --overwrite.
+    kitti = tmp_path / "kitti"
+    before = _mine(kitti, **{"label_02/0000.txt": GT_LINES, "calib/0000.txt": "P0: 1", "poses/0000.txt": "1 0 0"})
+    for extra in ((), ("--overwrite",)):
+        r = run(*export, "--out", kitti, *extra)
+        assert r.exit_code == 2 and "label_02/0000.txt" in error_line(r), r.output
+        assert tree_digest(kitti) == before
+    # --out a file (it gave Errno 20): one line naming it.
+    (tmp_path / "f").write_text("x")
+    r = run(*export, "--out", tmp_path / "f")
+    assert r.exit_code == 2 and "is a file" in error_line(r) and "Errno" not in r.output
+    # Beside the user's other sequences' files: theirs stay, the export is written; again only with --overwrite.
+    other = tmp_path / "other"
+    mine = _mine(other, **{"label_02/0001.txt": GT_LINES, "calib/0001.txt": "P0: 1"})
+    assert run(*export, "--out", other).exit_code == 0
+    assert (other / "label_02" / "0000.txt").is_file() and (other / "detections" / "0000.txt").is_file()
+    assert {k: v for k, v in tree_digest(other).items() if "0001" in k} == mine
+    r = run(*export, "--out", other)
+    assert r.exit_code == 2 and "pass --overwrite" in error_line(r)
+    assert run(*export, "--out", other, "--overwrite", "--seed", 3).exit_code == 0
+    assert {k: v for k, v in tree_digest(other).items() if "0001" in k} == mine
+    assert not [p for p in other.rglob("*") if ".partial" in p.name]

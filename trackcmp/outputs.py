@@ -235,10 +235,16 @@ def check_files_output(out_dir, kind: OutputKind, *, inputs: Iterable = (), over
 
 
 @contextmanager
-def staged_files(out_dir) -> Iterator[Path]:
+def staged_files(out_dir, *, into_dirs: bool = False, last: str | None = None) -> Iterator[Path]:
     """Yield a hidden staging directory inside ``out_dir``; when the block succeeds, move each entry
     of it into ``out_dir`` (files by an atomic replace, directories renamed over the old ones), and
-    remove the staging directory either way.  A failed block leaves ``out_dir`` as it was."""
+    remove the staging directory either way.  A failed block leaves ``out_dir`` as it was.
+
+    ``into_dirs``: move each file of a staged directory into the directory of that name, which may
+    hold other files (``label_02/0000.txt`` into a KITTI folder's ``label_02/``), instead of renaming
+    the directory over it.  ``last``: the entry moved after all others, the marker that recognises
+    the output (a report's ``report.md``): until it moves, the folder reads as the old output.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sweep_stale(out_dir)  # a staging directory a killed run left behind
@@ -246,11 +252,18 @@ def staged_files(out_dir) -> Iterator[Path]:
     stage.mkdir()
     try:
         yield stage
+        # Everything is complete in the stage before anything moves; the moves are renames in one
+        # file system, so only a kill in that instant (not during the work) can part old and new.
         # Directories (figures/) first, then the files that refer to them (report.md): a reader never
         # finds a new report pointing at figures that are not there yet.
-        for entry in sorted(stage.iterdir(), key=lambda p: not p.is_dir()):
+        for entry in sorted(stage.iterdir(), key=lambda p: (p.name == last, not p.is_dir())):
             target = out_dir / entry.name
-            if entry.is_dir():
+            if entry.is_dir() and into_dirs:
+                for f in sorted(q for q in entry.rglob("*") if not q.is_dir()):
+                    dest = target / f.relative_to(entry)
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(f, dest)
+            elif entry.is_dir():
                 replace_dir(entry, target)
             else:
                 os.replace(entry, target)

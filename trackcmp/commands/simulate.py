@@ -101,6 +101,7 @@ def detections(
     position_std: float = typer.Option(0.25, "--position-std", help="Detected centre std per ground axis, metres."),
     detect_probability: float = typer.Option(0.9, "--detect-probability", help="Chance a visible object is detected."),
     false_positives: float = typer.Option(0.3, "--false-positives", help="False detections per frame (Poisson mean)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace the files of an earlier export in --out (never other files there)."),
 ) -> None:
     """KITTI-format 3D detections (noisy boxes, misses, false positives), labels, calibration and true poses of a drive."""
     from ..simulate.detections import DetectorNoise, export_detections
@@ -108,7 +109,7 @@ def detections(
     try:
         noise = DetectorNoise(seed=seed, view=view, position_std_m=position_std, detect_probability=detect_probability,
                               false_positives_per_frame=false_positives)
-        s = export_detections(sequence, out, noise)
+        s = export_detections(sequence, out, noise, overwrite=overwrite)
     except (OSError, ValueError, KeyError) as e:
         fail(str(e))
     typer.echo(

@@ -163,22 +163,34 @@ def _label_line(r) -> str:
     )
 
 
-def export_detections(sequence, out_dir, noise: DetectorNoise | None = None, name: str = "0000") -> dict:
-    """Write the KITTI-format files of a simulated drive (see the module docstring); returns a summary dict."""
+def export_detections(sequence, out_dir, noise: DetectorNoise | None = None, *, overwrite: bool = False) -> dict:
+    """Write the KITTI-format files of a simulated drive (see the module docstring); returns a summary dict.
+
+    The output policy (:data:`trackcmp.outputs.DETECTIONS_EXPORT`): ``out_dir`` is never the sequence
+    or inside it; its files are replaced only with ``overwrite`` and only in an earlier export's
+    folder (its ``0000_export.json``); other files in ``calib/``, ``label_02/``... are left alone.
+    All files are built aside and moved in only when complete."""
+    from ..outputs import DETECTIONS_EXPORT, check_files_output, staged_files
+    from ..sequence import Sequence
+
+    noise = noise or DetectorNoise()
+    seq = sequence if isinstance(sequence, Sequence) else Sequence(sequence)
+    check_files_output(out_dir, DETECTIONS_EXPORT, inputs=[seq.path], overwrite=overwrite)
+    if not seq.has_objects:
+        raise ValueError(f"{seq.path} has no ground-truth objects: make it with `trackcmp simulate driving --raw`")
+    if not hasattr(seq, "cloud_offsets"):
+        raise ValueError(f"{seq.path} has no clouds: make it with `trackcmp simulate driving --raw`")
+    with staged_files(out_dir, into_dirs=True, last="0000_export.json") as stage:
+        return _export_into(stage, seq, noise, "0000")
+
+
+def _export_into(out: Path, seq, noise: DetectorNoise, name: str) -> dict:
     from baselines.kitti3d import format_result_line
     from trackcmp.readers.kitti_tracking import read_calib
 
     from ..atomic import write_text
     from ..odometry import write_kitti
-    from ..sequence import Sequence
 
-    noise = noise or DetectorNoise()
-    seq = sequence if isinstance(sequence, Sequence) else Sequence(sequence)
-    if not seq.has_objects:
-        raise ValueError(f"{seq.path} has no ground-truth objects: make it with `trackcmp simulate driving --raw`")
-    if not hasattr(seq, "cloud_offsets"):
-        raise ValueError(f"{seq.path} has no clouds: make it with `trackcmp simulate driving --raw`")
-    out = Path(out_dir)
     calib_path = write_text(out / "calib" / f"{name}.txt", calib_text())
     calib = read_calib(calib_path)
     height = float(seq.meta.get("sensor", {}).get("sensor_height_m", 1.73))
