@@ -140,3 +140,106 @@ def test_simulate_detections_follows_the_output_policy(raw_drive, tmp_path):
     assert run(*export, "--out", other, "--overwrite", "--seed", 3).exit_code == 0
     assert {k: v for k, v in tree_digest(other).items() if "0001" in k} == mine
     assert not [p for p in other.rglob("*") if ".partial" in p.name]
+
+
+# ---------------------------------------------------------------------------------------------
+# D5: a killed or failed compare --overwrite left the new results.json beside the old report;
+# D7: report --overwrite deleted the files a user put in the report's figures/
+
+
+def _compare_args(seq, out, *extra) -> list:
+    return ["compare", seq, "--trackers", "persistence,static", "--shown", 2, "--hidden", 2, "--bootstrap", 10,
+            "--max-windows", 2, "--no-gif", "--no-progress", "--out", out, *extra]
+
+
+def _outside_partials(d: Path) -> dict:
+    return {k: v for k, v in tree_digest(d).items() if ".partial" not in k}
+
+
+def test_a_failed_report_stage_leaves_the_old_results_and_report_together(tmp_path, monkeypatch):
+    import trackcmp.report
+
+    monkeypatch.setenv("TRACKCMP_CACHE", str(tmp_path / "cache"))
+    seq, out = tiny_sequence(tmp_path / "s.tcseq"), tmp_path / "rep"
+    assert run(*_compare_args(seq, out)).exit_code == 0
+    before = tree_digest(out)
+    tiny_sequence(tmp_path / "s.tcseq", overwrite=True, shift=3)  # new data: new results
+
+    def broken(*a, **k):
+        raise UnicodeEncodeError("utf-8", "\udcff", 0, 1, "surrogates not allowed")  # as a non-UTF-8 --out did
+
+    monkeypatch.setattr(trackcmp.report, "_write_into", broken)
+    r = run(*_compare_args(seq, out, "--overwrite"))
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    assert tree_digest(out) == before  # nothing new at all, no partial left
+
+
+KILL_IN_REPORT = """
+import os, sys
+import trackcmp.report
+from trackcmp.cli import app
+def killed(*a, **k):
+    os.kill(os.getpid(), 9)  # kill -9 while the report is drawn, after the evaluation
+trackcmp.report._write_into = killed
+sys.argv = ["trackcmp"] + sys.argv[1:]
+app()
+"""
+
+
+def test_a_compare_killed_in_its_report_stage_leaves_the_old_results_and_report(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TRACKCMP_CACHE": str(tmp_path / "cache")}
+    seq, out = tiny_sequence(tmp_path / "s.tcseq"), tmp_path / "rep"
+    assert run(*_compare_args(seq, out)).exit_code == 0
+    before = tree_digest(out)
+    tiny_sequence(tmp_path / "s.tcseq", overwrite=True, shift=3)
+    p = subprocess.run([sys.executable, "-c", KILL_IN_REPORT, *map(str, _compare_args(seq, out, "--overwrite"))],
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == -9, p.stderr
+    assert _outside_partials(out) == before  # the old results.json with the old report (the killed run's stage is swept later)
+    # The next run (any time later) completes over it.
+    assert run(*_compare_args(seq, out, "--overwrite")).exit_code == 0
+    assert tree_digest(out)["results.json"] != before["results.json"]
+
+
+def test_report_overwrite_keeps_the_files_a_user_put_in_figures(tmp_path, monkeypatch):
+    monkeypatch.setenv("TRACKCMP_CACHE", str(tmp_path / "cache"))
+    seq, out = tiny_sequence(tmp_path / "s.tcseq"), tmp_path / "rep"
+    assert run(*_compare_args(seq, out)).exit_code == 0
+    ours = sorted(p.name for p in (out / "figures").iterdir())
+    assert ours
+    (out / "figures" / "my-sketch.png").write_bytes(b"hand-drawn")
+    (out / "figures" / "notes").mkdir()
+    (out / "figures" / "notes" / "a.txt").write_text("mine")
+    stale = out / "figures" / ours[0]  # a figure the earlier report wrote: it is the report's to replace
+    res = tmp_path / "r.json"
+    (out / "results.json").rename(res)
+    (out / "results.examples.npz").rename(tmp_path / "r.examples.npz")
+    for cmd in (["report", res, "--out", out, "--no-gif", "--overwrite"], _compare_args(seq, out, "--overwrite")):
+        stale.write_bytes(b"old figure")
+        assert run(*cmd).exit_code == 0
+        assert (out / "figures" / "my-sketch.png").read_bytes() == b"hand-drawn"
+        assert (out / "figures" / "notes" / "a.txt").read_text() == "mine"
+        assert stale.read_bytes() != b"old figure"
+    assert not [p for p in out.rglob("*") if ".partial" in p.name]
+
+
+# ---------------------------------------------------------------------------------------------
+# D2: compare --train --out DIR replaced DIR/<test name>.json and .examples.npz without --overwrite
+
+
+@pytest.mark.parametrize("name", ["s-test-28-40.json", "s-test-28-40.examples.npz"])
+def test_compare_train_refuses_a_results_file_of_the_users_before_training(tmp_path, monkeypatch, name):
+    monkeypatch.setenv("TRACKCMP_CACHE", str(tmp_path / "cache"))
+    seq = tiny_sequence(tmp_path / "s.tcseq", frames=40)
+    out = tmp_path / "rep"
+    before = _mine(out, **{name: "my results"})
+    for extra in ((), ("--overwrite",)):
+        r = run("compare", seq, "--train", "--seq-len", 8, "--shown", 2, "--hidden", 2, "--test-fraction", 0.3,
+                "--train-budget", "5s", "--no-progress", "--out", out, *extra)
+        assert r.exit_code == 2 and name in error_line(r), r.output
+        assert "training" not in r.output and tree_digest(out) == before
+    assert not (tmp_path / "cache" / "selftrain").exists()

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import os
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -246,12 +246,20 @@ def staged_files(out_dir, *, into_dirs: bool = False, last: str | None = None) -
     the output (a report's ``report.md``): until it moves, the folder reads as the old output.
     """
     out_dir = Path(out_dir)
+    created = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
     sweep_stale(out_dir)  # a staging directory a killed run left behind
     stage = out_dir / f".{unique_tag()}{PARTIAL_MARK}"
     stage.mkdir()
     try:
-        yield stage
+        try:
+            yield stage
+        except BaseException:
+            _remove(stage)
+            if created:  # a failed first run leaves no empty folder behind
+                with suppress(OSError):
+                    out_dir.rmdir()
+            raise
         # Everything is complete in the stage before anything moves; the moves are renames in one
         # file system, so only a kill in that instant (not during the work) can part old and new.
         # Directories (figures/) first, then the files that refer to them (report.md): a reader never

@@ -587,20 +587,78 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
     Raises FileNotFoundError / ResultsFormatError naming a missing or unreadable results file
     before anything is written.
     """
-    paths = [Path(p) for p in results_paths]
-    if not paths:
-        raise ValueError("no results files given")
-    docs = [load_results(p) for p in paths]  # all checked before writing anything
-    for p, d in zip(paths, docs):
-        check_results(d, p)
+    _checked_results([Path(p) for p in results_paths])  # all checked before writing anything
     out = Path(out_dir)
     from .outputs import staged_files
 
     # Built in a staging directory inside ``out`` and moved into place only when complete: a failed
     # report leaves the old one (or nothing, not an empty figures/) behind.
-    with staged_files(out) as stage:
-        _write_into(stage, paths, docs, title, gif, embed_figures)
+    with staged_files(out, last="report.md") as stage:
+        return render_report(results_paths, out, stage, title=title, gif=gif, embed_figures=embed_figures)
+
+
+def render_report(results_paths, out_dir, stage, *, shown_as=None, title: str | None = None, gif: bool = True,
+                  embed_figures: bool = True) -> dict[str, Path]:
+    """Render the report of ``results_paths`` into ``stage``, a staging directory of ``out_dir``
+    (:func:`trackcmp.outputs.staged_files`), and return the paths it will have in ``out_dir``.
+
+    ``shown_as``: the paths the report names the results files by (default ``results_paths``), for
+    results written into the same stage and moved with the report (``compare``).  The files a user
+    put in ``out_dir/figures/`` (those the earlier report's ``report.md`` does not show) are carried
+    into the new ``figures/``, which replaces the old one whole: only the earlier report's own
+    figures are ever removed.
+    """
+    paths = [Path(p) for p in results_paths]
+    docs = _checked_results(paths)
+    out, stage = Path(out_dir), Path(stage)
+    _write_into(stage, [Path(p) for p in shown_as] if shown_as else paths, docs, title, gif, embed_figures)
+    _carry_users_figures(out, stage / "figures")
     return {"markdown": out / "report.md", "html": out / "report.html", "figures": out / "figures"}
+
+
+def _checked_results(paths: list[Path]) -> list[dict]:
+    if not paths:
+        raise ValueError("no results files given")
+    docs = [load_results(p) for p in paths]
+    for p, d in zip(paths, docs):
+        check_results(d, p)
+    return docs
+
+
+def report_figures(report_dir) -> set[str]:
+    """The figures an earlier report in ``report_dir`` wrote: the ``figures/NAME`` its report.md shows."""
+    import re
+
+    try:
+        text = (Path(report_dir) / "report.md").read_text(errors="replace")
+    except OSError:
+        return set()
+    return set(re.findall(r"\]\(figures/([^)/]+)\)", text))
+
+
+def _carry_users_figures(out: Path, new_figures: Path) -> None:
+    """Link (or copy) into ``new_figures`` each entry of ``out/figures`` that the earlier report did not write."""
+    import os
+    import shutil
+
+    old = out / "figures"
+    if not old.is_dir() or old.is_symlink():
+        return
+    ours = report_figures(out)
+    new_figures.mkdir(parents=True, exist_ok=True)
+    for entry in old.iterdir():
+        target = new_figures / entry.name
+        if entry.name in ours or target.exists() or target.is_symlink():
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.copytree(entry, target, symlinks=True)
+        elif entry.is_symlink():
+            os.symlink(os.readlink(entry), target)
+        else:
+            try:
+                os.link(entry, target)  # the same bytes, no copy (one file system)
+            except OSError:
+                shutil.copy2(entry, target)
 
 
 def _write_into(out: Path, paths: list[Path], docs: list[dict], title: str | None, gif: bool, embed_figures: bool = True) -> None:

@@ -98,7 +98,8 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
     from ..evaluation import EvaluationConfig
     from ..evaluation.registry import learned_entries
     from ..evaluation.session import evaluate_to_file
-    from ..report import write_report
+    from ..outputs import staged_files
+    from ..report import render_report
 
     opts = list(grids_options)
     out_dir = Path(out) if out else default_out(source, scenario, opts)
@@ -112,8 +113,14 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
         if learned_note:
             echo(f"note: {learned_note}; comparing the classical and reference trackers only")
     config = EvaluationConfig(shown=shown, hidden=hidden, split=split, max_windows=max_windows, bootstrap=bootstrap)
-    path, results = evaluate_to_file(seq_path, specs, out_dir / "results.json", config, progress=progress,
-                                     skip_incompatible=specs is None)
-    echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")
-    paths = write_report([path], out_dir, title=f"trackcmp compare: {name}", gif=gif, embed_figures=embed_figures)
+    # The results and the report are built together in one staging folder and moved in only when both
+    # are complete: a killed or failed run leaves the old results.json beside the old report, never
+    # the new results beside the old report.
+    with staged_files(out_dir, last="report.md") as stage:
+        staged, results = evaluate_to_file(seq_path, specs, stage / "results.json", config, progress=progress,
+                                           skip_incompatible=specs is None)
+        echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")
+        path = out_dir / "results.json"
+        paths = render_report([staged], out_dir, stage, shown_as=[path], title=f"trackcmp compare: {name}", gif=gif,
+                              embed_figures=embed_figures)
     return Comparison(name=name, sequence=seq_path, results_path=path, results=results, report=paths)

@@ -181,7 +181,7 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     e.g. :func:`training_config`) on the training part, compare it with :data:`BASE_TRACKERS` and
     ``trackers`` (comma-separated specs) on the test part, and write the report into ``out``
     (default reports/<source name>-selftrained, whose earlier generated report is replaced)."""
-    from ..outputs import REPORT, check_files_output
+    from ..outputs import REPORT, check_files_output, check_results_output
 
     cache = Path(cache) if cache else cache_dir()
     name = Path(source).name.removesuffix(".tcseq")
@@ -201,16 +201,24 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     specs = list(dict.fromkeys(BASE_TRACKERS + [t for t in extra if t]))  # a spec given twice runs once
     learned = f"selftrained-{cfg.arch}"
     check_trackers(specs, plan.test[0], learned)
+    # The results files of the test parts (and their examples files) are named only now, by the
+    # split: the same policy as the report's, before the training budget is spent.
+    for test in plan.test:
+        check_results_output(out_dir / f"{part_name(test, sequences, names)}.json", inputs=[source, init],
+                             overwrite=overwrite or out is None)
     run_dir, result, ckpt = _train_part(plan, cfg, init, cache, learned, echo)
     from ..evaluation import EvaluationConfig
+    from ..outputs import staged_files
+    from ..report import render_report
 
     config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
-    results_paths = _evaluate_parts(plan, [f"deeptracking={ckpt}"] + specs, config, out_dir, sequences, names, result, ckpt,
-                                    progress, echo)
-    from ..report import write_report
-
     title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
-    paths = write_report(results_paths, out_dir, title=title, gif=gif, embed_figures=embed_figures)
+    # Results and report built together and moved in only when all are complete (as plain compare).
+    with staged_files(out_dir, last="report.md") as stage:
+        staged = _evaluate_parts(plan, [f"deeptracking={ckpt}"] + specs, config, stage, sequences, names, result, ckpt,
+                                 progress, echo)
+        results_paths = [out_dir / p.name for p in staged]
+        paths = render_report(staged, out_dir, stage, shown_as=results_paths, title=title, gif=gif, embed_figures=embed_figures)
     return SelfTraining(report=paths, results=results_paths, checkpoint=ckpt, run_dir=run_dir, training=result)
 
 
