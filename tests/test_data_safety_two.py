@@ -243,3 +243,79 @@ def test_compare_train_refuses_a_results_file_of_the_users_before_training(tmp_p
         assert r.exit_code == 2 and name in error_line(r), r.output
         assert "training" not in r.output and tree_digest(out) == before
     assert not (tmp_path / "cache" / "selftrain").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# D8: on a full disk a failed run left its .partial, and the message named no path
+
+
+class _FullDisk:
+    """``open`` for files on a disk with ``room`` bytes left: a write past it fails with ENOSPC, and
+    so does closing the file afterwards (its buffered bytes cannot be flushed), as on a real disk."""
+
+    def __init__(self, room: int):
+        self.room = room
+
+    def __call__(self, path, mode="r", *a, **k):
+        import builtins
+
+        fh = builtins.open(path, mode, *a, **k)
+        return _FullFile(fh, self) if any(c in mode for c in "wa+") else fh
+
+
+class _FullFile:
+    def __init__(self, fh, disk):
+        self.fh, self.disk, self.failed = fh, disk, False
+
+    def write(self, data):
+        self.disk.room -= len(data)
+        if self.disk.room < 0:
+            self.failed = True
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self.fh.write(data)
+
+    def close(self):
+        self.fh.close()
+        if self.failed:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    def __getattr__(self, name):
+        return getattr(self.fh, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+@pytest.mark.parametrize("room", [3_000, 30_000])  # full while writing frames, or while finishing them
+def test_a_sequence_on_a_full_disk_leaves_no_partial_and_names_its_path(tmp_path, monkeypatch, room):
+    import trackcmp.sequence
+
+    monkeypatch.setattr(trackcmp.sequence, "open", _FullDisk(room), raising=False)
+    r = run("simulate", "intersection", "--frames", 40, "--out", tmp_path / "x.tcseq", "--no-progress")
+    assert r.exit_code == 2, r.output
+    line = error_line(r)
+    assert f"cannot write {tmp_path / 'x.tcseq'}: no space left" in line and ".partial" not in line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_file_on_a_full_disk_leaves_no_partial_and_names_its_path(tmp_path, monkeypatch):
+    from trackcmp import atomic
+    from trackcmp.errors import WriteFailed
+
+    def full(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_bytes", full)
+    with pytest.raises(WriteFailed, match=rf"cannot write {tmp_path / 'r.json'}: no space left"):
+        atomic.write_bytes(tmp_path / "r.json", b"{}")
+    assert list(tmp_path.iterdir()) == []
+    # Inside an output of many files (a report), the output is named, not its staging folder.
+    from trackcmp.outputs import staged_files
+
+    with pytest.raises(WriteFailed, match=rf"cannot write {tmp_path / 'rep'}: no space left"):
+        with staged_files(tmp_path / "rep") as stage:
+            atomic.write_bytes(stage / "report.md", b"#")
+    assert list(tmp_path.iterdir()) == []

@@ -10,6 +10,7 @@ temporary files, and the last complete write wins whole.
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import secrets
@@ -95,9 +96,29 @@ def _remove(p: Path) -> None:
         pass
 
 
+#: The errors of a write that the user fixes on their side (free space, another --out), by errno.
+_WRITE_FAILURES = {
+    errno.ENOSPC: "no space left on the device", errno.EDQUOT: "the disk quota is exceeded",
+    errno.EROFS: "the file system is read-only", errno.EACCES: "permission denied",
+}
+
+
+def write_error(e: BaseException, path) -> BaseException:
+    """The error to raise for a write of ``path`` that failed with ``e``: a full, over-quota or
+    read-only disk as a one-line :class:`~trackcmp.errors.WriteFailed` naming ``path`` (the output
+    asked for, not a temporary name; also a WriteFailed of a file inside it); anything else ``e`` itself."""
+    from .errors import WriteFailed
+
+    if isinstance(e, WriteFailed):  # a write inside an output of many files: named by the output
+        return WriteFailed(path, e.why)
+    why = _WRITE_FAILURES.get(getattr(e, "errno", None)) if isinstance(e, OSError) else None
+    return e if why is None else WriteFailed(path, why)
+
+
 @contextmanager
 def atomic_path(path) -> Iterator[Path]:
-    """Yield a temporary path to write; on success it replaces ``path``, on error it is removed."""
+    """Yield a temporary path to write; on success it replaces ``path``, on error it is removed
+    (a full or read-only disk then raises :func:`write_error`, naming ``path``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(path.parent)
@@ -107,9 +128,12 @@ def atomic_path(path) -> Iterator[Path]:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         _remove(tmp)
-        raise
+        failure = write_error(e, path)
+        if failure is e:
+            raise
+        raise failure from None
 
 
 def replace_dir(new: Path, target: Path) -> Path:

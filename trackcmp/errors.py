@@ -29,6 +29,17 @@ class SequenceFormatError(UserError):
     """A file or directory that is not a readable trackcmp sequence (foreign, truncated, newer)."""
 
 
+class WriteFailed(UserError):
+    """An output that could not be written: a full disk, a quota, a read-only file system.  The
+    message names the output the user asked for (``path``, never a temporary name) and ``why``; the
+    writer has removed its own partial file first."""
+
+    def __init__(self, path, why: str):
+        self.path, self.why = path, why
+        super().__init__(f"cannot write {path}: {why}; nothing of this run was left there: free some space, "
+                         f"or write elsewhere")
+
+
 class DamagedFile(UserError):
     """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
 

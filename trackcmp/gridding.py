@@ -23,7 +23,7 @@ import numpy as np
 from . import se2
 from .geometry import GridGeometry
 from .raytrace import cloud_to_grid, scan_to_grid
-from .errors import OutputRefused
+from .errors import OutputRefused, WriteFailed
 from .readers.base import Frame, Reader, SourceError
 
 from .odometry.egomotion import METHODS as EGOMOTION_METHODS  # noqa: E402
@@ -216,7 +216,8 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
         egomotion.finish()
     except (SourceError, OSError, EOFError, RuntimeError, ValueError) as e:
         # RuntimeError covers OdometryFailure; ValueError a frame the writer refused.
-        if isinstance(e, (FileExistsError, OutputRefused)):  # the output policy refused: not a fault of the source
+        # The output policy refused, or the disk is full (the writer removed its partial): not a fault of the source.
+        if isinstance(e, (FileExistsError, OutputRefused, WriteFailed)):
             raise
         report.error = str(e)
         report.source_damaged = not isinstance(e, RuntimeError)  # RuntimeError: an odometry failure

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
-from .atomic import PARTIAL_MARK, _remove, replace_dir, sweep_stale, unique_tag
+from .atomic import PARTIAL_MARK, _remove, replace_dir, sweep_stale, unique_tag, write_error
 from .errors import OutputRefused
 
 
@@ -254,12 +254,15 @@ def staged_files(out_dir, *, into_dirs: bool = False, last: str | None = None) -
     try:
         try:
             yield stage
-        except BaseException:
+        except BaseException as e:
             _remove(stage)
             if created:  # a failed first run leaves no empty folder behind
                 with suppress(OSError):
                     out_dir.rmdir()
-            raise
+            failure = write_error(e, out_dir)  # a full disk named by the output, not by the staging folder
+            if failure is e:
+                raise
+            raise failure from None
         # Everything is complete in the stage before anything moves; the moves are renames in one
         # file system, so only a kill in that instant (not during the work) can part old and new.
         # Directories (figures/) first, then the files that refer to them (report.md): a reader never

@@ -43,7 +43,7 @@ from typing import Iterator
 import numpy as np
 
 from . import se2
-from .atomic import json_default, partial_dir, replace_dir, sweep_stale
+from .atomic import json_default, partial_dir, replace_dir, sweep_stale, write_error
 from .errors import SequenceFormatError
 from .geometry import GridGeometry
 from .validate import check_grid_budget, check_sequence_arrays
@@ -267,9 +267,17 @@ class SequenceWriter:
         pose, ego = self._frame_pose(i, pose, egomotion)
         truth, objects, extra = self._checked_truth(i, truth, objects, surface=surface, static=static, ignore=ignore)
         scan, cloud = self._checked_raw(i, scan, cloud)
-        f = self._files
+        try:  # everything is checked: now write
+            self._write_frame(g, t, pose, ego, truth, extra, objects, scan, cloud)
+        except OSError as e:
+            self.abort()  # a frame half written (a full disk): this sequence can never be completed
+            raise write_error(e, self.path) from None
+        self.frames += 1
+        self._last_time = t
+        self._last_pose = pose
 
-        # Everything is checked: now write.
+    def _write_frame(self, g, t, pose, ego, truth, extra, objects, scan, cloud) -> None:
+        f = self._files
         f["grids"].append(g[None])
         f["times"].append(np.array([t]))
         f["poses"].append(pose[None])
@@ -286,9 +294,6 @@ class SequenceWriter:
         if cloud is not None:
             f["clouds"].append(cloud)
             self._cloud_offsets.append(self._cloud_offsets[-1] + len(cloud))
-        self.frames += 1
-        self._last_time = t
-        self._last_pose = pose
 
     def _frame_pose(self, i: int, pose, egomotion) -> tuple[np.ndarray, np.ndarray]:
         """(pose, egomotion) of frame ``i``: each given one checked, the other derived (see :meth:`append`)."""
@@ -360,12 +365,26 @@ class SequenceWriter:
         return scan, cloud
 
     def close(self) -> Path:
-        """Finish the files, write ``meta.json`` and move the sequence into place."""
+        """Finish the files, write ``meta.json`` and move the sequence into place; on any failure
+        (a full disk while flushing) the partial sequence is removed first."""
         if self._closed:
             return self.path
         if self.frames == 0:
             self.abort()
             raise ValueError(f"{self.path}: no frames were written")
+        try:
+            self._finish()
+        except BaseException as e:
+            if not self._closed:
+                self.abort()
+            failure = write_error(e, self.path)
+            if failure is e:
+                raise
+            raise failure from None
+        self._closed = True
+        return self.path
+
+    def _finish(self) -> None:
         for a in self._files.values():
             a.close()
         arrays = {name: {"dtype": str(a.dtype) if a.dtype.names is None else "objects", "rows": a.rows} for name, a in self._files.items()}
@@ -392,8 +411,6 @@ class SequenceWriter:
             os.fsync(fh.fileno())
         os.replace(tmp_meta, self.tmp / "meta.json")
         self._move_into_place()
-        self._closed = True
-        return self.path
 
     def _move_into_place(self) -> None:
         """Rename the complete sequence to its path: over an old sequence only with overwrite, and
@@ -411,10 +428,13 @@ class SequenceWriter:
                                f"this run's frames were discarded ({e.strerror or e})") from None
 
     def abort(self) -> None:
-        """Drop everything written so far."""
+        """Drop everything written so far (also on a full disk, where closing a file fails to flush it)."""
         for a in self._files.values():
             if not a.f.closed:
-                a.f.close()
+                try:
+                    a.f.close()
+                except OSError:
+                    pass  # its buffered bytes are unwritable: the file goes with the rest
         shutil.rmtree(self.tmp, ignore_errors=True)
         self._closed = True
 
