@@ -319,3 +319,28 @@ def test_a_file_on_a_full_disk_leaves_no_partial_and_names_its_path(tmp_path, mo
         with staged_files(tmp_path / "rep") as stage:
             atomic.write_bytes(stage / "report.md", b"#")
     assert list(tmp_path.iterdir()) == []
+
+
+# ---------------------------------------------------------------------------------------------
+# T1: a CARMEN FLASER line with 0 readings gave ZeroDivisionError (exit status 1)
+
+
+def test_an_empty_flaser_scan_is_one_line_naming_its_line_not_a_traceback(tmp_path):
+    import gzip
+
+    from test_data_safety import carmen_log
+
+    from trackcmp.readers.carmen import flaser_angles
+
+    lines = gzip.decompress(carmen_log(tmp_path / "room.log.gz", frames=12).read_bytes()).decode().splitlines()
+    lines[5] = "FLASER 0 " + " ".join(lines[5].split()[2 + 181:])  # the scanner returned no readings
+    log = tmp_path / "room.log"
+    log.write_text("\n".join(lines) + "\n")
+    r = run("grids", log, "--out", tmp_path / "g.tcseq", "--egomotion", "none", "--no-progress")
+    assert r.exit_code == 2 and f"{log}, line 6: the scan has no beams" in error_line(r)
+    assert not (tmp_path / "g.tcseq").exists()
+    # As for any damaged scan, --keep-partial keeps the frames before it.
+    r = run("grids", log, "--out", tmp_path / "g.tcseq", "--egomotion", "none", "--keep-partial", "--no-progress")
+    assert "Traceback" not in r.output and (tmp_path / "g.tcseq" / "meta.json").is_file(), r.output
+    assert json.loads((tmp_path / "g.tcseq" / "meta.json").read_text())["frames"] == 5
+    assert flaser_angles(0).size == 0 and flaser_angles(1).tolist() == [0.0]

@@ -82,7 +82,10 @@ def interpolate_se2(times, poses, t: float) -> np.ndarray | None:
 
 
 def flaser_angles(n: int, fov_rad: float = np.pi) -> np.ndarray:
-    """Beam angles (radians) of an n-beam FLASER scan over ``fov_rad`` centred on +x."""
+    """Beam angles (radians) of an n-beam FLASER scan over ``fov_rad`` centred on +x (a scan of one
+    beam looks straight ahead; one of none, a scanner that returned nothing, has no angles)."""
+    if n < 2:
+        return np.zeros(max(n, 0))
     step = fov_rad / (n - 1) if n % 2 == 1 else fov_rad / n
     return -fov_rad / 2 + step * np.arange(n)
 
@@ -198,7 +201,7 @@ class CarmenReader(Reader):
                 cap = self.max_range_m
         except (ValueError, IndexError):
             raise SourceError(f"{where}: malformed {tag} line (too few fields or a non-number)") from None
-        if ranges.size != n or n < 2:
+        if n < 0 or ranges.size != n:
             raise SourceError(f"{where}: {tag} line says {n} readings but holds {ranges.size}")
         if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(odom)) and np.isfinite(t)):
             raise SourceError(f"{where}: {tag} line has a non-finite pose or timestamp")
