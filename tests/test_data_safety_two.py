@@ -344,3 +344,35 @@ def test_an_empty_flaser_scan_is_one_line_naming_its_line_not_a_traceback(tmp_pa
     assert "Traceback" not in r.output and (tmp_path / "g.tcseq" / "meta.json").is_file(), r.output
     assert json.loads((tmp_path / "g.tcseq" / "meta.json").read_text())["frames"] == 5
     assert flaser_angles(0).size == 0 and flaser_angles(1).tolist() == [0.0]
+
+
+# ---------------------------------------------------------------------------------------------
+# U1: compare printed a second, empty `trackcmp: error: ` line; U2: bad values silently replaced by
+# the default (compare --frames 0 simulated 1440 frames, grids --max-range 0 gave the default);
+# U6: compare --frames -3 gave two lines and left a lock file
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--scenario", "nosuch"], "unknown scenario 'nosuch'"),
+    (["SEQ", "--frames", 10], "--frames applies to simulation only"),
+    (["--frames", 0], "--frames must be at least 1; got 0"),
+    (["--frames", -3], "--frames must be at least 1; got -3"),
+])
+def test_compare_refuses_bad_options_with_one_line_and_leaves_nothing(tmp_path, monkeypatch, args, says):
+    monkeypatch.setenv("TRACKCMP_CACHE", str(tmp_path / "cache"))
+    seq = tiny_sequence(tmp_path / "s.tcseq")
+    args = [seq if a == "SEQ" else a for a in args]
+    r = run("compare", *args, "--trackers", "persistence", "--no-progress", "--out", tmp_path / "rep")
+    assert r.exit_code == 2 and says in error_line(r)
+    assert [ln for ln in r.output.splitlines() if ln.strip()] == [error_line(r)]  # that line only
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "rep").exists()
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf"])
+def test_grids_refuses_a_max_range_that_is_not_positive(tmp_path, value):
+    from test_data_safety import carmen_log
+
+    log = carmen_log(tmp_path / "room.log.gz", frames=5)
+    r = run("grids", log, "--out", tmp_path / "g.tcseq", "--egomotion", "none", "--max-range", value, "--no-progress")
+    assert r.exit_code == 2 and "--max-range must be a positive number" in error_line(r)
+    assert not (tmp_path / "g.tcseq").exists()

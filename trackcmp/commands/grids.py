@@ -49,6 +49,8 @@ def grids(
 
     if len(band) != 2:
         fail(f"--band takes two heights (LOW HIGH); got {band}")
+    if max_range is not None and not (0 < max_range < float("inf")):  # 0 read as "not given" and gave the default
+        fail(f"--max-range must be a positive number of metres; got {max_range}")
     if (labels is None) != (calib is None):
         fail("--labels and --calib go together: the calibration places the labelled boxes in the lidar frame")
     for f in (labels, calib):

@@ -101,6 +101,10 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
     from ..outputs import staged_files
     from ..report import render_report
 
+    from ..errors import UserError
+
+    if frames is not None and frames < 1:  # 0 read as "not given" simulated 1440 frames; -3 failed in the child
+        raise UserError(f"--frames must be at least 1; got {frames}")
     opts = list(grids_options)
     out_dir = Path(out) if out else default_out(source, scenario, opts)
     check_outputs(out_dir, source, trackers, overwrite or out is None)  # before simulating or converting
