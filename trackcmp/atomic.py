@@ -29,17 +29,31 @@ def unique_tag() -> str:
     return f"{os.getpid()}-{secrets.token_hex(4)}"
 
 
+#: The longest file name most file systems take, in bytes (ext4, xfs, btrfs, tmpfs).
+NAME_MAX = 255
+
+
+def _temp_name(head: str, tail: str) -> str:
+    """``head + tail``, with ``head`` cut short (at a character boundary) where the whole would pass
+    :data:`NAME_MAX` bytes: a legal long output name must not fail for its temporary name's length."""
+    room = NAME_MAX - len(tail.encode())
+    raw = head.encode(errors="surrogateescape")
+    if len(raw) > room:
+        head = raw[:room].decode(errors="ignore")
+    return head + tail
+
+
 def partial_path(path) -> Path:
     """A fresh temporary name beside ``path``, used while ``path`` is written; it keeps the suffix
     so tools that choose a format by extension (matplotlib, numpy) still write the right one."""
     path = Path(path)
-    return path.with_name(f"{path.stem}.{unique_tag()}{PARTIAL_MARK}{path.suffix}")
+    return path.with_name(_temp_name(path.stem, f".{unique_tag()}{PARTIAL_MARK}{path.suffix}"))
 
 
 def partial_dir(path) -> Path:
     """A fresh temporary directory name beside the directory ``path`` (``NAME.<pid>-<hex>.partial``)."""
     path = Path(path)
-    return path.with_name(f"{path.name}.{unique_tag()}{PARTIAL_MARK}")
+    return path.with_name(_temp_name(path.name, f".{unique_tag()}{PARTIAL_MARK}"))
 
 
 #: The temporary names this module makes: ``.<pid>-<hex>.partial`` (a staging directory),
@@ -146,7 +160,7 @@ def replace_dir(new: Path, target: Path) -> Path:
     if not target.exists() and not target.is_symlink():
         os.replace(new, target)
         return target
-    old = target.with_name(f"{target.name}.{unique_tag()}.old")
+    old = target.with_name(_temp_name(target.name, f".{unique_tag()}.old"))
     os.replace(target, old)
     try:
         os.replace(new, target)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
-from .atomic import PARTIAL_MARK, _remove, replace_dir, sweep_stale, unique_tag, write_error
+from .atomic import NAME_MAX, PARTIAL_MARK, _remove, replace_dir, sweep_stale, unique_tag, write_error
 from .errors import OutputRefused
 
 
@@ -179,6 +179,9 @@ def check_inputs(out, inputs: Iterable, *, option: str = "--out", allow_inputs_i
 def check_writable(out, *, option: str = "--out") -> None:
     """Refuse an output whose directory cannot be created or written, before any work is done."""
     p = Path(out)
+    if len(p.name.encode(errors="surrogateescape")) > NAME_MAX:  # refused now, not after the work
+        raise OutputRefused(f"cannot write {option} {out}: its name is {len(p.name.encode(errors='surrogateescape'))} bytes long, "
+                            f"more than the {NAME_MAX} a file name may have")
     parent = Path(os.path.abspath(p)).parent
     while not parent.exists():
         if parent.is_symlink():
@@ -199,10 +202,13 @@ def check_output(out, kind: OutputKind, *, inputs: Iterable = (), overwrite: boo
     check_inputs(out, inputs, option=option)
     if out.exists() or out.is_symlink():
         if not overwrite:
-            raise OutputExists(f"{out} exists; pass --overwrite to replace it (only a {kind.name} is replaced)")
-        if out.is_symlink() or not kind.recognise(out):
-            raise OutputRefused(f"{option} {out} exists and is not a {kind.name} ({kind.marker}): "
-                                f"--overwrite replaces only a {kind.name}; choose another {option}")
+            raise OutputExists(f"{out} exists; pass --overwrite to replace it (only {_a(kind.name)} is replaced)")
+        if out.is_symlink():  # replacing it would replace the link, or what it points to: neither is ours
+            raise OutputRefused(f"{option} {out} is a symbolic link{' to ' + _a(kind.name) if kind.recognise(out) else ''}: "
+                                f"--overwrite never replaces a link; give the path it points to, or choose another {option}")
+        if not kind.recognise(out):
+            raise OutputRefused(f"{option} {out} exists and is not {_a(kind.name)} ({kind.marker}): "
+                                f"--overwrite replaces only {_a(kind.name)}; choose another {option}")
         if not os.access(out, os.W_OK):
             raise OutputRefused(f"cannot replace {option} {out}: it is not writable")
     check_writable(out, option=option)
@@ -222,14 +228,14 @@ def check_files_output(out_dir, kind: OutputKind, *, inputs: Iterable = (), over
     for name in kind.files:
         check_inputs(out_dir / name, inputs, option=option)
     if out_dir.exists() and not out_dir.is_dir():
-        raise OutputRefused(f"{option} {out_dir} is a file; a {kind.name} is written into a directory")
+        raise OutputRefused(f"{option} {out_dir} is a file; {_a(kind.name)} is written into a directory")
     present = [n for n in kind.files if (out_dir / n).exists() or (out_dir / n).is_symlink()]
     if present:
         if not overwrite:
             raise OutputExists(f"{out_dir} already holds {_a(kind.name)} ({', '.join(present)}); pass --overwrite to replace it")
         if not kind.recognise(out_dir):
-            raise OutputRefused(f"{option} {out_dir} holds {', '.join(present)} but no {kind.marker}: "
-                                f"--overwrite replaces only a {kind.name}; choose another {option}")
+            raise OutputRefused(f"{option} {out_dir} holds {', '.join(present)} but not {kind.marker}: "
+                                f"--overwrite replaces only {_a(kind.name)}; choose another {option}")
     check_writable(out_dir / "x", option=option)
     return out_dir
 
@@ -307,6 +313,7 @@ def check_results_output(out, *, inputs: Iterable = (), overwrite: bool = False,
     check_output(out, RESULTS, inputs=files, overwrite=overwrite, option=option)
     examples = examples_path(out)
     check_inputs(examples, files, option=option)
+    check_writable(examples, option=option)  # its name is longer than the results file's
     if examples.exists() or examples.is_symlink():
         # Replaced only with --overwrite, and only as the examples file of the results file replaced
         # with it: a user's own NAME.examples.npz (or a folder of that name) is never touched.
