@@ -423,3 +423,29 @@ def test_refusals_read_as_english_and_name_a_link_as_a_link(tmp_path):
     r = run("simulate", "intersection", "--frames", 3, "--out", link, "--overwrite", "--no-progress")
     assert r.exit_code == 2 and "is a symbolic link to a sequence" in error_line(r) and "not a sequence" not in r.output
     assert tree_digest(seq) == before and link.is_symlink()
+
+
+# ---------------------------------------------------------------------------------------------
+# U9: a corrupt .examples.npz read as "No example windows were saved"; an examples_file of
+# ../../../etc/passwd gave "Invalid name" without naming the file, and left an empty folder
+
+
+@pytest.mark.parametrize("damage", ["truncated", "random", "escape"])
+def test_a_damaged_examples_file_is_named_and_the_report_leaves_nothing(tmp_path, damage):
+    seq = tiny_sequence(tmp_path / "s.tcseq")
+    res = tmp_path / "r.json"
+    assert _evaluate(seq, res).exit_code == 0
+    ex = tmp_path / "r.examples.npz"
+    if damage == "truncated":
+        ex.write_bytes(ex.read_bytes()[:200])
+    elif damage == "random":
+        ex.write_bytes(np.random.default_rng(0).bytes(4000))
+    else:
+        doc = json.loads(res.read_text())
+        doc["examples_file"] = "../../../etc/passwd"
+        res.write_text(json.dumps(doc))
+    r = run("report", res, "--out", tmp_path / "rep", "--no-gif")
+    assert r.exit_code == 2, r.output
+    line = error_line(r)
+    assert str(res) in line and ("damaged" in line if damage != "escape" else "is not a file name beside it" in line)
+    assert not (tmp_path / "rep").exists()

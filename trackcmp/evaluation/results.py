@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -158,11 +159,19 @@ def load_examples(results: dict) -> dict[str, np.ndarray] | None:
     name = results.get("examples_file")
     if not name or "_path" not in results:
         return None
-    p = Path(results["_path"]).with_name(name)
+    where = results["_path"]
+    # A plain file name beside the results file: a path ("../../../etc/passwd") is never followed.
+    if not isinstance(name, str) or name in (".", "..") or Path(name).name != name or "\\" in name or "\0" in name:
+        raise ResultsFormatError(f"{where}: its examples_file {name!r} is not a file name beside it")
+    p = Path(where).with_name(name)
     if not p.is_file():
         return None
-    with np.load(p) as z:
-        ex = {k: z[k] for k in z.files}
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            ex = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:  # truncated, overwritten, not an npz
+        raise ResultsFormatError(f"{p}: the examples file of {where} is damaged ({type(e).__name__}: {e}); "
+                                 "evaluate again to rewrite it") from None
     levels = ex.pop("prediction_levels", None)
     if levels is not None:  # quantised predictions (older files hold float32)
         for k in [k for k in ex if k.startswith("pred_")]:
