@@ -449,3 +449,49 @@ def test_a_damaged_examples_file_is_named_and_the_report_leaves_nothing(tmp_path
     line = error_line(r)
     assert str(res) in line and ("damaged" in line if damage != "escape" else "is not a file name beside it" in line)
     assert not (tmp_path / "rep").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# U10: kill -9 of compare left its simulate/grids child running outside the cache lock
+
+
+PARENT = """
+import sys
+from pathlib import Path
+from trackcmp.workflows import sources
+child = [sys.executable, "-c", "import os, sys, time; open(sys.argv[1], 'w').write(str(os.getpid())); time.sleep(60)", sys.argv[1]]
+sources._run_trackcmp(child, Path(sys.argv[1]), "simulating", "failed", echo=lambda s: None)
+"""
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_child_of_a_killed_compare_dies_with_it(tmp_path):
+    import os
+    import subprocess
+    import sys
+    import time
+
+    pid_file = tmp_path / "child.pid"
+    parent = subprocess.Popen([sys.executable, "-c", PARENT, str(pid_file)])
+    try:
+        deadline = time.time() + 30
+        while not (pid_file.is_file() and pid_file.read_text()) and time.time() < deadline:
+            time.sleep(0.05)
+        child = int(pid_file.read_text())
+        parent.kill()  # kill -9
+        parent.wait()
+        deadline = time.time() + 5
+        while time.time() < deadline:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                break
+            # a zombie counts as gone: reaped by init, it runs no more
+            if Path(f"/proc/{child}/stat").is_file() and Path(f"/proc/{child}/stat").read_text().split()[2] == "Z":
+                break
+            time.sleep(0.05)
+        else:
+            os.kill(child, 9)
+            pytest.fail("the child outlived its killed parent")
+    finally:
+        parent.kill()

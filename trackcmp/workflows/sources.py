@@ -46,11 +46,28 @@ def has_command(name: str) -> bool:
     return importlib.util.find_spec(f"trackcmp.commands.{name}") is not None
 
 
+def _die_with_parent(parent: int) -> None:
+    """In a child, before it runs: be killed when the parent dies (Linux ``PR_SET_PDEATHSIG``).
+
+    A compare killed with kill -9 releases its cache lock; a simulate or grids child left running
+    would go on building that entry outside the lock, beside the next compare that takes it."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return  # no prctl: the child outlives a killed parent, as before
+    if os.getppid() != parent:  # the parent (pid ``parent``) died before the call took effect
+        os._exit(1)
+
+
 def _run_trackcmp(cmd: list[str], out: Path, doing: str, failure: str, advice: str | None = None, echo: Echo = say) -> Path:
     """Run a trackcmp sub-command in its own process (its progress bars and errors show as they
     would on the command line); the sequence it writes at ``out`` must exist afterwards."""
     echo(f"{doing}: trackcmp " + " ".join(cmd[3:]))
-    done = subprocess.run(cmd)
+    me = os.getpid()
+    done = subprocess.run(cmd, preexec_fn=(lambda: _die_with_parent(me)) if sys.platform.startswith("linux") else None)
     if done.returncode != 0 or not (out / "meta.json").is_file():
         raise RuntimeError(f"{failure} (exit status {done.returncode}); " + (advice or f"command: {' '.join(cmd)}"))
     return out
