@@ -96,6 +96,15 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     return data
 
 
+def weights_mismatch(e: BaseException, limit: int = 400) -> str:
+    """torch's several-line ``load_state_dict`` error (missing keys, unexpected keys, a size mismatch
+    per tensor) as one line, cut at ``limit`` characters: a message, not a dump."""
+    parts = [ln.strip().rstrip(".") for ln in str(e).splitlines() if ln.strip()]
+    parts = [p for p in parts if not p.startswith("Error(s) in loading state_dict")] or parts
+    text = "; ".join(parts)
+    return text if len(text) <= limit else text[: limit - 3].rstrip() + "..."
+
+
 def model_from_checkpoint(data: dict) -> tuple[torch.nn.Module, GridGeometry, bool]:
     """(model with the checkpoint's weights, its grid geometry, whether it uses the STM)."""
     geometry = GridGeometry.from_dict(data["geometry"])
@@ -103,7 +112,8 @@ def model_from_checkpoint(data: dict) -> tuple[torch.nn.Module, GridGeometry, bo
     try:
         model.load_state_dict(data["model"])
     except (RuntimeError, KeyError) as e:
-        raise CheckpointError(f"{data.get('path', 'checkpoint')}: weights do not fit architecture {data['architecture']!r}: {e}") from None
+        raise CheckpointError(f"{data.get('path', 'checkpoint')}: weights do not fit architecture {data['architecture']!r}: "
+                              f"{weights_mismatch(e)}") from None
     return model, geometry, bool(data["stm"])
 
 

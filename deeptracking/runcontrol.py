@@ -97,7 +97,7 @@ def load_init(model, path, arch: str, geometry) -> dict:
     """
     from trackcmp.geometry import GridGeometry
 
-    from .checkpoint import CheckpointError, frames_seen, load_checkpoint
+    from .checkpoint import CheckpointError, frames_seen, load_checkpoint, weights_mismatch
     from .models import get_spec, grow_state_dict, grown_from
 
     ck = load_checkpoint(path)
@@ -116,7 +116,7 @@ def load_init(model, path, arch: str, geometry) -> dict:
     try:
         model.load_state_dict(grow_state_dict(ck["model"], arch) if grown else ck["model"])
     except (RuntimeError, KeyError, ValueError) as e:
-        raise CheckpointError(f"{ck['path']}: its weights do not fit {arch}: {e}") from None
+        raise CheckpointError(f"{ck['path']}: its weights do not fit {arch}: {weights_mismatch(e)}") from None
     data = ck.get("data") or {}
     # frames behind the weights: the checkpoint's own run and, where it was itself fine-tuned, its start's
     # (recorded the same way, so a chain of fine-tunes adds up); a start without a record counts none

@@ -56,7 +56,7 @@ from trackcmp.geometry import GridGeometry
 
 from .accel import flush_denormals, resolve_bf16
 from .batches import Batch, make_batch
-from .checkpoint import code_version, load_checkpoint, save_checkpoint
+from .checkpoint import code_version, load_checkpoint, save_checkpoint, weights_mismatch
 from .config import TrainConfig, resolve_schedule
 from .crops import check_croppable, crop_batch, draw_offsets, scored_fraction
 from .curves import write_csv
@@ -282,7 +282,10 @@ class _Run:
         if not same:
             was = ck.get("data", {}).get("sequence") or ck.get("data", {}).get("sources")
             raise ValueError(f"cannot resume {last_path}: it was trained on another sequence or data source ({was})")
-        self.model.load_state_dict(ck["model"])
+        try:
+            self.model.load_state_dict(ck["model"])
+        except (RuntimeError, KeyError, ValueError) as e:
+            raise ValueError(f"cannot resume {last_path}: its weights do not fit {cfg.arch}: {weights_mismatch(e)}") from None
         self.optimizer.load_state_dict(ck["optimizer"])
         torch.set_rng_state(ck["rng"]["torch"].cpu())
         self.init_info, self.prior_info = ck.get("init"), ck.get("prior")

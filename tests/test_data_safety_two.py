@@ -495,3 +495,53 @@ def test_a_child_of_a_killed_compare_dies_with_it(tmp_path):
             pytest.fail("the child outlived its killed parent")
     finally:
         parent.kill()
+
+
+# ---------------------------------------------------------------------------------------------
+# U6: multi-line errors (a checkpoint whose weights do not fit: a 4-line state_dict dump; compare on a
+# folder without meta.json: the child's line and the parent's)
+
+
+def test_a_checkpoint_whose_weights_do_not_fit_is_one_line(tmp_path):
+    import torch
+
+    from deeptracking.checkpoint import FORMAT_NAME, FORMAT_VERSION
+    from trackcmp.geometry import GridGeometry
+
+    seq = tiny_sequence(tmp_path / "s.tcseq")
+    ckpt = tmp_path / "bad.pt"
+    torch.save({"format": FORMAT_NAME, "version": FORMAT_VERSION, "architecture": "rnn16", "stm": False,
+                "geometry": GridGeometry.centred(4.0, 0.5).to_dict(),
+                "model": {"conv.weight": torch.zeros(3, 3), "other.bias": torch.zeros(2)}}, ckpt)
+    r = _evaluate(seq, tmp_path / "r.json", "-t", f"deeptracking={ckpt}")
+    assert r.exit_code == 2, r.output
+    line = error_line(r)
+    assert "weights do not fit architecture 'rnn16'" in line and "more lines" not in line
+    assert [ln for ln in r.output.splitlines() if ln.strip()] == [line]
+
+
+def test_compare_on_a_folder_that_is_no_recording_is_one_line(tmp_path, monkeypatch):
+    monkeypatch.setenv("TRACKCMP_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "nometa"
+    folder.mkdir()
+    (folder / "grids.npy").write_bytes(b"\x93NUMPY")
+    r = run("compare", folder, "--trackers", "persistence", "--no-progress", "--out", tmp_path / "rep")
+    assert r.exit_code == 2 and "a folder without *.bin, *.pcd, meta.json" in error_line(r)
+    assert [ln for ln in r.output.splitlines() if ln.strip()] == [error_line(r)]
+
+
+def test_compare_says_a_damaged_recording_once(tmp_path):
+    """The conversion's child reports the damage in its one line; compare adds no second error line."""
+    import os
+    import subprocess
+    import sys
+
+    from test_data_safety import carmen_log, truncated
+
+    log = truncated(carmen_log(tmp_path / "room.log.gz", frames=40), tmp_path / "cut.log.gz")
+    p = subprocess.run([sys.executable, "-m", "trackcmp.cli", "compare", str(log), "--trackers", "persistence", "--no-progress",
+                        "--out", str(tmp_path / "rep")], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "TRACKCMP_CACHE": str(tmp_path / "cache")})
+    errors = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.startswith("trackcmp: error:")]
+    assert p.returncode == 2 and len(errors) == 1 and "cut.log.gz" in errors[0] and "truncated" in errors[0], p.stderr
+    assert "Traceback" not in p.stderr

@@ -21,6 +21,11 @@ class OutputRefused(UserError):
     """An ``--out`` that the output policy (:mod:`trackcmp.outputs`) will not write or replace."""
 
 
+class AlreadyReported(UserError):
+    """Bad input that a child trackcmp process (a conversion of compare's) has already reported in
+    its own one line: the command exits with status 2 and prints no second line."""
+
+
 class LimitExceeded(UserError):
     """An input or option beyond a documented bound (grid cells, memory, frame numbers)."""
 
@@ -44,12 +49,14 @@ class DamagedFile(UserError):
     """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
 
 
-def fail(message: str) -> NoReturn:
+def fail(message) -> NoReturn:
     """The command line's way out of a command: print a clear error and exit with status 2 (bad
-    input), without a traceback.  Library code raises :class:`UserError` instead."""
+    input), without a traceback.  Library code raises :class:`UserError` instead.  ``message``: the
+    text, or the exception caught (an :class:`AlreadyReported` one prints nothing more)."""
     import typer
 
-    typer.echo(f"trackcmp: error: {message}", err=True)
+    if not isinstance(message, AlreadyReported):
+        typer.echo(f"trackcmp: error: {one_line(message) if isinstance(message, BaseException) else message}", err=True)
     raise typer.Exit(code=2)
 
 
@@ -110,8 +117,7 @@ def report_failures():
             except (typer.Exit, typer.Abort, TyperException):
                 raise
             except UserError as e:
-                typer.echo(f"trackcmp: error: {one_line(e)}", err=True)
-                raise typer.Exit(code=2) from None
+                fail(e)
             except BrokenPipeError:
                 import os
 

@@ -66,9 +66,9 @@ def grids(
         report = grid_source(reader, out, config, odometry_config=odo, progress=progress, overwrite=overwrite,
                              keep_partial=keep_partial, extra_provenance={"command": "trackcmp grids"})
     except (OSError, ValueError) as e:
-        fail(str(e))
+        fail(e)
     try:
         finish_grids(report, source, auto_grid=egomotion == "auto" and extent is None, labels=labels, calib=calib,
                      people_topic=people_topic, people_radius_m=people_radius, echo=typer.echo)
     except UserError as e:
-        fail(str(e))
+        fail(e)

@@ -22,7 +22,7 @@ def info(path: Path = typer.Argument(..., help="A sequence directory (NAME.tcseq
     try:
         seq = Sequence(path)
     except (OSError, ValueError) as e:
-        fail(str(e))
+        fail(e)
     typer.echo(seq.summary())
 
 
@@ -36,5 +36,5 @@ def _summarise_learned(path: Path, run: bool) -> None:
     except ImportError as e:
         fail(f"{path}: reading {'a training run' if run else 'a checkpoint'} needs the deeptracking package and torch ({e})")
     except (OSError, ValueError, KeyError) as e:
-        fail(str(e))
+        fail(e)
     typer.echo(text)

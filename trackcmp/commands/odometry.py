@@ -52,7 +52,7 @@ def odometry(
                                 max_speed_mps=max_speed, max_yaw_rate_rad_s=max_yaw_rate, on_failure=on_failure)
         result = run_odometry(reader, config, progress=progress, egomotion=egomotion)
     except (OSError, ValueError) as e:
-        fail(str(e))
+        fail(e)
     if len(result) == 0:
         fail(result.error or f"{source}: no frames")
     if result.source_damaged and not keep_partial:

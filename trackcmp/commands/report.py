@@ -26,5 +26,5 @@ def report(
     try:
         paths = write_report(results, out, title=title, gif=gif, embed_figures=embed_figures)
     except (OSError, ValueError) as e:
-        fail(str(e))
+        fail(e)
     typer.echo(f"report: {paths['markdown']}\n        {paths['html']}")

@@ -18,7 +18,7 @@ def _run(config_cls, fields: dict, noise_args, out: Path, raw: bool, overwrite: 
     try:
         said = simulate_scenario(scenario_config(config_cls, fields, *noise_args), out, raw=raw, overwrite=overwrite, progress=progress)
     except UserError as e:
-        fail(str(e))
+        fail(e)
     typer.echo(said)
 
 
@@ -88,7 +88,7 @@ def worlds(
         ranges, indices = world_set(split, kind, count, first, frames, ranges_spec)
         said = write_world_set(out, split, kind, indices, frames, ranges, overwrite=overwrite, progress=progress)
     except UserError as e:
-        fail(str(e))
+        fail(e)
     typer.echo(said)
 
 
@@ -111,7 +111,7 @@ def detections(
                               false_positives_per_frame=false_positives)
         s = export_detections(sequence, out, noise, overwrite=overwrite)
     except (OSError, ValueError, KeyError) as e:
-        fail(str(e))
+        fail(e)
     typer.echo(
         f"{s['frames']} frames: {s['labels']} labelled boxes of {s['labelled_objects']} objects, {s['true_detections']} detections, "
         f"{s['false_positives']} false positives, {s['missed']} missed -> {out}"

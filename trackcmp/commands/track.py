@@ -74,4 +74,4 @@ def track(
     try:
         job(echo=typer.echo, warn=_err)
     except UserError as e:
-        fail(str(e))
+        fail(e)

@@ -104,7 +104,7 @@ def train(
                            val_world_ranges=val_world_ranges, egomotion=egomotion, extent=extent, cache=cache, resume=resume,
                            init=init, progress=progress, echo=typer.echo)
     except _failures() as e:
-        fail(str(e))
+        fail(e)
     if int(os.environ.get("RANK", "0")) == 0:
         for line in finish_run(result, out, arch, stm):
             typer.echo(line)

@@ -25,4 +25,4 @@ def upgrade(
         try:
             typer.echo(upgrade_sequence(s, progress=progress))
         except (OSError, ValueError) as e:
-            fail(str(e))
+            fail(e)

@@ -32,6 +32,27 @@ def _looks_like_carmen(path: Path) -> bool:
     return False
 
 
+def recording_kind(path) -> str:
+    """Which of :data:`READERS` reads ``path``, from its name and a look at its files (cheap: no
+    recording is opened); FileNotFoundError or SourceError, naming it, for what no reader reads."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file or folder")
+    if is_sequence(path):
+        return "sequence"
+    if is_bag(path):
+        return "rosbag"
+    if path.is_dir():
+        if any(path.glob("*.bin")) or any((path / "velodyne").glob("*.bin")) or any((path / "velodyne_points" / "data").glob("*.bin")):
+            return "kitti-bin"
+        if any(path.glob("*.pcd")):
+            return "pcd-folder"
+        raise SourceError(f"{path}: a folder without *.bin, *.pcd, meta.json (sequence) or metadata.yaml (ROS2 bag)")
+    if _looks_like_carmen(path):
+        return "carmen"
+    raise SourceError(f"{path}: not a recognised recording (KITTI .bin folder, PCD folder, ROS bag, CARMEN log, trackcmp sequence)")
+
+
 def open_source(path, topic: str | None = None, *, reader: str | None = None, max_frames: int | None = None,
                 max_range_m: float | None = None, frame_rate_hz: float = 10.0, odom_topic: str | None = None) -> Reader:
     """A reader for ``path``:
@@ -48,24 +69,10 @@ def open_source(path, topic: str | None = None, *, reader: str | None = None, ma
     odom_topic: ROS bags: the nav_msgs/Odometry topic (default: found automatically).
     """
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file or folder")
     if reader is None:
-        if is_sequence(path):
-            reader = "sequence"
-        elif is_bag(path):
-            reader = "rosbag"
-        elif path.is_dir():
-            if any(path.glob("*.bin")) or any((path / "velodyne").glob("*.bin")) or any((path / "velodyne_points" / "data").glob("*.bin")):
-                reader = "kitti-bin"
-            elif any(path.glob("*.pcd")):
-                reader = "pcd-folder"
-            else:
-                raise SourceError(f"{path}: a folder without *.bin, *.pcd, meta.json (sequence) or metadata.yaml (ROS2 bag)")
-        elif _looks_like_carmen(path):
-            reader = "carmen"
-        else:
-            raise SourceError(f"{path}: not a recognised recording (KITTI .bin folder, PCD folder, ROS bag, CARMEN log, trackcmp sequence)")
+        reader = recording_kind(path)
+    elif not path.exists():
+        raise FileNotFoundError(f"{path}: no such file or folder")
     if topic is not None and reader != "rosbag":
         raise SourceError(f"{path}: --topic applies to ROS bags only; this is read as {reader}")
     if odom_topic is not None and reader != "rosbag":

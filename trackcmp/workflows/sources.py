@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..cache import entry_lock, prepare_entry, recording_key
+from ..errors import AlreadyReported
 
 Echo = Callable[[str], None]
 
@@ -68,6 +69,8 @@ def _run_trackcmp(cmd: list[str], out: Path, doing: str, failure: str, advice: s
     echo(f"{doing}: trackcmp " + " ".join(cmd[3:]))
     me = os.getpid()
     done = subprocess.run(cmd, preexec_fn=(lambda: _die_with_parent(me)) if sys.platform.startswith("linux") else None)
+    if done.returncode == 2:  # bad input: the child said why in its own one line
+        raise AlreadyReported(f"{failure} (exit status 2; its error above)")
     if done.returncode != 0 or not (out / "meta.json").is_file():
         raise RuntimeError(f"{failure} (exit status {done.returncode}); " + (advice or f"command: {' '.join(cmd)}"))
     return out
@@ -163,6 +166,9 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
             raise  # a damaged sequence is not a recording to convert
     if not has_command("grids"):
         raise RuntimeError(f"{source} is not a trackcmp sequence and `trackcmp grids` is not available to convert it")
+    from ..readers import recording_kind
+
+    recording_kind(source)  # here, in one line, what no reader reads (not after a child that says so too)
     opts = list(grids_options or [])
     key = recording_key(source, opts, memo=cache / "content-hashes.json")
     out = cache / f"{source_name(source, opts)}-{key}.tcseq"
