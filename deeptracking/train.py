@@ -80,6 +80,7 @@ class TrainResult:
     checkpoint: Path | None = None
     best_checkpoint: Path | None = None
     stopped: str = "steps"  # "steps" (all done), "stop_after", "time budget" or "signal" (SIGTERM / Ctrl-C)
+    signal: int | None = None  # the signal that stopped it (stopped == "signal"), so a command can exit 128 + it
     convergence: dict = field(default_factory=dict)
     frames_seen: int = 0
     data_stats: dict = field(default_factory=dict)
@@ -121,7 +122,7 @@ def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: i
     ranks.finish()
     last_path, best_path = run.last_path, run.best_path
     return TrainResult(run.step, run.history, last_path if last_path.exists() else None, best_path if best_path.exists() else None,
-                       stopped=stopped, convergence=verdict, frames_seen=run.step * cfg.batch * cfg.seq_len, data_stats=stats)
+                       stopped=stopped, signal=run.stop_signal if stopped == "signal" else None, convergence=verdict, frames_seen=run.step * cfg.batch * cfg.seq_len, data_stats=stats)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -246,6 +247,7 @@ class _Run:
         self.best = (-1.0, math.inf)  # (validation F1, validation loss) of best.pt: a higher F1 wins, a tie goes to the lower loss
         self.init_info = self.prior_info = None
         self.target_steps = cfg.steps
+        self.stop_signal: int | None = None
 
     # -- starting ----------------------------------------------------------------------------
     def resume_or_start(self, resume: bool, init) -> None:
@@ -368,6 +370,7 @@ class _Run:
                     bar.set_postfix(post)
                 if out_of_time and self.step < self.target_steps:
                     stopped = "signal" if stop_request.signalled else "time budget"
+                    self.stop_signal = stop_request.signum
                     break
         finally:
             stop_request.restore()
@@ -457,6 +460,7 @@ class StopRequest:
         import threading
 
         self.signalled = False
+        self.signum: int | None = None
         self._old = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
@@ -466,7 +470,7 @@ class StopRequest:
         if self.signalled:  # asked twice: do not wait for the step
             self.restore()
             raise KeyboardInterrupt
-        self.signalled = True
+        self.signalled, self.signum = True, int(signum)
 
     def asked(self, distributed: bool, device) -> bool:
         if not distributed:

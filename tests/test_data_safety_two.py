@@ -545,3 +545,32 @@ def test_compare_says_a_damaged_recording_once(tmp_path):
     errors = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.startswith("trackcmp: error:")]
     assert p.returncode == 2 and len(errors) == 1 and "cut.log.gz" in errors[0] and "truncated" in errors[0], p.stderr
     assert "Traceback" not in p.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# Small one: train stopped by SIGTERM exited 0 before its steps were done
+
+
+def test_train_stopped_by_sigterm_before_its_steps_exits_143(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    seq, out = tiny_sequence(tmp_path / "s.tcseq", frames=40), tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "trackcmp.cli", "train", str(seq), "--arch", "rnn16", "--steps", "100000",
+                          "--seq-len", "8", "--shown", "2", "--hidden", "2", "--batch", "1", "--checkpoint-every", "1",
+                          "--val-every", "100000", "--device", "cpu", "--threads", "1", "--out", str(out), "--no-progress"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "TRACKCMP_NO_C_KERNELS": "1"})
+    try:
+        deadline = time.time() + 60
+        while not (out / "last.pt").is_file() and p.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        assert (out / "last.pt").is_file(), p.communicate()[0]
+        p.send_signal(signal.SIGTERM)
+        output = p.communicate(timeout=60)[0]
+    finally:
+        p.kill()
+    assert p.returncode == 128 + signal.SIGTERM, output
+    assert "stopped cleanly on a signal (continue with --resume)" in output and "Traceback" not in output

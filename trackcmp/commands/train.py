@@ -108,3 +108,5 @@ def train(
     if int(os.environ.get("RANK", "0")) == 0:
         for line in finish_run(result, out, arch, stm):
             typer.echo(line)
+    if result.stopped == "signal":  # stopped cleanly, but before its steps were done: a script must see it
+        raise typer.Exit(code=128 + (result.signal or 15))
