@@ -177,9 +177,11 @@ def write_bytes(path, data: bytes) -> Path:
     return Path(path)
 
 
-def write_text(path, text: str) -> Path:
+def write_text(path, text: str, errors: str = "strict") -> Path:
+    """``errors``: as for :meth:`str.encode` (UTF-8), e.g. ``"replace"`` for a document that names
+    paths which are not UTF-8 (a path's undecodable bytes arrive as surrogates)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8", errors=errors)
     return Path(path)
 
 

@@ -24,6 +24,15 @@ app = typer.Typer(
 @app.callback()
 def _root() -> None:
     """trackcmp: simulate, grid, track, evaluate and report."""
+    import sys
+
+    # A path that is not UTF-8 (its bytes decoded as surrogates) is printed as its own bytes, as ls
+    # prints it, instead of failing the command after its work is done.
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.reconfigure(errors="surrogateescape")
+        except (AttributeError, ValueError, OSError):  # not a text file of the interpreter's (a test runner's)
+            pass
 
 
 for command in (info.info, track.track, odometry.odometry, grids.grids, train.train, evaluate.evaluate, report.report,
