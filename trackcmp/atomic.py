@@ -110,10 +110,12 @@ def _remove(p: Path) -> None:
         pass
 
 
-#: The errors of a write that the user fixes on their side (free space, another --out), by errno.
+#: The errors of a write that the user fixes on their side, by errno: (what happened, what to do).
 _WRITE_FAILURES = {
-    errno.ENOSPC: "no space left on the device", errno.EDQUOT: "the disk quota is exceeded",
-    errno.EROFS: "the file system is read-only", errno.EACCES: "permission denied",
+    errno.ENOSPC: ("no space left on the device", "free some space, or write elsewhere"),
+    errno.EDQUOT: ("the disk quota is exceeded", "free some space, or write elsewhere"),
+    errno.EROFS: ("the file system is read-only", "write elsewhere"),
+    errno.EACCES: ("permission denied", "write elsewhere"),
 }
 
 
@@ -124,9 +126,9 @@ def write_error(e: BaseException, path) -> BaseException:
     from .errors import WriteFailed
 
     if isinstance(e, WriteFailed):  # a write inside an output of many files: named by the output
-        return WriteFailed(path, e.why)
-    why = _WRITE_FAILURES.get(getattr(e, "errno", None)) if isinstance(e, OSError) else None
-    return e if why is None else WriteFailed(path, why)
+        return WriteFailed(path, e.why, e.advice)
+    known = _WRITE_FAILURES.get(getattr(e, "errno", None)) if isinstance(e, OSError) else None
+    return e if known is None else WriteFailed(path, *known)
 
 
 @contextmanager

@@ -89,10 +89,23 @@ def _write_memo(memo: Path, known: dict) -> None:
 @contextmanager
 def entry_lock(entry: Path, say: Callable[[str], None] = print) -> Iterator[None]:
     """Hold an exclusive lock on ``entry`` (a file ``ENTRY.lock`` beside it) while the block runs."""
+    from .atomic import write_error
+    from .errors import WriteFailed
+
     entry = Path(entry)
-    entry.parent.mkdir(parents=True, exist_ok=True)
     lock = entry.with_name(entry.name + ".lock")
-    with open(lock, "a+") as fh:
+    try:
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(lock, "a+")
+    except OSError as e:  # a read-only or full cache: one line naming it, not Errno 30
+        failure = write_error(e, entry.parent)
+        if failure is e:
+            raise
+        if (entry / "meta.json").is_file() and failure.why == "the file system is read-only":
+            yield  # a complete entry on a read-only cache: nobody can be writing it, so no lock is needed
+            return
+        raise WriteFailed(entry.parent, failure.why, "set TRACKCMP_CACHE (or --cache) to a writable folder") from None
+    with fh:
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

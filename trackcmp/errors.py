@@ -39,10 +39,9 @@ class WriteFailed(UserError):
     message names the output the user asked for (``path``, never a temporary name) and ``why``; the
     writer has removed its own partial file first."""
 
-    def __init__(self, path, why: str):
-        self.path, self.why = path, why
-        super().__init__(f"cannot write {path}: {why}; nothing of this run was left there: free some space, "
-                         f"or write elsewhere")
+    def __init__(self, path, why: str, advice: str = "free some space, or write elsewhere"):
+        self.path, self.why, self.advice = path, why, advice
+        super().__init__(f"cannot write {path}: {why}; nothing of this run was left there: {advice}")
 
 
 class DamagedFile(UserError):
