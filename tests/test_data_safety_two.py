@@ -654,3 +654,20 @@ def test_a_write_refused_by_a_read_only_disk_names_the_output(tmp_path, monkeypa
     with pytest.raises(WriteFailed, match=rf"cannot write {tmp_path / 'r.json'}: the file system is read-only.*write elsewhere"):
         atomic.write_bytes(tmp_path / "r.json", b"{}")
     assert list(tmp_path.iterdir()) == []
+
+
+# ---------------------------------------------------------------------------------------------
+# Small one: default-folder refusals talked of --out when none was given
+
+
+def test_a_refusal_in_the_default_folder_does_not_talk_of_an_out_never_given(tmp_path, monkeypatch):
+    monkeypatch.setenv("TRACKCMP_CACHE", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+    seq = tiny_sequence(tmp_path / "s.tcseq")
+    before = _mine(tmp_path / "reports" / "s", **{"report.md": "# my notes", "figures/plan.png": "mine"})
+    r = run("compare", seq, "--trackers", "persistence", "--no-progress")
+    assert r.exit_code == 2
+    line = error_line(r)
+    assert line.startswith("trackcmp: error: the default report folder reports/s holds") and "give --out elsewhere" in line
+    assert "--overwrite" not in line and "another --out" not in line
+    assert tree_digest(tmp_path / "reports" / "s") == before

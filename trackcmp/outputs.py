@@ -142,6 +142,19 @@ def _a(noun: str) -> str:
     return ("an " if noun[:1] in "aeiou" else "a ") + noun
 
 
+def _elsewhere(option: str, where: str = "") -> str:
+    """The way out of a refusal: another ``--out`` (``option``), or, for a default folder that the
+    user did not name (``option`` a description, not a flag), an ``--out`` of their own."""
+    if option.startswith("-"):
+        return f"choose {'an' if where else 'another'} {option}{' ' + where if where else ''}"
+    return f"give --out {where or 'elsewhere'}".rstrip()
+
+
+def _replacer(option: str) -> str:
+    """Who replaces an earlier output: ``--overwrite``, or trackcmp itself in its default folder."""
+    return "--overwrite" if option.startswith("-") else "trackcmp"
+
+
 def _resolved(p) -> Path:
     return Path(os.path.abspath(Path(p).expanduser())).resolve(strict=False)
 
@@ -169,11 +182,11 @@ def check_inputs(out, inputs: Iterable, *, option: str = "--out", allow_inputs_i
             continue
         i = _resolved(inp)
         if o == i:
-            raise OutputRefused(f"{option} {out} is the input {inp}: choose another {option}; an output never replaces its input")
+            raise OutputRefused(f"{option} {out} is the input {inp}: {_elsewhere(option)}; an output never replaces its input")
         if i in o.parents:
-            raise OutputRefused(f"{option} {out} lies inside the input {inp}: choose an {option} outside it")
+            raise OutputRefused(f"{option} {out} lies inside the input {inp}: {_elsewhere(option, 'outside it')}")
         if not allow_inputs_inside and o in i.parents:
-            raise OutputRefused(f"{option} {out} contains the input {inp}: choose an {option} that does not hold the input")
+            raise OutputRefused(f"{option} {out} contains the input {inp}: {_elsewhere(option, 'that does not hold the input')}")
 
 
 def check_writable(out, *, option: str = "--out") -> None:
@@ -205,10 +218,10 @@ def check_output(out, kind: OutputKind, *, inputs: Iterable = (), overwrite: boo
             raise OutputExists(f"{out} exists; pass --overwrite to replace it (only {_a(kind.name)} is replaced)")
         if out.is_symlink():  # replacing it would replace the link, or what it points to: neither is ours
             raise OutputRefused(f"{option} {out} is a symbolic link{' to ' + _a(kind.name) if kind.recognise(out) else ''}: "
-                                f"--overwrite never replaces a link; give the path it points to, or choose another {option}")
+                                f"{_replacer(option)} never replaces a link; give the path it points to, or {_elsewhere(option)}")
         if not kind.recognise(out):
             raise OutputRefused(f"{option} {out} exists and is not {_a(kind.name)} ({kind.marker}): "
-                                f"--overwrite replaces only {_a(kind.name)}; choose another {option}")
+                                f"{_replacer(option)} replaces only {_a(kind.name)}; {_elsewhere(option)}")
         if not os.access(out, os.W_OK):
             raise OutputRefused(f"cannot replace {option} {out}: it is not writable")
     check_writable(out, option=option)
@@ -235,7 +248,7 @@ def check_files_output(out_dir, kind: OutputKind, *, inputs: Iterable = (), over
             raise OutputExists(f"{out_dir} already holds {_a(kind.name)} ({', '.join(present)}); pass --overwrite to replace it")
         if not kind.recognise(out_dir):
             raise OutputRefused(f"{option} {out_dir} holds {', '.join(present)} but not {kind.marker}: "
-                                f"--overwrite replaces only {_a(kind.name)}; choose another {option}")
+                                f"{_replacer(option)} replaces only {_a(kind.name)}; {_elsewhere(option)}")
     check_writable(out_dir / "x", option=option)
     return out_dir
 
@@ -322,7 +335,7 @@ def check_results_output(out, *, inputs: Iterable = (), overwrite: bool = False,
                                "pass --overwrite to replace it, or choose another --out")
         if examples.is_symlink() or not examples.is_file() or not _examples_of(Path(out), examples):
             raise OutputRefused(f"{option} {out}: {examples} exists and is not the examples file of the results file {out}: "
-                                f"--overwrite replaces only a results file's own; choose another {option}")
+                                f"{_replacer(option)} replaces only a results file's own; {_elsewhere(option)}")
     return Path(out)
 
 
@@ -344,7 +357,7 @@ def check_run_output(out, *, inputs: Iterable = (), resume: bool = False, option
     present = [n for n in TRAINING_RUN.files if (out / n).exists() or (out / n).is_symlink()]
     if present:
         if not TRAINING_RUN.recognise(out):
-            raise OutputRefused(f"{option} {out} holds {', '.join(present)} but no {TRAINING_RUN.marker}: "
+            raise OutputRefused(f"{option} {out} holds {', '.join(present)} but not {TRAINING_RUN.marker}: "
                                 f"trackcmp train would replace them; choose another {option}")
         if not resume:
             raise OutputExists(f"{out} already holds a training run ({', '.join(present)}); "

@@ -54,14 +54,19 @@ def tracker_specs(trackers) -> list[str] | None:
     return [s.strip() for s in text.split(",") if s.strip()]
 
 
-def check_outputs(out_dir: Path, source, trackers, overwrite) -> None:
-    """The output policy for compare's report directory: results.json and the report files."""
+#: How refusals name the report folder that the user did not give (no --out).
+DEFAULT_FOLDER = "the default report folder"
+
+
+def check_outputs(out_dir: Path, source, trackers, overwrite, option: str = "--out") -> None:
+    """The output policy for compare's report directory: results.json and the report files.
+    ``option``: how messages name the folder (``--out``, or :data:`DEFAULT_FOLDER`)."""
     from ..outputs import REPORT, check_files_output, check_results_output
 
     text = trackers if isinstance(trackers, str) or not trackers else ",".join(trackers)
     specs = [t.strip() for t in text.split(",")] if text else []
-    check_results_output(out_dir / "results.json", inputs=[source, *specs], overwrite=overwrite)
-    check_files_output(out_dir, REPORT, inputs=[source], overwrite=overwrite)
+    check_results_output(out_dir / "results.json", inputs=[source, *specs], overwrite=overwrite, option=option)
+    check_files_output(out_dir, REPORT, inputs=[source], overwrite=overwrite, option=option)
 
 
 def compared_sequence(source: Path | None, *, scenario: str = "intersection", frames: int | None = None,
@@ -107,7 +112,7 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
         raise UserError(f"--frames must be at least 1; got {frames}")
     opts = list(grids_options)
     out_dir = Path(out) if out else default_out(source, scenario, opts)
-    check_outputs(out_dir, source, trackers, overwrite or out is None)  # before simulating or converting
+    check_outputs(out_dir, source, trackers, overwrite or out is None, "--out" if out else DEFAULT_FOLDER)  # before simulating or converting
     seq_path, name = compared_sequence(source, scenario=scenario, frames=frames, seed=seed, grids_options=opts, cache=cache,
                                        progress=progress, refresh=refresh, echo=echo)
     specs = tracker_specs(trackers)

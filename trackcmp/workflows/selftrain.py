@@ -188,7 +188,8 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     out_dir = Path(out) if out else Path("reports") / f"{name}-selftrained"
     # The output policy, before any conversion or training: as plain compare, the default folder's
     # own earlier report is replaced; an explicit --out needs --overwrite for that.
-    check_files_output(out_dir, REPORT, inputs=[source, init], overwrite=overwrite or out is None)
+    option = "--out" if out else "the default report folder"  # how refusals name it
+    check_files_output(out_dir, REPORT, inputs=[source, init], overwrite=overwrite or out is None, option=option)
     extra = [t.strip() for t in trackers.split(",")] if isinstance(trackers, str) else list(trackers or [])
     sequences = training_sequences(source, cache / "grids", list(grids_options), progress=progress, echo=echo)
     names = display_names(source, sequences)
@@ -205,7 +206,7 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     # split: the same policy as the report's, before the training budget is spent.
     for test in plan.test:
         check_results_output(out_dir / f"{part_name(test, sequences, names)}.json", inputs=[source, init],
-                             overwrite=overwrite or out is None)
+                             overwrite=overwrite or out is None, option=option)
     run_dir, result, ckpt = _train_part(plan, cfg, init, cache, learned, echo)
     from ..evaluation import EvaluationConfig
     from ..outputs import staged_files
