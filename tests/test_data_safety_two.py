@@ -671,3 +671,48 @@ def test_a_refusal_in_the_default_folder_does_not_talk_of_an_out_never_given(tmp
     assert line.startswith("trackcmp: error: the default report folder reports/s holds") and "give --out elsewhere" in line
     assert "--overwrite" not in line and "another --out" not in line
     assert tree_digest(tmp_path / "reports" / "s") == before
+
+
+# ---------------------------------------------------------------------------------------------
+# U8: a bag with 1 KB of random bytes in the middle was accepted (rc 0), its grids garbage
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_bag_with_random_bytes_in_a_message_is_refused_naming_it(tmp_path, seed):
+    from test_readers import _write_ros1
+
+    bag = tmp_path / "s.bag"
+    _write_ros1(bag, [list(3.0 + 0.5 * np.sin(np.linspace(0, 6, 1200) + 0.1 * k)) for k in range(20)])
+    data = bytearray(bag.read_bytes())
+    ops = [i for i in range(len(data)) if data.startswith(b"op=\x02", i)]  # the message-data records
+    at = ops[10] + 800 + 300 * seed  # inside message 10's ranges
+    data[at:at + 1024] = np.random.default_rng(seed).bytes(1024)
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(bytes(data))
+    r = run("grids", bad, "--out", tmp_path / "x.tcseq", "--egomotion", "none", "--no-progress")
+    assert r.exit_code == 2 and "/scan message 10 (recorded at 101.000 s): the message is damaged" in error_line(r)
+    assert not (tmp_path / "x.tcseq").exists()
+    r = run("grids", bad, "--out", tmp_path / "x.tcseq", "--egomotion", "none", "--keep-partial", "--no-progress")
+    assert json.loads((tmp_path / "x.tcseq" / "meta.json").read_text())["frames"] == 10, r.output
+    # The clean bag still reads whole.
+    assert run("grids", bag, "--out", tmp_path / "c.tcseq", "--egomotion", "none", "--no-progress").exit_code == 0
+
+
+def test_laserscan_fields_that_disagree_are_damage():
+    from types import SimpleNamespace
+
+    from trackcmp.readers.base import SourceError
+    from trackcmp.readers.rosbag import checked_laserscan
+
+    good = dict(angle_min=-1.0, angle_max=1.0, angle_increment=0.5, range_min=0.1, range_max=10.0,
+                ranges=np.ones(5, np.float32), intensities=np.zeros(0, np.float32))
+    assert checked_laserscan(SimpleNamespace(**good), "m").tolist() == [1.0] * 5
+    for change, says in ((dict(angle_increment=float("nan")), "angle_increment not a number"),
+                         (dict(angle_min=-1e9), "angles from"), (dict(angle_increment=0.0), "angles from"),
+                         (dict(ranges=np.ones(40, np.float32)), "its angles give 5 beams but it holds 40"),
+                         (dict(intensities=np.ones(3, np.float32)), "3 intensities for 5 ranges"),
+                         (dict(ranges=np.array([1, 2, 3e30, 4, 5], np.float32)), "1 of its 5 ranges are no distance")):
+        with pytest.raises(SourceError, match=says):
+            checked_laserscan(SimpleNamespace(**{**good, **change}), "m")
+    marks = np.array([1, np.nan, np.inf, -np.inf, 0], np.float32)  # NaN and inf are marks, not damage
+    assert np.isnan(checked_laserscan(SimpleNamespace(**{**good, "ranges": marks}), "m")[1])

@@ -55,6 +55,42 @@ def _messages(bag, connections, path, topic):
         i, last_ns = i + 1, ns
 
 
+#: No real range or coordinate is this far (metres) or this small and not zero: such a value is the
+#: float32 reading of bytes that are not a float (a message overwritten in the middle of a bag).
+_WILD_M, _TINY_M = 1e5, 1e-20
+
+
+def _wild(values: np.ndarray) -> np.ndarray:
+    """Finite values that no sensor measures (see :data:`_WILD_M`); NaN and inf are marks, not damage."""
+    v = np.abs(values[np.isfinite(values)])
+    return v[(v > _WILD_M) | ((v > 0) & (v < _TINY_M))]
+
+
+def checked_laserscan(msg, where: str) -> np.ndarray:
+    """The ranges (float64) of a LaserScan message whose declared fields agree with each other and whose
+    values are ranges or marks (NaN, inf); SourceError naming the message where they do not: a message
+    damaged in the middle of a bag otherwise decodes into garbage grids."""
+    head = {k: float(getattr(msg, k)) for k in ("angle_min", "angle_max", "angle_increment", "range_min", "range_max")}
+    bad = [k for k, v in head.items() if not np.isfinite(v)]
+    if bad:
+        raise SourceError(f"{where}: the message is damaged: {', '.join(bad)} not a number")
+    if not (abs(head["angle_min"]) <= 2 * np.pi + 1e-3 and abs(head["angle_max"]) <= 2 * np.pi + 1e-3) or head["angle_increment"] == 0:
+        raise SourceError(f"{where}: the message is damaged: angles from {head['angle_min']:.4g} to {head['angle_max']:.4g} "
+                          f"by {head['angle_increment']:.4g} rad")
+    n = len(msg.ranges)
+    declared = (head["angle_max"] - head["angle_min"]) / head["angle_increment"] + 1
+    if n > 1 and abs(declared - n) > 1.5:
+        raise SourceError(f"{where}: the message is damaged: its angles give {declared:.0f} beams but it holds {n} ranges")
+    if len(msg.intensities) not in (0, n):
+        raise SourceError(f"{where}: the message is damaged: {len(msg.intensities)} intensities for {n} ranges")
+    with np.errstate(all="ignore"):
+        ranges = np.asarray(msg.ranges, dtype=np.float32).astype(np.float64)
+    wild = _wild(ranges)
+    if wild.size:
+        raise SourceError(f"{where}: the message is damaged: {wild.size} of its {n} ranges are no distance (e.g. {wild[0]:.3g} m)")
+    return ranges
+
+
 def pointcloud2_to_array(msg, where: str) -> tuple[np.ndarray, np.ndarray | None]:
     """(points (P, 4) float64 with possible NaN, per-point times or None) from a PointCloud2 message."""
     names, formats, offsets = [], [], []
@@ -71,13 +107,18 @@ def pointcloud2_to_array(msg, where: str) -> tuple[np.ndarray, np.ndarray | None
     dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(msg.point_step)})
     data = np.asarray(msg.data, dtype=np.uint8)
     h, w, step, row = int(msg.height), int(msg.width), int(msg.point_step), int(msg.row_step)
-    if data.size < h * row or row < w * step:
+    if data.size != h * row or row < w * step:  # the declared sizes must agree with the data itself
         raise SourceError(f"{where}: PointCloud2 data holds {data.size} bytes; {h} rows of {row} bytes expected")
+    if any(o + np.dtype(f).itemsize > step for o, f in zip(offsets, formats)):
+        raise SourceError(f"{where}: PointCloud2 fields reach past its point_step of {step} bytes")
     rows = data[: h * row].reshape(h, row)[:, : w * step]
     pts_struct = np.ascontiguousarray(rows).view(dtype).reshape(-1)
     pts = np.zeros((pts_struct.size, 4))
     for j, axis in enumerate("xyz"):
         pts[:, j] = pts_struct[axis]
+    wild = _wild(pts[:, :3])
+    if wild.size:
+        raise SourceError(f"{where}: the message is damaged: {wild.size} point coordinates are no distance (e.g. {wild[0]:.3g} m)")
     inten = next((n for n in _INTENSITY if n in names), None)
     if inten:
         pts[:, 3] = pts_struct[inten]
@@ -357,7 +398,7 @@ class RosbagReader(Reader):
                     n = len(msg.ranges)
                     angles = msg.angle_min + msg.angle_increment * np.arange(n)
                     cap = float(self.max_range_m or msg.range_max)
-                    angles, ranges, nan = clean_scan(angles, np.asarray(msg.ranges), cap, where, min_range_m=float(msg.range_min))
+                    angles, ranges, nan = clean_scan(angles, checked_laserscan(msg, where), cap, where, min_range_m=float(msg.range_min))
                     yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
                                 odometry=self._odometry_at(t), dropped_points=nan, source=where)
                 else:
