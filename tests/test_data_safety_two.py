@@ -716,3 +716,47 @@ def test_laserscan_fields_that_disagree_are_damage():
             checked_laserscan(SimpleNamespace(**{**good, **change}), "m")
     marks = np.array([1, np.nan, np.inf, -np.inf, 0], np.float32)  # NaN and inf are marks, not damage
     assert np.isnan(checked_laserscan(SimpleNamespace(**{**good, "ranges": marks}), "m")[1])
+
+
+# ---------------------------------------------------------------------------------------------
+# U7: a truncated ROS1 bag: the message named byte 4,117 (its first chunk's start) of a file cut at
+# 392,431, and --keep-partial kept nothing although the README says it keeps the frames before the damage
+
+
+@pytest.mark.parametrize("compression", ["none", "bz2"])
+def test_a_truncated_ros1_bag_names_where_its_messages_stop_and_keeps_the_frames_before(tmp_path, compression):
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from test_readers import _laserscan
+
+    from trackcmp.sequence import Sequence
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    bag = tmp_path / "s.bag"
+    w = Writer(bag)
+    if compression == "bz2":
+        w.set_compression(Writer.CompressionFormat.BZ2)
+    w.chunk_threshold = 4000  # several chunks, as a long recording has: a cut loses the last one only
+    with w:
+        c = w.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=ts)
+        for k in range(30):
+            msg = _laserscan(ts, 100.0 + 0.1 * k, list(3.0 + 0.5 * np.sin(np.linspace(0, 6, 180) + 0.1 * k)))
+            w.write(c, int((100.0 + 0.1 * k) * 1e9), ts.serialize_ros1(msg, "sensor_msgs/msg/LaserScan"))
+    data = bag.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: int(len(data) * 0.6)])  # the index, at the end, is gone; the chunk is cut short
+    opts = ["--egomotion", "none", "--no-progress"]
+    r = run("grids", cut, "--out", tmp_path / "x.tcseq", *opts)
+    assert r.exit_code == 2 and not (tmp_path / "x.tcseq").exists()
+    line = error_line(r)
+    offset = int(line.split("truncated or corrupt at byte ")[1].split(" of ")[0].replace(",", ""))
+    assert "whole messages before that byte were read" in line and offset > 4200  # not the first chunk's start
+    if compression == "none":  # the first message cut short
+        assert len(data) * 0.6 - 1000 < offset <= len(data) * 0.6
+    r = run("grids", cut, "--out", tmp_path / "x.tcseq", "--keep-partial", *opts)
+    assert "kept in" in r.output and "Traceback" not in r.output, r.output
+    assert run("grids", bag, "--out", tmp_path / "whole.tcseq", *opts).exit_code == 0
+    part, whole = Sequence(tmp_path / "x.tcseq"), Sequence(tmp_path / "whole.tcseq")
+    assert 10 <= part.frames < whole.frames
+    assert np.array_equal(part.grids[:], whole.grids[: part.frames])  # the frames before the damage, as they were

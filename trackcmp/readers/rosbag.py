@@ -157,6 +157,144 @@ def ros1_truncation_offset(path: Path) -> int | None:
     return None
 
 
+def _ros1_fields(header: bytes) -> dict[bytes, bytes]:
+    """A ROS1 record header: ``len name=value`` fields."""
+    import struct
+
+    fields, i = {}, 0
+    while i + 4 <= len(header):
+        (n,) = struct.unpack_from("<I", header, i)
+        name, _, value = header[i + 4 : i + 4 + n].partition(b"=")
+        fields[name] = value
+        i += 4 + n
+    return fields
+
+
+class SalvagedBag:
+    """The whole messages of a truncated ROS1 bag, read record by record from its start: its index,
+    at the end, went with the end.  What ``rosbag reindex`` would recover, so that the frames before
+    the damage can be kept (``--keep-partial``); ``damage_offset`` is the byte where the first
+    incomplete record starts (inside a chunk: the message cut short, not the chunk's start).
+
+    It offers the part of rosbags' ``AnyReader`` that :class:`RosbagReader` uses (``connections``,
+    ``topics``, ``messages``, ``deserialize``, the times, a context manager).  Chunks stored with no
+    compression or bz2 are read; an lz4 chunk ends the salvage at its start.
+    """
+
+    def __init__(self, path):
+        import struct
+        from types import SimpleNamespace
+
+        from rosbags.typesys import Stores, get_typestore
+
+        self.path = Path(path)
+        self._store = get_typestore(Stores.ROS1_NOETIC)
+        self._conns: dict[int, SimpleNamespace] = {}
+        self._messages: list[tuple[int, int, bytes]] = []
+        data = self.path.read_bytes()
+        self.damage_offset = None
+        pos = 13
+        while pos < len(data) and self.damage_offset is None:
+            end, op, fields, body = self._record(data, pos, struct, partial=True)
+            if op == 0x05:  # a chunk, perhaps cut short: its records, decompressed as far as they go
+                start = (end if end is not None else len(data)) - len(body)  # where the chunk's data begins
+                compression = fields.get(b"compression", b"none")
+                inner, complete = self._chunk(compression, body)
+                stop = self._walk(inner, struct)
+                if end is None or stop is not None or not complete:
+                    # uncompressed, the damage is where the records stop; compressed, at the chunk
+                    self.damage_offset = start + stop if (compression == b"none" and stop is not None) else pos
+            elif end is None:
+                self.damage_offset = pos
+            else:
+                self._take(op, fields, body, struct)
+            pos = end if end is not None else len(data)
+        self.connections = list(self._conns.values())
+        times = [ns for _, ns, _ in self._messages]
+        self.start_time, self.end_time = (min(times), max(times)) if times else (0, 0)
+        counts: dict[int, int] = {}
+        for cid, _, _ in self._messages:
+            counts[cid] = counts.get(cid, 0) + 1
+        self.topics = {}
+        for c in self.connections:
+            t = self.topics.setdefault(c.topic, SimpleNamespace(msgtype=c.msgtype, msgcount=0))
+            t.msgcount += counts.get(c.id, 0)
+
+    @staticmethod
+    def _record(data: bytes, pos: int, struct, partial: bool = False):
+        """(end, op, header fields, data) of the record at ``pos``; end None where it is incomplete
+        (then, with ``partial`` and a whole header, the data there is; else nothing)."""
+        nothing = None, None, {}, b""
+        if pos + 4 > len(data):
+            return nothing
+        (hlen,) = struct.unpack_from("<I", data, pos)
+        if pos + 8 + hlen > len(data):
+            return nothing
+        (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
+        fields = _ros1_fields(data[pos + 4 : pos + 4 + hlen])
+        op = fields.get(b"op", b"\0")[0]
+        end = pos + 8 + hlen + dlen
+        if end > len(data):
+            return (None, op, fields, data[pos + 8 + hlen :]) if partial else nothing
+        return end, op, fields, data[pos + 8 + hlen : end]
+
+    @staticmethod
+    def _chunk(compression: bytes, body: bytes) -> tuple[bytes, bool]:
+        """(the chunk's records' bytes, whether they are all there)."""
+        if compression == b"none":
+            return body, True
+        if compression == b"bz2":
+            import bz2
+
+            d = bz2.BZ2Decompressor()
+            try:
+                return d.decompress(body), d.eof
+            except (OSError, ValueError):
+                return b"", False
+        return b"", False
+
+    def _walk(self, chunk: bytes, struct) -> int | None:
+        """Take the records of a chunk; the offset in it of the first incomplete one, or None."""
+        pos = 0
+        while pos < len(chunk):
+            end, op, fields, body = self._record(chunk, pos, struct)
+            if end is None:
+                return pos
+            self._take(op, fields, body, struct)
+            pos = end
+        return None
+
+    def _take(self, op: int, fields: dict, body: bytes, struct) -> None:
+        from types import SimpleNamespace
+
+        if op == 0x07:  # a connection: its topic and type
+            cid = struct.unpack("<I", fields[b"conn"])[0]
+            info = _ros1_fields(body)
+            kind = info.get(b"type", b"").decode(errors="replace")
+            pkg, _, name = kind.partition("/")
+            self._conns.setdefault(cid, SimpleNamespace(id=cid, topic=fields.get(b"topic", b"").decode(errors="replace"),
+                                                        msgtype=f"{pkg}/msg/{name}"))
+        elif op == 0x02:  # a message
+            cid = struct.unpack("<I", fields[b"conn"])[0]
+            sec, nsec = struct.unpack("<II", fields[b"time"])
+            self._messages.append((cid, sec * 1_000_000_000 + nsec, body))
+
+    def messages(self, connections=()):
+        wanted = {c.id for c in connections}
+        for cid, ns, raw in self._messages:
+            if cid in wanted and cid in self._conns:
+                yield self._conns[cid], ns, raw
+
+    def deserialize(self, raw: bytes, msgtype: str):
+        return self._store.deserialize_ros1(raw, msgtype)
+
+    def __enter__(self) -> "SalvagedBag":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+
 def _frame_id(name: str) -> str:
     return str(name).lstrip("/")
 
@@ -268,6 +406,8 @@ class RosbagReader(Reader):
 
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such bag")
+        self._salvage: SalvagedBag | None = None
+        self._damage: SourceError | None = None  # raised after the salvaged frames of a truncated bag
         try:
             with AnyReader([self.path]) as bag:
                 topics = {t: (i.msgtype, i.msgcount) for t, i in bag.topics.items()}
@@ -275,11 +415,19 @@ class RosbagReader(Reader):
         except Exception as e:  # rosbags raises its own error classes for unreadable bags
             from .compressed import damaged
 
-            offset = ros1_truncation_offset(self.path)
-            if offset is not None:
-                raise damaged(self.path, "the ROS1 bag", offset, self.path.stat().st_size,
-                              hint="its index is missing (`rosbag reindex` may recover the messages before the damage)") from None
-            raise SourceError(f"{self.path}: cannot open the bag ({type(e).__name__}: {e})") from None
+            if ros1_truncation_offset(self.path) is None:
+                raise SourceError(f"{self.path}: cannot open the bag ({type(e).__name__}: {e})") from None
+            # A truncated ROS1 bag: its index went with its end; its whole messages are read from the start.
+            salvage = SalvagedBag(self.path)
+            n = sum(t.msgcount for t in salvage.topics.values())
+            self._damage = damaged(self.path, "the ROS1 bag", salvage.damage_offset, self.path.stat().st_size,
+                                   hint=f"its index is missing; {n} whole messages before that byte were read" if n else
+                                   "its index is missing and no whole message comes before that byte")
+            if n == 0:
+                raise self._damage from None
+            self._salvage = salvage
+            topics = {t: (i.msgtype, i.msgcount) for t, i in salvage.topics.items()}
+            duration_s = (salvage.end_time - salvage.start_time) * 1e-9
         listing = ", ".join(f"{t} ({m}, {c} messages)" for t, (m, c) in sorted(topics.items())) or "none"
         if topic is not None:
             if topic not in topics:
@@ -310,8 +458,6 @@ class RosbagReader(Reader):
 
     def _find_odometry(self, topics: dict, odom_topic: str | None, listing: str) -> None:
         """Read the odometry topic and /tf, /tf_static once; decide whether frames get odometry."""
-        from rosbags.highlevel import AnyReader
-
         odoms = [t for t, (m, _) in topics.items() if m == ODOMETRY]
         if odom_topic is not None:
             if odom_topic not in topics or topics[odom_topic][0] != ODOMETRY:
@@ -329,7 +475,7 @@ class RosbagReader(Reader):
         odom_edge = None
         odom_samples: list = []
         try:
-            with AnyReader([self.path]) as bag:
+            with self._open() as bag:
                 conns = [c for c in bag.connections if c.topic in tf_topics or c.topic == chosen]
                 # (rosbags reads every connection when given none: a bag without odometry or TF skips the loop)
                 for conn, bag_ns, raw in bag.messages(connections=conns) if conns else ():
@@ -379,10 +525,16 @@ class RosbagReader(Reader):
     def __len__(self) -> int:
         return self._limit(self.count)
 
-    def __iter__(self) -> Iterator[Frame]:
+    def _open(self):
+        """The bag, opened: by rosbags, or for a truncated ROS1 bag its salvaged whole messages."""
+        if self._salvage is not None:
+            return self._salvage
         from rosbags.highlevel import AnyReader
 
-        with AnyReader([self.path]) as bag:
+        return AnyReader([self.path])
+
+    def __iter__(self) -> Iterator[Frame]:
+        with self._open() as bag:
             conns = [c for c in bag.connections if c.topic == self.topic]
             for i, (conn, bag_ns, raw) in enumerate(_messages(bag, conns, self.path, self.topic)):
                 if i >= len(self):
@@ -406,6 +558,8 @@ class RosbagReader(Reader):
                     cloud, dropped, keep = finite_cloud(pts, where)
                     yield Frame(index=i, time_s=t, points=cloud, point_times_s=None if times is None else times[keep],
                                 odometry=self._odometry_at(t), dropped_points=dropped, source=where)
+        if self._damage is not None:  # every whole message of a truncated bag was read: now the damage
+            raise self._damage
 
     def _odometry_at(self, t: float) -> np.ndarray | None:
         if not self.has_odometry:
