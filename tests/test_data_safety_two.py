@@ -760,3 +760,21 @@ def test_a_truncated_ros1_bag_names_where_its_messages_stop_and_keeps_the_frames
     part, whole = Sequence(tmp_path / "x.tcseq"), Sequence(tmp_path / "whole.tcseq")
     assert 10 <= part.frames < whole.frames
     assert np.array_equal(part.grids[:], whole.grids[: part.frames])  # the frames before the damage, as they were
+
+
+# ---------------------------------------------------------------------------------------------
+# Every bad input one line: a bad or missing option or argument too (it was click's framed box)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["simulate", "intersection", "--frames", "abc", "--out", "x.tcseq"], "Invalid value for '--frames'"),
+    (["evaluate"], "Missing argument 'sequence'"),
+    (["nosuch"], "No such command 'nosuch'"),
+    (["--bogus"], "No such option: --bogus"),
+    (["compare", "--egomotion"], "Option '--egomotion' requires an argument"),
+])
+def test_a_usage_error_is_one_line_naming_the_option(tmp_path, monkeypatch, args, says):
+    monkeypatch.chdir(tmp_path)
+    r = run(*args)
+    assert r.exit_code == 2 and says in error_line(r)
+    assert [ln for ln in r.output.splitlines() if ln.strip()] == [error_line(r)] and "╭" not in r.output

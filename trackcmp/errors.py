@@ -97,7 +97,9 @@ def report_failures():
 
     * :class:`UserError` (and the library's format errors, which subclass it): ``trackcmp: error:
       MESSAGE`` on one line, exit status 2;
-    * click's own exits and usage errors (``typer.Exit``, ``typer.BadParameter``): unchanged;
+    * a usage error (a bad or missing option or argument, ``typer.BadParameter``): the same one line,
+      ``trackcmp: error: MESSAGE (see `trackcmp COMMAND --help`)``, exit status 2;
+    * click's own exits (``typer.Exit``): unchanged;
     * a closed output pipe (``trackcmp ... --help | head``): silent, exit status 141 as a shell gives
       for SIGPIPE (the reader wanted no more; nothing failed);
     * anything else is a bug: the traceback, the trackcmp version and the command line, exit status 1.
@@ -109,10 +111,30 @@ def report_failures():
     from typer.core import TyperGroup
     from typer.exceptions import TyperException
 
+    try:
+        from typer._click.exceptions import NoArgsIsHelpError, UsageError
+    except ImportError:  # a typer that uses click itself
+        from click.exceptions import NoArgsIsHelpError, UsageError
+
+    def usage_failure(e) -> NoReturn:
+        if isinstance(e, NoArgsIsHelpError):  # `trackcmp` alone: the help, as asked for
+            raise e
+        where = f" (see `{e.ctx.command_path} --help`)" if e.ctx is not None else ""
+        typer.echo(f"trackcmp: error: {one_line(e.format_message())}{where}", err=True)
+        raise typer.Exit(code=2) from None
+
     class _TrackcmpGroup(TyperGroup):
+        def parse_args(self, ctx, args):
+            try:
+                return super().parse_args(ctx, args)
+            except UsageError as e:  # trackcmp's own options (``trackcmp --bogus``)
+                usage_failure(e)
+
         def invoke(self, ctx):
             try:
                 return super().invoke(ctx)
+            except UsageError as e:  # a bad or missing option or argument: one line too, not a framed box
+                usage_failure(e)
             except (typer.Exit, typer.Abort, TyperException):
                 raise
             except UserError as e:
