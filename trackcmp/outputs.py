@@ -176,6 +176,7 @@ def spec_inputs(specs) -> list[Path]:
 
 def check_inputs(out, inputs: Iterable, *, option: str = "--out", allow_inputs_inside: bool = False) -> None:
     """Refuse an ``out`` that is an input, lies inside one or (unless ``allow_inputs_inside``) contains one."""
+    _check_name(out, option)  # first: a name too long fails even exists() (ENAMETOOLONG)
     o = _resolved(out)
     for inp in inputs:
         if inp is None:
@@ -189,12 +190,19 @@ def check_inputs(out, inputs: Iterable, *, option: str = "--out", allow_inputs_i
             raise OutputRefused(f"{option} {out} contains the input {inp}: {_elsewhere(option, 'that does not hold the input')}")
 
 
+def _check_name(out, option: str) -> None:
+    """Refuse a path with a component longer than a file name may be (:data:`NAME_MAX` bytes)."""
+    for part in Path(out).parts:
+        size = len(part.encode(errors="surrogateescape"))
+        if size > NAME_MAX:
+            raise OutputRefused(f"cannot write {option} {out}: the name {part[:24]}... is {size} bytes long, "
+                                f"more than the {NAME_MAX} a file name may have")
+
+
 def check_writable(out, *, option: str = "--out") -> None:
     """Refuse an output whose directory cannot be created or written, before any work is done."""
     p = Path(out)
-    if len(p.name.encode(errors="surrogateescape")) > NAME_MAX:  # refused now, not after the work
-        raise OutputRefused(f"cannot write {option} {out}: its name is {len(p.name.encode(errors='surrogateescape'))} bytes long, "
-                            f"more than the {NAME_MAX} a file name may have")
+    _check_name(p, option)  # refused now, not after the work
     parent = Path(os.path.abspath(p)).parent
     while not parent.exists():
         if parent.is_symlink():

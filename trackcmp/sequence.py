@@ -206,14 +206,25 @@ class SequenceWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         sweep_stale(self.path.parent)  # what a killed writer left there (sequences are large)
         self.tmp = partial_dir(self.path)
+        self._files: dict[str, _NpyAppender] = {}
+        self._closed = False
+        try:
+            self._create_files(geometry, has_truth, has_objects, has_surface, has_static, has_ignore, scan_angles, store_clouds)
+        except OSError as e:  # a full or read-only disk as the files are made: nothing left, the output named
+            self.abort()
+            raise write_error(e, self.path) from None
+        self.frames = 0
+        self._last_time = -np.inf
+        self._last_pose: np.ndarray | None = None
+
+    def _create_files(self, geometry, has_truth, has_objects, has_surface, has_static, has_ignore, scan_angles,
+                      store_clouds) -> None:
         self.tmp.mkdir()
         H, W = geometry.shape
-        self._files: dict[str, _NpyAppender] = {
-            "grids": _NpyAppender(self.tmp / "grids.npy", np.uint8, (2, H, W)),
-            "times": _NpyAppender(self.tmp / "times.npy", np.float64, ()),
-            "poses": _NpyAppender(self.tmp / "poses.npy", np.float64, (3,)),
-            "egomotion": _NpyAppender(self.tmp / "egomotion.npy", np.float64, (3,)),
-        }
+        # One by one into self._files, so that abort() closes every file opened before a failure.
+        for name, dtype, row in (("grids", np.uint8, (2, H, W)), ("times", np.float64, ()), ("poses", np.float64, (3,)),
+                                 ("egomotion", np.float64, (3,))):
+            self._files[name] = _NpyAppender(self.tmp / f"{name}.npy", dtype, row)
         if has_truth:
             self._files["truth"] = _NpyAppender(self.tmp / "truth.npy", np.uint8, (H, W))
         if has_objects:
@@ -231,10 +242,6 @@ class SequenceWriter:
         if store_clouds:
             self._files["clouds"] = _NpyAppender(self.tmp / "clouds.npy", np.float32, (4,))
             self._cloud_offsets = [0]
-        self.frames = 0
-        self._last_time = -np.inf
-        self._last_pose: np.ndarray | None = None
-        self._closed = False
 
     def append(
         self,
