@@ -605,9 +605,8 @@ def test_compare_writes_its_report_into_a_folder_whose_name_is_not_utf8(tmp_path
 def _read_only(monkeypatch, under: Path):
     """Every write under ``under`` fails with EROFS, as on a read-only mount (root ignores modes)."""
     import builtins
-    import os
 
-    real_open, real_mkdir, real_os_open = builtins.open, Path.mkdir, os.open
+    real_open, real_mkdir = builtins.open, Path.mkdir
 
     def ro(p):
         raise OSError(errno.EROFS, "Read-only file system", str(p))
