@@ -74,8 +74,52 @@ class TrackerConfig(BaseModel):
     initial_speed_std: float = Field(2.0, gt=0, description="std of the unknown velocity of a new track, m/s")
 
     # --- occupancy rendering (baselines.tracker) ---------------------------------------------------
+    drawing: Literal["template", "blur"] = Field(
+        "template",
+        description="template: each track's shape template (the cells it was seen to occupy, accumulated in its own frame) "
+        "drawn at the predicted pose with the track's existence probability; blur: the latest footprint blurred by "
+        "spread_scale times the position uncertainty (the drawing before issue 43)",
+    )
     spread_scale: float = Field(
-        0.5, ge=0, description="footprints are blurred by a Gaussian of spread_scale^2 times the position covariance (0: no blur)"
+        0.5, ge=0, description="drawing 'blur': footprints are blurred by a Gaussian of spread_scale^2 times the position covariance (0: no blur)"
+    )
+    template_radius_cells: int = Field(15, ge=1, description="a shape template spans (2r+1)^2 cells around the track's position")
+    template_decay: float = Field(
+        0.9, gt=0, le=1, description="per update, a template's accumulated sightings are multiplied by this (a changing silhouette)"
+    )
+    template_min_fraction: float = Field(
+        0.3, gt=0, le=1, description="a template cell is drawn when the track was seen there in at least this (decayed) fraction of its updates"
+    )
+    template_sharpness: float | None = Field(
+        None,
+        gt=0,
+        description="a template is drawn with its existence times the chance that the object lies within "
+        "template_sharpness x its radius of the predicted position, 1 - exp(-(s r)^2 / 2 sigma^2) for a position std sigma "
+        "(a young track with a wild velocity fades instead of flying off); None: existence alone",
+    )
+    heading_min_speed_mps: float = Field(
+        2.0, ge=0, description="a template turns with the track's velocity heading when faster than this; slower, it keeps its last heading"
+    )
+    existence_birth: float = Field(0.0, description="log-odds that a new track is a real object")
+    existence_hit: float = Field(1.0, ge=0, description="log-odds added per associated detection")
+    existence_miss: float = Field(1.5, ge=0, description="log-odds taken per frame the track should have been seen and was not")
+    existence_coast: float = Field(0.1, ge=0, description="log-odds taken per frame without an observation of the track (blanked, occluded)")
+    existence_max: float = Field(3.0, description="the existence log-odds saturates here (3: 0.95)")
+    merge_split_detections: bool = Field(
+        True,
+        description="detections whose cells fall (mostly) on one confirmed track's predicted template are one object "
+        "(a car seen as two segments, a walker's two legs), merged before association",
+    )
+    claim_margin_cells: int = Field(1, ge=0, description="a track's predicted template claims detection cells within this many cells of it")
+    leg_pair_distance_m: float = Field(
+        0.65, ge=0, description="two small detections (legs: every cell within leg_radius_m of the centroid) whose centroids are "
+        "at most this far apart are one walker (0: never paired)"
+    )
+    leg_radius_m: float = Field(0.25, ge=0, description="a detection is leg-sized when its cells lie within this of its centroid")
+    background_exclude_movers: bool = Field(
+        False,
+        description="cells under the predicted templates of moving tracks are not counted into the static background "
+        "(a slow walker must not become background in a short window)",
     )
     min_kernel_weight: float = Field(1e-3, ge=0, lt=1, description="kernel weights below this are skipped (speed)")
     max_kernel_radius_cells: int = Field(12, ge=0, description="largest blur radius drawn, cells")

@@ -59,6 +59,41 @@ class Detections:
             self._relative.flags.writeable = False
         return self._relative[self.offsets[m] : self.offsets[m + 1]]
 
+    def merged(self, group: np.ndarray) -> "Detections":
+        """These detections with those of equal ``group`` (M,) int joined into one object each.
+
+        The merged objects are numbered by their smallest member, in order; a centroid is the mean of
+        all its cells (a car seen as two segments, a walker's two legs: one object, one centroid)."""
+        group = np.asarray(group, np.int64)
+        if len(group) != len(self):
+            raise ValueError(f"one group per detection expected ({len(self)}); got {len(group)}")
+        if len(self) == 0:
+            return self
+        _, first, inverse = np.unique(group, return_index=True, return_inverse=True)
+        rank = np.argsort(np.argsort(first, kind="stable"), kind="stable")  # groups numbered by their first member
+        new = rank[inverse]
+        if len(first) == len(self) and np.array_equal(new, np.arange(len(self))):
+            return self
+        sizes = np.diff(self.offsets)
+        cell_group = np.repeat(new, sizes)
+        order = np.argsort(cell_group, kind="stable")
+        counts = np.bincount(new, weights=sizes, minlength=len(first)).astype(np.int64)
+        points = self.points[order]
+        offsets = np.zeros(len(counts) + 1, np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        cg = cell_group[order]
+        cx = np.bincount(cg, points[:, 0], len(counts)) / counts
+        cy = np.bincount(cg, points[:, 1], len(counts)) / counts
+        return Detections(np.stack([cx, cy], axis=-1), counts, points, offsets, self.flat_cells[order])
+
+    def extents(self) -> np.ndarray:
+        """(M,) largest distance of an object's cell centre from its centroid, metres."""
+        if len(self) == 0:
+            return np.zeros(0)
+        sizes = np.diff(self.offsets)
+        d = np.hypot(*(self.points - np.repeat(self.centroids, sizes, axis=0)).T)
+        return np.maximum.reduceat(d, self.offsets[:-1]) if len(d) else np.zeros(len(self))
+
     @classmethod
     def empty(cls) -> "Detections":
         return cls(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros(0, np.int64))
@@ -182,3 +217,28 @@ class Segmenter:
             flat_cells=flat[cell_keep],
             offsets=offsets,
         )
+
+
+def pair_legs(dets: Detections, pair_distance_m: float, leg_radius_m: float) -> np.ndarray:
+    """(M,) group of every detection: leg-sized detections (every cell within ``leg_radius_m`` of the
+    centroid) are paired, nearest pairs first and each at most once, when their centroids are at most
+    ``pair_distance_m`` apart (a walker's two legs); every other detection is a group of its own."""
+    m = len(dets)
+    group = np.arange(m)
+    if m < 2 or pair_distance_m <= 0:
+        return group
+    small = np.flatnonzero(dets.extents() <= leg_radius_m)
+    if len(small) < 2:
+        return group
+    c = dets.centroids[small]
+    d = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
+    i, j = np.nonzero(np.triu(d <= pair_distance_m, 1))
+    if len(i) == 0:
+        return group
+    used = np.zeros(len(small), bool)
+    for k in np.argsort(d[i, j], kind="stable").tolist():
+        a, b = int(i[k]), int(j[k])
+        if not (used[a] or used[b]):
+            used[a] = used[b] = True
+            group[small[b]] = small[a]
+    return group

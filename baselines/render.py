@@ -8,6 +8,12 @@ to whole cells, with weights ``exp(-d^T Sigma^-1 d / 2)`` normalised to sum to o
 ``Sigma = spread_scale^2 C`` (``spread_scale = 0`` draws the footprint at the mean only).
 For one object this is exact up to that discretisation; objects are united by adding their
 probabilities and clipping at 1 (exact while footprints of different objects do not overlap).
+
+Shape templates (the ``template`` drawing): a track's template is a (2T+1)^2 grid of decayed
+sighting counts in the object's own frame (centred on the track's position, x along its heading,
+cells of the sensor grid's size).  :func:`template_index` maps world points into it (accumulation);
+:func:`template_lookup` maps sensor cells back into it (drawing), so a rotated template is drawn
+without holes.
 """
 
 from __future__ import annotations
@@ -157,3 +163,73 @@ def _splat(out: np.ndarray, g: GridGeometry, row, col, owner, n: int, track, dr,
     cc = col[cell_of_pair] + dc[e]
     inside = (rr >= 0) & (rr < g.rows) & (cc >= 0) & (cc < g.cols)
     out += np.bincount((rr * g.cols + cc)[inside], w[e][inside], minlength=g.rows * g.cols)
+
+
+def template_index(points_w: np.ndarray, position_w: np.ndarray, heading: np.ndarray, resolution_m: float, half: int):
+    """Template cells (row, col, inside) of world points (K, 2) relative to their track's world position
+    (K, 2) and heading (K,) radians: row along the object's y, col along its x, T = ``half`` at the centre."""
+    rel = np.asarray(points_w, float) - position_w
+    c, s = np.cos(heading), np.sin(heading)
+    u = c * rel[:, 0] + s * rel[:, 1]
+    v = -s * rel[:, 0] + c * rel[:, 1]
+    col = np.floor(u / resolution_m + 0.5).astype(np.int64) + half
+    row = np.floor(v / resolution_m + 0.5).astype(np.int64) + half
+    n = 2 * half + 1
+    return row, col, (row >= 0) & (row < n) & (col >= 0) & (col < n)
+
+
+def template_lookup(geometry: GridGeometry, pose: np.ndarray, positions_w: np.ndarray, headings: np.ndarray,
+                    fractions: np.ndarray, extents: np.ndarray, min_fraction: float):
+    """The sensor cells that N tracks' templates cover, seen from sensor pose ``pose`` (x, y, yaw, world).
+
+    positions_w (N, 2), headings (N,): the tracks' world poses; fractions (N, S, S): each template's
+    share of updates in which the object was seen in each cell; extents (N,): the largest Chebyshev
+    distance (cells) of a template cell with any sighting from the centre.  Returns flat arrays
+    (flat sensor cell, track, fraction) of the covered cells with fraction >= ``min_fraction``.
+    """
+    g = geometry
+    n = len(positions_w)
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
+    if n == 0:
+        return empty
+    half = (fractions.shape[1] - 1) // 2
+    res = g.resolution_m
+    yaw = float(pose[2])
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    d = np.asarray(positions_w, float) - np.asarray(pose[:2], float)
+    centre_s = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1]], axis=-1)
+    crow, ccol, _ = g.cell_of(centre_s[:, 0], centre_s[:, 1])
+    # A rotated template reaches sqrt(2) times its extent along the grid's axes, plus the centre cell's rounding.
+    radius = np.ceil(np.asarray(extents, float) * np.sqrt(2.0)).astype(np.int64) + 1
+    radius = np.minimum(2 ** np.ceil(np.log2(np.maximum(radius, 1))).astype(np.int64), int(np.ceil(half * np.sqrt(2.0))) + 1)
+    flats, tracks, fracs = [], [], []
+    for R in np.unique(radius).tolist():
+        members = np.flatnonzero(radius == R)
+        dr, dc = square_offsets(int(R))
+        rows = crow[members, None] + dr[None, :]
+        cols = ccol[members, None] + dc[None, :]
+        on = (rows >= 0) & (rows < g.rows) & (cols >= 0) & (cols < g.cols)
+        m_idx, k = np.nonzero(on)
+        if len(k) == 0:
+            continue
+        r, c = rows[m_idx, k], cols[m_idx, k]
+        tr = members[m_idx]
+        # Sensor cell centre -> offset from the track in the object's frame: rotate by yaw - heading.
+        xs = (c - g.sensor_col) * res - centre_s[tr, 0]
+        ys = (r - g.sensor_row) * res - centre_s[tr, 1]
+        a = yaw - headings[tr]
+        ca, sa = np.cos(a), np.sin(a)
+        u = ca * xs - sa * ys
+        v = sa * xs + ca * ys
+        tc = np.floor(u / res + 0.5).astype(np.int64) + half
+        trr = np.floor(v / res + 0.5).astype(np.int64) + half
+        ok = (tc >= 0) & (tc <= 2 * half) & (trr >= 0) & (trr <= 2 * half)
+        f = np.zeros(len(tc), np.float32)
+        f[ok] = fractions[tr[ok], trr[ok], tc[ok]]
+        keep = f >= min_fraction
+        flats.append((r * g.cols + c)[keep])
+        tracks.append(tr[keep])
+        fracs.append(f[keep])
+    if not flats:
+        return empty
+    return np.concatenate(flats), np.concatenate(tracks), np.concatenate(fracs)

@@ -37,9 +37,9 @@ from . import gridmap
 from .association import Assignment, associate, gate_threshold, mahalanobis_sq
 from .background import StaticBackground
 from .config import TrackerConfig
-from .detection import Segmenter
+from .detection import Segmenter, pair_legs
 from .kalman import make_bank
-from .render import render_tracks
+from .render import render_tracks, template_index, template_lookup
 
 TRACK_DTYPE = np.dtype(
     [
@@ -51,6 +51,7 @@ TRACK_DTYPE = np.dtype(
         ("position_std", np.float64),  # metres, widest axis
         ("hits", np.int64),
         ("travelled", np.float64),  # largest distance from the birth position so far, metres
+        ("existence", np.float64),  # probability that the track is a real object (its drawn occupancy)
         ("confirmed", np.bool_),
         ("updated", np.bool_),  # assigned a detection in the latest step
     ]
@@ -103,6 +104,12 @@ class KalmanOccupancyTracker:
         self._footprints: list[np.ndarray] = []
         self._birth = np.zeros((0, 2))
         self._travelled = np.zeros(0)
+        self._exist = np.zeros(0)  # existence log-odds
+        self._heading = np.zeros(0)  # world heading of the template's x axis, radians
+        S = 2 * cfg.template_radius_cells + 1
+        self._tpl_hits = np.zeros((0, S, S), np.float32)  # decayed sightings per template cell
+        self._tpl_weight = np.zeros(0, np.float32)  # decayed number of updates
+        self._tpl_extent = np.zeros(0, np.int64)  # Chebyshev extent of the sighted template cells, cells
         self.last_detections = None
 
     # ------------------------------------------------------------------------------------------
@@ -120,21 +127,99 @@ class KalmanOccupancyTracker:
                 self.memory = self.warper.warp(self.memory, ego)
         self._updated[:] = False
         if obs is not None:
-            self.background.update(self.pose, obs)
+            claims = self._predicted_claims() if self._uses_templates() else None
+            bg_obs = obs
+            if claims is not None and cfg.background_exclude_movers and claims[1].any():
+                # The cells where moving tracks are predicted are theirs, not the background's to learn.
+                bg_obs = np.array(obs, copy=True)
+                bg_obs[0][claims[1]] = 0
+            self.background.update(self.pose, bg_obs)
             background = self.background.mask(self.pose)
-            self._observe(obs, background)
+            self._observe(obs, background, claims)
         else:
             background = self.background.mask(self.pose)
             self._coast += 1
+            self._exist -= cfg.existence_coast
         self._prune()
         self.steps += 1
         return self._render(background, obs)
 
-    def _observe(self, obs: np.ndarray, background: np.ndarray) -> None:
+    def _uses_templates(self) -> bool:
+        c = self.config
+        return c.drawing == "template" or c.merge_split_detections or c.background_exclude_movers
+
+    def _moving(self, rows=slice(None)) -> np.ndarray:
+        """Which tracks (of ``rows``) are confirmed movers: fast enough and (moving sensor) travelled far enough."""
+        cfg = self.config
+        speed = np.hypot(*self.bank.velocities()[rows].T) if len(self.bank) else np.zeros(0)
+        min_travel = cfg.moving_min_travel_m if self.sensor_moved else 0.0
+        return (speed > cfg.moving_speed_mps) & (self._hits[rows] >= cfg.min_hits) & (self._travelled[rows] >= min_travel)
+
+    def _template_cells(self, idx: np.ndarray, min_fraction: float):
+        """(flat sensor cell, track, fraction) of the templates of tracks ``idx`` at their current (predicted) poses."""
+        if len(idx) == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)
+        frac = self._tpl_hits[idx] / np.maximum(self._tpl_weight[idx], 1e-6)[:, None, None]
+        flat, k, f = template_lookup(self.geometry, self.pose, self.bank.positions()[idx], self._heading[idx], frac,
+                                     self._tpl_extent[idx], min_fraction)
+        return flat, idx[k], f
+
+    def _predicted_claims(self):
+        """Before this frame's detections: (owner, movers) -- (rows, cols) int, the confirmed track whose
+        predicted template (grown by ``claim_margin_cells``) covers each cell (-1: none), and bool, the
+        cells so covered by moving tracks."""
+        cfg, g = self.config, self.geometry
+        owner = np.full(g.shape, -1, np.int64)
+        movers = np.zeros(g.shape, bool)
+        idx = np.flatnonzero((self._hits >= cfg.min_hits) & (self._tpl_weight > 0))
+        if len(idx) == 0:
+            return owner, movers
+        flat, track, _ = self._template_cells(idx, cfg.template_min_fraction)
+        owner.reshape(-1)[flat] = track
+        if cfg.claim_margin_cells > 0:
+            from scipy import ndimage
+
+            size = 2 * cfg.claim_margin_cells + 1
+            grown = ndimage.grey_dilation(owner + 1, size=(size, size)) - 1
+            owner = np.where(owner >= 0, owner, grown)
+        moving = np.zeros(len(self.bank) + 1, bool)
+        moving[:-1] = self._moving()
+        movers = moving[owner]  # owner -1 reads the last entry: False
+        return owner, movers
+
+    def _observe(self, obs: np.ndarray, background: np.ndarray, claims=None) -> None:
         cfg, g = self.config, self.geometry
         # Cluster all occupied cells: a cluster mostly made of background is static structure coming
         # into view (a wall revealed as the sensor drives by), not an object.
         dets = self.segmenter(obs[1] > 0, self.pose, structure=background, max_structure_fraction=cfg.max_structure_fraction)
+        if len(dets) > 1:
+            group = np.arange(len(dets))
+            if cfg.merge_split_detections and claims is not None:
+                # Detections mostly on one confirmed track's predicted template are that object's parts.
+                owner = claims[0].reshape(-1)[dets.flat_cells]
+                sizes = np.diff(dets.offsets)
+                det_of_cell = np.repeat(np.arange(len(dets)), sizes)
+                on = owner >= 0
+                if on.any():
+                    key = det_of_cell[on] * (len(self.bank) + 1) + owner[on]
+                    u, cnt = np.unique(key, return_counts=True)
+                    d_u, t_u = np.divmod(u, len(self.bank) + 1)
+                    best = np.lexsort((-cnt, d_u))  # per detection, its most covering track first
+                    first = np.ones(len(best), bool)
+                    first[1:] = d_u[best][1:] != d_u[best][:-1]
+                    d_b, t_b, c_b = d_u[best][first], t_u[best][first], cnt[best][first]
+                    claimed = c_b * 2 >= sizes[d_b]  # at least half its cells
+                    lead = {}
+                    for d, t in zip(d_b[claimed].tolist(), t_b[claimed].tolist()):
+                        group[d] = lead.setdefault(t, d)
+            if cfg.leg_pair_distance_m > 0:
+                legs = pair_legs(dets, cfg.leg_pair_distance_m, cfg.leg_radius_m)
+                alone = group == np.arange(len(dets))  # not merged into a track's object already
+                pair_lead = legs[legs != np.arange(len(dets))]
+                partner = np.flatnonzero(legs != np.arange(len(dets)))
+                both = alone[partner] & alone[pair_lead]
+                group[partner[both]] = pair_lead[both]
+            dets = dets.merged(group)
         self.last_detections = dets
         n, m = len(self.bank), len(dets)
         if n and m:
@@ -150,6 +235,13 @@ class KalmanOccupancyTracker:
             dets.anchor_footprints(anchors)
         for i, j in zip(ti.tolist(), di.tolist()):
             self._footprints[i] = dets.footprint(j)
+        if len(ti):
+            self._exist[ti] = np.minimum(self._exist[ti] + cfg.existence_hit, cfg.existence_max)
+            speed = np.hypot(*self.bank.velocities()[ti].T)
+            turn = speed > cfg.heading_min_speed_mps
+            v = self.bank.velocities()[ti[turn]]
+            self._heading[ti[turn]] = np.arctan2(v[:, 1], v[:, 0])
+            self._add_sightings(ti, dets, di, self.bank.positions()[ti])
         if cfg.persist_static_occupancy:
             vis = obs[0] > 0
             self.memory[vis] = obs[1][vis]
@@ -175,6 +267,8 @@ class KalmanOccupancyTracker:
             seen[inside] = obs[0][row[inside], col[inside]] > 0
             self._misses[um[seen]] += 1
             self._coast[um[~seen]] += 1
+            self._exist[um[seen]] -= cfg.existence_miss
+            self._exist[um[~seen]] -= cfg.existence_coast
         born = a.unmatched_detections
         if len(born):
             self.bank.add(dets.centroids[born])
@@ -188,8 +282,35 @@ class KalmanOccupancyTracker:
             self._footprints.extend(dets.footprint(j) for j in born)
             self._birth = np.concatenate([self._birth, dets.centroids[born]])
             self._travelled = np.concatenate([self._travelled, np.zeros(k)])
+            self._exist = np.concatenate([self._exist, np.full(k, cfg.existence_birth)])
+            self._heading = np.concatenate([self._heading, np.zeros(k)])
+            S = self._tpl_hits.shape[1]
+            self._tpl_hits = np.concatenate([self._tpl_hits, np.zeros((k, S, S), np.float32)])
+            self._tpl_weight = np.concatenate([self._tpl_weight, np.zeros(k, np.float32)])
+            self._tpl_extent = np.concatenate([self._tpl_extent, np.zeros(k, np.int64)])
+            self._add_sightings(np.arange(len(self.bank) - k, len(self.bank)), dets, born, dets.centroids[born])
         if len(self.bank):
             self._travelled = np.maximum(self._travelled, np.hypot(*(self.bank.positions() - self._birth).T))
+
+    def _add_sightings(self, tracks: np.ndarray, dets, which: np.ndarray, anchors: np.ndarray) -> None:
+        """Accumulate detections ``which`` into the templates of ``tracks``, relative to ``anchors`` (world)."""
+        cfg = self.config
+        if len(tracks) == 0:
+            return
+        self._tpl_hits[tracks] *= np.float32(cfg.template_decay)
+        self._tpl_weight[tracks] = self._tpl_weight[tracks] * np.float32(cfg.template_decay) + 1
+        sizes = dets.offsets[which + 1] - dets.offsets[which]
+        cells = np.concatenate([np.arange(dets.offsets[j], dets.offsets[j + 1]) for j in which.tolist()])
+        owner = np.repeat(tracks, sizes)
+        T = cfg.template_radius_cells
+        row, col, ok = template_index(dets.points[cells], np.repeat(anchors, sizes, axis=0), self._heading[owner],
+                                      self.geometry.resolution_m, T)
+        # Fancy-index += adds once per distinct cell even where two points fall into one template cell:
+        # a sighting is a 0/1 mask per update.
+        self._tpl_hits[owner[ok], row[ok], col[ok]] += 1
+        ext = np.zeros(len(self.bank), np.int64)
+        np.maximum.at(ext, owner[ok], np.maximum(np.abs(row[ok] - T), np.abs(col[ok] - T)))
+        self._tpl_extent[tracks] = np.maximum(self._tpl_extent[tracks], ext[tracks])
 
     def _position_std(self) -> np.ndarray:
         C = self.bank.position_covs()
@@ -217,6 +338,8 @@ class KalmanOccupancyTracker:
             self._misses, self._coast, self._updated = self._misses[keep], self._coast[keep], self._updated[keep]
             self._birth, self._travelled = self._birth[keep], self._travelled[keep]
             self._footprints = [f for f, k in zip(self._footprints, keep) if k]
+            self._exist, self._heading = self._exist[keep], self._heading[keep]
+            self._tpl_hits, self._tpl_weight, self._tpl_extent = self._tpl_hits[keep], self._tpl_weight[keep], self._tpl_extent[keep]
 
     def _render(self, background: np.ndarray, obs: np.ndarray | None) -> np.ndarray:
         cfg, g = self.config, self.geometry
@@ -225,7 +348,20 @@ class KalmanOccupancyTracker:
             draw &= ~self._updated  # just seen: the observation already shows them
         idx = np.flatnonzero(draw)
         yaw = float(self.pose[2])
-        if len(idx):
+        if cfg.drawing == "template":
+            out = np.zeros(g.rows * g.cols, np.float32)
+            flat, track, _ = self._template_cells(idx, cfg.template_min_fraction)
+            if len(flat):
+                p = 1.0 / (1.0 + np.exp(-self._exist[idx]))
+                if cfg.template_sharpness is not None:
+                    radius = cfg.template_sharpness * np.maximum(self._tpl_extent[idx], 1) * g.resolution_m
+                    sigma2 = np.maximum(self._position_std()[idx] ** 2, 1e-12)
+                    p = p * -np.expm1(-0.5 * radius**2 / sigma2)
+                value = np.zeros(len(self.bank), np.float32)
+                value[idx] = p
+                np.maximum.at(out, flat, value[track])
+            out = out.reshape(g.shape)
+        elif len(idx):
             centres = gridmap.world_to_sensor(self.pose, self.bank.positions()[idx])
             covs = gridmap.rotate_covariances(self.bank.position_covs()[idx], -yaw)
             out = render_tracks(
@@ -264,6 +400,7 @@ class KalmanOccupancyTracker:
             out["position_std"] = self._position_std()
             out["hits"] = self._hits
             out["travelled"] = self._travelled
+            out["existence"] = 1.0 / (1.0 + np.exp(-self._exist))
             out["confirmed"] = self._hits >= self.config.min_hits
             out["updated"] = self._updated
         if confirmed_only:

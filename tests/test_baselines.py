@@ -75,7 +75,7 @@ def test_constant_velocity_object_is_predicted_to_the_right_cells_ten_frames_ahe
         out = tr.step(None)
         assert cells_over(out) == box_cells(-3.0 + v * DT * t, 1.0), f"frame {t}"
     # With the uncertainty blur, the most probable cell is still the object's centre cell.
-    tr = KalmanOccupancyTracker(spread_scale=1.0, process_noise_accel=0.5)
+    tr = KalmanOccupancyTracker(drawing="blur", spread_scale=1.0, process_noise_accel=0.5)
     tr.reset(G)
     for t in range(10):
         tr.step(draw_box(blank_frame(), -3.0 + v * DT * t, 1.0))
@@ -259,7 +259,7 @@ def test_empty_frames_no_objects_and_hundreds_of_objects():
     f = blank_frame()
     f[1, 2:50:3, 2:50:3] = 1
     n = int(f[1].sum())
-    tr = KalmanOccupancyTracker(background_min_observations=50, spread_scale=0.0)
+    tr = KalmanOccupancyTracker(background_min_observations=50, spread_scale=0.0, leg_pair_distance_m=0.0)  # no leg pairs
     tr.reset(G)
     for _ in range(3):
         out = tr.step(f)
@@ -599,3 +599,135 @@ def test_tune_search_space_scales_its_cell_ranges_with_the_grid():
     s = space_for_resolution(SEARCH_SPACE, 1.0)
     assert s["cluster_distance_m"][1:] == pytest.approx((1.25, 6.0))  # 0.25-1.2 m on 0.2 m cells, five times on 1 m cells
     assert s["process_noise_accel"] == SEARCH_SPACE["process_noise_accel"]  # dynamics are physical: not scaled
+
+
+# --- issue 43: shape templates, existence, split detections ------------------------------------
+def test_coasting_walker_template_is_drawn_at_its_predicted_position_while_its_existence_holds():
+    v = 1.6  # one 0.2 m cell per frame along x
+    tr = KalmanOccupancyTracker()  # the default drawing: templates
+    tr.reset(G)
+    for t in range(10):
+        tr.step(draw_box(blank_frame(), -3.0 + v * DT * t, 1.0, half_cells=1))
+    for k, t in enumerate(range(10, 20)):
+        out = tr.step(None)
+        (track,) = tr.tracks()
+        truth = box_cells(-3.0 + v * DT * t, 1.0)
+        if track["existence"] > 0.5:
+            assert truth <= cells_over(out), f"blanked frame {k + 1}: the walker is not drawn where it is"
+            assert len(cells_over(out) - truth) <= 3, f"blanked frame {k + 1}: drawn far bigger than the walker"
+            assert min(out[r, c] for r, c in truth) == pytest.approx(track["existence"], rel=1e-5)
+        else:
+            assert k >= 5
+    # The blur drawing spreads the same walker under the threshold within a few frames (why templates).
+    tr = KalmanOccupancyTracker(drawing="blur")
+    tr.reset(G)
+    for t in range(10):
+        tr.step(draw_box(blank_frame(), -3.0 + v * DT * t, 1.0, half_cells=1))
+    lost = [not box_cells(-3.0 + v * DT * t, 1.0) <= cells_over(tr.step(None)) for t in range(10, 20)]
+    assert any(lost[:5])
+
+
+def test_existence_fades_while_coasting_and_ends_the_drawing():
+    tr = KalmanOccupancyTracker(existence_coast=0.5, existence_max=3.0)
+    tr.reset(G)
+    for t in range(8):
+        tr.step(draw_box(blank_frame(), -3.0 + 1.6 * DT * t, 1.0))
+    drawn = []
+    for _ in range(10):
+        out = tr.step(None)
+        drawn.append(bool((out >= 0.5).any()))
+    # log-odds 3 - 0.5 k: probability >= 0.5 for 6 frames, then under it: nothing drawn.
+    assert drawn == [True] * 6 + [False] * 4
+
+
+def test_template_accumulates_sightings_and_turns_with_the_heading():
+    from baselines.render import template_index, template_lookup
+
+    # A 1.0 x 0.4 m bar along x at the origin, template heading 0; drawn with heading 90 deg it stands along y.
+    pts = np.array([[x, y] for x in np.arange(-0.4, 0.41, 0.2) for y in (-0.1, 0.1)])
+    T = 5
+    hits = np.zeros((1, 2 * T + 1, 2 * T + 1), np.float32)
+    row, col, ok = template_index(pts + 0.1, np.array([[0.1, 0.1]]), np.zeros(len(pts)), 0.2, T)
+    assert ok.all()
+    hits[0, row, col] = 1
+    extent = np.array([int(max(abs(row - T).max(), abs(col - T).max()))])
+    pose = np.zeros(3)
+    flat, track, frac = template_lookup(G, pose, np.array([[0.0, 0.0]]), np.array([0.0]), hits, extent, 0.5)
+    r, c = np.divmod(flat, G.cols)
+    assert np.ptp(c) == 4 and np.ptp(r) == 1  # 5 cells along x, 2 along y
+    flat, track, frac = template_lookup(G, pose, np.array([[0.0, 0.0]]), np.array([np.pi / 2]), hits, extent, 0.5)
+    r, c = np.divmod(flat, G.cols)
+    assert np.ptp(r) == 4 and np.ptp(c) == 1 and len(flat) == 10  # turned: along y, no holes
+
+
+def test_a_car_seen_as_two_segments_stays_one_track():
+    v = 3.2  # two cells per frame along x
+    tr = KalmanOccupancyTracker()
+    tr.reset(G)
+
+    def car(t: float, split: bool) -> np.ndarray:
+        f = blank_frame()
+        r, c, _ = G.cell_of(-4.0 + v * DT * t, -1.0)
+        f[1, r - 4 : r + 5, c - 10 : c + 11] = 1  # 4.2 x 1.8 m
+        if split:
+            f[1, r - 4 : r + 5, c - 3 : c + 4] = 0  # a post in front hides its middle: two segments 1.4 m apart
+        return f
+
+    for t in range(6):
+        tr.step(car(t, False))
+    (before,) = tr.tracks()
+    for t in range(6, 10):
+        tr.step(car(t, True))
+        assert len(tr.last_detections) == 1, f"frame {t}: the two segments were not merged"
+        tracks = tr.tracks(confirmed_only=False)
+        assert len(tracks) == 1 and tracks["id"][0] == before["id"], f"frame {t}"
+    assert tracks["vx"][0] == pytest.approx(v, abs=0.3)
+    # Without the merge the two segments are two detections, one of them starting a new track.
+    tr = KalmanOccupancyTracker(merge_split_detections=False)
+    tr.reset(G)
+    for t in range(8):
+        tr.step(car(t, t >= 6))
+    assert len(tr.tracks(confirmed_only=False)) >= 2
+
+
+def test_a_walkers_two_legs_are_one_detection_and_one_track():
+    v = 1.2
+    tr = KalmanOccupancyTracker()
+    tr.reset(G)
+    for t in range(12):
+        f = blank_frame()
+        x = -3.0 + v * DT * t
+        # Legs 0.6 m apart (beyond the 0.45 m cluster distance) every other frame, 0.4 m (one cluster) between.
+        gap = 0.6 if t % 2 else 0.4
+        draw_box(f, x, 0.8, 0)
+        draw_box(f, x, 0.8 + gap, 0)
+        tr.step(f)
+        assert len(tr.last_detections) == 1, f"frame {t}"
+    (track,) = tr.tracks(confirmed_only=False)
+    assert track["y"] == pytest.approx(1.05, abs=0.15) and track["vx"] == pytest.approx(v, abs=0.3)
+    # Leg pairing off: the wide frames give two detections.
+    tr = KalmanOccupancyTracker(leg_pair_distance_m=0.0)
+    tr.reset(G)
+    f = draw_box(draw_box(blank_frame(), 0.0, 0.8, 0), 0.0, 1.4, 0)
+    tr.step(f)
+    assert len(tr.last_detections) == 2
+
+
+def test_detections_merge_and_leg_pairs():
+    from baselines.detection import pair_legs
+
+    seg = Segmenter(G, 0.45)
+    f = blank_frame()
+    for x, y in ((0.0, 0.0), (0.0, 0.6), (3.0, 0.0), (3.0, 2.0)):  # a leg pair, then two far apart
+        draw_box(f, x, y, 0)
+    f[1, 40:45, 5] = 1  # a 1 m bar: not leg-sized
+    d = seg(f[1] > 0, np.zeros(3))
+    assert len(d) == 5
+    group = pair_legs(d, 0.7, 0.25)
+    assert len(set(group.tolist())) == 4
+    m = d.merged(group)
+    assert len(m) == 4 and m.sizes.sum() == d.sizes.sum()
+    c = m.centroids[np.argmin(np.hypot(*m.centroids.T))]
+    assert c == pytest.approx([0.0, 0.3])
+    assert sorted(m.flat_cells.tolist()) == sorted(d.flat_cells.tolist())
+    assert d.merged(np.arange(5)) is d
