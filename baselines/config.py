@@ -97,6 +97,9 @@ class TrackerConfig(BaseModel):
         "template_sharpness x its radius of the predicted position, 1 - exp(-(s r)^2 / 2 sigma^2) for a position std sigma "
         "(a young track with a wild velocity fades instead of flying off); None: existence alone",
     )
+    template_anchor: Literal["filtered", "centroid"] = Field(
+        "filtered", description="sightings are accumulated relative to the track's filtered position or to the detection's centroid"
+    )
     heading_min_speed_mps: float = Field(
         2.0, ge=0, description="a template turns with the track's velocity heading when faster than this; slower, it keeps its last heading"
     )
@@ -109,6 +112,20 @@ class TrackerConfig(BaseModel):
         True,
         description="detections whose cells fall (mostly) on one confirmed track's predicted template are one object "
         "(a car seen as two segments, a walker's two legs), merged before association",
+    )
+    register_detections: bool = Field(
+        True,
+        description="a detection associated to a track with a template is measured where it best overlaps that template "
+        "(the object's own frame), not at its centroid: the centroid of what is visible of a car creeps as its sides come into view",
+    )
+    register_min_extent_cells: int = Field(
+        4, ge=0, description="only templates reaching this many cells from their centre are registered (a walker's few cells "
+        "are measured better by their centroid)"
+    )
+    register_search_cells: int = Field(8, ge=1, description="registration searches shifts of up to this many cells around the prediction")
+    register_min_overlap: float = Field(
+        0.3, ge=0, le=1, description="a detection overlapping its template by less than this (summed fraction per cell) is measured "
+        "at its centroid and starts the template again"
     )
     claim_margin_cells: int = Field(1, ge=0, description="a track's predicted template claims detection cells within this many cells of it")
     leg_pair_distance_m: float = Field(

@@ -187,31 +187,89 @@ class KalmanOccupancyTracker:
         movers = moving[owner]  # owner -1 reads the last entry: False
         return owner, movers
 
+    def _claimed_by(self, dets, owner: np.ndarray) -> np.ndarray:
+        """(M,) the track whose predicted template covers at least half of each detection's cells, or -1."""
+        out = np.full(len(dets), -1, np.int64)
+        if len(dets) == 0 or len(self.bank) == 0:
+            return out
+        own = owner.reshape(-1)[dets.flat_cells]
+        on = own >= 0
+        if not on.any():
+            return out
+        sizes = np.diff(dets.offsets)
+        det_of_cell = np.repeat(np.arange(len(dets)), sizes)
+        base = len(self.bank) + 1
+        u, cnt = np.unique(det_of_cell[on] * base + own[on], return_counts=True)
+        d_u, t_u = np.divmod(u, base)
+        best = np.lexsort((-cnt, d_u))  # per detection, its most covering track first
+        first = np.ones(len(best), bool)
+        first[1:] = d_u[best][1:] != d_u[best][:-1]
+        d_b, t_b, c_b = d_u[best][first], t_u[best][first], cnt[best][first]
+        ok = c_b * 2 >= sizes[d_b]
+        out[d_b[ok]] = t_b[ok]
+        return out
+
+    def _register(self, tracks: np.ndarray, dets, which: np.ndarray):
+        """Positions (k, 2) world of detections ``which`` found by sliding each onto its track's template
+        (whole-cell shifts around the predicted position, refined by a parabola), and whether each fits
+        (its best overlap at least ``register_min_overlap`` of its cells)."""
+        cfg, res = self.config, self.geometry.resolution_m
+        K = cfg.register_search_cells
+        d = np.arange(-K, K + 1)
+        sx, sy = np.meshgrid(d, d, indexing="xy")
+        shifts = np.stack([sx.ravel(), sy.ravel()], axis=-1) * res  # (S, 2), world metres
+        S = len(shifts)
+        sizes = dets.offsets[which + 1] - dets.offsets[which]
+        cells = np.concatenate([np.arange(dets.offsets[j], dets.offsets[j + 1]) for j in which.tolist()])
+        pair = np.repeat(np.arange(len(tracks)), sizes)
+        pred = self.bank.positions()[tracks]
+        T = cfg.template_radius_cells
+        frac = self._tpl_hits[tracks] / np.maximum(self._tpl_weight[tracks], 1e-6)[:, None, None]
+        pts = dets.points[cells]
+        # Every (cell, shift): the template cell it lands on with the object at pred + shift.
+        pp = np.repeat(pair, S)
+        origin = pred[pp] + np.tile(shifts, (len(cells), 1))
+        row, col, ok = template_index(np.repeat(pts, S, axis=0), origin, self._heading[tracks][pp], res, T)
+        v = np.zeros(len(pp), np.float32)
+        v[ok] = frac[pp[ok], row[ok], col[ok]]
+        score = np.zeros((len(tracks), S))
+        np.add.at(score, (pp, np.tile(np.arange(S), len(cells))), v)
+        # Ties go to the smallest shift (the filter's own prediction).
+        best = np.argmax(score - 1e-3 * (sx.ravel() ** 2 + sy.ravel() ** 2)[None, :], axis=1)
+        top = score[np.arange(len(tracks)), best]
+        sc = score.reshape(len(tracks), 2 * K + 1, 2 * K + 1)  # [pair, y, x]
+        by, bx = np.divmod(best, 2 * K + 1)
+        off = np.stack([bx - K, by - K], axis=-1).astype(float)
+        for axis, (b, name) in enumerate(((bx, "x"), (by, "y"))):
+            inner = (b > 0) & (b < 2 * K)
+            i = np.flatnonzero(inner)
+            if len(i) == 0:
+                continue
+            if axis == 0:
+                lo, mid, hi = sc[i, by[i], bx[i] - 1], sc[i, by[i], bx[i]], sc[i, by[i], bx[i] + 1]
+            else:
+                lo, mid, hi = sc[i, by[i] - 1, bx[i]], sc[i, by[i], bx[i]], sc[i, by[i] + 1, bx[i]]
+            den = lo - 2 * mid + hi
+            step = np.where(den < 0, 0.5 * (lo - hi) / np.where(den < 0, den, -1.0), 0.0)
+            off[i, axis] += np.clip(step, -0.5, 0.5)
+        return pred + off * res, top >= cfg.register_min_overlap * sizes
+
     def _observe(self, obs: np.ndarray, background: np.ndarray, claims=None) -> None:
         cfg, g = self.config, self.geometry
         # Cluster all occupied cells: a cluster mostly made of background is static structure coming
         # into view (a wall revealed as the sensor drives by), not an object.
         dets = self.segmenter(obs[1] > 0, self.pose, structure=background, max_structure_fraction=cfg.max_structure_fraction)
+        claimed = np.full(len(dets), -1, np.int64)
+        use_claims = cfg.merge_split_detections and claims is not None
+        if use_claims:
+            claimed = self._claimed_by(dets, claims[0])
         if len(dets) > 1:
             group = np.arange(len(dets))
-            if cfg.merge_split_detections and claims is not None:
+            if use_claims:
                 # Detections mostly on one confirmed track's predicted template are that object's parts.
-                owner = claims[0].reshape(-1)[dets.flat_cells]
-                sizes = np.diff(dets.offsets)
-                det_of_cell = np.repeat(np.arange(len(dets)), sizes)
-                on = owner >= 0
-                if on.any():
-                    key = det_of_cell[on] * (len(self.bank) + 1) + owner[on]
-                    u, cnt = np.unique(key, return_counts=True)
-                    d_u, t_u = np.divmod(u, len(self.bank) + 1)
-                    best = np.lexsort((-cnt, d_u))  # per detection, its most covering track first
-                    first = np.ones(len(best), bool)
-                    first[1:] = d_u[best][1:] != d_u[best][:-1]
-                    d_b, t_b, c_b = d_u[best][first], t_u[best][first], cnt[best][first]
-                    claimed = c_b * 2 >= sizes[d_b]  # at least half its cells
-                    lead = {}
-                    for d, t in zip(d_b[claimed].tolist(), t_b[claimed].tolist()):
-                        group[d] = lead.setdefault(t, d)
+                lead = {}
+                for d in np.flatnonzero(claimed >= 0).tolist():
+                    group[d] = lead.setdefault(int(claimed[d]), d)
             if cfg.leg_pair_distance_m > 0:
                 legs = pair_legs(dets, cfg.leg_pair_distance_m, cfg.leg_radius_m)
                 alone = group == np.arange(len(dets))  # not merged into a track's object already
@@ -219,16 +277,35 @@ class KalmanOccupancyTracker:
                 partner = np.flatnonzero(legs != np.arange(len(dets)))
                 both = alone[partner] & alone[pair_lead]
                 group[partner[both]] = pair_lead[both]
-            dets = dets.merged(group)
+            merged = dets.merged(group)
+            if merged is not dets:
+                dets = merged
+                if use_claims:
+                    claimed = self._claimed_by(dets, claims[0])
         self.last_detections = dets
         n, m = len(self.bank), len(dets)
         if n and m:
             d2 = mahalanobis_sq(self.bank.positions(), self.bank.innovation_covs(), dets.centroids)
+            if use_claims:
+                # A detection on a track's predicted template is that track's, whatever its centroid (a car's
+                # visible centroid jumps as its sides come into view): inside the gate.
+                j = np.flatnonzero(claimed >= 0)
+                d2[claimed[j], j] = np.minimum(d2[claimed[j], j], 0.5 * self.gate)
             a = associate(d2, self.gate, cfg.association)
         else:
             a = Assignment(np.zeros((0, 2), np.int64), np.arange(n), np.arange(m))
         ti, di = a.matches[:, 0], a.matches[:, 1]
-        self.bank.update(ti, dets.centroids[di])
+        z = dets.centroids[di].copy()
+        if cfg.register_detections and len(ti):
+            sel = np.flatnonzero((self._tpl_weight[ti] > 0) & (self._tpl_extent[ti] >= cfg.register_min_extent_cells))
+            if len(sel):
+                z_reg, ok = self._register(ti[sel], dets, di[sel])
+                z[sel[ok]] = z_reg[ok]
+                # A detection that does not fit the template at all: the shape starts again from it.
+                self._tpl_hits[ti[sel[~ok]]] = 0
+                self._tpl_weight[ti[sel[~ok]]] = 0
+                self._tpl_extent[ti[sel[~ok]]] = 0
+        self.bank.update(ti, z)
         if len(ti):
             anchors = dets.centroids.copy()
             anchors[di] = self.bank.positions()[ti]
@@ -241,7 +318,7 @@ class KalmanOccupancyTracker:
             turn = speed > cfg.heading_min_speed_mps
             v = self.bank.velocities()[ti[turn]]
             self._heading[ti[turn]] = np.arctan2(v[:, 1], v[:, 0])
-            self._add_sightings(ti, dets, di, self.bank.positions()[ti])
+            self._add_sightings(ti, dets, di, self.bank.positions()[ti] if cfg.template_anchor == "filtered" else dets.centroids[di])
         if cfg.persist_static_occupancy:
             vis = obs[0] > 0
             self.memory[vis] = obs[1][vis]
