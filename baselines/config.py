@@ -52,7 +52,7 @@ class TrackerConfig(BaseModel):
     association: Literal["hungarian", "greedy"] = "hungarian"
 
     # --- track management (baselines.tracker) ---------------------------------------------------
-    min_hits: int = Field(2, ge=1, description="a track is confirmed at its min_hits-th associated detection")
+    min_hits: int = Field(3, ge=1, description="a track is confirmed at its min_hits-th associated detection")
     max_age: int = Field(3, ge=0, description="a confirmed track dies after more than max_age consecutive missed frames")
     max_coast_frames: int = Field(
         60, ge=0, description="frames a track may go without update while blanked or occluded before it is dropped"
@@ -88,7 +88,7 @@ class TrackerConfig(BaseModel):
         0.9, gt=0, le=1, description="per update, a template's accumulated sightings are multiplied by this (a changing silhouette)"
     )
     template_min_fraction: float = Field(
-        0.3, gt=0, le=1, description="a template cell is drawn when the track was seen there in at least this (decayed) fraction of its updates"
+        0.25, gt=0, le=1, description="a template cell is drawn when the track was seen there in at least this (decayed) fraction of its updates"
     )
     template_sharpness: float | None = Field(
         None,
@@ -96,6 +96,15 @@ class TrackerConfig(BaseModel):
         description="a template is drawn with its existence times the chance that the object lies within "
         "template_sharpness x its radius of the predicted position, 1 - exp(-(s r)^2 / 2 sigma^2) for a position std sigma "
         "(a young track with a wild velocity fades instead of flying off); None: existence alone",
+    )
+    template_spread_std: float = Field(
+        0.0, ge=0, description="a template is also drawn this many position stds either side of its predicted position, along "
+        "the widest axis of the position uncertainty (0: at the predicted position only)"
+    )
+    draw_movers_only: bool = Field(
+        True,
+        description="drawing 'template' with persist_static_occupancy: only movers (tracks whose cells left the memory at "
+        "their latest update) are drawn; the memory already keeps every other track's cells where they were last seen",
     )
     template_anchor: Literal["filtered", "centroid"] = Field(
         "filtered", description="sightings are accumulated relative to the track's filtered position or to the detection's centroid"

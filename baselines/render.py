@@ -179,13 +179,17 @@ def template_index(points_w: np.ndarray, position_w: np.ndarray, heading: np.nda
 
 
 def template_lookup(geometry: GridGeometry, pose: np.ndarray, positions_w: np.ndarray, headings: np.ndarray,
-                    fractions: np.ndarray, extents: np.ndarray, min_fraction: float):
+                    fractions: np.ndarray, extents: np.ndarray | None, min_fraction: float):
     """The sensor cells that N tracks' templates cover, seen from sensor pose ``pose`` (x, y, yaw, world).
 
     positions_w (N, 2), headings (N,): the tracks' world poses; fractions (N, S, S): each template's
-    share of updates in which the object was seen in each cell; extents (N,): the largest Chebyshev
-    distance (cells) of a template cell with any sighting from the centre.  Returns flat arrays
-    (flat sensor cell, track, fraction) of the covered cells with fraction >= ``min_fraction``.
+    share of updates in which the object was seen in each cell; extents: unused (kept for callers).
+    Returns flat arrays (flat sensor cell, track, fraction) of the covered cells with fraction >= ``min_fraction``,
+    one entry per (cell, track).
+
+    The template cells at or above the fraction are carried into the sensor grid; a template turned by other
+    than a multiple of 90 degrees against the grid is sampled at four points per cell (a quarter cell
+    from its centre either way), so that it is drawn without holes.
     """
     g = geometry
     n = len(positions_w)
@@ -194,42 +198,36 @@ def template_lookup(geometry: GridGeometry, pose: np.ndarray, positions_w: np.nd
         return empty
     half = (fractions.shape[1] - 1) // 2
     res = g.resolution_m
+    track, tr, tc = np.nonzero(fractions >= min_fraction)
+    if len(track) == 0:
+        return empty
+    frac = fractions[track, tr, tc]
+    u = (tc - half) * res  # object frame, metres
+    v = (tr - half) * res
     yaw = float(pose[2])
+    a = np.asarray(headings, float) - yaw  # the template's turn against the sensor grid
+    quarter = np.abs(np.remainder(a + np.pi / 4, np.pi / 2) - np.pi / 4) > 1e-6
+    ca, sa = np.cos(a), np.sin(a)
     cy, sy = np.cos(yaw), np.sin(yaw)
     d = np.asarray(positions_w, float) - np.asarray(pose[:2], float)
     centre_s = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1]], axis=-1)
-    crow, ccol, _ = g.cell_of(centre_s[:, 0], centre_s[:, 1])
-    # A rotated template reaches sqrt(2) times its extent along the grid's axes, plus the centre cell's rounding.
-    radius = np.ceil(np.asarray(extents, float) * np.sqrt(2.0)).astype(np.int64) + 1
-    radius = np.minimum(2 ** np.ceil(np.log2(np.maximum(radius, 1))).astype(np.int64), int(np.ceil(half * np.sqrt(2.0))) + 1)
-    flats, tracks, fracs = [], [], []
-    for R in np.unique(radius).tolist():
-        members = np.flatnonzero(radius == R)
-        dr, dc = square_offsets(int(R))
-        rows = crow[members, None] + dr[None, :]
-        cols = ccol[members, None] + dc[None, :]
-        on = (rows >= 0) & (rows < g.rows) & (cols >= 0) & (cols < g.cols)
-        m_idx, k = np.nonzero(on)
-        if len(k) == 0:
-            continue
-        r, c = rows[m_idx, k], cols[m_idx, k]
-        tr = members[m_idx]
-        # Sensor cell centre -> offset from the track in the object's frame: rotate by yaw - heading.
-        xs = (c - g.sensor_col) * res - centre_s[tr, 0]
-        ys = (r - g.sensor_row) * res - centre_s[tr, 1]
-        a = yaw - headings[tr]
-        ca, sa = np.cos(a), np.sin(a)
-        u = ca * xs - sa * ys
-        v = sa * xs + ca * ys
-        tc = np.floor(u / res + 0.5).astype(np.int64) + half
-        trr = np.floor(v / res + 0.5).astype(np.int64) + half
-        ok = (tc >= 0) & (tc <= 2 * half) & (trr >= 0) & (trr <= 2 * half)
-        f = np.zeros(len(tc), np.float32)
-        f[ok] = fractions[tr[ok], trr[ok], tc[ok]]
-        keep = f >= min_fraction
-        flats.append((r * g.cols + c)[keep])
-        tracks.append(tr[keep])
-        fracs.append(f[keep])
-    if not flats:
-        return empty
-    return np.concatenate(flats), np.concatenate(tracks), np.concatenate(fracs)
+    sub = quarter[track]
+    if sub.any():
+        k = np.flatnonzero(sub)
+        q = 0.25 * res
+        du = np.array([-q, q, -q, q])
+        dv = np.array([-q, -q, q, q])
+        track = np.concatenate([track[~sub], np.repeat(track[k], 4)])
+        frac = np.concatenate([frac[~sub], np.repeat(frac[k], 4)])
+        u = np.concatenate([u[~sub], (u[k, None] + du).ravel()])
+        v = np.concatenate([v[~sub], (v[k, None] + dv).ravel()])
+    x = centre_s[track, 0] + ca[track] * u - sa[track] * v
+    y = centre_s[track, 1] + sa[track] * u + ca[track] * v
+    row, col, inside = g.cell_of(x, y)
+    flat = (row * g.cols + col)[inside]
+    track, frac = track[inside], frac[inside].astype(np.float32)
+    if sub.any():
+        key, first = np.unique(track * (g.rows * g.cols) + flat, return_index=True)
+        track, flat = np.divmod(key, g.rows * g.cols)
+        frac = frac[first]
+    return flat, track, frac

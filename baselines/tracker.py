@@ -60,6 +60,13 @@ TRACK_DTYPE = np.dtype(
 _LEAVE_MARGIN_CELLS = 10  # a track whose centre is this many cells outside the grid has left it (2 m on 0.2 m cells)
 
 
+def _ragged_cells(offsets: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(indices of the cells of objects ``which`` in a ragged array with ``offsets``, in that order; their sizes)."""
+    start, sizes = offsets[which], offsets[which + 1] - offsets[which]
+    within = np.arange(int(sizes.sum())) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    return np.repeat(start, sizes) + within, sizes
+
+
 def _config_with(config: TrackerConfig | None, overrides: dict) -> TrackerConfig:
     base = config or TrackerConfig()
     if not overrides:
@@ -105,6 +112,7 @@ class KalmanOccupancyTracker:
         self._birth = np.zeros((0, 2))
         self._travelled = np.zeros(0)
         self._exist = np.zeros(0)  # existence log-odds
+        self._mover = np.zeros(0, bool)  # at its latest update, was the track a mover (its cells left the memory)?
         self._heading = np.zeros(0)  # world heading of the template's x axis, radians
         S = 2 * cfg.template_radius_cells + 1
         self._tpl_hits = np.zeros((0, S, S), np.float32)  # decayed sightings per template cell
@@ -211,29 +219,47 @@ class KalmanOccupancyTracker:
 
     def _register(self, tracks: np.ndarray, dets, which: np.ndarray):
         """Positions (k, 2) world of detections ``which`` found by sliding each onto its track's template
-        (whole-cell shifts around the predicted position, refined by a parabola), and whether each fits
-        (its best overlap at least ``register_min_overlap`` of its cells)."""
+        (whole-cell shifts around the predicted position, as far as 3 innovation stds reach and at most
+        ``register_search_cells``, refined by a parabola), and whether each fits (its best overlap at least
+        ``register_min_overlap`` of its cells).  Tracks of equal search radius are searched together."""
         cfg, res = self.config, self.geometry.resolution_m
-        K = cfg.register_search_cells
+        widest = np.sqrt(np.max(np.linalg.eigvalsh(self.bank.innovation_covs()[tracks]), axis=1))
+        K = np.clip(np.ceil(3.0 * widest / res), 2, cfg.register_search_cells).astype(np.int64)
+        z = np.zeros((len(tracks), 2))
+        ok = np.zeros(len(tracks), bool)
+        for k in np.unique(K).tolist():
+            m = np.flatnonzero(K == k)
+            z[m], ok[m] = self._register_group(tracks[m], dets, which[m], int(k))
+        return z, ok
+
+    def _register_group(self, tracks: np.ndarray, dets, which: np.ndarray, K: int):
+        """:meth:`_register` for tracks searched over shifts of up to K cells."""
+        cfg, res = self.config, self.geometry.resolution_m
         d = np.arange(-K, K + 1)
         sx, sy = np.meshgrid(d, d, indexing="xy")
         shifts = np.stack([sx.ravel(), sy.ravel()], axis=-1) * res  # (S, 2), world metres
         S = len(shifts)
-        sizes = dets.offsets[which + 1] - dets.offsets[which]
-        cells = np.concatenate([np.arange(dets.offsets[j], dets.offsets[j + 1]) for j in which.tolist()])
+        cells, sizes = _ragged_cells(dets.offsets, which)
         pair = np.repeat(np.arange(len(tracks)), sizes)
         pred = self.bank.positions()[tracks]
         T = cfg.template_radius_cells
         frac = self._tpl_hits[tracks] / np.maximum(self._tpl_weight[tracks], 1e-6)[:, None, None]
-        pts = dets.points[cells]
-        # Every (cell, shift): the template cell it lands on with the object at pred + shift.
-        pp = np.repeat(pair, S)
-        origin = pred[pp] + np.tile(shifts, (len(cells), 1))
-        row, col, ok = template_index(np.repeat(pts, S, axis=0), origin, self._heading[tracks][pp], res, T)
-        v = np.zeros(len(pp), np.float32)
-        v[ok] = frac[pp[ok], row[ok], col[ok]]
-        score = np.zeros((len(tracks), S))
-        np.add.at(score, (pp, np.tile(np.arange(S), len(cells))), v)
+        # Every (cell, shift): the template cell it lands on with the object at pred + shift, in the object's
+        # frame: R(-h) (p - pred - s) = R(-h) (p - pred) - R(-h) s, in cells.
+        h = self._heading[tracks]
+        ch, sh = np.cos(h), np.sin(h)
+        rel = dets.points[cells] - pred[pair]
+        pu = (ch[pair] * rel[:, 0] + sh[pair] * rel[:, 1]) / res
+        pv = (-sh[pair] * rel[:, 0] + ch[pair] * rel[:, 1]) / res
+        su = (ch[:, None] * shifts[None, :, 0] + sh[:, None] * shifts[None, :, 1]) / res  # (pairs, S)
+        sv = (-sh[:, None] * shifts[None, :, 0] + ch[:, None] * shifts[None, :, 1]) / res
+        col = np.floor(pu[:, None] - su[pair] + 0.5).astype(np.int64) + T  # (cells, S)
+        row = np.floor(pv[:, None] - sv[pair] + 0.5).astype(np.int64) + T
+        ok = (row >= 0) & (row <= 2 * T) & (col >= 0) & (col <= 2 * T)
+        pp = np.broadcast_to(pair[:, None], row.shape)
+        v = np.where(ok, frac[pp, np.clip(row, 0, 2 * T), np.clip(col, 0, 2 * T)], 0.0)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        score = np.add.reduceat(v, starts, axis=0)  # (pairs, S): each pair's cells are contiguous
         # Ties go to the smallest shift (the filter's own prediction).
         best = np.argmax(score - 1e-3 * (sx.ravel() ** 2 + sy.ravel() ** 2)[None, :], axis=1)
         top = score[np.arange(len(tracks)), best]
@@ -319,15 +345,16 @@ class KalmanOccupancyTracker:
             v = self.bank.velocities()[ti[turn]]
             self._heading[ti[turn]] = np.arctan2(v[:, 1], v[:, 0])
             self._add_sightings(ti, dets, di, self.bank.positions()[ti] if cfg.template_anchor == "filtered" else dets.centroids[di])
+        speed = np.hypot(*self.bank.velocities()[ti].T) if len(ti) else np.zeros(0)
+        drawn = np.ones(len(ti), bool) if cfg.draw_tentative else self._hits[ti] + 1 >= cfg.min_hits
+        # On a moving sensor only tracks that have really travelled: a wall's centroid creeps as more of it comes into view.
+        min_travel = cfg.moving_min_travel_m if self.sensor_moved else 0.0
+        mover = (speed > cfg.moving_speed_mps) & drawn & (self._travelled[ti] >= min_travel)
+        self._mover[ti] = mover
         if cfg.persist_static_occupancy:
             vis = obs[0] > 0
             self.memory[vis] = obs[1][vis]
             # Cells of objects that are moving are the tracks' business, not the memory's.
-            speed = np.hypot(*self.bank.velocities()[ti].T) if len(ti) else np.zeros(0)
-            drawn = np.ones(len(ti), bool) if cfg.draw_tentative else self._hits[ti] + 1 >= cfg.min_hits
-            # On a moving sensor only tracks that have really travelled: a wall's centroid creeps as more of it comes into view.
-            min_travel = cfg.moving_min_travel_m if self.sensor_moved else 0.0
-            mover = (speed > cfg.moving_speed_mps) & drawn & (self._travelled[ti] >= min_travel)
             moving = np.zeros(len(dets), bool)
             moving[di[mover]] = True
             self.memory.reshape(-1)[dets.flat_cells[np.repeat(moving, np.diff(dets.offsets))]] = 0
@@ -360,6 +387,7 @@ class KalmanOccupancyTracker:
             self._birth = np.concatenate([self._birth, dets.centroids[born]])
             self._travelled = np.concatenate([self._travelled, np.zeros(k)])
             self._exist = np.concatenate([self._exist, np.full(k, cfg.existence_birth)])
+            self._mover = np.concatenate([self._mover, np.zeros(k, bool)])
             self._heading = np.concatenate([self._heading, np.zeros(k)])
             S = self._tpl_hits.shape[1]
             self._tpl_hits = np.concatenate([self._tpl_hits, np.zeros((k, S, S), np.float32)])
@@ -376,8 +404,7 @@ class KalmanOccupancyTracker:
             return
         self._tpl_hits[tracks] *= np.float32(cfg.template_decay)
         self._tpl_weight[tracks] = self._tpl_weight[tracks] * np.float32(cfg.template_decay) + 1
-        sizes = dets.offsets[which + 1] - dets.offsets[which]
-        cells = np.concatenate([np.arange(dets.offsets[j], dets.offsets[j + 1]) for j in which.tolist()])
+        cells, sizes = _ragged_cells(dets.offsets, which)
         owner = np.repeat(tracks, sizes)
         T = cfg.template_radius_cells
         row, col, ok = template_index(dets.points[cells], np.repeat(anchors, sizes, axis=0), self._heading[owner],
@@ -415,7 +442,7 @@ class KalmanOccupancyTracker:
             self._misses, self._coast, self._updated = self._misses[keep], self._coast[keep], self._updated[keep]
             self._birth, self._travelled = self._birth[keep], self._travelled[keep]
             self._footprints = [f for f, k in zip(self._footprints, keep) if k]
-            self._exist, self._heading = self._exist[keep], self._heading[keep]
+            self._exist, self._heading, self._mover = self._exist[keep], self._heading[keep], self._mover[keep]
             self._tpl_hits, self._tpl_weight, self._tpl_extent = self._tpl_hits[keep], self._tpl_weight[keep], self._tpl_extent[keep]
 
     def _render(self, background: np.ndarray, obs: np.ndarray | None) -> np.ndarray:
@@ -426,8 +453,27 @@ class KalmanOccupancyTracker:
         idx = np.flatnonzero(draw)
         yaw = float(self.pose[2])
         if cfg.drawing == "template":
+            if cfg.draw_movers_only and cfg.persist_static_occupancy:
+                idx = idx[self._mover[idx]]  # the others stand where the memory keeps them
             out = np.zeros(g.rows * g.cols, np.float32)
             flat, track, _ = self._template_cells(idx, cfg.template_min_fraction)
+            if cfg.template_spread_std > 0 and len(idx):
+                # Also drawn displaced by +/- template_spread_std position stds along the widest axis of the
+                # position uncertainty (mostly along the track: the speed is known worse than the heading).
+                C = self.bank.position_covs()[idx]
+                w, V = np.linalg.eigh(C)
+                shift = V[:, :, 1] * np.sqrt(np.maximum(w[:, 1], 0.0))[:, None] * cfg.template_spread_std
+                base = self.bank.positions()
+                extra_f, extra_t = [flat], [track]
+                for sign in (-1.0, 1.0):
+                    moved = base.copy()
+                    moved[idx] = base[idx] + sign * shift
+                    frac = self._tpl_hits[idx] / np.maximum(self._tpl_weight[idx], 1e-6)[:, None, None]
+                    f2, k2, _ = template_lookup(g, self.pose, moved[idx], self._heading[idx], frac, self._tpl_extent[idx],
+                                                cfg.template_min_fraction)
+                    extra_f.append(f2)
+                    extra_t.append(idx[k2])
+                flat, track = np.concatenate(extra_f), np.concatenate(extra_t)
             if len(flat):
                 p = 1.0 / (1.0 + np.exp(-self._exist[idx]))
                 if cfg.template_sharpness is not None:
@@ -436,7 +482,9 @@ class KalmanOccupancyTracker:
                     p = p * -np.expm1(-0.5 * radius**2 / sigma2)
                 value = np.zeros(len(self.bank), np.float32)
                 value[idx] = p
-                np.maximum.at(out, flat, value[track])
+                vt = value[track]
+                order = np.argsort(vt, kind="stable")
+                out[flat[order]] = vt[order]  # the last write wins: each cell gets its most probable track
             out = out.reshape(g.shape)
         elif len(idx):
             centres = gridmap.world_to_sensor(self.pose, self.bank.positions()[idx])

@@ -502,7 +502,9 @@ def test_kalman_beats_persistence_on_moving_discs_on_1_m_cells(tmp_path):
     cfg = TrackerConfig(frame_period_s=0.1)
     # With the metre values tuned for 0.2 m cells (clusters split below one 1 m cell, a 0.15 m centroid
     # std gating out every jittering centroid) the margin at +5 is far smaller.
-    metres = TrackerConfig(frame_period_s=0.1, cluster_distance_m=0.45, measurement_noise_m=0.15, report_min_travel_m=1.0, moving_min_travel_m=1.0)
+    # (Split-detection merging off for it: merging on the tracks' templates would mend its split clusters.)
+    metres = TrackerConfig(frame_period_s=0.1, cluster_distance_m=0.45, measurement_noise_m=0.15, report_min_travel_m=1.0, moving_min_travel_m=1.0,
+                           merge_split_detections=False)
     trackers = {"kalman": make_tracker("kalman", cfg), "persistence": make_tracker("persistence", cfg),
                 "metres": make_tracker("kalman", metres)}
     res, _ = evaluate(seq, trackers, EvaluationConfig(shown=10, hidden=10, bootstrap=0, examples=0), progress=False)
