@@ -88,7 +88,7 @@ class TrackerConfig(BaseModel):
         0.9, gt=0, le=1, description="per update, a template's accumulated sightings are multiplied by this (a changing silhouette)"
     )
     template_min_fraction: float = Field(
-        0.25, gt=0, le=1, description="a template cell is drawn when the track was seen there in at least this (decayed) fraction of its updates"
+        0.5, gt=0, le=1, description="a template cell is drawn when the track was seen there in at least this (decayed) fraction of its updates"
     )
     template_sharpness: float | None = Field(
         None,
@@ -100,6 +100,9 @@ class TrackerConfig(BaseModel):
     template_spread_std: float = Field(
         0.0, ge=0, description="a template is also drawn this many position stds either side of its predicted position, along "
         "the widest axis of the position uncertainty (0: at the predicted position only)"
+    )
+    draw_latest_footprint: bool = Field(
+        True, description="drawing 'template': also draw the cells seen at the track's latest update, at the predicted position"
     )
     draw_movers_only: bool = Field(
         True,

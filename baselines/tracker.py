@@ -457,6 +457,15 @@ class KalmanOccupancyTracker:
                 idx = idx[self._mover[idx]]  # the others stand where the memory keeps them
             out = np.zeros(g.rows * g.cols, np.float32)
             flat, track, _ = self._template_cells(idx, cfg.template_min_fraction)
+            if cfg.draw_latest_footprint and len(idx):
+                # The cells seen at the latest update, carried to the predicted position, with the template.
+                sizes = np.array([len(self._footprints[i]) for i in idx], np.int64)
+                if sizes.sum():
+                    pts = np.concatenate([self._footprints[i] for i in idx]) + np.repeat(self.bank.positions()[idx], sizes, axis=0)
+                    ps = gridmap.world_to_sensor(self.pose, pts)
+                    r, c, inside = g.cell_of(ps[:, 0], ps[:, 1])
+                    flat = np.concatenate([flat, (r * g.cols + c)[inside]])
+                    track = np.concatenate([track, np.repeat(idx, sizes)[inside]])
             if cfg.template_spread_std > 0 and len(idx):
                 # Also drawn displaced by +/- template_spread_std position stds along the widest axis of the
                 # position uncertainty (mostly along the track: the speed is known worse than the heading).
