@@ -104,6 +104,10 @@ class TrackerConfig(BaseModel):
     draw_latest_footprint: bool = Field(
         True, description="drawing 'template': also draw the cells seen at the track's latest update, at the predicted position"
     )
+    draw_max_coast_travel_m: float | None = Field(
+        None, gt=0, description="drawing 'template': a track is no longer drawn once it has coasted this far from where it was "
+        "last seen (None: no limit)"
+    )
     draw_movers_only: bool = Field(
         True,
         description="drawing 'template' with persist_static_occupancy: only movers (tracks whose cells left the memory at "

@@ -113,6 +113,7 @@ class KalmanOccupancyTracker:
         self._travelled = np.zeros(0)
         self._exist = np.zeros(0)  # existence log-odds
         self._mover = np.zeros(0, bool)  # at its latest update, was the track a mover (its cells left the memory)?
+        self._seen_at = np.zeros((0, 2))  # world position at the latest update
         self._heading = np.zeros(0)  # world heading of the template's x axis, radians
         S = 2 * cfg.template_radius_cells + 1
         self._tpl_hits = np.zeros((0, S, S), np.float32)  # decayed sightings per template cell
@@ -351,6 +352,7 @@ class KalmanOccupancyTracker:
         min_travel = cfg.moving_min_travel_m if self.sensor_moved else 0.0
         mover = (speed > cfg.moving_speed_mps) & drawn & (self._travelled[ti] >= min_travel)
         self._mover[ti] = mover
+        self._seen_at[ti] = self.bank.positions()[ti]
         if cfg.persist_static_occupancy:
             vis = obs[0] > 0
             self.memory[vis] = obs[1][vis]
@@ -388,6 +390,7 @@ class KalmanOccupancyTracker:
             self._travelled = np.concatenate([self._travelled, np.zeros(k)])
             self._exist = np.concatenate([self._exist, np.full(k, cfg.existence_birth)])
             self._mover = np.concatenate([self._mover, np.zeros(k, bool)])
+            self._seen_at = np.concatenate([self._seen_at, dets.centroids[born]])
             self._heading = np.concatenate([self._heading, np.zeros(k)])
             S = self._tpl_hits.shape[1]
             self._tpl_hits = np.concatenate([self._tpl_hits, np.zeros((k, S, S), np.float32)])
@@ -443,6 +446,7 @@ class KalmanOccupancyTracker:
             self._birth, self._travelled = self._birth[keep], self._travelled[keep]
             self._footprints = [f for f, k in zip(self._footprints, keep) if k]
             self._exist, self._heading, self._mover = self._exist[keep], self._heading[keep], self._mover[keep]
+            self._seen_at = self._seen_at[keep]
             self._tpl_hits, self._tpl_weight, self._tpl_extent = self._tpl_hits[keep], self._tpl_weight[keep], self._tpl_extent[keep]
 
     def _render(self, background: np.ndarray, obs: np.ndarray | None) -> np.ndarray:
@@ -455,6 +459,10 @@ class KalmanOccupancyTracker:
         if cfg.drawing == "template":
             if cfg.draw_movers_only and cfg.persist_static_occupancy:
                 idx = idx[self._mover[idx]]  # the others stand where the memory keeps them
+            if cfg.draw_max_coast_travel_m is not None and len(idx):
+                # Coasting far on a guessed velocity: a car braking at a crossing is not where constant velocity puts it.
+                travel = np.hypot(*(self.bank.positions()[idx] - self._seen_at[idx]).T)
+                idx = idx[travel <= cfg.draw_max_coast_travel_m]
             out = np.zeros(g.rows * g.cols, np.float32)
             flat, track, _ = self._template_cells(idx, cfg.template_min_fraction)
             if cfg.draw_latest_footprint and len(idx):
