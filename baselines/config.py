@@ -8,6 +8,19 @@ The defaults of ``process_noise_accel`` (2 m/s^2) and ``spread_scale`` (0.5) wer
 *training* halves of two simulated sequences (``trackcmp simulate intersection|driving --frames 400
 --seed 1``), as the values that did best on both by mean blanked-frame F1; the test halves were not
 used.
+
+The drawing (issue 43: ``drawing = "template"``, ``draw_latest_footprint``, ``template_min_fraction`` 0.5), ``min_hits`` 3 and the detection options (``merge_split_detections``,
+``leg_pair_distance_m``, ``register_detections`` for templates reaching ``register_min_extent_cells`` 4)
+were chosen on *validation* worlds only, by dynamic-cell F1 at +1 and +10 and the recall of moving cells
+by ground speed (``trackcmp simulate worlds --split val --worlds 16 --frames 400``, 10 shown / 10 blanked,
+checked on the default 4 validation worlds and on ``simulate intersection --seed 1``); no test world was
+used.  On the 16 validation worlds: dynamic F1 +1 0.726 -> 0.760, +10 0.327 -> 0.454, 1-2 m/s recall at +10
+0.027 -> 0.31.  Tried and left off there: ``background_exclude_movers`` (+10 0.451 -> 0.444),
+``template_sharpness`` (1: +10 0.33), ``draw_movers_only`` (+0.003 on the static worlds, but on the
+validation drives -- ``simulate worlds --kind driving --split val``, 5 / 5 -- +5 0.319 -> 0.216: on a moving sensor
+a track is a mover only after 1 m), ``template_spread_std`` (0.5: +10 0.40), ``draw_max_coast_travel_m``
+(3 m: +10 on the validation intersection 0.618 -> 0.627, but 4-8 m/s recall under persistence's), other
+``process_noise_accel`` / ``measurement_noise_m`` / ``initial_speed_std`` / ``template_decay`` (within +/- 0.01).
 """
 
 from __future__ import annotations
@@ -109,7 +122,7 @@ class TrackerConfig(BaseModel):
         "last seen (None: no limit)"
     )
     draw_movers_only: bool = Field(
-        True,
+        False,
         description="drawing 'template' with persist_static_occupancy: only movers (tracks whose cells left the memory at "
         "their latest update) are drawn; the memory already keeps every other track's cells where they were last seen",
     )

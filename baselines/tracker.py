@@ -15,16 +15,31 @@ Each step (see :class:`trackcmp.tracker.Tracker`):
    first miss).  Blanked frames and occlusion are not misses: the track coasts, and is dropped only
    after ``max_coast_frames`` such frames, when its position std exceeds ``max_position_std_m``, or
    when it has left the grid;
-4. output: the confirmed tracks' footprints, blurred by their position uncertainty
-   (:mod:`baselines.render`), united with the background and (``persist_static_occupancy``) with
-   the last-seen occupancy of every cell that no *moving* track explains -- so that structure not
-   yet learnt as background, and objects standing still, stay where they were -- all in the
-   current sensor frame.  On an observed frame the visible cells are the observation itself, and
-   only the tracks not seen in it are drawn (``draw_updated_tracks`` draws all).
+4. output: the confirmed tracks drawn (``drawing``), united with the background and
+   (``persist_static_occupancy``) with the last-seen occupancy of every cell that no *moving* track
+   explains -- so that structure not yet learnt as background, and objects standing still, stay where
+   they were -- all in the current sensor frame.  On an observed frame the visible cells are the
+   observation itself, and only the tracks not seen in it are drawn (``draw_updated_tracks`` draws all).
 
-The defaults are tuned for F1 at a 0.5 threshold (see :mod:`baselines.config`); with
-``spread_scale = 1`` the drawn probabilities are the filter's own (footprint convolved with the
-position distribution), which spreads a coasting object below 0.5 within a few frames.
+Drawing ``template`` (the default, issue 43): every track keeps a *shape template*, the cells it was
+seen to occupy at each update, accumulated (decayed counts) in its own frame -- centred on its
+position, turned with its velocity heading above ``heading_min_speed_mps`` -- and the moving tracks
+are drawn at their predicted pose: the template cells seen in at least ``template_min_fraction`` of
+the updates, with the cells of the latest update, at the track's *existence probability* (log-odds:
+``existence_hit`` per detection, ``existence_miss`` per visible miss, ``existence_coast`` per frame
+unseen), so a coasting walker stays above 0.5 while its existence holds.  Drawing ``blur`` (before
+issue 43): the latest footprint blurred by ``spread_scale`` times the position uncertainty, which
+spreads a small coasting object below 0.5 within a few frames.
+
+Detection of movers from what the background does not explain: detections mostly covered by one
+confirmed track's predicted template are that object's parts and merged (a car seen as two segments
+either side of an occluder), two leg-sized detections close together are one walker
+(``leg_pair_distance_m``), a detection on a track's predicted template is inside its gate whatever its
+centroid, and the position of a large object (template reaching ``register_min_extent_cells``) is
+measured by sliding its cells onto the template (:meth:`KalmanOccupancyTracker._register`) rather
+than by the creeping centroid of what is visible of it.
+
+The defaults are tuned for F1 at a 0.5 threshold (see :mod:`baselines.config`).
 """
 
 from __future__ import annotations
