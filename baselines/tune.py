@@ -2,11 +2,14 @@
 
 A small random search (seeded, reproducible): trial 0 is the given config, trials 1.. draw the
 parameters below from their ranges; each trial is scored by the shared evaluator on the training
-frames' windows (shown, then blanked frames; :func:`baselines.run.occupancy_f1`), by the mean
-occupancy F1 over the blanked frames, by default against the real observation of each blanked frame
-on its visible cells (the paper's self-supervised score; ``against="truth"`` scores against the
-unoccluded truth instead, which on the simulator also counts building interiors no sensor ever sees).
-Optionally MOTA is added to the objective where ground-truth objects exist.  The best config is
+frames' windows (shown, then blanked frames), by the mean F1 over the blanked frames of one
+``objective`` (:data:`OBJECTIVES`).  The default, ``headline``, is what the evaluator leads with: the
+moving-object F1 where the truth knows the objects' velocities, else the dynamic cells, else all
+visible cells (against the observation: the paper's self-supervised score, all a real recording
+without truth offers).  ``moving`` / ``dynamic`` / ``visible`` name one target (window-mean F1, as the
+reports give it); ``observed`` and ``truth`` are the older pooled scores (:func:`baselines.run.occupancy_f1`:
+the observation's visible cells, or the full-footprint truth, which on the simulator also counts
+building interiors no sensor ever sees).  Optionally MOTA is added where ground-truth objects exist.  The best config is
 returned (and can be written as JSON for ``trackcmp track --config``); the caller then reports it
 on the test split.
 
@@ -22,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from trackcmp.evaluation import EvaluationConfig, evaluate
+from trackcmp.evaluation.results import TARGET_TITLES, headline_target
 from trackcmp.sequence import Sequence
 
 from .config import TrackerConfig
@@ -70,17 +75,51 @@ def sample(rng: np.random.Generator, space: dict = SEARCH_SPACE) -> dict:
     return out
 
 
+#: What a trial can be scored by: the evaluator's headline or one of its targets (window-mean F1), or the
+#: older pooled scores against the observation or the full-footprint truth.
+OBJECTIVES = ("headline", "moving", "dynamic", "visible", "observed", "truth")
+
+
+def evaluator_objective(seq: Sequence, name: str, tracker, split: str, train_fraction: float, shown: int, blanked: int,
+                        objective: str = "headline", max_windows: int | None = None) -> tuple[float, dict]:
+    """Mean over blanked frames 1..``blanked`` of the window-mean F1 on one evaluator target, and its parts
+    (the target scored, F1 at +1 and at +``blanked``): ``objective`` is ``headline`` (the target the
+    evaluator leads with on this sequence) or a target name.  The objective of every classical tuner."""
+    if objective not in ("headline", "moving", "dynamic", "visible"):
+        raise ValueError(f"objective must be headline, moving, dynamic or visible here; got {objective!r}")
+    ev = EvaluationConfig(shown=shown, hidden=blanked, split=split, test_fraction=1.0 - train_fraction, bootstrap=0,
+                          examples=0, max_windows=max_windows)
+    results, _ = evaluate(seq, {name: tracker}, ev, progress=False)
+    target = headline_target(results) if objective == "headline" else objective
+    metrics = results["trackers"][name]["metrics"]
+    if target not in metrics:
+        why = {"moving": "no object velocities in its truth", "dynamic": "no static structure to tell dynamic cells by"}
+        raise ValueError(f"{seq.path} gives no {TARGET_TITLES[target]} score ({why.get(target, 'no such target')}): "
+                         f"tune by another objective ({', '.join(OBJECTIVES)})")
+    m = metrics[target]
+    by_h = dict(zip(m["horizon"], m["f1_mean"]))
+    f1 = np.array([by_h[h] for h in range(1, blanked + 1)], float)
+    value = float(np.nanmean(f1)) if np.isfinite(f1).any() else float("nan")
+    parts = {"target": target, "mean_blanked_f1": value, "f1_+1": float(f1[0]), f"f1_+{blanked}": float(f1[-1])}
+    return (value if np.isfinite(value) else -np.inf), parts
+
+
 def score(
-    seq: Sequence, config: TrackerConfig, train_fraction: float, shown: int, blanked: int, mota_weight: float, against: str = "observed"
+    seq: Sequence, config: TrackerConfig, train_fraction: float, shown: int, blanked: int, mota_weight: float,
+    objective: str = "headline",
 ) -> tuple[float, dict]:
     """Objective (higher is better) of one config on the training split, and its parts."""
-    if against not in ("observed", "truth"):
-        raise ValueError(f"against must be 'observed' or 'truth'; got {against!r}")
-    occ = occupancy_f1(seq, {"kalman": KalmanOccupancyTracker(config)}, "train", train_fraction, shown, blanked)["kalman"]
-    if f"f1_vs_{against}" not in occ:
-        raise ValueError(f"{seq.path} has no unoccluded truth to tune against")
-    f1 = occ[f"f1_vs_{against}"]
-    parts = {"mean_blanked_f1": float(np.nanmean(f1)) if len(f1) else float("nan"), "f1_against": against}
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}; got {objective!r}")
+    tracker = KalmanOccupancyTracker(config)
+    if objective in ("observed", "truth"):
+        occ = occupancy_f1(seq, {"kalman": tracker}, "train", train_fraction, shown, blanked)["kalman"]
+        if f"f1_vs_{objective}" not in occ:
+            raise ValueError(f"{seq.path} has no unoccluded truth to tune against")
+        f1 = occ[f"f1_vs_{objective}"]
+        parts = {"target": objective, "mean_blanked_f1": float(np.nanmean(f1)) if len(f1) else float("nan")}
+    else:
+        _, parts = evaluator_objective(seq, "kalman", tracker, "train", train_fraction, shown, blanked, objective)
     value = parts["mean_blanked_f1"]
     if mota_weight > 0 and seq.has_objects:
         start, stop = split_range(seq.frames, "train", train_fraction)
@@ -100,7 +139,7 @@ def tune(
     shown: int = 10,
     blanked: int = 10,
     mota_weight: float = 0.0,
-    against: str = "observed",
+    objective: str = "headline",
     space: dict = SEARCH_SPACE,
     progress=None,
 ) -> tuple[TrackerConfig, list[dict]]:
@@ -120,7 +159,7 @@ def tune(
             cfg = TrackerConfig(**{**base.model_dump(), **params})
         except ValueError:  # e.g. a max_age above max_coast_frames: not a valid point, skip it
             continue
-        value, parts = score(seq, cfg, train_fraction, shown, blanked, mota_weight, against)
+        value, parts = score(seq, cfg, train_fraction, shown, blanked, mota_weight, objective)
         results.append({"trial": k, "objective": value, **parts, "params": params, "config": cfg})
         if progress:
             progress(k, value, parts)

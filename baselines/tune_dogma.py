@@ -2,10 +2,10 @@
 
 A small seeded random search, as :mod:`baselines.tune` does for the Kalman baseline: trial 0 is the
 given config, trials 1.. draw the parameters of :data:`SEARCH_SPACE`; each trial is scored by the
-shared evaluator (:func:`trackcmp.evaluation.evaluate`) on the windows of one split (shown, then
-blanked frames), by the mean over the blanked horizons of the window-mean F1 on the **dynamic cells**
-(the headline: visible cells off the static structure; ``target="visible"`` scores all visible
-cells).  Never pass the test split here: ``trackcmp track SEQ --tune --tracker dogma`` tunes on the
+shared evaluator on the windows of one split (shown, then blanked frames), by the mean over the
+blanked horizons of the window-mean F1 on one target (:func:`baselines.tune.evaluator_objective`):
+by default the evaluator's headline (the moving-object F1 where the truth knows velocities, else
+the dynamic cells: visible cells off the static structure), or ``moving``, ``dynamic`` or ``visible``.  Never pass the test split here: ``trackcmp track SEQ --tune --tracker dogma`` tunes on the
 training split and reports on the test split; validation worlds (``trackcmp simulate worlds --split
 val``) can be tuned on whole (``split="all"``)::
 
@@ -18,11 +18,10 @@ import argparse
 
 import numpy as np
 
-from trackcmp.evaluation import EvaluationConfig, evaluate
 from trackcmp.sequence import Sequence
 
 from .dogma import DogmaConfig, DogmaTracker
-from .tune import sample
+from .tune import evaluator_objective, sample
 
 # name -> (kind, low, high) as baselines.tune.sample draws them
 SEARCH_SPACE: dict[str, tuple] = {
@@ -41,7 +40,7 @@ SEARCH_SPACE: dict[str, tuple] = {
     "combination": ("choice", ["dempster", "hit"]),
 }
 
-TARGETS = ("dynamic", "visible")
+TARGETS = ("headline", "moving", "dynamic", "visible")
 
 
 def config_for(seq: Sequence, config: DogmaConfig | None) -> DogmaConfig:
@@ -52,22 +51,11 @@ def config_for(seq: Sequence, config: DogmaConfig | None) -> DogmaConfig:
 
 
 def score(seq: Sequence, config: DogmaConfig, split: str = "train", train_fraction: float = 0.5, shown: int = 10,
-          blanked: int = 10, target: str = "dynamic", max_windows: int | None = None) -> tuple[float, dict]:
-    """Objective (higher is better) of one config on one split, and its parts (F1 at +1 and +blanked)."""
+          blanked: int = 10, target: str = "headline", max_windows: int | None = None) -> tuple[float, dict]:
+    """Objective (higher is better) of one config on one split, and its parts (the target, F1 at +1 and +blanked)."""
     if target not in TARGETS:
         raise ValueError(f"target must be one of {', '.join(TARGETS)}; got {target!r}")
-    ev = EvaluationConfig(shown=shown, hidden=blanked, split=split, test_fraction=1.0 - train_fraction, bootstrap=0,
-                          examples=0, max_windows=max_windows)
-    results, _ = evaluate(seq, {"dogma": DogmaTracker(config)}, ev, progress=False)
-    metrics = results["trackers"]["dogma"]["metrics"]
-    if target not in metrics:
-        raise ValueError(f"{seq.path} gives no {target!r} score (no static structure to tell dynamic cells by?)")
-    m = metrics[target]
-    by_h = dict(zip(m["horizon"], m["f1_mean"]))
-    f1 = np.array([by_h[h] for h in range(1, blanked + 1)], float)
-    value = float(np.nanmean(f1)) if np.isfinite(f1).any() else float("nan")
-    parts = {"target": target, "mean_blanked_f1": value, "f1_+1": float(f1[0]), f"f1_+{blanked}": float(f1[-1])}
-    return (value if np.isfinite(value) else -np.inf), parts
+    return evaluator_objective(seq, "dogma", DogmaTracker(config), split, train_fraction, shown, blanked, target, max_windows)
 
 
 def tune(
@@ -79,7 +67,7 @@ def tune(
     train_fraction: float = 0.5,
     shown: int = 10,
     blanked: int = 10,
-    target: str = "dynamic",
+    target: str = "headline",
     max_windows: int | None = None,
     space: dict = SEARCH_SPACE,
     progress=None,
@@ -110,7 +98,7 @@ def main(argv=None) -> None:
     ap.add_argument("--train-fraction", type=float, default=0.5)
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--target", default="dynamic", choices=TARGETS)
+    ap.add_argument("--target", default="headline", choices=TARGETS)
     ap.add_argument("--max-windows", type=int, default=None)
     ap.add_argument("--particles", type=int, default=None, help="particle count of every trial (default: the config's)")
     ap.add_argument("--config", default=None, help="base config JSON (trial 0)")

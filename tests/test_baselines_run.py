@@ -115,18 +115,52 @@ def test_tuning_uses_only_the_training_split(tmp_path, monkeypatch):
     seen = []
     import baselines.tune as tune_mod
 
-    real = tune_mod.occupancy_f1
+    real_f1, real_evaluate = tune_mod.occupancy_f1, tune_mod.evaluate
 
-    def spy(seq_, trackers, split, train_fraction, *args):
+    def spy_f1(seq_, trackers, split, train_fraction, *args):
         seen.append(split_range(seq_.frames, split, train_fraction))
-        return real(seq_, trackers, split, train_fraction, *args)
+        return real_f1(seq_, trackers, split, train_fraction, *args)
 
-    monkeypatch.setattr(tune_mod, "occupancy_f1", spy)
-    best, trials = tune(seq, trials=4, seed=1)
-    assert seen and all(stop <= 40 for _, stop in seen)  # frames 0..39 only
-    assert isinstance(best, TrackerConfig) and trials[0]["objective"] >= trials[-1]["objective"]
+    def spy_evaluate(*args, **kwargs):
+        results, examples = real_evaluate(*args, **kwargs)
+        seen.append(tuple(results["protocol"]["split_frames"]))
+        return results, examples
+
+    monkeypatch.setattr(tune_mod, "occupancy_f1", spy_f1)
+    monkeypatch.setattr(tune_mod, "evaluate", spy_evaluate)
+    for objective in ("headline", "observed"):
+        seen.clear()
+        best, trials = tune(seq, trials=4, seed=1, objective=objective)
+        assert len(seen) == len(trials) and all(stop <= 40 for _, stop in seen)  # frames 0..39 only
+        assert isinstance(best, TrackerConfig) and trials[0]["objective"] >= trials[-1]["objective"]
     with pytest.raises(ValueError, match="shorter than one shown"):
         tune(make_sequence(tmp_path / "short.tcseq", frames=30), trials=1)
+
+
+def test_tuning_maximises_the_headline_on_what_moves_and_says_what_it_scored(tmp_path):
+    from baselines.tune import evaluator_objective
+
+    seq = make_sequence(tmp_path / "s.tcseq", frames=80)  # a walker at 1.5 m/s: the truth knows its velocity
+    _, trials = tune(seq, trials=2, seed=1)
+    assert {t["target"] for t in trials} == {"moving"}  # the evaluator's headline where velocities are known
+    _, trials = tune(seq, trials=1, seed=1, objective="visible")
+    assert trials[0]["target"] == "visible"
+    value, parts = evaluator_objective(seq, "kalman", KalmanOccupancyTracker(TrackerConfig(frame_period_s=0.125)), "train",
+                                       0.5, 10, 10, "moving")
+    assert value == pytest.approx(parts["mean_blanked_f1"]) and 0 < value <= 1 and parts["f1_+1"] >= parts["f1_+10"]
+    with pytest.raises(ValueError, match="objective must be one of"):
+        tune(seq, trials=1, objective="mota")
+    # A recording whose truth holds no objects: no moving-object score to tune by, and the error says what to do.
+    plain = tmp_path / "plain.tcseq"
+    with SequenceWriter(plain, G, frame_rate_hz=8.0) as w:
+        for t in range(40):
+            g = np.zeros((2,) + G.shape, np.uint8)
+            g[0], g[1, 20:23, 10 + t // 4 : 13 + t // 4] = 1, 1
+            w.append(g, t / 8.0, pose=np.zeros(3))
+    with pytest.raises(ValueError, match="no moving objects score.*tune by another objective"):
+        tune(Sequence(plain), trials=1, objective="moving")
+    _, trials = tune(Sequence(plain), trials=1)  # the headline falls back to what the recording offers
+    assert trials[0]["target"] in ("dynamic", "visible")
 
 
 def test_track_cli_on_a_sequence(tmp_path):
@@ -149,3 +183,6 @@ def test_track_cli_on_a_sequence(tmp_path):
     r = CliRunner().invoke(app, ["track", str(seq.path), "--tune", "--trials", "2", "--save-config", str(best)])
     assert r.exit_code == 0, r.output
     assert "test split" in r.output and TrackerConfig.from_json(best).frame_period_s == pytest.approx(0.125)
+    assert "mean F1 on moving objects over the blanked frames" in r.output
+    r = CliRunner().invoke(app, ["track", str(seq.path), "--tune", "--trials", "1", "--objective", "nosuch"])
+    assert r.exit_code == 2 and "objective must be one of" in r.output

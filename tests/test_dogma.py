@@ -249,12 +249,12 @@ def test_track_cli_runs_and_tunes_dogma_on_the_training_split(tmp_path):
     DogmaConfig(particles=5_000).to_json(cfg)
     r = CliRunner().invoke(app, ["track", str(seq.path), "--tracker", "dogma", "--config", str(cfg), "--split", "test"])
     assert r.exit_code == 0, r.output
-    assert "dynamic-cell F1" in r.output and "test split" in r.output
+    assert "F1 on moving objects" in r.output and "test split" in r.output  # the headline where the truth knows velocities
     best = tmp_path / "best.json"
     r = CliRunner().invoke(app, ["track", str(seq.path), "--tracker", "dogma", "--config", str(cfg), "--tune", "--trials", "2",
                                  "--save-config", str(best)])
     assert r.exit_code == 0, r.output
-    assert "training split" in r.output and "test split" in r.output
+    assert "training split" in r.output and "test split" in r.output and "mean F1 on moving objects" in r.output
     tuned = DogmaConfig.from_json(best)
     assert tuned.particles == 5_000 and tuned.frame_period_s == pytest.approx(0.125)
     r = CliRunner().invoke(app, ["track", str(seq.path), "--tracker", "magic"])

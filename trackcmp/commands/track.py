@@ -26,6 +26,7 @@ def track(
     max_distance: float = typer.Option(2.0, "--max-distance", help="MOT match distance between object centres, metres."),
     tune: bool = typer.Option(False, "--tune", help="Tune on the training split, then report on the test split."),
     trials: int = typer.Option(20, "--trials", help="Random-search trials for --tune."),
+    objective: str = typer.Option("headline", "--objective", help="What --tune maximises (mean F1 over the blanked frames): headline (moving objects where the truth knows velocities, else dynamic cells, else visible), moving, dynamic, visible; kalman also observed or truth (pooled)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the --tune search."),
     save_config: Optional[Path] = typer.Option(None, "--save-config", help="Write the tuned config JSON here."),
     detections: Optional[Path] = typer.Option(None, "--detections", help="KITTI-format 3D detections: a file, a directory of NNNN.txt, or DIR/<Class>/NNNN.txt (all classes)."),
@@ -68,7 +69,8 @@ def track(
             fail(f"--tracker must be kalman or dogma; got {tracker!r}")
         if tracker == "dogma" and (out is not None or model is not None):
             fail("--out and --model go with the kalman tracker (dogma keeps no tracks)")
-        common = dict(config=config, split=split, train_fraction=train_fraction, tune=tune, trials=trials, seed=seed, save_config=save_config)
+        common = dict(config=config, split=split, train_fraction=train_fraction, tune=tune, trials=trials, seed=seed,
+                      save_config=save_config, objective=objective)
         job = (partial(run_dogma_on_sequence, sequence, **common) if tracker == "dogma" else
                partial(run_on_sequence, sequence, model=model, max_distance=max_distance, out=out, **common))
     try:

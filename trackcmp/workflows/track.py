@@ -49,18 +49,28 @@ def tracker_config(config: Path | None, model: str | None):
     return cfg
 
 
+def objective_words(best: dict) -> str:
+    """How a tuner's best trial was scored, in words: ``(mean moving-object F1 over the blanked frames)``."""
+    from trackcmp.evaluation.results import TARGET_TITLES
+
+    target = best.get("target", "")
+    title = {"observed": "the observation's visible cells, pooled", "truth": "full-footprint truth, pooled"}.get(target)
+    return f"(mean F1 on {title or TARGET_TITLES.get(target, target)} over the blanked frames)"
+
+
 def tune_on_training_split(seq, cfg, *, trials: int, seed: int, train_fraction: float, save_config: Path | None,
-                           echo: Echo = say, progress: Echo = say):
-    """Random-search the baseline's parameters on the training split (each trial said to ``progress``);
-    the best config, also written to ``save_config`` where given."""
+                           objective: str = "headline", echo: Echo = say, progress: Echo = say):
+    """Random-search the baseline's parameters on the training split by ``objective`` (:data:`baselines.tune.OBJECTIVES`;
+    each trial said to ``progress``); the best config, also written to ``save_config`` where given."""
     from baselines.run import split_range
     from baselines.tune import tune as run_tune
 
     def trial(k, value, parts):
         progress(f"trial {k:3d}: objective {value:.4f}  {parts}")
 
-    cfg, results = run_tune(seq, cfg, trials=trials, seed=seed, train_fraction=train_fraction, progress=trial)
-    echo(f"tuned on frames {split_range(seq.frames, 'train', train_fraction)} (training split): best trial {results[0]['trial']}, objective {results[0]['objective']:.4f}")
+    cfg, results = run_tune(seq, cfg, trials=trials, seed=seed, train_fraction=train_fraction, objective=objective, progress=trial)
+    echo(f"tuned on frames {split_range(seq.frames, 'train', train_fraction)} (training split): best trial {results[0]['trial']}, "
+         f"objective {results[0]['objective']:.4f} {objective_words(results[0])}")
     if save_config:
         cfg.to_json(save_config)
         echo(f"wrote {save_config}")
@@ -238,7 +248,7 @@ def score_boxes(done: BoxTracking, labels, rules) -> Iterator[tuple[str, dict]]:
 def run_on_sequence(sequence: Path, *, config: Path | None = None, model: str | None = None, split: str = "all",
                     train_fraction: float = 0.5, tune: bool = False, trials: int = 20, seed: int = 0,
                     save_config: Path | None = None, max_distance: float = 2.0, out: Path | None = None,
-                    echo: Echo = say, warn: Echo = say) -> SequenceTracking:
+                    objective: str = "headline", echo: Echo = say, warn: Echo = say) -> SequenceTracking:
     """The Kalman baseline over the ``split`` of a sequence (tuned first with ``tune``), scored where it has objects."""
     from baselines.run import mot_of_run
     from trackcmp.sequence import Sequence
@@ -251,7 +261,7 @@ def run_on_sequence(sequence: Path, *, config: Path | None = None, model: str | 
         seq = Sequence(sequence)
         if tune:
             cfg = tune_on_training_split(seq, cfg, trials=trials, seed=seed, train_fraction=train_fraction,
-                                         save_config=save_config, echo=echo, progress=warn)
+                                         save_config=save_config, objective=objective, echo=echo, progress=warn)
             split = "test"
         done = track_sequence(seq, cfg, split, train_fraction)
     except (OSError, ValueError) as e:
@@ -271,14 +281,15 @@ def run_on_sequence(sequence: Path, *, config: Path | None = None, model: str | 
 
 def run_dogma_on_sequence(sequence: Path, *, config: Path | None = None, split: str = "all", train_fraction: float = 0.5,
                           tune: bool = False, trials: int = 20, seed: int = 0, save_config: Path | None = None,
-                          echo: Echo = say, warn: Echo = say) -> dict:
+                          objective: str = "headline", echo: Echo = say, warn: Echo = say) -> dict:
     """The dynamic occupancy grid (:mod:`baselines.dogma`) on the ``split`` of a sequence, scored by the shared
     evaluator on the dynamic cells; with ``tune`` its parameters are searched on the training split first
-    (:mod:`baselines.tune_dogma`) and the test split is reported.  Returns the score's parts."""
+    by ``objective`` (:mod:`baselines.tune_dogma`) and the test split is reported.  Returns the score's parts."""
     from baselines.dogma import DogmaConfig
     from baselines.run import split_range
     from baselines.tune_dogma import config_for, score
     from baselines.tune_dogma import tune as run_tune
+    from trackcmp.evaluation.results import TARGET_TITLES
     from trackcmp.sequence import Sequence
 
     try:
@@ -288,19 +299,20 @@ def run_dogma_on_sequence(sequence: Path, *, config: Path | None = None, split: 
             def progress(k, value, parts):
                 warn(f"trial {k:3d}: objective {value:.4f}  {parts}")
 
-            cfg, results = run_tune(seq, cfg, trials=trials, seed=seed, split="train", train_fraction=train_fraction, progress=progress)
+            cfg, results = run_tune(seq, cfg, trials=trials, seed=seed, split="train", train_fraction=train_fraction,
+                                    target=objective, progress=progress)
             echo(f"tuned on frames {split_range(seq.frames, 'train', train_fraction)} (training split): best trial "
-                 f"{results[0]['trial']}, objective {results[0]['objective']:.4f} (mean dynamic-cell F1 over the blanked frames)")
+                 f"{results[0]['trial']}, objective {results[0]['objective']:.4f} {objective_words(results[0])}")
             if save_config:
                 cfg.to_json(save_config)
                 echo(f"wrote {save_config}")
             split = "test"
-        value, parts = score(seq, config_for(seq, cfg), split, train_fraction)
+        value, parts = score(seq, config_for(seq, cfg), split, train_fraction, target=objective)
     except (OSError, ValueError) as e:
         raise UserError(str(e)) from None
     start, stop = split_range(seq.frames, split, train_fraction)
-    echo(f"dogma on frames {start}..{stop - 1} ({split} split) of {sequence}: dynamic-cell F1 {parts['f1_+1']:.3f} at +1, "
-         f"{parts['f1_+10']:.3f} at +10, {value:.3f} mean over the blanked frames")
+    echo(f"dogma on frames {start}..{stop - 1} ({split} split) of {sequence}: F1 on {TARGET_TITLES[parts['target']]} "
+         f"{parts['f1_+1']:.3f} at +1, {parts['f1_+10']:.3f} at +10, {value:.3f} mean over the blanked frames")
     return parts
 
 
