@@ -23,7 +23,7 @@ shipped=deeptracking/checkpoints
 ck=reports/moving-driving/checkpoints
 trackers=(-t "deeptracking=$shipped/drives_stm_gru3dilconv_48.pt" -t "deeptracking=$shipped/drives_baselinedt_gru3dilconv_48.pt"
           -t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt"
-          -t kalman -t kalman-imm -t persistence -t static)
+          -t kalman -t kalman-imm -t dogma -t persistence -t static)
 trackcmp evaluate "$seq" "${trackers[@]}" -o "$here/true-egomotion.json" --no-progress --overwrite
 trackcmp evaluate "$seq" "${trackers[@]}" --egomotion "$odo/egomotion.txt" -o "$here/kiss-icp-egomotion.json" --no-progress --overwrite
 cp "$odo/metrics.json" "$here/kiss-icp-odometry-metrics.json"

@@ -17,5 +17,5 @@ shipped=deeptracking/checkpoints  # the shipped pair (varied drives); the one-dr
 ck=reports/moving-driving/checkpoints
 trackcmp evaluate "$seq" -t "deeptracking=$shipped/drives_stm_gru3dilconv_48.pt" -t "deeptracking=$shipped/drives_baselinedt_gru3dilconv_48.pt" \
   -t "deeptracking=$ck/driving_stm_gru3dilconv_48.pt" -t "deeptracking=$ck/driving_baselinedt_gru3dilconv_48.pt" \
-  -t kalman -t kalman-imm -t persistence -t static --stride 1 -o "$here/kitti-raw-pcd-22.json" --no-progress --overwrite
+  -t kalman -t kalman-imm -t dogma -t persistence -t static --stride 1 -o "$here/kitti-raw-pcd-22.json" --no-progress --overwrite
 trackcmp report "$here/kitti-raw-pcd-22.json" --out "$here" --overwrite --title "real-kitti: 22 KITTI raw frames, KISS-ICP egomotion"
