@@ -254,7 +254,6 @@ class KalmanOccupancyTracker:
         d = np.arange(-K, K + 1)
         sx, sy = np.meshgrid(d, d, indexing="xy")
         shifts = np.stack([sx.ravel(), sy.ravel()], axis=-1) * res  # (S, 2), world metres
-        S = len(shifts)
         cells, sizes = _ragged_cells(dets.offsets, which)
         pair = np.repeat(np.arange(len(tracks)), sizes)
         pred = self.bank.positions()[tracks]
@@ -297,17 +296,29 @@ class KalmanOccupancyTracker:
         return pred + off * res, top >= cfg.register_min_overlap * sizes
 
     def _observe(self, obs: np.ndarray, background: np.ndarray, claims=None) -> None:
-        cfg, g = self.config, self.geometry
+        """One observed frame: detect, associate, update the matched tracks, miss the unmatched, start the new."""
+        use_claims = self.config.merge_split_detections and claims is not None
+        dets, claimed = self._detect(obs, background, claims[0] if use_claims else None)
+        self.last_detections = dets
+        a = self._associate(dets, claimed if use_claims else None)
+        self._update_matched(a.matches[:, 0], a.matches[:, 1], dets, obs)
+        self._miss_unseen(a.unmatched_tracks, obs)
+        if len(a.unmatched_detections):
+            self._start_tracks(dets, a.unmatched_detections)
+        if len(self.bank):
+            self._travelled = np.maximum(self._travelled, np.hypot(*(self.bank.positions() - self._birth).T))
+
+    def _detect(self, obs: np.ndarray, background: np.ndarray, claims) -> tuple:
+        """The frame's detections, split parts merged (onto a track's predicted template, or leg pairs), and
+        the track claiming each (-1: none; all -1 without ``claims``)."""
+        cfg = self.config
         # Cluster all occupied cells: a cluster mostly made of background is static structure coming
         # into view (a wall revealed as the sensor drives by), not an object.
         dets = self.segmenter(obs[1] > 0, self.pose, structure=background, max_structure_fraction=cfg.max_structure_fraction)
-        claimed = np.full(len(dets), -1, np.int64)
-        use_claims = cfg.merge_split_detections and claims is not None
-        if use_claims:
-            claimed = self._claimed_by(dets, claims[0])
+        claimed = self._claimed_by(dets, claims) if claims is not None else np.full(len(dets), -1, np.int64)
         if len(dets) > 1:
             group = np.arange(len(dets))
-            if use_claims:
+            if claims is not None:
                 # Detections mostly on one confirmed track's predicted template are that object's parts.
                 lead = {}
                 for d in np.flatnonzero(claimed >= 0).tolist():
@@ -322,21 +333,28 @@ class KalmanOccupancyTracker:
             merged = dets.merged(group)
             if merged is not dets:
                 dets = merged
-                if use_claims:
-                    claimed = self._claimed_by(dets, claims[0])
-        self.last_detections = dets
+                if claims is not None:
+                    claimed = self._claimed_by(dets, claims)
+        return dets, claimed
+
+    def _associate(self, dets, claimed) -> Assignment:
+        """Tracks to detections by Mahalanobis distance within the gate; ``claimed`` (or None) pulls a claimed
+        detection inside its track's gate."""
         n, m = len(self.bank), len(dets)
-        if n and m:
-            d2 = mahalanobis_sq(self.bank.positions(), self.bank.innovation_covs(), dets.centroids)
-            if use_claims:
-                # A detection on a track's predicted template is that track's, whatever its centroid (a car's
-                # visible centroid jumps as its sides come into view): inside the gate.
-                j = np.flatnonzero(claimed >= 0)
-                d2[claimed[j], j] = np.minimum(d2[claimed[j], j], 0.5 * self.gate)
-            a = associate(d2, self.gate, cfg.association)
-        else:
-            a = Assignment(np.zeros((0, 2), np.int64), np.arange(n), np.arange(m))
-        ti, di = a.matches[:, 0], a.matches[:, 1]
+        if not (n and m):
+            return Assignment(np.zeros((0, 2), np.int64), np.arange(n), np.arange(m))
+        d2 = mahalanobis_sq(self.bank.positions(), self.bank.innovation_covs(), dets.centroids)
+        if claimed is not None:
+            # A detection on a track's predicted template is that track's, whatever its centroid (a car's
+            # visible centroid jumps as its sides come into view): inside the gate.
+            j = np.flatnonzero(claimed >= 0)
+            d2[claimed[j], j] = np.minimum(d2[claimed[j], j], 0.5 * self.gate)
+        return associate(d2, self.gate, self.config.association)
+
+    def _measurements(self, ti: np.ndarray, dets, di: np.ndarray) -> np.ndarray:
+        """Where each matched detection measures its track: its centroid, or where it best overlaps the track's
+        template (large templates, ``register_detections``); a detection that does not fit restarts the shape."""
+        cfg = self.config
         z = dets.centroids[di].copy()
         if cfg.register_detections and len(ti):
             sel = np.flatnonzero((self._tpl_weight[ti] > 0) & (self._tpl_extent[ti] >= cfg.register_min_extent_cells))
@@ -347,7 +365,13 @@ class KalmanOccupancyTracker:
                 self._tpl_hits[ti[sel[~ok]]] = 0
                 self._tpl_weight[ti[sel[~ok]]] = 0
                 self._tpl_extent[ti[sel[~ok]]] = 0
-        self.bank.update(ti, z)
+        return z
+
+    def _update_matched(self, ti: np.ndarray, di: np.ndarray, dets, obs: np.ndarray) -> None:
+        """Kalman updates of tracks ``ti`` by detections ``di``; their footprints, existence, headings,
+        templates and mover flags; the memory of what stands."""
+        cfg = self.config
+        self.bank.update(ti, self._measurements(ti, dets, di))
         if len(ti):
             anchors = dets.centroids.copy()
             anchors[di] = self.bank.positions()[ti]
@@ -379,41 +403,44 @@ class KalmanOccupancyTracker:
         self._misses[ti] = 0
         self._coast[ti] = 0
         self._updated[ti] = True
-        # An unassigned track is missed only if the sensor could see where it should be.
-        um = a.unmatched_tracks
-        if len(um):
-            p = gridmap.world_to_sensor(self.pose, self.bank.positions()[um])
-            row, col, inside = g.cell_of(p[:, 0], p[:, 1])
-            seen = np.zeros(len(um), bool)
-            seen[inside] = obs[0][row[inside], col[inside]] > 0
-            self._misses[um[seen]] += 1
-            self._coast[um[~seen]] += 1
-            self._exist[um[seen]] -= cfg.existence_miss
-            self._exist[um[~seen]] -= cfg.existence_coast
-        born = a.unmatched_detections
-        if len(born):
-            self.bank.add(dets.centroids[born])
-            k = len(born)
-            self._ids = np.concatenate([self._ids, np.arange(self._next_id, self._next_id + k)])
-            self._next_id += k
-            self._hits = np.concatenate([self._hits, np.ones(k, np.int64)])
-            self._misses = np.concatenate([self._misses, np.zeros(k, np.int64)])
-            self._coast = np.concatenate([self._coast, np.zeros(k, np.int64)])
-            self._updated = np.concatenate([self._updated, np.ones(k, bool)])
-            self._footprints.extend(dets.footprint(j) for j in born)
-            self._birth = np.concatenate([self._birth, dets.centroids[born]])
-            self._travelled = np.concatenate([self._travelled, np.zeros(k)])
-            self._exist = np.concatenate([self._exist, np.full(k, cfg.existence_birth)])
-            self._mover = np.concatenate([self._mover, np.zeros(k, bool)])
-            self._seen_at = np.concatenate([self._seen_at, dets.centroids[born]])
-            self._heading = np.concatenate([self._heading, np.zeros(k)])
-            S = self._tpl_hits.shape[1]
-            self._tpl_hits = np.concatenate([self._tpl_hits, np.zeros((k, S, S), np.float32)])
-            self._tpl_weight = np.concatenate([self._tpl_weight, np.zeros(k, np.float32)])
-            self._tpl_extent = np.concatenate([self._tpl_extent, np.zeros(k, np.int64)])
-            self._add_sightings(np.arange(len(self.bank) - k, len(self.bank)), dets, born, dets.centroids[born])
-        if len(self.bank):
-            self._travelled = np.maximum(self._travelled, np.hypot(*(self.bank.positions() - self._birth).T))
+
+    def _miss_unseen(self, um: np.ndarray, obs: np.ndarray) -> None:
+        """Unassigned tracks ``um``: missed only where the sensor could see where they should be, else coasting."""
+        if not len(um):
+            return
+        cfg = self.config
+        p = gridmap.world_to_sensor(self.pose, self.bank.positions()[um])
+        row, col, inside = self.geometry.cell_of(p[:, 0], p[:, 1])
+        seen = np.zeros(len(um), bool)
+        seen[inside] = obs[0][row[inside], col[inside]] > 0
+        self._misses[um[seen]] += 1
+        self._coast[um[~seen]] += 1
+        self._exist[um[seen]] -= cfg.existence_miss
+        self._exist[um[~seen]] -= cfg.existence_coast
+
+    def _start_tracks(self, dets, born: np.ndarray) -> None:
+        """A tentative track for each unassigned detection ``born``, its template started from it."""
+        cfg = self.config
+        self.bank.add(dets.centroids[born])
+        k = len(born)
+        self._ids = np.concatenate([self._ids, np.arange(self._next_id, self._next_id + k)])
+        self._next_id += k
+        self._hits = np.concatenate([self._hits, np.ones(k, np.int64)])
+        self._misses = np.concatenate([self._misses, np.zeros(k, np.int64)])
+        self._coast = np.concatenate([self._coast, np.zeros(k, np.int64)])
+        self._updated = np.concatenate([self._updated, np.ones(k, bool)])
+        self._footprints.extend(dets.footprint(j) for j in born)
+        self._birth = np.concatenate([self._birth, dets.centroids[born]])
+        self._travelled = np.concatenate([self._travelled, np.zeros(k)])
+        self._exist = np.concatenate([self._exist, np.full(k, cfg.existence_birth)])
+        self._mover = np.concatenate([self._mover, np.zeros(k, bool)])
+        self._seen_at = np.concatenate([self._seen_at, dets.centroids[born]])
+        self._heading = np.concatenate([self._heading, np.zeros(k)])
+        S = self._tpl_hits.shape[1]
+        self._tpl_hits = np.concatenate([self._tpl_hits, np.zeros((k, S, S), np.float32)])
+        self._tpl_weight = np.concatenate([self._tpl_weight, np.zeros(k, np.float32)])
+        self._tpl_extent = np.concatenate([self._tpl_extent, np.zeros(k, np.int64)])
+        self._add_sightings(np.arange(len(self.bank) - k, len(self.bank)), dets, born, dets.centroids[born])
 
     def _add_sightings(self, tracks: np.ndarray, dets, which: np.ndarray, anchors: np.ndarray) -> None:
         """Accumulate detections ``which`` into the templates of ``tracks``, relative to ``anchors`` (world)."""

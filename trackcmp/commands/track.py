@@ -69,8 +69,7 @@ def track(
             fail(f"--tracker must be kalman or dogma; got {tracker!r}")
         if tracker == "dogma" and (out is not None or model is not None):
             fail("--out and --model go with the kalman tracker (dogma keeps no tracks)")
-        common = dict(config=config, split=split, train_fraction=train_fraction, tune=tune, trials=trials, seed=seed,
-                      save_config=save_config, objective=objective)
+        common = dict(config=config, split=split, train_fraction=train_fraction, tune=tune, trials=trials, seed=seed, save_config=save_config, objective=objective)
         job = (partial(run_dogma_on_sequence, sequence, **common) if tracker == "dogma" else
                partial(run_on_sequence, sequence, model=model, max_distance=max_distance, out=out, **common))
     try:
