@@ -106,23 +106,25 @@ def evaluator_objective(seq: Sequence, name: str, tracker, split: str, train_fra
 
 def score(
     seq: Sequence, config: TrackerConfig, train_fraction: float, shown: int, blanked: int, mota_weight: float,
-    objective: str = "headline",
+    objective: str = "headline", split: str = "train",
 ) -> tuple[float, dict]:
-    """Objective (higher is better) of one config on the training split, and its parts."""
+    """Objective (higher is better) of one config on ``split`` (train, or all for validation worlds), and its parts."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}; got {objective!r}")
+    if split not in ("train", "all"):
+        raise ValueError(f"tune on the train split (or on validation worlds, all), never on {split!r}")
     tracker = KalmanOccupancyTracker(config)
     if objective in ("observed", "truth"):
-        occ = occupancy_f1(seq, {"kalman": tracker}, "train", train_fraction, shown, blanked)["kalman"]
+        occ = occupancy_f1(seq, {"kalman": tracker}, split, train_fraction, shown, blanked)["kalman"]
         if f"f1_vs_{objective}" not in occ:
             raise ValueError(f"{seq.path} has no unoccluded truth to tune against")
         f1 = occ[f"f1_vs_{objective}"]
         parts = {"target": objective, "mean_blanked_f1": float(np.nanmean(f1)) if len(f1) else float("nan")}
     else:
-        _, parts = evaluator_objective(seq, "kalman", tracker, "train", train_fraction, shown, blanked, objective)
+        _, parts = evaluator_objective(seq, "kalman", tracker, split, train_fraction, shown, blanked, objective)
     value = parts["mean_blanked_f1"]
     if mota_weight > 0 and seq.has_objects:
-        start, stop = split_range(seq.frames, "train", train_fraction)
+        start, stop = split_range(seq.frames, split, train_fraction)
         shown_run = run_tracker(seq, KalmanOccupancyTracker(config), start, stop)
         m = mot_of_run(seq, shown_run)
         parts["mota"] = m["mota"]
@@ -142,13 +144,17 @@ def tune(
     objective: str = "headline",
     space: dict = SEARCH_SPACE,
     progress=None,
+    split: str = "train",
 ) -> tuple[TrackerConfig, list[dict]]:
-    """Random search on the training split; returns (best config, all trials best-first)."""
+    """Random search on ``split`` (the training split, or ``all`` of a validation sequence); returns (best
+    config, all trials best-first)."""
     if trials < 1:
         raise ValueError(f"trials must be at least 1; got {trials}")
-    start, stop = split_range(seq.frames, "train", train_fraction)
+    if split not in ("train", "all"):
+        raise ValueError(f"tune on the train split (or on validation worlds, all), never on {split!r}: a tuned score reported as unseen")
+    start, stop = split_range(seq.frames, split, train_fraction)
     if stop - start < shown + blanked:
-        raise ValueError(f"the training split ({stop - start} frames) is shorter than one shown+blanked cycle ({shown + blanked})")
+        raise ValueError(f"the {split} split ({stop - start} frames) is shorter than one shown+blanked cycle ({shown + blanked})")
     base = config_for(seq, base)
     space = space_for_resolution(space, seq.geometry.resolution_m)
     rng = np.random.default_rng(seed)
@@ -159,9 +165,41 @@ def tune(
             cfg = TrackerConfig(**{**base.model_dump(), **params})
         except ValueError:  # e.g. a max_age above max_coast_frames: not a valid point, skip it
             continue
-        value, parts = score(seq, cfg, train_fraction, shown, blanked, mota_weight, objective)
+        value, parts = score(seq, cfg, train_fraction, shown, blanked, mota_weight, objective, split)
         results.append({"trial": k, "objective": value, **parts, "params": params, "config": cfg})
         if progress:
             progress(k, value, parts)
     results.sort(key=lambda r: -r["objective"])
     return results[0]["config"], results
+
+
+def main(argv=None) -> None:
+    """``python -m baselines.tune VAL.tcseq --split all --trials 16 --save-config kalman.json``: the random search
+    on validation worlds (whole) or a sequence's training split, as ``python -m baselines.tune_dogma`` for dogma."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Random search of the Kalman baseline's parameters on validation data or a training split.")
+    ap.add_argument("sequence")
+    ap.add_argument("--split", default="train", choices=("train", "all"), help="all: the whole sequence (validation worlds only)")
+    ap.add_argument("--train-fraction", type=float, default=0.5)
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--objective", default="headline", choices=OBJECTIVES)
+    ap.add_argument("--config", default=None, help="base config JSON (trial 0)")
+    ap.add_argument("--save-config", default=None)
+    args = ap.parse_args(argv)
+    base = TrackerConfig.from_json(args.config) if args.config else None
+
+    def progress(k, value, parts):
+        print(f"trial {k:3d}: objective {value:.4f}  {parts}", flush=True)
+
+    best, results = tune(Sequence(args.sequence), base, args.trials, args.seed, args.train_fraction, objective=args.objective,
+                         split=args.split, progress=progress)
+    print(f"best trial {results[0]['trial']}: objective {results[0]['objective']:.4f} params {results[0]['params']}")
+    if args.save_config:
+        best.to_json(args.save_config)
+        print(f"wrote {args.save_config}")
+
+
+if __name__ == "__main__":
+    main()

@@ -150,6 +150,11 @@ def test_tuning_maximises_the_headline_on_what_moves_and_says_what_it_scored(tmp
     assert value == pytest.approx(parts["mean_blanked_f1"]) and 0 < value <= 1 and parts["f1_+1"] >= parts["f1_+10"]
     with pytest.raises(ValueError, match="objective must be one of"):
         tune(seq, trials=1, objective="mota")
+    with pytest.raises(ValueError, match="never on 'test'"):
+        tune(seq, trials=1, split="test")
+    _, half = tune(seq, trials=1)
+    _, whole = tune(seq, trials=1, split="all")  # validation worlds are tuned on whole: other frames, another score
+    assert whole[0]["target"] == half[0]["target"] == "moving" and whole[0]["objective"] != half[0]["objective"]
     # A recording whose truth holds no objects: no moving-object score to tune by, and the error says what to do.
     plain = tmp_path / "plain.tcseq"
     with SequenceWriter(plain, G, frame_rate_hz=8.0) as w:
