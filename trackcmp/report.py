@@ -26,7 +26,7 @@ from .evaluation.results import (TARGET_TITLES, check_results, headline_target, 
 
 @dataclass
 class _Block:
-    kind: str  # "h2", "h3", "p", "list", "table", "image", "pre"
+    kind: str  # "h2", "h3", "p", "list", "table", "image", "pre", "details" (its summary in text) ... "enddetails"
     text: str = ""
     items: list = field(default_factory=list)
     header: list = field(default_factory=list)
@@ -141,19 +141,31 @@ class _Context:
 
 def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
     """One results file's part of the report: its overview, then each part in the order a reader asks."""
-    out: list[_Block] = []
+    out: list[_Block] = [_Block("h2", f"{label}")]
     seq = res["sequence"]
-    proto = res["protocol"]
     names = list(res["trackers"])
-    period = 1.0 / float(seq["frame_rate_hz"])
-    out.append(_Block("h2", f"{label}"))
-    prov = seq.get("provenance") or {}
     metrics0 = res["trackers"][names[0]]["metrics"]
     headline = headline_target(res)
-    static = res.get("static_structure") or {}
     truth_kind = res.get("truth_kind") or ("footprint" if seq["has_truth"] else None)
-    out.append(
-        _Block(
+    horizons = np.asarray(res["trackers"][names[0]]["metrics"]["visible"]["horizon"])
+    slug = "".join(ch if ch.isalnum() else "-" for ch in label).strip("-").lower()
+
+    c = _Context(names, horizons, horizons >= 1, slug, fig_dir, headline, metrics0, truth_kind, gif)
+    for step in (_glance_blocks, _f1_blocks, _paired_blocks, _precision_blocks, _truth_blocks, _speed_blocks,
+                 _calibration_blocks, _odometry_blocks, _examples_blocks, _timing_blocks, _provenance_blocks):
+        out += step(res, c)
+    return out
+
+
+def _provenance_blocks(res: dict, c: "_Context") -> list[_Block]:
+    """The collapsed block at the end of a section: where the data came from, the protocol, the notes
+    (e.g. the trackers left out) and how the learned trackers were trained."""
+    seq, proto, names = res["sequence"], res["protocol"], c.names
+    period = 1.0 / float(seq["frame_rate_hz"])
+    prov = seq.get("provenance") or {}
+    headline, truth_kind = c.headline, c.truth_kind
+    static = res.get("static_structure") or {}
+    out = [_Block("details", "Provenance, protocol and notes"), _Block(
             "list",
             items=[
                 f"sequence: `{seq['path']}` ({seq['frames']} frames at {seq['frame_rate_hz']:g} Hz, "
@@ -175,20 +187,13 @@ def _section(res: dict, label: str, fig_dir: Path, gif: bool) -> list[_Block]:
                 "trackers: " + ", ".join(f"{n} ({res['trackers'][n].get('family', 'custom')})" for n in names),
                 f"results written by trackcmp {res['trackcmp_version']} on {res['created_utc']}",
             ],
-        )
-    )
+        )]
     for note in res.get("notes", []):
         out.append(_Block("p", f"**Note:** {note}"))
     out += _training_blocks(res, names)
-
-    horizons = np.asarray(res["trackers"][names[0]]["metrics"]["visible"]["horizon"])
-    slug = "".join(ch if ch.isalnum() else "-" for ch in label).strip("-").lower()
-
-    c = _Context(names, horizons, horizons >= 1, slug, fig_dir, headline, metrics0, truth_kind, gif)
-    for step in (_f1_blocks, _verdict_blocks, _precision_blocks, _truth_blocks, _speed_blocks, _calibration_blocks,
-                 _odometry_blocks, _examples_blocks, _timing_blocks):
-        out += step(res, c)
+    out.append(_Block("enddetails"))
     return out
+
 
 
 def _f1_blocks(res: dict, c: _Context) -> list[_Block]:
@@ -208,19 +213,43 @@ def _f1_blocks(res: dict, c: _Context) -> list[_Block]:
     return out
 
 
-def _verdict_blocks(res: dict, c: _Context) -> list[_Block]:
-    """Who predicts nothing, the verdict on the headline, and the paired differences at the last blanked frame."""
-    names, horizons, headline = c.names, c.horizons, c.headline
-    out: list[_Block] = []
+def _glance_blocks(res: dict, c: _Context) -> list[_Block]:
+    """The section's first screen: the summary table (the headline F1 at +1, a middle and the last
+    blanked frame, leader and ties marked), warnings on the learned trackers, the verdict, and one
+    sentence per tracker on where it fails."""
+    from .glance import LEADER, TIE, failure_sentences, glance_rows
+
+    header, rows, target = glance_rows(res)
+    level = int(100 * res["config"].get("confidence", 0.95))
+    out = [_Block("h3", f"At a glance: F1 on the {TARGET_TITLES.get(target, target)}"),
+           _Block("table", header=header, rows=rows),
+           _Block("p", f"Mean F1 over {res['protocol']['windows']} windows with its {level}% bootstrap interval; {LEADER} the best "
+                  f"at that horizon, {TIE} within the noise of it (their paired interval holds 0).")]
+    if target != c.headline:
+        out.append(_Block("p", f"(The headline, the {TARGET_TITLES.get(c.headline, c.headline)}, has no F1 at any blanked "
+                          "frame here: no such cell to score.)"))
+    for w in (res.get("self_training") or {}).get("warnings") or []:
+        out.append(_Block("p", f"**Warning:** {w}"))
+    groups = verdict_groups(res, target)
+    if groups:
+        out.append(_Block("p", f"**Verdict** on the {TARGET_TITLES.get(target, target)}: the leader at the first and the "
+                          "last blanked frame, against the best of each other family."))
+        out.append(_Block("list", items=["; ".join([head, *parts]) for head, parts in groups]))
     empty = predicts_nothing(res)
     if empty:
         out.append(_Block("p", f"**Predicts nothing:** {', '.join(empty)} predicted no occupied cell at any blanked frame; "
                           "it is shown in the tables but never ranked in the verdict."))
-    groups = verdict_groups(res, headline)
-    if groups:
-        out.append(_Block("p", f"**Verdict** on the {TARGET_TITLES.get(headline, headline)}: the leader at the first and the "
-                          "last blanked frame, against the best of each other family."))
-        out.append(_Block("list", items=["; ".join([head, *parts]) for head, parts in groups]))
+    fails = failure_sentences(res)
+    if fails:
+        out.append(_Block("p", "**Where each fails:**"))
+        out.append(_Block("list", items=fails))
+    return out
+
+
+def _paired_blocks(res: dict, c: _Context) -> list[_Block]:
+    """The paired differences of the headline F1 at the last blanked frame, every pair."""
+    names, horizons, headline = c.names, c.horizons, c.headline
+    out: list[_Block] = []
     paired = (res.get("paired_f1") or {}).get(headline)
     if paired and len(names) > 1:
         last = len(horizons) - 1
@@ -496,11 +525,19 @@ def _overview(docs: list[dict], labels: list[str]) -> list[_Block]:
                          _fmt(dyn["f1_mean"][first]) if dyn else "–",
                          _fmt(dyn["f1_mean"][last]) if dyn else "–", _fmt(m["f1_mean"][first]), _fmt(m["f1_mean"][last]),
                          f"+{int(h[last])}", _fmt(occl["f1_mean"][last]) if occl else "–"])
+    from .glance import LEADER, TIE, pooled_rows
+
+    header, pooled = pooled_rows(docs, labels)
     return [
         _Block("h2", "Overview"),
+        _Block("table", header=header, rows=pooled),
+        _Block("p", f"Each results file's headline F1 with its interval ({LEADER} the best at that horizon, {TIE} within the noise "
+                    "of it), then `pooled`: each tracker's mean over the files, weighted by their windows."),
+        _Block("details", "Every target at +1 and the last blanked frame"),
         _Block("table", header=["results", "tracker", "family", *(["moving F1 +1", "moving F1 last"] if with_moving else []),
                                 "dynamic F1 +1", "dynamic F1 last", "all visible F1 +1",
                                 "all visible F1 last", "last horizon", "occluded F1 last"], rows=rows),
+        _Block("enddetails"),
     ]
 
 
@@ -520,6 +557,10 @@ def _markdown(title: str, blocks: list[_Block], root: Path) -> str:
             lines.append("|" + "|".join("---" for _ in b.header) + "|")
             lines += ["| " + " | ".join(r) + " |" for r in b.rows]
             lines.append("")
+        elif b.kind == "details":
+            lines += [f"<details><summary>{html.escape(b.text)}</summary>", ""]
+        elif b.kind == "enddetails":
+            lines += ["</details>", ""]
         elif b.kind == "image":
             lines += [f"![{b.text}]({b.path.relative_to(root).as_posix()})", ""]
     return "\n".join(lines)
@@ -557,6 +598,10 @@ def _html(title: str, blocks: list[_Block], link_root: Path | None = None) -> st
             head = "".join(f"<th>{html.escape(h)}</th>" for h in b.header)
             body = "".join("<tr>" + "".join(f"<td>{_inline_md(c)}</td>" for c in r) + "</tr>" for r in b.rows)
             parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        elif b.kind == "details":
+            parts.append(f"<details><summary>{html.escape(b.text)}</summary>")
+        elif b.kind == "enddetails":
+            parts.append("</details>")
         elif b.kind == "image":
             if link_root is not None:
                 src = html.escape(b.path.relative_to(link_root).as_posix())
@@ -622,8 +667,11 @@ def _write_into(out: Path, paths: list[Path], docs: list[dict], title: str | Non
         blocks += _section(d, lab, fig_dir, gif)
     title = title or "trackcmp comparison report"
     stamp = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-    blocks.insert(0, _Block("p", f"Generated by trackcmp {__version__} on {stamp} from: " + ", ".join(f"`{p}`" for p in paths) + "."))
+    made = f"Generated by trackcmp {__version__} on {stamp} from: " + ", ".join(f"`{p}`" for p in paths) + "."
+    blocks.append(_Block("p", made))  # last: the first screen is the answer, not where it came from
     md = out / "report.md"
     page = out / "report.html"
-    atomic.write_text(md, _markdown(title, blocks, out))
+    # ... and once, unseen, right under the title, where outputs.py looks for it (a report it may replace)
+    text = _markdown(title, blocks, out).replace("\n", f"\n<!-- {made.replace('--', '- -')} -->\n", 1)
+    atomic.write_text(md, text)
     atomic.write_text(page, _html(title, blocks, None if embed_figures else out))
