@@ -340,9 +340,7 @@ class _Run:
         cfg = self.cfg
         bar = None
         if cfg.progress and self.ranks.rank == 0 and self.step < self.target_steps:
-            from tqdm import tqdm
-
-            bar = tqdm(total=self.target_steps, initial=self.step, desc=f"train {cfg.arch}{'+stm' if cfg.stm else ''}", unit="step")
+            bar = TrainingBar(cfg, self.step, self.target_steps)
         self.t0 = time.perf_counter()
         self.frames_done, self.last_val, stopped, self.step_s = 0, {}, "steps", 0.0
         batches = Prefetcher(self.batch_for, self.step, self.target_steps, depth=cfg.prefetch)
@@ -358,11 +356,7 @@ class _Run:
                 out_of_time = self._time_check(row, t_step, stop_request)
                 self._keep(row, is_best, out_of_time)
                 if bar is not None:
-                    bar.update(1)
-                    post = {"loss": f"{row['train_loss']:.4f}"}
-                    if self.last_val:
-                        post["val_f1"] = f"{self.last_val['val_f1']:.3f}"
-                    bar.set_postfix(post)
+                    bar.advance(self.step, row, self.last_val)
                 if out_of_time and self.step < self.target_steps:
                     stopped = "signal" if stop_request.signalled else "time budget"
                     break
@@ -478,6 +472,39 @@ class StopRequest:
         for sig, old in self._old.items():
             signal.signal(sig, old)
         self._old = {}
+
+
+class TrainingBar:
+    """The training's progress bar, counting what ends the run: with a time budget, the seconds of it
+    (elapsed / budget) and the steps done beside them (the step limit, 100,000 by default, would give
+    an ETA of days); without one, the steps."""
+
+    def __init__(self, cfg: TrainConfig, step: int, target_steps: int, file=None):
+        from tqdm import tqdm
+
+        name = f"train {cfg.arch}{'+stm' if cfg.stm else ''}"
+        self.budget = cfg.time_budget_s
+        self.t0 = time.perf_counter()
+        if self.budget:
+            self.bar = tqdm(total=round(float(self.budget)), desc=f"{name}, time budget", unit="s", file=file,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{postfix}]")
+        else:
+            self.bar = tqdm(total=target_steps, initial=step, desc=f"{name}, steps", unit="step", file=file)
+        self.step0 = step
+
+    def advance(self, step: int, row: dict, last_val: dict) -> None:
+        post = {"loss": f"{row['train_loss']:.4f}"}
+        if last_val:
+            post["val_f1"] = f"{last_val['val_f1']:.3f}"
+        if self.budget:
+            post = {"step": str(step), **post}
+            self.bar.n = min(time.perf_counter() - self.t0, float(self.bar.total))
+        else:
+            self.bar.n = step
+        self.bar.set_postfix(post)  # refreshes the bar
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def _out_of_time(cfg: TrainConfig, elapsed_s: float, step_s: float, distributed: bool, device) -> bool:

@@ -363,6 +363,12 @@ def test_compare_train_end_to_end_on_a_tiny_recording(tmp_path, monkeypatch):
     report = (tmp_path / "report" / "report.md").read_text()
     assert found.stem == "people-test-70-100" and "## people-test-70-100\n" in report and "## people.log-egomotion" not in report
     assert "Training of the learned trackers" in report and "| selftrained-gru3dilconv_16 | gru3dilconv_16 | people.log |" in report
+    # no shipped gru3dilconv_16 fits: it says it starts from random weights, and 2 validations in 3 steps
+    # are flagged in the terminal, the results and the report's first screen
+    assert "start: random weights: no shipped gru3dilconv_16 model on this 101 x 101 grid" in r.output
+    assert "warning: the model was validated 2 times in 3 steps" in r.output
+    assert st["start"] is None and any("validated 2 times" in w for w in st["warnings"])
+    assert report.index("**Warning:** the model was validated 2 times") < report.index("![")
 
     # a bad --trackers spec is refused before training, not after the budget is spent
     runs = sorted((tmp_path / "cache" / "selftrain").iterdir())
@@ -541,3 +547,44 @@ def test_cli_world_ranges_need_worlds_and_a_valid_spec(tmp_path):
     r = runner.invoke(app, ["train", str(tmp_path / "x.tcseq"), "--out", str(tmp_path / "run"), "--val-world-ranges", "{}"])
     assert r.exit_code != 0 and "give --worlds too" in r.output
     assert not (tmp_path / "run" / "last.pt").exists()
+
+
+def test_compare_train_starts_from_the_shipped_model_of_its_grid_and_compares_it(tmp_path):
+    """Without --init, compare --train fine-tunes the shipped model of the same architecture and grid, says
+    so, and compares it beside the self-trained one; --from-scratch, or no such model, starts from random
+    weights, saying why."""
+    from trackcmp.sequence import SequenceWriter
+    from trackcmp.workflows.selftrain import choose_start, start_spec
+
+    g = GridGeometry.static_default()
+    with SequenceWriter(tmp_path / "part.tcseq", g, frame_rate_hz=10.0, provenance={"made_by": "test"}) as w:
+        w.append(np.zeros((2, *g.shape), np.uint8), 0.0, pose=(0.0, 0.0, 0.0))
+    start, line = choose_start(None, False, TrainConfig(arch="gru3dilconv_48"), tmp_path / "part.tcseq")
+    assert start is not None and start.name == "worlds_gru3dilconv_48.pt" and start.parent.name == "checkpoints"
+    assert line.startswith("start: the shipped worlds_gru3dilconv_48 (same architecture and grid")
+    assert start_spec(start, "selftrained-gru3dilconv_48") == "worlds_gru3dilconv_48"  # compared by its shipped name
+    assert choose_start(None, True, TrainConfig(arch="gru3dilconv_48"), tmp_path / "part.tcseq") == (None, "start: random weights (--from-scratch)")
+    none, why = choose_start(None, False, TrainConfig(arch="gru3dilconv_48", stm=True), tmp_path / "part.tcseq")
+    assert none is None and "no shipped gru3dilconv_48 model on this 101 x 101 grid" in why  # the STM one is on the driving grid
+    mine = tmp_path / "mine.pt"
+    assert choose_start(mine, False, TrainConfig(), tmp_path / "part.tcseq")[0] == mine
+    assert start_spec(mine, "selftrained-gru3dilconv_48") == f"deeptracking={mine}"
+    assert start_spec(tmp_path / "selftrained-gru3dilconv_48.pt", "selftrained-gru3dilconv_48") is None  # its own export
+
+
+def test_the_training_bar_counts_the_time_budget_not_the_step_limit():
+    import io
+
+    from deeptracking.train import TrainingBar
+
+    out = io.StringIO()
+    bar = TrainingBar(TrainConfig(arch="gru3dilconv_16", time_budget_s=180.0, steps=100_000), 0, 100_000, file=out)
+    bar.advance(14, {"train_loss": 0.5}, {"val_f1": 0.25})
+    bar.close()
+    text = out.getvalue()
+    assert bar.bar.total == 180 and "/180 s" in text and "time budget" in text and "step=14" in text and "100000" not in text
+    out = io.StringIO()
+    bar = TrainingBar(TrainConfig(arch="gru3dilconv_16", steps=40), 0, 40, file=out)
+    bar.advance(3, {"train_loss": 0.5}, {})
+    bar.close()
+    assert bar.bar.total == 40 and "3/40" in out.getvalue()

@@ -39,7 +39,7 @@ def compare(
     max_elevation: float = MAX_ELEVATION,
     voxel_size: float = VOXEL_SIZE,
     extent: float = typer.Option(None, help="For a recording SOURCE: grid side in metres for `trackcmp grids`."),
-    split: str = typer.Option("all", help="all, train or test split (by time) of the sequence."),
+    split: str = typer.Option("all", help="all, train or test split (by time) of the sequence; test is the last 20% of the frames, as evaluate's default --test-fraction 0.2."),
     shown: int = typer.Option(None, help="Frames shown per window (default by sensor motion)."),
     hidden: int = typer.Option(None, help="Blanked frames per window (default by sensor motion)."),
     max_windows: int = typer.Option(None, help="Evaluate at most this many windows."),
@@ -52,11 +52,13 @@ def compare(
     refresh: bool = typer.Option(False, "--refresh", help="Rebuild the cached simulation or converted recording."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier report (results.json, report.md, report.html, figures/) in --out."),
     train: bool = typer.Option(False, "--train", help="Train a learned tracker on part of SOURCE (by time, or by file for a folder) and compare on the rest."),
-    train_budget: str = typer.Option("10m", "--train-budget", help=TRAIN + "training time budget (e.g. 10m, 1h)."),
-    train_steps: int = typer.Option(100_000, "--train-steps", help=TRAIN + "at most this many optimiser steps."),
-    init: Path = typer.Option(None, "--init", help=TRAIN + "fine-tune from this checkpoint (same architecture and grid)."),
+    time_budget: str = typer.Option("10m", "--time-budget", help=TRAIN + "training time budget (e.g. 10m, 1h), as train --time-budget."),
+    train_budget: str = typer.Option(None, "--train-budget", hidden=True, help="The old name of --time-budget."),
+    train_steps: int = typer.Option(100_000, "--train-steps", help=TRAIN + "at most this many optimiser steps (the time budget ends most runs first)."),
+    init: Path = typer.Option(None, "--init", help=TRAIN + "fine-tune from this checkpoint (same architecture and grid; default: the shipped model of --arch on the recording's grid, where there is one)."),
+    from_scratch: bool = typer.Option(False, "--from-scratch", help=TRAIN + "start from random weights, not the shipped model."),
     arch: str = typer.Option("gru3dilconv_48", "--arch", help=TRAIN + "the architecture trained."),
-    test_fraction: float = typer.Option(0.3, "--test-fraction", help=TRAIN + "share of the frames (or files) tested on."),
+    test_fraction: float = typer.Option(0.3, "--test-fraction", help=TRAIN + "share of the frames (or files) tested on (0.3 here, so that a short recording keeps a test part worth scoring; --split test and evaluate hold out 0.2)."),
     seq_len: int = typer.Option(40, "--seq-len", help=TRAIN + "frames per training window."),
     batch: int = typer.Option(4, "--batch", help=TRAIN + "windows per mini-batch."),
     train_seed: int = typer.Option(0, "--train-seed", help=TRAIN + "seed of the weights and of the window sampler."),
@@ -81,7 +83,9 @@ def compare(
         training = dict(arch=arch, steps=train_steps, seq_len=seq_len, batch=batch, seed=train_seed, lr=train_lr,
                         dynamic_weight=train_dynamic_weight, f1_weight=train_f1_weight, f1_cells=train_f1_cells,
                         f1_pool=train_f1_pool, val_every=train_val_every)
-        return _compare_train(source, split, frames, training, train_budget, init, test_fraction, common, t0)
+        if init is not None and from_scratch:
+            fail("--init and --from-scratch contradict each other; give one")
+        return _compare_train(source, split, frames, training, train_budget or time_budget, (init, from_scratch), test_fraction, common, t0)
     try:
         done = run_compare(source, scenario=scenario, frames=frames, seed=seed, split=split, refresh=refresh, **common)
     except _failures() as e:
@@ -91,7 +95,7 @@ def compare(
     typer.echo(f"compare finished in {time.perf_counter() - t0:.1f} s")
 
 
-def _compare_train(source, split, frames, training: dict, budget: str, init, test_fraction, common: dict, t0) -> None:
+def _compare_train(source, split, frames, training: dict, budget: str, start: tuple, test_fraction, common: dict, t0) -> None:
     """``compare --train``: its own checks of compare's options, then :func:`self_train`."""
     if source is None:
         fail("--train needs a SOURCE: your recording, a folder of recordings, or a sequence")
@@ -102,7 +106,7 @@ def _compare_train(source, split, frames, training: dict, budget: str, init, tes
     try:
         # The schedule is the evaluation's too (--shown / --hidden); the rest is the user's --train-* options.
         cfg = training_config(training, shown=common["shown"], hidden=common["hidden"], budget=budget, progress=common["progress"])
-        done = self_train(source, cfg, init=init, test_fraction=test_fraction, **common)
+        done = self_train(source, cfg, init=start[0], from_scratch=start[1], test_fraction=test_fraction, **common)
     except _failures() as e:
         fail(str(e))
     from ..evaluation.results import load_results

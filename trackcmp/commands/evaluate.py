@@ -18,7 +18,7 @@ def evaluate(
     hidden: int = typer.Option(None, help="Blanked frames per window (default 10 static / 5 moving)."),
     stride: int = typer.Option(None, help="Frames between window starts (default shown + hidden)."),
     split: str = typer.Option("all", help="all, train or test (test = last --test-fraction of the duration)."),
-    test_fraction: float = typer.Option(0.2, help="Fraction of the duration at the end that forms the test split."),
+    test_fraction: float = typer.Option(0.2, help="Fraction of the duration at the end that forms the test split (compare --split test takes the same 0.2; compare --train holds out 0.3 by default)."),
     threshold: float = typer.Option(0.5, help="Probability counted as occupied."),
     predictable: str = typer.Option("auto", help="Predictable-space mask for blanked frames: auto (moving sensor), on, off."),
     bootstrap: int = typer.Option(1000, help="Bootstrap resamples for confidence intervals."),

@@ -114,10 +114,13 @@ def evaluate_to_file(
     notes: list[str] | None = None,
     extra: dict | None = None,
     egomotion_file=None,
+    amend=None,
 ) -> tuple[Path, dict]:
     """Open the sequence, build the trackers, evaluate them on the same windows, save atomically.
 
     egomotion_file: tell the trackers this egomotion (see :func:`load_egomotion`) instead of the sequence's.
+    amend: called with the results (``extra`` merged in) before they are saved, to add what only the
+    scores can tell (e.g. compare --train's warning that its model predicts nothing).
     """
     seq = Sequence(sequence_path)
     tracker_ego = load_egomotion(egomotion_file, seq.frames) if egomotion_file is not None else None
@@ -137,5 +140,7 @@ def evaluate_to_file(
         results["odometry"] = odometry
     if extra:
         results.update(extra)
+    if amend is not None:
+        amend(results)
     path = save_results(out, results, examples)
     return path, results

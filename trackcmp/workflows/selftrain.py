@@ -135,6 +135,70 @@ def run_name(plan: SplitPlan, cfg, init) -> str:
     return f"{plan.train[0].name.removesuffix('.tcseq')}-{cfg.arch}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 
 
+def shipped_start(arch: str, stm: bool, geometry) -> Path | None:
+    """The shipped checkpoint (``deeptracking/checkpoints/``) that compare --train fine-tunes by default:
+    the first, by name, of architecture ``arch`` (with the STM or not, as ``stm``) on ``geometry``; None
+    where none fits (then the run trains from scratch)."""
+    from deeptracking.checkpoint import load_checkpoint
+
+    from ..evaluation.registry import shipped_checkpoints
+    from ..geometry import GridGeometry
+
+    for p in shipped_checkpoints():
+        try:
+            ck = load_checkpoint(p)
+        except (OSError, ValueError):
+            continue  # an unreadable one is reported where it is built as a tracker
+        if ck["architecture"] == arch and bool(ck["stm"]) == bool(stm) and GridGeometry.from_dict(ck["geometry"]) == geometry:
+            return p
+    return None
+
+
+def choose_start(init: Path | None, from_scratch: bool, cfg, train_part: Path) -> tuple[Path | None, str]:
+    """(the weights the run starts from, one line saying so): ``--init`` where given, else (unless
+    ``--from-scratch``) the shipped model of the same architecture and grid, else none."""
+    if init is not None:
+        return Path(init), f"start: {init} (--init)"
+    if from_scratch:
+        return None, "start: random weights (--from-scratch)"
+    from ..sequence import Sequence
+
+    g = Sequence(train_part).geometry
+    found = shipped_start(cfg.arch, cfg.stm, g)
+    if found is None:
+        return None, (f"start: random weights: no shipped {cfg.arch} model on this {g.rows} x {g.cols} grid at "
+                      f"{g.resolution_m:g} m (a short budget from scratch may learn to predict nothing)")
+    return found, f"start: the shipped {found.stem} (same architecture and grid; --from-scratch for random weights)"
+
+
+def start_spec(start: Path | None, learned: str) -> str | None:
+    """The tracker spec of the model a run starts from, compared beside it (so the report says whether
+    training helped): a shipped model by its name, another checkpoint as deeptracking=PATH; None without
+    a start or where its name is the trained model's (a run continued from its own export)."""
+    if start is None:
+        return None
+    from ..evaluation.registry import shipped_checkpoints
+
+    start = Path(start)
+    if any(start.resolve() == p.resolve() for p in shipped_checkpoints()):
+        return start.stem
+    return None if start.stem == learned else f"deeptracking={start}"
+
+
+def training_warnings(result, cfg, budget_s: float | None) -> list[str]:
+    """What makes a trained model untrustworthy before it is scored: too few validations for the
+    convergence verdict (the checkpoint kept is then the best of a handful)."""
+    from deeptracking.runcontrol import MIN_VALIDATIONS
+
+    n_val = sum(1 for row in result.history if "val_f1" in row)
+    if n_val >= MIN_VALIDATIONS:
+        return []
+    budget = f"{budget_s:.0f} s budget" if budget_s else "run"
+    return [f"the model was validated {n_val} time{'s' if n_val != 1 else ''} in {result.step} steps (the convergence verdict "
+            f"needs {MIN_VALIDATIONS}): the {budget} is too short for --train-val-every {cfg.val_every}; give a longer "
+            "--time-budget or a smaller --train-val-every"]
+
+
 BASE_TRACKERS = ["kalman", "persistence", "static"]  # what compare --train always compares the learned tracker with
 
 
@@ -174,7 +238,7 @@ def training_config(training: dict, *, shown: int | None, hidden: int | None, bu
 
 
 def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = False, cache: Path | None = None,
-               grids_options=(), init: Path | None = None, test_fraction: float = 0.3, trackers=None,
+               grids_options=(), init: Path | None = None, from_scratch: bool = False, test_fraction: float = 0.3, trackers=None,
                shown: int | None = None, hidden: int | None = None, max_windows: int | None = None, bootstrap: int = 1000,
                gif: bool = True, embed_figures: bool = True, progress: bool = True, echo: Echo = say) -> SelfTraining:
     """``compare --train`` (see the module docstring): split ``source``, train ``cfg`` (a TrainConfig,
@@ -198,15 +262,21 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     # The comparison's trackers are built and probed on the test grid before training (and built again
     # for the evaluation: cheap), so that a bad --trackers spec (a missing checkpoint, another grid, a
     # clashing name) is refused now, not after the training budget is spent.
-    specs = list(dict.fromkeys(BASE_TRACKERS + [t for t in extra if t]))  # a spec given twice runs once
     learned = f"selftrained-{cfg.arch}"
+    init, start_line = choose_start(init, from_scratch, cfg, plan.train[0])
+    echo(start_line)
+    start = start_spec(init, learned)  # the model it starts from is compared too: did training help?
+    specs = list(dict.fromkeys(BASE_TRACKERS + ([start] if start else []) + [t for t in extra if t]))  # a spec given twice runs once
     check_trackers(specs, plan.test[0], learned)
     run_dir, result, ckpt = _train_part(plan, cfg, init, cache, learned, echo)
+    warnings = training_warnings(result, cfg, cfg.time_budget_s)
+    for w in warnings:
+        echo(f"warning: {w}")
     from ..evaluation import EvaluationConfig
 
     config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
     results_paths = _evaluate_parts(plan, [f"deeptracking={ckpt}"] + specs, config, out_dir, sequences, names, result, ckpt,
-                                    progress, echo)
+                                    progress, echo, warnings=warnings, start=init)
     from ..report import write_report
 
     title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
@@ -234,16 +304,28 @@ def _train_part(plan: SplitPlan, cfg, init, cache: Path, learned: str, echo: Ech
 
 
 def _evaluate_parts(plan: SplitPlan, specs: list[str], config, out_dir: Path, sequences, names, result, ckpt,
-                    progress: bool, echo: Echo) -> list[Path]:
-    """Evaluate ``specs`` on each test part into ``out_dir/<part name>.json``, noting how the learned one was trained."""
+                    progress: bool, echo: Echo, warnings: list[str] = (), start: Path | None = None) -> list[Path]:
+    """Evaluate ``specs`` on each test part into ``out_dir/<part name>.json``, noting how the learned one
+    was trained and, in ``self_training.warnings``, ``warnings`` and whether it predicts nothing there."""
     from ..evaluation.session import evaluate_to_file
+
+    def amend(results: dict) -> None:
+        own = [n for n, t in results["trackers"].items() if t.get("source") == str(ckpt)]
+        found = list(warnings) + [
+            f"{n} predicts nothing on this test part: no occupied cell at any blanked frame"
+            + (f" (trained from scratch, {result.step} steps: fine-tune a shipped model or give a longer --time-budget)"
+               if start is None else "") for n in own if results["trackers"][n].get("predicts_nothing")]
+        results["self_training"]["warnings"] = found
+        results["self_training"]["start"] = str(start) if start else None
+        for w in found[len(warnings):]:
+            echo(f"warning: {w}")
 
     note = (f"compare --train: the learned tracker {ckpt} was trained self-supervised on {plan.how}; "
             f"{result.step} steps, {result.frames_seen:,} frames seen, {result.convergence.get('reason')}")
     results_paths = []
     for test in plan.test:
         name = part_name(test, sequences, names)
-        path, results = evaluate_to_file(test, specs, out_dir / f"{name}.json", config, progress=progress, notes=[note],
+        path, results = evaluate_to_file(test, specs, out_dir / f"{name}.json", config, progress=progress, notes=[note], amend=amend,
                                          extra={"sequence_name": name, "self_training": {"split": plan.how, "checkpoint": str(ckpt),
                                                                   "steps": result.step, "frames_seen": result.frames_seen,
                                                                   "convergence": result.convergence}})
