@@ -199,15 +199,20 @@ def is_run_dir(path) -> bool:
     return p.is_dir() and not (p / "meta.json").exists() and ((p / "last.pt").is_file() or (p / LOCK_NAME).is_file())
 
 
-def run_summary(out_dir) -> str:
-    """A few lines on a run directory for ``trackcmp info RUN_DIR``: whether it is training now, its
-    last checkpoint (step, validation, convergence) and which step ``best.pt`` holds."""
+#: How to continue a run of ``trackcmp train`` (run_summary's default).
+CONTINUE_TRAIN = "continue it with the same trackcmp train command and --resume"
+
+
+def run_summary(out_dir, continue_hint: str = CONTINUE_TRAIN) -> str:
+    """A few lines on a run directory for ``trackcmp info RUN_DIR``: whether it is training now (and, if
+    not, ``continue_hint``: how to continue it), its last checkpoint (step, validation, convergence) and
+    which step ``best.pt`` holds."""
     from .checkpoint import checkpoint_summary, load_checkpoint
 
     out_dir = Path(out_dir)
     holder = run_holder(out_dir)
     last, best = out_dir / "last.pt", out_dir / "best.pt"
-    state = f"training now (pid {holder})" if holder else "not training now (continue it with the same trackcmp train command and --resume)"
+    state = f"training now (pid {holder})" if holder else f"not training now ({continue_hint})"
     lines = [f"{out_dir}: a training run, {state}"]
     if not last.is_file():
         return "\n".join(lines + ["no checkpoint yet (the first is saved after --checkpoint-every steps)"])

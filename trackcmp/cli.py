@@ -18,6 +18,9 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Plain help, up to 100 columns: rich's boxed panels left a 22-character column for compare's descriptions.
+    rich_markup_mode=None,
+    context_settings={"max_content_width": 100},
 )
 
 
@@ -26,10 +29,21 @@ def _root() -> None:
     """trackcmp: simulate, grid, track, evaluate and report."""
 
 
-for command in (info.info, track.track, odometry.odometry, grids.grids, train.train, evaluate.evaluate, report.report,
-                compare.compare, upgrade.upgrade):
-    app.command()(command)
-app.add_typer(simulate.app, name="simulate")
+# The main job first, then its steps, then the tools (trackcmp --help lists them in this order).
+COMMANDS = (
+    (compare.compare, "The main job: simulate or take a recording, evaluate every tracker, write a report."),
+    (evaluate.evaluate, "Evaluate trackers on the same windows of a sequence; write results JSON."),
+    (report.report, "Write report.md and report.html from results JSON files."),
+    (train.train, "Train a learned tracker (self-supervised: blanked frames predicted)."),
+    (grids.grids, "Ray-trace a recording (ROS bag, KITTI, CARMEN log, PCD) into a grid sequence."),
+    (track.track, "Run the Kalman baseline on a sequence, or 3D box tracking on KITTI detections."),
+    (odometry.odometry, "Estimate the sensor's egomotion and score it where possible."),
+    (info.info, "Summarise a sequence, a checkpoint or a training run, and how to continue it."),
+    (upgrade.upgrade, "Upgrade sequences of an older format version."),
+)
+for command, short in COMMANDS:
+    app.command(short_help=short)(command)
+app.add_typer(simulate.app, name="simulate", short_help="Simulate an urban scene with ground truth into a sequence.")
 
 
 def main() -> None:  # pragma: no cover - console entry point

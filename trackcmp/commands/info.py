@@ -32,7 +32,10 @@ def _summarise_learned(path: Path, run: bool) -> None:
         from deeptracking.checkpoint import checkpoint_summary
         from deeptracking.runcontrol import run_summary
 
-        text = run_summary(path) if run else checkpoint_summary(path)
+        from ..workflows.selftrain import continue_hint
+
+        hint = continue_hint(path) if run else None
+        text = (run_summary(path, hint) if hint else run_summary(path)) if run else checkpoint_summary(path)
     except ImportError as e:
         fail(f"{path}: reading {'a training run' if run else 'a checkpoint'} needs the deeptracking package and torch ({e})")
     except (OSError, ValueError, KeyError) as e:

@@ -582,7 +582,9 @@ def evaluate(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(plan.starts) * len(names), desc="evaluate", unit="window", dynamic_ncols=True)
+        # one count per window of each tracker: say so, and name the tracker running (set below)
+        bar = tqdm(total=len(plan.starts) * len(names), desc=f"evaluate {len(names)} trackers x {len(plan.starts)} windows",
+                   unit="window", dynamic_ncols=True)
     wall0 = time.perf_counter()
     read_s = prep_s = 0.0
     for first, starts in _chunks(plan, config.chunk_frames):
@@ -595,6 +597,8 @@ def evaluate(
         for w in windows:
             examples.keep(w)
         for name in names:
+            if bar is not None:
+                bar.set_postfix_str(name)
             run = _run_batched if _use_batches(trackers[name], config.batched) else _run_stepped
             run(name, trackers[name], windows, plan, g, scorers[name], bar)
     if bar is not None:

@@ -199,6 +199,16 @@ def training_warnings(result, cfg, budget_s: float | None) -> list[str]:
             "--time-budget or a smaller --train-val-every"]
 
 
+#: How to continue a compare --train run (``trackcmp info`` on its directory): compare has no --resume.
+CONTINUE_SELFTRAIN = "continue it by running the same trackcmp compare --train command again: it resumes on its own"
+
+
+def continue_hint(run_dir: Path) -> str | None:
+    """How to continue the training run in ``run_dir``: :data:`CONTINUE_SELFTRAIN` for a compare --train
+    run (it lives in the cache's ``selftrain/``), else None (a ``trackcmp train`` run: its --resume)."""
+    return CONTINUE_SELFTRAIN if Path(run_dir).resolve().parent.name == "selftrain" else None
+
+
 BASE_TRACKERS = ["kalman", "persistence", "static"]  # what compare --train always compares the learned tracker with
 
 

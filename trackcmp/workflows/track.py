@@ -24,8 +24,11 @@ from ..errors import UserError
 from .sources import Echo, say
 
 
-def format_mot(m: dict) -> str:
-    """MOT metrics (MOTA, MOTP, IDF1, ...) on one line."""
+def format_mot(m: dict, what: str = "this class") -> str:
+    """MOT metrics (MOTA, MOTP, IDF1, ...) on one line; where the truth holds no object of ``what`` (MOTA
+    would be -inf and MOTP NaN), says so and counts the boxes that are then all false positives."""
+    if not m.get("num_objects"):
+        return f"no ground truth for {what}: MOTA and MOTP undefined ({m.get('num_false_positives', 0)} boxes, all false positives)"
     motp = f"MOTP {m['motp']:.3f} m" if "motp_m" not in m or m.get("match", "dist") == "dist" else f"MOTP {m['motp']:.3f} (1 - IoU), {m['motp_m']:.3f} m"
     return (
         f"MOTA {m['mota']:.3f}  {motp}  IDF1 {m['idf1']:.3f}  "
@@ -334,7 +337,7 @@ def run_on_detections(detections: Path | None, calib: Path | None, out: Path | N
             lab = box_labels(labels, calib)
             echo(f"scoring: {rules.describe()}")
             for obj_type, m in score_boxes(done, lab, rules):
-                echo(f"{obj_type}: " + format_mot(m))
+                echo(f"{obj_type}: " + format_mot(m, obj_type))
         except (OSError, ValueError) as e:
             raise UserError(str(e)) from None
     return done
