@@ -403,6 +403,10 @@ def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(
     seq = Sequence(results["sequence"]["path"])
     assert seq.geometry.shape == (101, 101) and not seq.sensor_moves  # the static grid, and no jitter left in it
     assert results["protocol"]["shown"] == 10 and not results["protocol"]["moving_sensor"]
+    # the report's section and figures are named after the recording, not the cache entry
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert results["sequence_name"] == "static" and "\n## static\n" in md and "figures/static-f1-" in md
+    assert "egomotion-none-" not in md.split("<details>")[0]
     r = CliRunner().invoke(app, ["grids", str(log), "--out", str(tmp_path / "auto.tcseq"), "--no-progress"])
     assert r.exit_code == 0 and "the sensor did not move" in r.output and "--egomotion none" in r.output, r.output
     # An explicit choice is kept as given: the moving grid, with the registered (jittering) poses.
@@ -412,6 +416,8 @@ def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(
     assert "did not move" not in r.output
     results = json.loads((tmp_path / "rep2" / "results.json").read_text())
     assert Sequence(results["sequence"]["path"]).geometry.shape == (91, 91)
+    # a laser scan is registered by the 2D point-to-line matcher, and its provenance says so, not "KISS-ICP"
+    assert Sequence(results["sequence"]["path"]).provenance["egomotion"]["matcher"] == "2D point-to-line scan matcher"
 
 
 def test_odometry_command_scores_relations_and_says_what_it_compares_against(tmp_path):

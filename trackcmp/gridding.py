@@ -26,7 +26,7 @@ from .raytrace import cloud_to_grid, scan_to_grid
 from .errors import OutputRefused
 from .readers.base import Frame, Reader, SourceError
 
-from .odometry.egomotion import METHODS as EGOMOTION_METHODS  # noqa: E402
+from .odometry.egomotion import METHODS as EGOMOTION_METHODS, matcher_name  # noqa: E402
 
 
 @dataclass
@@ -129,7 +129,9 @@ def _provenance(reader: Reader, config: GridConfig, odometry_config, method: str
         "egomotion": {"method": method, "file": config.egomotion if method == "file" else None,
                       "noise": {"xy_m": config.noise_xy_m, "yaw_rad": config.noise_yaw_rad, "seed": config.noise_seed} if noisy else None,
                       "requested": config.egomotion,
-                      "kiss_icp": odometry_config.to_dict() if method.startswith("kiss-icp") else None},
+                      # the registration's settings (the key kept from before 2D scans had their own matcher), and which one it was
+                      "kiss_icp": odometry_config.to_dict() if method.startswith("kiss-icp") else None,
+                      "matcher": matcher_name(odometry_config, reader.kind) if method.startswith("kiss-icp") else None},
         "options": config.to_dict(),
         **(extra or {}),
     }

@@ -34,7 +34,8 @@ from .scan2d import ScanRegistration2D
 METHODS = ("auto", "kiss-icp", "kiss-icp+odometry", "odometry", "recording", "none")
 #: Help text of the ``--egomotion`` option, shared by the commands.
 HELP = ("auto (registration with the wheel prior where the recording has odometry, else registration alone), "
-        "kiss-icp, kiss-icp+odometry, odometry (the wheels), recording (reference poses), none (static sensor), "
+        "kiss-icp (registration: KISS-ICP on 3D clouds, the 2D point-to-line matcher on laser scans), "
+        "kiss-icp+odometry, odometry (the wheels), recording (reference poses), none (static sensor), "
         "or a KITTI/TUM pose FILE (TUM: matched by timestamp)")
 
 
@@ -114,6 +115,14 @@ class PoseTrack:
         if b - a > self.max_gap_s and min(t - a, b - t) > tol:
             return T, False, f"{t:.3f} s falls in a {b - a:.2f} s gap of the pose file (> {self.max_gap_s:.2f} s)"
         return T, True, ""
+
+
+def matcher_name(config, kind: str | None) -> str:
+    """What registers the frames under the ``kiss-icp`` methods, by the frame kind: the 2D point-to-line
+    matcher for laser scans (unless ``config.scan_matcher`` is ``kiss-icp``), else KISS-ICP (see
+    :func:`make_registration`)."""
+    config = config or OdometryConfig()
+    return "2D point-to-line scan matcher" if kind == "scan" and config.scan_matcher == "point-to-line" else "KISS-ICP"
 
 
 def make_registration(config, kind: str, scan_max_range_m: float | None = None):

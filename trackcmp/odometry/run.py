@@ -14,7 +14,7 @@ import numpy as np
 from .. import se2
 from ..readers.base import Frame, SourceError
 from .base import FrameOdometry, OdometryConfig, OdometryFailure
-from .egomotion import Egomotion
+from .egomotion import Egomotion, matcher_name
 
 
 @dataclass
@@ -96,7 +96,8 @@ def run_odometry(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="frame", desc=ego.method, dynamic_ncols=True)
+        what = f"{ego.method} ({matcher_name(config, kind)})" if ego.method.startswith("kiss-icp") else ego.method
+        bar = tqdm(total=total, unit="frame", desc=what, dynamic_ncols=True)
     t_start = time.perf_counter()
     it = iter(frames)
     while True:

@@ -112,8 +112,11 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
         if learned_note:
             echo(f"note: {learned_note}; comparing the classical and reference trackers only")
     config = EvaluationConfig(shown=shown, hidden=hidden, split=split, max_windows=max_windows, bootstrap=bootstrap)
+    # A converted recording's section and figures are named after the recording, not the cache entry's hash-keyed name.
+    converted = source is not None and Path(seq_path) != Path(source)
+    extra = {"sequence_name": Path(source).stem if Path(source).is_file() else Path(source).resolve().name} if converted else None
     path, results = evaluate_to_file(seq_path, specs, out_dir / "results.json", config, progress=progress,
-                                     skip_incompatible=specs is None)
+                                     skip_incompatible=specs is None, extra=extra)
     echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")
     paths = write_report([path], out_dir, title=f"trackcmp compare: {name}", gif=gif, embed_figures=embed_figures)
     return Comparison(name=name, sequence=seq_path, results_path=path, results=results, report=paths)
