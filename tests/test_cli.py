@@ -74,3 +74,44 @@ def test_the_evaluate_bar_names_what_it_counts_and_the_tracker(tmp_path, capsys)
     evaluate(seq, {"last-frame": Last(), "half": Half()}, EvaluationConfig(bootstrap=0, examples=0), progress=True)
     err = capsys.readouterr().err
     assert "evaluate 2 trackers x" in err and "windows" in err and "half" in err
+
+
+def _readme_commands(text: str) -> list[list[str]]:
+    """The trackcmp command lines of the README's code blocks, as argument lists (comments cut off)."""
+    import re
+    import shlex
+
+    out = []
+    for block in re.findall(r"```(?:bash)?\n(.*?)```", text, re.S):
+        for line in block.splitlines():
+            line = line.split("  #", 1)[0].strip()
+            if line.startswith("trackcmp "):
+                out.append(shlex.split(line)[1:])
+    return out
+
+
+def test_the_readme_is_one_screen_of_commands_that_parse():
+    """The README is at most 150 lines; each trackcmp command it shows names a command and options that
+    exist (its --help exits 0); its install and test lines are the ones .ci/run runs."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text()
+    assert len(text.splitlines()) <= 150
+    commands = _readme_commands(text)
+    assert len(commands) >= 5 and ["compare"] in commands
+    group = get_command(app)
+    for args in commands:
+        cmd, words = group, []
+        while args and not args[0].startswith("-") and hasattr(cmd, "commands") and args[0] in cmd.commands:
+            cmd = cmd.commands[args[0]]
+            words.append(args.pop(0))
+        assert words, f"README: trackcmp {' '.join(args)}: no such command"
+        known = {o for p in cmd.params for o in (*p.opts, *getattr(p, "secondary_opts", []))}
+        unknown = [a.split("=")[0] for a in args if a.startswith("--") and a.split("=")[0] not in known]
+        assert not unknown, f"README: trackcmp {' '.join(words)} has no option {', '.join(unknown)}"
+        r = CliRunner().invoke(app, [*words, "--help"])
+        assert r.exit_code == 0, (words, r.output)
+    ci = (root / ".ci" / "run").read_text()
+    for line in ('pip install torch==2.13.0', 'pip install -e ".[test]"', "python -m pytest"):
+        assert f"\n{line}\n" in ci and f"\n{line}\n" in text, line

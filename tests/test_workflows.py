@@ -1,4 +1,4 @@
-"""The workflows from Python, without the command line: the README's three lines, on a tiny simulation."""
+"""The workflows from Python, without the command line: the three lines of docs/commands.md (*From Python*), on a tiny simulation."""
 
 from __future__ import annotations
 
