@@ -348,7 +348,9 @@ def test_the_first_table_holds_the_verdict_figures_and_provenance_comes_last(tmp
     res, ex = evaluate(seq, {"last-frame": Last(), "half": Half()}, EvaluationConfig(bootstrap=50, examples=0), progress=False,
                        notes=["tracker x was left out: ValueError"])
     path = save_results(tmp_path / "res.json", res, ex)
-    md = write_report([path], tmp_path / "rep", gif=False)["markdown"].read_text()
+    out = write_report([path], tmp_path / "rep", gif=False)
+    md = out["markdown"].read_text()
+    assert "overflow-x:auto" in out["html"].read_text()  # a wide table (the pairwise one of many trackers) scrolls inside the page
     doc = json.loads(path.read_text())
     target = glance_target(doc)  # the headline, or (no moving cell scored in so short a test) the dynamic cells
     table = _first_table(md)
@@ -380,3 +382,51 @@ def test_a_multi_file_report_leads_with_the_summary_per_file_and_pooled(tmp_path
     per_file = {(r[0], r[2]): r for r in table[1:] if r[0] != "pooled"}
     a, b = per_file[("s (a)", "last-frame")][4], per_file[("s (b)", "last-frame")][4]
     assert pooled["last-frame"][4].strip("*★ ") == f"{(float(a.strip('*').split()[0]) + float(b.strip('*').split()[0])) / 2:.3f}"
+
+
+def test_a_tracker_keeps_its_colour_and_marker_in_reports_of_other_trackers(tmp_path):
+    """The colour of a tracker is its own, not its place in the report: 'half' and 'last-frame' look the
+    same in a report where another tracker comes first."""
+    from trackcmp import plots
+
+    seq = crossing_sequence(tmp_path / "s.tcseq", frames=40)
+    styles = []
+    for trackers in ({"last-frame": Last(), "half": Half()}, {"zero": ConstantTracker(0.0, "zero"), "half": Half(), "last-frame": Last()}):
+        res, _ = evaluate(seq, trackers, EvaluationConfig(bootstrap=0, examples=0), progress=False)
+        fig = plots.f1_vs_horizon(res, "dynamic")
+        ax = fig.axes[0]
+        styles.append({ln.get_label(): (ln.get_color(), ln.get_marker()) for ln in ax.get_lines() if not ln.get_label().startswith("_")})
+        legend = ax.get_legend()
+        assert legend.get_bbox_to_anchor().x0 >= ax.get_window_extent().x1 - 1  # outside the axes, right of them
+        lo, hi = ax.get_ylim()
+        assert lo < 0  # a line at 0 (the 'zero' tracker) shows above the axis
+    assert styles[0]["half"] == styles[1]["half"] and styles[0]["last-frame"] == styles[1]["last-frame"]
+    assert plots.tracker_style("kalman")[0] != plots.tracker_style("static")[0]
+
+
+def test_no_empty_category_is_drawn_or_tabled(tmp_path):
+    from trackcmp import plots
+
+    seq = crossing_sequence(tmp_path / "s.tcseq")
+    res, ex = evaluate(seq, {"last-frame": Last(), "half": Half()}, EvaluationConfig(bootstrap=0, examples=0), progress=False)
+    key = "occlusion_recall_by_class"
+    for t in res["trackers"].values():  # a class the data has none of, as KITTI's "bus" on a drive without one
+        t[key]["bus"] = {**next(iter(t[key].values())), "occluded_cells_blanked": 0, "recall_blanked": None}
+    classes = res["trackers"]["half"][key]
+    real = [c for c in classes if classes[c]["occluded_cells_blanked"] > 0]
+    assert real == ["car"] and {"bus", "static"} <= set(classes)  # the sequence has cars only: the rest are n=0
+    assert plots.shown_categories(res, key) == real
+    fig = plots.class_recall(res, key)
+    ticks = [t.get_text() for t in fig.axes[0].get_xticklabels()]
+    assert len(ticks) == len(real) and not any("bus" in t for t in ticks)
+    # a class with cells but no recall above 0 for anyone gets no empty bar group: the axis names it
+    for t in res["trackers"].values():
+        t[key]["truck"] = {**t[key]["car"], "recall_blanked": 0.0}
+    assert plots.shown_categories(res, key) == ["car", "truck"] and plots.shown_categories(res, key, bars=True) == ["car"]
+    ax = plots.class_recall(res, key).axes[0]
+    assert len(ax.get_xticklabels()) == 1 and "truck" in ax.get_xlabel()
+    for t in res["trackers"].values():
+        del t[key]["truck"]
+    path = save_results(tmp_path / "res.json", res, ex)
+    md = write_report([path], tmp_path / "rep", gif=False)["markdown"].read_text()
+    assert "Tracking through occlusion, per object class" in md and "(n=0)" not in md

@@ -59,9 +59,46 @@ def _series(results: dict, target: str, key: str, name: str) -> tuple[np.ndarray
     return h, v
 
 
+#: The colour (a tab20 index) of the trackers every report meets; any other tracker takes one of the
+#: remaining colours by a hash of its name, so that a tracker keeps its colour in every report
+#: whatever else is compared.
+FIXED_COLOURS = {"kalman": 0, "kalman-imm": 1, "dogma": 2, "persistence": 14, "static": 15,
+                 "worlds_gru3dilconv_48": 6, "drives_stm_gru3dilconv_48": 8, "drives_baselinedt_gru3dilconv_48": 9}
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+
+
+def tracker_style(name: str) -> tuple[tuple, str]:
+    """(colour, marker) of a tracker, the same in every figure of every report: fixed for the usual
+    trackers (:data:`FIXED_COLOURS`), else chosen by a stable hash of the name (not by its place in
+    the report, which moves when the set of trackers changes)."""
+    import zlib
+
+    cmap = plt.get_cmap("tab20")
+    h = zlib.crc32(name.encode())
+    if name in FIXED_COLOURS:
+        idx = FIXED_COLOURS[name]
+    else:
+        free = [i for i in range(20) if i not in FIXED_COLOURS.values()]
+        idx = free[h % len(free)]
+    return cmap(idx), MARKERS[(h // 7) % len(MARKERS)]
+
+
 def _tracker_colours(names: list[str]) -> dict[str, tuple]:
-    cmap = plt.get_cmap("tab10" if len(names) <= 10 else "tab20")
-    return {n: cmap(i % cmap.N) for i, n in enumerate(names)}
+    return {n: tracker_style(n)[0] for n in names}
+
+
+def _legend_outside(ax, fontsize: int = 8, title: str | None = None) -> None:
+    """The legend to the right of the axes, so that it never covers a curve."""
+    ax.legend(fontsize=fontsize, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False, title=title)
+
+
+def _zoomed_ylim(ax, values, top: float = 1.02) -> None:
+    """The y axis from just below 0 (a line at 0 stays visible above the axis) to a little above the
+    largest value, at most ``top``: curves that all lie in 0-0.3 fill the plot."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    hi = float(v.max()) if v.size else 1.0
+    ax.set_ylim(-0.02, min(top, max(0.1, np.ceil((hi + 0.03) * 20) / 20)))
 
 
 def f1_vs_horizon(results: dict, target: str = "visible", include_shown: bool = False):
@@ -69,22 +106,29 @@ def f1_vs_horizon(results: dict, target: str = "visible", include_shown: bool = 
     names = list(results["trackers"])
     colours = _tracker_colours(names)
     proto = results["protocol"]
-    fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=110)
+    fig, ax = plt.subplots(figsize=(8.6, 4.2), dpi=110)
     period = 1.0 / float(results["sequence"]["frame_rate_hz"])
+    series = {n: [_series(results, target, k, n) for k in ("f1_mean", "f1_ci_low", "f1_ci_high")] for n in names}
+    h = series[names[0]][0][0]
+    blanked = np.concatenate([v[h >= 1] for n in names for _, v in (series[n][0], series[n][2])])
+    at0 = np.concatenate([v[h == 0] for n in names for _, v in (series[n][0], series[n][2])])
+    fin = blanked[np.isfinite(blanked)]
+    # Zoomed to the blanked frames: where the last shown frame (F1 near 1) would squash them, it is left out.
+    start = 1 if not include_shown and fin.size and np.nanmax(at0, initial=0) > max(1.6 * fin.max(), fin.max() + 0.2) else 0
     for n in names:
-        h, f1 = _series(results, target, "f1_mean", n)
-        _, lo = _series(results, target, "f1_ci_low", n)
-        _, hi = _series(results, target, "f1_ci_high", n)
-        keep = h >= (-(proto["shown"] - 1) if include_shown else 0)
-        ax.plot(h[keep], f1[keep], marker="o", ms=3.5, lw=1.6, color=colours[n], label=n)
+        (_, f1), (_, lo), (_, hi) = series[n]
+        keep = h >= (-(proto["shown"] - 1) if include_shown else start)
+        ax.plot(h[keep], f1[keep], marker=tracker_style(n)[1], ms=3.5, lw=1.6, color=colours[n], label=n)
         ax.fill_between(h[keep], lo[keep], hi[keep], color=colours[n], alpha=0.18, lw=0)
-    ax.axvline(0.5, color="0.6", lw=0.8, ls="--")
-    ax.set_xlabel(f"frames ahead (blanked input; 1 frame = {period:.3g} s; 0 = last shown frame)")
+    if start == 0:
+        ax.axvline(0.5, color="0.6", lw=0.8, ls="--")
+    ax.set_xlabel(f"frames ahead (blanked input; 1 frame = {period:.3g} s; "
+                  + ("0 = last shown frame)" if start == 0 else "the last shown frame, F1 near 1, is in the table)"))
     ax.set_ylabel("F1 at 0.5")
-    ax.set_ylim(0, 1.02)
+    _zoomed_ylim(ax, np.concatenate([blanked] + ([at0] if start == 0 else [])))
     ax.set_title(TARGET_TITLES.get(target, target), fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left", ncol=2 if len(names) > 5 else 1)
+    _legend_outside(ax)
     fig.tight_layout()
     return fig
 
@@ -93,16 +137,16 @@ def metric_vs_horizon(results: dict, key: str, label: str, target: str = "visibl
     """Any per-horizon summary (average precision, Brier, precision, recall) over the blanked frames."""
     names = list(results["trackers"])
     colours = _tracker_colours(names)
-    fig, ax = plt.subplots(figsize=(7.0, 3.6), dpi=110)
+    fig, ax = plt.subplots(figsize=(8.6, 3.6), dpi=110)
     for n in names:
         h, v = _series(results, target, key, n)
         keep = h >= 0
-        ax.plot(h[keep], v[keep], marker="o", ms=3.5, lw=1.5, color=colours[n], label=n)
+        ax.plot(h[keep], v[keep], marker=tracker_style(n)[1], ms=3.5, lw=1.5, color=colours[n], label=n)
     ax.set_xlabel("frames ahead (0 = last shown frame)")
     ax.set_ylabel(label)
     ax.set_title(f"{label} ({target} target)", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=2 if len(names) > 5 else 1)
+    _legend_outside(ax)
     fig.tight_layout()
     return fig
 
@@ -111,7 +155,7 @@ def reliability(results: dict, target: str):
     """Reliability curves over the blanked frames: observed frequency against mean predicted probability."""
     names = list(results["trackers"])
     colours = _tracker_colours(names)
-    fig, ax = plt.subplots(figsize=(4.8, 4.4), dpi=110)
+    fig, ax = plt.subplots(figsize=(7.4, 4.4), dpi=110)
     ax.plot([0, 1], [0, 1], color="0.5", lw=0.8, ls="--", label="perfectly calibrated")
     for n in names:
         r = results["trackers"][n]["metrics"][target]["reliability"]
@@ -119,16 +163,34 @@ def reliability(results: dict, target: str):
         y = np.array([np.nan if v is None else v for v in r["observed_frequency"]], float)
         ok = np.isfinite(x) & np.isfinite(y)
         ece = r.get("expected_calibration_error")
-        ax.plot(x[ok], y[ok], marker="o", ms=3.5, color=colours[n], label=f"{n} (ECE {ece:.3f})" if ece is not None else n)
+        ax.plot(x[ok], y[ok], marker=tracker_style(n)[1], ms=3.5, color=colours[n], label=f"{n} (ECE {ece:.3f})" if ece is not None else n)
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_xlabel("mean predicted probability")
     ax.set_ylabel("observed frequency of occupancy")
     ax.set_title(f"calibration over blanked frames ({target})", fontsize=10)
-    ax.legend(fontsize=7)
+    _legend_outside(ax, fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+def shown_categories(results: dict, key: str, bars: bool = False) -> list[str]:
+    """The categories (classes, speed bins) of ``key`` worth a column: those with cells to score (n > 0)
+    where some tracker has a recall, so that a class the data lacks ("static (n=0)") is left out; with
+    ``bars``, those worth a bar group: some tracker's recall above 0 (a group with no bar at all is
+    named in the figure's axis label instead)."""
+    names = [n for n in results["trackers"] if key in results["trackers"][n]]
+    if not names:
+        return []
+    first = results["trackers"][names[0]][key]
+    cells = next((k for k in next(iter(first.values()), {}) if k.endswith("_cells_blanked")), None)
+
+    def recalls(c):
+        return [results["trackers"][n][key].get(c, {}).get("recall_blanked") for n in names]
+
+    return [c for c in first if cells and (first[c].get(cells) or 0) > 0
+            and any(r is not None and (r > 0 or not bars) for r in recalls(c))]
 
 
 def class_recall(results: dict, key: str = "occlusion_recall_by_class", title: str = "tracking through occlusion, per class (blanked frames)",
@@ -144,21 +206,24 @@ def class_recall(results: dict, key: str = "occlusion_recall_by_class", title: s
         return None
     first = results["trackers"][names[0]][key]
     cells = next((k for k in next(iter(first.values()), {}) if k.endswith("_cells_blanked")), None)
-    classes = [c for c in first if cells and first[c][cells] > 0]
+    classes = shown_categories(results, key, bars=True)
     if not classes:
         return None
+    barless = [c for c in shown_categories(results, key) if c not in classes]
     colours = _tracker_colours(list(results["trackers"]))
-    fig, ax = plt.subplots(figsize=(7.0, 3.6), dpi=110)
+    fig, ax = plt.subplots(figsize=(8.6, 3.6), dpi=110)
     width = 0.8 / len(names)
     for i, n in enumerate(names):
         rec = results["trackers"][n][key]
         vals = [rec[c]["recall_blanked"] if rec[c]["recall_blanked"] is not None else 0.0 for c in classes]
         ax.bar(np.arange(len(classes)) + i * width - 0.4 + width / 2, vals, width, color=colours[n], label=n)
-    ax.set_xticks(np.arange(len(classes)), classes)
+    ax.set_xticks(np.arange(len(classes)), [f"{c}\nn={first[c][cells]:,}" for c in classes])
+    if barless:
+        ax.set_xlabel("recall 0 for every tracker, not drawn: " + ", ".join(f"{c} (n={first[c][cells]:,})" for c in barless), fontsize=8)
     ax.set_ylim(0, 1)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, ncol=2 if len(names) > 5 else 1)
+    _legend_outside(ax, fontsize=7)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     return fig

@@ -343,7 +343,7 @@ def _truth_blocks(res: dict, c: _Context) -> list[_Block]:
                 continue
             out.append(_Block("h3", heading))
             out.append(_Block("image", text=heading, path=_save(fig, fig_dir / f"{slug}-{fname}.png")))
-            classes = list(res["trackers"][names[0]][key])
+            classes = plots.shown_categories(res, key)  # no column for a class with nothing to score
             hdr = ["tracker"] + [f"{c} (n={res['trackers'][names[0]][key][c]['occluded_cells_blanked']})" for c in classes]
             rows = [[n] + [_fmt(res["trackers"][n][key][c]["recall_blanked"]) for c in classes] for n in names]
             out.append(_Block("table", header=hdr, rows=rows))
@@ -352,15 +352,16 @@ def _truth_blocks(res: dict, c: _Context) -> list[_Block]:
         e0 = eps[names[0]]
         if e0 and e0["all"]["episodes"]:
             out.append(_Block("h3", "Hidden-object episodes: tracking through occlusion"))
-            bins = list(e0["by_duration"])
+            bins = [b for b in e0["by_duration"] if e0["by_duration"][b]["episodes"]]  # empty bins and classes left out
+            ep_classes = [c for c in e0["by_class"] if e0["by_class"][c]["episodes"]]
             hdr = ["tracker", "all"] + [f"{b} frames (n={e0['by_duration'][b]['episodes']})" for b in bins] \
-                + [f"{c} (n={e0['by_class'][c]['episodes']})" for c in e0["by_class"]]
+                + [f"{c} (n={e0['by_class'][c]['episodes']})" for c in ep_classes]
 
             def cell(d):
                 return "–" if not d or d["recall"] is None else f"{d['recall']:.3f} ({d['near']:.2f})"
 
             rows = [[n, cell(eps[n]["all"])] + [cell(eps[n]["by_duration"][b]) for b in bins]
-                    + [cell(eps[n]["by_class"].get(c)) for c in e0["by_class"]] for n in names]
+                    + [cell(eps[n]["by_class"].get(c)) for c in ep_classes] for n in names]
             out.append(_Block("table", header=hdr, rows=rows))
             out.append(_Block("p", f"An episode: an object the sensor saw becomes wholly invisible (none of its visible-surface cells "
                               f"observed) for k frames in a row ({res.get('episodes_found', '?')} in the sequence). Scored in each window "
@@ -582,7 +583,7 @@ def _html(title: str, blocks: list[_Block], link_root: Path | None = None) -> st
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         f"<title>{html.escape(title)}</title>",
         "<style>body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}"
-        "table{border-collapse:collapse;margin:0.6em 0;font-size:0.85em}td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
+        "table{border-collapse:collapse;margin:0.6em 0;font-size:0.85em;display:block;max-width:100%;overflow-x:auto}td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
         "td:first-child,th:first-child{text-align:left}th{background:#f2f2f2}img{max-width:100%;display:block;margin:0.6em 0}"
         "code{background:#f4f4f4;padding:0 3px}</style></head><body>",
         f"<h1>{html.escape(title)}</h1>",
