@@ -365,7 +365,7 @@ def test_compare_runs_end_to_end_on_a_moving_bag_with_odom_and_tf(tmp_path):
     assert (tmp_path / "rep" / "report.html").is_file()
 
 
-def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(tmp_path):
+def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(tmp_path, capfd):
     """A static laser with no motion: registration only jitters, so compare's default (auto) says so and uses
     the static grid and protocol, which --egomotion none gives, instead of the moving ones."""
     import importlib.util
@@ -399,6 +399,8 @@ def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(
                                  "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])
     assert r.exit_code == 0, r.output
     assert "static.log: the sensor did not move" in r.output and "--egomotion kiss-icp" in r.output
+    # one note, compare's: the conversion it runs (a process of its own) does not print grids' as well
+    assert (r.output + capfd.readouterr().out).count("did not move") == 1
     results = json.loads((tmp_path / "rep" / "results.json").read_text())
     seq = Sequence(results["sequence"]["path"])
     assert seq.geometry.shape == (101, 101) and not seq.sensor_moves  # the static grid, and no jitter left in it

@@ -40,6 +40,8 @@ def grids(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
     keep_partial: bool = typer.Option(False, "--keep-partial", help="On a truncated or corrupt recording, keep the frames before the damage."),
     progress: bool = PROGRESS,
+    still_note: bool = typer.Option(True, "--still-note/--no-still-note", hidden=True,
+                                    help="Say when the sensor did not move (compare, which converts such a recording as static itself and says so, turns it off)."),
 ) -> None:
     """Ray-trace every frame of a recording into a visibility/occupancy grid sequence, with egomotion."""
     from ..gridding import GridConfig, grid_source
@@ -66,7 +68,7 @@ def grids(
     except (OSError, ValueError) as e:
         fail(str(e))
     try:
-        finish_grids(report, source, auto_grid=egomotion == "auto" and extent is None, labels=labels, calib=calib,
+        finish_grids(report, source, auto_grid=still_note and egomotion == "auto" and extent is None, labels=labels, calib=calib,
                      people_topic=people_topic, people_radius_m=people_radius, echo=typer.echo)
     except UserError as e:
         fail(str(e))

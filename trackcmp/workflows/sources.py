@@ -149,17 +149,19 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
     opts = list(grids_options or [])
     key = recording_key(source, opts, memo=cache / "content-hashes.json")
     out = cache / f"{source_name(source, opts)}-{key}.tcseq"
+    i = opts.index("--egomotion") if "--egomotion" in opts else -1
+    auto = i < 0 or opts[i + 1] == "auto"
     with entry_lock(out, echo):
         if not prepare_entry(out, refresh, "grids", echo):
-            cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts]
+            # with auto egomotion, a sensor that stood still is noted below (once), not by grids as well
+            cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts, *(["--no-still-note"] if auto else [])]
             if out.exists():
                 cmd.append("--overwrite")
             if not progress:
                 cmd.append("--no-progress")
             _run_trackcmp(cmd, out, "converting", f"`trackcmp grids` failed on {source}", "convert it yourself and pass the sequence",
                           echo=echo)
-    i = opts.index("--egomotion") if "--egomotion" in opts else -1
-    if i >= 0 and opts[i + 1] != "auto":
+    if not auto:
         return out
     # Egomotion "auto" on a sensor that stood still (a static laser with no odometry: registration
     # only jitters) would give the moving grid, on which the static models cannot run, and the moving
