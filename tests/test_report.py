@@ -128,6 +128,32 @@ def test_strips_crop_to_the_visible_region():
     assert (rs.start, rs.stop, cs.start, cs.stop) == (4, 11, 2, 16)
 
 
+def test_strips_zoom_on_what_moves_at_a_readable_size(tmp_path):
+    from trackcmp import plots
+
+    grids = np.zeros((4, 2, 101, 101), np.uint8)
+    grids[:, 0] = 1  # all seen
+    labels = np.full((4, 101, 101), -1, np.int16)
+    labels[:, 80:84, 10:14] = 0  # a standing car: the same cells in every frame
+    for t in range(4):
+        labels[t, 50:52, 40 + 2 * t: 42 + 2 * t] = 1  # a walker moving along a row
+    rs, cs = plots.moving_region(grids, labels=labels, margin=2, min_cells=20)
+    assert rs.start <= 50 and rs.stop >= 52 and cs.start <= 40 and cs.stop >= 48  # the walker's cells
+    assert rs.stop - rs.start == 20 and cs.stop - cs.start == 20 and rs.stop < 80  # zoomed, not out to the car
+    assert plots.moving_region(grids) == plots.visible_region(grids)  # nothing moves: the visible region
+    seq = crossing_sequence(tmp_path / "s.tcseq")
+    res, ex = evaluate(seq, {"last-frame": Last(), "half": Half()}, EvaluationConfig(bootstrap=0, examples=1), progress=False)
+    path = save_results(tmp_path / "res.json", res, ex)
+    from trackcmp.evaluation.results import load_examples, load_results
+
+    doc = load_results(path)
+    fig = plots.strip(doc, load_examples(doc), 0, 0.5)
+    ax = fig.axes[0]
+    box = ax.get_window_extent()
+    assert max(box.width, box.height) >= 300  # pixels: a person is more than a few pixels
+    assert {t.get_text() for t in fig.legends[0].get_texts()} >= {"true positive", "false positive", "false negative"}
+
+
 def test_report_notes_and_no_truth(tmp_path):
     seq = crossing_sequence(tmp_path / "s.tcseq", truth=False)
     res, ex = evaluate(seq, {"half": Half()}, EvaluationConfig(bootstrap=0, examples=1), progress=False,

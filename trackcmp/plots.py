@@ -40,6 +40,10 @@ TARGET_TITLES = {
 }
 
 
+#: The strips' panel size, pixels on its longer side.
+STRIP_PANEL_PX = 320
+
+
 def visible_region(grids: np.ndarray, margin: int = 2) -> tuple[slice, slice]:
     """Rows and columns of the cells the sensor saw in any frame of a window (grids (L, 2, rows, cols)),
     grown by ``margin`` cells: the strips crop to it so that unseen space does not shrink the view."""
@@ -50,6 +54,40 @@ def visible_region(grids: np.ndarray, margin: int = 2) -> tuple[slice, slice]:
     c = np.flatnonzero(seen.any(axis=0))
     H, W = seen.shape
     return slice(max(int(r[0]) - margin, 0), min(int(r[-1]) + margin + 1, H)), slice(max(int(c[0]) - margin, 0), min(int(c[-1]) + margin + 1, W))
+
+
+def moving_region(grids: np.ndarray, truth=None, labels=None, margin: int = 4, min_cells: int = 30) -> tuple[slice, slice]:
+    """Rows and columns around what moves in a window (grids (L, 2, rows, cols)), for the strips to zoom
+    on: the cells that objects cover in some of its frames but not all (``labels`` >= 0, else ``truth``;
+    a standing object covers the same cells throughout), else the cells observed occupied in under half
+    the frames that see them (walls are occupied in most); grown by
+    ``margin`` cells and to at least ``min_cells`` a side, inside :func:`visible_region`.  The visible
+    region itself where nothing moves."""
+    g = np.asarray(grids)
+    rs, cs = visible_region(g)
+    obj = (np.asarray(labels) >= 0) if labels is not None else ((np.asarray(truth) > 0) if truth is not None else None)
+    if obj is not None and (obj.any(axis=0) & ~obj.all(axis=0)).any():
+        m = obj.any(axis=0) & ~obj.all(axis=0)  # object cells in some frames, not all: an object that moves
+    else:
+        seen, occ = (g[:, 0] > 0).sum(axis=0), (g[:, 1] > 0).sum(axis=0)
+        m = (occ > 0) & (occ < 0.5 * seen)
+    inside = np.zeros_like(m)
+    inside[rs, cs] = m[rs, cs]
+    if not inside.any():
+        return rs, cs
+    bounds = []
+    for axis, sl in ((1, rs), (0, cs)):
+        idx = np.flatnonzero(inside.any(axis=axis))
+        lo, hi = int(idx[0]) - margin, int(idx[-1]) + margin + 1
+        grow = max(0, min_cells - (hi - lo))
+        lo, hi = lo - grow // 2, hi + grow - grow // 2
+        start, stop = sl.start or 0, sl.stop if sl.stop is not None else m.shape[1 - axis]
+        if lo < start:
+            lo, hi = start, min(stop, hi + start - lo)
+        if hi > stop:
+            lo, hi = max(start, lo - (hi - stop)), stop
+        bounds.append(slice(lo, hi))
+    return bounds[0], bounds[1]
 
 
 def _series(results: dict, target: str, key: str, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -299,9 +337,10 @@ def observation_image(observation) -> np.ndarray:
     return img
 
 
-def _strip_steps(horizons: np.ndarray, max_columns: int = 8) -> np.ndarray:
-    """Steps shown in a strip: the last two shown frames and the blanked ones (subsampled if many)."""
-    shown = np.flatnonzero(horizons <= 0)[-2:]
+def _strip_steps(horizons: np.ndarray, max_columns: int = 4) -> np.ndarray:
+    """Steps shown in a strip: the last shown frame and the blanked ones, subsampled to the first, the
+    last and evenly between (few columns, so that each panel is large enough to see a person in)."""
+    shown = np.flatnonzero(horizons <= 0)[-1:]
     blank = np.flatnonzero(horizons >= 1)
     room = max_columns - len(shown)
     if len(blank) > room:
@@ -319,12 +358,12 @@ def strip(results: dict, examples: dict, example: int = 0, threshold: float = 0.
     labels = examples["labels"][example] if "labels" in examples else None
     mask = examples["score_mask"][example]
     rows = 1 + len(names)
-    rs, cs = visible_region(grids)
+    rs, cs = moving_region(grids, truth, labels)  # zoomed on what moves, not the whole visible space
     h_cells, w_cells = observation_image(grids[0])[rs, cs].shape[:2]
-    # Fits a page ~10 inches wide whatever the number of columns; panels keep the crop's aspect.
-    panel = min(1.25, 9.0 / len(steps))
-    panel_h = panel * h_cells / max(w_cells, 1)
-    fig, axes = plt.subplots(rows, len(steps), figsize=(panel * len(steps) + 1.2, panel_h * rows + 0.7), dpi=110, squeeze=False)
+    # Panels of STRIP_PANEL_PX (about 300 px) on the longer side, keeping the crop's aspect.
+    panel = STRIP_PANEL_PX / 110
+    panel_w, panel_h = (panel, panel * h_cells / max(w_cells, 1)) if w_cells >= h_cells else (panel * w_cells / h_cells, panel)
+    fig, axes = plt.subplots(rows, len(steps), figsize=(panel_w * len(steps) + 1.8, panel_h * rows + 1.1), dpi=110, squeeze=False)
     for j, s in enumerate(steps):
         h = int(horizons[s])
         ax = axes[0, j]
@@ -349,12 +388,16 @@ def strip(results: dict, examples: dict, example: int = 0, threshold: float = 0.
     for i, n in enumerate(names):
         axes[i + 1, 0].set_ylabel(n, fontsize=7, rotation=0, ha="right", va="center")
     start = int(examples["window_start"][example])
-    fig.suptitle(
-        f"window from frame {start}: green TP, blue FP, red FN against the visible observation; grey unseen"
-        + ("; gold: unseen object cell predicted, blue-grey: unseen object cell missed" if truth is not None else ""),
-        fontsize=7,
-    )
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.suptitle(f"window from frame {start} (rows {rs.start}-{rs.stop - 1}, columns {cs.start}-{cs.stop - 1}: around what moves)", fontsize=8)
+    from matplotlib.patches import Patch
+
+    key = [("tp", "true positive"), ("fp", "false positive"), ("fn", "false negative"), ("tn", "free, predicted free"),
+           ("unseen", "unseen"), ("observed_occupied", "observed occupied")]
+    key += [("occluded_tracked", "unseen object cell, predicted"), ("occluded_missed", "unseen object cell, missed")] \
+        if truth is not None else [("unseen_predicted", "unseen cell predicted occupied")]
+    fig.legend(handles=[Patch(facecolor=COLOURS[k], edgecolor="0.4", label=t) for k, t in key], loc="lower center",
+               ncol=4, fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.96))
     return fig
 
 
