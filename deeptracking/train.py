@@ -487,7 +487,7 @@ class TrainingBar:
         self.t0 = time.perf_counter()
         if self.budget:
             self.bar = tqdm(total=round(float(self.budget)), desc=f"{name}, time budget", unit="s", file=file,
-                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{postfix}]")
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s{postfix}")
         else:
             self.bar = tqdm(total=target_steps, initial=step, desc=f"{name}, steps", unit="step", file=file)
         self.step0 = step
