@@ -362,6 +362,7 @@ def test_compare_runs_end_to_end_on_a_moving_bag_with_odom_and_tf(tmp_path):
     meta = json.loads((seq / "meta.json").read_text())
     prov = json.dumps(meta)
     assert '"kiss-icp+odometry"' in prov and "stopped_early" not in prov
+    assert "standing_still" not in prov and "did not move" not in r.output  # the check before gridding let it move
     assert (tmp_path / "rep" / "report.html").is_file()
 
 
@@ -399,8 +400,12 @@ def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(
                                  "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])
     assert r.exit_code == 0, r.output
     assert "static.log: the sensor did not move" in r.output and "--egomotion kiss-icp" in r.output
-    # one note, compare's: the conversion it runs (a process of its own) does not print grids' as well
+    # decided before gridding: one conversion, on the static grid, and one note (compare's, not grids' too)
+    assert r.output.count("converting: trackcmp grids") == 1, r.output
     assert (r.output + capfd.readouterr().out).count("did not move") == 1
+    assert Sequence(json.loads((tmp_path / "rep" / "results.json").read_text())["sequence"]["path"]).provenance[
+        "standing_still"]["requested"] == "auto"
+    assert len(list((tmp_path / "cache" / "grids").glob("*.tcseq"))) == 1
     results = json.loads((tmp_path / "rep" / "results.json").read_text())
     seq = Sequence(results["sequence"]["path"])
     assert seq.geometry.shape == (101, 101) and not seq.sensor_moves  # the static grid, and no jitter left in it

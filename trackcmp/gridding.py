@@ -147,6 +147,34 @@ def _progress_bar(reader: Reader):
     return tqdm(total=total, unit="frame", desc="grids", dynamic_ncols=True)
 
 
+def standing_still(reader: Reader, config: GridConfig, odometry_config=None) -> str | None:
+    """Whether the sensor of ``reader`` stood still under ``config.egomotion`` (a registration), decided
+    before gridding: the frames are registered, without ray tracing, until a pose leaves the first by
+    more than the grid's :meth:`~trackcmp.geometry.GridGeometry.still_tolerance` (then None at once,
+    usually within seconds of a moving recording).  A sentence on how little the poses moved where none
+    did; None too for a method that is not a registration, fewer than two frames, or a frame that fails
+    (the gridding pass reports that)."""
+    from .odometry.base import OdometryConfig
+    from .odometry.egomotion import Egomotion
+
+    ego = Egomotion(config.egomotion, reader, odometry_config or OdometryConfig())
+    if not ego.method.startswith("kiss-icp"):
+        return None
+    tol_m, tol_rad = config.geometry.still_tolerance()
+    poses = []
+    try:
+        for frame in reader:
+            poses.append(se2.from_matrix(ego.step(frame).pose))
+            metres, radians = se2.excursion(np.array(poses))
+            if metres > tol_m or radians > tol_rad:
+                return None
+    except (SourceError, OSError, EOFError, RuntimeError, ValueError):
+        return None
+    if len(poses) < 2:
+        return None
+    return f"registered poses within {metres:.3f} m and {np.degrees(radians):.2f} deg of the first, under half a cell"
+
+
 def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odometry_config=None, progress: bool = False,
                 overwrite: bool = False, extra_provenance: dict | None = None, keep_partial: bool = False) -> GridReport:
     """Stream ``reader`` into a sequence at ``out``; returns a :class:`GridReport` (never raises for a bad frame).

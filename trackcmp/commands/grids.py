@@ -40,11 +40,13 @@ def grids(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sequence."),
     keep_partial: bool = typer.Option(False, "--keep-partial", help="On a truncated or corrupt recording, keep the frames before the damage."),
     progress: bool = PROGRESS,
-    still_note: bool = typer.Option(True, "--still-note/--no-still-note", hidden=True,
-                                    help="Say when the sensor did not move (compare, which converts such a recording as static itself and says so, turns it off)."),
+    static_if_still: bool = typer.Option(False, "--static-if-still", hidden=True,
+                                         help="With --egomotion auto: register first and, where the sensor stood still, grid it as --egomotion none does, recording why (compare and train convert recordings so, and say it themselves)."),
 ) -> None:
     """Ray-trace every frame of a recording into a visibility/occupancy grid sequence, with egomotion."""
-    from ..gridding import GridConfig, grid_source
+    from dataclasses import replace
+
+    from ..gridding import GridConfig, grid_source, standing_still
     from ..odometry import OdometryConfig
     from ..outputs import SEQUENCE, check_output
     from ..readers import open_source
@@ -63,12 +65,18 @@ def grids(
                             cloud_max_range_m=max_range or 50.0, egomotion=egomotion, noise_xy_m=noise_xy,
                             noise_yaw_rad=noise_yaw, noise_seed=seed, store_raw=raw)
         odo = OdometryConfig(deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation, voxel_size_m=voxel_size, on_failure=on_failure)
+        extra = {"command": "trackcmp grids"}
+        still = static_if_still and egomotion == "auto" and extent is None and standing_still(reader, config, odo)
+        if still:  # decided before gridding: one conversion, on the static grid
+            config = replace(config, egomotion="none")
+            extra["standing_still"] = {"requested": "auto", "found": still}
+            reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic)
         report = grid_source(reader, out, config, odometry_config=odo, progress=progress, overwrite=overwrite,
-                             keep_partial=keep_partial, extra_provenance={"command": "trackcmp grids"})
+                             keep_partial=keep_partial, extra_provenance=extra)
     except (OSError, ValueError) as e:
         fail(str(e))
     try:
-        finish_grids(report, source, auto_grid=still_note and egomotion == "auto" and extent is None, labels=labels, calib=calib,
+        finish_grids(report, source, auto_grid=not static_if_still and egomotion == "auto" and extent is None, labels=labels, calib=calib,
                      people_topic=people_topic, people_radius_m=people_radius, echo=typer.echo)
     except UserError as e:
         fail(str(e))

@@ -153,8 +153,9 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
     auto = i < 0 or opts[i + 1] == "auto"
     with entry_lock(out, echo):
         if not prepare_entry(out, refresh, "grids", echo):
-            # with auto egomotion, a sensor that stood still is noted below (once), not by grids as well
-            cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts, *(["--no-still-note"] if auto else [])]
+            # with auto egomotion, grids decides "standing still" before gridding (one conversion, on the
+            # static grid) and leaves the note to this function
+            cmd = [sys.executable, "-m", "trackcmp.cli", "grids", str(source), "--out", str(out), *opts, *(["--static-if-still"] if auto else [])]
             if out.exists():
                 cmd.append("--overwrite")
             if not progress:
@@ -165,7 +166,13 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
         return out
     # Egomotion "auto" on a sensor that stood still (a static laser with no odometry: registration
     # only jitters) would give the moving grid, on which the static models cannot run, and the moving
-    # protocol.  Such a recording is converted again as static, and the user told so.
+    # protocol.  grids --static-if-still gridded such a recording as static already; an entry cached
+    # before it did is converted again as static.  Either way the user is told, once.
+    found = _standing_still_found(out)
+    if found:
+        echo(f"note: {source.name}: the sensor did not move ({found}): converted as a static sensor, "
+             "as --egomotion none does (the static grid and models); give --egomotion kiss-icp to keep the estimate")
+        return out
     still = still_sensor(out)
     if still is None:
         return out
@@ -173,6 +180,15 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
          "as --egomotion none does (the static grid and models); give --egomotion kiss-icp to keep the estimate")
     static_opts = opts[:i] + opts[i + 2:] if i >= 0 else list(opts)
     return sequence_from_source(source, cache, static_opts + ["--egomotion", "none"], progress=progress, refresh=refresh, echo=echo)
+
+
+def _standing_still_found(path) -> str | None:
+    """What ``grids --static-if-still`` found of a sensor that stood still, from the sequence's provenance."""
+    from ..sequence import Sequence
+
+    prov = Sequence(path).provenance or {}
+    found = prov.get("standing_still") if isinstance(prov, dict) else None
+    return found.get("found") if isinstance(found, dict) else None
 
 
 def still_sensor(path) -> str | None:
