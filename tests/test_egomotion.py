@@ -362,10 +362,11 @@ def test_compare_runs_end_to_end_on_a_moving_bag_with_odom_and_tf(tmp_path):
     meta = json.loads((seq / "meta.json").read_text())
     prov = json.dumps(meta)
     assert '"kiss-icp+odometry"' in prov and "stopped_early" not in prov
+    assert "standing_still" not in prov and "did not move" not in r.output  # the check before gridding let it move
     assert (tmp_path / "rep" / "report.html").is_file()
 
 
-def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(tmp_path):
+def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(tmp_path, capfd):
     """A static laser with no motion: registration only jitters, so compare's default (auto) says so and uses
     the static grid and protocol, which --egomotion none gives, instead of the moving ones."""
     import importlib.util
@@ -399,10 +400,20 @@ def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(
                                  "--cache", str(tmp_path / "cache"), "--bootstrap", "0", "--no-gif", "--no-progress"])
     assert r.exit_code == 0, r.output
     assert "static.log: the sensor did not move" in r.output and "--egomotion kiss-icp" in r.output
+    # decided before gridding: one conversion, on the static grid, and one note (compare's, not grids' too)
+    assert r.output.count("converting: trackcmp grids") == 1, r.output
+    assert (r.output + capfd.readouterr().out).count("did not move") == 1
+    assert Sequence(json.loads((tmp_path / "rep" / "results.json").read_text())["sequence"]["path"]).provenance[
+        "standing_still"]["requested"] == "auto"
+    assert len(list((tmp_path / "cache" / "grids").glob("*.tcseq"))) == 1
     results = json.loads((tmp_path / "rep" / "results.json").read_text())
     seq = Sequence(results["sequence"]["path"])
     assert seq.geometry.shape == (101, 101) and not seq.sensor_moves  # the static grid, and no jitter left in it
     assert results["protocol"]["shown"] == 10 and not results["protocol"]["moving_sensor"]
+    # the report's section and figures are named after the recording, not the cache entry
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert results["sequence_name"] == "static" and "\n## static\n" in md and "figures/static-f1-" in md
+    assert "egomotion-none-" not in md.split("<details>")[0]
     r = CliRunner().invoke(app, ["grids", str(log), "--out", str(tmp_path / "auto.tcseq"), "--no-progress"])
     assert r.exit_code == 0 and "the sensor did not move" in r.output and "--egomotion none" in r.output, r.output
     # An explicit choice is kept as given: the moving grid, with the registered (jittering) poses.
@@ -412,6 +423,8 @@ def test_compare_on_a_static_laser_with_default_egomotion_converts_it_as_static(
     assert "did not move" not in r.output
     results = json.loads((tmp_path / "rep2" / "results.json").read_text())
     assert Sequence(results["sequence"]["path"]).geometry.shape == (91, 91)
+    # a laser scan is registered by the 2D point-to-line matcher, and its provenance says so, not "KISS-ICP"
+    assert Sequence(results["sequence"]["path"]).provenance["egomotion"]["matcher"] == "2D point-to-line scan matcher"
 
 
 def test_odometry_command_scores_relations_and_says_what_it_compares_against(tmp_path):

@@ -26,7 +26,7 @@ from .raytrace import cloud_to_grid, scan_to_grid
 from .errors import OutputRefused
 from .readers.base import Frame, Reader, SourceError
 
-from .odometry.egomotion import METHODS as EGOMOTION_METHODS  # noqa: E402
+from .odometry.egomotion import METHODS as EGOMOTION_METHODS, matcher_name  # noqa: E402
 
 
 @dataclass
@@ -129,7 +129,9 @@ def _provenance(reader: Reader, config: GridConfig, odometry_config, method: str
         "egomotion": {"method": method, "file": config.egomotion if method == "file" else None,
                       "noise": {"xy_m": config.noise_xy_m, "yaw_rad": config.noise_yaw_rad, "seed": config.noise_seed} if noisy else None,
                       "requested": config.egomotion,
-                      "kiss_icp": odometry_config.to_dict() if method.startswith("kiss-icp") else None},
+                      # the registration's settings (the key kept from before 2D scans had their own matcher), and which one it was
+                      "kiss_icp": odometry_config.to_dict() if method.startswith("kiss-icp") else None,
+                      "matcher": matcher_name(odometry_config, reader.kind) if method.startswith("kiss-icp") else None},
         "options": config.to_dict(),
         **(extra or {}),
     }
@@ -143,6 +145,34 @@ def _progress_bar(reader: Reader):
     except (TypeError, SourceError):
         total = None
     return tqdm(total=total, unit="frame", desc="grids", dynamic_ncols=True)
+
+
+def standing_still(reader: Reader, config: GridConfig, odometry_config=None) -> str | None:
+    """Whether the sensor of ``reader`` stood still under ``config.egomotion`` (a registration), decided
+    before gridding: the frames are registered, without ray tracing, until a pose leaves the first by
+    more than the grid's :meth:`~trackcmp.geometry.GridGeometry.still_tolerance` (then None at once,
+    usually within seconds of a moving recording).  A sentence on how little the poses moved where none
+    did; None too for a method that is not a registration, fewer than two frames, or a frame that fails
+    (the gridding pass reports that)."""
+    from .odometry.base import OdometryConfig
+    from .odometry.egomotion import Egomotion
+
+    ego = Egomotion(config.egomotion, reader, odometry_config or OdometryConfig())
+    if not ego.method.startswith("kiss-icp"):
+        return None
+    tol_m, tol_rad = config.geometry.still_tolerance()
+    poses = []
+    try:
+        for frame in reader:
+            poses.append(se2.from_matrix(ego.step(frame).pose))
+            metres, radians = se2.excursion(np.array(poses))
+            if metres > tol_m or radians > tol_rad:
+                return None
+    except (SourceError, OSError, EOFError, RuntimeError, ValueError):
+        return None
+    if len(poses) < 2:
+        return None
+    return f"registered poses within {metres:.3f} m and {np.degrees(radians):.2f} deg of the first, under half a cell"
 
 
 def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odometry_config=None, progress: bool = False,
