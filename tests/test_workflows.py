@@ -1,4 +1,4 @@
-"""The workflows from Python, without the command line: the three lines of docs/commands.md (*From Python*), on a tiny simulation."""
+"""The workflows from Python, without the command line: the three lines of the README (*From Python*, also in docs/commands.md), on a tiny simulation."""
 
 from __future__ import annotations
 
