@@ -82,7 +82,9 @@ def _readme_commands(text: str) -> list[list[str]]:
     import shlex
 
     out = []
-    for block in re.findall(r"```(?:bash)?\n(.*?)```", text, re.S):
+    for lang, block in re.findall(r"```(\w*)\n(.*?)```", text, re.S):
+        if lang not in ("", "bash"):  # a Python example is no command line
+            continue
         for line in block.splitlines():
             line = line.split("  #", 1)[0].strip()
             if line.startswith("trackcmp "):
