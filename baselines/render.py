@@ -8,6 +8,12 @@ to whole cells, with weights ``exp(-d^T Sigma^-1 d / 2)`` normalised to sum to o
 ``Sigma = spread_scale^2 C`` (``spread_scale = 0`` draws the footprint at the mean only).
 For one object this is exact up to that discretisation; objects are united by adding their
 probabilities and clipping at 1 (exact while footprints of different objects do not overlap).
+
+Shape templates (the ``template`` drawing): a track's template is a (2T+1)^2 grid of decayed
+sighting counts in the object's own frame (centred on the track's position, x along its heading,
+cells of the sensor grid's size).  :func:`template_index` maps world points into it (accumulation);
+:func:`template_lookup` maps sensor cells back into it (drawing), so a rotated template is drawn
+without holes.
 """
 
 from __future__ import annotations
@@ -157,3 +163,71 @@ def _splat(out: np.ndarray, g: GridGeometry, row, col, owner, n: int, track, dr,
     cc = col[cell_of_pair] + dc[e]
     inside = (rr >= 0) & (rr < g.rows) & (cc >= 0) & (cc < g.cols)
     out += np.bincount((rr * g.cols + cc)[inside], w[e][inside], minlength=g.rows * g.cols)
+
+
+def template_index(points_w: np.ndarray, position_w: np.ndarray, heading: np.ndarray, resolution_m: float, half: int):
+    """Template cells (row, col, inside) of world points (K, 2) relative to their track's world position
+    (K, 2) and heading (K,) radians: row along the object's y, col along its x, T = ``half`` at the centre."""
+    rel = np.asarray(points_w, float) - position_w
+    c, s = np.cos(heading), np.sin(heading)
+    u = c * rel[:, 0] + s * rel[:, 1]
+    v = -s * rel[:, 0] + c * rel[:, 1]
+    col = np.floor(u / resolution_m + 0.5).astype(np.int64) + half
+    row = np.floor(v / resolution_m + 0.5).astype(np.int64) + half
+    n = 2 * half + 1
+    return row, col, (row >= 0) & (row < n) & (col >= 0) & (col < n)
+
+
+def template_lookup(geometry: GridGeometry, pose: np.ndarray, positions_w: np.ndarray, headings: np.ndarray,
+                    fractions: np.ndarray, extents: np.ndarray | None, min_fraction: float):
+    """The sensor cells that N tracks' templates cover, seen from sensor pose ``pose`` (x, y, yaw, world).
+
+    positions_w (N, 2), headings (N,): the tracks' world poses; fractions (N, S, S): each template's
+    share of updates in which the object was seen in each cell; extents: unused (kept for callers).
+    Returns flat arrays (flat sensor cell, track, fraction) of the covered cells with fraction >= ``min_fraction``,
+    one entry per (cell, track).
+
+    The template cells at or above the fraction are carried into the sensor grid; a template turned by other
+    than a multiple of 90 degrees against the grid is sampled at four points per cell (a quarter cell
+    from its centre either way), so that it is drawn without holes.
+    """
+    g = geometry
+    n = len(positions_w)
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
+    if n == 0:
+        return empty
+    half = (fractions.shape[1] - 1) // 2
+    res = g.resolution_m
+    track, tr, tc = np.nonzero(fractions >= min_fraction)
+    if len(track) == 0:
+        return empty
+    frac = fractions[track, tr, tc]
+    u = (tc - half) * res  # object frame, metres
+    v = (tr - half) * res
+    yaw = float(pose[2])
+    a = np.asarray(headings, float) - yaw  # the template's turn against the sensor grid
+    quarter = np.abs(np.remainder(a + np.pi / 4, np.pi / 2) - np.pi / 4) > 1e-6
+    ca, sa = np.cos(a), np.sin(a)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    d = np.asarray(positions_w, float) - np.asarray(pose[:2], float)
+    centre_s = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1]], axis=-1)
+    sub = quarter[track]
+    if sub.any():
+        k = np.flatnonzero(sub)
+        q = 0.25 * res
+        du = np.array([-q, q, -q, q])
+        dv = np.array([-q, -q, q, q])
+        track = np.concatenate([track[~sub], np.repeat(track[k], 4)])
+        frac = np.concatenate([frac[~sub], np.repeat(frac[k], 4)])
+        u = np.concatenate([u[~sub], (u[k, None] + du).ravel()])
+        v = np.concatenate([v[~sub], (v[k, None] + dv).ravel()])
+    x = centre_s[track, 0] + ca[track] * u - sa[track] * v
+    y = centre_s[track, 1] + sa[track] * u + ca[track] * v
+    row, col, inside = g.cell_of(x, y)
+    flat = (row * g.cols + col)[inside]
+    track, frac = track[inside], frac[inside].astype(np.float32)
+    if sub.any():
+        key, first = np.unique(track * (g.rows * g.cols) + flat, return_index=True)
+        track, flat = np.divmod(key, g.rows * g.cols)
+        frac = frac[first]
+    return flat, track, frac

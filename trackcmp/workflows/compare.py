@@ -122,12 +122,15 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
         if learned_note:
             echo(f"note: {learned_note}; comparing the classical and reference trackers only")
     config = EvaluationConfig(shown=shown, hidden=hidden, split=split, max_windows=max_windows, bootstrap=bootstrap)
+    # A converted recording's section and figures are named after the recording, not the cache entry's hash-keyed name.
+    converted = source is not None and Path(seq_path) != Path(source)
+    extra = {"sequence_name": Path(source).stem if Path(source).is_file() else Path(source).resolve().name} if converted else None
     # The results and the report are built together in one staging folder and moved in only when both
     # are complete: a killed or failed run leaves the old results.json beside the old report, never
     # the new results beside the old report.
     with staged_files(out_dir, last="report.md") as stage:
         staged, results = evaluate_to_file(seq_path, specs, stage / "results.json", config, progress=progress,
-                                           skip_incompatible=specs is None)
+                                           skip_incompatible=specs is None, extra=extra)
         echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")
         path = out_dir / "results.json"
         paths = render_report([staged], out_dir, stage, shown_as=[path], title=f"trackcmp compare: {name}", gif=gif,
