@@ -56,7 +56,7 @@ from trackcmp.geometry import GridGeometry
 
 from .accel import flush_denormals, resolve_bf16
 from .batches import Batch, make_batch
-from .checkpoint import code_version, load_checkpoint, save_checkpoint
+from .checkpoint import code_version, load_checkpoint, save_checkpoint, weights_mismatch
 from .config import TrainConfig, resolve_schedule
 from .crops import check_croppable, crop_batch, draw_offsets, scored_fraction
 from .curves import write_csv
@@ -80,6 +80,7 @@ class TrainResult:
     checkpoint: Path | None = None
     best_checkpoint: Path | None = None
     stopped: str = "steps"  # "steps" (all done), "stop_after", "time budget" or "signal" (SIGTERM / Ctrl-C)
+    signal: int | None = None  # the signal that stopped it (stopped == "signal"), so a command can exit 128 + it
     convergence: dict = field(default_factory=dict)
     frames_seen: int = 0
     data_stats: dict = field(default_factory=dict)
@@ -121,7 +122,7 @@ def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: i
     ranks.finish()
     last_path, best_path = run.last_path, run.best_path
     return TrainResult(run.step, run.history, last_path if last_path.exists() else None, best_path if best_path.exists() else None,
-                       stopped=stopped, convergence=verdict, frames_seen=run.step * cfg.batch * cfg.seq_len, data_stats=stats)
+                       stopped=stopped, signal=run.stop_signal if stopped == "signal" else None, convergence=verdict, frames_seen=run.step * cfg.batch * cfg.seq_len, data_stats=stats)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -246,6 +247,7 @@ class _Run:
         self.best = (-1.0, math.inf)  # (validation F1, validation loss) of best.pt: a higher F1 wins, a tie goes to the lower loss
         self.init_info = self.prior_info = None
         self.target_steps = cfg.steps
+        self.stop_signal: int | None = None
 
     # -- starting ----------------------------------------------------------------------------
     def resume_or_start(self, resume: bool, init) -> None:
@@ -282,7 +284,10 @@ class _Run:
         if not same:
             was = ck.get("data", {}).get("sequence") or ck.get("data", {}).get("sources")
             raise ValueError(f"cannot resume {last_path}: it was trained on another sequence or data source ({was})")
-        self.model.load_state_dict(ck["model"])
+        try:
+            self.model.load_state_dict(ck["model"])
+        except (RuntimeError, KeyError, ValueError) as e:
+            raise ValueError(f"cannot resume {last_path}: its weights do not fit {cfg.arch}: {weights_mismatch(e)}") from None
         self.optimizer.load_state_dict(ck["optimizer"])
         torch.set_rng_state(ck["rng"]["torch"].cpu())
         self.init_info, self.prior_info = ck.get("init"), ck.get("prior")
@@ -359,6 +364,7 @@ class _Run:
                     bar.advance(self.step, row, self.last_val)
                 if out_of_time and self.step < self.target_steps:
                     stopped = "signal" if stop_request.signalled else "time budget"
+                    self.stop_signal = stop_request.signum
                     break
         finally:
             stop_request.restore()
@@ -448,6 +454,7 @@ class StopRequest:
         import threading
 
         self.signalled = False
+        self.signum: int | None = None
         self._old = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
@@ -457,7 +464,7 @@ class StopRequest:
         if self.signalled:  # asked twice: do not wait for the step
             self.restore()
             raise KeyboardInterrupt
-        self.signalled = True
+        self.signalled, self.signum = True, int(signum)
 
     def asked(self, distributed: bool, device) -> bool:
         if not distributed:

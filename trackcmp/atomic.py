@@ -10,6 +10,7 @@ temporary files, and the last complete write wins whole.
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import secrets
@@ -28,17 +29,31 @@ def unique_tag() -> str:
     return f"{os.getpid()}-{secrets.token_hex(4)}"
 
 
+#: The longest file name most file systems take, in bytes (ext4, xfs, btrfs, tmpfs).
+NAME_MAX = 255
+
+
+def _temp_name(head: str, tail: str) -> str:
+    """``head + tail``, with ``head`` cut short (at a character boundary) where the whole would pass
+    :data:`NAME_MAX` bytes: a legal long output name must not fail for its temporary name's length."""
+    room = NAME_MAX - len(tail.encode())
+    raw = head.encode(errors="surrogateescape")
+    if len(raw) > room:
+        head = raw[:room].decode(errors="ignore")
+    return head + tail
+
+
 def partial_path(path) -> Path:
     """A fresh temporary name beside ``path``, used while ``path`` is written; it keeps the suffix
     so tools that choose a format by extension (matplotlib, numpy) still write the right one."""
     path = Path(path)
-    return path.with_name(f"{path.stem}.{unique_tag()}{PARTIAL_MARK}{path.suffix}")
+    return path.with_name(_temp_name(path.stem, f".{unique_tag()}{PARTIAL_MARK}{path.suffix}"))
 
 
 def partial_dir(path) -> Path:
     """A fresh temporary directory name beside the directory ``path`` (``NAME.<pid>-<hex>.partial``)."""
     path = Path(path)
-    return path.with_name(f"{path.name}.{unique_tag()}{PARTIAL_MARK}")
+    return path.with_name(_temp_name(path.name, f".{unique_tag()}{PARTIAL_MARK}"))
 
 
 #: The temporary names this module makes: ``.<pid>-<hex>.partial`` (a staging directory),
@@ -95,9 +110,31 @@ def _remove(p: Path) -> None:
         pass
 
 
+#: The errors of a write that the user fixes on their side, by errno: (what happened, what to do).
+_WRITE_FAILURES = {
+    errno.ENOSPC: ("no space left on the device", "free some space, or write elsewhere"),
+    errno.EDQUOT: ("the disk quota is exceeded", "free some space, or write elsewhere"),
+    errno.EROFS: ("the file system is read-only", "write elsewhere"),
+    errno.EACCES: ("permission denied", "write elsewhere"),
+}
+
+
+def write_error(e: BaseException, path) -> BaseException:
+    """The error to raise for a write of ``path`` that failed with ``e``: a full, over-quota or
+    read-only disk as a one-line :class:`~trackcmp.errors.WriteFailed` naming ``path`` (the output
+    asked for, not a temporary name; also a WriteFailed of a file inside it); anything else ``e`` itself."""
+    from .errors import WriteFailed
+
+    if isinstance(e, WriteFailed):  # a write inside an output of many files: named by the output
+        return WriteFailed(path, e.why, e.advice)
+    known = _WRITE_FAILURES.get(getattr(e, "errno", None)) if isinstance(e, OSError) else None
+    return e if known is None else WriteFailed(path, *known)
+
+
 @contextmanager
 def atomic_path(path) -> Iterator[Path]:
-    """Yield a temporary path to write; on success it replaces ``path``, on error it is removed."""
+    """Yield a temporary path to write; on success it replaces ``path``, on error it is removed
+    (a full or read-only disk then raises :func:`write_error`, naming ``path``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(path.parent)
@@ -107,9 +144,12 @@ def atomic_path(path) -> Iterator[Path]:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         _remove(tmp)
-        raise
+        failure = write_error(e, path)
+        if failure is e:
+            raise
+        raise failure from None
 
 
 def replace_dir(new: Path, target: Path) -> Path:
@@ -122,7 +162,7 @@ def replace_dir(new: Path, target: Path) -> Path:
     if not target.exists() and not target.is_symlink():
         os.replace(new, target)
         return target
-    old = target.with_name(f"{target.name}.{unique_tag()}.old")
+    old = target.with_name(_temp_name(target.name, f".{unique_tag()}.old"))
     os.replace(target, old)
     try:
         os.replace(new, target)
@@ -139,9 +179,11 @@ def write_bytes(path, data: bytes) -> Path:
     return Path(path)
 
 
-def write_text(path, text: str) -> Path:
+def write_text(path, text: str, errors: str = "strict") -> Path:
+    """``errors``: as for :meth:`str.encode` (UTF-8), e.g. ``"replace"`` for a document that names
+    paths which are not UTF-8 (a path's undecodable bytes arrive as surrogates)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8", errors=errors)
     return Path(path)
 
 

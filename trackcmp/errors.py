@@ -21,6 +21,11 @@ class OutputRefused(UserError):
     """An ``--out`` that the output policy (:mod:`trackcmp.outputs`) will not write or replace."""
 
 
+class AlreadyReported(UserError):
+    """Bad input that a child trackcmp process (a conversion of compare's) has already reported in
+    its own one line: the command exits with status 2 and prints no second line."""
+
+
 class LimitExceeded(UserError):
     """An input or option beyond a documented bound (grid cells, memory, frame numbers)."""
 
@@ -29,16 +34,28 @@ class SequenceFormatError(UserError):
     """A file or directory that is not a readable trackcmp sequence (foreign, truncated, newer)."""
 
 
+class WriteFailed(UserError):
+    """An output that could not be written: a full disk, a quota, a read-only file system.  The
+    message names the output the user asked for (``path``, never a temporary name) and ``why``; the
+    writer has removed its own partial file first."""
+
+    def __init__(self, path, why: str, advice: str = "free some space, or write elsewhere"):
+        self.path, self.why, self.advice = path, why, advice
+        super().__init__(f"cannot write {path}: {why}; nothing of this run was left there: {advice}")
+
+
 class DamagedFile(UserError):
     """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
 
 
-def fail(message: str) -> NoReturn:
+def fail(message) -> NoReturn:
     """The command line's way out of a command: print a clear error and exit with status 2 (bad
-    input), without a traceback.  Library code raises :class:`UserError` instead."""
+    input), without a traceback.  Library code raises :class:`UserError` instead.  ``message``: the
+    text, or the exception caught (an :class:`AlreadyReported` one prints nothing more)."""
     import typer
 
-    typer.echo(f"trackcmp: error: {message}", err=True)
+    if not isinstance(message, AlreadyReported):
+        typer.echo(f"trackcmp: error: {one_line(message) if isinstance(message, BaseException) else message}", err=True)
     raise typer.Exit(code=2)
 
 
@@ -80,7 +97,9 @@ def report_failures():
 
     * :class:`UserError` (and the library's format errors, which subclass it): ``trackcmp: error:
       MESSAGE`` on one line, exit status 2;
-    * click's own exits and usage errors (``typer.Exit``, ``typer.BadParameter``): unchanged;
+    * a usage error (a bad or missing option or argument, ``typer.BadParameter``): the same one line,
+      ``trackcmp: error: MESSAGE (see `trackcmp COMMAND --help`)``, exit status 2;
+    * click's own exits (``typer.Exit``): unchanged;
     * a closed output pipe (``trackcmp ... --help | head``): silent, exit status 141 as a shell gives
       for SIGPIPE (the reader wanted no more; nothing failed);
     * anything else is a bug: the traceback, the trackcmp version and the command line, exit status 1.
@@ -92,15 +111,34 @@ def report_failures():
     from typer.core import TyperGroup
     from typer.exceptions import TyperException
 
+    try:
+        from typer._click.exceptions import NoArgsIsHelpError, UsageError
+    except ImportError:  # a typer that uses click itself
+        from click.exceptions import NoArgsIsHelpError, UsageError
+
+    def usage_failure(e) -> NoReturn:
+        if isinstance(e, NoArgsIsHelpError):  # `trackcmp` alone: the help, as asked for
+            raise e
+        where = f" (see `{e.ctx.command_path} --help`)" if e.ctx is not None else ""
+        typer.echo(f"trackcmp: error: {one_line(e.format_message())}{where}", err=True)
+        raise typer.Exit(code=2) from None
+
     class _TrackcmpGroup(TyperGroup):
+        def parse_args(self, ctx, args):
+            try:
+                return super().parse_args(ctx, args)
+            except UsageError as e:  # trackcmp's own options (``trackcmp --bogus``)
+                usage_failure(e)
+
         def invoke(self, ctx):
             try:
                 return super().invoke(ctx)
+            except UsageError as e:  # a bad or missing option or argument: one line too, not a framed box
+                usage_failure(e)
             except (typer.Exit, typer.Abort, TyperException):
                 raise
             except UserError as e:
-                typer.echo(f"trackcmp: error: {one_line(e)}", err=True)
-                raise typer.Exit(code=2) from None
+                fail(e)
             except BrokenPipeError:
                 import os
 

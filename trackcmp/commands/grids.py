@@ -53,6 +53,8 @@ def grids(
 
     if len(band) != 2:
         fail(f"--band takes two heights (LOW HIGH); got {band}")
+    if max_range is not None and not (0 < max_range < float("inf")):  # 0 read as "not given" and gave the default
+        fail(f"--max-range must be a positive number of metres; got {max_range}")
     if (labels is None) != (calib is None):
         fail("--labels and --calib go together: the calibration places the labelled boxes in the lidar frame")
     for f in (labels, calib):
@@ -74,9 +76,9 @@ def grids(
         report = grid_source(reader, out, config, odometry_config=odo, progress=progress, overwrite=overwrite,
                              keep_partial=keep_partial, extra_provenance=extra)
     except (OSError, ValueError) as e:
-        fail(str(e))
+        fail(e)
     try:
         finish_grids(report, source, auto_grid=not static_if_still and egomotion == "auto" and extent is None, labels=labels, calib=calib,
                      people_topic=people_topic, people_radius_m=people_radius, echo=typer.echo)
     except UserError as e:
-        fail(str(e))
+        fail(e)

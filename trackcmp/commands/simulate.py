@@ -18,7 +18,7 @@ def _run(config_cls, fields: dict, noise_args, out: Path, raw: bool, overwrite: 
     try:
         said = simulate_scenario(scenario_config(config_cls, fields, *noise_args), out, raw=raw, overwrite=overwrite, progress=progress)
     except UserError as e:
-        fail(str(e))
+        fail(e)
     typer.echo(said)
 
 
@@ -88,7 +88,7 @@ def worlds(
         ranges, indices = world_set(split, kind, count, first, frames, ranges_spec)
         said = write_world_set(out, split, kind, indices, frames, ranges, overwrite=overwrite, progress=progress)
     except UserError as e:
-        fail(str(e))
+        fail(e)
     typer.echo(said)
 
 
@@ -101,6 +101,7 @@ def detections(
     position_std: float = typer.Option(0.25, "--position-std", help="Detected centre std per ground axis, metres."),
     detect_probability: float = typer.Option(0.9, "--detect-probability", help="Chance a visible object is detected."),
     false_positives: float = typer.Option(0.3, "--false-positives", help="False detections per frame (Poisson mean)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace the files of an earlier export in --out (never other files there)."),
 ) -> None:
     """KITTI-format 3D detections (noisy boxes, misses, false positives), labels, calibration and true poses of a drive."""
     from ..simulate.detections import DetectorNoise, export_detections
@@ -108,9 +109,9 @@ def detections(
     try:
         noise = DetectorNoise(seed=seed, view=view, position_std_m=position_std, detect_probability=detect_probability,
                               false_positives_per_frame=false_positives)
-        s = export_detections(sequence, out, noise)
+        s = export_detections(sequence, out, noise, overwrite=overwrite)
     except (OSError, ValueError, KeyError) as e:
-        fail(str(e))
+        fail(e)
     typer.echo(
         f"{s['frames']} frames: {s['labels']} labelled boxes of {s['labelled_objects']} objects, {s['true_detections']} detections, "
         f"{s['false_positives']} false positives, {s['missed']} missed -> {out}"

@@ -78,10 +78,11 @@ def train(
     progress: bool = PROGRESS,
 ) -> None:
     """Train a learned tracker: shown frames in, blanked frames predicted, BCE on visible cells."""
-    from ..outputs import check_inputs, check_writable
+    from ..outputs import check_run_output
 
-    check_inputs(out, list(sequence or []) + [init], allow_inputs_inside=True)  # a run directory is never, nor lies inside, its training sequence
-    check_writable(out / "last.pt")  # before any training: a read-only --out fails now, not at the first checkpoint
+    # Before any training: a run directory is never, nor lies inside, its training sequence; a user's
+    # metrics.csv or curves.png there is refused; a read-only --out fails now, not at the first checkpoint.
+    check_run_output(out, inputs=list(sequence or []) + [init], resume=resume)
     from deeptracking.config import TrainConfig
     from deeptracking.runcontrol import parse_duration
 
@@ -103,7 +104,9 @@ def train(
                            val_world_ranges=val_world_ranges, egomotion=egomotion, extent=extent, cache=cache, resume=resume,
                            init=init, progress=progress, echo=typer.echo)
     except _failures() as e:
-        fail(str(e))
+        fail(e)
     if int(os.environ.get("RANK", "0")) == 0:
         for line in finish_run(result, out, arch, stm):
             typer.echo(line)
+    if result.stopped == "signal":  # stopped cleanly, but before its steps were done: a script must see it
+        raise typer.Exit(code=128 + (result.signal or 15))

@@ -55,6 +55,42 @@ def _messages(bag, connections, path, topic):
         i, last_ns = i + 1, ns
 
 
+#: No real range or coordinate is this far (metres) or this small and not zero: such a value is the
+#: float32 reading of bytes that are not a float (a message overwritten in the middle of a bag).
+_WILD_M, _TINY_M = 1e5, 1e-20
+
+
+def _wild(values: np.ndarray) -> np.ndarray:
+    """Finite values that no sensor measures (see :data:`_WILD_M`); NaN and inf are marks, not damage."""
+    v = np.abs(values[np.isfinite(values)])
+    return v[(v > _WILD_M) | ((v > 0) & (v < _TINY_M))]
+
+
+def checked_laserscan(msg, where: str) -> np.ndarray:
+    """The ranges (float64) of a LaserScan message whose declared fields agree with each other and whose
+    values are ranges or marks (NaN, inf); SourceError naming the message where they do not: a message
+    damaged in the middle of a bag otherwise decodes into garbage grids."""
+    head = {k: float(getattr(msg, k)) for k in ("angle_min", "angle_max", "angle_increment", "range_min", "range_max")}
+    bad = [k for k, v in head.items() if not np.isfinite(v)]
+    if bad:
+        raise SourceError(f"{where}: the message is damaged: {', '.join(bad)} not a number")
+    if not (abs(head["angle_min"]) <= 2 * np.pi + 1e-3 and abs(head["angle_max"]) <= 2 * np.pi + 1e-3) or head["angle_increment"] == 0:
+        raise SourceError(f"{where}: the message is damaged: angles from {head['angle_min']:.4g} to {head['angle_max']:.4g} "
+                          f"by {head['angle_increment']:.4g} rad")
+    n = len(msg.ranges)
+    declared = (head["angle_max"] - head["angle_min"]) / head["angle_increment"] + 1
+    if n > 1 and abs(declared - n) > 1.5:
+        raise SourceError(f"{where}: the message is damaged: its angles give {declared:.0f} beams but it holds {n} ranges")
+    if len(msg.intensities) not in (0, n):
+        raise SourceError(f"{where}: the message is damaged: {len(msg.intensities)} intensities for {n} ranges")
+    with np.errstate(all="ignore"):
+        ranges = np.asarray(msg.ranges, dtype=np.float32).astype(np.float64)
+    wild = _wild(ranges)
+    if wild.size:
+        raise SourceError(f"{where}: the message is damaged: {wild.size} of its {n} ranges are no distance (e.g. {wild[0]:.3g} m)")
+    return ranges
+
+
 def pointcloud2_to_array(msg, where: str) -> tuple[np.ndarray, np.ndarray | None]:
     """(points (P, 4) float64 with possible NaN, per-point times or None) from a PointCloud2 message."""
     names, formats, offsets = [], [], []
@@ -71,13 +107,18 @@ def pointcloud2_to_array(msg, where: str) -> tuple[np.ndarray, np.ndarray | None
     dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(msg.point_step)})
     data = np.asarray(msg.data, dtype=np.uint8)
     h, w, step, row = int(msg.height), int(msg.width), int(msg.point_step), int(msg.row_step)
-    if data.size < h * row or row < w * step:
+    if data.size != h * row or row < w * step:  # the declared sizes must agree with the data itself
         raise SourceError(f"{where}: PointCloud2 data holds {data.size} bytes; {h} rows of {row} bytes expected")
+    if any(o + np.dtype(f).itemsize > step for o, f in zip(offsets, formats)):
+        raise SourceError(f"{where}: PointCloud2 fields reach past its point_step of {step} bytes")
     rows = data[: h * row].reshape(h, row)[:, : w * step]
     pts_struct = np.ascontiguousarray(rows).view(dtype).reshape(-1)
     pts = np.zeros((pts_struct.size, 4))
     for j, axis in enumerate("xyz"):
         pts[:, j] = pts_struct[axis]
+    wild = _wild(pts[:, :3])
+    if wild.size:
+        raise SourceError(f"{where}: the message is damaged: {wild.size} point coordinates are no distance (e.g. {wild[0]:.3g} m)")
     inten = next((n for n in _INTENSITY if n in names), None)
     if inten:
         pts[:, 3] = pts_struct[inten]
@@ -114,6 +155,144 @@ def ros1_truncation_offset(path: Path) -> int | None:
                 return pos
             pos = end
     return None
+
+
+def _ros1_fields(header: bytes) -> dict[bytes, bytes]:
+    """A ROS1 record header: ``len name=value`` fields."""
+    import struct
+
+    fields, i = {}, 0
+    while i + 4 <= len(header):
+        (n,) = struct.unpack_from("<I", header, i)
+        name, _, value = header[i + 4 : i + 4 + n].partition(b"=")
+        fields[name] = value
+        i += 4 + n
+    return fields
+
+
+class SalvagedBag:
+    """The whole messages of a truncated ROS1 bag, read record by record from its start: its index,
+    at the end, went with the end.  What ``rosbag reindex`` would recover, so that the frames before
+    the damage can be kept (``--keep-partial``); ``damage_offset`` is the byte where the first
+    incomplete record starts (inside a chunk: the message cut short, not the chunk's start).
+
+    It offers the part of rosbags' ``AnyReader`` that :class:`RosbagReader` uses (``connections``,
+    ``topics``, ``messages``, ``deserialize``, the times, a context manager).  Chunks stored with no
+    compression or bz2 are read; an lz4 chunk ends the salvage at its start.
+    """
+
+    def __init__(self, path):
+        import struct
+        from types import SimpleNamespace
+
+        from rosbags.typesys import Stores, get_typestore
+
+        self.path = Path(path)
+        self._store = get_typestore(Stores.ROS1_NOETIC)
+        self._conns: dict[int, SimpleNamespace] = {}
+        self._messages: list[tuple[int, int, bytes]] = []
+        data = self.path.read_bytes()
+        self.damage_offset = None
+        pos = 13
+        while pos < len(data) and self.damage_offset is None:
+            end, op, fields, body = self._record(data, pos, struct, partial=True)
+            if op == 0x05:  # a chunk, perhaps cut short: its records, decompressed as far as they go
+                start = (end if end is not None else len(data)) - len(body)  # where the chunk's data begins
+                compression = fields.get(b"compression", b"none")
+                inner, complete = self._chunk(compression, body)
+                stop = self._walk(inner, struct)
+                if end is None or stop is not None or not complete:
+                    # uncompressed, the damage is where the records stop; compressed, at the chunk
+                    self.damage_offset = start + stop if (compression == b"none" and stop is not None) else pos
+            elif end is None:
+                self.damage_offset = pos
+            else:
+                self._take(op, fields, body, struct)
+            pos = end if end is not None else len(data)
+        self.connections = list(self._conns.values())
+        times = [ns for _, ns, _ in self._messages]
+        self.start_time, self.end_time = (min(times), max(times)) if times else (0, 0)
+        counts: dict[int, int] = {}
+        for cid, _, _ in self._messages:
+            counts[cid] = counts.get(cid, 0) + 1
+        self.topics = {}
+        for c in self.connections:
+            t = self.topics.setdefault(c.topic, SimpleNamespace(msgtype=c.msgtype, msgcount=0))
+            t.msgcount += counts.get(c.id, 0)
+
+    @staticmethod
+    def _record(data: bytes, pos: int, struct, partial: bool = False):
+        """(end, op, header fields, data) of the record at ``pos``; end None where it is incomplete
+        (then, with ``partial`` and a whole header, the data there is; else nothing)."""
+        nothing = None, None, {}, b""
+        if pos + 4 > len(data):
+            return nothing
+        (hlen,) = struct.unpack_from("<I", data, pos)
+        if pos + 8 + hlen > len(data):
+            return nothing
+        (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
+        fields = _ros1_fields(data[pos + 4 : pos + 4 + hlen])
+        op = fields.get(b"op", b"\0")[0]
+        end = pos + 8 + hlen + dlen
+        if end > len(data):
+            return (None, op, fields, data[pos + 8 + hlen :]) if partial else nothing
+        return end, op, fields, data[pos + 8 + hlen : end]
+
+    @staticmethod
+    def _chunk(compression: bytes, body: bytes) -> tuple[bytes, bool]:
+        """(the chunk's records' bytes, whether they are all there)."""
+        if compression == b"none":
+            return body, True
+        if compression == b"bz2":
+            import bz2
+
+            d = bz2.BZ2Decompressor()
+            try:
+                return d.decompress(body), d.eof
+            except (OSError, ValueError):
+                return b"", False
+        return b"", False
+
+    def _walk(self, chunk: bytes, struct) -> int | None:
+        """Take the records of a chunk; the offset in it of the first incomplete one, or None."""
+        pos = 0
+        while pos < len(chunk):
+            end, op, fields, body = self._record(chunk, pos, struct)
+            if end is None:
+                return pos
+            self._take(op, fields, body, struct)
+            pos = end
+        return None
+
+    def _take(self, op: int, fields: dict, body: bytes, struct) -> None:
+        from types import SimpleNamespace
+
+        if op == 0x07:  # a connection: its topic and type
+            cid = struct.unpack("<I", fields[b"conn"])[0]
+            info = _ros1_fields(body)
+            kind = info.get(b"type", b"").decode(errors="replace")
+            pkg, _, name = kind.partition("/")
+            self._conns.setdefault(cid, SimpleNamespace(id=cid, topic=fields.get(b"topic", b"").decode(errors="replace"),
+                                                        msgtype=f"{pkg}/msg/{name}"))
+        elif op == 0x02:  # a message
+            cid = struct.unpack("<I", fields[b"conn"])[0]
+            sec, nsec = struct.unpack("<II", fields[b"time"])
+            self._messages.append((cid, sec * 1_000_000_000 + nsec, body))
+
+    def messages(self, connections=()):
+        wanted = {c.id for c in connections}
+        for cid, ns, raw in self._messages:
+            if cid in wanted and cid in self._conns:
+                yield self._conns[cid], ns, raw
+
+    def deserialize(self, raw: bytes, msgtype: str):
+        return self._store.deserialize_ros1(raw, msgtype)
+
+    def __enter__(self) -> "SalvagedBag":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
 
 
 def _frame_id(name: str) -> str:
@@ -227,6 +406,8 @@ class RosbagReader(Reader):
 
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such bag")
+        self._salvage: SalvagedBag | None = None
+        self._damage: SourceError | None = None  # raised after the salvaged frames of a truncated bag
         try:
             with AnyReader([self.path]) as bag:
                 topics = {t: (i.msgtype, i.msgcount) for t, i in bag.topics.items()}
@@ -234,11 +415,19 @@ class RosbagReader(Reader):
         except Exception as e:  # rosbags raises its own error classes for unreadable bags
             from .compressed import damaged
 
-            offset = ros1_truncation_offset(self.path)
-            if offset is not None:
-                raise damaged(self.path, "the ROS1 bag", offset, self.path.stat().st_size,
-                              hint="its index is missing (`rosbag reindex` may recover the messages before the damage)") from None
-            raise SourceError(f"{self.path}: cannot open the bag ({type(e).__name__}: {e})") from None
+            if ros1_truncation_offset(self.path) is None:
+                raise SourceError(f"{self.path}: cannot open the bag ({type(e).__name__}: {e})") from None
+            # A truncated ROS1 bag: its index went with its end; its whole messages are read from the start.
+            salvage = SalvagedBag(self.path)
+            n = sum(t.msgcount for t in salvage.topics.values())
+            self._damage = damaged(self.path, "the ROS1 bag", salvage.damage_offset, self.path.stat().st_size,
+                                   hint=f"its index is missing; {n} whole messages before that byte were read" if n else
+                                   "its index is missing and no whole message comes before that byte")
+            if n == 0:
+                raise self._damage from None
+            self._salvage = salvage
+            topics = {t: (i.msgtype, i.msgcount) for t, i in salvage.topics.items()}
+            duration_s = (salvage.end_time - salvage.start_time) * 1e-9
         listing = ", ".join(f"{t} ({m}, {c} messages)" for t, (m, c) in sorted(topics.items())) or "none"
         if topic is not None:
             if topic not in topics:
@@ -269,8 +458,6 @@ class RosbagReader(Reader):
 
     def _find_odometry(self, topics: dict, odom_topic: str | None, listing: str) -> None:
         """Read the odometry topic and /tf, /tf_static once; decide whether frames get odometry."""
-        from rosbags.highlevel import AnyReader
-
         odoms = [t for t, (m, _) in topics.items() if m == ODOMETRY]
         if odom_topic is not None:
             if odom_topic not in topics or topics[odom_topic][0] != ODOMETRY:
@@ -288,7 +475,7 @@ class RosbagReader(Reader):
         odom_edge = None
         odom_samples: list = []
         try:
-            with AnyReader([self.path]) as bag:
+            with self._open() as bag:
                 conns = [c for c in bag.connections if c.topic in tf_topics or c.topic == chosen]
                 # (rosbags reads every connection when given none: a bag without odometry or TF skips the loop)
                 for conn, bag_ns, raw in bag.messages(connections=conns) if conns else ():
@@ -338,10 +525,16 @@ class RosbagReader(Reader):
     def __len__(self) -> int:
         return self._limit(self.count)
 
-    def __iter__(self) -> Iterator[Frame]:
+    def _open(self):
+        """The bag, opened: by rosbags, or for a truncated ROS1 bag its salvaged whole messages."""
+        if self._salvage is not None:
+            return self._salvage
         from rosbags.highlevel import AnyReader
 
-        with AnyReader([self.path]) as bag:
+        return AnyReader([self.path])
+
+    def __iter__(self) -> Iterator[Frame]:
+        with self._open() as bag:
             conns = [c for c in bag.connections if c.topic == self.topic]
             for i, (conn, bag_ns, raw) in enumerate(_messages(bag, conns, self.path, self.topic)):
                 if i >= len(self):
@@ -357,7 +550,7 @@ class RosbagReader(Reader):
                     n = len(msg.ranges)
                     angles = msg.angle_min + msg.angle_increment * np.arange(n)
                     cap = float(self.max_range_m or msg.range_max)
-                    angles, ranges, nan = clean_scan(angles, np.asarray(msg.ranges), cap, where, min_range_m=float(msg.range_min))
+                    angles, ranges, nan = clean_scan(angles, checked_laserscan(msg, where), cap, where, min_range_m=float(msg.range_min))
                     yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
                                 odometry=self._odometry_at(t), dropped_points=nan, source=where)
                 else:
@@ -365,6 +558,8 @@ class RosbagReader(Reader):
                     cloud, dropped, keep = finite_cloud(pts, where)
                     yield Frame(index=i, time_s=t, points=cloud, point_times_s=None if times is None else times[keep],
                                 odometry=self._odometry_at(t), dropped_points=dropped, source=where)
+        if self._damage is not None:  # every whole message of a truncated bag was read: now the damage
+            raise self._damage
 
     def _odometry_at(self, t: float) -> np.ndarray | None:
         if not self.has_odometry:

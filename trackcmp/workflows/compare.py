@@ -54,14 +54,19 @@ def tracker_specs(trackers) -> list[str] | None:
     return [s.strip() for s in text.split(",") if s.strip()]
 
 
-def check_outputs(out_dir: Path, source, trackers, overwrite) -> None:
-    """The output policy for compare's report directory: results.json and the report files."""
+#: How refusals name the report folder that the user did not give (no --out).
+DEFAULT_FOLDER = "the default report folder"
+
+
+def check_outputs(out_dir: Path, source, trackers, overwrite, option: str = "--out") -> None:
+    """The output policy for compare's report directory: results.json and the report files.
+    ``option``: how messages name the folder (``--out``, or :data:`DEFAULT_FOLDER`)."""
     from ..outputs import REPORT, check_files_output, check_results_output
 
     text = trackers if isinstance(trackers, str) or not trackers else ",".join(trackers)
     specs = [t.strip() for t in text.split(",")] if text else []
-    check_results_output(out_dir / "results.json", inputs=[source, *specs], overwrite=overwrite)
-    check_files_output(out_dir, REPORT, inputs=[source], overwrite=overwrite)
+    check_results_output(out_dir / "results.json", inputs=[source, *specs], overwrite=overwrite, option=option)
+    check_files_output(out_dir, REPORT, inputs=[source], overwrite=overwrite, option=option)
 
 
 def compared_sequence(source: Path | None, *, scenario: str = "intersection", frames: int | None = None,
@@ -98,11 +103,16 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
     from ..evaluation import EvaluationConfig
     from ..evaluation.registry import learned_entries
     from ..evaluation.session import evaluate_to_file
-    from ..report import write_report
+    from ..outputs import staged_files
+    from ..report import render_report
 
+    from ..errors import UserError
+
+    if frames is not None and frames < 1:  # 0 read as "not given" simulated 1440 frames; -3 failed in the child
+        raise UserError(f"--frames must be at least 1; got {frames}")
     opts = list(grids_options)
     out_dir = Path(out) if out else default_out(source, scenario, opts)
-    check_outputs(out_dir, source, trackers, overwrite or out is None)  # before simulating or converting
+    check_outputs(out_dir, source, trackers, overwrite or out is None, "--out" if out else DEFAULT_FOLDER)  # before simulating or converting
     seq_path, name = compared_sequence(source, scenario=scenario, frames=frames, seed=seed, grids_options=opts, cache=cache,
                                        progress=progress, refresh=refresh, echo=echo)
     specs = tracker_specs(trackers)
@@ -115,8 +125,14 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
     # A converted recording's section and figures are named after the recording, not the cache entry's hash-keyed name.
     converted = source is not None and Path(seq_path) != Path(source)
     extra = {"sequence_name": Path(source).stem if Path(source).is_file() else Path(source).resolve().name} if converted else None
-    path, results = evaluate_to_file(seq_path, specs, out_dir / "results.json", config, progress=progress,
-                                     skip_incompatible=specs is None, extra=extra)
-    echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")
-    paths = write_report([path], out_dir, title=f"trackcmp compare: {name}", gif=gif, embed_figures=embed_figures)
+    # The results and the report are built together in one staging folder and moved in only when both
+    # are complete: a killed or failed run leaves the old results.json beside the old report, never
+    # the new results beside the old report.
+    with staged_files(out_dir, last="report.md") as stage:
+        staged, results = evaluate_to_file(seq_path, specs, stage / "results.json", config, progress=progress,
+                                           skip_incompatible=specs is None, extra=extra)
+        echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")
+        path = out_dir / "results.json"
+        paths = render_report([staged], out_dir, stage, shown_as=[path], title=f"trackcmp compare: {name}", gif=gif,
+                              embed_figures=embed_figures)
     return Comparison(name=name, sequence=seq_path, results_path=path, results=results, report=paths)

@@ -255,14 +255,15 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     e.g. :func:`training_config`) on the training part, compare it with :data:`BASE_TRACKERS` and
     ``trackers`` (comma-separated specs) on the test part, and write the report into ``out``
     (default reports/<source name>-selftrained, whose earlier generated report is replaced)."""
-    from ..outputs import REPORT, check_files_output
+    from ..outputs import REPORT, check_files_output, check_results_output
 
     cache = Path(cache) if cache else cache_dir()
     name = Path(source).name.removesuffix(".tcseq")
     out_dir = Path(out) if out else Path("reports") / f"{name}-selftrained"
     # The output policy, before any conversion or training: as plain compare, the default folder's
     # own earlier report is replaced; an explicit --out needs --overwrite for that.
-    check_files_output(out_dir, REPORT, inputs=[source, init], overwrite=overwrite or out is None)
+    option = "--out" if out else "the default report folder"  # how refusals name it
+    check_files_output(out_dir, REPORT, inputs=[source, init], overwrite=overwrite or out is None, option=option)
     extra = [t.strip() for t in trackers.split(",")] if isinstance(trackers, str) else list(trackers or [])
     sequences = training_sequences(source, cache / "grids", list(grids_options), progress=progress, echo=echo)
     names = display_names(source, sequences)
@@ -278,19 +279,27 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     start = start_spec(init, learned)  # the model it starts from is compared too: did training help?
     specs = list(dict.fromkeys(BASE_TRACKERS + ([start] if start else []) + [t for t in extra if t]))  # a spec given twice runs once
     check_trackers(specs, plan.test[0], learned)
+    # The results files of the test parts (and their examples files) are named only now, by the
+    # split: the same policy as the report's, before the training budget is spent.
+    for test in plan.test:
+        check_results_output(out_dir / f"{part_name(test, sequences, names)}.json", inputs=[source, init],
+                             overwrite=overwrite or out is None, option=option)
     run_dir, result, ckpt = _train_part(plan, cfg, init, cache, learned, echo)
     warnings = training_warnings(result, cfg, cfg.time_budget_s)
     for w in warnings:
         echo(f"warning: {w}")
     from ..evaluation import EvaluationConfig
+    from ..outputs import staged_files
+    from ..report import render_report
 
     config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
-    results_paths = _evaluate_parts(plan, [f"deeptracking={ckpt}"] + specs, config, out_dir, sequences, names, result, ckpt,
-                                    progress, echo, warnings=warnings, start=init)
-    from ..report import write_report
-
     title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
-    paths = write_report(results_paths, out_dir, title=title, gif=gif, embed_figures=embed_figures)
+    # Results and report built together and moved in only when all are complete (as plain compare).
+    with staged_files(out_dir, last="report.md") as stage:
+        staged = _evaluate_parts(plan, [f"deeptracking={ckpt}"] + specs, config, stage, sequences, names, result, ckpt,
+                                 progress, echo, warnings=warnings, start=init)
+        results_paths = [out_dir / p.name for p in staged]
+        paths = render_report(staged, out_dir, stage, shown_as=results_paths, title=title, gif=gif, embed_figures=embed_figures)
     return SelfTraining(report=paths, results=results_paths, checkpoint=ckpt, run_dir=run_dir, training=result)
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..cache import entry_lock, prepare_entry, recording_key
+from ..errors import AlreadyReported
 
 Echo = Callable[[str], None]
 
@@ -46,11 +47,30 @@ def has_command(name: str) -> bool:
     return importlib.util.find_spec(f"trackcmp.commands.{name}") is not None
 
 
+def _die_with_parent(parent: int) -> None:
+    """In a child, before it runs: be killed when the parent dies (Linux ``PR_SET_PDEATHSIG``).
+
+    A compare killed with kill -9 releases its cache lock; a simulate or grids child left running
+    would go on building that entry outside the lock, beside the next compare that takes it."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return  # no prctl: the child outlives a killed parent, as before
+    if os.getppid() != parent:  # the parent (pid ``parent``) died before the call took effect
+        os._exit(1)
+
+
 def _run_trackcmp(cmd: list[str], out: Path, doing: str, failure: str, advice: str | None = None, echo: Echo = say) -> Path:
     """Run a trackcmp sub-command in its own process (its progress bars and errors show as they
     would on the command line); the sequence it writes at ``out`` must exist afterwards."""
     echo(f"{doing}: trackcmp " + " ".join(cmd[3:]))
-    done = subprocess.run(cmd)
+    me = os.getpid()
+    done = subprocess.run(cmd, preexec_fn=(lambda: _die_with_parent(me)) if sys.platform.startswith("linux") else None)
+    if done.returncode == 2:  # bad input: the child said why in its own one line
+        raise AlreadyReported(f"{failure} (exit status 2; its error above)")
     if done.returncode != 0 or not (out / "meta.json").is_file():
         raise RuntimeError(f"{failure} (exit status {done.returncode}); " + (advice or f"command: {' '.join(cmd)}"))
     return out
@@ -146,6 +166,9 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
             raise  # a damaged sequence is not a recording to convert
     if not has_command("grids"):
         raise RuntimeError(f"{source} is not a trackcmp sequence and `trackcmp grids` is not available to convert it")
+    from ..readers import recording_kind
+
+    recording_kind(source)  # here, in one line, what no reader reads (not after a child that says so too)
     opts = list(grids_options or [])
     key = recording_key(source, opts, memo=cache / "content-hashes.json")
     out = cache / f"{source_name(source, opts)}-{key}.tcseq"
