@@ -71,6 +71,14 @@ class OdometryConfig:
     scan_max_points: the matcher registers at most this many returns of a scan (an even subset; the map keeps all).
     scan_point_sigma_m: the matcher's per-return residual sigma, metres (weighs the scan against a wheel prior;
         0.2 chosen on the aces and csail corrected logs, from 0.05, 0.1, 0.2).
+    scan_change_test: the point-to-line matcher ignores what moves: a return where a map scan looked through
+        (both beams beside its bearing returned from farther than ``scan_change_margin_m`` +
+        ``scan_change_margin_frac`` x its range) is left out of the fit and the map, and the map points the
+        new scan looks through are dropped (see :mod:`trackcmp.odometry.scan2d`).
+    scan_persist_s: with the change test, a map point weighs in the fit by how long it has stood it:
+        (age / scan_persist_s) clipped to [0.05, 1] (a walker's returns of a moment ago are not yet looked through).
+    scan_keyframe_m, scan_keyframe_deg: the matcher's map also keeps a keyframe beyond its sliding window,
+        replaced once the sensor has moved this far from it (a still sensor registers against its first scan).
     wheel_sigma: the wheel prior's sigma per increment: (xy m, xy per metre travelled, yaw rad, yaw per
         radian turned); the point-to-line matcher fuses the wheels' increment with this uncertainty.
     """
@@ -106,6 +114,13 @@ class OdometryConfig:
     scan_motion_sigma: tuple | None = (0.01, 1.0, 0.01, 1.0)
     scan_velocity_alpha: float = 0.5
     wheel_sigma: tuple = (0.02, 0.05, float(np.radians(1.0)), 0.05)
+    scan_change_test: bool = True
+    scan_change_margin_m: float = 0.2
+    scan_change_margin_frac: float = 0.05
+    scan_persist_s: float = 2.0
+    scan_keyframe_m: float = 0.5
+    scan_keyframe_deg: float = 15.0
+    scan_keyframe_share: float = 0.5
 
     def __post_init__(self):
         if self.on_failure not in ("stop", "mark"):

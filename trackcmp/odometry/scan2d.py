@@ -114,6 +114,38 @@ def median_spacing(points: np.ndarray) -> float:
     return float(np.median(d)) if d.size else 0.1
 
 
+class BeamView:
+    """One scan's beams (angle-sorted ranges) at its sensor pose, to tell whether a point lies in the free
+    space that scan saw: both beams either side of the point's bearing returned from well beyond it, so the
+    laser looked through where the point is.  A point of the static structure is never looked through; a
+    walker's return is, by the scans taken before it stepped there and after it left."""
+
+    def __init__(self, angles: np.ndarray, ranges: np.ndarray, pose_xyyaw: np.ndarray, max_range_m: float):
+        order = np.argsort(angles)
+        self.a = np.asarray(angles, float)[order]
+        r = np.asarray(ranges, float)[order]
+        self.r = np.where(np.isfinite(r) & (r > 0) & (r <= max_range_m), r, np.inf)  # no return: unknown, not free
+        self.step = float(np.median(np.diff(self.a))) if len(self.a) > 1 else 0.0
+        self.pose = np.asarray(pose_xyyaw, float)
+
+    def seen_through(self, world: np.ndarray, margin_m: float, margin_frac: float) -> np.ndarray:
+        """(N,) bool: which world points (N, 2) this scan saw through by more than ``margin_m + margin_frac x range``."""
+        if len(world) == 0 or len(self.a) < 2:
+            return np.zeros(len(world), bool)
+        x, y, yaw = self.pose
+        dx, dy = world[:, 0] - x, world[:, 1] - y
+        c, s = np.cos(yaw), np.sin(yaw)
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        rho = np.hypot(u, v)
+        b = self.a[0] - 0.5 * self.step + np.mod(np.arctan2(v, u) - self.a[0] + 0.5 * self.step, 2 * np.pi)
+        j = np.searchsorted(self.a, b)
+        n = len(self.a)
+        beyond = np.minimum(self.r[np.clip(j - 1, 0, n - 1)], self.r[np.clip(j, 0, n - 1)])
+        inside = b <= self.a[-1] + 0.5 * self.step
+        with np.errstate(invalid="ignore"):
+            return inside & np.isfinite(beyond) & (beyond > rho * (1 + margin_frac) + margin_m)
+
+
 class ScanRegistration2D:
     """Point-to-line ICP of 2D scans against a local map, one :meth:`register` call per frame.
 
@@ -132,31 +164,83 @@ class ScanRegistration2D:
         self._last_valid = True
         self._last_trusted = True  # the last increment may be extrapolated (valid, or degenerate and held by a prior)
         self._vel: np.ndarray | None = None  # averaged (x, y, yaw) per second of the trusted increments
-        self._map: list[tuple[np.ndarray, np.ndarray, float]] = []  # (world points, world normals, time) per scan
+        self._map: list[list] = []  # [world points, world normals, time, BeamView, keyframe?] per scan
+        self._key_pose: np.ndarray | None = None
+        self.pruned_points = 0  # map points dropped by the change test (they moved)
+        self.masked_points = 0  # returns left out of the fit by the change test (in a map scan's free space)
         self.frames = 0
         self.voxel_size_m = 0.0  # (for messages shared with KissOdometry)
 
     # -- map ---------------------------------------------------------------------------------
-    def _map_arrays(self):
+    # Each map entry: [world points, world normals, time, BeamView, keyframe?].  The keyframe (the last
+    # scan at which the sensor had moved scan_keyframe_m / scan_keyframe_deg from the one before) stays in
+    # the map beyond the sliding window, so a sensor that stands still keeps registering against the
+    # scan it started from (its static structure) rather than against its own recent, drifting copies.
+    def _map_arrays(self, time_s: float | None = None):
+        """Map points, normals, weights and k-d tree.  A point's weight grows with how long it has stood
+        the change test (``scan_persist_s``): a walker's returns of a moment ago are not yet looked
+        through, and would pull the fit.  The keyframe weighs as much as the rest together, so that a still
+        sensor returns to its first scan once the walkers in it have been looked through."""
         P = np.concatenate([m[0] for m in self._map])
         N = np.concatenate([m[1] for m in self._map])
+        tau = self.config.scan_persist_s if self.config.scan_change_test else 0.0
+        if tau > 0 and time_s is not None:
+            w = [float(np.clip((time_s - m[2]) / tau, 0.05, 1.0)) for m in self._map]
+            others = sum(wk for wk, m in zip(w, self._map) if not m[4])
+            share = self.config.scan_keyframe_share
+            key_w = max(1.0, others * share / (1.0 - share))
+            w = [key_w if m[4] else wk for wk, m in zip(w, self._map)]  # the keyframe's share of the say
+            W = np.concatenate([np.full(len(m[0]), wk) for wk, m in zip(w, self._map)])
+        else:
+            W = np.ones(len(P))
         from scipy.spatial import cKDTree
 
-        return P, N, cKDTree(P, balanced_tree=False, compact_nodes=False)  # built every frame: build fast
+        return P, N, W, cKDTree(P, balanced_tree=False, compact_nodes=False)  # built every frame: build fast
 
-    def _add_to_map(self, pts: np.ndarray, normals: np.ndarray, pose: np.ndarray, time_s: float) -> None:
+    def _add_to_map(self, pts: np.ndarray, normals: np.ndarray, pose: np.ndarray, time_s: float, beams, trusted: bool) -> None:
         c = self.config
         R, t = pose[:2, :2], pose[:2, 3]
-        self._map.append((pts @ R.T + t, normals @ R.T, time_s))
-        # Keep the last scan_map_scans scans, and those of the last scan_map_seconds up to scan_map_max_scans.
+        key = trusted and self._keyframe_due(pose)
+        if key:
+            for m in self._map:
+                m[4] = False
+            self._key_pose = pose.copy()
+        self._map.append([pts @ R.T + t, normals @ R.T, time_s, beams, key])
+        # Keep the last scan_map_scans scans, and those of the last scan_map_seconds up to scan_map_max_scans,
+        # and the keyframe.
         keep = c.scan_map_scans
         while keep < min(len(self._map), c.scan_map_max_scans) and time_s - self._map[-keep - 1][2] <= c.scan_map_seconds:
             keep += 1
-        del self._map[: max(0, len(self._map) - keep)]
+        old = len(self._map) - keep
+        if old > 0:
+            self._map = [m for m in self._map[:old] if m[4]] + self._map[old:]
+
+    def _keyframe_due(self, pose: np.ndarray) -> bool:
+        if self._key_pose is None:
+            return True
+        d = se2_of(np.linalg.inv(self._key_pose) @ pose)
+        return bool(np.hypot(d[0], d[1]) > self.config.scan_keyframe_m or abs(np.degrees(d[2])) > self.config.scan_keyframe_deg)
+
+    def _moving_in_map(self, world: np.ndarray) -> np.ndarray:
+        """(N,) bool: which world points lie where a map scan looked through (the change test)."""
+        c = self.config
+        out = np.zeros(len(world), bool)
+        for m in self._map:
+            out |= m[3].seen_through(world, c.scan_change_margin_m, c.scan_change_margin_frac)
+        return out
+
+    def _prune_map(self, beams) -> None:
+        """Drop the map points the new scan looked through: what was there has moved."""
+        c = self.config
+        for m in self._map:
+            gone = beams.seen_through(m[0], c.scan_change_margin_m, c.scan_change_margin_frac)
+            if gone.any() and (~gone).sum() >= 3:
+                m[0], m[1] = m[0][~gone], m[1][~gone]
+                self.pruned_points += int(gone.sum())
 
     # -- fit ---------------------------------------------------------------------------------
     def _fit(self, src: np.ndarray, guess: np.ndarray, tree, mapP, mapN, sigma_final: float, r_scale: float,
-             prior_info: np.ndarray | None = None, wide: bool = False):
+             prior_info: np.ndarray | None = None, wide: bool = False, mapW: np.ndarray | None = None):
         """Gauss-Newton from ``guess`` (x, y, yaw world pose); returns (x, y, yaw), inlier fraction,
         degenerate eigen-directions (list of unit 3-vectors in scaled coordinates).
 
@@ -195,21 +279,26 @@ class ScanRegistration2D:
                 r = (diff * nn).sum(1)
                 J = np.column_stack([nn[:, 0], nn[:, 1], -nn[:, 0] * rr[:, 1] + nn[:, 1] * rr[:, 0]])
                 w = 1.0 / (1.0 + (r / sigma) ** 2)  # Cauchy kernel
-                H = (J * w[:, None]).T @ J
-                g = (J * w[:, None]).T @ r
-                Hs = np.outer(S, S) * H  # in scaled coordinates z = x / S (yaw as metres at the median range)
+                # Which directions the scan observes is a matter of geometry (the kernel's weights only);
+                # the map's weights (how long a point has stood the change test) say whom to trust.
+                Hs = np.outer(S, S) * ((J * w[:, None]).T @ J)  # in scaled coordinates z = x / S (yaw as metres at the median range)
                 evals, evecs = np.linalg.eigh(Hs)
                 lam_max = max(evals[-1], 1e-12)
                 observed = evals >= c.scan_degeneracy_ratio * lam_max
+                if mapW is not None:  # relative weights: the scan's total say against a prior is kept
+                    wm = mapW[j[ok]]
+                    w = w * (wm / wm.mean())
+                H = (J * w[:, None]).T @ J
+                g = (J * w[:, None]).T @ r
                 if prior_info is not None:
                     dx = x - x0
                     dx[2] = np.angle(np.exp(1j * dx[2]))
                     step = -np.linalg.solve(H / point_var + prior_info, g / point_var + prior_info @ dx)
                 else:
                     # Solve in the observed eigen-directions only; the unobserved keep the guess's value.
-                    coef = -(evecs.T @ (S * g))
-                    coef = np.where(observed, coef / np.where(observed, evals, 1.0), 0.0)
-                    step = S * (evecs @ coef)
+                    V = evecs[:, observed]
+                    Hw = V.T @ (np.outer(S, S) * H) @ V
+                    step = S * (V @ np.linalg.solve(Hw, -(V.T @ (S * g)))) if V.shape[1] else np.zeros(3)
                 x = x + step
                 degenerate = [evecs[:, i] for i in range(3) if not observed[i]]
                 if np.abs(step[:2]).max() < 5e-4 and abs(step[2]) < 5e-5:
@@ -257,19 +346,30 @@ class ScanRegistration2D:
             reason = (f"only {len(src)} returns within {self.min_range_m:g}-{self.max_range_m:g} m "
                       f"(at least {c.scan_min_points} are needed): the {prior_kind} prior is used")
         else:
-            mapP, mapN, tree = self._map_arrays()
+            slow = dt is not None and dt > KEYFRAME_STEP_S  # keyframe logs: the constant-velocity guess means little
+            if c.scan_change_test and not slow:
+                # The change test at the guess: returns where a map scan looked through are something that
+                # moved there (a walker); they pull the fit, so they are left out of it and of the map.  And
+                # the map points this scan looks through are gone (the wall now seen behind where a walker
+                # stood would otherwise pair with the walker's old returns).
+                self._prune_map(BeamView(frame.angles_rad, frame.ranges_m, se2_of(guess_pose), self.max_range_m))
+                gR, gt = guess_pose[:2, :2], guess_pose[:2, 3]
+                moving = self._moving_in_map(full @ gR.T + gt)
+                if (~moving).sum() >= c.scan_min_points:
+                    self.masked_points += int(moving.sum())
+                    src, full, normals = full[~moving], full[~moving], normals[~moving]
+            mapP, mapN, mapW, tree = self._map_arrays(frame.time_s)
             if len(src) > c.scan_max_points:
                 # Register an even subset of a dense scan (the map keeps every return): the fit's cost
                 # is its nearest-neighbour queries, and a few hundred returns constrain a planar pose.
                 src = src[:: int(np.ceil(len(src) / c.scan_max_points))]
             sigma = float(np.clip(2 * spacing, 0.03, 0.3))
             r_scale = float(max(np.median(np.hypot(src[:, 0], src[:, 1])), 1.0))
-            slow = dt is not None and dt > KEYFRAME_STEP_S  # keyframe logs: the constant-velocity guess means little
             info, wide = (self._prior_info(prior) if prior is not None else None), False
             if (prior is None and c.scan_motion_sigma is not None and prior_kind == "constant velocity" and self._vel is not None
                     and dt is not None and not slow):
                 info, wide = self._motion_info(dt), True
-            x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info, wide)
+            x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info, wide, mapW)
             fail = self._check(x, guess_pose, prior, dt, inliers)
             if prior is None and (fail or (slow and inliers < c.retry_below_fraction)):
                 # No wheels: the constant-velocity guess may be far off (a turn starts or stops; keyframe
@@ -278,7 +378,7 @@ class ScanRegistration2D:
                 best = (-1.0 if fail else inliers, x, degen)
                 guesses = sorted(self._other_guesses(guess_pose), key=lambda g: -self._overlap(src, g, tree, max(3 * sigma, 0.5)))
                 for g in guesses[: c.scan_retries]:
-                    xb, ib, db = self._fit(src, se2_of(g), tree, mapP, mapN, sigma, r_scale)
+                    xb, ib, db = self._fit(src, se2_of(g), tree, mapP, mapN, sigma, r_scale, mapW=mapW)
                     if ib > best[0] and not self._check(xb, g, None, dt, ib):
                         best = (ib, xb, db)
                 inliers, x, degen = best
@@ -296,7 +396,10 @@ class ScanRegistration2D:
                     valid, degenerate, reason = False, True, f"degenerate scan geometry (unobserved: {dirs}): the {prior_kind} prior is kept there"
         delta = np.linalg.inv(self.pose) @ new_pose
         if len(full):
-            self._add_to_map(full, normals, new_pose, frame.time_s)
+            beams = BeamView(frame.angles_rad, frame.ranges_m, se2_of(new_pose), self.max_range_m)
+            if c.scan_change_test and valid:
+                self._prune_map(beams)
+            self._add_to_map(full, normals, new_pose, frame.time_s, beams, valid or degenerate)
         self.last_delta = delta
         self._last_trusted = valid or degenerate
         if dt is not None and self._last_trusted:

@@ -1,0 +1,66 @@
+"""Egomotion a user can trust (issue 39): registration that ignores what moves, a still-sensor decision
+by direct alignment, and grid errors that name the fix."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trackcmp.odometry import OdometryConfig
+from trackcmp.odometry.scan2d import BeamView, ScanRegistration2D, se2_of
+from trackcmp.readers.base import Frame
+
+from test_egomotion import ROOM, cast
+
+
+def _discs(centres, radius=0.25, sides=8):
+    a = 2 * np.pi * np.arange(sides + 1) / sides
+    segs = [[cx + radius * np.cos(a[k]), cy + radius * np.sin(a[k]), cx + radius * np.cos(a[k + 1]), cy + radius * np.sin(a[k + 1])]
+            for cx, cy in centres for k in range(sides)]
+    return np.array(segs, float).reshape(-1, 4)
+
+
+def crowd(n=150, walkers=12, seed=0, rate=10.0, beams=361, sensor=lambda k: (0.0, 0.0, 0.0)):
+    """A static room (ROOM) with ``walkers`` discs walking through it at 1 m/s, bouncing off its walls and
+    keeping 1 m from the sensor; the sensor at ``sensor(k)`` (x, y, yaw) in frame k."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform([-3, -2.5], [5, 3.5], (walkers, 2))
+    vel = rng.normal(0, 1, (walkers, 2))
+    vel /= np.linalg.norm(vel, axis=1, keepdims=True)
+    angles = np.radians(-135) + np.radians(270) * np.arange(beams) / (beams - 1)
+    frames = []
+    for k in range(n):
+        pose = sensor(k)
+        r = cast(pose, angles, np.concatenate([ROOM, _discs(pos)])) + rng.normal(0, 0.01, beams)
+        frames.append(Frame(index=k, time_s=k / rate, angles_rad=angles, ranges_m=r, max_range_m=20.0))
+        pos = pos + vel / rate
+        near = np.hypot(pos[:, 0] - pose[0], pos[:, 1] - pose[1]) < 1.0
+        vel[near] *= -1
+        pos[near] += 2 * vel[near] / rate
+        for d, (lo, hi) in enumerate(((-3.7, 5.7), (-2.7, 3.7))):
+            vel[(pos[:, d] < lo) | (pos[:, d] > hi), d] *= -1
+    return frames
+
+
+@pytest.fixture(scope="module")
+def still_crowd():
+    return crowd()
+
+
+def test_beam_view_tells_a_point_the_laser_looked_through_from_one_behind_a_wall():
+    angles = np.radians(np.arange(-90, 91, 1.0))
+    beams = BeamView(angles, np.full(angles.size, 5.0), np.zeros(3), 20.0)  # a wall 5 m away all round
+    pts = np.array([[2.0, 0.0], [4.9, 0.0], [6.0, 0.0], [0.0, -3.0], [-2.0, 0.0]])
+    # 2 m: looked through; 4.9 m: within the margin of the wall; 6 m: behind it; (0, -3): looked through at -90 deg;
+    # behind the sensor: outside the field of view, unknown.
+    assert beams.seen_through(pts, 0.2, 0.05).tolist() == [True, False, False, True, False]
+
+
+def test_a_still_sensor_among_walkers_stays_put_with_the_change_test_and_drifts_without(still_crowd):
+    drift = {}
+    for on in (True, False):
+        reg = ScanRegistration2D(OdometryConfig(on_failure="mark", scan_change_test=on))
+        P = np.array([se2_of(reg.register(f).pose) for f in still_crowd])
+        drift[on] = float(np.hypot(P[:, 0], P[:, 1]).max())
+    assert drift[True] <= 0.05, drift
+    assert drift[False] > 0.15, drift  # the walkers pull it: the test can fail
