@@ -6,8 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from trackcmp.geometry import GridGeometry
 from trackcmp.odometry import OdometryConfig
 from trackcmp.odometry.scan2d import BeamView, ScanRegistration2D, se2_of
+from trackcmp.odometry.still import StillCheck
 from trackcmp.readers.base import Frame
 
 from test_egomotion import ROOM, cast
@@ -64,3 +66,19 @@ def test_a_still_sensor_among_walkers_stays_put_with_the_change_test_and_drifts_
         drift[on] = float(np.hypot(P[:, 0], P[:, 1]).max())
     assert drift[True] <= 0.05, drift
     assert drift[False] > 0.15, drift  # the walkers pull it: the test can fail
+
+
+def test_the_still_decision_holds_among_walkers_and_sees_a_creep_of_30_cm(still_crowd):
+    tol = GridGeometry.static_default().still_tolerance()
+    check = StillCheck(*tol)
+    for f in still_crowd:
+        check.add(f)
+    v = check.verdict()
+    assert v.still and v.largest_offset_m < 0.05 and v.describe().startswith("standing still: largest offset"), v
+    # The same room, the sensor creeping 0.3 m along x over the 15 s: moving, and said where.
+    creep = crowd(sensor=lambda k: (0.3 * k / 149, 0.0, 0.0))
+    check = StillCheck(*tol)
+    for f in creep:
+        check.add(f)
+    v = check.verdict()
+    assert not v.still and v.largest_offset_m > 0.1 and v.describe().startswith("moving: "), v

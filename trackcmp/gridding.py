@@ -14,6 +14,8 @@ sequence, whose provenance records where and why it stopped.
 
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -160,7 +162,9 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
     config = config or GridConfig()
     geometry = config.geometry
     odometry_config = odometry_config or OdometryConfig()
-    egomotion = Egomotion(config.egomotion, reader, odometry_config)
+    # Whether the sensor stood still is judged by the static grid it would then get (half a cell of it).
+    static_grid = dataclasses.replace(config, egomotion="none").geometry if config.egomotion != "none" else geometry
+    egomotion = Egomotion(config.egomotion, reader, odometry_config, still_tolerance=static_grid.still_tolerance())
     method = egomotion.method
     rng = np.random.default_rng(config.noise_seed)
     noisy = config.noise_xy_m > 0 or config.noise_yaw_rad > 0
@@ -225,6 +229,9 @@ def grid_source(reader: Reader, out, config: GridConfig | None = None, *, odomet
     finally:
         if bar is not None:
             bar.close()
+    still = egomotion.still()
+    if writer is not None and still is not None:
+        writer.provenance["still_check"] = still.to_dict()
     if writer is not None and report.invalid_frames:
         writer.provenance["invalid_odometry_frames"] = [[i, why] for i, why in report.invalid_frames]
     if writer is not None and report.frames and not (report.source_damaged and not keep_partial):

@@ -133,8 +133,13 @@ class Egomotion:
     max_gap_s: TUM pose files: see :class:`PoseTrack`.
     """
 
-    def __init__(self, method: str, reader=None, config=None, *, max_gap_s: float | None = None):
+    def __init__(self, method: str, reader=None, config=None, *, max_gap_s: float | None = None,
+                 still_tolerance: tuple[float, float] | None = None):
         self.requested = method
+        #: (metres, radians) of :class:`~trackcmp.odometry.still.StillCheck`: by default the static grid's
+        #: (half a cell, the turn that moves its farthest cell by half a cell).
+        self.still_tolerance = still_tolerance
+        self._still = None
         self.method = resolve(method, reader)
         self.config = config or OdometryConfig()
         self.file = method if self.method == "file" else None
@@ -186,6 +191,14 @@ class Egomotion:
                     prior = np.linalg.inv(self._last_odo) @ frame.odometry
                 self._last_odo = frame.odometry
             r = self._reg.register(frame, prior=prior)
+            if frame.kind == "scan":  # the still-sensor decision, by direct alignment against the first scan
+                if self._still is None:
+                    from ..geometry import GridGeometry
+                    from .still import StillCheck
+
+                    tol = self.still_tolerance or GridGeometry.static_default().still_tolerance()
+                    self._still = StillCheck(*tol, self.config, scan_max_range_m=frame.max_range_m)
+                self._still.add(frame)
         elif m == "none":
             r = FrameOdometry(frame.index, frame.time_s, np.eye(4), True, "")
         elif m in ("recording", "odometry"):
@@ -215,6 +228,11 @@ class Egomotion:
         self._last_delta = np.linalg.inv(self._last_pose) @ r.pose
         self._last_pose = r.pose
         return r
+
+    def still(self):
+        """:class:`~trackcmp.odometry.still.StillVerdict` of a registration on 2D scans (did the sensor stand
+        still, with the evidence), or None (other methods, clouds, too few scans)."""
+        return self._still.verdict() if self._still is not None else None
 
     def finish(self) -> None:
         """Raise if a TUM pose file never matched a frame (the stamps do not overlap)."""

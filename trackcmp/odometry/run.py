@@ -41,6 +41,7 @@ class OdometryResult:
     wall_s: float = 0.0
     frame_stats: list = field(default_factory=list)
     source_damaged: bool = False  # the run stopped on a truncated or corrupt source (not an odometry failure)
+    still: object = None  # StillVerdict of a registration on 2D scans (trackcmp.odometry.still), or None
 
     def __len__(self) -> int:
         return len(self.times_s)
@@ -150,4 +151,5 @@ def run_odometry(
         wall_s=wall,
         frame_stats=stats,
         source_damaged=damaged,
+        still=ego.still(),
     )

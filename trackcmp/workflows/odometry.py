@@ -49,6 +49,7 @@ def write_outputs(out: Path, source: Path, format: str, reader, config, result, 
         "invalid_frames": [[i, why] for i, why in result.failures],
         "stopped_early": result.error,
         "config": config.to_dict(),
+        "still_check": result.still.to_dict() if result.still is not None else None,
     }
     # Only a reference is "the truth"; the wheels are another estimate, compared as such.
     against = None
@@ -86,6 +87,8 @@ def run_lines(metrics: dict, result, out: Path) -> list[str]:
     from ..odometry.relations import format_relation_errors
 
     lines = [f"{len(result)} frames by {result.method} at {result.rate_hz:.1f} Hz (registration alone {result.register_rate_hz:.1f} Hz) -> {out}"]
+    if result.still is not None:
+        lines.append(result.still.describe())
     if result.failures:
         lines.append(f"{len(result.failures)} frames are marked (first: frame {result.failures[0][0]}: {result.failures[0][1]})")
     if "evaluation" in metrics:

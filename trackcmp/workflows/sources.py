@@ -174,14 +174,27 @@ def sequence_from_source(source: Path, cache: Path, grids_options: list[str] | N
 
 
 def still_sensor(path) -> str | None:
-    """Where the sequence at ``path`` does not move by :attr:`Sequence.sensor_moves`: how little its poses
-    moved, said for a note (``compare`` converts such a recording as static; ``grids`` suggests it)."""
+    """Where the sensor of the sequence at ``path`` stood still: the evidence, said for a note (``compare``
+    converts such a recording as static; ``grids`` suggests it); None where it moved.
+
+    A registration on 2D scans records its still-sensor check (:mod:`trackcmp.odometry.still`: each
+    scan aligned directly against the first one's static structure) in the provenance; that decides,
+    so that the drift of the integrated registration (walkers pull it) does not.  Otherwise the
+    registered poses do (:attr:`Sequence.sensor_moves`)."""
     import numpy as np
 
     from .. import se2
     from ..sequence import Sequence
 
     seq = Sequence(path)
+    check = seq.provenance.get("still_check") if isinstance(seq.provenance, dict) else None
+    if check:
+        if not check.get("still"):
+            return None
+        metres, radians = se2.excursion(seq.poses)
+        return (f"standing still: largest offset {check['largest_offset_m']:.3f} m and {check['largest_turn_deg']:.2f} deg from the "
+                f"first scan over {check['checks']} direct alignments, under half a cell; the integrated registration wandered "
+                f"{metres:.3f} m / {np.degrees(radians):.2f} deg")
     if seq.sensor_moves:
         return None
     metres, radians = se2.excursion(seq.poses)
