@@ -78,7 +78,8 @@ class DeepTrackingFilter:
         if geometry != self.geometry:
             raise ValueError(
                 f"this {self.name} model was trained on a grid of {self.geometry.describe()}; "
-                f"it cannot run on {geometry.describe()}"
+                f"it cannot run on {geometry.describe()}; to make a recording's grid fit it, convert the recording "
+                f"with {self.geometry.fit_hint()}"
             )
 
     def reset(self, geometry: GridGeometry | None = None) -> None:

@@ -112,7 +112,8 @@ def load_init(model, path, arch: str, geometry) -> dict:
     if g != geometry:
         raise ValueError(f"cannot fine-tune from {ck['path']}: its grid is {g.rows} x {g.cols} at {g.resolution_m} m "
                          f"(sensor cell {g.sensor_row}, {g.sensor_col}), the training data's is {geometry.rows} x "
-                         f"{geometry.cols} at {geometry.resolution_m} m (sensor cell {geometry.sensor_row}, {geometry.sensor_col})")
+                         f"{geometry.cols} at {geometry.resolution_m} m (sensor cell {geometry.sensor_row}, {geometry.sensor_col}); "
+                         f"to make a recording's grid fit this model, convert it with {g.fit_hint()}")
     try:
         model.load_state_dict(grow_state_dict(ck["model"], arch) if grown else ck["model"])
     except (RuntimeError, KeyError, ValueError) as e:

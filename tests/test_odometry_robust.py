@@ -82,3 +82,21 @@ def test_the_still_decision_holds_among_walkers_and_sees_a_creep_of_30_cm(still_
         check.add(f)
     v = check.verdict()
     assert not v.still and v.largest_offset_m > 0.1 and v.describe().startswith("moving: "), v
+
+
+def test_a_grid_mismatch_names_the_option_that_makes_it_fit(tmp_path):
+    assert "--egomotion none" in GridGeometry.static_default().fit_hint()
+    assert "--egomotion kiss-icp" in GridGeometry.moving_default().fit_hint()
+    assert "--extent 30" in GridGeometry.centred(30.0, 0.2).fit_hint()
+    pytest.importorskip("torch")
+    from pathlib import Path
+
+    from deeptracking.models import build_model
+    from deeptracking.runcontrol import load_init
+
+    ckpt = Path(__file__).resolve().parents[1] / "deeptracking" / "checkpoints" / "worlds_gru3dilconv_48.pt"
+    if not ckpt.is_file():
+        pytest.skip(f"{ckpt.name} absent")
+    moving = GridGeometry.moving_default()  # a recording converted with the default egomotion on a sensor that moved
+    with pytest.raises(ValueError, match="convert it with `--egomotion none`"):
+        load_init(build_model("gru3dilconv_48", moving.shape), ckpt, "gru3dilconv_48", moving)

@@ -125,6 +125,21 @@ class GridGeometry:
         except KeyError as e:
             raise ValueError(f"grid geometry is missing the field {e.args[0]!r}") from None
 
+    def fit_hint(self) -> str:
+        """Which gridding options give a recording this grid, for an error that says how to make two
+        grids fit: the static grid is ``--egomotion none``'s, the moving one a moving sensor's, any other
+        centred grid ``--extent`` (with ``--resolution``)."""
+        if self == GridGeometry.static_default():
+            return ("`--egomotion none` (the static grid, for a sensor that stood still; with the default egomotion a "
+                    "recording's sensor that moved, or seemed to, gets the moving 91 x 91 grid)")
+        if self == GridGeometry.moving_default():
+            return "the default egomotion on a moving sensor, or `--egomotion kiss-icp` (the moving grid)"
+        side = (self.rows - 1) * self.resolution_m
+        if self == GridGeometry.centred(side, self.resolution_m):
+            res = "" if abs(self.resolution_m - 0.2) < 1e-9 else f" --resolution {self.resolution_m:g}"
+            return f"`--extent {side:g}{res}` (a {self.rows} x {self.cols} grid around the sensor)"
+        return f"a grid of {self.describe()} (`trackcmp grids --extent/--resolution` cannot place the sensor off centre)"
+
     def describe(self) -> str:
         return (
             f"{self.rows} x {self.cols} cells at {self.resolution_m:g} m "
