@@ -100,3 +100,60 @@ def test_a_grid_mismatch_names_the_option_that_makes_it_fit(tmp_path):
     moving = GridGeometry.moving_default()  # a recording converted with the default egomotion on a sensor that moved
     with pytest.raises(ValueError, match="convert it with `--egomotion none`"):
         load_init(build_model("gru3dilconv_48", moving.shape), ckpt, "gru3dilconv_48", moving)
+
+
+# ---------------------------------------------------------------- no silently wrong trajectory
+
+
+def _room_log(path, n=60, starved=(), step_s=0.1):
+    """A CARMEN log of a still laser in ROOM (181 beams over 180 deg); the ``starved`` scans keep 5 returns."""
+    angles = np.radians(np.linspace(-90, 90, 181))
+    rng = np.random.default_rng(1)
+    lines = []
+    for k in range(n):
+        r = cast((0.0, 0.0, 0.0), angles) + rng.normal(0, 0.01, angles.size)
+        if k in starved:
+            r[5:] = 0.0  # no return
+        t = 100.0 + step_s * k
+        lines.append("FLASER 181 " + " ".join(f"{v:.3f}" for v in np.where(np.isfinite(r), r, 0.0)) + f" 0 0 0 0 0 0 {t:.3f} host {t:.3f}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_the_quality_rule_on_injected_failures():
+    from trackcmp.odometry.quality import MAX_BAD_SHARE, assess
+    from trackcmp.odometry.run import OdometryResult
+
+    n = 100
+    valid = np.ones(n, bool)
+    valid[40:52] = False  # 12 % of the frames failed, in one stretch
+    stats = [{"inlier_fraction": 0.95} for _ in range(n)]
+    res = OdometryResult(times_s=0.1 * np.arange(n), poses=np.tile(np.eye(4), (n, 1, 1)), valid=valid, frame_stats=stats)
+    q = assess(res)
+    assert q.unreliable and "12.0 % of the frames are bad" in q.reasons[0] and q.where().startswith("frames 40-51 (4-5 s, 12 bad)")
+    valid[46:52] = True  # 6 %: under the rule's share
+    assert not assess(res).unreliable and MAX_BAD_SHARE == 0.10
+    # A sparse keyframe log registered without wheels is unreliable whatever its frames say; a reference 2 m off too.
+    res.times_s = 2.0 * np.arange(n)
+    assert any("sparse keyframe log" in r for r in assess(res).reasons)
+    res.times_s = 0.1 * np.arange(n)
+    assert "ATE" in assess(res, {"against": "reference", "ate_m": 2.0}).reasons[0]
+
+
+def test_odometry_warns_of_an_unreliable_trajectory_and_stop_exits_non_zero(tmp_path):
+    from typer.testing import CliRunner
+
+    from trackcmp.cli import app
+
+    log = _room_log(tmp_path / "room.log", starved=range(20, 32))
+    r = CliRunner().invoke(app, ["odometry", str(log), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert r.exit_code != 0 and "warning: this trajectory is unreliable: 20.0 % of the frames are bad" in r.output, r.output
+    assert "frames 20-31" in r.output and (tmp_path / "o" / "quality.txt").is_file()
+    q = np.loadtxt(tmp_path / "o" / "quality.txt")
+    assert q.shape == (60, 5) and q[20:32, 3].all() and not q[:20, 3].any()
+    r = CliRunner().invoke(app, ["odometry", str(log), "--out", str(tmp_path / "m"), "--no-progress", "--on-failure", "mark"])
+    assert r.exit_code == 0 and "warning: this trajectory is unreliable" in r.output, r.output
+    # The same log without the failures: no warning, and the still sensor said so.
+    good = _room_log(tmp_path / "good.log")
+    r = CliRunner().invoke(app, ["odometry", str(good), "--out", str(tmp_path / "g"), "--no-progress"])
+    assert r.exit_code == 0 and "unreliable" not in r.output and "standing still: largest offset" in r.output, r.output

@@ -66,3 +66,5 @@ def odometry(
         typer.echo(line)
     if result.error:
         fail(f"stopped after {len(result)} frames (kept): {result.error}")
+    if metrics["quality"]["unreliable"] and on_failure == "stop":
+        fail(f"the trajectory is unreliable (written to {out}; --on-failure mark keeps it without failing)")

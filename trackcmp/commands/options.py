@@ -20,4 +20,4 @@ PROGRESS = typer.Option(True, "--progress/--no-progress", help="Show a progress 
 
 def on_failure(default: str = "stop"):
     """The ``--on-failure`` option with a command's own default."""
-    return typer.Option(default, "--on-failure", help="A failed registration: stop (keep the frames so far) or mark (flag the frame, use the prior, go on).  2D scans with a wheel prior, and degenerate scans, always fall back and mark.")
+    return typer.Option(default, "--on-failure", help="A failed registration: stop (keep the frames so far) or mark (flag the frame, use the prior, go on).  2D scans with a wheel prior, and degenerate scans, always fall back and mark.  `odometry`: with stop, a run whose quality says its trajectory is unreliable exits non-zero (its files written).")

@@ -22,6 +22,11 @@ def relation_scores(result, relations, tolerance_s: float) -> dict:
     return scores
 
 
+def wheel_label(reader) -> str:
+    """What the recording's odometry is called in a comparison: "wheel odometry" (the wheels of a raw log, a bag's odometry)."""
+    return "wheel odometry"
+
+
 def write_outputs(out: Path, source: Path, format: str, reader, config, result, relation_scores: dict | None = None) -> list[str]:
     """Write the poses, egomotion, metrics and trajectory plot into ``out``; returns the names written."""
     from ..odometry.evaluation import evaluate, plot_trajectories
@@ -33,6 +38,15 @@ def write_outputs(out: Path, source: Path, format: str, reader, config, result, 
     if format in ("tum", "both"):
         write_tum(out / "poses_tum.txt", result.poses, result.times_s)
         written.append("poses_tum.txt")
+    from ..odometry.quality import assess, frame_quality
+
+    inliers, bad = frame_quality(result)
+    with atomic_path(out / "quality.txt") as tmp:
+        np.savetxt(tmp, np.column_stack([result.times_s, result.valid.astype(int), inliers, bad.astype(int),
+                                         [s.get("source_points", 0) for s in result.frame_stats] if len(result.frame_stats) == len(result) else np.zeros(len(result))]),
+                   fmt="%.9f %d %.4f %d %d",
+                   header="time_s valid inlier_fraction bad source_points  # per-frame registration quality (trackcmp.odometry.quality)")
+    written.append("quality.txt")
     ego = result.egomotion()
     header = "time_s dx_m dy_m dyaw_rad valid  # SE(2) egomotion T_{t,t-1}: frame t-1 -> frame t"
     with atomic_path(out / "egomotion.txt") as tmp:
@@ -52,16 +66,21 @@ def write_outputs(out: Path, source: Path, format: str, reader, config, result, 
         "still_check": result.still.to_dict() if result.still is not None else None,
     }
     # Only a reference is "the truth"; the wheels are another estimate, compared as such.
+    # Where the recording has reference poses the comparison is always made: on the frames that have one.
     against = None
-    if result.reference is not None and len(result) > 1 and not np.isnan(result.reference).any():
-        against = ("reference", result.reference)
-    elif result.odometry is not None and result.method != "odometry" and len(result) > 1 and not np.isnan(result.odometry).any():
-        against = ("wheel odometry", result.odometry)
+    has = (lambda P: ~np.isnan(P).reshape(len(P), -1).any(axis=1)) if len(result) else None
+    if result.reference is not None and has(result.reference).sum() > 1:
+        against = ("reference", result.reference, has(result.reference))
+    elif result.odometry is not None and result.method != "odometry" and has(result.odometry).sum() > 1:
+        against = (wheel_label(reader), result.odometry, has(result.odometry))
     if against is not None:
-        metrics["evaluation"] = {"against": against[0], **evaluate(against[1], result.poses, result.valid)}
-        plot_trajectories(out / "trajectory.png", result.poses, against[1], title=str(source.name), labels=(result.method, against[0]))
+        name, P, keep = against
+        metrics["evaluation"] = {"against": name, "frames_compared": int(keep.sum()),
+                                 **evaluate(P[keep], result.poses[keep], result.valid[keep])}
+        plot_trajectories(out / "trajectory.png", result.poses[keep], P[keep], title=str(source.name), labels=(result.method, name))
     else:
         plot_trajectories(out / "trajectory.png", result.poses, title=str(source.name), labels=(result.method, ""))
+    metrics["quality"] = assess(result, metrics.get("evaluation")).to_dict()
     if relation_scores is not None:
         metrics["relations"] = relation_scores
     write_text(out / "metrics.json", json.dumps(metrics, indent=2, default=float))
@@ -87,15 +106,21 @@ def run_lines(metrics: dict, result, out: Path) -> list[str]:
     from ..odometry.relations import format_relation_errors
 
     lines = [f"{len(result)} frames by {result.method} at {result.rate_hz:.1f} Hz (registration alone {result.register_rate_hz:.1f} Hz) -> {out}"]
-    if result.still is not None:
+    if result.still is not None and result.still.still:
         lines.append(result.still.describe())
     if result.failures:
         lines.append(f"{len(result.failures)} frames are marked (first: frame {result.failures[0][0]}: {result.failures[0][1]})")
     if "evaluation" in metrics:
         ev = metrics["evaluation"]
-        lines.append(f"vs {ev['against']}: relative translation {ev['relative_translation_pct']:.2f} %, rotation "
+        part = f" (on the {ev['frames_compared']} of {len(result)} frames that have one)" if ev.get("frames_compared", len(result)) < len(result) else ""
+        lines.append(f"vs {ev['against']}{part}: relative translation {ev['relative_translation_pct']:.2f} %, rotation "
                      f"{ev['relative_rotation_deg_per_m']:.4f} deg/m, ATE {ev['ate_m']:.3f} m, drift {ev['drift_pct']:.2f} % "
                      f"(planar {ev['planar_drift_pct']:.2f} %) of {ev['reference_path_m']:.1f} m")
+    q = metrics.get("quality")
+    if q and q["unreliable"]:
+        from ..odometry.quality import warning
+
+        lines.append(warning(q, len(result)) + " (per frame: quality.txt)")
     for label, r in metrics.get("relations", {}).items():
         lines.append(f"relations ({r['relations']} used, {r['unmatched']} unmatched):")
         lines.append(format_relation_errors(r, label))
