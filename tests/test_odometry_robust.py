@@ -157,3 +157,33 @@ def test_odometry_warns_of_an_unreliable_trajectory_and_stop_exits_non_zero(tmp_
     good = _room_log(tmp_path / "good.log")
     r = CliRunner().invoke(app, ["odometry", str(good), "--out", str(tmp_path / "g"), "--no-progress"])
     assert r.exit_code == 0 and "unreliable" not in r.output and "standing still: largest offset" in r.output, r.output
+
+
+# ---------------------------------------------------------------- raw and corrected CARMEN logs
+
+
+def test_a_raw_carmen_log_whose_laser_fields_agree_is_raw_where_it_has_odom_lines(tmp_path):
+    """intel.clf writes its odometry into both pose fields of each FLASER: that the fields agree is no sign of
+    a corrected log where there are ODOM lines; the name, or --carmen-log, decides otherwise."""
+    from trackcmp.odometry.egomotion import Egomotion
+    from trackcmp.readers import open_source
+    from trackcmp.readers.carmen import CarmenReader
+
+    flaser = "FLASER 3 1 2 3 {x} 0 0 {x} 0 0 {t} host {t}\n"
+    log = ("ODOM 0 0 0 0 0 0 1.0 host 1.0\n" + flaser.format(x=0, t=1.0) + "ODOM 0.5 0 0 0 0 0 2.0 host 2.0\n"
+           + flaser.format(x=0.5, t=2.0))
+    for name in ("intel.clf", "lab.log"):
+        (tmp_path / name).write_text(log)
+        r = CarmenReader(tmp_path / name)
+        assert r.has_odometry and not r.has_poses, name
+        assert Egomotion("auto", r).method == "kiss-icp+odometry"
+        assert r.describe()["log"] == {"kind": "raw", "why": "it has ODOM lines (raw wheel odometry)"}
+    (tmp_path / "lab-corrected.log").write_text(log)
+    assert CarmenReader(tmp_path / "lab-corrected.log").has_poses
+    told = open_source(tmp_path / "lab.log", carmen_log="corrected")
+    assert told.has_poses and not told.has_odometry
+    with pytest.raises(ValueError, match="--carmen-log raw"):
+        Egomotion("kiss-icp+odometry", told)
+    # Without ODOM lines, fields that agree still mean a corrected log.
+    (tmp_path / "bare.log").write_text(flaser.format(x=0, t=1.0) + flaser.format(x=0.5, t=2.0))
+    assert CarmenReader(tmp_path / "bare.log").has_poses

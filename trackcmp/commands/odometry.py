@@ -21,6 +21,7 @@ def odometry(
     format: str = typer.Option("both", "--format", help="Pose file format: kitti, tum or both."),
     topic: Optional[str] = typer.Option(None, "--topic", help="Bag topic (default: the only LaserScan/PointCloud2 topic)."),
     odom_topic: Optional[str] = ODOM_TOPIC,
+    carmen_log: str = typer.Option("auto", "--carmen-log", help="CARMEN logs: raw (laser pose and ODOM lines are the wheels), corrected (the laser pose is the SLAM reference) or auto: corrected by name, else raw where there are ODOM lines, else by whether the laser lines' pose and odometry fields agree."),
     deskew: bool = DESKEW,
     max_range: Optional[float] = typer.Option(None, "--max-range", help="Ignore returns beyond this, metres."),
     min_range: float = typer.Option(0.0, "--min-range", help="Ignore returns nearer than this, metres."),
@@ -47,7 +48,7 @@ def odometry(
     check_files_output(out, ODOMETRY, inputs=[source, relations, egomotion if Path(egomotion).exists() else None], overwrite=overwrite)
     try:
         rel = read_relations(relations) if relations is not None else None
-        reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic)
+        reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic, carmen_log=carmen_log)
         config = OdometryConfig(max_range_m=max_range, min_range_m=min_range, voxel_size_m=voxel_size, deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation,
                                 max_speed_mps=max_speed, max_yaw_rate_rad_s=max_yaw_rate, on_failure=on_failure)
         result = run_odometry(reader, config, progress=progress, egomotion=egomotion)

@@ -10,10 +10,13 @@ ipc_timestamp hostname logger_timestamp`` carries its own angles and maximum ran
 
 ``ODOM x y theta tv rv accel ipc_timestamp hostname logger_timestamp``: the robot's wheel odometry.
 
-Which pose stream is which (``poses``): in a *corrected* log (its name says ``corrected``, or the laser
-lines' pose and odometry fields agree) the laser pose is the SLAM-corrected reference, and there is no
-wheel odometry (the odometry fields repeat the corrected pose; the ODOM lines of these logs are not
-trusted either).  In a *raw* log the laser pose is the odometry pose of the laser (the robot's
+Which pose stream is which (``poses``; ``--carmen-log raw|corrected`` tells it): a log is *corrected*
+when its name says ``corrected``; else *raw* when it has ``ODOM`` lines (the wheels come from them
+whenever there are any); else (no ``ODOM`` lines) corrected when its first 50 laser lines' pose and
+odometry fields agree, raw when they do not.  (That the fields agree is no sign of a corrected log
+where there are ODOM lines: the raw ``intel.clf`` writes its odometry into both.)  In a corrected log
+the laser pose is the SLAM-corrected reference, and there is no wheel odometry (the odometry fields
+repeat the corrected pose; the ODOM lines of these logs are not trusted either).  In a *raw* log the laser pose is the odometry pose of the laser (the robot's
 odometry composed with the laser mount): it is the odometry stream, there is no reference; where the
 log has ODOM lines, the odometry at each scan is interpolated from them at the scan's stamp and
 composed with ``robot_frontlaser_offset`` (metres forward); outside their span (or without them) the
@@ -123,17 +126,27 @@ class CarmenReader(Reader):
             raise ValueError(f"poses must be auto, reference or odometry; got {poses!r}")
         self.laser_offset_m = 0.0
         self._fields_agree = None
+        self._has_odom_lines = False
         try:
             self._probe_header(laser)
         except DamagedSource:
             pass  # damage beyond the probed lines: reading the frames stops there, as for any damaged log
         if poses == "auto":
-            poses = "reference" if ("corrected" in self.path.name.lower() or self._fields_agree) else "odometry"
+            if "corrected" in self.path.name.lower():
+                poses, self.poses_rule = "reference", "its name says corrected"
+            elif self._has_odom_lines:
+                poses, self.poses_rule = "odometry", "it has ODOM lines (raw wheel odometry)"
+            elif self._fields_agree:
+                poses, self.poses_rule = "reference", "no ODOM lines, and its laser lines' pose and odometry fields agree"
+            else:
+                poses, self.poses_rule = "odometry", "no ODOM lines, and its laser lines' pose and odometry fields differ"
+        else:
+            self.poses_rule = f"told: {'corrected' if poses == 'reference' else 'raw'}"
         self.poses = poses
         self.has_poses = poses == "reference"
         self.has_odometry = poses == "odometry"
-        self.odometry_note = ("in a corrected log the odometry fields repeat the corrected poses; no wheel odometry"
-                              if poses == "reference" else "")
+        self.odometry_note = (f"it is read as a corrected log ({self.poses_rule}), whose odometry fields repeat the corrected "
+                              "poses: no wheel odometry (--carmen-log raw reads it as a raw log)" if poses == "reference" else "")
         self._odom_track = read_odom_lines(self.path) if self.has_odometry else (np.zeros(0), np.zeros((0, 3)))
         if len(self._odom_track[0]) and np.any(np.diff(self._odom_track[0]) < 0):
             order = np.argsort(self._odom_track[0], kind="stable")
@@ -145,6 +158,8 @@ class CarmenReader(Reader):
         with open_text(self.path) as fh:
             for lineno, line in enumerate(fh, 1):
                 tag = line.split(" ", 1)[0]
+                if tag == "ODOM":
+                    self._has_odom_lines = True
                 if tag == "PARAM" and line.split()[1:2] == [f"robot_{'front' if laser == 'front' else 'rear'}laser_offset"]:
                     try:
                         self.laser_offset_m = float(line.split()[2])
@@ -242,6 +257,7 @@ class CarmenReader(Reader):
 
     def describe(self) -> dict:
         return {**super().describe(), "laser": self.laser, "max_range_m": self.max_range_m,
+                "log": {"kind": "corrected" if self.has_poses else "raw", "why": self.poses_rule},
                 "reference_poses": "laser line pose (SLAM-corrected)" if self.has_poses else None,
                 "odometry": ({"kind": "odometry", "from": "ODOM lines" if len(self._odom_track[0]) else "laser line pose",
                               "laser_offset_m": self.laser_offset_m} if self.has_odometry else {"kind": None, "why_none": self.odometry_note})}

@@ -33,7 +33,8 @@ def _looks_like_carmen(path: Path) -> bool:
 
 
 def open_source(path, topic: str | None = None, *, reader: str | None = None, max_frames: int | None = None,
-                max_range_m: float | None = None, frame_rate_hz: float = 10.0, odom_topic: str | None = None) -> Reader:
+                max_range_m: float | None = None, frame_rate_hz: float = 10.0, odom_topic: str | None = None,
+                carmen_log: str = "auto") -> Reader:
     """A reader for ``path``:
 
     * a trackcmp sequence directory (``meta.json``) with stored clouds or scans -> :class:`SequenceReader`;
@@ -45,6 +46,8 @@ def open_source(path, topic: str | None = None, *, reader: str | None = None, ma
     reader: force one of :data:`READERS` instead of guessing.
     max_range_m: scans: readings beyond are no return (bags: default the message's range_max; CARMEN: 50 m).
     frame_rate_hz: folder readers without a times file stamp frames at this rate.
+    carmen_log: CARMEN logs: "raw" (the laser lines' pose and the ODOM lines are the wheels), "corrected" (the
+        laser pose is the SLAM-corrected reference) or "auto" (:class:`~trackcmp.readers.carmen.CarmenReader`'s rule).
     odom_topic: ROS bags: the nav_msgs/Odometry topic (default: found automatically).
     """
     path = Path(path)
@@ -68,6 +71,8 @@ def open_source(path, topic: str | None = None, *, reader: str | None = None, ma
             raise SourceError(f"{path}: not a recognised recording (KITTI .bin folder, PCD folder, ROS bag, CARMEN log, trackcmp sequence)")
     if topic is not None and reader != "rosbag":
         raise SourceError(f"{path}: --topic applies to ROS bags only; this is read as {reader}")
+    if carmen_log != "auto" and reader != "carmen":
+        raise SourceError(f"{path}: --carmen-log applies to CARMEN logs only; this is read as {reader}")
     if odom_topic is not None and reader != "rosbag":
         raise SourceError(f"{path}: --odom-topic applies to ROS bags only; this is read as {reader}")
     if reader == "sequence":
@@ -79,5 +84,8 @@ def open_source(path, topic: str | None = None, *, reader: str | None = None, ma
     if reader == "pcd-folder":
         return PCDFolderReader(path, frame_rate_hz=frame_rate_hz, max_frames=max_frames)
     if reader == "carmen":
-        return CarmenReader(path, max_range_m=max_range_m or 50.0, max_frames=max_frames)
+        poses = {"auto": "auto", "raw": "odometry", "corrected": "reference"}.get(carmen_log)
+        if poses is None:
+            raise ValueError(f"--carmen-log must be auto, raw or corrected; got {carmen_log!r}")
+        return CarmenReader(path, max_range_m=max_range_m or 50.0, max_frames=max_frames, poses=poses)
     raise ValueError(f"unknown reader {reader!r}; choose one of {READERS}")

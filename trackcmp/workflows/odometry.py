@@ -22,11 +22,6 @@ def relation_scores(result, relations, tolerance_s: float) -> dict:
     return scores
 
 
-def wheel_label(reader) -> str:
-    """What the recording's odometry is called in a comparison: "wheel odometry" (the wheels of a raw log, a bag's odometry)."""
-    return "wheel odometry"
-
-
 def write_outputs(out: Path, source: Path, format: str, reader, config, result, relation_scores: dict | None = None) -> list[str]:
     """Write the poses, egomotion, metrics and trajectory plot into ``out``; returns the names written."""
     from ..odometry.evaluation import evaluate, plot_trajectories
@@ -72,7 +67,7 @@ def write_outputs(out: Path, source: Path, format: str, reader, config, result, 
     if result.reference is not None and has(result.reference).sum() > 1:
         against = ("reference", result.reference, has(result.reference))
     elif result.odometry is not None and result.method != "odometry" and has(result.odometry).sum() > 1:
-        against = (wheel_label(reader), result.odometry, has(result.odometry))
+        against = ("wheel odometry", result.odometry, has(result.odometry))
     if against is not None:
         name, P, keep = against
         metrics["evaluation"] = {"against": name, "frames_compared": int(keep.sum()),
