@@ -222,8 +222,11 @@ class CarmenReader(Reader):
         return angles, ranges, cap, pose, odom, t
 
     def __iter__(self) -> Iterator[Frame]:
+        from collections import deque
+
         i = 0
         last_t = -np.inf
+        steps: deque = deque(maxlen=25)  # the last advancing steps between stamps
         with open_text(self.path) as fh:
             for lineno, line in enumerate(fh, 1):
                 tag = line.split(" ", 1)[0]
@@ -237,8 +240,14 @@ class CarmenReader(Reader):
                 stamp = t
                 if not t > last_t:
                     # Many corrected logs store rounded (1.13486e+09) or zero stamps: where the stamp
-                    # does not advance, the frame is placed one nominal period after the previous one.
-                    t = last_t + self.nominal_period_s if np.isfinite(last_t) else 0.0
+                    # does not advance, the frame is placed one nominal period after the previous one, or
+                    # one typical step (the median of the last advancing ones) where that is shorter: a raw
+                    # log's clock now and then stamps a scan late (intel.clf: 631 of 13,631), and the scans
+                    # after it must not each be pushed a whole period on (the time base would drift away).
+                    step = min(self.nominal_period_s, float(np.median(steps))) if steps else self.nominal_period_s
+                    t = last_t + step if np.isfinite(last_t) else 0.0
+                elif np.isfinite(last_t):
+                    steps.append(t - last_t)
                 last_t = t
                 ref = odometry = None
                 if self.has_poses:
