@@ -187,3 +187,16 @@ def test_a_raw_carmen_log_whose_laser_fields_agree_is_raw_where_it_has_odom_line
     # Without ODOM lines, fields that agree still mean a corrected log.
     (tmp_path / "bare.log").write_text(flaser.format(x=0, t=1.0) + flaser.format(x=0.5, t=2.0))
     assert CarmenReader(tmp_path / "bare.log").has_poses
+
+
+def test_a_scan_stamped_late_does_not_push_the_time_base_of_the_scans_after_it(tmp_path):
+    from trackcmp.readers.carmen import CarmenReader
+
+    stamps = [0.0, 0.1, 0.2, 0.9, 0.4, 0.5, 0.6, 1.5, 1.6]  # the 4th scan stamped late, as intel.clf's now and then
+    line = "FLASER 3 1 2 3 0 0 0 0 0 0 {t} host {t}\n"
+    (tmp_path / "late.clf").write_text("ODOM 0 0 0 0 0 0 0.0 host 0.0\n" + "".join(line.format(t=t) for t in stamps))
+    times = [f.time_s for f in CarmenReader(tmp_path / "late.clf")]
+    assert np.all(np.diff(times) > 0)
+    # The three after the late one a typical step (0.1 s) apart; then the clock's own stamps again.  Before:
+    # a whole nominal period (1 s) on for each, and the rest of the log pushed on with them (4.9, 5.9).
+    np.testing.assert_allclose(times[4:], [1.0, 1.1, 1.2, 1.5, 1.6])
