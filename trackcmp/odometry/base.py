@@ -117,6 +117,7 @@ class OdometryConfig:
     scan_change_test: bool = True
     scan_change_margin_m: float = 0.2
     scan_change_margin_frac: float = 0.05
+    scan_change_beams: int = 1
     scan_persist_s: float = 2.0
     scan_keyframe_m: float = 0.5
     scan_keyframe_deg: float = 15.0

@@ -120,7 +120,8 @@ class BeamView:
     laser looked through where the point is.  A point of the static structure is never looked through; a
     walker's return is, by the scans taken before it stepped there and after it left."""
 
-    def __init__(self, angles: np.ndarray, ranges: np.ndarray, pose_xyyaw: np.ndarray, max_range_m: float):
+    def __init__(self, angles: np.ndarray, ranges: np.ndarray, pose_xyyaw: np.ndarray, max_range_m: float, half_window: int = 1):
+        self.half_window = max(1, int(half_window))
         order = np.argsort(angles)
         self.a = np.asarray(angles, float)[order]
         r = np.asarray(ranges, float)[order]
@@ -140,7 +141,11 @@ class BeamView:
         b = self.a[0] - 0.5 * self.step + np.mod(np.arctan2(v, u) - self.a[0] + 0.5 * self.step, 2 * np.pi)
         j = np.searchsorted(self.a, b)
         n = len(self.a)
-        beyond = np.minimum(self.r[np.clip(j - 1, 0, n - 1)], self.r[np.clip(j, 0, n - 1)])
+        # Every beam within half_window of the bearing must have looked past the point: at a grazing wall the
+        # beams either side return from far apart, and a small pose error would else put a wall point in front.
+        beyond = self.r[np.clip(j, 0, n - 1)]
+        for k in range(1, self.half_window + 1):
+            beyond = np.minimum(beyond, np.minimum(self.r[np.clip(j - k, 0, n - 1)], self.r[np.clip(j + k - 1, 0, n - 1)]))
         inside = b <= self.a[-1] + 0.5 * self.step
         with np.errstate(invalid="ignore"):
             return inside & np.isfinite(beyond) & (beyond > rho * (1 + margin_frac) + margin_m)
@@ -337,6 +342,9 @@ class ScanRegistration2D:
             delta_guess, prior_kind = np.eye(4), "no-motion"
         guess_pose = self.pose @ delta_guess
         degenerate = False  # registered, with the prior holding the directions the scan leaves unobserved
+        # The change test is for registration alone: a wheel prior holds the fit against what moves (and on
+        # the raw fr079 log the test cost rotation accuracy: 1.33 against 1.05 deg on relations <= 2 s).
+        change = c.scan_change_test and prior is None
         if not self._map:  # the first frame defines the world
             new_pose, valid, reason, inliers = self.pose, True, "", 1.0
             if len(src) == 0:
@@ -347,18 +355,18 @@ class ScanRegistration2D:
                       f"(at least {c.scan_min_points} are needed): the {prior_kind} prior is used")
         else:
             slow = dt is not None and dt > KEYFRAME_STEP_S  # keyframe logs: the constant-velocity guess means little
-            if c.scan_change_test and not slow:
+            if change and not slow:
                 # The change test at the guess: returns where a map scan looked through are something that
                 # moved there (a walker); they pull the fit, so they are left out of it and of the map.  And
                 # the map points this scan looks through are gone (the wall now seen behind where a walker
                 # stood would otherwise pair with the walker's old returns).
-                self._prune_map(BeamView(frame.angles_rad, frame.ranges_m, se2_of(guess_pose), self.max_range_m))
+                self._prune_map(BeamView(frame.angles_rad, frame.ranges_m, se2_of(guess_pose), self.max_range_m, c.scan_change_beams))
                 gR, gt = guess_pose[:2, :2], guess_pose[:2, 3]
                 moving = self._moving_in_map(full @ gR.T + gt)
                 if (~moving).sum() >= c.scan_min_points:
                     self.masked_points += int(moving.sum())
                     src, full, normals = full[~moving], full[~moving], normals[~moving]
-            mapP, mapN, mapW, tree = self._map_arrays(frame.time_s)
+            mapP, mapN, mapW, tree = self._map_arrays(frame.time_s if change else None)
             if len(src) > c.scan_max_points:
                 # Register an even subset of a dense scan (the map keeps every return): the fit's cost
                 # is its nearest-neighbour queries, and a few hundred returns constrain a planar pose.
@@ -396,8 +404,8 @@ class ScanRegistration2D:
                     valid, degenerate, reason = False, True, f"degenerate scan geometry (unobserved: {dirs}): the {prior_kind} prior is kept there"
         delta = np.linalg.inv(self.pose) @ new_pose
         if len(full):
-            beams = BeamView(frame.angles_rad, frame.ranges_m, se2_of(new_pose), self.max_range_m)
-            if c.scan_change_test and valid:
+            beams = BeamView(frame.angles_rad, frame.ranges_m, se2_of(new_pose), self.max_range_m, c.scan_change_beams)
+            if change and valid:
                 self._prune_map(beams)
             self._add_to_map(full, normals, new_pose, frame.time_s, beams, valid or degenerate)
         self.last_delta = delta
