@@ -36,6 +36,10 @@ from .base import Frame, Reader, SourceError, clean_scan, pose_matrix_se2
 from .compressed import DamagedSource
 
 
+#: A scan whose stamp does not advance, in a log with a running clock, is placed this long after the previous one (s).
+CLOCK_TIE_S = 0.001
+
+
 def open_text(path):
     """Open a text file, transparently gunzipping or bunzipping (by its magic bytes, not its name); a
     truncated or corrupt stream raises a one-line error naming the file and byte offset."""
@@ -240,11 +244,13 @@ class CarmenReader(Reader):
                 stamp = t
                 if not t > last_t:
                     # Many corrected logs store rounded (1.13486e+09) or zero stamps: where the stamp
-                    # does not advance, the frame is placed one nominal period after the previous one, or
-                    # one typical step (the median of the last advancing ones) where that is shorter: a raw
-                    # log's clock now and then stamps a scan late (intel.clf: 631 of 13,631), and the scans
-                    # after it must not each be pushed a whole period on (the time base would drift away).
-                    step = min(self.nominal_period_s, float(np.median(steps))) if steps else self.nominal_period_s
+                    # does not advance, the frame is placed one nominal period after the previous one.  But
+                    # where the log has a running clock (its advancing steps are shorter than that period),
+                    # a stamp that does not advance is two scans written a few milliseconds apart out of
+                    # order (intel.clf: 631 of 13,631): the frame is placed a millisecond after the previous
+                    # one, so that the time base of the rest stays the log's own.
+                    clock = bool(steps) and float(np.median(steps)) < self.nominal_period_s
+                    step = CLOCK_TIE_S if clock else self.nominal_period_s
                     t = last_t + step if np.isfinite(last_t) else 0.0
                 elif np.isfinite(last_t):
                     steps.append(t - last_t)
