@@ -197,9 +197,9 @@ def test_a_scan_stamped_late_does_not_push_the_time_base_of_the_scans_after_it(t
     (tmp_path / "late.clf").write_text("ODOM 0 0 0 0 0 0 0.0 host 0.0\n" + "".join(line.format(t=t) for t in stamps))
     times = [f.time_s for f in CarmenReader(tmp_path / "late.clf")]
     assert np.all(np.diff(times) > 0)
-    # The three after the late one a millisecond apart; then the clock's own stamps again.  Before: a whole
-    # nominal period (1 s) on for each, and the rest of the log pushed on with them (4.9, 5.9).
-    np.testing.assert_allclose(times[4:], [0.901, 0.902, 0.903, 1.5, 1.6])
+    # The late one half-way between its neighbours, the rest at their own stamps.  Before: each scan after
+    # the late one a whole nominal period (1 s) on, and the rest of the log pushed on with them (4.9, 5.9).
+    np.testing.assert_allclose(times, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.5, 1.6])
     # Without a running clock (a corrected log's zero stamps) the nominal period as before.
     (tmp_path / "zero.log").write_text("".join(line.format(t=0) for _ in range(3)))
     np.testing.assert_allclose([f.time_s for f in CarmenReader(tmp_path / "zero.log")], [0.0, 1.0, 2.0])

@@ -51,6 +51,9 @@ from .base import FrameOdometry, OdometryConfig, OdometryFailure
 #: Steps longer than this (seconds) come from keyframe logs: the constant-velocity prediction is then
 #: only a guess (no prior factor), and a poor fit is retried from other guesses.
 KEYFRAME_STEP_S = 0.5
+#: The speed and yaw-rate limits take a step at least this long (seconds): shorter steps between 2D scans
+#: are the logger's, not the laser's (intel.clf writes a third of its scans within 10 ms of the one before).
+MIN_CHECK_STEP_S = 0.05
 
 
 def se2_matrix(x: float, y: float, yaw: float) -> np.ndarray:
@@ -448,6 +451,8 @@ class ScanRegistration2D:
             return "registration returned a non-finite pose"
         delta = se2_of(np.linalg.inv(self.pose) @ se2_matrix(*x))
         dist, ang = float(np.hypot(delta[0], delta[1])), abs(float(delta[2]))
+        if dt is not None:
+            dt = max(dt, MIN_CHECK_STEP_S)
         if dt is not None and dist > c.max_speed_mps * dt:
             return f"implausible jump of {dist:.2f} m in {dt:.3f} s"
         if dt is not None and ang > c.max_yaw_rate_rad_s * dt:

@@ -225,50 +225,70 @@ class CarmenReader(Reader):
         ranges = np.where(ranges >= cap, np.inf, ranges)
         return angles, ranges, cap, pose, odom, t
 
+    def _scans(self):
+        """(where, angles, ranges, max range, laser pose, odometry pose, stamp, NaN readings) of each scan line."""
+        with open_text(self.path) as fh:
+            for lineno, line in enumerate(fh, 1):
+                if line.split(" ", 1)[0] not in self.tags:
+                    continue
+                where = f"{self.path}, line {lineno}"
+                angles, ranges, cap, pose, odom, t = self.parse_line(line.split(), where)
+                angles, ranges, nan = clean_scan(angles, ranges, cap, where)
+                yield where, angles, ranges, cap, pose, odom, t, nan
+
     def __iter__(self) -> Iterator[Frame]:
         from collections import deque
 
         i = 0
         last_t = -np.inf
         steps: deque = deque(maxlen=25)  # the last advancing steps between stamps
-        with open_text(self.path) as fh:
-            for lineno, line in enumerate(fh, 1):
-                tag = line.split(" ", 1)[0]
-                if tag not in self.tags:
-                    continue
-                if self.max_frames is not None and i >= self.max_frames:
-                    return
-                where = f"{self.path}, line {lineno}"
-                angles, ranges, cap, pose, odom, t = self.parse_line(line.split(), where)
-                angles, ranges, nan = clean_scan(angles, ranges, cap, where)
-                stamp = t
-                if not t > last_t:
-                    # Many corrected logs store rounded (1.13486e+09) or zero stamps: where the stamp
-                    # does not advance, the frame is placed one nominal period after the previous one.  But
-                    # where the log has a running clock (its advancing steps are shorter than that period),
-                    # a stamp that does not advance is two scans written a few milliseconds apart out of
-                    # order (intel.clf: 631 of 13,631): the frame is placed a millisecond after the previous
-                    # one, so that the time base of the rest stays the log's own.
-                    clock = bool(steps) and float(np.median(steps)) < self.nominal_period_s
-                    step = CLOCK_TIE_S if clock else self.nominal_period_s
-                    t = last_t + step if np.isfinite(last_t) else 0.0
-                elif np.isfinite(last_t):
-                    steps.append(t - last_t)
-                last_t = t
-                ref = odometry = None
-                if self.has_poses:
-                    ref = pose_matrix_se2(*pose)
-                else:
-                    # The laser's odometry pose: from the ODOM lines at the scan's own stamp where there are
-                    # some (robot pose composed with the laser mount), else the laser line's pose.
-                    o = interpolate_se2(*self._odom_track, stamp)
-                    if o is not None:
-                        odometry = pose_matrix_se2(*o) @ pose_matrix_se2(self.laser_offset_m, 0.0, 0.0)
-                    else:  # outside the ODOM lines' span (or none): the laser line's own odometry pose
-                        odometry = pose_matrix_se2(*pose)
-                yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
-                            pose=ref, odometry=odometry, dropped_points=nan, source=where)
-                i += 1
+        scans = self._scans()
+
+        def advance():  # the next scan, read ahead; an error in it is raised after the scans before it
+            try:
+                return next(scans, None), None
+            except Exception as e:  # noqa: BLE001 -- re-raised below, in order
+                return None, e
+
+        nxt, err = advance()
+        while nxt is not None:
+            if self.max_frames is not None and i >= self.max_frames:
+                return
+            cur = nxt
+            nxt, err = advance()
+            where, angles, ranges, cap, pose, odom, t, nan = cur
+            stamp = t
+            if np.isfinite(last_t) and t > last_t and nxt is not None and last_t < nxt[6] < t:
+                # A scan stamped late (its stamp beyond the next one's, the previous and next in order): a raw
+                # log's clock does that now and then (intel.clf: 631 of 13,631 scans).  Its stamp is wrong,
+                # so it is placed half-way between its neighbours, and its wheels looked up there.
+                t = stamp = 0.5 * (last_t + nxt[6])
+            elif not t > last_t:
+                # Many corrected logs store rounded (1.13486e+09) or zero stamps: where the stamp does not
+                # advance, the frame is placed one nominal period after the previous one.  Where the log has
+                # a running clock (advancing steps shorter than that period), a millisecond after it: a
+                # whole period each would push the time base of the rest of the log away from its stamps.
+                clock = bool(steps) and float(np.median(steps)) < self.nominal_period_s
+                t = last_t + (CLOCK_TIE_S if clock else self.nominal_period_s) if np.isfinite(last_t) else 0.0
+            elif np.isfinite(last_t):
+                steps.append(t - last_t)
+            last_t = t
+            ref = odometry = None
+            if self.has_poses:
+                ref = pose_matrix_se2(*pose)
+            else:
+                # The laser's odometry pose: from the ODOM lines at the scan's own stamp where there are
+                # some (robot pose composed with the laser mount), else the laser line's pose.
+                o = interpolate_se2(*self._odom_track, stamp)
+                if o is not None:
+                    odometry = pose_matrix_se2(*o) @ pose_matrix_se2(self.laser_offset_m, 0.0, 0.0)
+                else:  # outside the ODOM lines' span (or none): the laser line's own odometry pose
+                    odometry = pose_matrix_se2(*pose)
+            yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
+                        pose=ref, odometry=odometry, dropped_points=nan, source=where)
+            i += 1
+        if err is not None:
+            raise err
 
     def describe(self) -> dict:
         return {**super().describe(), "laser": self.laser, "max_range_m": self.max_range_m,
