@@ -174,6 +174,7 @@ class ScanRegistration2D:
         self._vel: np.ndarray | None = None  # averaged (x, y, yaw) per second of the trusted increments
         self._map: list[list] = []  # [world points, world normals, time, BeamView, keyframe?] per scan
         self._key_pose: np.ndarray | None = None
+        self._keyframes_made = 0
         self.pruned_points = 0  # map points dropped by the change test (they moved)
         self.masked_points = 0  # returns left out of the fit by the change test (in a map scan's free space)
         self.frames = 0
@@ -188,11 +189,17 @@ class ScanRegistration2D:
         """Map points, normals, weights and k-d tree.  A point's weight grows with how long it has stood
         the change test (``scan_persist_s``): a walker's returns of a moment ago are not yet looked
         through, and would pull the fit.  The keyframe weighs as much as the rest together, so that a still
-        sensor returns to its first scan once the walkers in it have been looked through."""
+        sensor returns to its first scan once the walkers in it have been looked through.  Uniform weights
+        while the sensor moves."""
         P = np.concatenate([m[0] for m in self._map])
         N = np.concatenate([m[1] for m in self._map])
         tau = self.config.scan_persist_s if self.config.scan_change_test else 0.0
-        if tau > 0 and time_s is not None:
+        key_age = max((time_s - m[2] for m in self._map if m[4]), default=0.0) if time_s is not None else 0.0
+        # Only while the sensor stands (its keyframe is older than tau: it has not moved scan_keyframe_m or
+        # scan_keyframe_deg in that time; or it has not left its first one yet): on a moving sensor the recent scans are the ones that fit best
+        # (freiburg-079-corrected registered alone: ATE 0.35 m over 1,500 scans with uniform weights, a
+        # failure at scan 1,410 with these).
+        if tau > 0 and time_s is not None and (key_age >= tau or self._keyframes_made == 1):
             w = [float(np.clip((time_s - m[2]) / tau, 0.05, 1.0)) for m in self._map]
             others = sum(wk for wk, m in zip(w, self._map) if not m[4])
             share = self.config.scan_keyframe_share
@@ -213,6 +220,7 @@ class ScanRegistration2D:
             for m in self._map:
                 m[4] = False
             self._key_pose = pose.copy()
+            self._keyframes_made += 1
         self._map.append([pts @ R.T + t, normals @ R.T, time_s, beams, key])
         # Keep the last scan_map_scans scans, and those of the last scan_map_seconds up to scan_map_max_scans,
         # and the keyframe.
