@@ -175,6 +175,9 @@ class ScanRegistration2D:
         self._map: list[list] = []  # [world points, world normals, time, BeamView, keyframe?] per scan
         self._key_pose: np.ndarray | None = None
         self._keyframes_made = 0
+        from collections import deque
+
+        self._steps: deque = deque(maxlen=21)  # the last time steps, to tell a keyframe log
         self.pruned_points = 0  # map points dropped by the change test (they moved)
         self.masked_points = 0  # returns left out of the fit by the change test (in a map scan's free space)
         self.frames = 0
@@ -356,6 +359,13 @@ class ScanRegistration2D:
         # The change test is for registration alone: a wheel prior holds the fit against what moves (and on
         # the raw fr079 log the test cost rotation accuracy: 1.33 against 1.05 deg on relations <= 2 s).
         change = c.scan_change_test and prior is None
+        # Nor on a keyframe log (its recent steps' median over KEYFRAME_STEP_S), nor across such a step: what
+        # looked through what is then no short-window change, and the guess too poor to test at (on
+        # intel-corrected the test stopped registration alone at scan 218, then 783).
+        if dt is not None:
+            self._steps.append(dt)
+        keyframe_log = bool(self._steps) and float(np.median(self._steps)) > KEYFRAME_STEP_S
+        change = change and not keyframe_log and not (dt is not None and dt > KEYFRAME_STEP_S)
         if not self._map:  # the first frame defines the world
             new_pose, valid, reason, inliers = self.pose, True, "", 1.0
             if len(src) == 0:
