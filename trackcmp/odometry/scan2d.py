@@ -143,12 +143,13 @@ class BeamView:
         rho = np.hypot(u, v)
         b = self.a[0] - 0.5 * self.step + np.mod(np.arctan2(v, u) - self.a[0] + 0.5 * self.step, 2 * np.pi)
         j = np.searchsorted(self.a, b)
-        n = len(self.a)
+        top = len(self.a) - 1
         # Every beam within half_window of the bearing must have looked past the point: at a grazing wall the
         # beams either side return from far apart, and a small pose error would else put a wall point in front.
-        beyond = self.r[np.clip(j, 0, n - 1)]
+        r = self.r
+        beyond = r[np.minimum(j, top)]
         for k in range(1, self.half_window + 1):
-            beyond = np.minimum(beyond, np.minimum(self.r[np.clip(j - k, 0, n - 1)], self.r[np.clip(j + k - 1, 0, n - 1)]))
+            beyond = np.minimum(beyond, np.minimum(r[np.maximum(j - k, 0)], r[np.minimum(j + k - 1, top)]))
         inside = b <= self.a[-1] + 0.5 * self.step
         with np.errstate(invalid="ignore"):
             return inside & np.isfinite(beyond) & (beyond > rho * (1 + margin_frac) + margin_m)
@@ -241,18 +242,46 @@ class ScanRegistration2D:
         return bool(np.hypot(d[0], d[1]) > self.config.scan_keyframe_m or abs(np.degrees(d[2])) > self.config.scan_keyframe_deg)
 
     def _moving_in_map(self, world: np.ndarray) -> np.ndarray:
-        """(N,) bool: which world points lie where a map scan looked through (the change test)."""
+        """(N,) bool: which world points lie where a map scan looked through (the change test), tested
+        against every scan of the map at once where they share their beams' angles (one laser's do)."""
         c = self.config
-        out = np.zeros(len(world), bool)
-        for m in self._map:
-            out |= m[3].seen_through(world, c.scan_change_margin_m, c.scan_change_margin_frac)
-        return out
+        views = [m[3] for m in self._map]
+        if not views or len(world) == 0:
+            return np.zeros(len(world), bool)
+        a0 = views[0].a
+        if any(v.a.shape != a0.shape or not np.array_equal(v.a, a0) for v in views[1:]) or len(a0) < 2:
+            out = np.zeros(len(world), bool)
+            for v in views:
+                out |= v.seen_through(world, c.scan_change_margin_m, c.scan_change_margin_frac)
+            return out
+        P = np.stack([v.pose for v in views])  # (S, 3)
+        R = np.stack([v.r for v in views])  # (S, beams)
+        step, top = views[0].step, len(a0) - 1
+        dx, dy = world[None, :, 0] - P[:, 0, None], world[None, :, 1] - P[:, 1, None]
+        cs, sn = np.cos(P[:, 2])[:, None], np.sin(P[:, 2])[:, None]
+        u, v = cs * dx + sn * dy, -sn * dx + cs * dy
+        rho = np.hypot(u, v)
+        bearing = a0[0] - 0.5 * step + np.mod(np.arctan2(v, u) - a0[0] + 0.5 * step, 2 * np.pi)
+        j = np.searchsorted(a0, bearing.ravel()).reshape(bearing.shape)
+        rows = np.arange(len(views))[:, None]
+        beyond = R[rows, np.minimum(j, top)]
+        for k in range(1, c.scan_change_beams + 1):
+            beyond = np.minimum(beyond, np.minimum(R[rows, np.maximum(j - k, 0)], R[rows, np.minimum(j + k - 1, top)]))
+        inside = bearing <= a0[-1] + 0.5 * step
+        with np.errstate(invalid="ignore"):
+            hit = inside & np.isfinite(beyond) & (beyond > rho * (1 + c.scan_change_margin_frac) + c.scan_change_margin_m)
+        return hit.any(axis=0)
 
     def _prune_map(self, beams) -> None:
         """Drop the map points the new scan looked through: what was there has moved."""
         c = self.config
-        for m in self._map:
-            gone = beams.seen_through(m[0], c.scan_change_margin_m, c.scan_change_margin_frac)
+        sizes = [len(m[0]) for m in self._map]
+        if not sizes:
+            return
+        gone_all = beams.seen_through(np.concatenate([m[0] for m in self._map]), c.scan_change_margin_m, c.scan_change_margin_frac)
+        if not gone_all.any():
+            return
+        for m, gone in zip(self._map, np.split(gone_all, np.cumsum(sizes)[:-1])):
             if gone.any() and (~gone).sum() >= 3:
                 m[0], m[1] = m[0][~gone], m[1][~gone]
                 self.pruned_points += int(gone.sum())
