@@ -198,12 +198,10 @@ class ScanRegistration2D:
         P = np.concatenate([m[0] for m in self._map])
         N = np.concatenate([m[1] for m in self._map])
         tau = self.config.scan_persist_s if self.config.scan_change_test else 0.0
-        key_age = max((time_s - m[2] for m in self._map if m[4]), default=0.0) if time_s is not None else 0.0
-        # Only while the sensor stands (its keyframe is older than tau: it has not moved scan_keyframe_m or
-        # scan_keyframe_deg in that time; or it has not left its first one yet): on a moving sensor the recent scans are the ones that fit best
-        # (freiburg-079-corrected registered alone: ATE 0.35 m over 1,500 scans with uniform weights, a
-        # failure at scan 1,410 with these).
-        if tau > 0 and time_s is not None and (key_age >= tau or self._keyframes_made == 1):
+        # Only while the sensor stands (:meth:`_standing`): on a moving sensor the recent scans are the ones
+        # that fit best (freiburg-079-corrected registered alone: ATE 0.35 m over 1,500 scans with uniform
+        # weights, a failure at scan 1,410 with these).
+        if tau > 0 and time_s is not None and self._standing(time_s):
             w = [float(np.clip((time_s - m[2]) / tau, 0.05, 1.0)) for m in self._map]
             others = sum(wk for wk, m in zip(w, self._map) if not m[4])
             share = self.config.scan_keyframe_share
@@ -234,6 +232,13 @@ class ScanRegistration2D:
         old = len(self._map) - keep
         if old > 0:
             self._map = [m for m in self._map[:old] if m[4]] + self._map[old:]
+
+    def _standing(self, time_s: float) -> bool:
+        """Whether the sensor stands: still at its first keyframe, or at its keyframe for ``scan_persist_s``."""
+        if self._keyframes_made <= 1:
+            return True
+        key_t = max((m[2] for m in self._map if m[4]), default=None)
+        return key_t is not None and time_s - key_t >= self.config.scan_persist_s
 
     def _keyframe_due(self, pose: np.ndarray) -> bool:
         if self._key_pose is None:
@@ -395,6 +400,11 @@ class ScanRegistration2D:
             self._steps.append(dt)
         keyframe_log = bool(self._steps) and float(np.median(self._steps)) > KEYFRAME_STEP_S
         change = change and not keyframe_log and not (dt is not None and dt > KEYFRAME_STEP_S)
+        # And only while the sensor stands: it has not left its first keyframe, or has not moved
+        # scan_keyframe_m / scan_keyframe_deg for scan_persist_s.  On a moving robot with a narrow laser the
+        # test left too little to register (the person-following bag, 2,000 scans: 533 marked against 118,
+        # and a path of 243 m against 133).
+        change = change and self._standing(frame.time_s)
         if not self._map:  # the first frame defines the world
             new_pose, valid, reason, inliers = self.pose, True, "", 1.0
             if len(src) == 0:
