@@ -15,7 +15,7 @@ The rule (:class:`StillCheck`):
    at least half its points on the reference (a degenerate fit, such as a corridor's, counts as none).  A check beyond 4 x the tolerance (or landing under half
    its points) ends the checking: the sensor moves.
 
-Cost: one fit per ``every_s`` seconds, a few per cent of the registration's on a 7.5 Hz laser.
+Cost: one fit per ``every_s`` seconds (1 s): about a tenth of the registration's on a 7.5 Hz laser, nothing once it has moved.
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ class StillCheck:
 
     def verdict(self) -> StillVerdict | None:
         """Whether the sensor stood still within the tolerance of its first pose; None before any check."""
-        tolerance_m, tolerance_rad = self.tolerance_m, self.tolerance_rad
+        tolerance_m = self.tolerance_m
         if self._pending is not None and not self.stopped:
             self._check(self._pending)
             self._pending = None
