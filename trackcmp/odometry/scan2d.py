@@ -51,6 +51,9 @@ from .base import FrameOdometry, OdometryConfig, OdometryFailure
 #: Steps longer than this (seconds) come from keyframe logs: the constant-velocity prediction is then
 #: only a guess (no prior factor), and a poor fit is retried from other guesses.
 KEYFRAME_STEP_S = 0.5
+#: The speed and yaw-rate limits take a step at least this long (seconds): shorter steps between 2D scans
+#: are the logger's, not the laser's (intel.clf writes a third of its scans within 10 ms of the one before).
+MIN_CHECK_STEP_S = 0.05
 
 
 def se2_matrix(x: float, y: float, yaw: float) -> np.ndarray:
@@ -114,6 +117,44 @@ def median_spacing(points: np.ndarray) -> float:
     return float(np.median(d)) if d.size else 0.1
 
 
+class BeamView:
+    """One scan's beams (angle-sorted ranges) at its sensor pose, to tell whether a point lies in the free
+    space that scan saw: both beams either side of the point's bearing returned from well beyond it, so the
+    laser looked through where the point is.  A point of the static structure is never looked through; a
+    walker's return is, by the scans taken before it stepped there and after it left."""
+
+    def __init__(self, angles: np.ndarray, ranges: np.ndarray, pose_xyyaw: np.ndarray, max_range_m: float, half_window: int = 1):
+        self.half_window = max(1, int(half_window))
+        order = np.argsort(angles)
+        self.a = np.asarray(angles, float)[order]
+        r = np.asarray(ranges, float)[order]
+        self.r = np.where(np.isfinite(r) & (r > 0) & (r <= max_range_m), r, np.inf)  # no return: unknown, not free
+        self.step = float(np.median(np.diff(self.a))) if len(self.a) > 1 else 0.0
+        self.pose = np.asarray(pose_xyyaw, float)
+
+    def seen_through(self, world: np.ndarray, margin_m: float, margin_frac: float) -> np.ndarray:
+        """(N,) bool: which world points (N, 2) this scan saw through by more than ``margin_m + margin_frac x range``."""
+        if len(world) == 0 or len(self.a) < 2:
+            return np.zeros(len(world), bool)
+        x, y, yaw = self.pose
+        dx, dy = world[:, 0] - x, world[:, 1] - y
+        c, s = np.cos(yaw), np.sin(yaw)
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        rho = np.hypot(u, v)
+        b = self.a[0] - 0.5 * self.step + np.mod(np.arctan2(v, u) - self.a[0] + 0.5 * self.step, 2 * np.pi)
+        j = np.searchsorted(self.a, b)
+        top = len(self.a) - 1
+        # Every beam within half_window of the bearing must have looked past the point: at a grazing wall the
+        # beams either side return from far apart, and a small pose error would else put a wall point in front.
+        r = self.r
+        beyond = r[np.minimum(j, top)]
+        for k in range(1, self.half_window + 1):
+            beyond = np.minimum(beyond, np.minimum(r[np.maximum(j - k, 0)], r[np.minimum(j + k - 1, top)]))
+        inside = b <= self.a[-1] + 0.5 * self.step
+        with np.errstate(invalid="ignore"):
+            return inside & np.isfinite(beyond) & (beyond > rho * (1 + margin_frac) + margin_m)
+
+
 class ScanRegistration2D:
     """Point-to-line ICP of 2D scans against a local map, one :meth:`register` call per frame.
 
@@ -132,31 +173,127 @@ class ScanRegistration2D:
         self._last_valid = True
         self._last_trusted = True  # the last increment may be extrapolated (valid, or degenerate and held by a prior)
         self._vel: np.ndarray | None = None  # averaged (x, y, yaw) per second of the trusted increments
-        self._map: list[tuple[np.ndarray, np.ndarray, float]] = []  # (world points, world normals, time) per scan
+        self._map: list[list] = []  # [world points, world normals, time, BeamView, keyframe?] per scan
+        self._key_pose: np.ndarray | None = None
+        self._keyframes_made = 0
+        from collections import deque
+
+        self._steps: deque = deque(maxlen=21)  # the last time steps, to tell a keyframe log
+        self.pruned_points = 0  # map points dropped by the change test (they moved)
+        self.masked_points = 0  # returns left out of the fit by the change test (in a map scan's free space)
         self.frames = 0
         self.voxel_size_m = 0.0  # (for messages shared with KissOdometry)
 
     # -- map ---------------------------------------------------------------------------------
-    def _map_arrays(self):
+    # Each map entry: [world points, world normals, time, BeamView, keyframe?].  The keyframe (the last
+    # scan at which the sensor had moved scan_keyframe_m / scan_keyframe_deg from the one before) stays in
+    # the map beyond the sliding window, so a sensor that stands still keeps registering against the
+    # scan it started from (its static structure) rather than against its own recent, drifting copies.
+    def _map_arrays(self, time_s: float | None = None):
+        """Map points, normals, weights and k-d tree.  A point's weight grows with how long it has stood
+        the change test (``scan_persist_s``): a walker's returns of a moment ago are not yet looked
+        through, and would pull the fit.  The keyframe weighs as much as the rest together, so that a still
+        sensor returns to its first scan once the walkers in it have been looked through.  Uniform weights
+        while the sensor moves."""
         P = np.concatenate([m[0] for m in self._map])
         N = np.concatenate([m[1] for m in self._map])
+        tau = self.config.scan_persist_s if self.config.scan_change_test else 0.0
+        # Only while the sensor stands (:meth:`_standing`): on a moving sensor the recent scans are the ones
+        # that fit best (freiburg-079-corrected registered alone: ATE 0.35 m over 1,500 scans with uniform
+        # weights, a failure at scan 1,410 with these).
+        if tau > 0 and time_s is not None and self._standing(time_s):
+            w = [float(np.clip((time_s - m[2]) / tau, 0.05, 1.0)) for m in self._map]
+            others = sum(wk for wk, m in zip(w, self._map) if not m[4])
+            share = self.config.scan_keyframe_share
+            key_w = max(1.0, others * share / (1.0 - share))
+            w = [key_w if m[4] else wk for wk, m in zip(w, self._map)]  # the keyframe's share of the say
+            W = np.concatenate([np.full(len(m[0]), wk) for wk, m in zip(w, self._map)])
+        else:
+            W = np.ones(len(P))
         from scipy.spatial import cKDTree
 
-        return P, N, cKDTree(P, balanced_tree=False, compact_nodes=False)  # built every frame: build fast
+        return P, N, W, cKDTree(P, balanced_tree=False, compact_nodes=False)  # built every frame: build fast
 
-    def _add_to_map(self, pts: np.ndarray, normals: np.ndarray, pose: np.ndarray, time_s: float) -> None:
+    def _add_to_map(self, pts: np.ndarray, normals: np.ndarray, pose: np.ndarray, time_s: float, beams, trusted: bool) -> None:
         c = self.config
         R, t = pose[:2, :2], pose[:2, 3]
-        self._map.append((pts @ R.T + t, normals @ R.T, time_s))
-        # Keep the last scan_map_scans scans, and those of the last scan_map_seconds up to scan_map_max_scans.
+        key = trusted and self._keyframe_due(pose)
+        if key:
+            for m in self._map:
+                m[4] = False
+            self._key_pose = pose.copy()
+            self._keyframes_made += 1
+        self._map.append([pts @ R.T + t, normals @ R.T, time_s, beams, key])
+        # Keep the last scan_map_scans scans, and those of the last scan_map_seconds up to scan_map_max_scans,
+        # and the keyframe.
         keep = c.scan_map_scans
         while keep < min(len(self._map), c.scan_map_max_scans) and time_s - self._map[-keep - 1][2] <= c.scan_map_seconds:
             keep += 1
-        del self._map[: max(0, len(self._map) - keep)]
+        old = len(self._map) - keep
+        if old > 0:
+            self._map = [m for m in self._map[:old] if m[4]] + self._map[old:]
+
+    def _standing(self, time_s: float) -> bool:
+        """Whether the sensor stands: still at its first keyframe, or at its keyframe for ``scan_persist_s``."""
+        if self._keyframes_made <= 1:
+            return True
+        key_t = max((m[2] for m in self._map if m[4]), default=None)
+        return key_t is not None and time_s - key_t >= self.config.scan_persist_s
+
+    def _keyframe_due(self, pose: np.ndarray) -> bool:
+        if self._key_pose is None:
+            return True
+        d = se2_of(np.linalg.inv(self._key_pose) @ pose)
+        return bool(np.hypot(d[0], d[1]) > self.config.scan_keyframe_m or abs(np.degrees(d[2])) > self.config.scan_keyframe_deg)
+
+    def _moving_in_map(self, world: np.ndarray) -> np.ndarray:
+        """(N,) bool: which world points lie where a map scan looked through (the change test), tested
+        against every scan of the map at once where they share their beams' angles (one laser's do)."""
+        c = self.config
+        views = [m[3] for m in self._map]
+        if not views or len(world) == 0:
+            return np.zeros(len(world), bool)
+        a0 = views[0].a
+        if any(v.a.shape != a0.shape or not np.array_equal(v.a, a0) for v in views[1:]) or len(a0) < 2:
+            out = np.zeros(len(world), bool)
+            for v in views:
+                out |= v.seen_through(world, c.scan_change_margin_m, c.scan_change_margin_frac)
+            return out
+        P = np.stack([v.pose for v in views])  # (S, 3)
+        R = np.stack([v.r for v in views])  # (S, beams)
+        step, top = views[0].step, len(a0) - 1
+        dx, dy = world[None, :, 0] - P[:, 0, None], world[None, :, 1] - P[:, 1, None]
+        cs, sn = np.cos(P[:, 2])[:, None], np.sin(P[:, 2])[:, None]
+        u, v = cs * dx + sn * dy, -sn * dx + cs * dy
+        rho = np.hypot(u, v)
+        bearing = a0[0] - 0.5 * step + np.mod(np.arctan2(v, u) - a0[0] + 0.5 * step, 2 * np.pi)
+        j = np.searchsorted(a0, bearing.ravel()).reshape(bearing.shape)
+        rows = np.arange(len(views))[:, None]
+        beyond = R[rows, np.minimum(j, top)]
+        for k in range(1, c.scan_change_beams + 1):
+            beyond = np.minimum(beyond, np.minimum(R[rows, np.maximum(j - k, 0)], R[rows, np.minimum(j + k - 1, top)]))
+        inside = bearing <= a0[-1] + 0.5 * step
+        with np.errstate(invalid="ignore"):
+            hit = inside & np.isfinite(beyond) & (beyond > rho * (1 + c.scan_change_margin_frac) + c.scan_change_margin_m)
+        return hit.any(axis=0)
+
+    def _prune_map(self, beams) -> None:
+        """Drop the map points the new scan looked through: what was there has moved."""
+        c = self.config
+        sizes = [len(m[0]) for m in self._map]
+        if not sizes:
+            return
+        gone_all = beams.seen_through(np.concatenate([m[0] for m in self._map]), c.scan_change_margin_m, c.scan_change_margin_frac)
+        if not gone_all.any():
+            return
+        for m, gone in zip(self._map, np.split(gone_all, np.cumsum(sizes)[:-1])):
+            if gone.any() and (~gone).sum() >= 3:
+                m[0], m[1] = m[0][~gone], m[1][~gone]
+                self.pruned_points += int(gone.sum())
 
     # -- fit ---------------------------------------------------------------------------------
     def _fit(self, src: np.ndarray, guess: np.ndarray, tree, mapP, mapN, sigma_final: float, r_scale: float,
-             prior_info: np.ndarray | None = None, wide: bool = False):
+             prior_info: np.ndarray | None = None, wide: bool = False, mapW: np.ndarray | None = None):
         """Gauss-Newton from ``guess`` (x, y, yaw world pose); returns (x, y, yaw), inlier fraction,
         degenerate eigen-directions (list of unit 3-vectors in scaled coordinates).
 
@@ -195,21 +332,26 @@ class ScanRegistration2D:
                 r = (diff * nn).sum(1)
                 J = np.column_stack([nn[:, 0], nn[:, 1], -nn[:, 0] * rr[:, 1] + nn[:, 1] * rr[:, 0]])
                 w = 1.0 / (1.0 + (r / sigma) ** 2)  # Cauchy kernel
-                H = (J * w[:, None]).T @ J
-                g = (J * w[:, None]).T @ r
-                Hs = np.outer(S, S) * H  # in scaled coordinates z = x / S (yaw as metres at the median range)
+                # Which directions the scan observes is a matter of geometry (the kernel's weights only);
+                # the map's weights (how long a point has stood the change test) say whom to trust.
+                Hs = np.outer(S, S) * ((J * w[:, None]).T @ J)  # in scaled coordinates z = x / S (yaw as metres at the median range)
                 evals, evecs = np.linalg.eigh(Hs)
                 lam_max = max(evals[-1], 1e-12)
                 observed = evals >= c.scan_degeneracy_ratio * lam_max
+                if mapW is not None:  # relative weights: the scan's total say against a prior is kept
+                    wm = mapW[j[ok]]
+                    w = w * (wm / wm.mean())
+                H = (J * w[:, None]).T @ J
+                g = (J * w[:, None]).T @ r
                 if prior_info is not None:
                     dx = x - x0
                     dx[2] = np.angle(np.exp(1j * dx[2]))
                     step = -np.linalg.solve(H / point_var + prior_info, g / point_var + prior_info @ dx)
                 else:
                     # Solve in the observed eigen-directions only; the unobserved keep the guess's value.
-                    coef = -(evecs.T @ (S * g))
-                    coef = np.where(observed, coef / np.where(observed, evals, 1.0), 0.0)
-                    step = S * (evecs @ coef)
+                    V = evecs[:, observed]
+                    Hw = V.T @ (np.outer(S, S) * H) @ V
+                    step = S * (V @ np.linalg.solve(Hw, -(V.T @ (S * g)))) if V.shape[1] else np.zeros(3)
                 x = x + step
                 degenerate = [evecs[:, i] for i in range(3) if not observed[i]]
                 if np.abs(step[:2]).max() < 5e-4 and abs(step[2]) < 5e-5:
@@ -248,6 +390,21 @@ class ScanRegistration2D:
             delta_guess, prior_kind = np.eye(4), "no-motion"
         guess_pose = self.pose @ delta_guess
         degenerate = False  # registered, with the prior holding the directions the scan leaves unobserved
+        # The change test is for registration alone: a wheel prior holds the fit against what moves (and on
+        # the raw fr079 log the test cost rotation accuracy: 1.33 against 1.05 deg on relations <= 2 s).
+        change = c.scan_change_test and prior is None
+        # Nor on a keyframe log (its recent steps' median over KEYFRAME_STEP_S), nor across such a step: what
+        # looked through what is then no short-window change, and the guess too poor to test at (on
+        # intel-corrected the test stopped registration alone at scan 218, then 783).
+        if dt is not None:
+            self._steps.append(dt)
+        keyframe_log = bool(self._steps) and float(np.median(self._steps)) > KEYFRAME_STEP_S
+        change = change and not keyframe_log and not (dt is not None and dt > KEYFRAME_STEP_S)
+        # And only while the sensor stands: it has not left its first keyframe, or has not moved
+        # scan_keyframe_m / scan_keyframe_deg for scan_persist_s.  On a moving robot with a narrow laser the
+        # test left too little to register (the person-following bag, 2,000 scans: 533 marked against 118,
+        # and a path of 243 m against 133).
+        change = change and self._standing(frame.time_s)
         if not self._map:  # the first frame defines the world
             new_pose, valid, reason, inliers = self.pose, True, "", 1.0
             if len(src) == 0:
@@ -257,19 +414,30 @@ class ScanRegistration2D:
             reason = (f"only {len(src)} returns within {self.min_range_m:g}-{self.max_range_m:g} m "
                       f"(at least {c.scan_min_points} are needed): the {prior_kind} prior is used")
         else:
-            mapP, mapN, tree = self._map_arrays()
+            slow = dt is not None and dt > KEYFRAME_STEP_S  # keyframe logs: the constant-velocity guess means little
+            if change and not slow:
+                # The change test at the guess: returns where a map scan looked through are something that
+                # moved there (a walker); they pull the fit, so they are left out of it and of the map.  And
+                # the map points this scan looks through are gone (the wall now seen behind where a walker
+                # stood would otherwise pair with the walker's old returns).
+                self._prune_map(BeamView(frame.angles_rad, frame.ranges_m, se2_of(guess_pose), self.max_range_m, c.scan_change_beams))
+                gR, gt = guess_pose[:2, :2], guess_pose[:2, 3]
+                moving = self._moving_in_map(full @ gR.T + gt)
+                if (~moving).sum() >= c.scan_min_points:
+                    self.masked_points += int(moving.sum())
+                    src, full, normals = full[~moving], full[~moving], normals[~moving]
+            mapP, mapN, mapW, tree = self._map_arrays(frame.time_s if change else None)
             if len(src) > c.scan_max_points:
                 # Register an even subset of a dense scan (the map keeps every return): the fit's cost
                 # is its nearest-neighbour queries, and a few hundred returns constrain a planar pose.
                 src = src[:: int(np.ceil(len(src) / c.scan_max_points))]
             sigma = float(np.clip(2 * spacing, 0.03, 0.3))
             r_scale = float(max(np.median(np.hypot(src[:, 0], src[:, 1])), 1.0))
-            slow = dt is not None and dt > KEYFRAME_STEP_S  # keyframe logs: the constant-velocity guess means little
             info, wide = (self._prior_info(prior) if prior is not None else None), False
             if (prior is None and c.scan_motion_sigma is not None and prior_kind == "constant velocity" and self._vel is not None
                     and dt is not None and not slow):
                 info, wide = self._motion_info(dt), True
-            x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info, wide)
+            x, inliers, degen = self._fit(src, se2_of(guess_pose), tree, mapP, mapN, sigma, r_scale, info, wide, mapW)
             fail = self._check(x, guess_pose, prior, dt, inliers)
             if prior is None and (fail or (slow and inliers < c.retry_below_fraction)):
                 # No wheels: the constant-velocity guess may be far off (a turn starts or stops; keyframe
@@ -278,7 +446,7 @@ class ScanRegistration2D:
                 best = (-1.0 if fail else inliers, x, degen)
                 guesses = sorted(self._other_guesses(guess_pose), key=lambda g: -self._overlap(src, g, tree, max(3 * sigma, 0.5)))
                 for g in guesses[: c.scan_retries]:
-                    xb, ib, db = self._fit(src, se2_of(g), tree, mapP, mapN, sigma, r_scale)
+                    xb, ib, db = self._fit(src, se2_of(g), tree, mapP, mapN, sigma, r_scale, mapW=mapW)
                     if ib > best[0] and not self._check(xb, g, None, dt, ib):
                         best = (ib, xb, db)
                 inliers, x, degen = best
@@ -296,7 +464,10 @@ class ScanRegistration2D:
                     valid, degenerate, reason = False, True, f"degenerate scan geometry (unobserved: {dirs}): the {prior_kind} prior is kept there"
         delta = np.linalg.inv(self.pose) @ new_pose
         if len(full):
-            self._add_to_map(full, normals, new_pose, frame.time_s)
+            beams = BeamView(frame.angles_rad, frame.ranges_m, se2_of(new_pose), self.max_range_m, c.scan_change_beams)
+            if change and valid:
+                self._prune_map(beams)
+            self._add_to_map(full, normals, new_pose, frame.time_s, beams, valid or degenerate)
         self.last_delta = delta
         self._last_trusted = valid or degenerate
         if dt is not None and self._last_trusted:
@@ -337,6 +508,8 @@ class ScanRegistration2D:
             return "registration returned a non-finite pose"
         delta = se2_of(np.linalg.inv(self.pose) @ se2_matrix(*x))
         dist, ang = float(np.hypot(delta[0], delta[1])), abs(float(delta[2]))
+        if dt is not None:
+            dt = max(dt, MIN_CHECK_STEP_S)
         if dt is not None and dist > c.max_speed_mps * dt:
             return f"implausible jump of {dist:.2f} m in {dt:.3f} s"
         if dt is not None and ang > c.max_yaw_rate_rad_s * dt:

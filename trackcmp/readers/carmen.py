@@ -10,10 +10,13 @@ ipc_timestamp hostname logger_timestamp`` carries its own angles and maximum ran
 
 ``ODOM x y theta tv rv accel ipc_timestamp hostname logger_timestamp``: the robot's wheel odometry.
 
-Which pose stream is which (``poses``): in a *corrected* log (its name says ``corrected``, or the laser
-lines' pose and odometry fields agree) the laser pose is the SLAM-corrected reference, and there is no
-wheel odometry (the odometry fields repeat the corrected pose; the ODOM lines of these logs are not
-trusted either).  In a *raw* log the laser pose is the odometry pose of the laser (the robot's
+Which pose stream is which (``poses``; ``--carmen-log raw|corrected`` tells it): a log is *corrected*
+when its name says ``corrected``; else *raw* when it has ``ODOM`` lines (the wheels come from them
+whenever there are any); else (no ``ODOM`` lines) corrected when its first 50 laser lines' pose and
+odometry fields agree, raw when they do not.  (That the fields agree is no sign of a corrected log
+where there are ODOM lines: the raw ``intel.clf`` writes its odometry into both.)  In a corrected log
+the laser pose is the SLAM-corrected reference, and there is no wheel odometry (the odometry fields
+repeat the corrected pose; the ODOM lines of these logs are not trusted either).  In a *raw* log the laser pose is the odometry pose of the laser (the robot's
 odometry composed with the laser mount): it is the odometry stream, there is no reference; where the
 log has ODOM lines, the odometry at each scan is interpolated from them at the scan's stamp and
 composed with ``robot_frontlaser_offset`` (metres forward); outside their span (or without them) the
@@ -31,6 +34,10 @@ import numpy as np
 
 from .base import Frame, Reader, SourceError, clean_scan, pose_matrix_se2
 from .compressed import DamagedSource
+
+
+#: A scan whose stamp does not advance, in a log with a running clock, is placed this long after the previous one (s).
+CLOCK_TIE_S = 0.001
 
 
 def open_text(path):
@@ -126,17 +133,27 @@ class CarmenReader(Reader):
             raise ValueError(f"poses must be auto, reference or odometry; got {poses!r}")
         self.laser_offset_m = 0.0
         self._fields_agree = None
+        self._has_odom_lines = False
         try:
             self._probe_header(laser)
         except DamagedSource:
             pass  # damage beyond the probed lines: reading the frames stops there, as for any damaged log
         if poses == "auto":
-            poses = "reference" if ("corrected" in self.path.name.lower() or self._fields_agree) else "odometry"
+            if "corrected" in self.path.name.lower():
+                poses, self.poses_rule = "reference", "its name says corrected"
+            elif self._has_odom_lines:
+                poses, self.poses_rule = "odometry", "it has ODOM lines (raw wheel odometry)"
+            elif self._fields_agree:
+                poses, self.poses_rule = "reference", "no ODOM lines, and its laser lines' pose and odometry fields agree"
+            else:
+                poses, self.poses_rule = "odometry", "no ODOM lines, and its laser lines' pose and odometry fields differ"
+        else:
+            self.poses_rule = f"told: {'corrected' if poses == 'reference' else 'raw'}"
         self.poses = poses
         self.has_poses = poses == "reference"
         self.has_odometry = poses == "odometry"
-        self.odometry_note = ("in a corrected log the odometry fields repeat the corrected poses; no wheel odometry"
-                              if poses == "reference" else "")
+        self.odometry_note = (f"it is read as a corrected log ({self.poses_rule}), whose odometry fields repeat the corrected "
+                              "poses: no wheel odometry (--carmen-log raw reads it as a raw log)" if poses == "reference" else "")
         self._odom_track = read_odom_lines(self.path) if self.has_odometry else (np.zeros(0), np.zeros((0, 3)))
         if len(self._odom_track[0]) and np.any(np.diff(self._odom_track[0]) < 0):
             order = np.argsort(self._odom_track[0], kind="stable")
@@ -148,6 +165,8 @@ class CarmenReader(Reader):
         with open_text(self.path) as fh:
             for lineno, line in enumerate(fh, 1):
                 tag = line.split(" ", 1)[0]
+                if tag == "ODOM":
+                    self._has_odom_lines = True
                 if tag == "PARAM" and line.split()[1:2] == [f"robot_{'front' if laser == 'front' else 'rear'}laser_offset"]:
                     try:
                         self.laser_offset_m = float(line.split()[2])
@@ -209,42 +228,74 @@ class CarmenReader(Reader):
         ranges = np.where(ranges >= cap, np.inf, ranges)
         return angles, ranges, cap, pose, odom, t
 
-    def __iter__(self) -> Iterator[Frame]:
-        i = 0
-        last_t = -np.inf
+    def _scans(self):
+        """(where, angles, ranges, max range, laser pose, odometry pose, stamp, NaN readings) of each scan line."""
         with open_text(self.path) as fh:
             for lineno, line in enumerate(fh, 1):
-                tag = line.split(" ", 1)[0]
-                if tag not in self.tags:
+                if line.split(" ", 1)[0] not in self.tags:
                     continue
-                if self.max_frames is not None and i >= self.max_frames:
-                    return
                 where = f"{self.path}, line {lineno}"
                 angles, ranges, cap, pose, odom, t = self.parse_line(line.split(), where)
                 angles, ranges, nan = clean_scan(angles, ranges, cap, where)
-                stamp = t
-                if not t > last_t:
-                    # Many corrected logs store rounded (1.13486e+09) or zero stamps: where the stamp
-                    # does not advance, the frame is placed one nominal period after the previous one.
-                    t = last_t + self.nominal_period_s if np.isfinite(last_t) else 0.0
-                last_t = t
-                ref = odometry = None
-                if self.has_poses:
-                    ref = pose_matrix_se2(*pose)
-                else:
-                    # The laser's odometry pose: from the ODOM lines at the scan's own stamp where there are
-                    # some (robot pose composed with the laser mount), else the laser line's pose.
-                    o = interpolate_se2(*self._odom_track, stamp)
-                    if o is not None:
-                        odometry = pose_matrix_se2(*o) @ pose_matrix_se2(self.laser_offset_m, 0.0, 0.0)
-                    else:  # outside the ODOM lines' span (or none): the laser line's own odometry pose
-                        odometry = pose_matrix_se2(*pose)
-                yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
-                            pose=ref, odometry=odometry, dropped_points=nan, source=where)
-                i += 1
+                yield where, angles, ranges, cap, pose, odom, t, nan
+
+    def __iter__(self) -> Iterator[Frame]:
+        from collections import deque
+
+        i = 0
+        last_t = -np.inf
+        steps: deque = deque(maxlen=25)  # the last advancing steps between stamps
+        scans = self._scans()
+
+        def advance():  # the next scan, read ahead; an error in it is raised after the scans before it
+            try:
+                return next(scans, None), None
+            except Exception as e:  # noqa: BLE001 -- re-raised below, in order
+                return None, e
+
+        nxt, err = advance()
+        while nxt is not None:
+            if self.max_frames is not None and i >= self.max_frames:
+                return
+            cur = nxt
+            nxt, err = advance()
+            where, angles, ranges, cap, pose, odom, t, nan = cur
+            stamp = t
+            if np.isfinite(last_t) and t > last_t and nxt is not None and last_t < nxt[6] < t:
+                # A scan stamped late (its stamp beyond the next one's, the previous and next in order): a raw
+                # log's clock does that now and then (intel.clf: 631 of 13,631 scans).  Its stamp is wrong,
+                # so it is placed half-way between its neighbours, and its wheels looked up there.
+                t = stamp = 0.5 * (last_t + nxt[6])
+            elif not t > last_t:
+                # Many corrected logs store rounded (1.13486e+09) or zero stamps: where the stamp does not
+                # advance, the frame is placed one nominal period after the previous one.  Where the log has
+                # a running clock (advancing steps shorter than that period), a millisecond after it: a
+                # whole period each would push the time base of the rest of the log away from its stamps.
+                clock = bool(steps) and float(np.median(steps)) < self.nominal_period_s
+                t = last_t + (CLOCK_TIE_S if clock else self.nominal_period_s) if np.isfinite(last_t) else 0.0
+            elif np.isfinite(last_t):
+                steps.append(t - last_t)
+            last_t = t
+            ref = odometry = None
+            if self.has_poses:
+                ref = pose_matrix_se2(*pose)
+            else:
+                # The laser's odometry pose: from the ODOM lines at the scan's own stamp where there are
+                # some (robot pose composed with the laser mount), else the laser line's pose.
+                o = interpolate_se2(*self._odom_track, stamp)
+                if o is not None:
+                    odometry = pose_matrix_se2(*o) @ pose_matrix_se2(self.laser_offset_m, 0.0, 0.0)
+                else:  # outside the ODOM lines' span (or none): the laser line's own odometry pose
+                    odometry = pose_matrix_se2(*pose)
+            yield Frame(index=i, time_s=t, angles_rad=angles, ranges_m=ranges, max_range_m=cap,
+                        pose=ref, odometry=odometry, dropped_points=nan, source=where)
+            i += 1
+        if err is not None:
+            raise err
 
     def describe(self) -> dict:
         return {**super().describe(), "laser": self.laser, "max_range_m": self.max_range_m,
+                "log": {"kind": "corrected" if self.has_poses else "raw", "why": self.poses_rule},
                 "reference_poses": "laser line pose (SLAM-corrected)" if self.has_poses else None,
                 "odometry": ({"kind": "odometry", "from": "ODOM lines" if len(self._odom_track[0]) else "laser line pose",
                               "laser_offset_m": self.laser_offset_m} if self.has_odometry else {"kind": None, "why_none": self.odometry_note})}
