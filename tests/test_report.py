@@ -430,6 +430,21 @@ def test_a_tracker_keeps_its_colour_and_marker_in_reports_of_other_trackers(tmp_
     assert plots.tracker_style("kalman")[0] != plots.tracker_style("static")[0]
 
 
+def test_a_long_title_stays_on_the_figure_beside_a_legend_of_long_names(tmp_path):
+    """With the legend outside and long tracker names, the axes are narrow: the moving-object title, one
+    line, ran off the figure's left edge (the driving report); wrapped, it stays on it."""
+    from trackcmp import plots
+
+    seq = crossing_sequence(tmp_path / "s.tcseq", frames=40)
+    name = "drives_baselinedt_gru3dilconv_48_a_long_name"
+    res, _ = evaluate(seq, {name: Half(), "last-frame": Last()}, EvaluationConfig(bootstrap=0, examples=0), progress=False)
+    for target in ("moving", "dynamic"):
+        fig = plots.f1_vs_horizon(res, target)
+        fig.canvas.draw()
+        box = fig.axes[0].title.get_window_extent(fig.canvas.get_renderer())
+        assert box.x0 >= 0 and box.x1 <= fig.bbox.x1, (target, box)
+
+
 def test_no_empty_category_is_drawn_or_tabled(tmp_path):
     from trackcmp import plots
 

@@ -125,6 +125,14 @@ def _tracker_colours(names: list[str]) -> dict[str, tuple]:
     return {n: tracker_style(n)[0] for n in names}
 
 
+def _title(ax, text: str, width: int = 64) -> None:
+    """A title wrapped to the axes: with the legend outside, the axes are narrower than the figure, and a long
+    one-line title centred over them runs off the figure's left edge."""
+    import textwrap
+
+    ax.set_title(textwrap.fill(text, width), fontsize=10)
+
+
 def _legend_outside(ax, fontsize: int = 8, title: str | None = None) -> None:
     """The legend to the right of the axes, so that it never covers a curve."""
     ax.legend(fontsize=fontsize, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False, title=title)
@@ -164,7 +172,7 @@ def f1_vs_horizon(results: dict, target: str = "visible", include_shown: bool = 
                   + ("0 = last shown frame)" if start == 0 else "the last shown frame, F1 near 1, is in the table)"))
     ax.set_ylabel("F1 at 0.5")
     _zoomed_ylim(ax, np.concatenate([blanked] + ([at0] if start == 0 else [])))
-    ax.set_title(TARGET_TITLES.get(target, target), fontsize=10)
+    _title(ax, TARGET_TITLES.get(target, target))
     ax.grid(alpha=0.3)
     _legend_outside(ax)
     fig.tight_layout()
@@ -260,7 +268,7 @@ def class_recall(results: dict, key: str = "occlusion_recall_by_class", title: s
         ax.set_xlabel("recall 0 for every tracker, not drawn: " + ", ".join(f"{c} (n={first[c][cells]:,})" for c in barless), fontsize=8)
     ax.set_ylim(0, 1)
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
+    _title(ax, title)
     _legend_outside(ax, fontsize=7)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()

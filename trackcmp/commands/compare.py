@@ -11,6 +11,7 @@ import typer
 from ..errors import fail
 from ..odometry.egomotion import HELP as EGOMOTION_HELP
 from ..workflows import compare as run_compare, print_summary, self_train, tracker_listing, training_config
+from ..workflows.selftrain import check_train_options
 from ..workflows.sources import DEFAULT_SEED, cache_dir, grids_args
 from .options import DESKEW, EMBED_FIGURES, MAX_ELEVATION, MIN_Z, VOXEL_SIZE
 
@@ -97,13 +98,8 @@ def compare(
 
 def _compare_train(source, split, frames, training: dict, budget: str, start: tuple, test_fraction, common: dict, t0) -> None:
     """``compare --train``: its own checks of compare's options, then :func:`self_train`."""
-    if source is None:
-        fail("--train needs a SOURCE: your recording, a folder of recordings, or a sequence")
-    if split != "all":
-        fail("--train splits SOURCE itself (see --test-fraction); leave --split at all")
-    if frames is not None:
-        fail("--frames applies to simulation only")
     try:
+        check_train_options(source, split=split, frames=frames)
         # The schedule is the evaluation's too (--shown / --hidden); the rest is the user's --train-* options.
         cfg = training_config(training, shown=common["shown"], hidden=common["hidden"], budget=budget, progress=common["progress"])
         done = self_train(source, cfg, init=start[0], from_scratch=start[1], test_fraction=test_fraction, **common)

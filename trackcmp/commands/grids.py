@@ -7,8 +7,8 @@ from typing import List, Optional
 
 import typer
 
-from ..errors import UserError, fail
-from ..workflows.grids import finish_grids
+from ..errors import fail
+from ..workflows.grids import finish_grids, grid_recording
 from .options import DESKEW, EGOMOTION, MAX_ELEVATION, MIN_Z, ODOM_TOPIC, PROGRESS, VOXEL_SIZE, on_failure as on_failure_option
 
 
@@ -44,12 +44,9 @@ def grids(
                                          help="With --egomotion auto: register first and, where the sensor stood still, grid it as --egomotion none does, recording why (compare and train convert recordings so, and say it themselves)."),
 ) -> None:
     """Ray-trace every frame of a recording into a visibility/occupancy grid sequence, with egomotion."""
-    from dataclasses import replace
-
-    from ..gridding import GridConfig, grid_source, standing_still
+    from ..gridding import GridConfig
     from ..odometry import OdometryConfig
     from ..outputs import SEQUENCE, check_output
-    from ..readers import open_source
 
     if len(band) != 2:
         fail(f"--band takes two heights (LOW HIGH); got {band}")
@@ -62,23 +59,13 @@ def grids(
             fail(f"{f}: no such file")
     check_output(out, SEQUENCE, inputs=[source, labels, calib, egomotion if Path(egomotion).exists() else None], overwrite=overwrite)
     try:
-        reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic)
         config = GridConfig(extent_m=extent, resolution_m=resolution, sensor_height_m=sensor_height, band_m=(band[0], band[1]),
                             cloud_max_range_m=max_range or 50.0, egomotion=egomotion, noise_xy_m=noise_xy,
                             noise_yaw_rad=noise_yaw, noise_seed=seed, store_raw=raw)
         odo = OdometryConfig(deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation, voxel_size_m=voxel_size, on_failure=on_failure)
-        extra = {"command": "trackcmp grids"}
-        still = static_if_still and egomotion == "auto" and extent is None and standing_still(reader, config, odo)
-        if still:  # decided before gridding: one conversion, on the static grid
-            config = replace(config, egomotion="none")
-            extra["standing_still"] = {"requested": "auto", "found": still}
-            reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic)
-        report = grid_source(reader, out, config, odometry_config=odo, progress=progress, overwrite=overwrite,
-                             keep_partial=keep_partial, extra_provenance=extra)
-    except (OSError, ValueError) as e:
-        fail(e)
-    try:
+        report = grid_recording(source, out, config, odo, topic=topic, odom_topic=odom_topic, max_frames=max_frames, max_range=max_range,
+                                static_if_still=static_if_still, overwrite=overwrite, keep_partial=keep_partial, progress=progress)
         finish_grids(report, source, auto_grid=not static_if_still and egomotion == "auto" and extent is None, labels=labels, calib=calib,
                      people_topic=people_topic, people_radius_m=people_radius, echo=typer.echo)
-    except UserError as e:
+    except (OSError, ValueError) as e:  # UserError is a ValueError
         fail(e)

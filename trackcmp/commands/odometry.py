@@ -37,32 +37,21 @@ def odometry(
     progress: bool = PROGRESS,
 ) -> None:
     """Estimate the sensor's egomotion; write SE(3) poses (KITTI/TUM) and SE(2) egomotion; score it where possible."""
-    from ..odometry import OdometryConfig, run_odometry
-    from ..odometry.relations import read_relations
+    from ..odometry import OdometryConfig
     from ..outputs import ODOMETRY, check_files_output
-    from ..readers import open_source
-    from ..workflows.odometry import relation_scores, run_lines, write_run
+    from ..workflows.odometry import estimate_and_write, run_lines
 
     if format not in ("kitti", "tum", "both"):
         fail(f"--format must be kitti, tum or both; got {format!r}")
     check_files_output(out, ODOMETRY, inputs=[source, relations, egomotion if Path(egomotion).exists() else None], overwrite=overwrite)
     try:
-        rel = read_relations(relations) if relations is not None else None
-        reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic, carmen_log=carmen_log)
         config = OdometryConfig(max_range_m=max_range, min_range_m=min_range, voxel_size_m=voxel_size, deskew=deskew, min_z_m=min_z, max_elevation_deg=max_elevation,
                                 max_speed_mps=max_speed, max_yaw_rate_rad_s=max_yaw_rate, on_failure=on_failure)
-        result = run_odometry(reader, config, progress=progress, egomotion=egomotion)
-    except (OSError, ValueError) as e:
+        result, metrics = estimate_and_write(source, out, config, egomotion=egomotion, relations=relations, relation_tolerance_s=relation_tolerance,
+                                             format=format, topic=topic, odom_topic=odom_topic, carmen_log=carmen_log, max_frames=max_frames,
+                                             keep_partial=keep_partial, progress=progress)
+    except (OSError, ValueError) as e:  # UserError is a ValueError
         fail(e)
-    if len(result) == 0:
-        fail(result.error or f"{source}: no frames")
-    if result.source_damaged and not keep_partial:
-        fail(f"{result.error}; nothing written (--keep-partial keeps the {len(result)} frames before the damage)")
-    try:  # scored before anything is written, so a bad relations file writes nothing
-        scores = relation_scores(result, rel, relation_tolerance) if rel is not None else None
-    except ValueError as e:
-        fail(f"{relations}: {e}")
-    metrics = write_run(out, source, format, reader, config, result, scores)
     for line in run_lines(metrics, result, out):
         typer.echo(line)
     if result.error:

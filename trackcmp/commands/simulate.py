@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from ..errors import UserError, fail
-from ..workflows.simulate import scenario_config, simulate_scenario, world_set, write_world_set
+from ..workflows.simulate import export_drive_detections, scenario_config, simulate_scenario, world_set, write_world_set
 from .options import PROGRESS
 
 _HELP_FRAMES = "Frames to simulate (default: 2400 = 5 min at 8 Hz for intersection, 3000 = 5 min at 10 Hz for driving)."
@@ -104,15 +104,11 @@ def detections(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace the files of an earlier export in --out (never other files there)."),
 ) -> None:
     """KITTI-format 3D detections (noisy boxes, misses, false positives), labels, calibration and true poses of a drive."""
-    from ..simulate.detections import DetectorNoise, export_detections
+    from ..simulate.detections import DetectorNoise
 
     try:
         noise = DetectorNoise(seed=seed, view=view, position_std_m=position_std, detect_probability=detect_probability,
                               false_positives_per_frame=false_positives)
-        s = export_detections(sequence, out, noise, overwrite=overwrite)
+        typer.echo(export_drive_detections(sequence, out, noise, overwrite=overwrite))
     except (OSError, ValueError, KeyError) as e:
         fail(e)
-    typer.echo(
-        f"{s['frames']} frames: {s['labels']} labelled boxes of {s['labelled_objects']} objects, {s['true_detections']} detections, "
-        f"{s['false_positives']} false positives, {s['missed']} missed -> {out}"
-    )

@@ -18,13 +18,6 @@ from ..errors import fail
 from .options import PROGRESS
 
 
-def _failures() -> tuple:
-    """What a training run reports as a one-line error (anything else is a bug, with its traceback)."""
-    from deeptracking.runcontrol import RunInUse
-
-    return (ValueError, TypeError, FileNotFoundError, FileExistsError, RunInUse, RuntimeError)
-
-
 def train(
     sequence: Optional[List[Path]] = typer.Argument(None, help="Training sequences or recordings (files or folders); the last --val-fraction of each is held out."),
     arch: str = typer.Option("gru3dilconvbias_48", help="Architecture: rnn16, rnn48, gru3_16_a, gru3dilconv_16/_48, gru3dilconvbias_16/_48, gru3dilconvfb_48."),
@@ -84,7 +77,7 @@ def train(
     # metrics.csv or curves.png there is refused; a read-only --out fails now, not at the first checkpoint.
     check_run_output(out, inputs=list(sequence or []) + [init], resume=resume)
     from deeptracking.config import TrainConfig
-    from deeptracking.runcontrol import parse_duration
+    from deeptracking.runcontrol import RunInUse, parse_duration
 
     from ..workflows.training import finish_run, train_run
 
@@ -103,7 +96,7 @@ def train(
         result = train_run(sequence, out, cfg, weights=weight, world_stream=stream, world_ranges=world_ranges,
                            val_world_ranges=val_world_ranges, egomotion=egomotion, extent=extent, cache=cache, resume=resume,
                            init=init, progress=progress, echo=typer.echo)
-    except _failures() as e:
+    except (ValueError, TypeError, FileNotFoundError, FileExistsError, RunInUse, RuntimeError) as e:  # a bug keeps its traceback
         fail(e)
     if int(os.environ.get("RANK", "0")) == 0:
         for line in finish_run(result, out, arch, stm):

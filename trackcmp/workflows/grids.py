@@ -1,11 +1,37 @@
-"""After ``trackcmp grids`` has gridded a recording: what it says about the run (frames, rate, a
-sensor that stood still, frames whose egomotion failed), the KITTI labels attached, and why it
-stopped early where it did."""
+"""``trackcmp grids`` as a function: a recording ray-traced into a sequence (:func:`grid_recording`), and
+what it says after (:func:`finish_grids`: frames, rate, a sensor that stood still, frames whose egomotion
+failed, the KITTI labels and annotated people attached, and why it stopped early where it did)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+from pathlib import Path
+
 from ..errors import UserError
 from .sources import Echo, say, still_sensor
+
+
+def grid_recording(source: Path, out: Path, grid, odometry, *, topic: str | None = None, odom_topic: str | None = None,
+                   max_frames: int | None = None, max_range: float | None = None, static_if_still: bool = False,
+                   overwrite: bool = False, keep_partial: bool = False, progress: bool = True):
+    """Grid ``source`` into ``out`` with ``grid`` (:class:`trackcmp.gridding.GridConfig`) and ``odometry``
+    (:class:`trackcmp.odometry.OdometryConfig`); with ``static_if_still`` (and automatic egomotion and extent) a
+    sensor found standing still is gridded as a static one, the decision recorded.  Returns the gridding
+    report (:func:`trackcmp.gridding.grid_source`'s); a bad recording raises OSError or ValueError."""
+    from ..gridding import grid_source, standing_still
+    from ..readers import open_source
+
+    def reader():
+        return open_source(source, topic=topic, max_frames=max_frames, max_range_m=max_range, odom_topic=odom_topic)
+
+    recording, extra = reader(), {"command": "trackcmp grids"}
+    still = static_if_still and grid.egomotion == "auto" and grid.extent_m is None and standing_still(recording, grid, odometry)
+    if still:  # decided before gridding: one conversion, on the static grid
+        grid = replace(grid, egomotion="none")
+        extra["standing_still"] = {"requested": "auto", "found": still}
+        recording = reader()
+    return grid_source(recording, out, grid, odometry_config=odometry, progress=progress, overwrite=overwrite,
+                       keep_partial=keep_partial, extra_provenance=extra)
 
 
 def finish_grids(report, source, *, auto_grid: bool, labels=None, calib=None, people_topic: str | None = None,

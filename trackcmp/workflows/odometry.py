@@ -120,3 +120,31 @@ def run_lines(metrics: dict, result, out: Path) -> list[str]:
         lines.append(f"relations ({r['relations']} used, {r['unmatched']} unmatched):")
         lines.append(format_relation_errors(r, label))
     return lines
+
+
+def estimate_and_write(source: Path, out: Path, config, *, egomotion: str = "auto", relations: Path | None = None,
+                       relation_tolerance_s: float = 0.05, format: str = "both", topic: str | None = None,
+                       odom_topic: str | None = None, carmen_log: str = "auto", max_frames: int | None = None,
+                       keep_partial: bool = False, progress: bool = True):
+    """``trackcmp odometry`` as a function: the egomotion of ``source`` by ``config``
+    (:class:`trackcmp.odometry.OdometryConfig`), scored on ``relations`` where given, written to ``out``.
+    Returns (the run, its metrics); raises :class:`UserError` where nothing could be written, OSError or
+    ValueError for a bad recording."""
+    from ..errors import UserError
+    from ..odometry import run_odometry
+    from ..odometry.relations import read_relations
+    from ..readers import open_source
+
+    rel = read_relations(relations) if relations is not None else None
+    reader = open_source(source, topic=topic, max_frames=max_frames, max_range_m=config.max_range_m, odom_topic=odom_topic,
+                         carmen_log=carmen_log)
+    result = run_odometry(reader, config, progress=progress, egomotion=egomotion)
+    if len(result) == 0:
+        raise UserError(result.error or f"{source}: no frames")
+    if result.source_damaged and not keep_partial:
+        raise UserError(f"{result.error}; nothing written (--keep-partial keeps the {len(result)} frames before the damage)")
+    try:  # scored before anything is written, so a bad relations file writes nothing
+        scores = relation_scores(result, rel, relation_tolerance_s) if rel is not None else None
+    except ValueError as e:
+        raise UserError(f"{relations}: {e}") from None
+    return result, write_run(out, source, format, reader, config, result, scores)

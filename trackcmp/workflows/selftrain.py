@@ -236,6 +236,18 @@ class SelfTraining:
     training: object  # deeptracking.train.TrainResult
 
 
+def check_train_options(source: Path | None, *, split: str = "all", frames: int | None = None) -> None:
+    """``compare --train``'s own checks of compare's options (:class:`UserError` for one that does not apply)."""
+    from ..errors import UserError
+
+    if source is None:
+        raise UserError("--train needs a SOURCE: your recording, a folder of recordings, or a sequence")
+    if split != "all":
+        raise UserError("--train splits SOURCE itself (see --test-fraction); leave --split at all")
+    if frames is not None:
+        raise UserError("--frames applies to simulation only")
+
+
 def training_config(training: dict, *, shown: int | None, hidden: int | None, budget: str, progress: bool = True):
     """``compare --train``'s :class:`~deeptracking.config.TrainConfig`: the user's ``--train-*`` options
     (``training``, by field name: arch, steps, seed, lr, ...) on the evaluation's schedule (``shown``,

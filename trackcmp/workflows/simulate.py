@@ -93,3 +93,13 @@ def write_world_set(out, split: str, kind: str, indices, frames: int, ranges, *,
     window = 20 if kind == "static" else 10
     note = "" if frames % window == 0 else f" (note: {frames} frames is not a multiple of {window}: default windows will span two worlds)"
     return f"{len(indices)} {split} {'worlds' if kind == 'static' else 'drives'} {indices} x {frames} frames -> {path}{note}"
+
+
+def export_drive_detections(sequence, out, noise, *, overwrite: bool = False) -> str:
+    """``trackcmp simulate detections``: a drive's KITTI-format detections, labels, calibration and poses written
+    to ``out`` with ``noise`` (:class:`trackcmp.simulate.detections.DetectorNoise`); what was written, in words."""
+    from ..simulate.detections import export_detections
+
+    s = export_detections(sequence, out, noise, overwrite=overwrite)
+    return (f"{s['frames']} frames: {s['labels']} labelled boxes of {s['labelled_objects']} objects, {s['true_detections']} "
+            f"detections, {s['false_positives']} false positives, {s['missed']} missed -> {out}")
