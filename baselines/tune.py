@@ -173,33 +173,52 @@ def tune(
     return results[0]["config"], results
 
 
-def main(argv=None) -> None:
-    """``python -m baselines.tune VAL.tcseq --split all --trials 16 --save-config kalman.json``: the random search
-    on validation worlds (whole) or a sequence's training split, as ``python -m baselines.tune_dogma`` for dogma."""
+
+def trial_line(k: int, value: float, parts: dict) -> str:
+    """One trial of a search, as every tuner prints it."""
+    return f"trial {k:3d}: objective {value:.4f}  {parts}"
+
+
+def search_parser(what: str):
+    """The command line both tuners share (``python -m baselines.tune`` / ``baselines.tune_dogma``): the
+    sequence, its split, the search's size and seed, the base config and where the best one goes."""
     import argparse
 
-    ap = argparse.ArgumentParser(description="Random search of the Kalman baseline's parameters on validation data or a training split.")
+    ap = argparse.ArgumentParser(description=f"Random search of the {what}'s parameters on validation data or a training split.")
     ap.add_argument("sequence")
     ap.add_argument("--split", default="train", choices=("train", "all"), help="all: the whole sequence (validation worlds only)")
     ap.add_argument("--train-fraction", type=float, default=0.5)
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--objective", default="headline", choices=OBJECTIVES)
     ap.add_argument("--config", default=None, help="base config JSON (trial 0)")
     ap.add_argument("--save-config", default=None)
+    return ap
+
+
+def print_trial(k: int, value: float, parts: dict) -> None:
+    print(trial_line(k, value, parts), flush=True)
+
+
+def report_search(best, results: list[dict], save_config: str | None, top: int = 0) -> None:
+    """The best trial (and the ``top`` best), and the best config written to ``save_config`` where given."""
+    print(f"best trial {results[0]['trial']}: objective {results[0]['objective']:.4f} params {results[0]['params']}")
+    for r in results[:top]:
+        print(f"  trial {r['trial']:3d} {r['objective']:.4f} {r['params']}")
+    if save_config:
+        best.to_json(save_config)
+        print(f"wrote {save_config}")
+
+
+def main(argv=None) -> None:
+    """``python -m baselines.tune VAL.tcseq --split all --trials 16 --save-config kalman.json``: the random search
+    on validation worlds (whole) or a sequence's training split, as ``python -m baselines.tune_dogma`` for dogma."""
+    ap = search_parser("Kalman baseline")
+    ap.add_argument("--objective", default="headline", choices=OBJECTIVES)
     args = ap.parse_args(argv)
     base = TrackerConfig.from_json(args.config) if args.config else None
-
-    def progress(k, value, parts):
-        print(f"trial {k:3d}: objective {value:.4f}  {parts}", flush=True)
-
     best, results = tune(Sequence(args.sequence), base, args.trials, args.seed, args.train_fraction, objective=args.objective,
-                         split=args.split, progress=progress)
-    print(f"best trial {results[0]['trial']}: objective {results[0]['objective']:.4f} params {results[0]['params']}")
-    if args.save_config:
-        best.to_json(args.save_config)
-        print(f"wrote {args.save_config}")
-
+                         split=args.split, progress=print_trial)
+    report_search(best, results, args.save_config)
 
 if __name__ == "__main__":
     main()

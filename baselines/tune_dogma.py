@@ -14,14 +14,12 @@ val``) can be tuned on whole (``split="all"``)::
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 from trackcmp.sequence import Sequence
 
 from .dogma import DogmaConfig, DogmaTracker
-from .tune import evaluator_objective, sample
+from .tune import evaluator_objective, print_trial, report_search, sample, search_parser
 
 # name -> (kind, low, high) as baselines.tune.sample draws them
 SEARCH_SPACE: dict[str, tuple] = {
@@ -92,35 +90,18 @@ def tune(
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description="Random search of the dogma tracker's parameters on validation data or a training split.")
-    ap.add_argument("sequence")
-    ap.add_argument("--split", default="train", choices=("train", "all"), help="all: the whole sequence (validation worlds only)")
-    ap.add_argument("--train-fraction", type=float, default=0.5)
-    ap.add_argument("--trials", type=int, default=20)
-    ap.add_argument("--seed", type=int, default=0)
+    ap = search_parser("dogma tracker")
     ap.add_argument("--target", default="headline", choices=TARGETS)
     ap.add_argument("--max-windows", type=int, default=None)
     ap.add_argument("--particles", type=int, default=None, help="particle count of every trial (default: the config's)")
-    ap.add_argument("--config", default=None, help="base config JSON (trial 0)")
-    ap.add_argument("--save-config", default=None)
     args = ap.parse_args(argv)
     seq = Sequence(args.sequence)
     base = DogmaConfig.from_json(args.config) if args.config else DogmaConfig()
     if args.particles:
         base = base.model_copy(update={"particles": args.particles})
-
-    def progress(k, value, parts):
-        print(f"trial {k:3d}: objective {value:.4f}  {parts}", flush=True)
-
     best, results = tune(seq, base, args.trials, args.seed, args.split, args.train_fraction, target=args.target,
-                         max_windows=args.max_windows, progress=progress)
-    print(f"best trial {results[0]['trial']}: objective {results[0]['objective']:.4f} params {results[0]['params']}")
-    for r in results[:5]:
-        print(f"  trial {r['trial']:3d} {r['objective']:.4f} {r['params']}")
-    if args.save_config:
-        best.to_json(args.save_config)
-        print(f"wrote {args.save_config}")
-
+                         max_windows=args.max_windows, progress=print_trial)
+    report_search(best, results, args.save_config, top=5)
 
 if __name__ == "__main__":
     main()

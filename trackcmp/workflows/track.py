@@ -66,10 +66,10 @@ def tune_on_training_split(seq, cfg, *, trials: int, seed: int, train_fraction: 
     """Random-search the baseline's parameters on the training split by ``objective`` (:data:`baselines.tune.OBJECTIVES`;
     each trial said to ``progress``); the best config, also written to ``save_config`` where given."""
     from baselines.run import split_range
-    from baselines.tune import tune as run_tune
+    from baselines.tune import trial_line, tune as run_tune
 
     def trial(k, value, parts):
-        progress(f"trial {k:3d}: objective {value:.4f}  {parts}")
+        progress(trial_line(k, value, parts))
 
     cfg, results = run_tune(seq, cfg, trials=trials, seed=seed, train_fraction=train_fraction, objective=objective, progress=trial)
     echo(f"tuned on frames {split_range(seq.frames, 'train', train_fraction)} (training split): best trial {results[0]['trial']}, "
@@ -291,6 +291,7 @@ def run_dogma_on_sequence(sequence: Path, *, config: Path | None = None, split: 
     from baselines.dogma import DogmaConfig
     from baselines.run import split_range
     from baselines.tune_dogma import config_for, score
+    from baselines.tune import trial_line
     from baselines.tune_dogma import tune as run_tune
     from trackcmp.evaluation.results import TARGET_TITLES
     from trackcmp.sequence import Sequence
@@ -300,7 +301,7 @@ def run_dogma_on_sequence(sequence: Path, *, config: Path | None = None, split: 
         seq = Sequence(sequence)
         if tune:
             def progress(k, value, parts):
-                warn(f"trial {k:3d}: objective {value:.4f}  {parts}")
+                warn(trial_line(k, value, parts))
 
             cfg, results = run_tune(seq, cfg, trials=trials, seed=seed, split="train", train_fraction=train_fraction,
                                     target=objective, progress=progress)
