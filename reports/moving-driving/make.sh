@@ -27,5 +27,5 @@ trackers=(-t "deeptracking=$shipped/drives_stm_gru3dilconv_48.pt" -t "deeptracki
 trackcmp evaluate "$seq" "${trackers[@]}" -o "$here/true-egomotion.json" --no-progress --overwrite
 trackcmp evaluate "$seq" "${trackers[@]}" --egomotion "$odo/egomotion.txt" -o "$here/kiss-icp-egomotion.json" --no-progress --overwrite
 cp "$odo/metrics.json" "$here/kiss-icp-odometry-metrics.json"
-trackcmp report "$here/true-egomotion.json" "$here/kiss-icp-egomotion.json" --out "$here" --overwrite \
+trackcmp report "$here/true-egomotion.json" "$here/kiss-icp-egomotion.json" --out "$here" --overwrite --link-figures \
   --title "moving-driving: STM against BaselineDT with true and KISS-ICP egomotion"
