@@ -70,6 +70,36 @@ def resolve_bf16(requested: bool, device: torch.device | str = "cpu", *, what: s
     return False
 
 
+PRECISIONS = ("auto", "on", "off")
+
+
+def resolve_precision(mode: bool | str, device: torch.device | str = "cpu", *, what: str = "training") -> bool:
+    """Whether to run in bf16 for a ``--bf16`` choice: ``auto`` (the commands' default) where the hardware
+    computes bf16 natively and float32 elsewhere, without a warning; ``on`` (or True) as
+    :func:`resolve_bf16` (float32 with a warning where bf16 would be emulated); ``off`` (or False) float32."""
+    if isinstance(mode, bool):
+        return resolve_bf16(mode, device, what=what)
+    if mode not in PRECISIONS:
+        raise ValueError(f"bf16 must be auto, on or off; got {mode!r}")
+    if mode == "auto":
+        return native_bf16(device) or (torch.device(device).type == "cpu" and os.environ.get(FORCE_BF16_ENV) == "1")
+    return resolve_bf16(mode == "on", device, what=what)
+
+
+def precision_line(bf16: bool, device: torch.device | str = "cpu", what: str = "training") -> str:
+    """The line a command prints at its start: which precision it runs in, and why."""
+    device = torch.device(device)
+    if device.type == "cpu":
+        f = cpu_features()
+        hw = "AMX" if f.get("amx_tile") else "AVX512-BF16" if f.get("avx512_bf16") else None
+        where = f"this CPU has {hw}" if hw else "this CPU has neither AMX nor AVX512-BF16: bf16 would be emulated"
+    else:
+        where = f"{device} {'supports' if native_bf16(device) else 'lacks'} bf16"
+    if bf16:
+        return f"{what} in bf16 ({where}; --bf16 off for float32)"
+    return f"{what} in float32 ({where}{'; --bf16 on for bf16' if hw and device.type == 'cpu' else ''})"
+
+
 def flush_denormals(enabled: bool = True) -> bool:
     """Flush subnormal floats to zero on the CPU (x86 FTZ/DAZ, ARM FZ), for speed (see the module
     docstring), in this thread and in torch's intra-op worker threads; ``enabled=False`` computes on

@@ -87,7 +87,7 @@ class TrainConfig:
     checkpoint_every: int = 50
     seed: int = 0
     device: str = "auto"
-    bf16: bool = False
+    bf16: bool | str = False
     loss_on_shown: bool = True
     predictable_mask: str = "auto"
     predictable_space: str = "visible"
@@ -116,6 +116,8 @@ class TrainConfig:
             raise ValueError(f"val_fraction must lie strictly between 0 and 1; got {self.val_fraction}")
         if self.lr is not None and not (self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError(f"lr must be a positive number; got {self.lr}")
+        if self.bf16 not in (True, False, "auto", "on", "off"):
+            raise ValueError(f"bf16 must be auto, on or off; got {self.bf16!r}")
         if self.grad_clip < 0:
             raise ValueError(f"grad_clip must be >= 0; got {self.grad_clip}")
         if self.predictable_mask not in ("auto", "on", "off"):

@@ -9,9 +9,11 @@ evaluation); it gives the same numbers as stepping each window alone.
 
 Inference runs under ``torch.inference_mode`` with channels-last tensors; on a CPU the ConvGRU
 models step through :class:`deeptracking.fast.FastGRUStep` (fused oneDNN convolutions).
-``bf16=True`` runs in bfloat16 (AMX on recent Intel CPUs): bf16 weights and convolutions in ``step`` (float32 state),
+``bf16=True`` runs in bfloat16: in ``step`` bf16 convolutions with a float32 state (on a CPU with
+AVX512-BF16 the whole step in the C kernels of ``gru_bf16.c``, about half the float32 step's time),
 bf16 autocast in ``predict_windows``; the spatial transformer always samples in float32.  Where the
-hardware has no native bf16 the filter runs in float32 and says so (:func:`deeptracking.accel.resolve_bf16`).
+hardware has no native bf16 the filter runs in float32 and says so; ``bf16="auto"`` (the commands'
+default) picks bf16 exactly where it is native, silently (:func:`deeptracking.accel.resolve_precision`).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import torch
 from trackcmp.geometry import GridGeometry
 from trackcmp.tracker import check_frame
 
-from .accel import resolve_bf16
+from .accel import resolve_precision
 from .checkpoint import load_checkpoint, model_from_checkpoint, training_summary
 from .fast import FastGRUStep
 from .models import init_state
@@ -34,13 +36,14 @@ class DeepTrackingFilter:
     """A trained DeepTracking network run as an online filter.
 
     model: a network of :mod:`deeptracking.models`; geometry: the grid it was trained on;
-    stm: warp the state with the egomotion before each update; bf16: bfloat16 convolutions.
+    stm: warp the state with the egomotion before each update; bf16: bfloat16 convolutions (True,
+    False, or "auto" / "on" / "off").
     """
 
     name = "deeptracking"
 
     def __init__(self, model: torch.nn.Module, geometry: GridGeometry, stm: bool = False, *, device="cpu",
-                 bf16: bool = False, name: str | None = None):
+                 bf16: bool | str = False, name: str | None = None):
         if tuple(model.grid_shape) != geometry.shape:
             raise ValueError(f"model is built for {model.grid_shape} grids; geometry is {geometry.shape}")
         self.device = torch.device(device)
@@ -50,7 +53,7 @@ class DeepTrackingFilter:
             p.requires_grad_(False)
         self.geometry = geometry
         self.stm = bool(stm)
-        self.bf16 = resolve_bf16(bool(bf16), self.device, what="the filter")  # float32 where bf16 is only emulated
+        self.bf16 = resolve_precision(bf16, self.device, what="the filter")  # float32 where bf16 is only emulated
         self.name = name or f"{model.spec.name}{'+stm' if stm else ''}"
         self._state: list[torch.Tensor] | None = None
         self._x = torch.zeros(1, 2, *geometry.shape, device=self.device).contiguous(memory_format=self.memory_format)
@@ -62,7 +65,7 @@ class DeepTrackingFilter:
         self._state_dtype = torch.float32  # the state stays float32 on every path
 
     @classmethod
-    def from_checkpoint(cls, path, *, device="cpu", bf16: bool = False) -> "DeepTrackingFilter":
+    def from_checkpoint(cls, path, *, device="cpu", bf16: bool | str = False) -> "DeepTrackingFilter":
         data = load_checkpoint(path, map_location="cpu")
         model, geometry, stm = model_from_checkpoint(data)
         from pathlib import Path
@@ -150,6 +153,6 @@ class DeepTrackingFilter:
         return out
 
 
-def load_tracker(path, device="cpu", bf16: bool = False) -> DeepTrackingFilter:
+def load_tracker(path, device="cpu", bf16: bool | str = False) -> DeepTrackingFilter:
     """The online tracker of a checkpoint file (or a training directory holding best.pt / last.pt)."""
     return DeepTrackingFilter.from_checkpoint(path, device=device, bf16=bf16)

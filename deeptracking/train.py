@@ -54,7 +54,7 @@ from torch import distributed as dist
 from trackcmp.atomic import write_text
 from trackcmp.geometry import GridGeometry
 
-from .accel import flush_denormals, resolve_bf16
+from .accel import flush_denormals, resolve_precision
 from .batches import Batch, make_batch
 from .checkpoint import code_version, load_checkpoint, save_checkpoint, weights_mismatch
 from .config import TrainConfig, resolve_schedule
@@ -166,8 +166,9 @@ class _Ranks:
         world, rank, local_rank = _dist_env()
         distributed = world > 1
         device = resolve_device(cfg.device, local_rank)
-        if cfg.bf16 and not resolve_bf16(True, device):
-            cfg = replace(cfg, bf16=False)  # what the run does is what its checkpoints record
+        bf16 = resolve_precision(cfg.bf16, device)  # "auto": bf16 where native; True: float32 (warned) where emulated
+        if bf16 != cfg.bf16:
+            cfg = replace(cfg, bf16=bf16)  # what the run does is what its checkpoints record
         own_group = distributed and not dist.is_initialized()
         if own_group:
             dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")

@@ -514,7 +514,7 @@ def test_corrupt_and_foreign_checkpoints(trained, tmp_path):
 def test_ddp_two_gloo_processes_match_one_process(static_seq, tmp_path):
     args = ["train", str(static_seq), "--arch", "gru3dilconv_16", "--steps", "3", "--batch", "4", "--seq-len", "12",
             "--shown", "4", "--hidden", "2", "--lr", "0.003", "--val-every", "100", "--device", "cpu",
-            "--threads", "1", "--no-progress"]
+            "--threads", "1", "--no-progress", "--bf16", "off"]  # the float32 run below (the CLI's auto is bf16 where native)
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")}
     # --standalone lets torchrun pick and hold its own free port (a port probed here could be taken
     # by another process before torchrun binds it).

@@ -10,10 +10,9 @@ import typer
 
 from ..errors import fail
 from ..odometry.egomotion import HELP as EGOMOTION_HELP
-from ..workflows import compare as run_compare, print_summary, self_train, tracker_listing, training_config
-from ..workflows.selftrain import check_train_options
+from ..workflows import check_train_options, compare as run_compare, print_summary, self_train, tracker_listing, training_config
 from ..workflows.sources import DEFAULT_SEED, cache_dir, grids_args
-from .options import DESKEW, EMBED_FIGURES, MAX_ELEVATION, MIN_Z, VOXEL_SIZE
+from .options import BF16, DESKEW, EMBED_FIGURES, MAX_ELEVATION, MIN_Z, VOXEL_SIZE
 
 TRAIN = "With --train: "
 
@@ -45,6 +44,7 @@ def compare(
     hidden: int = typer.Option(None, help="Blanked frames per window (default by sensor motion)."),
     max_windows: int = typer.Option(None, help="Evaluate at most this many windows."),
     bootstrap: int = typer.Option(1000, help="Bootstrap resamples."),
+    bf16: str = BF16,
     gif: bool = typer.Option(True, help="Render the animated window GIF."),
     embed_figures: bool = EMBED_FIGURES,
     cache: Path = typer.Option(None, help="Cache for simulated/converted sequences (default $TRACKCMP_CACHE or ~/.cache/trackcmp)."),
@@ -77,7 +77,7 @@ def compare(
     opts = grids_args(egomotion=egomotion, odom_topic=odom_topic, on_failure=on_failure, deskew=deskew, min_z=min_z,
                       max_elevation=max_elevation, voxel_size=voxel_size) + (["--extent", str(extent)] if extent else [])
     common = dict(out=out, overwrite=overwrite, cache=cache or cache_dir(), grids_options=opts, trackers=trackers, shown=shown,
-                  hidden=hidden, max_windows=max_windows, bootstrap=bootstrap, gif=gif, embed_figures=embed_figures,
+                  hidden=hidden, max_windows=max_windows, bootstrap=bootstrap, bf16=bf16, gif=gif, embed_figures=embed_figures,
                   progress=progress, echo=typer.echo)
     if train:
         # compare's --train-* options, by the TrainConfig field each sets

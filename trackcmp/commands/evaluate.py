@@ -7,7 +7,8 @@ from pathlib import Path
 import typer
 
 from ..errors import fail
-from ..workflows.summary import print_summary
+from ..workflows import print_summary
+from .options import BF16
 
 
 def evaluate(
@@ -26,6 +27,7 @@ def evaluate(
     examples: int = typer.Option(3, help="Windows whose predictions are kept for figures."),
     max_windows: int = typer.Option(None, help="Evaluate at most this many windows, spread evenly."),
     batched: str = typer.Option("auto", help="Use a tracker's batched predict_windows: auto, on, off."),
+    bf16: str = BF16,
     moving_speed: float = typer.Option(0.5, "--moving-speed", help="Objects at least this fast (m/s) are moving: the positives of the moving-object F1, the headline where the truth knows velocities."),
     static_share: float = typer.Option(0.5, help="Real data: a cell occupied in more than this share of the frames in which it is visible is static structure, left out of the headline dynamic score."),
     egomotion: Path = typer.Option(None, help="Tell the trackers this egomotion instead of the sequence's: `trackcmp odometry`'s egomotion.txt or a KITTI/TUM pose file, one line per frame (scores still use the sequence's)."),
@@ -41,7 +43,7 @@ def evaluate(
     check_results_output(out, inputs=[sequence, egomotion, *tracker], overwrite=overwrite)
     options = dict(shown=shown, hidden=hidden, stride=stride, split=split, test_fraction=test_fraction, threshold=threshold,
                    predictable_mask=predictable, bootstrap=bootstrap, seed=seed, examples=examples, max_windows=max_windows,
-                   batched=batched, static_share=static_share, moving_speed_mps=moving_speed)
+                   batched=batched, static_share=static_share, moving_speed_mps=moving_speed, bf16=bf16)
     try:
         config = EvaluationConfig(**{k: v for k, v in options.items() if v is not None})
         path, results = evaluate_to_file(sequence, list(tracker), out, config, progress=progress, egomotion_file=egomotion)

@@ -1,6 +1,6 @@
 """Options that several commands offer, defined once so that they offer the same choices: the
-egomotion options of ``grids``, ``odometry`` and ``compare``, and the report's figures of ``report``
-and ``compare``.  Not a command itself."""
+egomotion options of ``grids``, ``odometry`` and ``compare``, the report's figures of ``report``
+and ``compare``, the learned trackers' precision.  Not a command itself."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ MAX_ELEVATION = typer.Option(None, "--max-elevation", help="Registration: drop c
 VOXEL_SIZE = typer.Option(None, "--voxel-size", help="KISS-ICP voxel, metres (default: max range / 100 for clouds); 2D scans use the point-to-line matcher, which needs none.")
 EMBED_FIGURES = typer.Option(True, "--embed-figures/--link-figures", help="Embed the figures in report.html (one file to send), or link figures/ (a lean page for reports kept in git).")
 PROGRESS = typer.Option(True, "--progress/--no-progress", help="Show a progress bar.")
+BF16 = typer.Option("auto", "--bf16", help="Learned trackers' precision: auto (bf16 where the hardware computes it natively: AMX, AVX512-BF16, a bf16 GPU; float32 elsewhere), on or off (float32).")
 
 
 def on_failure(default: str = "stop"):

@@ -15,7 +15,7 @@ from typing import List, Optional
 import typer
 
 from ..errors import fail
-from .options import PROGRESS
+from .options import BF16, PROGRESS
 
 
 def train(
@@ -45,7 +45,7 @@ def train(
     device: str = typer.Option("auto", help="auto, cpu or cuda."),
     seed: int = typer.Option(0, help="Seed of the initial weights and of the window sampler."),
     threads: int = typer.Option(None, help="torch CPU threads."),
-    bf16: bool = typer.Option(False, "--bf16", help="bfloat16 convolutions, inputs and state in training (float32 weights and loss); float32, with a message, on hardware without native bf16 (AMX / AVX512-BF16)."),
+    bf16: str = BF16,
     compile_step: bool = typer.Option(False, "--compile", help="Compile the model's step with torch.compile (elementwise work fused; ~20 s to compile; falls back with a message)."),
     crop: int = typer.Option(None, "--crop", help="Train on random CROP x CROP-cell windows of the grid (not the bias-map models or --stm)."),
     crop_margin: int = typer.Option(8, "--crop-margin", help="Cells inside a crop's inner edges left out of the loss."),
@@ -86,8 +86,7 @@ def train(
             arch=arch, stm=stm, seq_len=seq_len, shown=shown, hidden=hidden, batch=batch, steps=steps, lr=lr,
             optimizer=optimizer, grad_clip=grad_clip, val_fraction=val_fraction, val_every=val_every,
             checkpoint_every=checkpoint_every, seed=seed, device=device, bf16=bf16, crop=crop, crop_margin=crop_margin, fused=fused,
-            compile=compile_step,
-            predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
+            compile=compile_step, predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
             time_budget_s=parse_duration(time_budget) if time_budget else None, prefetch=prefetch,
             dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, f1_pool=f1_pool, loss_on_shown=loss_on_shown, prior_init=prior_init,
         ).validate()

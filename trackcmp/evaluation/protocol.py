@@ -59,6 +59,8 @@ class EvaluationConfig:
         occupied lies within this many metres of one of its visible-surface cells (:mod:`.episodes`).
     moving_speed_mps: an object at least this fast (ground speed, m/s) is *moving*: its cells are the
         positives of the ``moving`` score, and the footprints of slower objects are left out of it.
+    bf16: the learned trackers' precision: ``auto`` (bf16 where the hardware computes it natively,
+        as the commands default to), ``on`` or ``off`` (float32); each tracker's info records the one it ran in.
     """
 
     shown: int | None = None
@@ -79,6 +81,7 @@ class EvaluationConfig:
     static_margin_cells: int = 1
     episode_near_m: float = 1.0
     moving_speed_mps: float = DEFAULT_MOVING_SPEED_MPS
+    bf16: str = "off"
 
     def __post_init__(self):
         for name in ("shown", "hidden", "stride", "max_windows"):
@@ -101,6 +104,8 @@ class EvaluationConfig:
             raise ValueError(f"examples must be >= 0; got {self.examples}")
         if self.batched not in ("auto", "on", "off"):
             raise ValueError(f"batched must be auto, on or off; got {self.batched!r}")
+        if self.bf16 not in ("auto", "on", "off"):
+            raise ValueError(f"bf16 must be auto, on or off; got {self.bf16!r}")
         if not (0.0 < self.static_share < 1.0):
             raise ValueError(f"static_share must lie strictly between 0 and 1; got {self.static_share}")
         if self.static_margin_cells < 0:

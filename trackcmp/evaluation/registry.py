@@ -161,7 +161,7 @@ def learned_entries() -> tuple[list[TrackerEntry], str | None]:
     if not ckpts:
         return [], "no learned trackers: no trained checkpoint is shipped in deeptracking/checkpoints/"
     entries = [
-        TrackerEntry(p.stem, "learned", lambda g, arg=None, rate=None, p=p: loader(p), _description(p), str(p))
+        TrackerEntry(p.stem, "learned", lambda g, arg=None, rate=None, bf16="off", p=p: loader(p, bf16=bf16), _description(p), str(p))
         for p in ckpts
     ]
     return entries, None
@@ -201,10 +201,13 @@ def parse_spec(spec: str) -> tuple[str, str | None]:
     return name.strip(), (arg.strip() if sep else None)
 
 
-def build_tracker(spec: str, geometry: GridGeometry, frame_rate_hz: float | None = None) -> tuple[str, Tracker, dict]:
+def build_tracker(spec: str, geometry: GridGeometry, frame_rate_hz: float | None = None,
+                  bf16: str = "off") -> tuple[str, Tracker, dict]:
     """Build one tracker from its command-line spec; returns (display name, tracker, info).
 
     frame_rate_hz: of the data it will run on (the Kalman baseline ties its noise to the period).
+    bf16: a learned tracker's precision, auto / on / off (:func:`deeptracking.accel.resolve_precision`);
+    its info records the one it runs in.
     """
     name, arg = parse_spec(spec)
     if ":" in name:  # module:Class
@@ -229,8 +232,8 @@ def build_tracker(spec: str, geometry: GridGeometry, frame_rate_hz: float | None
         p = Path(arg)
         if not p.exists():
             raise FileNotFoundError(f"tracker 'deeptracking': no checkpoint at {p}")
-        tr = _require_tracker(loader(p), spec)
-        return str(getattr(tr, "name", p.stem)), tr, {"family": "learned", "source": str(p)}
+        tr = _require_tracker(loader(p, bf16=bf16), spec)
+        return str(getattr(tr, "name", p.stem)), tr, {"family": "learned", "source": str(p), "precision": _precision(tr)}
     entries, notes = available_trackers()
     by_name = {e.name: e for e in entries}
     if name not in by_name:
@@ -238,11 +241,16 @@ def build_tracker(spec: str, geometry: GridGeometry, frame_rate_hz: float | None
         extra = ("; " + "; ".join(notes)) if notes else ""
         raise TrackerUnavailable(f"unknown tracker {name!r}; available: {known}{extra}")
     e = by_name[name]
-    tr = e.factory(geometry, arg=arg, rate=frame_rate_hz)
-    info = e.info()
+    learned = e.family == "learned"
+    tr = e.factory(geometry, arg=arg, rate=frame_rate_hz, **({"bf16": bf16} if learned else {}))
+    info = e.info() | ({"precision": _precision(tr)} if learned else {})
     if arg is not None:
         info["argument"] = arg
     return name if arg is None else f"{name}={Path(arg).stem}", _require_tracker(tr, spec), info
+
+
+def _precision(tracker) -> str:
+    return "bf16" if getattr(tracker, "bf16", False) else "float32"
 
 
 def _require_tracker(tr, spec: str) -> Tracker:

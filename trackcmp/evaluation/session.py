@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from ..geometry import GridGeometry
@@ -54,7 +55,7 @@ def probe(tracker, geometry: GridGeometry) -> None:
 
 
 def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_incompatible: bool, frame_rate_hz: float | None = None,
-                   sequence: Sequence | None = None) -> tuple[dict, dict, list[str]]:
+                   sequence: Sequence | None = None, bf16: str = "off") -> tuple[dict, dict, list[str]]:
     """Trackers by spec (or every available one when ``specs`` is None), their info, and notes.
 
     With ``skip_incompatible`` a tracker that fails to build or to run on this grid is left out
@@ -68,7 +69,7 @@ def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_inco
         todo = list(specs)
     for spec in todo:
         try:
-            name, tr, meta = build_tracker(spec, geometry, frame_rate_hz)
+            name, tr, meta = build_tracker(spec, geometry, frame_rate_hz, bf16=bf16)
         except (TrackerUnavailable, FileNotFoundError) as e:
             if not skip_incompatible:
                 raise
@@ -103,6 +104,17 @@ def build_trackers(specs: list[str] | None, geometry: GridGeometry, *, skip_inco
     return trackers, info, notes
 
 
+def precision_note(info: dict) -> str | None:
+    """Which precision the learned trackers run in, and why (None without learned trackers)."""
+    learned = sorted(n for n, m in info.items() if "precision" in m)
+    if not learned:
+        return None
+    from deeptracking.accel import precision_line
+
+    in_bf16 = [n for n in learned if info[n]["precision"] == "bf16"]
+    return precision_line(bool(in_bf16), "cpu", what="learned trackers " + ", ".join(in_bf16 or learned) + " run")
+
+
 def evaluate_to_file(
     sequence_path,
     specs: list[str] | None,
@@ -124,8 +136,14 @@ def evaluate_to_file(
     """
     seq = Sequence(sequence_path)
     tracker_ego = load_egomotion(egomotion_file, seq.frames) if egomotion_file is not None else None
-    trackers, info, build_notes = build_trackers(specs, seq.geometry, skip_incompatible=skip_incompatible, frame_rate_hz=seq.frame_rate_hz, sequence=seq)
+    trackers, info, build_notes = build_trackers(specs, seq.geometry, skip_incompatible=skip_incompatible, frame_rate_hz=seq.frame_rate_hz,
+                                                 sequence=seq, bf16=config.bf16)
     all_notes = list(notes or []) + build_notes
+    precision = precision_note(info)
+    if precision:  # said at the start, and kept in the results
+        all_notes.append(precision)
+        if progress:
+            print(precision, file=sys.stderr)
     if not trackers:
         raise ValueError("no tracker could be built" + (": " + "; ".join(all_notes) if all_notes else ""))
     if egomotion_file is not None:

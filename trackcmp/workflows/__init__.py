@@ -11,8 +11,9 @@ The command line (:mod:`trackcmp.commands`) parses options, calls one of these a
 """
 
 from .compare import Comparison, compare, tracker_listing
-from .selftrain import SelfTraining, self_train, training_config
+from .selftrain import SelfTraining, check_train_options, self_train, training_config
 from .sources import sequence_from_source
 from .summary import print_summary
 
-__all__ = ["Comparison", "compare", "tracker_listing", "SelfTraining", "self_train", "training_config", "sequence_from_source", "print_summary"]
+__all__ = ["Comparison", "compare", "tracker_listing", "SelfTraining", "check_train_options", "self_train", "training_config",
+           "sequence_from_source", "print_summary"]

@@ -90,10 +90,11 @@ def compared_sequence(source: Path | None, *, scenario: str = "intersection", fr
 def compare(source: Path | None = None, *, scenario: str = "intersection", frames: int | None = None,
             seed: int = DEFAULT_SEED, out: Path | None = None, trackers=None, grids_options=(), split: str = "all",
             shown: int | None = None, hidden: int | None = None, max_windows: int | None = None, bootstrap: int = 1000,
-            gif: bool = True, embed_figures: bool = True, cache: Path | None = None, progress: bool = True,
+            bf16: str = "auto", gif: bool = True, embed_figures: bool = True, cache: Path | None = None, progress: bool = True,
             refresh: bool = False, overwrite: bool = False, echo: Echo = say) -> Comparison:
     """Compare every available tracker (or ``trackers``, comma-separated specs) on ``source`` (default:
-    the ``scenario`` simulated with ``frames`` and ``seed``) and write the report into ``out``.
+    the ``scenario`` simulated with ``frames`` and ``seed``) and write the report into ``out``; the learned
+    trackers run in ``bf16`` (auto: bf16 where the hardware computes it natively).
 
     Without ``out`` the report goes to its default folder, reports/<name>/, whose earlier *generated*
     report it replaces (the main job, re-run, regenerates it); an explicit ``out`` needs ``overwrite``
@@ -121,7 +122,7 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
         _, learned_note = learned_entries()
         if learned_note:
             echo(f"note: {learned_note}; comparing the classical and reference trackers only")
-    config = EvaluationConfig(shown=shown, hidden=hidden, split=split, max_windows=max_windows, bootstrap=bootstrap)
+    config = EvaluationConfig(shown=shown, hidden=hidden, split=split, max_windows=max_windows, bootstrap=bootstrap, bf16=bf16)
     # A converted recording's section and figures are named after the recording, not the cache entry's hash-keyed name.
     converted = source is not None and Path(seq_path) != Path(source)
     extra = {"sequence_name": Path(source).stem if Path(source).is_file() else Path(source).resolve().name} if converted else None

@@ -262,7 +262,7 @@ def training_config(training: dict, *, shown: int | None, hidden: int | None, bu
 def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = False, cache: Path | None = None,
                grids_options=(), init: Path | None = None, from_scratch: bool = False, test_fraction: float = 0.3, trackers=None,
                shown: int | None = None, hidden: int | None = None, max_windows: int | None = None, bootstrap: int = 1000,
-               gif: bool = True, embed_figures: bool = True, progress: bool = True, echo: Echo = say) -> SelfTraining:
+               bf16: str = "auto", gif: bool = True, embed_figures: bool = True, progress: bool = True, echo: Echo = say) -> SelfTraining:
     """``compare --train`` (see the module docstring): split ``source``, train ``cfg`` (a TrainConfig,
     e.g. :func:`training_config`) on the training part, compare it with :data:`BASE_TRACKERS` and
     ``trackers`` (comma-separated specs) on the test part, and write the report into ``out``
@@ -304,7 +304,7 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     from ..outputs import staged_files
     from ..report import render_report
 
-    config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
+    config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap, bf16=bf16)
     title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
     # Results and report built together and moved in only when all are complete (as plain compare).
     with staged_files(out_dir, last="report.md") as stage:
