@@ -126,11 +126,18 @@ def main() -> None:
         from deeptracking import ckernels
 
         print(f"C kernels unavailable ({ckernels.unavailable_reason()}): 'fast float32' is the torch path")
-    fast16 = FastGRUStep(model_cl, dtype=torch.bfloat16) if with_bf16 else None
+    fast16 = FastGRUStep(model_cl, dtype=torch.bfloat16) if with_bf16 else None  # the bf16 C kernels where they run
+    fast16_torch = FastGRUStep(model_cl, dtype=torch.bfloat16, kernels=False) if with_bf16 else None
+    if fast16 is not None and fast16.kernels is None:
+        print("bf16 C kernels unavailable (no AVX512-BF16 target): 'fast bfloat16' is the torch path")
     filt = DeepTrackingFilter(model_cl, geom)
+    filt16 = DeepTrackingFilter(model_cl, geom, bf16=True) if with_bf16 else None
 
     def filter_step(x, st):
         return filt.step(frame), st
+
+    def filter_step16(x, st):
+        return filt16.step(frame), st
 
     variants = {
         "eager NCHW": (model.step, lambda: init_state(model, 1), x_nchw),
@@ -138,11 +145,14 @@ def main() -> None:
         "fast float32, concat": (fast32._step_concat, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "fast float32, torch ew": (fast32_torch, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "fast float32": (fast32, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
+        "fast bfloat16, torch ew": (fast16_torch, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "fast bfloat16": (fast16, lambda: init_state(model_cl, 1, memory_format=cl), x_cl),
         "filter.step float32": (filter_step, lambda: (filt.reset(geom), None)[1], None),
+        "filter.step bfloat16": (filter_step16, lambda: (filt16.reset(geom), None)[1], None),
     }
     if not with_bf16:
-        del variants["fast bfloat16"]
+        for name in ("fast bfloat16, torch ew", "fast bfloat16", "filter.step bfloat16"):
+            del variants[name]
     per = {k: [] for k in variants}
     rates, rates16 = [], []
     for _ in range(args.rounds):
@@ -167,6 +177,10 @@ def main() -> None:
         med = statistics.median(ts) * 1e3
         extra = f"  ratio to bf16 floor {med / floor16_ms:5.2f}" if "bfloat16" in name else ""
         print(f"  {name:<22} median {med:6.2f} ms  best round {min(ts) * 1e3:6.2f} ms  ratio to floor {med / floor_ms:4.2f}{extra}")
+    if "fast bfloat16" in per:  # issue 41's target: the bf16 step at most 0.5x the float32 one
+        r16 = statistics.median(per["fast bfloat16"]) / statistics.median(per["fast float32"])
+        rf = statistics.median(per["filter.step bfloat16"]) / statistics.median(per["filter.step float32"])
+        print(f"bf16 / float32: fast step {r16:.2f}x, filter.step {rf:.2f}x (target <= 0.5x)")
 
     if args.only_step:
         return

@@ -30,7 +30,8 @@ from pathlib import Path
 import torch
 
 SOURCE = Path(__file__).with_name("gru_kernels.c")
-VERSION = 2  # dt_version() of the source this module speaks to
+INCLUDED = (Path(__file__).with_name("gru_bf16.c"),)  # #included by SOURCE: part of the build's key
+VERSION = 3  # dt_version() of the source this module speaks to
 
 # -ffinite-math-only and -fno-signed-zeros let the compiler vectorise the clamps of exp (min/max);
 # the kernels' inputs are convolutions of checked, finite frames.  No -ffast-math: in a shared
@@ -48,6 +49,12 @@ _SIGNATURES = {
     "dt_gru_gates": [_L, _L, _I, _P, _L, _P, _P, _L, _P, _L],
     "dt_gru_update": [_L, _L, _I, _P, _L, _P, _P, _L, _P, _L, _P, _L, _P, _L, _P, _P],
     "dt_copy2": [_L, _L, _I, _P, _L, _L, _L, _P, _L, _P, _L],
+}
+# The bf16 step (gru_bf16.c): present in every build, working only where dt_bf16_supported() is 1.
+_BF16_SIGNATURES = {
+    "dt_bf16_gates": ([_L, _I, _I, _I, _L, _L, _P, _P, _P, _P, _I, _P, _P, _I], _I),
+    "dt_bf16_update": ([_L, _I, _I, _I, _L, _L, _P, _P, _P, _P, _I, _P, _P, _P, _I, _P, _P, _I, _L, _L, _P, _P], _I),
+    "dt_bf16_input": ([_L, _I, _I, _I, _P, _L, _L, _L, _P, _P, _I, _L, _L], None),
 }
 
 _loaded: ctypes.CDLL | None = None
@@ -78,7 +85,7 @@ def _build(cc: str) -> Path:
     """The library for the first flag set that compiles: a cached one if any flag set was built
     before on this machine, else compiled now.  (Its own temp file per build, not
     trackcmp.atomic's fixed ``.partial`` name: two processes may compile at once.)"""
-    src = SOURCE.read_bytes()
+    src = b"\0".join(p.read_bytes() for p in (SOURCE, *INCLUDED))
     version = subprocess.run([*cc.split(), "--version"], capture_output=True, text=True, timeout=30).stdout
     common = b"\0".join([src, version.encode(), _cpu_signature().encode(), torch.__version__.encode()])
     candidates = []
@@ -131,6 +138,11 @@ def load() -> ctypes.CDLL | None:
             fn = getattr(lib, name)
             fn.argtypes = argtypes
             fn.restype = None
+        lib.dt_bf16_supported.restype = ctypes.c_int
+        for name, (argtypes, restype) in _BF16_SIGNATURES.items():
+            fn = getattr(lib, name)
+            fn.argtypes = argtypes
+            fn.restype = restype
     except (OSError, RuntimeError, subprocess.SubprocessError) as e:
         _reason = str(e)
         return None

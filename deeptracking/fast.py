@@ -154,12 +154,19 @@ class FastGRUStep:
         # The fused C kernels (deeptracking/ckernels.py) for the float32 elementwise work: None
         # asks for them where they build, False keeps the torch path, True insists.
         self.kernels = None
-        if dtype == torch.float32 and kernels is not False:
-            self.kernels = ckernels.load()
-            if self.kernels is None and kernels:
-                raise RuntimeError(f"the C kernels are unavailable: {ckernels.unavailable_reason()}")
         self.grid_shape = tuple(model.grid_shape)
         self.input_channels = model.cells[0].gates.in_channels - model.cells[0].hidden_channels
+        if kernels is not False:
+            lib = ckernels.load()
+            why = ckernels.unavailable_reason() if lib is None else None
+            if lib is not None and dtype == torch.bfloat16:
+                why = _Bf16Kernels.unsupported(lib, model)
+                if why is None:
+                    self._bf16 = _Bf16Kernels(model)
+            if why is None:
+                self.kernels = lib
+            elif kernels:
+                raise RuntimeError(f"the C kernels are unavailable: {why}")
 
     def _buffers_for(self, x: torch.Tensor):
         key = (x.shape[0], x.shape[2], x.shape[3], x.device)
@@ -181,6 +188,8 @@ class FastGRUStep:
 
     def __call__(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         if self.dtype == torch.bfloat16:
+            if self.kernels is not None and x.device.type == "cpu":
+                return self._bf16(self.kernels, self._checked(x), state)
             return self._step_bf16(x, state)
         if self.kernels is not None and x.device.type == "cpu":
             return self._step_kernels(x, state)
@@ -218,9 +227,7 @@ class FastGRUStep:
         and the decoder's dot product.  The convolutions run without their bias maps, which the
         kernels add while they read the outputs anyway."""
         k = self.kernels
-        if x.dim() != 4 or x.shape[1] != self.input_channels or tuple(x.shape[2:]) != self.grid_shape:
-            # the kernels index the bias maps by pixel: a grid of another size must not reach them
-            raise ValueError(f"input of shape (B, {self.input_channels}, {self.grid_shape[0]}, {self.grid_shape[1]}) expected; got {tuple(x.shape)}")
+        self._checked(x)
         hs, x_slots, x_args, layers = self._kernel_plan(x)
         self._load_state(hs, state)
         B, ci0, H, W = x.shape
@@ -241,6 +248,12 @@ class FastGRUStep:
             cmap, *rest = update_args
             k.dt_gru_update(B, hw, C, c.data_ptr(), ckernels.pixel_stride(c), cmap, gp, gs, *rest, lp)
         return logits.view(B, 1, H, W), hs
+
+    def _checked(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() != 4 or x.shape[1] != self.input_channels or tuple(x.shape[2:]) != self.grid_shape:
+            # the kernels index the bias maps by pixel: a grid of another size must not reach them
+            raise ValueError(f"input of shape (B, {self.input_channels}, {self.grid_shape[0]}, {self.grid_shape[1]}) expected; got {tuple(x.shape)}")
+        return x
 
     def _step_buffered(self, x, state):
         inputs, gates_in, cand_in = self._buffers_for(x)
@@ -299,3 +312,120 @@ class FastGRUStep:
             new_bf.append(inp)
         dec = torch.cat(new_bf, dim=1) if self.decode_all else new_bf[-1]
         return self.decoder(dec).float(), new
+
+
+class _Bf16Kernels:
+    """The bf16 step through the AVX512-BF16 C kernels (``gru_bf16.c``): per layer, one pass that
+    convolves the gates and applies their non-linearity, one that convolves the candidate and
+    updates the state, with nothing between them in torch.
+
+    Buffers (per batch size): each layer's two convolution inputs, ``[x | h]`` and ``[x | r h]``, as
+    bf16 NHWC with a zero border of the layer's dilation and spare columns (``gru_bf16.c``); the
+    float32 states (the returned state is views of them, overwritten by the next call, as in float32);
+    one bf16 scratch map for z.  Weights are packed once, [tap][channel pair][output][2].
+    """
+
+    SPARE_COLUMNS = 16  # DT_PB_MAX in gru_bf16.c: a pixel block may read this far past the grid
+
+    @staticmethod
+    def unsupported(lib, model: DeepTrackingGRU) -> str | None:
+        """Why these kernels cannot run ``model`` here (None if they can)."""
+        if not lib.dt_bf16_supported():
+            return "the C compiler does not target AVX512-BF16 on this CPU"
+        for cell in model.cells:
+            if cell.hidden_channels != 16 or cell.kernel_size != 3:
+                return f"the bf16 kernels run 3x3 layers of 16 maps; this model has {cell.hidden_channels} maps of {cell.kernel_size}x{cell.kernel_size}"
+        return None
+
+    def __init__(self, model: DeepTrackingGRU):
+        H, W = model.grid_shape
+        self.H, self.W = H, W
+        self.layers = []
+        for cell in model.cells:
+            ci, C, d = cell.in_channels, cell.hidden_channels, cell.dilation
+            k = ci + C + (ci + C) % 2  # channels a pixel, even: vdpbf16ps takes them in pairs
+            self.layers.append(dict(
+                ci=ci, C=C, d=d, k=k, wp=W + 2 * d + self.SPARE_COLUMNS,
+                wg=self._pack(cell.gates.weight, k), gates_init=self._init(cell.gates, cell.gates_map),
+                wc=self._pack(cell.candidate.weight, k), candidate_init=self._init(cell.candidate, cell.candidate_map),
+            ))
+        w = model.decoder.weight.detach().float()[0, :, 0, 0]
+        channels = [c.hidden_channels for c in model.cells]
+        read = range(len(channels)) if model.spec.decode == "all" else [len(channels) - 1]
+        offsets = np.cumsum([0] + [channels[i] for i in read])
+        self.decode = {i: w[a:b].contiguous() for i, a, b in zip(read, offsets[:-1], offsets[1:])}
+        bias = model.decoder.bias.detach().float().view(1, 1, 1)
+        dec_map = model.decoder_map
+        self.decode_bias = (bias + dec_map.detach().float()[0] if dec_map is not None else bias.expand(1, H, W)).contiguous()
+        self._buffers = None
+
+    @staticmethod
+    def _pack(weight: torch.Tensor, k: int) -> torch.Tensor:
+        w = weight.detach().float()  # (out, in, 3, 3)
+        out, cin = w.shape[:2]
+        if k > cin:
+            w = torch.cat([w, w.new_zeros(out, k - cin, 3, 3)], dim=1)
+        # (out, pair, 2, ky, kx) -> (ky, kx, pair, out, 2): tap t = 3 ky + kx, as the kernel walks them
+        return w.view(out, k // 2, 2, 3, 3).permute(3, 4, 1, 0, 2).contiguous().to(torch.bfloat16)
+
+    @staticmethod
+    def _init(conv, bias_map) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """What a convolution's accumulators start from: its float32 bias and, with static memory,
+        the bias map plus the bias as bf16 (rows, cols, outputs) (half the bytes to stream)."""
+        b = conv.bias.detach().float() if conv.bias is not None else torch.zeros(conv.out_channels)
+        if bias_map is None:
+            return b.contiguous(), None
+        return b.contiguous(), (bias_map.detach().float()[0].permute(1, 2, 0) + b).to(torch.bfloat16).contiguous()
+
+    def _buffers_for(self, B: int):
+        if self._buffers is None or self._buffers[0] != B:
+            H, W = self.H, self.W
+            bufs = []
+            for L in self.layers:
+                shape = (B, H + 2 * L["d"], L["wp"], L["k"])
+                bufs.append(dict(G=torch.zeros(shape, dtype=torch.bfloat16), Q=torch.zeros(shape, dtype=torch.bfloat16),
+                                 h=torch.zeros(B, H, W, L["C"])))
+            z = torch.empty(B, H, W, max(L["C"] for L in self.layers), dtype=torch.bfloat16)
+            self._buffers = (B, bufs, z)
+        return self._buffers[1:]
+
+    def _load_state(self, bufs, state) -> None:
+        """Copy a state that is not this object's own (a fresh or warped one) into the float32 states
+        and, rounded to bf16, into each gate input's h channels."""
+        H, W = self.H, self.W
+        for L, buf, s in zip(self.layers, bufs, state):
+            h = buf["h"]
+            view = h.permute(0, 3, 1, 2)
+            if s.data_ptr() == h.data_ptr() and s.stride() == view.stride():
+                continue
+            h.copy_(s.permute(0, 2, 3, 1))
+            d, ci = L["d"], L["ci"]
+            buf["G"][:, d : d + H, d : d + W, ci : ci + L["C"]].copy_(h)
+
+    def __call__(self, lib, x: torch.Tensor, state):
+        B = x.shape[0]
+        H, W = self.H, self.W
+        bufs, z = self._buffers_for(B)
+        self._load_state(bufs, state)
+        first, L0 = bufs[0], self.layers[0]
+        if x.dtype != torch.float32 or x.stride(2) != W * x.stride(3):
+            x = x.float().contiguous()
+        lib.dt_bf16_input(B, H, W, L0["ci"], x.data_ptr(), x.stride(0), x.stride(1), x.stride(3),
+                          first["G"].data_ptr(), first["Q"].data_ptr(), L0["d"], L0["k"], L0["wp"])
+        logits = self.decode_bias.expand(B, H, W).clone()
+        ptr = lambda t: None if t is None else t.data_ptr()
+        n = len(self.layers)
+        for i, (L, buf) in enumerate(zip(self.layers, bufs)):
+            G, Q, h = buf["G"], buf["Q"], buf["h"]
+            nxt = bufs[i + 1] if i + 1 < n else None
+            Ln = self.layers[i + 1] if nxt is not None else L
+            (gb, gm), (cb, cm) = L["gates_init"], L["candidate_init"]
+            rc = lib.dt_bf16_gates(B, H, W, L["d"], L["k"], L["wp"], G.data_ptr(), L["wg"].data_ptr(), gb.data_ptr(), ptr(gm),
+                                   L["C"], z.data_ptr(), Q.data_ptr(), L["ci"])
+            rc |= lib.dt_bf16_update(B, H, W, L["d"], L["k"], L["wp"], Q.data_ptr(), L["wc"].data_ptr(), cb.data_ptr(), ptr(cm),
+                                     L["C"], z.data_ptr(), h.data_ptr(), G.data_ptr(), L["ci"],
+                                     ptr(nxt and nxt["G"]), ptr(nxt and nxt["Q"]), Ln["d"], Ln["k"], Ln["wp"],
+                                     ptr(self.decode.get(i)), logits.data_ptr())
+            if rc:
+                raise RuntimeError("the bf16 C kernels refused a layer (checked at construction: a bug)")
+        return logits.view(B, 1, H, W), [buf["h"].permute(0, 3, 1, 2) for buf in bufs]

@@ -161,5 +161,8 @@ void dt_copy2(long batch, long hw, int C, const float *src, long bs, long cs, lo
     }
 }
 
+/* The bf16 step (dt_bf16_*), where the compiler targets AVX512-BF16. */
+#include "gru_bf16.c"
+
 /* The kernels' interface version: ckernels.py checks it after loading. */
-int dt_version(void) { return 2; }
+int dt_version(void) { return 3; }

@@ -1,0 +1,232 @@
+/* One bf16 ConvGRU step on a CPU with AVX512-BF16: convolutions and elementwise work in one pass each.
+ *
+ * Why not oneDNN: the paper's layers are narrow (16 hidden maps, 18-32 input channels), and at that
+ * width oneDNN's bf16 convolutions reach 1.37x its float32 ones, and the casts, concatenations,
+ * sigmoid, tanh and update between them, as separate torch operations, cost more than the
+ * convolutions (docs/findings.md).  Here each layer is two passes over the grid:
+ *
+ *   gates:  [z | r] = sigmoid(W_g * [x | h] + b_g + map)   z kept (bf16) for the update, bf16(r h)
+ *           written straight into the candidate convolution's input;
+ *   update: c = tanh(W_c * [x | r h] + b_c + map), h <- h + z (c - h) in float32, bf16(h) written
+ *           into this layer's gate input (for the next frame) and the next layer's two inputs, and
+ *           the 1x1 decoder's dot product added to the logits.
+ *
+ * The convolutions are direct: a block of PB output pixels of one row keeps PB x NZ accumulators
+ * of 16 float32 outputs in registers, and each tap and input-channel pair adds, with one
+ * vdpbf16ps, the pair's two bf16 products to all 16 outputs of a vector (weights laid out
+ * [tap][pair][output][2]).  Accumulation is float32, as in oneDNN's bf16 kernels; the state and
+ * the update stay float32.  Rounded to bf16: the convolutions' inputs and weights, the bias maps
+ * and z (each halves the bytes streamed; the step is bound by them once the convolutions run near
+ * the bf16 rate).  Its logits are closer to float32's than those of the torch bf16 path, which
+ * also rounds every convolution's output.
+ *
+ * Layout: the inputs of a layer of dilation d are bf16 NHWC buffers with a zero border of d cells
+ * on every side and PB_MAX spare columns on the right (blocks that run past the grid's last
+ * column read zeros; their outputs are dropped), row stride wp pixels, k channels a pixel (even).
+ * States and logits are unpadded float32 NHWC, z unpadded bf16 NHWC.  Included by gru_kernels.c (one library);
+ * compiled only where the compiler targets AVX512-BF16 (-march=native on such a CPU), else
+ * dt_bf16_supported() returns 0 and the step keeps its torch path.
+ */
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512VL__) && defined(__AVX512BF16__)
+#include <immintrin.h>
+
+typedef uint16_t dt_bf16;
+typedef int32_t __attribute__((may_alias)) dt_pair;  /* two bf16 channels read as one 32-bit word */
+
+/* exp, sigmoid and tanh on 16 lanes: the scalar dt_exp's range reduction and polynomial, 2^n by vscalefps. */
+DT_INLINE __m512 v_exp(__m512 x) {
+    x = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-87.0f)), _mm512_set1_ps(88.0f));
+    __m512 fn = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
+                                     _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+    __m512 r = _mm512_fnmadd_ps(fn, _mm512_set1_ps(0.693359375f), x);
+    r = _mm512_fnmadd_ps(fn, _mm512_set1_ps(-2.12194440e-4f), r);
+    __m512 p = _mm512_set1_ps(1.9875691500e-4f);
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
+    p = _mm512_fmadd_ps(_mm512_mul_ps(p, r), r, _mm512_add_ps(r, _mm512_set1_ps(1.0f)));
+    return _mm512_scalef_ps(p, fn);
+}
+/* 1 / d by vrcp14ps and one Newton step (relative error ~1e-7; d >= 1 here, so no zero or denormal) */
+DT_INLINE __m512 v_recip(__m512 d) {
+    __m512 y = _mm512_rcp14_ps(d);
+    return _mm512_mul_ps(y, _mm512_fnmadd_ps(d, y, _mm512_set1_ps(2.0f)));
+}
+DT_INLINE __m512 v_sigmoid(__m512 a) {
+    return v_recip(_mm512_add_ps(_mm512_set1_ps(1.0f), v_exp(_mm512_sub_ps(_mm512_setzero_ps(), a))));
+}
+DT_INLINE __m512 v_tanh(__m512 a) {
+    const __m512 one = _mm512_set1_ps(1.0f);
+    __m512 r = v_recip(_mm512_add_ps(v_exp(_mm512_add_ps(a, a)), one));
+    return _mm512_fnmadd_ps(_mm512_set1_ps(2.0f), r, one);
+}
+DT_INLINE void store_bf16(dt_bf16 *dst, __m512 v) {
+    _mm256_storeu_si256((__m256i *)dst, (__m256i)_mm512_cvtneps_pbh(v));
+}
+
+DT_INLINE __m512 load_bf16(const dt_bf16 *src) {  /* 16 bf16 -> float32 (exact) */
+    return _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm256_loadu_si256((const __m256i *)src)), 16));
+}
+
+#define DT_PB_MAX 16  /* the widest pixel block: the spare columns each padded row must have */
+
+/* out[j][16 n + i] = start + sum over the 9 taps and k/2 channel pairs, for the PB pixels of a row block
+ * whose top-left input (tap 0) is at `in`; start is the bias map with the bias added (bf16, the
+ * block's first pixel at `map`, NZ x 16 outputs a pixel) or, without a map, the bias.  PB and NZ are constants after inlining (the callers are
+ * inlined into the parallel region, see dt_bf16_gates), so the loops unroll and the PB x NZ
+ * accumulators (16 of the 32 zmm) stay in registers; they are stored once, at the end. */
+DT_INLINE void conv_block(const int PB, const int NZ, float *out, const dt_bf16 *in, long k, long row, int d,
+                          const dt_bf16 *w, const float *bias, const dt_bf16 *map) {
+    __m512 acc[DT_PB_MAX][2];
+    #pragma GCC unroll 16
+    for (int j = 0; j < PB; ++j)
+        #pragma GCC unroll 2
+        for (int n = 0; n < NZ; ++n)
+            acc[j][n] = map ? load_bf16(map + (j * NZ + n) * 16) : _mm512_loadu_ps(bias + 16 * n);
+    const long pairs = k / 2;
+    for (int t = 0; t < 9; ++t) {
+        const dt_bf16 *base = in + (t / 3) * d * row + (t % 3) * d * k;
+        const dt_bf16 *wt = w + (long)t * pairs * NZ * 32;
+        for (long p = 0; p < pairs; ++p) {
+            __m512i wv[2];
+            #pragma GCC unroll 2
+            for (int n = 0; n < NZ; ++n) wv[n] = _mm512_loadu_si512((const void *)(wt + (p * NZ + n) * 32));
+            #pragma GCC unroll 16
+            for (int j = 0; j < PB; ++j) {
+                __m512i x = _mm512_set1_epi32(*(const dt_pair *)(base + j * k + 2 * p));
+                #pragma GCC unroll 2
+                for (int n = 0; n < NZ; ++n) acc[j][n] = _mm512_dpbf16_ps(acc[j][n], (__m512bh)x, (__m512bh)wv[n]);
+            }
+        }
+    }
+    #pragma GCC unroll 16
+    for (int j = 0; j < PB; ++j)
+        #pragma GCC unroll 2
+        for (int n = 0; n < NZ; ++n) _mm512_storeu_ps(out + (j * NZ + n) * 16, acc[j][n]);
+}
+
+/* The gate pass of one layer, inside a parallel region; NZ = 2C / 16.  r h is taken from the bf16
+ * copy of h in the gate input (the convolution just read it, so it is in cache; the product is
+ * rounded to bf16 anyway); z is kept in bf16 for the update pass. */
+DT_INLINE void gates_rows(const int PB, const int NZ, long batch, int H, int W, int d, long k, long wp,
+                          const dt_bf16 *G, const dt_bf16 *w, const float *bias, const dt_bf16 *map,
+                          dt_bf16 *z, dt_bf16 *Q, int ci) {
+    const int C = NZ * 8, half = NZ / 2;
+    const long row = wp * k, image = (H + 2L * d) * row;
+    #pragma omp for collapse(2) schedule(static)
+    for (long b = 0; b < batch; ++b)
+        for (int y = 0; y < H; ++y)
+            for (int x0 = 0; x0 < W; x0 += PB) {
+                float acc[DT_PB_MAX * 32] __attribute__((aligned(64)));
+                conv_block(PB, NZ, acc, G + b * image + y * row + x0 * k, k, row, d, w, bias,
+                           map ? map + ((long)y * W + x0) * NZ * 16 : 0);
+                const int m = W - x0 < PB ? W - x0 : PB;
+                for (int j = 0; j < m; ++j) {
+                    const long px = (b * H + y) * (long)W + x0 + j, centre = b * image + (y + d) * row + (x0 + j + d) * k + ci;
+                    #pragma GCC unroll 2
+                    for (int n = 0; n < half; ++n) {
+                        __m512 zg = v_sigmoid(_mm512_load_ps(acc + (j * NZ + n) * 16));
+                        __m512 rg = v_sigmoid(_mm512_load_ps(acc + (j * NZ + half + n) * 16));
+                        store_bf16(z + px * C + 16 * n, zg);
+                        store_bf16(Q + centre + 16 * n, _mm512_mul_ps(rg, load_bf16(G + centre + 16 * n)));
+                    }
+                }
+            }
+}
+
+/* The update pass of one layer, inside a parallel region; NZ = C / 16.  Gn/Qn: the next layer's
+ * inputs (dilation dn, kn channels, row stride wpn), or NULL for the top layer; wdec: the
+ * decoder's C weights, or NULL. */
+DT_INLINE void update_rows(const int PB, const int NZ, long batch, int H, int W, int d, long k, long wp,
+                           const dt_bf16 *Q, const dt_bf16 *w, const float *bias, const dt_bf16 *map,
+                           const dt_bf16 *z, float *h, dt_bf16 *G, int ci, dt_bf16 *Gn, dt_bf16 *Qn, int dn,
+                           long kn, long wpn, const float *wdec, float *logits) {
+    const int C = NZ * 16;
+    const long row = wp * k, image = (H + 2L * d) * row;
+    const long rown = wpn * kn, imagen = (H + 2L * dn) * rown;
+    #pragma omp for collapse(2) schedule(static)
+    for (long b = 0; b < batch; ++b)
+        for (int y = 0; y < H; ++y)
+            for (int x0 = 0; x0 < W; x0 += PB) {
+                float acc[DT_PB_MAX * 32] __attribute__((aligned(64)));
+                conv_block(PB, NZ, acc, Q + b * image + y * row + x0 * k, k, row, d, w, bias,
+                           map ? map + ((long)y * W + x0) * NZ * 16 : 0);
+                const int m = W - x0 < PB ? W - x0 : PB;
+                for (int j = 0; j < m; ++j) {
+                    const long px = (b * H + y) * (long)W + x0 + j;
+                    dt_bf16 *g = G + b * image + (y + d) * row + (x0 + j + d) * k + ci;
+                    const long pn = b * imagen + (y + dn) * rown + (x0 + j + dn) * kn;
+                    __m512 dot = _mm512_setzero_ps();
+                    #pragma GCC unroll 2
+                    for (int n = 0; n < NZ; ++n) {
+                        __m512 c = v_tanh(_mm512_load_ps(acc + (j * NZ + n) * 16));
+                        __m512 hv = _mm512_loadu_ps(h + px * C + 16 * n);
+                        __m512 hn = _mm512_fmadd_ps(load_bf16(z + px * C + 16 * n), _mm512_sub_ps(c, hv), hv);
+                        _mm512_storeu_ps(h + px * C + 16 * n, hn);
+                        store_bf16(g + 16 * n, hn);
+                        if (Gn) {
+                            store_bf16(Gn + pn + 16 * n, hn);
+                            store_bf16(Qn + pn + 16 * n, hn);
+                        }
+                        if (wdec) dot = _mm512_fmadd_ps(hn, _mm512_loadu_ps(wdec + 16 * n), dot);
+                    }
+                    if (wdec) logits[px] += _mm512_reduce_add_ps(dot);
+                }
+            }
+}
+
+int dt_bf16_supported(void) { return 1; }
+
+/* Entry points, C = 16 (every ConvGRU of the paper): the gates (NZ = 2 vectors a pixel) in blocks
+ * of 8 pixels, the candidate (NZ = 1) in blocks of 16; another C returns -1 and the caller keeps its
+ * torch path.  bias: the convolution's float32 bias; map: its bias map plus the bias, bf16 (rows,
+ * cols, outputs), or NULL.  The parallel region opens here and the bodies are inlined into
+ * it with their constants (the compiler outlines a region's body before it inlines: constants
+ * passed into a function that opens its own region would not reach the loops). */
+int dt_bf16_gates(long batch, int H, int W, int d, long k, long wp, const dt_bf16 *G, const dt_bf16 *w,
+                  const float *bias, const dt_bf16 *map, int C, dt_bf16 *z, dt_bf16 *Q, int ci) {
+    if (C != 16 || k % 2) return -1;
+    #pragma omp parallel
+    gates_rows(8, 2, batch, H, W, d, k, wp, G, w, bias, map, z, Q, ci);
+    return 0;
+}
+
+int dt_bf16_update(long batch, int H, int W, int d, long k, long wp, const dt_bf16 *Q, const dt_bf16 *w,
+                   const float *bias, const dt_bf16 *map, int C, const dt_bf16 *z, float *h, dt_bf16 *G, int ci,
+                   dt_bf16 *Gn, dt_bf16 *Qn, int dn, long kn, long wpn, const float *wdec, float *logits) {
+    if (C != 16 || k % 2) return -1;
+    #pragma omp parallel
+    update_rows(16, 1, batch, H, W, d, k, wp, Q, w, bias, map, z, h, G, ci, Gn, Qn, dn, kn, wpn, wdec, logits);
+    return 0;
+}
+
+/* The frame x (batch images, ci channels, H x W; element (b, c, y, x) at x[b bs + c cs + (y W + x) ps])
+ * into the first layer's two inputs' first ci channels, as bf16. */
+void dt_bf16_input(long batch, int H, int W, int ci, const float *x, long bs, long cs, long ps,
+                   dt_bf16 *G, dt_bf16 *Q, int d, long k, long wp) {
+    const long row = wp * k, image = (H + 2L * d) * row;
+    #pragma omp parallel for collapse(2) schedule(static)
+    for (long b = 0; b < batch; ++b)
+        for (int y = 0; y < H; ++y)
+            for (int xx = 0; xx < W; ++xx) {
+                const long dst = b * image + (y + d) * row + (xx + d) * k;
+                for (int c = 0; c < ci; ++c) {
+                    float v = x[b * bs + c * cs + ((long)y * W + xx) * ps];
+                    uint32_t bits;
+                    memcpy(&bits, &v, sizeof bits);
+                    /* round to nearest even, as vcvtneps2bf16 (inputs are finite: checked frames) */
+                    dt_bf16 r = (dt_bf16)((bits + 0x7fffu + ((bits >> 16) & 1u)) >> 16);
+                    G[dst + c] = r;
+                    Q[dst + c] = r;
+                }
+            }
+}
+
+#else
+int dt_bf16_supported(void) { return 0; }
+int dt_bf16_gates(void) { return -1; }
+int dt_bf16_update(void) { return -1; }
+void dt_bf16_input(void) {}
+#endif
