@@ -51,10 +51,15 @@ _SIGNATURES = {
     "dt_copy2": [_L, _L, _I, _P, _L, _L, _L, _P, _L, _P, _L],
 }
 # The bf16 step (gru_bf16.c): present in every build, working only where dt_bf16_supported() is 1.
+class BF16Layer(ctypes.Structure):
+    """One layer's operands of ``dt_bf16_step`` (``dt_bf16_layer`` in gru_bf16.c, field for field)."""
+
+    _fields_ = [(name, ctypes.c_long) for name in ("d", "k", "wp", "ci", "C")] + [
+        (name, ctypes.c_void_p) for name in ("G", "Q", "wg", "wc", "bg", "bc", "mg", "mc", "h", "wdec")]
+
+
 _BF16_SIGNATURES = {
-    "dt_bf16_gates": ([_L, _I, _I, _I, _L, _L, _P, _P, _P, _P, _I, _P, _P, _I], _I),
-    "dt_bf16_update": ([_L, _I, _I, _I, _L, _L, _P, _P, _P, _P, _I, _P, _P, _P, _I, _P, _P, _I, _L, _L, _P, _P], _I),
-    "dt_bf16_input": ([_L, _I, _I, _I, _P, _L, _L, _L, _P, _P, _I, _L, _L], None),
+    "dt_bf16_step": ([_L, _I, _I, _I, ctypes.POINTER(BF16Layer), _P, _P, _L, _L, _L, _P], _I),
 }
 
 _loaded: ctypes.CDLL | None = None

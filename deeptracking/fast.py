@@ -378,6 +378,7 @@ class _Bf16Kernels:
         return b.contiguous(), (bias_map.detach().float()[0].permute(1, 2, 0) + b).to(torch.bfloat16).contiguous()
 
     def _buffers_for(self, B: int):
+        """Per batch size: each layer's buffers, the z scratch map, and the kernel's layer table."""
         if self._buffers is None or self._buffers[0] != B:
             H, W = self.H, self.W
             bufs = []
@@ -386,7 +387,14 @@ class _Bf16Kernels:
                 bufs.append(dict(G=torch.zeros(shape, dtype=torch.bfloat16), Q=torch.zeros(shape, dtype=torch.bfloat16),
                                  h=torch.zeros(B, H, W, L["C"])))
             z = torch.empty(B, H, W, max(L["C"] for L in self.layers), dtype=torch.bfloat16)
-            self._buffers = (B, bufs, z)
+            ptr = lambda t: None if t is None else t.data_ptr()
+            table = (ckernels.BF16Layer * len(self.layers))(*[
+                ckernels.BF16Layer(L["d"], L["k"], L["wp"], L["ci"], L["C"], buf["G"].data_ptr(), buf["Q"].data_ptr(),
+                                   L["wg"].data_ptr(), L["wc"].data_ptr(), L["gates_init"][0].data_ptr(),
+                                   L["candidate_init"][0].data_ptr(), ptr(L["gates_init"][1]), ptr(L["candidate_init"][1]),
+                                   buf["h"].data_ptr(), ptr(self.decode.get(i)))
+                for i, (L, buf) in enumerate(zip(self.layers, bufs))])
+            self._buffers = (B, bufs, z, table)
         return self._buffers[1:]
 
     def _load_state(self, bufs, state) -> None:
@@ -405,27 +413,13 @@ class _Bf16Kernels:
     def __call__(self, lib, x: torch.Tensor, state):
         B = x.shape[0]
         H, W = self.H, self.W
-        bufs, z = self._buffers_for(B)
+        bufs, z, table = self._buffers_for(B)
         self._load_state(bufs, state)
-        first, L0 = bufs[0], self.layers[0]
         if x.dtype != torch.float32 or x.stride(2) != W * x.stride(3):
             x = x.float().contiguous()
-        lib.dt_bf16_input(B, H, W, L0["ci"], x.data_ptr(), x.stride(0), x.stride(1), x.stride(3),
-                          first["G"].data_ptr(), first["Q"].data_ptr(), L0["d"], L0["k"], L0["wp"])
         logits = self.decode_bias.expand(B, H, W).clone()
-        ptr = lambda t: None if t is None else t.data_ptr()
-        n = len(self.layers)
-        for i, (L, buf) in enumerate(zip(self.layers, bufs)):
-            G, Q, h = buf["G"], buf["Q"], buf["h"]
-            nxt = bufs[i + 1] if i + 1 < n else None
-            Ln = self.layers[i + 1] if nxt is not None else L
-            (gb, gm), (cb, cm) = L["gates_init"], L["candidate_init"]
-            rc = lib.dt_bf16_gates(B, H, W, L["d"], L["k"], L["wp"], G.data_ptr(), L["wg"].data_ptr(), gb.data_ptr(), ptr(gm),
-                                   L["C"], z.data_ptr(), Q.data_ptr(), L["ci"])
-            rc |= lib.dt_bf16_update(B, H, W, L["d"], L["k"], L["wp"], Q.data_ptr(), L["wc"].data_ptr(), cb.data_ptr(), ptr(cm),
-                                     L["C"], z.data_ptr(), h.data_ptr(), G.data_ptr(), L["ci"],
-                                     ptr(nxt and nxt["G"]), ptr(nxt and nxt["Q"]), Ln["d"], Ln["k"], Ln["wp"],
-                                     ptr(self.decode.get(i)), logits.data_ptr())
-            if rc:
-                raise RuntimeError("the bf16 C kernels refused a layer (checked at construction: a bug)")
+        rc = lib.dt_bf16_step(B, H, W, len(self.layers), table, z.data_ptr(), x.data_ptr(), x.stride(0), x.stride(1),
+                              x.stride(3), logits.data_ptr())
+        if rc:
+            raise RuntimeError("the bf16 C kernels refused a layer (checked at construction: a bug)")
         return logits.view(B, 1, H, W), [buf["h"].permute(0, 3, 1, 2) for buf in bufs]

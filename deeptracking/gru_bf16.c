@@ -177,56 +177,67 @@ DT_INLINE void update_rows(const int PB, const int NZ, long batch, int H, int W,
             }
 }
 
-int dt_bf16_supported(void) { return 1; }
+/* One layer's operands, as deeptracking/fast.py packs them (a ctypes Structure of the same fields). */
+typedef struct {
+    long d, k, wp, ci, C;      /* dilation; channels a pixel of G and Q (even); their row stride (pixels); x's channels; h's */
+    dt_bf16 *G, *Q;            /* the gate and candidate convolutions' inputs [x | h] and [x | r h] */
+    const dt_bf16 *wg, *wc;    /* packed weights [tap][pair][output][2] */
+    const float *bg, *bc;      /* biases */
+    const dt_bf16 *mg, *mc;    /* bias maps plus bias (rows, cols, outputs), or NULL */
+    float *h;                  /* the state (batch, rows, cols, C) */
+    const float *wdec;         /* the decoder's weights for this layer's maps, or NULL */
+} dt_bf16_layer;
 
-/* Entry points, C = 16 (every ConvGRU of the paper): the gates (NZ = 2 vectors a pixel) in blocks
- * of 8 pixels, the candidate (NZ = 1) in blocks of 16; another C returns -1 and the caller keeps its
- * torch path.  bias: the convolution's float32 bias; map: its bias map plus the bias, bf16 (rows,
- * cols, outputs), or NULL.  The parallel region opens here and the bodies are inlined into
- * it with their constants (the compiler outlines a region's body before it inlines: constants
- * passed into a function that opens its own region would not reach the loops). */
-int dt_bf16_gates(long batch, int H, int W, int d, long k, long wp, const dt_bf16 *G, const dt_bf16 *w,
-                  const float *bias, const dt_bf16 *map, int C, dt_bf16 *z, dt_bf16 *Q, int ci) {
-    if (C != 16 || k % 2) return -1;
-    #pragma omp parallel
-    gates_rows(8, 2, batch, H, W, d, k, wp, G, w, bias, map, z, Q, ci);
-    return 0;
-}
-
-int dt_bf16_update(long batch, int H, int W, int d, long k, long wp, const dt_bf16 *Q, const dt_bf16 *w,
-                   const float *bias, const dt_bf16 *map, int C, const dt_bf16 *z, float *h, dt_bf16 *G, int ci,
-                   dt_bf16 *Gn, dt_bf16 *Qn, int dn, long kn, long wpn, const float *wdec, float *logits) {
-    if (C != 16 || k % 2) return -1;
-    #pragma omp parallel
-    update_rows(16, 1, batch, H, W, d, k, wp, Q, w, bias, map, z, h, G, ci, Gn, Qn, dn, kn, wpn, wdec, logits);
-    return 0;
-}
-
-/* The frame x (batch images, ci channels, H x W; element (b, c, y, x) at x[b bs + c cs + (y W + x) ps])
- * into the first layer's two inputs' first ci channels, as bf16. */
-void dt_bf16_input(long batch, int H, int W, int ci, const float *x, long bs, long cs, long ps,
-                   dt_bf16 *G, dt_bf16 *Q, int d, long k, long wp) {
-    const long row = wp * k, image = (H + 2L * d) * row;
-    #pragma omp parallel for collapse(2) schedule(static)
+/* The frame x (batch images, ci channels; element (b, c, y, x) at x[b bs + c cs + (y W + x) ps]) into
+ * the first layer's two inputs' first ci channels, as bf16; inside a parallel region. */
+DT_INLINE void input_rows(long batch, int H, int W, const dt_bf16_layer *L, const float *x, long bs, long cs, long ps) {
+    const long row = L->wp * L->k, image = (H + 2 * L->d) * row;
+    #pragma omp for collapse(2) schedule(static)
     for (long b = 0; b < batch; ++b)
         for (int y = 0; y < H; ++y)
             for (int xx = 0; xx < W; ++xx) {
-                const long dst = b * image + (y + d) * row + (xx + d) * k;
-                for (int c = 0; c < ci; ++c) {
+                const long dst = b * image + (y + L->d) * row + (xx + L->d) * L->k;
+                for (int c = 0; c < L->ci; ++c) {
                     float v = x[b * bs + c * cs + ((long)y * W + xx) * ps];
                     uint32_t bits;
                     memcpy(&bits, &v, sizeof bits);
                     /* round to nearest even, as vcvtneps2bf16 (inputs are finite: checked frames) */
                     dt_bf16 r = (dt_bf16)((bits + 0x7fffu + ((bits >> 16) & 1u)) >> 16);
-                    G[dst + c] = r;
-                    Q[dst + c] = r;
+                    L->G[dst + c] = r;
+                    L->Q[dst + c] = r;
                 }
             }
 }
 
+int dt_bf16_supported(void) { return 1; }
+
+/* One step of an n-layer stack: the frame x in, each layer's gate and update passes, logits += the
+ * decoder's dot products (the caller starts them at its bias and map).  z: scratch (batch, rows,
+ * cols, 16) bf16.  Layers of C = 16 (every ConvGRU of the paper): the gates (NZ = 2 vectors a
+ * pixel) in blocks of 8 pixels, the candidate (NZ = 1) in blocks of 16; any other layer returns -1
+ * before computing anything, and the caller keeps its torch path.  One parallel region for the
+ * step (the omp for loops' barriers order the passes), its bodies inlined into it with their
+ * constants (the compiler outlines a region's body before it inlines: constants passed into a
+ * function that opens its own region would not reach the loops). */
+int dt_bf16_step(long batch, int H, int W, int n, const dt_bf16_layer *L, dt_bf16 *z,
+                 const float *x, long bs, long cs, long ps, float *logits) {
+    for (int i = 0; i < n; ++i)
+        if (L[i].C != 16 || L[i].k % 2 || (i + 1 < n && L[i + 1].ci != L[i].C)) return -1;
+    #pragma omp parallel
+    {
+        input_rows(batch, H, W, &L[0], x, bs, cs, ps);
+        for (int i = 0; i < n; ++i) {
+            const dt_bf16_layer *l = &L[i], *next = i + 1 < n ? &L[i + 1] : 0;
+            gates_rows(8, 2, batch, H, W, l->d, l->k, l->wp, l->G, l->wg, l->bg, l->mg, z, l->Q, l->ci);
+            update_rows(16, 1, batch, H, W, l->d, l->k, l->wp, l->Q, l->wc, l->bc, l->mc, z, l->h, l->G, l->ci,
+                        next ? next->G : 0, next ? next->Q : 0, next ? next->d : 0, next ? next->k : 0,
+                        next ? next->wp : 0, l->wdec, logits);
+        }
+    }
+    return 0;
+}
+
 #else
 int dt_bf16_supported(void) { return 0; }
-int dt_bf16_gates(void) { return -1; }
-int dt_bf16_update(void) { return -1; }
-void dt_bf16_input(void) {}
+int dt_bf16_step(void) { return -1; }
 #endif
