@@ -28,6 +28,7 @@ from typing import Iterable
 import numpy as np
 
 from trackcmp import se2
+from trackcmp.errors import BadField
 from trackcmp.geometry import GridGeometry
 
 METRICS = (
@@ -55,7 +56,7 @@ def mot_summary(frames: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     import motmetrics as mm
 
     if not (max_distance_m > 0):
-        raise ValueError(f"max_distance_m must be positive; got {max_distance_m}")
+        raise BadField("max_distance_m", f"must be positive; got {max_distance_m}")
     acc = mm.MOTAccumulator(auto_id=True)
     n = 0
     for gt_ids, gt_xy, hyp_ids, hyp_xy in frames:
@@ -148,11 +149,11 @@ class KittiRules:
 
     def __post_init__(self):
         if self.match not in ("dist", "iou"):
-            raise ValueError(f"match must be 'dist' or 'iou'; got {self.match!r}")
+            raise BadField("match", f"must be 'dist' or 'iou'; got {self.match!r}")
         if not self.max_distance_m > 0:
-            raise ValueError(f"max_distance_m must be positive; got {self.max_distance_m}")
+            raise BadField("max_distance_m", f"must be positive; got {self.max_distance_m}")
         if not 0 < self.min_iou <= 1:
-            raise ValueError(f"min_iou must lie in (0, 1]; got {self.min_iou}")
+            raise BadField("min_iou", f"must lie in (0, 1]; got {self.min_iou}")
 
     @classmethod
     def none(cls, match: str = "dist", **kw) -> "KittiRules":

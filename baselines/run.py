@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from trackcmp import se2
+from trackcmp.errors import BadField
 from trackcmp.evaluation import EvaluationConfig, evaluate, split_frames
 from trackcmp.sequence import Sequence
 
@@ -31,9 +32,9 @@ from .mot import mot_summary, observed_objects
 def split_range(frames: int, split: str, train_fraction: float = 0.5) -> tuple[int, int]:
     """(start, stop) frame range of ``split`` in ``train | test | all``."""
     if not (0 < train_fraction < 1):
-        raise ValueError(f"train_fraction must lie in (0, 1); got {train_fraction}")
+        raise BadField("train_fraction", f"must lie in (0, 1); got {train_fraction}")
     if split not in ("train", "test", "all"):
-        raise ValueError(f"split must be 'train', 'test' or 'all'; got {split!r}")
+        raise BadField("split", f"must be 'train', 'test' or 'all'; got {split!r}")
     return split_frames(frames, split, 1.0 - train_fraction)
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from trackcmp.errors import BadField
 from trackcmp.evaluation import EvaluationConfig, evaluate
 from trackcmp.evaluation.results import TARGET_TITLES, headline_target
 from trackcmp.sequence import Sequence
@@ -86,7 +87,7 @@ def evaluator_objective(seq: Sequence, name: str, tracker, split: str, train_fra
     (the target scored, F1 at +1 and at +``blanked``): ``objective`` is ``headline`` (the target the
     evaluator leads with on this sequence) or a target name.  The objective of every classical tuner."""
     if objective not in ("headline", "moving", "dynamic", "visible"):
-        raise ValueError(f"objective must be headline, moving, dynamic or visible here; got {objective!r}")
+        raise BadField("objective", f"must be headline, moving, dynamic or visible here; got {objective!r}")
     ev = EvaluationConfig(shown=shown, hidden=blanked, split=split, test_fraction=1.0 - train_fraction, bootstrap=0,
                           examples=0, max_windows=max_windows)
     results, _ = evaluate(seq, {name: tracker}, ev, progress=False)
@@ -110,7 +111,7 @@ def score(
 ) -> tuple[float, dict]:
     """Objective (higher is better) of one config on ``split`` (train, or all for validation worlds), and its parts."""
     if objective not in OBJECTIVES:
-        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}; got {objective!r}")
+        raise BadField("objective", f"must be one of {', '.join(OBJECTIVES)}; got {objective!r}")
     if split not in ("train", "all"):
         raise ValueError(f"tune on the train split (or on validation worlds, all), never on {split!r}")
     tracker = KalmanOccupancyTracker(config)
@@ -149,7 +150,7 @@ def tune(
     """Random search on ``split`` (the training split, or ``all`` of a validation sequence); returns (best
     config, all trials best-first)."""
     if trials < 1:
-        raise ValueError(f"trials must be at least 1; got {trials}")
+        raise BadField("trials", f"must be at least 1; got {trials}")
     if split not in ("train", "all"):
         raise ValueError(f"tune on the train split (or on validation worlds, all), never on {split!r}: a tuned score reported as unseen")
     start, stop = split_range(seq.frames, split, train_fraction)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from trackcmp.errors import BadField
 from trackcmp.sequence import Sequence
 
 from .dogma import DogmaConfig, DogmaTracker
@@ -72,7 +73,7 @@ def tune(
 ) -> tuple[DogmaConfig, list[dict]]:
     """Random search on ``split`` (``train`` or, for validation data, ``all``); returns (best config, all trials best-first)."""
     if trials < 1:
-        raise ValueError(f"trials must be at least 1; got {trials}")
+        raise BadField("trials", f"must be at least 1; got {trials}")
     if split == "test":
         raise ValueError("tuning on the test split would report a tuned score as unseen: tune on train (or on validation worlds, all)")
     base = config_for(seq, base)

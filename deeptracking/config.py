@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 
+from trackcmp.errors import BadField
+
 from .crops import DEFAULT_MARGIN, check_croppable
 from .data import is_moving
 from .models import get_spec
@@ -106,42 +108,47 @@ class TrainConfig:
     prior_init: bool = True
 
     def validate(self) -> "TrainConfig":
-        get_spec(self.arch)
+        """This config, or :class:`~trackcmp.errors.BadField` naming the field of a bad value (the
+        command line names its option instead)."""
+        try:
+            get_spec(self.arch)
+        except ValueError as e:
+            raise BadField("arch", f": {e}") from None
         if self.optimizer not in ("adam", "adagrad"):
-            raise ValueError(f"optimizer must be 'adam' or 'adagrad'; got {self.optimizer!r}")
+            raise BadField("optimizer", f"must be 'adam' or 'adagrad'; got {self.optimizer!r}")
         for name in ("seq_len", "batch", "steps", "val_every", "checkpoint_every", "val_windows"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be at least 1; got {getattr(self, name)}")
+                raise BadField(name, f"must be at least 1; got {getattr(self, name)}")
         if not (0.0 < self.val_fraction < 1.0):
-            raise ValueError(f"val_fraction must lie strictly between 0 and 1; got {self.val_fraction}")
+            raise BadField("val_fraction", f"must lie strictly between 0 and 1; got {self.val_fraction}")
         if self.lr is not None and not (self.lr > 0 and math.isfinite(self.lr)):
-            raise ValueError(f"lr must be a positive number; got {self.lr}")
+            raise BadField("lr", f"must be a positive number; got {self.lr}")
         if self.grad_clip < 0:
-            raise ValueError(f"grad_clip must be >= 0; got {self.grad_clip}")
+            raise BadField("grad_clip", f"must be >= 0; got {self.grad_clip}")
         if self.predictable_mask not in ("auto", "on", "off"):
-            raise ValueError(f"predictable_mask must be auto, on or off; got {self.predictable_mask!r}")
+            raise BadField("predictable_mask", f"must be auto, on or off; got {self.predictable_mask!r}")
         if self.predictable_space not in ("visible", "grid"):
-            raise ValueError(f"predictable_space must be visible or grid; got {self.predictable_space!r}")
+            raise BadField("predictable_space", f"must be visible or grid; got {self.predictable_space!r}")
         if self.device not in ("auto", "cpu", "cuda") and not self.device.startswith("cuda:"):
-            raise ValueError(f"device must be auto, cpu or cuda; got {self.device!r}")
+            raise BadField("device", f"must be auto, cpu or cuda; got {self.device!r}")
         if self.time_budget_s is not None and not self.time_budget_s > 0:
-            raise ValueError(f"time_budget_s must be a positive number of seconds; got {self.time_budget_s}")
+            raise BadField("time_budget_s", f"must be a positive number of seconds; got {self.time_budget_s}")
         if (self.shown is None) != (self.hidden is None):
-            raise ValueError("give both shown and hidden, or neither (for the defaults)")
+            raise BadField(("shown", "hidden"), "go together: give both, or neither (for the defaults)")
         if self.shown is not None and (self.shown < 1 or self.hidden < 1):
-            raise ValueError(f"shown and hidden must be at least 1 frame; got {self.shown} / {self.hidden}")
+            raise BadField(("shown", "hidden"), f"must be at least 1 frame; got {self.shown} / {self.hidden}")
         if self.crop is not None:
             check_croppable(get_spec(self.arch), None, int(self.crop), int(self.crop_margin), self.stm)
         if self.fused and self.compile:
-            raise ValueError("choose --fused or --compile, not both")
+            raise BadField(("fused", "compile"), "exclude each other: choose one")
         if not (self.dynamic_weight > 0 and math.isfinite(self.dynamic_weight)):
-            raise ValueError(f"dynamic_weight must be a positive number; got {self.dynamic_weight}")
+            raise BadField("dynamic_weight", f"must be a positive number; got {self.dynamic_weight}")
         if not (self.f1_weight >= 0 and math.isfinite(self.f1_weight)):
-            raise ValueError(f"f1_weight must be a number >= 0; got {self.f1_weight}")
+            raise BadField("f1_weight", f"must be a number >= 0; got {self.f1_weight}")
         if self.f1_cells not in ("visible", "dynamic"):
-            raise ValueError(f"f1_cells must be visible or dynamic; got {self.f1_cells!r}")
+            raise BadField("f1_cells", f"must be visible or dynamic; got {self.f1_cells!r}")
         if self.f1_pool not in ("window", "frame"):
-            raise ValueError(f"f1_pool must be window or frame; got {self.f1_pool!r}")
+            raise BadField("f1_pool", f"must be window or frame; got {self.f1_pool!r}")
         return self
 
     @property

@@ -26,6 +26,28 @@ class AlreadyReported(UserError):
     its own one line: the command exits with status 2 and prints no second line."""
 
 
+class BadField(UserError):
+    """A bad value of a config field, raised by a typed config's validation (``TrainConfig``,
+    ``EvaluationConfig``, ``GridConfig`` ...).  ``fields``: the field (or fields) the problem is about;
+    ``problem``: the rest of the sentence ("must be at least 1; got 0").  Its message names the fields,
+    for library users (``lr must be a positive number; got -1.0``); the command line names the options
+    that set them instead (:func:`fail` with the command's table of :mod:`trackcmp.optionnames`)."""
+
+    def __init__(self, fields, problem: str):
+        self.fields = (fields,) if isinstance(fields, str) else tuple(fields)
+        self.problem = problem
+        super().__init__(self.say())
+
+    def __reduce__(self):  # pickled whole (a worker process's error), not from its message
+        return type(self), (self.fields, self.problem)
+
+    def say(self, name=None) -> str:
+        """The message, each field named by ``name(field)`` (default: the field itself)."""
+        names = [name(f) if name else f for f in self.fields]
+        subject = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+        return subject + ("" if self.problem[:1] in ":;," else " ") + self.problem
+
+
 class LimitExceeded(UserError):
     """An input or option beyond a documented bound (grid cells, memory, frame numbers)."""
 
@@ -48,12 +70,19 @@ class DamagedFile(UserError):
     """A truncated or corrupt input file (gzip, bz2, bag); the message names the file and byte offset."""
 
 
-def fail(message) -> NoReturn:
+def fail(message, options: str | None = None) -> NoReturn:
     """The command line's way out of a command: print a clear error and exit with status 2 (bad
     input), without a traceback.  Library code raises :class:`UserError` instead.  ``message``: the
-    text, or the exception caught (an :class:`AlreadyReported` one prints nothing more)."""
+    text, or the exception caught (an :class:`AlreadyReported` one prints nothing more).
+    ``options``: the command whose options set the config fields (a key of
+    :data:`trackcmp.optionnames.OPTIONS`, e.g. ``"train"``): a :class:`BadField` then names the
+    option the user typed (``--shown``), not the field (``shown``)."""
     import typer
 
+    if isinstance(message, BadField) and options is not None:
+        from .optionnames import option_of
+
+        message = message.say(lambda field: option_of(options, field))
     if not isinstance(message, AlreadyReported):
         typer.echo(f"trackcmp: error: {one_line(message) if isinstance(message, BaseException) else message}", err=True)
     raise typer.Exit(code=2)

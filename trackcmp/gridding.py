@@ -25,7 +25,7 @@ import numpy as np
 from . import se2
 from .geometry import GridGeometry
 from .raytrace import cloud_to_grid, scan_to_grid
-from .errors import OutputRefused, WriteFailed
+from .errors import BadField, OutputRefused, WriteFailed
 from .readers.base import Frame, Reader, SourceError
 
 from .odometry.egomotion import METHODS as EGOMOTION_METHODS, matcher_name  # noqa: E402
@@ -63,17 +63,18 @@ class GridConfig:
 
     def __post_init__(self):
         if self.egomotion not in EGOMOTION_METHODS and not Path(self.egomotion).is_file():
-            raise ValueError(f"egomotion must be one of {EGOMOTION_METHODS} or an existing pose file; got {self.egomotion!r}")
+            raise BadField("egomotion", f"must be one of {EGOMOTION_METHODS} or an existing pose file; got {self.egomotion!r}")
         lo, hi = self.band_m
         if not lo < hi:
-            raise ValueError(f"band_m must be (low, high) with low < high; got {self.band_m}")
-        if self.noise_xy_m < 0 or self.noise_yaw_rad < 0:
-            raise ValueError("noise sigmas must be non-negative")
+            raise BadField("band_m", f"must be (low, high) with low < high; got {self.band_m}")
+        for name in ("noise_xy_m", "noise_yaw_rad"):
+            if not getattr(self, name) >= 0:
+                raise BadField(name, f"must be a non-negative sigma; got {getattr(self, name)}")
         from .validate import check_grid_budget, check_positive
 
-        check_positive(self.extent_m, "extent_m (--extent)", allow_none=True)
-        check_positive(self.resolution_m, "resolution_m (--resolution)")
-        check_positive(self.cloud_max_range_m, "cloud_max_range_m (--max-range)")
+        check_positive(self.extent_m, "extent_m", allow_none=True)
+        check_positive(self.resolution_m, "resolution_m")
+        check_positive(self.cloud_max_range_m, "cloud_max_range_m")
         check_positive(self.min_range_m, "min_range_m", allow_zero=True)
         check_positive(self.n_bins, "n_bins")
         check_grid_budget(self.geometry)  # before any frame is read or any grid allocated

@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from .errors import LimitExceeded, SequenceFormatError, UserError
+from .errors import BadField, LimitExceeded, SequenceFormatError, UserError
 
 #: Cells in one grid frame (16.8 M = 4096 x 4096; the paper's grids are 101 x 101).
 DEFAULT_MAX_GRID_CELLS = 4096 * 4096
@@ -59,18 +59,30 @@ def check_grid_budget(geometry, channels: int = 2) -> None:
 
 
 def check_positive(value, name: str, *, allow_none: bool = False, allow_zero: bool = False) -> None:
-    """A finite positive number (or non-negative with ``allow_zero``); ``name`` is the option or field."""
+    """A finite positive number (or non-negative with ``allow_zero``); ``name``: the config field
+    (:class:`~trackcmp.errors.BadField`: the command line names its option)."""
     if value is None:
         if allow_none:
             return
-        raise UserError(f"{name} must be given")
+        raise BadField(name, "must be given")
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise UserError(f"{name} must be a number; got {value!r}") from None
+        raise BadField(name, f"must be a number; got {value!r}") from None
     ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
     if not ok:
-        raise UserError(f"{name} must be a finite {'non-negative' if allow_zero else 'positive'} number; got {value}")
+        raise BadField(name, f"must be a finite {'non-negative' if allow_zero else 'positive'} number; got {value}")
+
+
+def duration(text, field: str) -> float:
+    """Seconds of a duration typed by the user (``"90m"``, ``"1h30m"``, ``"3600"``:
+    :func:`deeptracking.runcontrol.parse_duration`), or :class:`~trackcmp.errors.BadField` naming ``field``."""
+    from deeptracking.runcontrol import parse_duration
+
+    try:
+        return parse_duration(text)
+    except ValueError as e:
+        raise BadField(field, f": {e}") from None
 
 
 def check_finite(array, what: str) -> None:

@@ -90,7 +90,7 @@ def compare(
     try:
         done = run_compare(source, scenario=scenario, frames=frames, seed=seed, split=split, refresh=refresh, **common)
     except _failures() as e:
-        fail(e)
+        fail(e, "compare")
     print_summary(done.results)
     typer.echo(f"report: {done.report['html']}\n        {done.report['markdown']}\nresults: {done.results_path}")
     typer.echo(f"compare finished in {time.perf_counter() - t0:.1f} s")
@@ -104,7 +104,7 @@ def _compare_train(source, split, frames, training: dict, budget: str, start: tu
         cfg = training_config(training, shown=common["shown"], hidden=common["hidden"], budget=budget, progress=common["progress"])
         done = self_train(source, cfg, init=start[0], from_scratch=start[1], test_fraction=test_fraction, **common)
     except _failures() as e:
-        fail(e)
+        fail(e, "compare --train")
     from ..evaluation.results import load_results
 
     for p in done.results:

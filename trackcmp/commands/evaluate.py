@@ -46,6 +46,6 @@ def evaluate(
         config = EvaluationConfig(**{k: v for k, v in options.items() if v is not None})
         path, results = evaluate_to_file(sequence, list(tracker), out, config, progress=progress, egomotion_file=egomotion)
     except (OSError, ValueError, TypeError, RuntimeError, TrackerUnavailable) as e:
-        fail(e)
+        fail(e, "evaluate")
     print_summary(results)
     typer.echo(f"results: {path}")

@@ -68,4 +68,4 @@ def grids(
         finish_grids(report, source, auto_grid=not static_if_still and egomotion == "auto" and extent is None, labels=labels, calib=calib,
                      people_topic=people_topic, people_radius_m=people_radius, echo=typer.echo)
     except (OSError, ValueError) as e:  # UserError is a ValueError
-        fail(e)
+        fail(e, "grids")

@@ -51,7 +51,7 @@ def odometry(
                                              format=format, topic=topic, odom_topic=odom_topic, carmen_log=carmen_log, max_frames=max_frames,
                                              keep_partial=keep_partial, progress=progress)
     except (OSError, ValueError) as e:  # UserError is a ValueError
-        fail(e)
+        fail(e, "odometry")
     for line in run_lines(metrics, result, out):
         typer.echo(line)
     if result.error:

@@ -111,4 +111,4 @@ def detections(
                               false_positives_per_frame=false_positives)
         typer.echo(export_drive_detections(sequence, out, noise, overwrite=overwrite))
     except (OSError, ValueError, KeyError) as e:
-        fail(e)
+        fail(e, "simulate detections")

@@ -75,4 +75,4 @@ def track(
     try:
         job(echo=typer.echo, warn=_err)
     except UserError as e:
-        fail(e)
+        fail(e, "track")

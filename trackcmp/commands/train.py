@@ -77,8 +77,9 @@ def train(
     # metrics.csv or curves.png there is refused; a read-only --out fails now, not at the first checkpoint.
     check_run_output(out, inputs=list(sequence or []) + [init], resume=resume)
     from deeptracking.config import TrainConfig
-    from deeptracking.runcontrol import RunInUse, parse_duration
+    from deeptracking.runcontrol import RunInUse
 
+    from ..validate import duration
     from ..workflows.training import finish_run, train_run
 
     try:
@@ -88,7 +89,7 @@ def train(
             checkpoint_every=checkpoint_every, seed=seed, device=device, bf16=bf16, crop=crop, crop_margin=crop_margin, fused=fused,
             compile=compile_step,
             predictable_mask=predictable_mask, predictable_space=predictable_space, threads=threads, progress=progress,
-            time_budget_s=parse_duration(time_budget) if time_budget else None, prefetch=prefetch,
+            time_budget_s=duration(time_budget, "time_budget_s") if time_budget else None, prefetch=prefetch,
             dynamic_weight=dynamic_weight, f1_weight=f1_weight, f1_cells=f1_cells, f1_pool=f1_pool, loss_on_shown=loss_on_shown, prior_init=prior_init,
         ).validate()
         stream = dict(world_frames=world_frames, pool=world_pool, uses_per_world=world_uses, val_worlds=val_worlds, workers=data_workers,
@@ -97,7 +98,7 @@ def train(
                            val_world_ranges=val_world_ranges, egomotion=egomotion, extent=extent, cache=cache, resume=resume,
                            init=init, progress=progress, echo=typer.echo)
     except (ValueError, TypeError, FileNotFoundError, FileExistsError, RunInUse, RuntimeError) as e:  # a bug keeps its traceback
-        fail(e)
+        fail(e, "train")
     if int(os.environ.get("RANK", "0")) == 0:
         for line in finish_run(result, out, arch, stm):
             typer.echo(line)

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..errors import BadField
 from ..sequence import Sequence
 
 SPLITS = ("all", "train", "test")
@@ -84,33 +85,34 @@ class EvaluationConfig:
         for name in ("shown", "hidden", "stride", "max_windows"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, (int, np.integer)) or v < 1):
-                raise ValueError(f"{name} must be a positive whole number of frames; got {v!r}")
+                unit = "windows" if name == "max_windows" else "frames"
+                raise BadField(name, f"must be a positive whole number of {unit}; got {v!r}")
         if self.split not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS}; got {self.split!r}")
+            raise BadField("split", f"must be one of {SPLITS}; got {self.split!r}")
         if not (0.0 < self.test_fraction < 1.0):
-            raise ValueError(f"test_fraction must lie strictly between 0 and 1; got {self.test_fraction}")
+            raise BadField("test_fraction", f"must lie strictly between 0 and 1; got {self.test_fraction}")
         if not (0.0 < self.threshold < 1.0):
-            raise ValueError(f"threshold must lie strictly between 0 and 1; got {self.threshold}")
+            raise BadField("threshold", f"must lie strictly between 0 and 1; got {self.threshold}")
         if self.predictable_mask not in ("auto", "on", "off"):
-            raise ValueError(f"predictable_mask must be auto, on or off; got {self.predictable_mask!r}")
+            raise BadField("predictable_mask", f"must be auto, on or off; got {self.predictable_mask!r}")
         if self.bootstrap < 0:
-            raise ValueError(f"bootstrap must be >= 0 resamples; got {self.bootstrap}")
+            raise BadField("bootstrap", f"must be >= 0 resamples; got {self.bootstrap}")
         if not (0.0 < self.confidence < 1.0):
-            raise ValueError(f"confidence must lie strictly between 0 and 1; got {self.confidence}")
+            raise BadField("confidence", f"must lie strictly between 0 and 1; got {self.confidence}")
         if self.examples < 0:
-            raise ValueError(f"examples must be >= 0; got {self.examples}")
+            raise BadField("examples", f"must be >= 0; got {self.examples}")
         if self.batched not in ("auto", "on", "off"):
-            raise ValueError(f"batched must be auto, on or off; got {self.batched!r}")
+            raise BadField("batched", f"must be auto, on or off; got {self.batched!r}")
         if not (0.0 < self.static_share < 1.0):
-            raise ValueError(f"static_share must lie strictly between 0 and 1; got {self.static_share}")
+            raise BadField("static_share", f"must lie strictly between 0 and 1; got {self.static_share}")
         if self.static_margin_cells < 0:
-            raise ValueError(f"static_margin_cells must be >= 0; got {self.static_margin_cells}")
+            raise BadField("static_margin_cells", f"must be >= 0; got {self.static_margin_cells}")
         if not (self.episode_near_m >= 0):
-            raise ValueError(f"episode_near_m must be >= 0 metres; got {self.episode_near_m}")
+            raise BadField("episode_near_m", f"must be >= 0 metres; got {self.episode_near_m}")
         if not (np.isfinite(self.moving_speed_mps) and self.moving_speed_mps > 0):
-            raise ValueError(f"moving_speed_mps must be a positive speed in m/s; got {self.moving_speed_mps}")
+            raise BadField("moving_speed_mps", f"must be a positive speed in m/s; got {self.moving_speed_mps}")
         if self.chunk_frames < 1:
-            raise ValueError(f"chunk_frames must be >= 1; got {self.chunk_frames}")
+            raise BadField("chunk_frames", f"must be >= 1; got {self.chunk_frames}")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..errors import BadField
 from ..validate import check_positive
 
 
@@ -125,30 +126,30 @@ class OdometryConfig:
 
     def __post_init__(self):
         if self.on_failure not in ("stop", "mark"):
-            raise ValueError(f"on_failure must be 'stop' or 'mark'; got {self.on_failure!r}")
-        check_positive(self.voxel_size_m, "voxel_size_m (--voxel-size)", allow_none=True)
-        check_positive(self.max_range_m, "max_range_m (--max-range)", allow_none=True)
-        check_positive(self.min_range_m, "min_range_m (--min-range)", allow_zero=True)
+            raise BadField("on_failure", f"must be 'stop' or 'mark'; got {self.on_failure!r}")
+        check_positive(self.voxel_size_m, "voxel_size_m", allow_none=True)
+        check_positive(self.max_range_m, "max_range_m", allow_none=True)
+        check_positive(self.min_range_m, "min_range_m", allow_zero=True)
         for name in ("max_speed_mps", "max_yaw_rate_rad_s", "scan_voxel_size_m"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive; got {getattr(self, name)}")
+                raise BadField(name, f"must be positive; got {getattr(self, name)}")
         if self.max_range_m is not None and not self.max_range_m > self.min_range_m:
-            raise ValueError(f"max_range_m ({self.max_range_m}) must exceed min_range_m ({self.min_range_m})")
+            raise BadField(("max_range_m", "min_range_m"), f"must be in order, the maximum above the minimum; got {self.max_range_m} / {self.min_range_m}")
         if self.max_elevation_deg is not None and not -90 < self.max_elevation_deg < 90:
-            raise ValueError(f"max_elevation_deg must lie in (-90, 90) degrees; got {self.max_elevation_deg}")
+            raise BadField("max_elevation_deg", f"must lie in (-90, 90) degrees; got {self.max_elevation_deg}")
         if self.scan_matcher not in ("point-to-line", "kiss-icp"):
-            raise ValueError(f"scan_matcher must be 'point-to-line' or 'kiss-icp'; got {self.scan_matcher!r}")
+            raise BadField("scan_matcher", f"must be 'point-to-line' or 'kiss-icp'; got {self.scan_matcher!r}")
         if self.scan_map_scans < 1 or self.scan_min_points < 3:
             raise ValueError("scan_map_scans must be at least 1 and scan_min_points at least 3")
         if self.scan_map_max_scans < self.scan_map_scans or not self.scan_map_seconds >= 0:
             raise ValueError("scan_map_max_scans must be at least scan_map_scans, and scan_map_seconds at least 0")
         if not 0 < self.scan_velocity_alpha <= 1:
-            raise ValueError(f"scan_velocity_alpha must lie in (0, 1]; got {self.scan_velocity_alpha}")
+            raise BadField("scan_velocity_alpha", f"must lie in (0, 1]; got {self.scan_velocity_alpha}")
         if self.scan_motion_sigma is not None and (len(self.scan_motion_sigma) != 4 or not all(v >= 0 for v in self.scan_motion_sigma)
                                                    or not (self.scan_motion_sigma[0] > 0 and self.scan_motion_sigma[2] > 0)):
-            raise ValueError(f"scan_motion_sigma must be None or 4 sigmas (xy m > 0, xy m/s, yaw rad > 0, yaw rad/s); got {self.scan_motion_sigma}")
+            raise BadField("scan_motion_sigma", f"must be None or 4 sigmas (xy m > 0, xy m/s, yaw rad > 0, yaw rad/s); got {self.scan_motion_sigma}")
         if not 0 <= self.min_inlier_fraction <= 1:
-            raise ValueError(f"min_inlier_fraction must lie in [0, 1]; got {self.min_inlier_fraction}")
+            raise BadField("min_inlier_fraction", f"must lie in [0, 1]; got {self.min_inlier_fraction}")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -73,13 +73,16 @@ class DetectorNoise:
     seed: int = 0
 
     def __post_init__(self):
+        from ..errors import BadField
+
         if self.view not in ("camera", "all"):
-            raise ValueError(f"view must be 'camera' or 'all'; got {self.view!r}")
-        if not 0 <= self.detect_probability <= 1 or not 0 <= self.flip_probability <= 1:
-            raise ValueError("detect_probability and flip_probability must lie in [0, 1]")
+            raise BadField("view", f"must be 'camera' or 'all'; got {self.view!r}")
+        for name in ("detect_probability", "flip_probability"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise BadField(name, f"must lie in [0, 1]; got {getattr(self, name)}")
         for name in ("position_std_m", "range_std_fraction", "height_std_m", "yaw_std_rad", "size_std_fraction", "false_positives_per_frame"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}")
+            if not getattr(self, name) >= 0:
+                raise BadField(name, f"must be >= 0; got {getattr(self, name)}")
 
 
 def calib_text() -> str:

@@ -252,10 +252,11 @@ def training_config(training: dict, *, shown: int | None, hidden: int | None, bu
     """``compare --train``'s :class:`~deeptracking.config.TrainConfig`: the user's ``--train-*`` options
     (``training``, by field name: arch, steps, seed, lr, ...) on the evaluation's schedule (``shown``,
     ``hidden``), within the time ``budget`` (``"10m"``), checkpointing every 50 steps."""
-    from deeptracking.runcontrol import parse_duration
     from deeptracking.config import TrainConfig
 
-    return TrainConfig(**training, shown=shown, hidden=hidden, time_budget_s=parse_duration(budget),
+    from ..validate import duration
+
+    return TrainConfig(**training, shown=shown, hidden=hidden, time_budget_s=duration(budget, "time_budget_s"),
                        progress=progress, checkpoint_every=50).validate()
 
 

@@ -4,22 +4,17 @@
 from __future__ import annotations
 
 from ..errors import UserError
+from ..optionnames import OPTIONS
 
-OPTION_OF_FIELD = {
-    "frames": "--frames", "seed": "--seed", "range_noise_m": "--range-noise", "dropout": "--dropout",
-    "rings": "--rings", "azimuths": "--azimuths", "mean_speed_mps": "--speed", "vehicles": "--vehicles",
-    "pedestrians": "--pedestrians", "pedestrian_rate_hz": "--pedestrian-rate", "car_rate_hz": "--car-rate",
-}
-
-
-def explain(e: Exception) -> str:
-    """A one-line reason from a pydantic ValidationError (naming the option) or any ValueError."""
+def explain(e: Exception, options: dict[str, str] | None = None) -> str:
+    """A one-line reason from a pydantic ValidationError (each field named by its option in
+    ``options``, :data:`trackcmp.optionnames.OPTIONS`) or any ValueError."""
     errors = getattr(e, "errors", None)
     if callable(errors):
         parts = []
         for err in errors():
             loc = [str(p) for p in err.get("loc", ())]
-            name = OPTION_OF_FIELD.get(loc[-1], loc[-1]) if loc else ""
+            name = (options or {}).get(loc[-1], loc[-1]) if loc else ""
             parts.append(f"{name}: {err.get('msg')}" if name else str(err.get("msg")))
         return "; ".join(parts)
     return str(e)
@@ -40,7 +35,8 @@ def scenario_config(config_cls, fields: dict, noise_free: bool, range_noise: flo
         )
         return config_cls(**{k: v for k, v in fields.items() if v is not None}, noise=noise)
     except ValueError as e:
-        raise UserError(f"bad option: {explain(e)}") from None
+        options = OPTIONS[f"simulate {config_cls.model_fields['scenario'].default}"]
+        raise UserError(f"bad option: {explain(e, options)}") from None
 
 
 def world_set(split: str, kind: str, count: int | None, first: int, frames: int, ranges_spec: str | None):

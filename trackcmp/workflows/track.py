@@ -20,8 +20,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from ..errors import UserError
+from ..errors import BadField, UserError
 from .sources import Echo, say
+
+
+def _user_error(e: Exception) -> UserError:
+    """``e`` as the one-line error of the command: itself where it is one already (a :class:`BadField`
+    keeps its field, for the command to name its option)."""
+    return e if isinstance(e, UserError) else UserError(str(e))
 
 
 def format_mot(m: dict, what: str = "this class") -> str:
@@ -257,9 +263,11 @@ def run_on_sequence(sequence: Path, *, config: Path | None = None, model: str | 
     from trackcmp.sequence import Sequence
 
     try:
+        if not max_distance > 0:  # checked before the tracking it would score
+            raise BadField("max_distance_m", f"must be positive; got {max_distance}")
         cfg = tracker_config(config, model)
     except (OSError, ValueError) as e:
-        raise UserError(str(e)) from None
+        raise _user_error(e) from None
     try:
         seq = Sequence(sequence)
         if tune:
@@ -268,7 +276,7 @@ def run_on_sequence(sequence: Path, *, config: Path | None = None, model: str | 
             split = "test"
         done = track_sequence(seq, cfg, split, train_fraction)
     except (OSError, ValueError) as e:
-        raise UserError(str(e)) from None
+        raise _user_error(e) from None
     cfg = done.cfg
     echo(f"tracked frames {done.start}..{done.stop - 1} ({split} split) of {sequence} with the {cfg.motion_model} Kalman baseline")
     res = seq.geometry.resolution_m
@@ -297,6 +305,7 @@ def run_dogma_on_sequence(sequence: Path, *, config: Path | None = None, split: 
     from trackcmp.sequence import Sequence
 
     try:
+        split_range(0, split, train_fraction)  # the options, named, before any work
         cfg = DogmaConfig.from_json(config) if config else DogmaConfig()
         seq = Sequence(sequence)
         if tune:
@@ -313,7 +322,7 @@ def run_dogma_on_sequence(sequence: Path, *, config: Path | None = None, split: 
             split = "test"
         value, parts = score(seq, config_for(seq, cfg), split, train_fraction, target=objective)
     except (OSError, ValueError) as e:
-        raise UserError(str(e)) from None
+        raise _user_error(e) from None
     start, stop = split_range(seq.frames, split, train_fraction)
     echo(f"dogma on frames {start}..{stop - 1} ({split} split) of {sequence}: F1 on {TARGET_TITLES[parts['target']]} "
          f"{parts['f1_+1']:.3f} at +1, {parts['f1_+10']:.3f} at +10, {value:.3f} mean over the blanked frames")
@@ -340,7 +349,7 @@ def run_on_detections(detections: Path | None, calib: Path | None, out: Path | N
                            max_elevation=max_elevation, warn=warn)
         write_results(out, done.results)
     except (OSError, ValueError) as e:
-        raise UserError(str(e)) from None
+        raise _user_error(e) from None
     n_tracks, files = len(set(done.results["track_id"].tolist())), done.files
     where = files[0] if len(files) == 1 else f"{detections} ({', '.join(f.parent.name for f in files)})"
     echo(f"{where}: {len(done.detections)} detections -> {len(done.results)} boxes in {n_tracks} tracks, tracked in the {done.frame_note}; wrote {out}")
@@ -352,5 +361,5 @@ def run_on_detections(detections: Path | None, calib: Path | None, out: Path | N
             for obj_type, m in score_boxes(done, lab, rules):
                 echo(f"{obj_type}: " + format_mot(m, obj_type))
         except (OSError, ValueError) as e:
-            raise UserError(str(e)) from None
+            raise _user_error(e) from None
     return done
