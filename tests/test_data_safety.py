@@ -391,7 +391,7 @@ def test_detection_frame_numbers_are_checked_against_the_recording(tmp_path):
 def test_odometry_refuses_a_voxel_size_that_is_not_positive(tmp_path, voxel):
     log = carmen_log(tmp_path / "room.log", frames=3, compress=False)
     r = run("odometry", log, "--out", tmp_path / "odo", "--voxel-size", voxel, "--no-progress")
-    assert r.exit_code == 2 and "voxel_size_m (--voxel-size) must be a finite positive number" in error_line(r)
+    assert r.exit_code == 2 and "--voxel-size must be a finite positive number" in error_line(r)
     assert not (tmp_path / "odo").exists()
 
 
