@@ -16,7 +16,9 @@ Two shapes of output:
   command owns entirely: :func:`check_output`;
 * a *set of files* inside a directory that may hold other things (a report's ``report.md``,
   ``report.html`` and ``figures/``; odometry's pose files): :func:`check_files_output`, then
-  :func:`staged_files` to build them in a hidden staging directory and move each into place.
+  :func:`staged_files` to build them in a hidden staging directory and move each into place.  A
+  report folder is instead built whole beside the old one, the user's files carried into it, and
+  swapped in by one rename (:func:`trackcmp.report.staged_report`, :mod:`trackcmp.swap`).
 """
 
 from __future__ import annotations
@@ -290,23 +292,30 @@ def staged_files(out_dir, *, into_dirs: bool = False, last: str | None = None) -
             if failure is e:
                 raise
             raise failure from None
-        # Everything is complete in the stage before anything moves; the moves are renames in one
-        # file system, so only a kill in that instant (not during the work) can part old and new.
-        # Directories (figures/) first, then the files that refer to them (report.md): a reader never
-        # finds a new report pointing at figures that are not there yet.
-        for entry in sorted(stage.iterdir(), key=lambda p: (p.name == last, not p.is_dir())):
-            target = out_dir / entry.name
-            if entry.is_dir() and into_dirs:
-                for f in sorted(q for q in entry.rglob("*") if not q.is_dir()):
-                    dest = target / f.relative_to(entry)
-                    dest.parent.mkdir(parents=True, exist_ok=True)
-                    os.replace(f, dest)
-            elif entry.is_dir():
-                replace_dir(entry, target)
-            else:
-                os.replace(entry, target)
+        move_entries(stage, out_dir, into_dirs=into_dirs, last=last)
     finally:
         _remove(stage)
+
+
+def move_entries(stage, out_dir, *, into_dirs: bool = False, last: str | None = None) -> None:
+    """Move each entry of the complete ``stage`` into ``out_dir`` (:func:`staged_files`).
+
+    The moves are renames in one file system, so only a kill in that instant (not during the work)
+    can part old and new.  Directories (figures/) first, then the files that refer to them
+    (report.md): a reader never finds a new report pointing at figures that are not there yet.
+    (A report folder is swapped in whole instead where it can be: :mod:`trackcmp.swap`.)"""
+    out_dir = Path(out_dir)
+    for entry in sorted(Path(stage).iterdir(), key=lambda p: (p.name == last, not p.is_dir())):
+        target = out_dir / entry.name
+        if entry.is_dir() and into_dirs:
+            for f in sorted(q for q in entry.rglob("*") if not q.is_dir()):
+                dest = target / f.relative_to(entry)
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(f, dest)
+        elif entry.is_dir():
+            replace_dir(entry, target)
+        else:
+            os.replace(entry, target)
 
 
 def remove_stale(out_dir, previous: Iterable[str], written: Iterable[str], kind: OutputKind) -> list[str]:

@@ -14,8 +14,10 @@ from __future__ import annotations
 import base64
 import datetime as _dt
 import html
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -635,30 +637,69 @@ def write_report(results_paths, out_dir, *, title: str | None = None, gif: bool 
     """
     _checked_results([Path(p) for p in results_paths])  # all checked before writing anything
     out = Path(out_dir)
-    from .outputs import staged_files
-
-    # Built in a staging directory inside ``out`` and moved into place only when complete: a failed
-    # report leaves the old one (or nothing, not an empty figures/) behind.
-    with staged_files(out, last="report.md") as stage:
+    # Built whole beside ``out`` and swapped in only when complete: a failed report leaves the old
+    # one (or nothing, not an empty figures/) behind.
+    with staged_report(out) as stage:
         return render_report(results_paths, out, stage, title=title, gif=gif, embed_figures=embed_figures)
+
+
+@contextmanager
+def staged_report(out_dir) -> Iterator[Path]:
+    """Yield the folder to render a new report of ``out_dir`` into (:func:`render_report`, and
+    compare's results files beside it); when the block succeeds the new report replaces the old
+    one whole, the user's files in ``out_dir`` (those the earlier report did not write, in
+    ``figures/`` too) kept: a reader, or a run killed at any instant, finds the complete old report
+    or the complete new one (:func:`trackcmp.swap.swapped_folder`).  Where the folder cannot be
+    swapped whole (a link, a mount point, a parent that is not writable, ...) the report's entries
+    are moved in one by one, figures first and report.md last (:func:`trackcmp.outputs.staged_files`)."""
+    from . import swap
+    from .atomic import _remove
+    from .outputs import move_entries, staged_files
+
+    out = Path(out_dir)
+    try:
+        swap.check_swappable(out)
+    except swap.CannotSwap:
+        with staged_files(out, last="report.md") as stage:
+            yield stage
+            _carry_users_figures(out, stage / "figures")
+        return
+    build = None
+    try:
+        with swap.swapped_folder(out, _old_report_entries) as build:
+            yield build
+    except swap.CannotSwap:  # a user entry that cannot be carried: the complete report moved entry by entry
+        try:
+            (build / swap.MARKER).unlink()
+            _carry_users_figures(out, build / "figures")
+            move_entries(build, out, last="report.md")
+        finally:
+            _remove(build)
+
+
+def _old_report_entries(old: Path):
+    """The paths of the report folder ``old`` that its report wrote and a new one replaces: the
+    figures its report.md shows (its report.md, report.html and results files are those the new
+    report writes again)."""
+    ours = {f"figures/{name}" for name in report_figures(old)}
+    return ours.__contains__
 
 
 def render_report(results_paths, out_dir, stage, *, shown_as=None, title: str | None = None, gif: bool = True,
                   embed_figures: bool = True) -> dict[str, Path]:
-    """Render the report of ``results_paths`` into ``stage``, a staging directory of ``out_dir``
-    (:func:`trackcmp.outputs.staged_files`), and return the paths it will have in ``out_dir``.
+    """Render the report of ``results_paths`` into ``stage``, the new folder of ``out_dir``
+    (:func:`staged_report`), and return the paths it will have in ``out_dir``.
 
     ``shown_as``: the paths the report names the results files by (default ``results_paths``), for
     results written into the same stage and moved with the report (``compare``).  The files a user
-    put in ``out_dir/figures/`` (those the earlier report's ``report.md`` does not show) are carried
-    into the new ``figures/``, which replaces the old one whole: only the earlier report's own
-    figures are ever removed.
+    put in ``out_dir`` and its ``figures/`` (those the earlier report's ``report.md`` does not show)
+    are carried into the new folder by :func:`staged_report`: only the earlier report's own figures
+    are ever removed.
     """
     paths = [Path(p) for p in results_paths]
     docs = _checked_results(paths)
     out, stage = Path(out_dir), Path(stage)
     _write_into(stage, [Path(p) for p in shown_as] if shown_as else paths, docs, title, gif, embed_figures)
-    _carry_users_figures(out, stage / "figures")
     return {"markdown": out / "report.md", "html": out / "report.html", "figures": out / "figures"}
 
 

@@ -103,8 +103,7 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
     from ..evaluation import EvaluationConfig
     from ..evaluation.registry import learned_entries
     from ..evaluation.session import evaluate_to_file
-    from ..outputs import staged_files
-    from ..report import render_report
+    from ..report import render_report, staged_report
 
     from ..errors import UserError
 
@@ -125,10 +124,10 @@ def compare(source: Path | None = None, *, scenario: str = "intersection", frame
     # A converted recording's section and figures are named after the recording, not the cache entry's hash-keyed name.
     converted = source is not None and Path(seq_path) != Path(source)
     extra = {"sequence_name": Path(source).stem if Path(source).is_file() else Path(source).resolve().name} if converted else None
-    # The results and the report are built together in one staging folder and moved in only when both
-    # are complete: a killed or failed run leaves the old results.json beside the old report, never
-    # the new results beside the old report.
-    with staged_files(out_dir, last="report.md") as stage:
+    # The results and the report are built together in a new folder beside out_dir and swapped in
+    # whole only when both are complete: a killed or failed run leaves the old results.json beside
+    # the old report, never the new results beside the old report.
+    with staged_report(out_dir) as stage:
         staged, results = evaluate_to_file(seq_path, specs, stage / "results.json", config, progress=progress,
                                            skip_incompatible=specs is None, extra=extra)
         echo(f"evaluated {', '.join(results['trackers'])} on {results['protocol']['windows']} windows of {seq_path}")

@@ -302,13 +302,12 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     for w in warnings:
         echo(f"warning: {w}")
     from ..evaluation import EvaluationConfig
-    from ..outputs import staged_files
-    from ..report import render_report
+    from ..report import render_report, staged_report
 
     config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap)
     title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
-    # Results and report built together and moved in only when all are complete (as plain compare).
-    with staged_files(out_dir, last="report.md") as stage:
+    # Results and report built together and swapped in whole only when all are complete (as plain compare).
+    with staged_report(out_dir) as stage:
         staged = _evaluate_parts(plan, [f"deeptracking={ckpt}"] + specs, config, stage, sequences, names, result, ckpt,
                                  progress, echo, warnings=warnings, start=init)
         results_paths = [out_dir / p.name for p in staged]
