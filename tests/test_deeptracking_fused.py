@@ -163,7 +163,7 @@ def test_compiled_and_fused_are_alternatives():
 
     with pytest.raises(ValueError, match="not both"):
         Unrolled(build_model("gru3dilconv_16", GEOM.shape), GEOM, fused=True, compiled=True)
-    with pytest.raises(ValueError, match="--fused or --compile, not both"):
+    with pytest.raises(ValueError, match="fused and compile exclude each other"):  # the fields (train says --fused, --compile)
         TrainConfig(fused=True, compile=True).validate()
 
 
