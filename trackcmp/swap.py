@@ -247,14 +247,16 @@ def swapped_folder(target, skip: Callable[[Path], Callable[[str], bool]]) -> Ite
     build = _swap_name(target)
     _step("mkdir", build)
     build.mkdir()
-    (build / MARKER).write_text(str(os.getpid()))
+    marked = False
     try:
+        (build / MARKER).write_text(str(os.getpid()))
+        marked = True
         yield build
         old, carried = _swap_in(build, target, skip)
     except CannotSwap:
         raise  # the new folder stays complete in ``build``, for the caller to move and remove
     except BaseException as e:
-        if (build / MARKER).exists():  # not swapped in: the old folder is untouched
+        if not marked or (build / MARKER).exists():  # not swapped in: the old folder is untouched
             _remove(build)
         failure = write_error(e, target)
         if failure is e:
