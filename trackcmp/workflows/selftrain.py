@@ -252,10 +252,11 @@ def training_config(training: dict, *, shown: int | None, hidden: int | None, bu
     """``compare --train``'s :class:`~deeptracking.config.TrainConfig`: the user's ``--train-*`` options
     (``training``, by field name: arch, steps, seed, lr, ...) on the evaluation's schedule (``shown``,
     ``hidden``), within the time ``budget`` (``"10m"``), checkpointing every 50 steps."""
-    from deeptracking.runcontrol import parse_duration
     from deeptracking.config import TrainConfig
 
-    return TrainConfig(**training, shown=shown, hidden=hidden, time_budget_s=parse_duration(budget),
+    from ..validate import duration
+
+    return TrainConfig(**training, shown=shown, hidden=hidden, time_budget_s=duration(budget, "time_budget_s"),
                        progress=progress, checkpoint_every=50).validate()
 
 
@@ -301,13 +302,12 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
     for w in warnings:
         echo(f"warning: {w}")
     from ..evaluation import EvaluationConfig
-    from ..outputs import staged_files
-    from ..report import render_report
+    from ..report import render_report, staged_report
 
     config = EvaluationConfig(shown=shown, hidden=hidden, split="all", max_windows=max_windows, bootstrap=bootstrap, bf16=bf16)
     title = f"trackcmp compare --train: {Path(source).name} ({plan.how.split(':')[0]})"
-    # Results and report built together and moved in only when all are complete (as plain compare).
-    with staged_files(out_dir, last="report.md") as stage:
+    # Results and report built together and swapped in whole only when all are complete (as plain compare).
+    with staged_report(out_dir) as stage:
         staged = _evaluate_parts(plan, [f"deeptracking={ckpt}"] + specs, config, stage, sequences, names, result, ckpt,
                                  progress, echo, warnings=warnings, start=init)
         results_paths = [out_dir / p.name for p in staged]
