@@ -112,7 +112,7 @@ def precision_note(info: dict) -> str | None:
     from deeptracking.accel import precision_line
 
     in_bf16 = [n for n in learned if info[n]["precision"] == "bf16"]
-    return precision_line(bool(in_bf16), "cpu", what="learned trackers " + ", ".join(in_bf16 or learned) + " run")
+    return precision_line(bool(in_bf16), "cpu", what="the learned trackers (" + ", ".join(in_bf16 or learned) + ") run")
 
 
 def evaluate_to_file(
