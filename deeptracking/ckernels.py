@@ -54,8 +54,8 @@ _SIGNATURES = {
 class BF16Layer(ctypes.Structure):
     """One layer's operands of ``dt_bf16_step`` (``dt_bf16_layer`` in gru_bf16.c, field for field)."""
 
-    _fields_ = [(name, ctypes.c_long) for name in ("d", "k", "wp", "ci", "C")] + [
-        (name, ctypes.c_void_p) for name in ("G", "Q", "wg", "wc", "bg", "bc", "mg", "mc", "h", "wdec")]
+    _fields_ = [(name, ctypes.c_long) for name in ("d", "ps", "wp", "ci", "C")] + [
+        (name, ctypes.c_void_p) for name in ("B", "wg", "wc", "bg", "bc", "mg", "mc", "h", "wdec")]
 
 
 _BF16_SIGNATURES = {

@@ -319,10 +319,11 @@ class _Bf16Kernels:
     convolves the gates and applies their non-linearity, one that convolves the candidate and
     updates the state, with nothing between them in torch.
 
-    Buffers (per batch size): each layer's two convolution inputs, ``[x | h]`` and ``[x | r h]``, as
-    bf16 NHWC with a zero border of the layer's dilation and spare columns (``gru_bf16.c``); the
-    float32 states (the returned state is views of them, overwritten by the next call, as in float32);
-    one bf16 scratch map for z.  Weights are packed once, [tap][channel pair][output][2].
+    Buffers (per batch size): each layer's input ``[h | x | r h]`` as bf16 NHWC with a zero border of
+    the layer's dilation and spare columns (``gru_bf16.c``), the gate convolution reading its
+    ``[h | x]`` and the candidate's its ``[x | r h]``; the float32 states (the returned state is
+    views of them, overwritten by the next call, as in float32); one bf16 scratch map for z.
+    Weights are packed once, [tap][channel pair][output][2].
     """
 
     SPARE_COLUMNS = 16  # DT_PB_MAX in gru_bf16.c: a pixel block may read this far past the grid
@@ -333,8 +334,9 @@ class _Bf16Kernels:
         if not lib.dt_bf16_supported():
             return "the C compiler does not target AVX512-BF16 on this CPU"
         for cell in model.cells:
-            if cell.hidden_channels != 16 or cell.kernel_size != 3:
-                return f"the bf16 kernels run 3x3 layers of 16 maps; this model has {cell.hidden_channels} maps of {cell.kernel_size}x{cell.kernel_size}"
+            if cell.hidden_channels != 16 or cell.kernel_size != 3 or cell.in_channels % 2:
+                return (f"the bf16 kernels run 3x3 layers of 16 maps on an even number of input channels; this model has a "
+                        f"layer of {cell.hidden_channels} maps of {cell.kernel_size}x{cell.kernel_size} on {cell.in_channels}")
         return None
 
     def __init__(self, model: DeepTrackingGRU):
@@ -343,11 +345,12 @@ class _Bf16Kernels:
         self.layers = []
         for cell in model.cells:
             ci, C, d = cell.in_channels, cell.hidden_channels, cell.dilation
-            k = ci + C + (ci + C) % 2  # channels a pixel, even: vdpbf16ps takes them in pairs
+            gates_w = cell.gates.weight.detach()
             self.layers.append(dict(
-                ci=ci, C=C, d=d, k=k, wp=W + 2 * d + self.SPARE_COLUMNS,
-                wg=self._pack(cell.gates.weight, k), gates_init=self._init(cell.gates, cell.gates_map),
-                wc=self._pack(cell.candidate.weight, k), candidate_init=self._init(cell.candidate, cell.candidate_map),
+                ci=ci, C=C, d=d, ps=2 * C + ci, wp=W + 2 * d + self.SPARE_COLUMNS,
+                # the gate convolution reads [h | x]: its weights' input channels reordered from [x | h]
+                wg=self._pack(torch.cat([gates_w[:, ci:], gates_w[:, :ci]], dim=1)), gates_init=self._init(cell.gates, cell.gates_map),
+                wc=self._pack(cell.candidate.weight), candidate_init=self._init(cell.candidate, cell.candidate_map),
             ))
         w = model.decoder.weight.detach().float()[0, :, 0, 0]
         channels = [c.hidden_channels for c in model.cells]
@@ -360,13 +363,11 @@ class _Bf16Kernels:
         self._buffers = None
 
     @staticmethod
-    def _pack(weight: torch.Tensor, k: int) -> torch.Tensor:
-        w = weight.detach().float()  # (out, in, 3, 3)
+    def _pack(weight: torch.Tensor) -> torch.Tensor:
+        w = weight.detach().float()  # (out, in, 3, 3), in even
         out, cin = w.shape[:2]
-        if k > cin:
-            w = torch.cat([w, w.new_zeros(out, k - cin, 3, 3)], dim=1)
         # (out, pair, 2, ky, kx) -> (ky, kx, pair, out, 2): tap t = 3 ky + kx, as the kernel walks them
-        return w.view(out, k // 2, 2, 3, 3).permute(3, 4, 1, 0, 2).contiguous().to(torch.bfloat16)
+        return w.reshape(out, cin // 2, 2, 3, 3).permute(3, 4, 1, 0, 2).contiguous().to(torch.bfloat16)
 
     @staticmethod
     def _init(conv, bias_map) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -381,15 +382,12 @@ class _Bf16Kernels:
         """Per batch size: each layer's buffers, the z scratch map, and the kernel's layer table."""
         if self._buffers is None or self._buffers[0] != B:
             H, W = self.H, self.W
-            bufs = []
-            for L in self.layers:
-                shape = (B, H + 2 * L["d"], L["wp"], L["k"])
-                bufs.append(dict(G=torch.zeros(shape, dtype=torch.bfloat16), Q=torch.zeros(shape, dtype=torch.bfloat16),
-                                 h=torch.zeros(B, H, W, L["C"])))
+            bufs = [dict(B=torch.zeros(B, H + 2 * L["d"], L["wp"], L["ps"], dtype=torch.bfloat16), h=torch.zeros(B, H, W, L["C"]))
+                    for L in self.layers]
             z = torch.empty(B, H, W, max(L["C"] for L in self.layers), dtype=torch.bfloat16)
             ptr = lambda t: None if t is None else t.data_ptr()
             table = (ckernels.BF16Layer * len(self.layers))(*[
-                ckernels.BF16Layer(L["d"], L["k"], L["wp"], L["ci"], L["C"], buf["G"].data_ptr(), buf["Q"].data_ptr(),
+                ckernels.BF16Layer(L["d"], L["ps"], L["wp"], L["ci"], L["C"], buf["B"].data_ptr(),
                                    L["wg"].data_ptr(), L["wc"].data_ptr(), L["gates_init"][0].data_ptr(),
                                    L["candidate_init"][0].data_ptr(), ptr(L["gates_init"][1]), ptr(L["candidate_init"][1]),
                                    buf["h"].data_ptr(), ptr(self.decode.get(i)))
@@ -399,7 +397,7 @@ class _Bf16Kernels:
 
     def _load_state(self, bufs, state) -> None:
         """Copy a state that is not this object's own (a fresh or warped one) into the float32 states
-        and, rounded to bf16, into each gate input's h channels."""
+        and, rounded to bf16, into each layer's input's h channels."""
         H, W = self.H, self.W
         for L, buf, s in zip(self.layers, bufs, state):
             h = buf["h"]
@@ -407,8 +405,8 @@ class _Bf16Kernels:
             if s.data_ptr() == h.data_ptr() and s.stride() == view.stride():
                 continue
             h.copy_(s.permute(0, 2, 3, 1))
-            d, ci = L["d"], L["ci"]
-            buf["G"][:, d : d + H, d : d + W, ci : ci + L["C"]].copy_(h)
+            d = L["d"]
+            buf["B"][:, d : d + H, d : d + W, : L["C"]].copy_(h)
 
     def __call__(self, lib, x: torch.Tensor, state):
         B = x.shape[0]

@@ -8,8 +8,8 @@
  *   gates:  [z | r] = sigmoid(W_g * [x | h] + b_g + map)   z kept (bf16) for the update, bf16(r h)
  *           written straight into the candidate convolution's input;
  *   update: c = tanh(W_c * [x | r h] + b_c + map), h <- h + z (c - h) in float32, bf16(h) written
- *           into this layer's gate input (for the next frame) and the next layer's two inputs, and
- *           the 1x1 decoder's dot product added to the logits.
+ *           into this layer's input (for the next frame) and the next layer's, and the 1x1
+ *           decoder's dot product added to the logits.
  *
  * The convolutions are direct: a block of PB output pixels of one row keeps PB x NZ accumulators
  * of 16 float32 outputs in registers, and each tap and input-channel pair adds, with one
@@ -20,9 +20,9 @@
  * the bf16 rate).  Its logits are closer to float32's than those of the torch bf16 path, which
  * also rounds every convolution's output.
  *
- * Layout: the inputs of a layer of dilation d are bf16 NHWC buffers with a zero border of d cells
- * on every side and PB_MAX spare columns on the right (blocks that run past the grid's last
- * column read zeros; their outputs are dropped), row stride wp pixels, k channels a pixel (even).
+ * Layout: the input of a layer of dilation d is one bf16 NHWC buffer, [h | x | r h] a pixel (see
+ * dt_bf16_layer), with a zero border of d cells on every side and DT_PB_MAX spare columns on the
+ * right (blocks that run past the grid's last column read zeros; their outputs are dropped).
  * States and logits are unpadded float32 NHWC, z unpadded bf16 NHWC.  Included by gru_kernels.c (one library);
  * compiled only where the compiler targets AVX512-BF16 (-march=native on such a CPU), else
  * dt_bf16_supported() returns 0 and the step keeps its torch path.
@@ -33,7 +33,9 @@
 typedef uint16_t dt_bf16;
 typedef int32_t __attribute__((may_alias)) dt_pair;  /* two bf16 channels read as one 32-bit word */
 
-/* exp, sigmoid and tanh on 16 lanes: the scalar dt_exp's range reduction and polynomial, 2^n by vscalefps. */
+/* exp, sigmoid and tanh on 16 lanes: the scalar dt_exp's range reduction and polynomial, 2^n by vscalefps.
+ * (A degree-4 exp and a bare vrcp14ps for the gates, which are rounded to bf16 anyway, made the step
+ * slower on this CPU, 3.4 against 2.9 ms on one thread: kept float32-accurate.) */
 DT_INLINE __m512 v_exp(__m512 x) {
     x = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-87.0f)), _mm512_set1_ps(88.0f));
     __m512 fn = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
@@ -54,6 +56,10 @@ DT_INLINE __m512 v_recip(__m512 d) {
     __m512 y = _mm512_rcp14_ps(d);
     return _mm512_mul_ps(y, _mm512_fnmadd_ps(d, y, _mm512_set1_ps(2.0f)));
 }
+/* sigmoid for the gates, whose values are rounded to bf16 (8 bits) right after: exp by a degree-4
+ * polynomial (relative error below 6e-5) and 1 / d by vrcp14ps alone (2^-14); an infinite exp
+ * gives 1 / inf = 0.  About half the
+ * operations of the float32-accurate one, in a pass bound by them. */
 DT_INLINE __m512 v_sigmoid(__m512 a) {
     return v_recip(_mm512_add_ps(_mm512_set1_ps(1.0f), v_exp(_mm512_sub_ps(_mm512_setzero_ps(), a))));
 }
@@ -72,22 +78,22 @@ DT_INLINE __m512 load_bf16(const dt_bf16 *src) {  /* 16 bf16 -> float32 (exact) 
 
 #define DT_PB_MAX 16  /* the widest pixel block: the spare columns each padded row must have */
 
-/* out[j][16 n + i] = start + sum over the 9 taps and k/2 channel pairs, for the PB pixels of a row block
- * whose top-left input (tap 0) is at `in`; start is the bias map with the bias added (bf16, the
- * block's first pixel at `map`, NZ x 16 outputs a pixel) or, without a map, the bias.  PB and NZ are constants after inlining (the callers are
- * inlined into the parallel region, see dt_bf16_gates), so the loops unroll and the PB x NZ
- * accumulators (16 of the 32 zmm) stay in registers; they are stored once, at the end. */
-DT_INLINE void conv_block(const int PB, const int NZ, float *out, const dt_bf16 *in, long k, long row, int d,
-                          const dt_bf16 *w, const float *bias, const dt_bf16 *map) {
+/* out[j][16 n + i] = start + sum over the 9 taps and the `pairs` channel pairs, for the PB pixels of a row
+ * block whose top-left input (tap 0) is at `in` (pixels `ps` bf16 apart, rows `row`); start is the bias
+ * map with the bias added (bf16, the block's first pixel at `map`, NZ x 16 outputs a pixel) or,
+ * without a map, the bias.  PB and NZ are constants after inlining (the callers are inlined into the
+ * parallel region, see dt_bf16_step), so the loops unroll and the PB x NZ accumulators (16 of the 32
+ * zmm) stay in registers; they are stored once, at the end. */
+DT_INLINE void conv_block(const int PB, const int NZ, float *out, const dt_bf16 *in, long pairs, long ps, long row,
+                          int d, const dt_bf16 *w, const float *bias, const dt_bf16 *map) {
     __m512 acc[DT_PB_MAX][2];
     #pragma GCC unroll 16
     for (int j = 0; j < PB; ++j)
         #pragma GCC unroll 2
         for (int n = 0; n < NZ; ++n)
             acc[j][n] = map ? load_bf16(map + (j * NZ + n) * 16) : _mm512_loadu_ps(bias + 16 * n);
-    const long pairs = k / 2;
     for (int t = 0; t < 9; ++t) {
-        const dt_bf16 *base = in + (t / 3) * d * row + (t % 3) * d * k;
+        const dt_bf16 *base = in + (t / 3) * d * row + (t % 3) * d * ps;
         const dt_bf16 *wt = w + (long)t * pairs * NZ * 32;
         for (long p = 0; p < pairs; ++p) {
             __m512i wv[2];
@@ -95,7 +101,7 @@ DT_INLINE void conv_block(const int PB, const int NZ, float *out, const dt_bf16 
             for (int n = 0; n < NZ; ++n) wv[n] = _mm512_loadu_si512((const void *)(wt + (p * NZ + n) * 32));
             #pragma GCC unroll 16
             for (int j = 0; j < PB; ++j) {
-                __m512i x = _mm512_set1_epi32(*(const dt_pair *)(base + j * k + 2 * p));
+                __m512i x = _mm512_set1_epi32(*(const dt_pair *)(base + j * ps + 2 * p));
                 #pragma GCC unroll 2
                 for (int n = 0; n < NZ; ++n) acc[j][n] = _mm512_dpbf16_ps(acc[j][n], (__m512bh)x, (__m512bh)wv[n]);
             }
@@ -107,57 +113,71 @@ DT_INLINE void conv_block(const int PB, const int NZ, float *out, const dt_bf16 
         for (int n = 0; n < NZ; ++n) _mm512_storeu_ps(out + (j * NZ + n) * 16, acc[j][n]);
 }
 
+/* One layer's operands, as deeptracking/fast.py packs them (a ctypes Structure of the same fields).
+ * The layer's input buffer B holds, per pixel, [h | x | r h]: C + ci + C bf16 channels (ps), so that
+ * the gate convolution reads [h | x] (its first C + ci channels) and the candidate convolution
+ * [x | r h] (from channel C on), each a contiguous run, and a new h is written once for this layer's
+ * next frame and once into the next layer's x. */
+typedef struct {
+    long d, ps, wp, ci, C;     /* dilation; bf16 channels a pixel of B (2 C + ci); B's row stride (pixels); x's channels; h's */
+    dt_bf16 *B;                /* the layer's input, with a zero border of d cells and DT_PB_MAX spare columns */
+    const dt_bf16 *wg, *wc;    /* packed weights [tap][pair][output][2], over [h | x] and [x | r h] */
+    const float *bg, *bc;      /* biases */
+    const dt_bf16 *mg, *mc;    /* bias maps plus bias (rows, cols, outputs), or NULL */
+    float *h;                  /* the state (batch, rows, cols, C) */
+    const float *wdec;         /* the decoder's weights for this layer's maps, or NULL */
+} dt_bf16_layer;
+
 /* The gate pass of one layer, inside a parallel region; NZ = 2C / 16.  r h is taken from the bf16
- * copy of h in the gate input (the convolution just read it, so it is in cache; the product is
- * rounded to bf16 anyway); z is kept in bf16 for the update pass. */
-DT_INLINE void gates_rows(const int PB, const int NZ, long batch, int H, int W, int d, long k, long wp,
-                          const dt_bf16 *G, const dt_bf16 *w, const float *bias, const dt_bf16 *map,
-                          dt_bf16 *z, dt_bf16 *Q, int ci) {
+ * copy of h the convolution just read (in cache; the product is rounded to bf16 anyway); z is kept
+ * in bf16 for the update pass. */
+DT_INLINE void gates_rows(const int PB, const int NZ, long batch, int H, int W, const dt_bf16_layer *l, dt_bf16 *z) {
     const int C = NZ * 8, half = NZ / 2;
-    const long row = wp * k, image = (H + 2L * d) * row;
+    const long ps = l->ps, row = l->wp * ps, image = (H + 2L * l->d) * row, pairs = (C + l->ci) / 2;
     #pragma omp for collapse(2) schedule(static)
     for (long b = 0; b < batch; ++b)
         for (int y = 0; y < H; ++y)
             for (int x0 = 0; x0 < W; x0 += PB) {
                 float acc[DT_PB_MAX * 32] __attribute__((aligned(64)));
-                conv_block(PB, NZ, acc, G + b * image + y * row + x0 * k, k, row, d, w, bias,
-                           map ? map + ((long)y * W + x0) * NZ * 16 : 0);
+                conv_block(PB, NZ, acc, l->B + b * image + y * row + x0 * ps, pairs, ps, row, l->d, l->wg, l->bg,
+                           l->mg ? l->mg + ((long)y * W + x0) * NZ * 16 : 0);
                 const int m = W - x0 < PB ? W - x0 : PB;
                 for (int j = 0; j < m; ++j) {
-                    const long px = (b * H + y) * (long)W + x0 + j, centre = b * image + (y + d) * row + (x0 + j + d) * k + ci;
+                    const long px = (b * H + y) * (long)W + x0 + j;
+                    dt_bf16 *centre = l->B + b * image + (y + l->d) * row + (x0 + j + l->d) * ps;
                     #pragma GCC unroll 2
                     for (int n = 0; n < half; ++n) {
                         __m512 zg = v_sigmoid(_mm512_load_ps(acc + (j * NZ + n) * 16));
                         __m512 rg = v_sigmoid(_mm512_load_ps(acc + (j * NZ + half + n) * 16));
                         store_bf16(z + px * C + 16 * n, zg);
-                        store_bf16(Q + centre + 16 * n, _mm512_mul_ps(rg, load_bf16(G + centre + 16 * n)));
+                        store_bf16(centre + C + l->ci + 16 * n, _mm512_mul_ps(rg, load_bf16(centre + 16 * n)));
                     }
                 }
             }
 }
 
-/* The update pass of one layer, inside a parallel region; NZ = C / 16.  Gn/Qn: the next layer's
- * inputs (dilation dn, kn channels, row stride wpn), or NULL for the top layer; wdec: the
- * decoder's C weights, or NULL. */
-DT_INLINE void update_rows(const int PB, const int NZ, long batch, int H, int W, int d, long k, long wp,
-                           const dt_bf16 *Q, const dt_bf16 *w, const float *bias, const dt_bf16 *map,
-                           const dt_bf16 *z, float *h, dt_bf16 *G, int ci, dt_bf16 *Gn, dt_bf16 *Qn, int dn,
-                           long kn, long wpn, const float *wdec, float *logits) {
+/* The update pass of one layer, inside a parallel region; NZ = C / 16.  next: the layer above (its
+ * x is this layer's new h), or NULL for the top one. */
+DT_INLINE void update_rows(const int PB, const int NZ, long batch, int H, int W, const dt_bf16_layer *l,
+                           const dt_bf16_layer *next, const dt_bf16 *z, float *logits) {
     const int C = NZ * 16;
-    const long row = wp * k, image = (H + 2L * d) * row;
-    const long rown = wpn * kn, imagen = (H + 2L * dn) * rown;
+    const long ps = l->ps, row = l->wp * ps, image = (H + 2L * l->d) * row, pairs = (l->ci + C) / 2;
+    const long dn = next ? next->d : 0, psn = next ? next->ps : 0, rown = next ? next->wp * psn : 0;
+    const long imagen = (H + 2L * dn) * rown;
+    float *h = l->h;
+    const float *wdec = l->wdec;
     #pragma omp for collapse(2) schedule(static)
     for (long b = 0; b < batch; ++b)
         for (int y = 0; y < H; ++y)
             for (int x0 = 0; x0 < W; x0 += PB) {
                 float acc[DT_PB_MAX * 32] __attribute__((aligned(64)));
-                conv_block(PB, NZ, acc, Q + b * image + y * row + x0 * k, k, row, d, w, bias,
-                           map ? map + ((long)y * W + x0) * NZ * 16 : 0);
+                conv_block(PB, NZ, acc, l->B + b * image + y * row + x0 * ps + C, pairs, ps, row, l->d, l->wc, l->bc,
+                           l->mc ? l->mc + ((long)y * W + x0) * NZ * 16 : 0);
                 const int m = W - x0 < PB ? W - x0 : PB;
                 for (int j = 0; j < m; ++j) {
                     const long px = (b * H + y) * (long)W + x0 + j;
-                    dt_bf16 *g = G + b * image + (y + d) * row + (x0 + j + d) * k + ci;
-                    const long pn = b * imagen + (y + dn) * rown + (x0 + j + dn) * kn;
+                    dt_bf16 *own = l->B + b * image + (y + l->d) * row + (x0 + j + l->d) * ps;  /* its h channels */
+                    dt_bf16 *up = next ? next->B + b * imagen + (y + dn) * rown + (x0 + j + dn) * psn + next->C : 0;  /* next's x */
                     __m512 dot = _mm512_setzero_ps();
                     #pragma GCC unroll 2
                     for (int n = 0; n < NZ; ++n) {
@@ -165,11 +185,8 @@ DT_INLINE void update_rows(const int PB, const int NZ, long batch, int H, int W,
                         __m512 hv = _mm512_loadu_ps(h + px * C + 16 * n);
                         __m512 hn = _mm512_fmadd_ps(load_bf16(z + px * C + 16 * n), _mm512_sub_ps(c, hv), hv);
                         _mm512_storeu_ps(h + px * C + 16 * n, hn);
-                        store_bf16(g + 16 * n, hn);
-                        if (Gn) {
-                            store_bf16(Gn + pn + 16 * n, hn);
-                            store_bf16(Qn + pn + 16 * n, hn);
-                        }
+                        store_bf16(own + 16 * n, hn);
+                        if (up) store_bf16(up + 16 * n, hn);
                         if (wdec) dot = _mm512_fmadd_ps(hn, _mm512_loadu_ps(wdec + 16 * n), dot);
                     }
                     if (wdec) logits[px] += _mm512_reduce_add_ps(dot);
@@ -177,34 +194,21 @@ DT_INLINE void update_rows(const int PB, const int NZ, long batch, int H, int W,
             }
 }
 
-/* One layer's operands, as deeptracking/fast.py packs them (a ctypes Structure of the same fields). */
-typedef struct {
-    long d, k, wp, ci, C;      /* dilation; channels a pixel of G and Q (even); their row stride (pixels); x's channels; h's */
-    dt_bf16 *G, *Q;            /* the gate and candidate convolutions' inputs [x | h] and [x | r h] */
-    const dt_bf16 *wg, *wc;    /* packed weights [tap][pair][output][2] */
-    const float *bg, *bc;      /* biases */
-    const dt_bf16 *mg, *mc;    /* bias maps plus bias (rows, cols, outputs), or NULL */
-    float *h;                  /* the state (batch, rows, cols, C) */
-    const float *wdec;         /* the decoder's weights for this layer's maps, or NULL */
-} dt_bf16_layer;
-
 /* The frame x (batch images, ci channels; element (b, c, y, x) at x[b bs + c cs + (y W + x) ps]) into
- * the first layer's two inputs' first ci channels, as bf16; inside a parallel region. */
-DT_INLINE void input_rows(long batch, int H, int W, const dt_bf16_layer *L, const float *x, long bs, long cs, long ps) {
-    const long row = L->wp * L->k, image = (H + 2 * L->d) * row;
+ * the first layer's x channels, as bf16; inside a parallel region. */
+DT_INLINE void input_rows(long batch, int H, int W, const dt_bf16_layer *l, const float *x, long bs, long cs, long xps) {
+    const long row = l->wp * l->ps, image = (H + 2 * l->d) * row;
     #pragma omp for collapse(2) schedule(static)
     for (long b = 0; b < batch; ++b)
         for (int y = 0; y < H; ++y)
             for (int xx = 0; xx < W; ++xx) {
-                const long dst = b * image + (y + L->d) * row + (xx + L->d) * L->k;
-                for (int c = 0; c < L->ci; ++c) {
-                    float v = x[b * bs + c * cs + ((long)y * W + xx) * ps];
+                dt_bf16 *dst = l->B + b * image + (y + l->d) * row + (xx + l->d) * l->ps + l->C;
+                for (int c = 0; c < l->ci; ++c) {
+                    float v = x[b * bs + c * cs + ((long)y * W + xx) * xps];
                     uint32_t bits;
                     memcpy(&bits, &v, sizeof bits);
                     /* round to nearest even, as vcvtneps2bf16 (inputs are finite: checked frames) */
-                    dt_bf16 r = (dt_bf16)((bits + 0x7fffu + ((bits >> 16) & 1u)) >> 16);
-                    L->G[dst + c] = r;
-                    L->Q[dst + c] = r;
+                    dst[c] = (dt_bf16)((bits + 0x7fffu + ((bits >> 16) & 1u)) >> 16);
                 }
             }
 }
@@ -213,25 +217,22 @@ int dt_bf16_supported(void) { return 1; }
 
 /* One step of an n-layer stack: the frame x in, each layer's gate and update passes, logits += the
  * decoder's dot products (the caller starts them at its bias and map).  z: scratch (batch, rows,
- * cols, 16) bf16.  Layers of C = 16 (every ConvGRU of the paper): the gates (NZ = 2 vectors a
- * pixel) in blocks of 8 pixels, the candidate (NZ = 1) in blocks of 16; any other layer returns -1
- * before computing anything, and the caller keeps its torch path.  One parallel region for the
- * step (the omp for loops' barriers order the passes), its bodies inlined into it with their
- * constants (the compiler outlines a region's body before it inlines: constants passed into a
+ * cols, 16) bf16.  Layers of C = 16 (every ConvGRU of the paper) and an even ci: the gates (NZ = 2
+ * vectors a pixel) in blocks of 8 pixels, the candidate (NZ = 1) in blocks of 16; any other layer
+ * returns -1 before computing anything, and the caller keeps its torch path.  One parallel region
+ * for the step (the omp for loops' barriers order the passes), its bodies inlined into it with
+ * their constants (the compiler outlines a region's body before it inlines: constants passed into a
  * function that opens its own region would not reach the loops). */
 int dt_bf16_step(long batch, int H, int W, int n, const dt_bf16_layer *L, dt_bf16 *z,
-                 const float *x, long bs, long cs, long ps, float *logits) {
+                 const float *x, long bs, long cs, long xps, float *logits) {
     for (int i = 0; i < n; ++i)
-        if (L[i].C != 16 || L[i].k % 2 || (i + 1 < n && L[i + 1].ci != L[i].C)) return -1;
+        if (L[i].C != 16 || L[i].ci % 2 || L[i].ps != 2 * L[i].C + L[i].ci || (i + 1 < n && L[i + 1].ci != L[i].C)) return -1;
     #pragma omp parallel
     {
-        input_rows(batch, H, W, &L[0], x, bs, cs, ps);
+        input_rows(batch, H, W, &L[0], x, bs, cs, xps);
         for (int i = 0; i < n; ++i) {
-            const dt_bf16_layer *l = &L[i], *next = i + 1 < n ? &L[i + 1] : 0;
-            gates_rows(8, 2, batch, H, W, l->d, l->k, l->wp, l->G, l->wg, l->bg, l->mg, z, l->Q, l->ci);
-            update_rows(16, 1, batch, H, W, l->d, l->k, l->wp, l->Q, l->wc, l->bc, l->mc, z, l->h, l->G, l->ci,
-                        next ? next->G : 0, next ? next->Q : 0, next ? next->d : 0, next ? next->k : 0,
-                        next ? next->wp : 0, l->wdec, logits);
+            gates_rows(8, 2, batch, H, W, &L[i], z);
+            update_rows(16, 1, batch, H, W, &L[i], i + 1 < n ? &L[i + 1] : 0, z, logits);
         }
     }
     return 0;
