@@ -77,22 +77,28 @@ class Unrolled(nn.Module):
         shape = tuple(inputs.shape[-2:])
         if self.stm and shape != self.geometry.shape:
             raise ValueError(f"the spatial transformer warps whole {self.geometry.shape} grids; got inputs of {shape}")
-        state = init_state(self.model, B, device=inputs.device, dtype=inputs.dtype, shape=shape)
+        prepared, fmt = None, torch.contiguous_format
+        if self.fused:  # the weights in the inputs' dtype, once per window; the maps in the layout that suits them
+            prepared = fused_mod.prepare(self.model, inputs.dtype)
+            fmt = prepared.memory_format
+            if fmt == torch.channels_last:  # each frame a channels-last view
+                inputs = inputs.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+        state = init_state(self.model, B, device=inputs.device, dtype=inputs.dtype, shape=shape, memory_format=fmt)
         outputs = []
         for t in range(T):
             if self.stm and t > 0:
                 state = warp_state(state, ego[:, t], self.geometry)
-            y, state = self._step(inputs[:, t], state)
+            y, state = self._step(inputs[:, t], state, prepared)
             outputs.append(y[:, 0])
         return torch.stack(outputs, dim=1)
 
-    def _step(self, x, state):
+    def _step(self, x, state, prepared=None):
         if self.compiled is not None:
             return self.compiled(x, state)
         if not self.fused:
             return self.model.step(x, state)
         try:
-            return fused_mod.gru_step(self.model, x, state)
+            return fused_mod.gru_step(self.model, x, state, prepared)
         except RuntimeError as e:  # e.g. an operator this CPU or torch build lacks for the dtype
             warnings.warn(f"the fused ConvGRU step failed ({str(e).splitlines()[0]}); training goes on with the reference autograd path",
                           RuntimeWarning, stacklevel=3)
