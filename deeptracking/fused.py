@@ -179,7 +179,7 @@ class _FrameFunction(torch.autograd.Function):
         y = F.conv2d(dec, wd, bd)
         if md is not None:
             y.add_(md)
-        ctx.save_for_backward(dec, *saved)
+        ctx.save_for_backward(dec, hs[0], *saved)  # hs[0]: the first cell's state, channels-last as its h-only convolutions want
         ctx.prep = prep
         ctx.shape = (B, H, W, x.shape[1], tuple(h.shape[1] for h in hs))
         ctx.master_dtypes = tuple(None if m is None else m.dtype for m in masters)
@@ -189,7 +189,7 @@ class _FrameFunction(torch.autograd.Function):
     @staticmethod
     def backward(ctx, dy, *dh_next):
         prep, lib = ctx.prep, ctx.prep.lib
-        dec, *saved = ctx.saved_tensors
+        dec, h0, *saved = ctx.saved_tensors
         B, H, W, cin0, Cs = ctx.shape
         L, n = len(Cs), B * H * W
         need = ctx.needs_input_grad  # (prep, x, h_1 .. h_L, masters...)
@@ -235,7 +235,7 @@ class _FrameFunction(torch.autograd.Function):
                 d_xrh = _evenly_cl(torch.ops.aten.convolution_backward(dc, xrh, wc, [C], output_mask=[True, False, False], **conv)[0])
                 d_rh = d_xrh[:, cin:]
             else:  # the state's part only: [x, r h] convolved backward through W_c's state channels
-                d_rh = _evenly_cl(torch.ops.aten.convolution_backward(dc, h, prep.first_h[1], [C], output_mask=[True, False, False], **conv)[0])
+                d_rh = _evenly_cl(torch.ops.aten.convolution_backward(dc, h0, prep.first_h[1], [C], output_mask=[True, False, False], **conv)[0])
             _, dwc, dbc = torch.ops.aten.convolution_backward(dc, xrh, wc, [C], output_mask=[False, True, True], **conv)
             lib.dt_train_bwd_reset(n, C, d_rh.data_ptr(), d_rh.stride(3), g.data_ptr(), g.stride(3), h.data_ptr(), s,
                                    dg.data_ptr(), acc.data_ptr())
@@ -243,7 +243,7 @@ class _FrameFunction(torch.autograd.Function):
                 d_xh = _evenly_cl(torch.ops.aten.convolution_backward(dg, xh, wg, [2 * C], output_mask=[True, False, False], **conv)[0])
                 d_xh_h = d_xh[:, cin:]
             else:
-                d_xh_h = _evenly_cl(torch.ops.aten.convolution_backward(dg, h, prep.first_h[0], [2 * C], output_mask=[True, False, False], **conv)[0])
+                d_xh_h = _evenly_cl(torch.ops.aten.convolution_backward(dg, h0, prep.first_h[0], [2 * C], output_mask=[True, False, False], **conv)[0])
             _, dwg, dbg = torch.ops.aten.convolution_backward(dg, xh, wg, [2 * C], output_mask=[False, True, True], **conv)
             if need[2 + l]:
                 dh = torch.empty((B, C, H, W), dtype=xh.dtype, memory_format=_CL)
