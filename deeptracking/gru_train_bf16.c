@@ -22,7 +22,7 @@
 
 typedef uint16_t bf16;
 
-int dt_train_version(void) { return 2; }
+int dt_train_version(void) { return 3; }
 
 DT_INLINE float f32(bf16 v) {
     uint32_t u = (uint32_t)v << 16;
@@ -114,6 +114,96 @@ DT_INLINE void fwd_update_body(long npix, long hw, const int C, const int has_ma
     }
 }
 
+/* ---- forward, AVX-512, C = 16: one pixel's 16 channels are one vector ----------------------
+ * The outputs are bf16 (8 bits of mantissa), so exp needs less than the float32 kernels' 2e-7:
+ * a degree-5 polynomial and _mm512_scalef_ps for 2^n (relative error ~3e-6), and the reciprocal
+ * of sigmoid and tanh is rcp14 (relative error below 2^-14, a hundredth of a bf16 ulp) instead of a
+ * division, which on this CPU's double-pumped AVX-512 bound the portable kernels.  Rounding to bf16
+ * by vcvtneps2bf16 where the compiler targets AVX512-BF16 (round to nearest even, as b16). */
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#define DT_AVX512 1
+
+DT_INLINE __m512 ld16(const bf16 *p) {
+    return _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm256_loadu_si256((const __m256i *)p)), 16));
+}
+
+DT_INLINE void st16(bf16 *p, __m512 v) {
+#if defined(__AVX512BF16__)
+    _mm256_storeu_si256((__m256i *)p, (__m256i)_mm512_cvtneps_pbh(v));
+#else
+    __m512i u = _mm512_castps_si512(v);
+    __m512i odd = _mm512_and_si512(_mm512_srli_epi32(u, 16), _mm512_set1_epi32(1));
+    u = _mm512_add_epi32(u, _mm512_add_epi32(_mm512_set1_epi32(0x7fff), odd));
+    _mm256_storeu_si256((__m256i *)p, _mm512_cvtepi32_epi16(_mm512_srli_epi32(u, 16)));
+#endif
+}
+
+/* exp(x) for x in [-30, 30] (callers clamp) */
+DT_INLINE __m512 exp16(__m512 x) {
+    __m512 fn = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)), _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+    __m512 r = _mm512_fnmadd_ps(fn, _mm512_set1_ps(0.693359375f), x);
+    r = _mm512_fnmadd_ps(fn, _mm512_set1_ps(-2.12194440e-4f), r);
+    __m512 p = _mm512_set1_ps(1.3981999507e-3f);
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
+    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
+    p = _mm512_fmadd_ps(_mm512_mul_ps(p, r), r, _mm512_add_ps(r, _mm512_set1_ps(1.0f)));
+    return _mm512_scalef_ps(p, fn);
+}
+
+DT_INLINE __m512 clamp16(__m512 x, float lim) {
+    return _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-lim)), _mm512_set1_ps(lim));
+}
+
+DT_INLINE __m512 sigmoid16(__m512 a) {  /* 1 / (1 + e^-a) */
+    __m512 e = exp16(clamp16(_mm512_sub_ps(_mm512_setzero_ps(), a), 30.0f));
+    return _mm512_rcp14_ps(_mm512_add_ps(e, _mm512_set1_ps(1.0f)));
+}
+
+DT_INLINE __m512 tanh16(__m512 a) {  /* (e - 1) / (e + 1), e = e^2a; tanh(9) is 1 in float32 */
+    __m512 e = exp16(_mm512_add_ps(clamp16(a, 9.0f), clamp16(a, 9.0f)));
+    __m512 one = _mm512_set1_ps(1.0f);
+    return _mm512_mul_ps(_mm512_sub_ps(e, one), _mm512_rcp14_ps(_mm512_add_ps(e, one)));
+}
+
+DT_INLINE void fwd_gates16(long npix, long hw, const int cin, const int has_map, bf16 *g, long gs, const bf16 *m,
+                           const bf16 *x, long xs, const bf16 *h, long hs, bf16 *q, long qs) {
+    #pragma omp for schedule(static)
+    for (long p = 0; p < npix; ++p) {
+        bf16 *gp = g + p * gs, *qp = q + p * qs;
+        const bf16 *xp = x + p * xs;
+        __m512 zp = ld16(gp), rp = ld16(gp + 16);
+        if (has_map) {
+            const bf16 *mp = m + (p % hw) * 32;
+            zp = _mm512_add_ps(zp, ld16(mp));
+            rp = _mm512_add_ps(rp, ld16(mp + 16));
+        }
+        if (cin == 16) memcpy(qp, xp, 32);
+        else for (int k = 0; k < cin; ++k) qp[k] = xp[k];
+        st16(gp, sigmoid16(zp));
+        st16(gp + 16, sigmoid16(rp));
+        st16(qp + cin, _mm512_mul_ps(ld16(gp + 16), ld16(h + p * hs)));  /* r as saved (rounded) */
+    }
+}
+
+DT_INLINE void fwd_update16(long npix, long hw, const int has_map, const int has_o2, bf16 *c, long cs, const bf16 *m,
+                            const bf16 *g, long gs, const bf16 *h, long hs, bf16 *o, long os, bf16 *o2, long o2s) {
+    #pragma omp for schedule(static)
+    for (long p = 0; p < npix; ++p) {
+        bf16 *cp = c + p * cs;
+        __m512 a = ld16(cp);
+        if (has_map) a = _mm512_add_ps(a, ld16(m + (p % hw) * 16));
+        st16(cp, tanh16(a));
+        __m512 cc = ld16(cp), hh = ld16(h + p * hs);  /* the candidate as saved */
+        __m512 hn = _mm512_fmadd_ps(ld16(g + p * gs), _mm512_sub_ps(cc, hh), hh);
+        st16(o + p * os, hn);
+        if (has_o2) memcpy(o2 + p * o2s, o + p * os, 32);
+    }
+}
+#endif
+
 /* ---- backward ------------------------------------------------------------------------------ */
 
 /* The gradient reaching the new state, d = dh (from the next frame; stride ds) + xa + xb (the
@@ -188,8 +278,13 @@ void dt_train_fwd_gates(long npix, long hw, int C, int cin, bf16 *g, long gs, co
     #pragma omp parallel
     {
         if (C == 16) {
+#ifdef DT_AVX512
+            if (m) fwd_gates16(npix, hw, cin, 1, g, gs, m, x, xs, h, hs, q, qs);
+            else fwd_gates16(npix, hw, cin, 0, g, gs, m, x, xs, h, hs, q, qs);
+#else
             if (m) fwd_gates_body(npix, hw, 16, cin, 1, g, gs, m, x, xs, h, hs, q, qs);
             else fwd_gates_body(npix, hw, 16, cin, 0, g, gs, m, x, xs, h, hs, q, qs);
+#endif
         } else {
             if (m) fwd_gates_body(npix, hw, C, cin, 1, g, gs, m, x, xs, h, hs, q, qs);
             else fwd_gates_body(npix, hw, C, cin, 0, g, gs, m, x, xs, h, hs, q, qs);
@@ -204,8 +299,14 @@ void dt_train_fwd_update(long npix, long hw, int C, bf16 *c, long cs, const bf16
     #pragma omp parallel
     {
         if (C == 16) {
+#ifdef DT_AVX512
+#define DT_FWD_UPDATE16(MAP, O2) fwd_update16(npix, hw, MAP, O2, c, cs, m, g, gs, h, hs, o, os, o2, o2s)
+            if (m) { if (o2) DT_FWD_UPDATE16(1, 1); else DT_FWD_UPDATE16(1, 0); }
+            else   { if (o2) DT_FWD_UPDATE16(0, 1); else DT_FWD_UPDATE16(0, 0); }
+#else
             if (m) { if (o2) DT_FWD_UPDATE(16, 1, 1); else DT_FWD_UPDATE(16, 1, 0); }
             else   { if (o2) DT_FWD_UPDATE(16, 0, 1); else DT_FWD_UPDATE(16, 0, 0); }
+#endif
         } else {
             if (m) { if (o2) DT_FWD_UPDATE(C, 1, 1); else DT_FWD_UPDATE(C, 1, 0); }
             else   { if (o2) DT_FWD_UPDATE(C, 0, 1); else DT_FWD_UPDATE(C, 0, 0); }
