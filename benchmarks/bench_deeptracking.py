@@ -14,7 +14,7 @@ Prints, for gru3dilconvbias_48 at 101 x 101, batch 1:
   disc sequence after a short training (or on ``--checkpoint`` / ``--sequence``);
 * training throughput in frames/s (4 x 20-frame windows, full BPTT, Adam) of gru3dilconv_48 and
   gru3dilconvbias_48: the reference autograd path, the compiled step (:mod:`deeptracking.accel`),
-  the fused one (:mod:`deeptracking.fused`), bf16 (marked where the CPU only emulates it), and on
+  the fused one (:mod:`deeptracking.fused`; in bf16 the path ``train --bf16`` takes), bf16 (marked where the CPU only emulates it), and on
   random ``--crop`` crops (frames = scored cells / 10,201), against the float32 and bf16 matmul
   roofs of the same run, with the CPU's features (``--only-train``: this part alone).
 
@@ -243,7 +243,7 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | N
     the float32 / bf16 matmul rate of this run.  Variants: the reference autograd path, the compiled step
     (:mod:`deeptracking.accel`, compiled before the rounds), the fused step (:mod:`deeptracking.fused`),
     bf16 with bf16 inputs and state (forced where the CPU only emulates bf16, and marked so; left out
-    where ``bf16_gflops`` is None), crops."""
+    where ``bf16_gflops`` is None; "bf16 fused" is what ``train --bf16`` runs), crops."""
     import os
     import warnings
 
@@ -271,6 +271,7 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | N
         ("gru3dilconv_48", "float32", "fused", False),
         ("gru3dilconv_48", "bf16", "reference", False),
         ("gru3dilconv_48", "bf16", "compiled", False),
+        ("gru3dilconv_48", "bf16", "fused", False),  # what train --bf16 runs (TrainConfig.use_fused)
         ("gru3dilconv_48", "float32", "compiled", True),
         ("gru3dilconvbias_48", "float32", "reference", False),
         ("gru3dilconvbias_48", "float32", "compiled", False),

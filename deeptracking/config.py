@@ -31,9 +31,11 @@ class TrainConfig:
         master weights, float32 loss); validation runs as the filter does.  On hardware without
         native bf16 (no AMX / AVX512-BF16) the run uses float32 and says so
         (:func:`deeptracking.accel.resolve_bf16`).
-    fused: train ConvGRU models through :mod:`deeptracking.fused` (one autograd node per cell, the
-        same numbers as autograd; on this CPU no faster yet, see benchmarks/RESULTS.md); False: the
-        reference autograd path.
+    fused: train ConvGRU models through :mod:`deeptracking.fused` (hand-written backward, the same
+        numbers as autograd; in bf16 one node per frame on channels-last maps with fused C kernels,
+        the fastest bf16 path, 2026-12-25, issue 41); False: the reference autograd path; None
+        (the default): fused where bf16 is on and ``compile`` is off, else the reference path
+        (:attr:`use_fused`).
     compile: train through the model's step compiled by ``torch.compile``
         (:mod:`deeptracking.accel`: the elementwise work of forward and backward fused; ~20 s to
         compile; falls back to the eager step with a message where compilation fails).
@@ -93,7 +95,7 @@ class TrainConfig:
     predictable_space: str = "visible"
     threads: int | None = None
     progress: bool = True
-    fused: bool = False
+    fused: bool | None = None
     compile: bool = False
     crop: int | None = None
     crop_margin: int = DEFAULT_MARGIN
@@ -104,6 +106,11 @@ class TrainConfig:
     f1_cells: str = "visible"
     f1_pool: str = "window"
     prior_init: bool = True
+
+    @property
+    def use_fused(self) -> bool:
+        """Whether the run steps through :mod:`deeptracking.fused` (``fused``, or by default where bf16 is on)."""
+        return bool(self.fused) if self.fused is not None else bool(self.bf16 and not self.compile)
 
     def validate(self) -> "TrainConfig":
         get_spec(self.arch)

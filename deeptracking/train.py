@@ -239,7 +239,7 @@ class _Run:
         self.last_path, self.best_path, self.csv_path = out_dir / "last.pt", out_dir / "best.pt", out_dir / "metrics.csv"
         torch.manual_seed(cfg.seed)
         self.model = build_model(cfg.arch, self.geometry.shape).to(ranks.device)
-        self.net = Unrolled(self.model, self.geometry, stm=cfg.stm, fused=cfg.fused, compiled=cfg.compile)
+        self.net = Unrolled(self.model, self.geometry, stm=cfg.stm, fused=cfg.use_fused, compiled=cfg.compile)
         if cfg.crop is not None:
             check_croppable(get_spec(cfg.arch), self.geometry.shape, int(cfg.crop), int(cfg.crop_margin), cfg.stm)
         self.optimizer = _make_optimizer(cfg, self.model.parameters())

@@ -49,7 +49,7 @@ def train(
     compile_step: bool = typer.Option(False, "--compile", help="Compile the model's step with torch.compile (elementwise work fused; ~20 s to compile; falls back with a message)."),
     crop: int = typer.Option(None, "--crop", help="Train on random CROP x CROP-cell windows of the grid (not the bias-map models or --stm)."),
     crop_margin: int = typer.Option(8, "--crop-margin", help="Cells inside a crop's inner edges left out of the loss."),
-    fused: bool = typer.Option(False, "--fused/--reference", help="Fused ConvGRU training step (one autograd node per cell), or the reference autograd one."),
+    fused: bool = typer.Option(None, "--fused/--reference", help="Fused ConvGRU training step (hand-written backward; in bf16 one node per frame with C kernels), or the reference autograd one (default: fused with --bf16, else reference)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
     time_budget: str = typer.Option(None, "--time-budget", help="Stop cleanly at a checkpoint before this much time (90m, 2h, 1h30m, 3600)."),
     init: Path = typer.Option(None, "--init", help="Fine-tune from this checkpoint (same architecture and grid)."),
