@@ -60,10 +60,12 @@ def test_fused_matches_reference_float32(arch, stm):
         assert _rel(g_f[n], g_ref[n]) < 1e-4, n  # float32 rounding of a different summation order
 
 
-@pytest.mark.parametrize("arch", ["gru3dilconv_48", "gru3dilconvbias_16"])
+@pytest.mark.parametrize("arch", ["gru3dilconv_48", "gru3dilconvbias_16", "gru3dilconvfb_48"])
 @pytest.mark.parametrize("stm", [False, True])
-def test_fused_matches_reference_bf16(arch, stm):
-    # the same precision on both sides: bf16 inputs and state, bf16 convolutions (autocast for the reference)
+def test_fused_matches_reference_bf16(arch, stm, monkeypatch):
+    # the same precision on both sides: bf16 inputs and state, bf16 convolutions (autocast for the reference);
+    # the fused side is the path train --bf16 takes: one node a frame with the C kernels where they build
+    monkeypatch.setenv(accel.FORCE_BF16_ENV, "1")
     loss_ref, g_ref = _loss_and_grads(arch, stm, False, "bf16")
     loss_f, g_f = _loss_and_grads(arch, stm, True, "bf16")
     assert loss_f == pytest.approx(loss_ref, rel=1e-2)
@@ -74,6 +76,104 @@ def test_fused_matches_reference_bf16(arch, stm):
     assert loss_f == pytest.approx(loss_32, rel=2e-2)
     for n in g_32:
         assert _rel(g_f[n], g_32[n]) < 1e-1, n
+
+
+def _kernels_or_skip():
+    from deeptracking import trainkernels
+
+    if fused.kernels_for(torch.bfloat16) is None:
+        pytest.skip(f"bf16 training kernels unavailable: {trainkernels.unavailable_reason()}")
+
+
+@pytest.mark.parametrize("arch", ["gru3dilconv_48", "gru3dilconvbias_16", "gru3dilconvfb_48"])
+@pytest.mark.parametrize("stm", [False, True])
+def test_bf16_kernels_match_the_torch_operations(arch, stm, monkeypatch):
+    # the per-frame node with the C kernels against the per-cell node's torch operations, both bf16:
+    # the same arithmetic, rounded in other places (measured: loss to 1e-5, gradients to 0.6 % at worst)
+    monkeypatch.setenv(accel.FORCE_BF16_ENV, "1")
+    _kernels_or_skip()
+    loss_k, g_k = _loss_and_grads(arch, stm, True, "bf16")
+    monkeypatch.setattr(fused, "kernels_for", lambda dtype: None)
+    loss_t, g_t = _loss_and_grads(arch, stm, True, "bf16")
+    assert loss_k == pytest.approx(loss_t, rel=1e-3)
+    for n in g_t:
+        assert _rel(g_k[n], g_t[n]) < 2e-2, n
+
+
+@pytest.mark.parametrize("kernels", [True, False])
+@pytest.mark.parametrize("stm", [False, True])
+def test_bf16_training_step_matches_float32(stm, kernels, monkeypatch):
+    """One training step as train --bf16 runs it (training_loss, the path TrainConfig.use_fused picks)
+    against the float32 reference step: loss within 2 %, every parameter gradient within 10 %
+    (relative L2; measured 0.5-2 % on these data), the gradients float32 (the master weights')."""
+    from deeptracking.config import TrainConfig
+    from deeptracking.loss import training_loss
+
+    monkeypatch.setenv(accel.FORCE_BF16_ENV, "1")
+    if kernels:
+        _kernels_or_skip()
+    else:
+        monkeypatch.setattr(fused, "kernels_for", lambda dtype: None)
+    inputs, target, weight, ego = _data()
+
+    class _B:  # the fields of a Batch that training_loss reads
+        pass
+
+    b = _B()
+    b.inputs, b.target, b.weight, b.egomotion = inputs, target, weight, ego
+    out = {}
+    for bf16 in (False, True):
+        cfg = TrainConfig(arch="gru3dilconvbias_16", stm=stm, bf16=bf16)
+        assert cfg.use_fused is bf16  # the bf16 default is the fused path
+        torch.manual_seed(1)
+        model = build_model(cfg.arch, GEOM.shape)
+        with torch.no_grad():
+            for n, p in model.named_parameters():
+                if n.endswith("_map"):
+                    p.normal_(0, 0.3)
+        net = Unrolled(model, GEOM, stm=stm, fused=cfg.use_fused)
+        loss = training_loss(net, b, cfg)
+        loss.backward()
+        out[bf16] = (float(loss.detach()), {n: p.grad for n, p in model.named_parameters()})
+    (l32, g32), (l16, g16) = out[False], out[True]
+    assert l16 == pytest.approx(l32, rel=2e-2)
+    for n in g32:
+        assert g16[n].dtype == torch.float32, n
+        assert _rel(g16[n], g32[n]) < 1e-1, n
+
+
+def test_bf16_fused_window_casts_the_weights_once_and_keeps_channels_last_maps(monkeypatch):
+    monkeypatch.setenv(accel.FORCE_BF16_ENV, "1")
+    _kernels_or_skip()
+    calls, states = [], []
+    real_prepare, real_step = fused.prepare, fused.gru_step
+
+    def counting_prepare(model, dtype):
+        calls.append(dtype)
+        return real_prepare(model, dtype)
+
+    def recording_step(model, x, state, prepared=None):
+        y, new = real_step(model, x, state, prepared)
+        states.append(new)
+        return y, new
+
+    monkeypatch.setattr(fused, "prepare", counting_prepare)
+    monkeypatch.setattr(fused, "gru_step", recording_step)
+    net = Unrolled(build_model("gru3dilconv_48", GEOM.shape), GEOM, fused=True)
+    inputs = _data(T=6)[0].to(torch.bfloat16)
+    net(inputs).float().sum().backward()
+    assert calls == [torch.bfloat16]  # one cast of the master weights for the window's six frames
+    assert len(states) == 6 and all(h.is_contiguous(memory_format=torch.channels_last) for st in states for h in st)
+    assert all(p.grad.dtype == torch.float32 for p in net.model.parameters())
+
+
+def test_train_config_picks_the_fused_path_for_bf16_by_default():
+    from deeptracking.config import TrainConfig
+
+    assert TrainConfig(bf16=True).use_fused and not TrainConfig().use_fused
+    assert not TrainConfig(bf16=True, compile=True).use_fused  # compiled: the step torch.compile builds
+    assert not TrainConfig(bf16=True, fused=False).use_fused  # --reference
+    assert TrainConfig(fused=True).use_fused
 
 
 def test_fused_path_is_used_only_for_convgru_stacks():
