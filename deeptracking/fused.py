@@ -232,19 +232,21 @@ class _FrameFunction(torch.autograd.Function):
                                     dc.data_ptr(), dg.data_ptr(), acc.data_ptr())
             full = l > 0 or need_dx  # the input's gradient too: the layer below needs it
             if full:
-                d_xrh = _evenly_cl(torch.ops.aten.convolution_backward(dc, xrh, wc, [C], output_mask=[True, False, False], **conv)[0])
+                d_xrh, dwc, dbc = torch.ops.aten.convolution_backward(dc, xrh, wc, [C], output_mask=[True, True, True], **conv)
+                d_xrh = _evenly_cl(d_xrh)
                 d_rh = d_xrh[:, cin:]
             else:  # the state's part only: [x, r h] convolved backward through W_c's state channels
                 d_rh = _evenly_cl(torch.ops.aten.convolution_backward(dc, h0, prep.first_h[1], [C], output_mask=[True, False, False], **conv)[0])
-            _, dwc, dbc = torch.ops.aten.convolution_backward(dc, xrh, wc, [C], output_mask=[False, True, True], **conv)
+                _, dwc, dbc = torch.ops.aten.convolution_backward(dc, xrh, wc, [C], output_mask=[False, True, True], **conv)
             lib.dt_train_bwd_reset(n, C, d_rh.data_ptr(), d_rh.stride(3), g.data_ptr(), g.stride(3), h.data_ptr(), s,
                                    dg.data_ptr(), acc.data_ptr())
             if full:
-                d_xh = _evenly_cl(torch.ops.aten.convolution_backward(dg, xh, wg, [2 * C], output_mask=[True, False, False], **conv)[0])
+                d_xh, dwg, dbg = torch.ops.aten.convolution_backward(dg, xh, wg, [2 * C], output_mask=[True, True, True], **conv)
+                d_xh = _evenly_cl(d_xh)
                 d_xh_h = d_xh[:, cin:]
             else:
                 d_xh_h = _evenly_cl(torch.ops.aten.convolution_backward(dg, h0, prep.first_h[0], [2 * C], output_mask=[True, False, False], **conv)[0])
-            _, dwg, dbg = torch.ops.aten.convolution_backward(dg, xh, wg, [2 * C], output_mask=[False, True, True], **conv)
+                _, dwg, dbg = torch.ops.aten.convolution_backward(dg, xh, wg, [2 * C], output_mask=[False, True, True], **conv)
             if need[2 + l]:
                 dh = torch.empty((B, C, H, W), dtype=xh.dtype, memory_format=_CL)
                 lib.dt_train_bwd_state(n, C, d_xh_h.data_ptr(), d_xh_h.stride(3), acc.data_ptr(), dh.data_ptr())
@@ -284,20 +286,20 @@ class Prepared(NamedTuple):
     decode_all: bool = False
 
 
-def kernels_for(dtype: torch.dtype):
-    """The bf16 training kernels where ``dtype`` is bf16 and they build, else None."""
-    return trainkernels.load() if dtype == torch.bfloat16 else None
+def kernels_for(dtype: torch.dtype, device: torch.device | str = "cpu"):
+    """The bf16 training kernels where ``dtype`` is bf16 on the CPU and they build, else None."""
+    return trainkernels.load() if dtype == torch.bfloat16 and torch.device(device).type == "cpu" else None
 
 
-def memory_format(dtype: torch.dtype) -> torch.memory_format:
+def memory_format(dtype: torch.dtype, device: torch.device | str = "cpu") -> torch.memory_format:
     """The layout of the maps the fused step runs fastest on in ``dtype`` (see the module docstring)."""
-    return _CL if kernels_for(dtype) is not None else torch.contiguous_format
+    return _CL if kernels_for(dtype, device) is not None else torch.contiguous_format
 
 
 def prepare(model: nn.Module, dtype: torch.dtype) -> Prepared:
     """The working copies of ``model``'s weights in ``dtype`` (and the layout of :func:`memory_format`),
     detached: made once per window (the master weights change only at the optimiser's step)."""
-    lib = kernels_for(dtype)
+    lib = kernels_for(dtype, model.decoder.weight.device)
     fmt = _CL if lib is not None else torch.contiguous_format
 
     def cast(p):

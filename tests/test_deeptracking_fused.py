@@ -93,7 +93,7 @@ def test_bf16_kernels_match_the_torch_operations(arch, stm, monkeypatch):
     monkeypatch.setenv(accel.FORCE_BF16_ENV, "1")
     _kernels_or_skip()
     loss_k, g_k = _loss_and_grads(arch, stm, True, "bf16")
-    monkeypatch.setattr(fused, "kernels_for", lambda dtype: None)
+    monkeypatch.setattr(fused, "kernels_for", lambda dtype, device="cpu": None)
     loss_t, g_t = _loss_and_grads(arch, stm, True, "bf16")
     assert loss_k == pytest.approx(loss_t, rel=1e-3)
     for n in g_t:
@@ -113,7 +113,7 @@ def test_bf16_training_step_matches_float32(stm, kernels, monkeypatch):
     if kernels:
         _kernels_or_skip()
     else:
-        monkeypatch.setattr(fused, "kernels_for", lambda dtype: None)
+        monkeypatch.setattr(fused, "kernels_for", lambda dtype, device="cpu": None)
     inputs, target, weight, ego = _data()
 
     class _B:  # the fields of a Batch that training_loss reads
