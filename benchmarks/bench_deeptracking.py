@@ -84,6 +84,8 @@ def main() -> None:
     ap.add_argument("--crop-margin", type=int, default=8)
     ap.add_argument("--only-train", action="store_true", help="training throughput only (toy sequence)")
     ap.add_argument("--only-step", action="store_true", help="step times only (no F1 check, no training throughput)")
+    ap.add_argument("--train-variants", default=None,
+                    help="comma-separated substrings: time only the training variants whose name contains one (e.g. 'bf16,float32 reference')")
     ap.add_argument("--bf16", choices=["auto", "on", "off"], default="auto",
                     help="time the bf16 variants: auto = where bf16 is native or emulated at >= 1/8 of the float32 rate")
     args = ap.parse_args()
@@ -103,7 +105,8 @@ def main() -> None:
         tmp = Path(tempfile.mkdtemp(prefix="bench_dt_"))
         seq = Sequence(args.sequence or write_discs_sequence(tmp / "discs.tcseq", geom, frames=240, discs=8, radius_m=1.0, speed_mps=3.0, seed=3))
         train_throughput(seq, args.throughput_steps, max(matmul_gflops() for _ in range(3)),
-                         max(bf16_matmul_gflops() for _ in range(3)) if with_bf16 else None, args.crop, args.crop_margin)
+                         max(bf16_matmul_gflops() for _ in range(3)) if with_bf16 else None, args.crop, args.crop_margin,
+                         args.train_variants)
         return
     torch.manual_seed(0)
     model = build_model("gru3dilconvbias_48", geom.shape).eval()
@@ -205,7 +208,8 @@ def main() -> None:
     print(f"F1 on blanked frames: float32 {f1[False]:.4f}  bfloat16 {f1[True]:.4f}  difference {abs(f1[True] - f1[False]):.4f}")
 
     # training throughput
-    train_throughput(seq, args.throughput_steps, rate, bf16_matmul_gflops() if with_bf16 else None, args.crop, args.crop_margin)
+    train_throughput(seq, args.throughput_steps, rate, bf16_matmul_gflops() if with_bf16 else None, args.crop, args.crop_margin,
+                     args.train_variants)
 
 
 def measure_bf16(choice: str) -> bool:
@@ -237,13 +241,15 @@ def bf16_matmul_gflops(n: int = 2048, reps: int = 15) -> float:
     return 2 * n**3 / min(ts) / 1e9
 
 
-def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | None, crop: int, margin: int) -> None:
+def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | None, crop: int, margin: int,
+                     only: str | None = None) -> None:
     """Frames/s of one optimiser step (Adam, full BPTT over 4 x 20-frame windows), each variant once per
     round in turn; with crops, frames = scored cells / grid cells.  Roof = 3 x forward FLOPs per frame at
     the float32 / bf16 matmul rate of this run.  Variants: the reference autograd path, the compiled step
     (:mod:`deeptracking.accel`, compiled before the rounds), the fused step (:mod:`deeptracking.fused`),
     bf16 with bf16 inputs and state (forced where the CPU only emulates bf16, and marked so; left out
-    where ``bf16_gflops`` is None; "bf16 fused" is what ``train --bf16`` runs), crops."""
+    where ``bf16_gflops`` is None; "bf16 fused" is what ``train --bf16`` runs), crops; ``only``: comma-separated
+    substrings, the variants whose names contain one."""
     import os
     import warnings
 
@@ -281,6 +287,8 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | N
     variants = {}
     for arch, precision, path, use_crop in plans:
         name = f"{arch} {precision} {path}" + (f" crop {crop}" if use_crop else "")
+        if only and not any(part.strip() in name for part in only.split(",")):
+            continue
         torch.manual_seed(0)
         model = build_model(arch, geom.shape)
         net = Unrolled(model, geom, fused=path == "fused", compiled=path == "compiled")
