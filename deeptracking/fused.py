@@ -156,9 +156,11 @@ class _FrameFunction(torch.autograd.Function):
         total = sum(h.shape[1] for h in hs)
         dec = torch.empty((B, total, H, W), dtype=x.dtype, memory_format=_CL) if decode_all else None
         saved, new, inp, off = [], [], x, 0
-        for (wg, bg, wc, bc, mg, mc), (padding, dilation), h in zip(prep.cells, prep.conv, hs):
+        hs = list(hs)
+        for l, ((wg, bg, wc, bc, mg, mc), (padding, dilation), h) in enumerate(zip(prep.cells, prep.conv, hs)):
             cin, C = inp.shape[1], h.shape[1]
             xh = _evenly_cl(torch.cat([inp, h], dim=1))
+            h = hs[l] = _evenly_cl(h)  # saved: the backward reads h from it, 32 bytes a pixel, not its half of a line of xh
             s = xh.stride(3)
             g = _evenly_cl(F.conv2d(xh, wg, bg, padding=padding, dilation=dilation))
             xrh = torch.empty_like(xh)
@@ -179,7 +181,7 @@ class _FrameFunction(torch.autograd.Function):
         y = F.conv2d(dec, wd, bd)
         if md is not None:
             y.add_(md)
-        ctx.save_for_backward(dec, hs[0], *saved)  # hs[0]: the first cell's state, channels-last as its h-only convolutions want
+        ctx.save_for_backward(dec, *hs, *saved)  # the states: contiguous channels-last, what the backward reads of h
         ctx.prep = prep
         ctx.shape = (B, H, W, x.shape[1], tuple(h.shape[1] for h in hs))
         ctx.master_dtypes = tuple(None if m is None else m.dtype for m in masters)
@@ -189,9 +191,10 @@ class _FrameFunction(torch.autograd.Function):
     @staticmethod
     def backward(ctx, dy, *dh_next):
         prep, lib = ctx.prep, ctx.prep.lib
-        dec, h0, *saved = ctx.saved_tensors
         B, H, W, cin0, Cs = ctx.shape
         L, n = len(Cs), B * H * W
+        dec, *rest = ctx.saved_tensors
+        states, saved = rest[:L], rest[L:]
         need = ctx.needs_input_grad  # (prep, x, h_1 .. h_L, masters...)
         need_dx = need[1]
         wd = prep.decoder[0]
@@ -214,14 +217,14 @@ class _FrameFunction(torch.autograd.Function):
             cin = xh.shape[1] - C
             off = off_end - C
             conv = _conv_args(padding, dilation)
-            s = xh.stride(3)
-            h = xh[:, cin:]
+            h = states[l]
+            s = h.stride(3)
             dhn = None if dh_next[l] is None else _evenly_cl(dh_next[l])
             use_y = dy is not None and (prep.decode_all or l == L - 1)
             wdec = prep.decoder_f32[off:off + C] if prep.decode_all else prep.decoder_f32
             dc = torch.empty_like(c, memory_format=_CL)
             dg = torch.empty_like(g, memory_format=_CL)
-            acc = torch.empty(c.shape, dtype=torch.float32, memory_format=_CL)
+            acc = torch.empty_like(c, memory_format=_CL)  # becomes the state's gradient
             xa = xb = None
             if above is not None:
                 xa, xb = above
@@ -236,7 +239,7 @@ class _FrameFunction(torch.autograd.Function):
                 d_xrh = _evenly_cl(d_xrh)
                 d_rh = d_xrh[:, cin:]
             else:  # the state's part only: [x, r h] convolved backward through W_c's state channels
-                d_rh = _evenly_cl(torch.ops.aten.convolution_backward(dc, h0, prep.first_h[1], [C], output_mask=[True, False, False], **conv)[0])
+                d_rh = _evenly_cl(torch.ops.aten.convolution_backward(dc, h, prep.first_h[1], [C], output_mask=[True, False, False], **conv)[0])
                 _, dwc, dbc = torch.ops.aten.convolution_backward(dc, xrh, wc, [C], output_mask=[False, True, True], **conv)
             lib.dt_train_bwd_reset(n, C, d_rh.data_ptr(), d_rh.stride(3), g.data_ptr(), g.stride(3), h.data_ptr(), s,
                                    dg.data_ptr(), acc.data_ptr())
@@ -245,12 +248,11 @@ class _FrameFunction(torch.autograd.Function):
                 d_xh = _evenly_cl(d_xh)
                 d_xh_h = d_xh[:, cin:]
             else:
-                d_xh_h = _evenly_cl(torch.ops.aten.convolution_backward(dg, h0, prep.first_h[0], [2 * C], output_mask=[True, False, False], **conv)[0])
+                d_xh_h = _evenly_cl(torch.ops.aten.convolution_backward(dg, h, prep.first_h[0], [2 * C], output_mask=[True, False, False], **conv)[0])
                 _, dwg, dbg = torch.ops.aten.convolution_backward(dg, xh, wg, [2 * C], output_mask=[False, True, True], **conv)
             if need[2 + l]:
-                dh = torch.empty((B, C, H, W), dtype=xh.dtype, memory_format=_CL)
-                lib.dt_train_bwd_state(n, C, d_xh_h.data_ptr(), d_xh_h.stride(3), acc.data_ptr(), dh.data_ptr())
-                dhs[l] = dh
+                lib.dt_train_bwd_state(n, C, d_xh_h.data_ptr(), d_xh_h.stride(3), acc.data_ptr())
+                dhs[l] = acc
             above = (d_xh[:, :cin], d_xrh[:, :cin]) if full else None
             dmg = dg.sum(0, keepdim=True, dtype=torch.float32) if mg is not None else None
             dmc = dc.sum(0, keepdim=True, dtype=torch.float32) if mc is not None else None

@@ -22,7 +22,7 @@
 
 typedef uint16_t bf16;
 
-int dt_train_version(void) { return 3; }
+int dt_train_version(void) { return 4; }
 
 DT_INLINE float f32(bf16 v) {
     uint32_t u = (uint32_t)v << 16;
@@ -211,18 +211,20 @@ DT_INLINE void fwd_update16(long npix, long hw, const int has_map, const int has
  * decoder's: dy one channel a pixel, w this layer's C decoder weights, float32); each term
  * optional.  From d, g = [z | r], c and h: the candidate's pre-activation gradient
  * dc = d z (1 - c^2) (C channels, stride C), the update gate's dg[:C] = d (c - h) z (1 - z) (dg: 2C
- * channels, stride 2C), and the direct path of the state's gradient acc = (1 - z) d (float32). */
+ * channels, stride 2C), and the direct path of the state's gradient acc = (1 - z) d (C channels,
+ * stride C: the state gradient's buffer, completed by the next two passes).
+ * The backward passes stream maps saved in the forward, long out of cache: they are bound by
+ * memory traffic, so the partial state gradient is bf16 (as the reference path's every step). */
 DT_INLINE void bwd_update_body(long npix, const int C, const int has_dh, const int has_x, const int has_y,
                                const bf16 *dh, long ds, const bf16 *xa, long xas, const bf16 *xb, long xbs,
                                const bf16 *dy, const float *w, const bf16 *g, long gs, const bf16 *c, long cs,
-                               const bf16 *h, long hs, bf16 *dc, bf16 *dg, float *acc) {
+                               const bf16 *h, long hs, bf16 *dc, bf16 *dg, bf16 *acc) {
     #pragma omp for schedule(static)
     for (long p = 0; p < npix; ++p) {
         const bf16 *dp = has_dh ? dh + p * ds : 0, *ap = has_x ? xa + p * xas : 0, *bp = has_x ? xb + p * xbs : 0;
         const bf16 *zp = g + p * gs, *cp = c + p * cs, *hp = h + p * hs;
         const float yv = has_y ? f32(dy[p]) : 0.0f;
-        bf16 *dcp = dc + p * C, *dgp = dg + p * 2 * C;
-        float *accp = acc + p * C;
+        bf16 *dcp = dc + p * C, *dgp = dg + p * 2 * C, *accp = acc + p * C;
         #pragma omp simd
         for (int k = 0; k < C; ++k) {
             float d = 0.0f;
@@ -233,7 +235,7 @@ DT_INLINE void bwd_update_body(long npix, const int C, const int has_dh, const i
             float dz = d * z;
             dcp[k] = b16(dz * (1.0f - cc * cc));
             dgp[k] = b16(dz * (cc - hh) * (1.0f - z));
-            accp[k] = d - dz;
+            accp[k] = b16(d - dz);
         }
     }
 }
@@ -241,32 +243,30 @@ DT_INLINE void bwd_update_body(long npix, const int C, const int has_dh, const i
 /* From d(r h) (C channels, stride rs: the candidate input gradient's state part), h and r in g's
  * last C channels: the reset gate's dg[C:] = d(rh) h r (1 - r), and acc += d(rh) r. */
 DT_INLINE void bwd_reset_body(long npix, const int C, const bf16 *drh, long rs, const bf16 *g, long gs,
-                              const bf16 *h, long hs, bf16 *dg, float *acc) {
+                              const bf16 *h, long hs, bf16 *dg, bf16 *acc) {
     #pragma omp for schedule(static)
     for (long p = 0; p < npix; ++p) {
         const bf16 *dp = drh + p * rs, *rp = g + p * gs + C, *hp = h + p * hs;
-        bf16 *dgp = dg + p * 2 * C + C;
-        float *ap = acc + p * C;
+        bf16 *dgp = dg + p * 2 * C + C, *ap = acc + p * C;
         #pragma omp simd
         for (int k = 0; k < C; ++k) {
             float d = f32(dp[k]), r = f32(rp[k]);
             float dr = d * r;
             dgp[k] = b16(dr * f32(hp[k]) * (1.0f - r));
-            ap[k] += dr;
+            ap[k] = b16(f32(ap[k]) + dr);
         }
     }
 }
 
-/* The state's gradient dh = acc + a (a: the gate convolution's input gradient, state part; C
- * channels, stride as), C channels, stride C. */
-DT_INLINE void bwd_state_body(long npix, const int C, const bf16 *a, long as, const float *acc, bf16 *dh) {
+/* The state's gradient, in place: acc += a (a: the gate convolution's input gradient, state part;
+ * C channels, stride as), C channels, stride C. */
+DT_INLINE void bwd_state_body(long npix, const int C, const bf16 *a, long as, bf16 *acc) {
     #pragma omp for schedule(static)
     for (long p = 0; p < npix; ++p) {
         const bf16 *ap = a + p * as;
-        const float *cp = acc + p * C;
-        bf16 *hp = dh + p * C;
+        bf16 *hp = acc + p * C;
         #pragma omp simd
-        for (int k = 0; k < C; ++k) hp[k] = b16(cp[k] + f32(ap[k]));
+        for (int k = 0; k < C; ++k) hp[k] = b16(f32(hp[k]) + f32(ap[k]));
     }
 }
 
@@ -326,7 +326,7 @@ void dt_train_fwd_update(long npix, long hw, int C, bf16 *c, long cs, const bf16
 
 void dt_train_bwd_update(long npix, int C, const bf16 *dh, long ds, const bf16 *xa, long xas, const bf16 *xb,
                          long xbs, const bf16 *dy, const float *w, const bf16 *g, long gs, const bf16 *c, long cs,
-                         const bf16 *h, long hs, bf16 *dc, bf16 *dg, float *acc) {
+                         const bf16 *h, long hs, bf16 *dc, bf16 *dg, bf16 *acc) {
     #pragma omp parallel
     {
         if (C == 16) DT_BWD_UPDATE_FLAGS(16);
@@ -335,7 +335,7 @@ void dt_train_bwd_update(long npix, int C, const bf16 *dh, long ds, const bf16 *
 }
 
 void dt_train_bwd_reset(long npix, int C, const bf16 *drh, long rs, const bf16 *g, long gs,
-                        const bf16 *h, long hs, bf16 *dg, float *acc) {
+                        const bf16 *h, long hs, bf16 *dg, bf16 *acc) {
     #pragma omp parallel
     {
         if (C == 16) bwd_reset_body(npix, 16, drh, rs, g, gs, h, hs, dg, acc);
@@ -343,10 +343,10 @@ void dt_train_bwd_reset(long npix, int C, const bf16 *drh, long rs, const bf16 *
     }
 }
 
-void dt_train_bwd_state(long npix, int C, const bf16 *a, long as, const float *acc, bf16 *dh) {
+void dt_train_bwd_state(long npix, int C, const bf16 *a, long as, bf16 *acc) {
     #pragma omp parallel
     {
-        if (C == 16) bwd_state_body(npix, 16, a, as, acc, dh);
-        else bwd_state_body(npix, C, a, as, acc, dh);
+        if (C == 16) bwd_state_body(npix, 16, a, as, acc);
+        else bwd_state_body(npix, C, a, as, acc);
     }
 }

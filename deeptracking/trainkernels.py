@@ -26,7 +26,7 @@ import torch
 from .ckernels import COMMON_FLAGS, FLAG_SETS, _compiler, _cpu_signature, cache_dir
 
 SOURCE = Path(__file__).with_name("gru_train_bf16.c")
-VERSION = 3  # dt_train_version() of the source this module speaks to
+VERSION = 4  # dt_train_version() of the source this module speaks to
 
 _L, _I, _P = ctypes.c_long, ctypes.c_int, ctypes.c_void_p
 _SIGNATURES = {
@@ -34,7 +34,7 @@ _SIGNATURES = {
     "dt_train_fwd_update": [_L, _L, _I, _P, _L, _P, _P, _L, _P, _L, _P, _L, _P, _L],
     "dt_train_bwd_update": [_L, _I, _P, _L, _P, _L, _P, _L, _P, _P, _P, _L, _P, _L, _P, _L, _P, _P, _P],
     "dt_train_bwd_reset": [_L, _I, _P, _L, _P, _L, _P, _L, _P, _P],
-    "dt_train_bwd_state": [_L, _I, _P, _L, _P, _P],
+    "dt_train_bwd_state": [_L, _I, _P, _L, _P],
 }
 
 _loaded: ctypes.CDLL | None = None
