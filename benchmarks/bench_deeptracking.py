@@ -245,7 +245,8 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | N
                      only: str | None = None) -> None:
     """Frames/s of one optimiser step (Adam, full BPTT over 4 x 20-frame windows), each variant once per
     round in turn; with crops, frames = scored cells / grid cells.  Roof = 3 x forward FLOPs per frame at
-    the float32 / bf16 matmul rate of this run.  Variants: the reference autograd path, the compiled step
+    the float32 / bf16 matmul rate of this run; subnormals flushed and freed heap memory reused, as training
+    sets the process (deeptracking.accel).  Variants: the reference autograd path, the compiled step
     (:mod:`deeptracking.accel`, compiled before the rounds), the fused step (:mod:`deeptracking.fused`),
     bf16 with bf16 inputs and state (forced where the CPU only emulates bf16, and marked so; left out
     where ``bf16_gflops`` is None; "bf16 fused" is what ``train --bf16`` runs), crops; ``only``: comma-separated
@@ -253,7 +254,7 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | N
     import os
     import warnings
 
-    from deeptracking.accel import FORCE_BF16_ENV, cpu_features, native_bf16
+    from deeptracking.accel import FORCE_BF16_ENV, cpu_features, flush_denormals, native_bf16, reuse_freed_memory
     from deeptracking.crops import crop_batch, draw_offsets, scored_fraction
     from deeptracking.models import build_model
     from deeptracking.recurrence import Unrolled
@@ -262,6 +263,8 @@ def train_throughput(seq, rounds: int, f32_gflops: float, bf16_gflops: float | N
     from deeptracking.loss import training_loss
 
     os.environ[FORCE_BF16_ENV] = "1"  # measure bf16 also where it is emulated (marked below)
+    flush_denormals()  # as training does (deeptracking.train): these are training steps
+    reuse_freed_memory()
     geom = seq.geometry
     cfg = TrainConfig(seq_len=20, shown=10, hidden=10, batch=4)
     full = make_batch(seq, [0, 20, 40, 60], cfg, 10, 10, torch.device("cpu"))

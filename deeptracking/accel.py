@@ -29,6 +29,8 @@ losses and gradient norms of those runs were equal to every digit printed).
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import warnings
 
@@ -88,10 +90,33 @@ def flush_denormals(enabled: bool = True) -> bool:
     return True
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+
+
+def reuse_freed_memory(mmap_threshold: int = 32 << 20, trim_threshold: int = 1 << 30) -> bool:
+    """Have glibc's malloc serve blocks up to ``mmap_threshold`` bytes from its heap and keep up to
+    ``trim_threshold`` bytes of freed heap, instead of mapping fresh pages for every large tensor
+    and unmapping them when it is freed.  Returns whether it could (glibc only; a no-op elsewhere).
+
+    Why: a training step allocates its activations and gradients afresh, a few MB a map (a bf16
+    4 x 32 x 101 x 101 map is 2.6 MB), above glibc's default 128 kB mapping threshold, which adapts
+    upwards only so far; each then arrives as new zero pages that the CPU faults in and fills
+    (2026-12-25, the fused bf16 step of gru3dilconv_48 on 4 x 20 frames: 3,000-27,000 minor page
+    faults a step and ~20 % more CPU time than with the heap reused, ~0.56 against ~0.68 s a step).
+    Process-wide, like :func:`flush_denormals`; training turns it on.  The heap then holds on to its
+    peak (what the step needs anyway).
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold))) and bool(mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)))
+
+
 def _flush_in_openmp_team(enabled: bool) -> bool:
     """Set the flush flag in every thread of torch's GNU OpenMP team (True if it could)."""
-    import ctypes
-
     gomp_path = _loaded_library("libgomp")
     if gomp_path is None:
         return False

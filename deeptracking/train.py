@@ -54,7 +54,7 @@ from torch import distributed as dist
 from trackcmp.atomic import write_text
 from trackcmp.geometry import GridGeometry
 
-from .accel import flush_denormals, resolve_bf16
+from .accel import flush_denormals, resolve_bf16, reuse_freed_memory
 from .batches import Batch, make_batch
 from .checkpoint import code_version, load_checkpoint, save_checkpoint, weights_mismatch
 from .config import TrainConfig, resolve_schedule
@@ -97,7 +97,8 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         interruption would; the run can be resumed to ``cfg.steps`` later.
     init: a checkpoint to start from (fine-tuning; same architecture and grid), when not resuming.
     Raises :class:`TrainingDiverged` on a NaN/inf loss, keeping the last good checkpoint.
-    Turns on flushing of subnormal floats for the process (:func:`deeptracking.accel.flush_denormals`).
+    Turns on flushing of subnormal floats for the process (:func:`deeptracking.accel.flush_denormals`)
+    and the reuse of freed heap memory (:func:`deeptracking.accel.reuse_freed_memory`).
     Raises :class:`deeptracking.runcontrol.RunInUse` while another run trains into ``out_dir``.
     """
     _, rank, _ = _dist_env()
@@ -108,6 +109,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
 def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: int | None, init) -> TrainResult:
     cfg.validate()
     flush_denormals()  # subnormal gradients made a training step 1.7-4.7x slower on x86 (accel.py)
+    reuse_freed_memory()  # no fresh zero pages for every map of every step (accel.py)
     ranks, cfg = _Ranks.start(cfg)
     data, shown, hidden, static_sensor = _open_data(sequence_path, cfg)
     run = _Run(cfg, data, Path(out_dir), ranks, shown, hidden, static_sensor)
