@@ -1,4 +1,5 @@
-"""The fused training path of the ConvGRU: one autograd node per cell with a hand-written backward.
+"""The fused training path of the ConvGRU: a hand-written backward, one autograd node per cell (float32)
+or per frame (bf16 with the C kernels).
 
 Why: under plain autograd a ConvGRU cell records about a dozen nodes (two concatenations, the
 bias-map additions, sigmoid, chunk, r * h, tanh, the update and, under bf16 autocast, a dtype copy
@@ -17,14 +18,19 @@ float32, so that autograd sums a window's frames into the master gradients in fl
 
 bf16 layout and kernels (issue 41; 2026-12-25, AVX512-BF16 without AMX).  On NCHW bf16 maps
 oneDNN runs its blocked ``jit_bf16`` convolutions and reorders every map into and out of the
-blocked layout around each call (126 reorders a frame-pair of 4 x 101 x 101 windows, more time
-than the convolutions); on channels-last maps and weights it runs ``brg_conv_fwd`` /
-``brg_conv_bwd`` with no map reorders (only the small weights are reordered), 1.6x faster over
-forward and backward.  On channels-last maps, though, the gate halves z and r are strided channel
-slices on which torch's elementwise operations are slow, so in bf16 the cell's elementwise work
-runs in five fused C passes (:mod:`deeptracking.trainkernels`), forward and backward.  Where they
-cannot be built the bf16 cell keeps NCHW and its torch operations (the arithmetic of
-:class:`deeptracking.convgru.ConvGRUCell` either way).
+blocked layout around each call (126 reorders for two frames of 4 x 101 x 101 windows, more time
+than the convolutions); on channels-last maps and weights it runs ``brg_conv_fwd`` and
+``brg_conv_bwd`` (backward data; backward weights stays ``jit_bf16``, on the channels-last maps
+directly) with only the small weights reordered, 1.6x faster over forward and backward.  On
+channels-last maps, though, the gate halves z and r are strided channel slices on which torch's
+elementwise operations are slow, and autograd's accumulation of a state's three gradients (the
+next frame, the layer above, the decoder) costs a copy and an addition each.  So in bf16 on the
+CPU each frame of the whole stack and its decoder is one node (:class:`_FrameFunction`) whose
+elementwise work is five C passes a cell (:mod:`deeptracking.trainkernels`), the three gradients
+meeting in the first backward pass, and the first layer's backward-data convolutions read only
+its state's channels.  Where the kernels cannot be built (or off the CPU) the bf16 path keeps NCHW
+and the per-cell node :class:`_ConvGRUFunction` with torch operations, as float32 does (the
+arithmetic of :class:`deeptracking.convgru.ConvGRUCell` either way).
 
 :func:`gru_step` is the fused counterpart of ``DeepTrackingGRU.step``; :func:`supports` says
 whether a model can use it (the ConvGRU stacks; the ``rnn*`` models keep their autograd step).

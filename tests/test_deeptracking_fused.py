@@ -312,3 +312,17 @@ def test_native_bf16_reads_the_cpu_probes(monkeypatch):
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True, raising=False)
     assert accel.native_bf16("cpu") is True
     assert set(accel.cpu_features()) >= {"capability", "amx_tile", "avx512_bf16"}
+
+
+def test_reuse_freed_memory_sets_glibc_malloc_and_is_a_no_op_elsewhere(monkeypatch):
+    import ctypes
+    import platform
+
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert accel.reuse_freed_memory() is True
+
+    def no_libc(*a, **k):
+        raise OSError("no such library")
+
+    monkeypatch.setattr(ctypes, "CDLL", no_libc)
+    assert accel.reuse_freed_memory() is False
