@@ -164,12 +164,13 @@ class _Ranks:
     @classmethod
     def start(cls, cfg: TrainConfig) -> tuple["_Ranks", TrainConfig]:
         """The ranks and device of a run (the process group started where it is the run's own), and
-        ``cfg`` as the run will record it (bf16 off where the hardware has none)."""
+        ``cfg`` as the run will record it (bf16 off where the hardware has none; ``fused`` resolved)."""
         world, rank, local_rank = _dist_env()
         distributed = world > 1
         device = resolve_device(cfg.device, local_rank)
         if cfg.bf16 and not resolve_bf16(True, device):
             cfg = replace(cfg, bf16=False)  # what the run does is what its checkpoints record
+        cfg = replace(cfg, fused=cfg.use_fused)  # the default (None: fused where bf16) as this run resolves it
         own_group = distributed and not dist.is_initialized()
         if own_group:
             dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
