@@ -86,18 +86,20 @@ def _compiler() -> str | None:
     return shutil.which(cc.split()[0]) and cc
 
 
-def _build(cc: str) -> Path:
-    """The library for the first flag set that compiles: a cached one if any flag set was built
-    before on this machine, else compiled now.  (Its own temp file per build, not
-    trackcmp.atomic's fixed ``.partial`` name: two processes may compile at once.)"""
-    src = b"\0".join(p.read_bytes() for p in (SOURCE, *INCLUDED))
+def _build(cc: str, source: Path, included: tuple = (), stem: str | None = None) -> Path:
+    """The library of ``source`` (and the files it #includes, part of the cache key) for the first
+    flag set that compiles: a cached one if any flag set was built before on this machine, else
+    compiled now.  (Its own temp file per build, not trackcmp.atomic's fixed ``.partial`` name: two
+    processes may compile at once.)"""
+    stem = stem or source.stem
+    src = b"\0".join(p.read_bytes() for p in (source, *included))
     version = subprocess.run([*cc.split(), "--version"], capture_output=True, text=True, timeout=30).stdout
     common = b"\0".join([src, version.encode(), _cpu_signature().encode(), torch.__version__.encode()])
     candidates = []
     for flags in FLAG_SETS:
         args = flags + COMMON_FLAGS
         key = hashlib.sha256(common + b"\0" + " ".join(args).encode()).hexdigest()[:16]
-        candidates.append((flags, args, cache_dir() / f"gru_kernels-{key}.so"))
+        candidates.append((flags, args, cache_dir() / f"{stem}-{key}.so"))
     for _, _, out in candidates:
         if out.exists():
             return out
@@ -107,7 +109,7 @@ def _build(cc: str) -> Path:
         fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
         os.close(fd)
         try:
-            r = subprocess.run([*cc.split(), *args, str(SOURCE), "-o", tmp], capture_output=True, text=True, timeout=120)
+            r = subprocess.run([*cc.split(), *args, str(source), "-o", tmp], capture_output=True, text=True, timeout=120)
             if r.returncode == 0:
                 os.replace(tmp, out)
                 return out
@@ -115,44 +117,45 @@ def _build(cc: str) -> Path:
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
-    raise RuntimeError("could not compile gru_kernels.c: " + " | ".join(errors))
+    raise RuntimeError(f"could not compile {source.name}: " + " | ".join(errors))
+
+
+def open_library(source: Path, version_symbol: str, version: int, signatures: dict, included: tuple = ()):
+    """``(library, None)``, or ``(None, why)`` where it cannot be built or loaded: the kernels are
+    switched off (``TRACKCMP_NO_C_KERNELS=1``), no compiler, a failed build, another interface
+    version.  signatures: ``{function: (argtypes, restype)}``.  Shared by this module and
+    :mod:`deeptracking.trainkernels`."""
+    if os.environ.get("TRACKCMP_NO_C_KERNELS", "") not in ("", "0"):
+        return None, "disabled by TRACKCMP_NO_C_KERNELS"
+    if platform.system() not in ("Linux", "Darwin"):
+        return None, f"not built on {platform.system()}"
+    cc = _compiler()
+    if not cc:
+        return None, "no C compiler (set CC, or install gcc/clang)"
+    try:
+        lib = ctypes.CDLL(str(_build(cc, source, included)))
+        probe = getattr(lib, version_symbol)
+        probe.restype = ctypes.c_int
+        if probe() != version:
+            raise RuntimeError(f"kernel version {probe()} != {version}")
+        for name, (argtypes, restype) in signatures.items():
+            fn = getattr(lib, name)
+            fn.argtypes = argtypes
+            fn.restype = restype
+    except (OSError, RuntimeError, subprocess.SubprocessError) as e:
+        return None, str(e)
+    return lib, None
 
 
 def load() -> ctypes.CDLL | None:
     """The compiled kernels, or ``None`` where they cannot be built (see :func:`unavailable_reason`)."""
     global _loaded, _reason, _tried
-    if _tried:
-        return _loaded
-    _tried = True
-    if os.environ.get("TRACKCMP_NO_C_KERNELS", "") not in ("", "0"):
-        _reason = "disabled by TRACKCMP_NO_C_KERNELS"
-        return None
-    if platform.system() not in ("Linux", "Darwin"):
-        _reason = f"not built on {platform.system()}"
-        return None
-    cc = _compiler()
-    if not cc:
-        _reason = "no C compiler (set CC, or install gcc/clang)"
-        return None
-    try:
-        lib = ctypes.CDLL(str(_build(cc)))
-        lib.dt_version.restype = ctypes.c_int
-        if lib.dt_version() != VERSION:
-            raise RuntimeError(f"kernel version {lib.dt_version()} != {VERSION}")
-        for name, argtypes in _SIGNATURES.items():
-            fn = getattr(lib, name)
-            fn.argtypes = argtypes
-            fn.restype = None
-        lib.dt_bf16_supported.restype = ctypes.c_int
-        for name, (argtypes, restype) in _BF16_SIGNATURES.items():
-            fn = getattr(lib, name)
-            fn.argtypes = argtypes
-            fn.restype = restype
-    except (OSError, RuntimeError, subprocess.SubprocessError) as e:
-        _reason = str(e)
-        return None
-    _loaded = lib
-    return lib
+    if not _tried:
+        _tried = True
+        signatures = {name: (argtypes, None) for name, argtypes in _SIGNATURES.items()}
+        signatures |= {"dt_bf16_supported": ([], ctypes.c_int), **_BF16_SIGNATURES}
+        _loaded, _reason = open_library(SOURCE, "dt_version", VERSION, signatures, INCLUDED)
+    return _loaded
 
 
 def unavailable_reason() -> str | None:

@@ -54,7 +54,7 @@ from torch import distributed as dist
 from trackcmp.atomic import write_text
 from trackcmp.geometry import GridGeometry
 
-from .accel import flush_denormals, resolve_precision
+from .accel import flush_denormals, resolve_precision, reuse_freed_memory
 from .batches import Batch, make_batch
 from .checkpoint import code_version, load_checkpoint, save_checkpoint, weights_mismatch
 from .config import TrainConfig, resolve_schedule
@@ -97,7 +97,8 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
         interruption would; the run can be resumed to ``cfg.steps`` later.
     init: a checkpoint to start from (fine-tuning; same architecture and grid), when not resuming.
     Raises :class:`TrainingDiverged` on a NaN/inf loss, keeping the last good checkpoint.
-    Turns on flushing of subnormal floats for the process (:func:`deeptracking.accel.flush_denormals`).
+    Turns on flushing of subnormal floats for the process (:func:`deeptracking.accel.flush_denormals`)
+    and the reuse of freed heap memory (:func:`deeptracking.accel.reuse_freed_memory`).
     Raises :class:`deeptracking.runcontrol.RunInUse` while another run trains into ``out_dir``.
     """
     _, rank, _ = _dist_env()
@@ -108,6 +109,7 @@ def train(sequence_path, out_dir, cfg: TrainConfig, resume: bool = False, stop_a
 def _train(sequence_path, out_dir, cfg: TrainConfig, resume: bool, stop_after: int | None, init) -> TrainResult:
     cfg.validate()
     flush_denormals()  # subnormal gradients made a training step 1.7-4.7x slower on x86 (accel.py)
+    reuse_freed_memory()  # no fresh zero pages for every map of every step (accel.py)
     ranks, cfg = _Ranks.start(cfg)
     data, shown, hidden, static_sensor = _open_data(sequence_path, cfg)
     run = _Run(cfg, data, Path(out_dir), ranks, shown, hidden, static_sensor)
@@ -162,13 +164,14 @@ class _Ranks:
     @classmethod
     def start(cls, cfg: TrainConfig) -> tuple["_Ranks", TrainConfig]:
         """The ranks and device of a run (the process group started where it is the run's own), and
-        ``cfg`` as the run will record it (bf16 off where the hardware has none)."""
+        ``cfg`` as the run will record it (bf16 off where the hardware has none; ``fused`` resolved)."""
         world, rank, local_rank = _dist_env()
         distributed = world > 1
         device = resolve_device(cfg.device, local_rank)
         bf16 = resolve_precision(cfg.bf16, device)  # "auto": bf16 where native; True: float32 (warned) where emulated
         if bf16 != cfg.bf16:
             cfg = replace(cfg, bf16=bf16)  # what the run does is what its checkpoints record
+        cfg = replace(cfg, fused=cfg.use_fused)  # the default (None: fused where bf16) as this run resolves it
         own_group = distributed and not dist.is_initialized()
         if own_group:
             dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
@@ -240,7 +243,7 @@ class _Run:
         self.last_path, self.best_path, self.csv_path = out_dir / "last.pt", out_dir / "best.pt", out_dir / "metrics.csv"
         torch.manual_seed(cfg.seed)
         self.model = build_model(cfg.arch, self.geometry.shape).to(ranks.device)
-        self.net = Unrolled(self.model, self.geometry, stm=cfg.stm, fused=cfg.fused, compiled=cfg.compile)
+        self.net = Unrolled(self.model, self.geometry, stm=cfg.stm, fused=cfg.use_fused, compiled=cfg.compile)
         if cfg.crop is not None:
             check_croppable(get_spec(cfg.arch), self.geometry.shape, int(cfg.crop), int(cfg.crop_margin), cfg.stm)
         self.optimizer = _make_optimizer(cfg, self.model.parameters())
