@@ -39,7 +39,7 @@ OPTIONS: dict[str, dict[str, str]] = {
     "compare --train": {**_dashed("arch", "seq_len", "batch", "shown", "hidden"), "steps": "--train-steps",
                         "seed": "--train-seed", "lr": "--train-lr", "dynamic_weight": "--train-dynamic-weight",
                         "f1_weight": "--train-f1-weight", "f1_cells": "--train-f1-cells", "f1_pool": "--train-f1-pool",
-                        "val_every": "--train-val-every", "time_budget_s": "--time-budget"},
+                        "val_every": "--train-val-every", "time_budget_s": "--time-budget", "bf16": "--bf16"},
     # EvaluationConfig
     "evaluate": {**_dashed("shown", "hidden", "stride", "split", "test_fraction", "threshold", "bootstrap", "seed",
                            "examples", "max_windows", "batched", "static_share", "bf16"),

@@ -83,7 +83,7 @@ def compare(
         # compare's --train-* options, by the TrainConfig field each sets
         training = dict(arch=arch, steps=train_steps, seq_len=seq_len, batch=batch, seed=train_seed, lr=train_lr,
                         dynamic_weight=train_dynamic_weight, f1_weight=train_f1_weight, f1_cells=train_f1_cells,
-                        f1_pool=train_f1_pool, val_every=train_val_every)
+                        f1_pool=train_f1_pool, val_every=train_val_every, bf16=bf16)
         if init is not None and from_scratch:
             fail("--init and --from-scratch contradict each other; give one")
         return _compare_train(source, split, frames, training, train_budget or time_budget, (init, from_scratch), test_fraction, common, t0)
