@@ -102,15 +102,18 @@ class FastGRUStep:
 
     Build it after loading the weights; it reads them once (later changes to the model are not
     seen).  Inputs and states are channels-last float32 tensors of batch 1 or more; with
-    ``dtype=torch.bfloat16`` the weights, maps and convolution inputs are bfloat16 (AMX on recent
-    Intel CPUs) while the state and the update stay float32.  Logits are returned as float32.
+    ``dtype=torch.bfloat16`` the weights, maps and convolution inputs are bfloat16 while the state
+    and the update stay float32 (on a CPU with AVX512-BF16 the whole step runs in the C kernels of
+    ``gru_bf16.c``, :class:`_Bf16Kernels`; elsewhere through torch operations).  Logits are
+    returned as float32.
 
-    In float32 the returned state tensors are views of this object's own buffers, overwritten by
-    the next call (clone them to keep them); passing them back in costs nothing, any other state
-    (a fresh one, a warped one) is copied into the buffers first.
+    With the C kernels the returned state tensors are views of this object's own buffers,
+    overwritten by the next call (clone them to keep them); passing them back in costs nothing, any
+    other state (a fresh one, a warped one) is copied into the buffers first.
 
-    kernels: use the fused C kernels in float32 (``None``: where they build; ``False``: torch ops
-    only; ``True``: raise if they cannot be built).  Both give the same numbers to ~1e-7.
+    kernels: use the C kernels (``None``: where they build and run this model; ``False``: torch ops
+    only; ``True``: raise if they cannot).  In float32 both give the same numbers to ~1e-7; in bf16
+    the kernels round less than the torch path (``gru_bf16.c``).
     """
 
     @staticmethod
