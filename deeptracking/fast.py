@@ -107,7 +107,7 @@ class FastGRUStep:
     ``gru_bf16.c``, :class:`_Bf16Kernels`; elsewhere through torch operations).  Logits are
     returned as float32.
 
-    With the C kernels the returned state tensors are views of this object's own buffers,
+    In float32, and with the bf16 C kernels, the returned state tensors are views of its own buffers,
     overwritten by the next call (clone them to keep them); passing them back in costs nothing, any
     other state (a fresh one, a warped one) is copied into the buffers first.
 
