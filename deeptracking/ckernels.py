@@ -30,7 +30,8 @@ from pathlib import Path
 import torch
 
 SOURCE = Path(__file__).with_name("gru_kernels.c")
-INCLUDED = (Path(__file__).with_name("gru_bf16.c"),)  # #included by SOURCE: part of the build's key
+MATH = Path(__file__).with_name("gru_math.h")  # #included by every kernel source
+INCLUDED = (Path(__file__).with_name("gru_bf16.c"), MATH)  # #included by SOURCE: part of the build's key
 VERSION = 3  # dt_version() of the source this module speaks to
 
 # -ffinite-math-only and -fno-signed-zeros let the compiler vectorise the clamps of exp (min/max);

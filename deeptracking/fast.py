@@ -165,7 +165,7 @@ class FastGRUStep:
             if lib is not None and dtype == torch.bfloat16:
                 why = _Bf16Kernels.unsupported(lib, model)
                 if why is None:
-                    self._bf16 = _Bf16Kernels(model)
+                    self._bf16 = _Bf16Kernels(model, dict(self._decode), self._decode_bias)
             if why is None:
                 self.kernels = lib
             elif kernels:
@@ -342,7 +342,9 @@ class _Bf16Kernels:
                         f"layer of {cell.hidden_channels} maps of {cell.kernel_size}x{cell.kernel_size} on {cell.in_channels}")
         return None
 
-    def __init__(self, model: DeepTrackingGRU):
+    def __init__(self, model: DeepTrackingGRU, decode: dict, decode_bias: torch.Tensor):
+        """decode: the decoder's float32 weights by the layer whose maps they read; decode_bias: its
+        bias plus bias map, (1, rows, cols) (both as :class:`FastGRUStep` splits them)."""
         H, W = model.grid_shape
         self.H, self.W = H, W
         self.layers = []
@@ -355,14 +357,8 @@ class _Bf16Kernels:
                 wg=self._pack(torch.cat([gates_w[:, ci:], gates_w[:, :ci]], dim=1)), gates_init=self._init(cell.gates, cell.gates_map),
                 wc=self._pack(cell.candidate.weight), candidate_init=self._init(cell.candidate, cell.candidate_map),
             ))
-        w = model.decoder.weight.detach().float()[0, :, 0, 0]
-        channels = [c.hidden_channels for c in model.cells]
-        read = range(len(channels)) if model.spec.decode == "all" else [len(channels) - 1]
-        offsets = np.cumsum([0] + [channels[i] for i in read])
-        self.decode = {i: w[a:b].contiguous() for i, a, b in zip(read, offsets[:-1], offsets[1:])}
-        bias = model.decoder.bias.detach().float().view(1, 1, 1)
-        dec_map = model.decoder_map
-        self.decode_bias = (bias + dec_map.detach().float()[0] if dec_map is not None else bias.expand(1, H, W)).contiguous()
+        self.decode = decode
+        self.decode_bias = decode_bias
         self._buffers = None
 
     @staticmethod

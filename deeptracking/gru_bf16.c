@@ -204,11 +204,7 @@ DT_INLINE void input_rows(long batch, int H, int W, const dt_bf16_layer *l, cons
             for (int xx = 0; xx < W; ++xx) {
                 dt_bf16 *dst = l->B + b * image + (y + l->d) * row + (xx + l->d) * l->ps + l->C;
                 for (int c = 0; c < l->ci; ++c) {
-                    float v = x[b * bs + c * cs + ((long)y * W + xx) * xps];
-                    uint32_t bits;
-                    memcpy(&bits, &v, sizeof bits);
-                    /* round to nearest even, as vcvtneps2bf16 (inputs are finite: checked frames) */
-                    dst[c] = (dt_bf16)((bits + 0x7fffu + ((bits >> 16) & 1u)) >> 16);
+                    dst[c] = dt_round_bf16(x[b * bs + c * cs + ((long)y * W + xx) * xps]);  /* inputs are checked frames: finite */
                 }
             }
 }

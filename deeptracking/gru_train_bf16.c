@@ -15,10 +15,7 @@
  * maps (static memory) hold one image of hw pixels, contiguous, and repeat over the batch.
  * Parallel over pixels with OpenMP (in torch's own thread pool where torch's libgomp is loaded).
  */
-#include <stdint.h>
-#include <string.h>
-
-#define DT_INLINE static inline __attribute__((always_inline))
+#include "gru_math.h"
 
 typedef uint16_t bf16;
 
@@ -31,37 +28,8 @@ DT_INLINE float f32(bf16 v) {
     return f;
 }
 
-/* round to nearest even (inputs are finite: no NaN handling) */
-DT_INLINE bf16 b16(float f) {
-    uint32_t u;
-    memcpy(&u, &f, sizeof u);
-    u += 0x7fffu + ((u >> 16) & 1u);
-    return (bf16)(u >> 16);
-}
-
-/* exp(x) as in gru_kernels.c: Cephes' degree-6 polynomial, 2^n from the exponent bits, clamped so
- * that sigmoid and tanh saturate without inf; vectorisable (no libm call). */
-DT_INLINE float dt_exp(float x) {
-    x = __builtin_fminf(__builtin_fmaxf(x, -87.0f), 88.0f);
-    float fn = __builtin_floorf(x * 1.44269504088896341f + 0.5f);
-    int32_t n = (int32_t)fn;
-    float r = x - fn * 0.693359375f;
-    r = r - fn * -2.12194440e-4f;
-    float p = 1.9875691500e-4f;
-    p = p * r + 1.3981999507e-3f;
-    p = p * r + 8.3334519073e-3f;
-    p = p * r + 4.1665795894e-2f;
-    p = p * r + 1.6666665459e-1f;
-    p = p * r + 5.0000001201e-1f;
-    p = p * r * r + r + 1.0f;
-    int32_t bits = (n + 127) << 23;
-    float scale;
-    memcpy(&scale, &bits, sizeof scale);
-    return p * scale;
-}
-
-DT_INLINE float dt_sigmoid(float a) { return 1.0f / (1.0f + dt_exp(-a)); }
-DT_INLINE float dt_tanh(float a) { return 1.0f - 2.0f / (dt_exp(2.0f * a) + 1.0f); }
+/* round to nearest even (gru_math.h) */
+DT_INLINE bf16 b16(float f) { return dt_round_bf16(f); }
 
 /* ---- forward ------------------------------------------------------------------------------- */
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from .ckernels import open_library
+from .ckernels import MATH, open_library
 
 SOURCE = Path(__file__).with_name("gru_train_bf16.c")
 VERSION = 4  # dt_train_version() of the source this module speaks to
@@ -43,7 +43,7 @@ def load() -> ctypes.CDLL | None:
     if not _tried:
         _tried = True
         signatures = {name: (argtypes, None) for name, argtypes in _SIGNATURES.items()}
-        _loaded, _reason = open_library(SOURCE, "dt_train_version", VERSION, signatures)
+        _loaded, _reason = open_library(SOURCE, "dt_train_version", VERSION, signatures, (MATH,))
     return _loaded
 
 

@@ -318,16 +318,12 @@ def self_train(source: Path, cfg, *, out: Path | None = None, overwrite: bool = 
 def _train_part(plan: SplitPlan, cfg, init, cache: Path, learned: str, echo: Echo):
     """Train (or continue training) on the plan's training part; (run directory, TrainResult, the
     best checkpoint exported for inference as ``learned``.pt)."""
-    from dataclasses import replace
-
-    from deeptracking.accel import precision_line, resolve_precision
     from deeptracking.checkpoint import export_checkpoint
-    from deeptracking.train import resolve_device, train as run_training
+    from deeptracking.train import train as run_training
 
-    if isinstance(cfg.bf16, str):  # --bf16 auto|on|off: resolved here, to say it
-        device = resolve_device(cfg.device)
-        cfg = replace(cfg, bf16=resolve_precision(cfg.bf16, device))
-        echo(precision_line(cfg.bf16, device, "training"))
+    from .training import with_precision
+
+    cfg = with_precision(cfg, echo)  # --bf16 auto|on|off resolved, and said
     run_dir = cache / "selftrain" / run_name(plan, cfg, init)
     resume = (run_dir / "last.pt").is_file()
     echo(("continuing" if resume else "training") + f" {cfg.arch} on the training part for at most "

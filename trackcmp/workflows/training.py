@@ -40,8 +40,7 @@ def train_run(sources, out: Path, cfg, *, weights=None, world_stream: dict | Non
     stream of varied worlds ``world_stream`` (:func:`training_data`; its worlds drawn from the
     ``world_ranges`` spec, its validation worlds from ``val_world_ranges``); a TrainResult.  Recordings
     are converted with ``egomotion`` and ``extent``.  ValueError for a bad choice, before any conversion."""
-    from deeptracking.accel import precision_line, resolve_precision
-    from deeptracking.train import resolve_device, train as run_training
+    from deeptracking.train import train as run_training
 
     from ..simulate.world_spec import world_ranges_from_spec
     from .sources import cache_dir
@@ -59,12 +58,22 @@ def train_run(sources, out: Path, cfg, *, weights=None, world_stream: dict | Non
     stream = None if world_stream is None else {**world_stream, "ranges": ranges, "val_ranges": val_ranges}
     data = training_data(sources, weights, cfg, cache=Path(cache) if cache else cache_dir(), grids_options=grids_opts,
                          world_stream=stream, progress=progress, echo=echo)
-    if cfg.bf16 in ("auto", "on", "off"):  # resolved here, to say it at the start (rank 0 only under torchrun)
-        device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
-        cfg = replace(cfg, bf16=resolve_precision(cfg.bf16, device))
-        if int(os.environ.get("RANK", "0")) == 0:
-            echo(precision_line(cfg.bf16, device, "training"))
-    return run_training(data, out, cfg, resume=resume, init=init)
+    return run_training(data, out, with_precision(cfg, echo), resume=resume, init=init)
+
+
+def with_precision(cfg, echo: Echo = say):
+    """``cfg`` with its ``--bf16 auto|on|off`` choice resolved for its device (a bool, as the run will
+    record it), said at the start (by rank 0 under torchrun); a resolved cfg as it is."""
+    if not isinstance(cfg.bf16, str):
+        return cfg
+    from deeptracking.accel import precision_line, resolve_precision
+    from deeptracking.train import resolve_device
+
+    device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
+    cfg = replace(cfg, bf16=resolve_precision(cfg.bf16, device))
+    if int(os.environ.get("RANK", "0")) == 0:
+        echo(precision_line(cfg.bf16, device, "training"))
+    return cfg
 
 
 def finish_run(result, out: Path, arch: str, stm: bool) -> list[str]:
